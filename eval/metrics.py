@@ -1,0 +1,153 @@
+"""Episode records and the paper's metrics (success rate, planning steps, final error).
+
+Definitions (paper, "Results", plus the extras our evaluation reports):
+- success at tolerance `tol`: every object's true position (simulator ground truth, after
+  settling) lies within `tol` metres of its target; the paper's tolerance is 5 mm, we also
+  report 1 cm and 2 cm;
+- planning steps: pick-and-place actions executed in the episode;
+- final error: sum over objects of the L2 distance (m) between true and target position;
+- steps / optimal: planning steps divided by the optimal plan length (n' + MFVS);
+- failure cause of an unsuccessful episode: one of `FAILURE_CAUSES`.
+
+Steps, final error and steps/optimal are averaged over successful episodes only (paper).
+Success rate is reported as mean +- std over seeds; steps and final error as mean +- std
+over the successful episodes of all seeds pooled (the spread the paper's tables show).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Iterable, Sequence
+
+import numpy as np
+
+SUCCESS_TOLERANCES_M = (0.005, 0.01, 0.02)
+FAILURE_CAUSES = (
+    "budget_spent",  # planning budget (horizon) ran out before success
+    "no_collision_free_placement",  # the planner found no collision-free candidate
+    "physics_invalid_placement",  # the placement was rejected or blew up in simulation
+    "wrong_object_matching",  # the alignment paired objects wrongly
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Episode:
+    """One closed-loop episode of one planner on one problem."""
+
+    planner: str  # planner name, e.g. "nerp", "expert"
+    seed: int  # evaluation seed (the problem set is fixed by it)
+    problem_id: int  # index of the problem within the seed's set
+    num_objects: int  # objects in the problem
+    steps: int  # pick-and-place actions executed
+    optimal_length: int  # fewest actions that solve the problem (n' + MFVS)
+    max_displacement_m: float  # max over objects of |true - target| (m) at the end
+    final_error_m: float  # sum over objects of |true - target| (m) at the end
+    plan_time_s: float  # total planning wall time over the episode (s)
+    failure: str | None = None  # a FAILURE_CAUSES entry, None when solved at 5 mm
+
+    def success(self, tol: float = SUCCESS_TOLERANCES_M[0]) -> bool:
+        """Whether every object ended within `tol` metres of its target."""
+        return bool(self.max_displacement_m <= tol)
+
+
+def displacement_stats(final_pos, target_pos) -> tuple[float, float]:
+    """(max, sum) over objects of the L2 distance between two f[n,3] arrays (m)."""
+    d = np.linalg.norm(np.asarray(final_pos, float) - np.asarray(target_pos, float), axis=-1)
+    if d.size == 0:
+        raise ValueError("displacement_stats needs at least one object")
+    if not np.all(np.isfinite(d)):
+        return math.inf, math.inf
+    return float(d.max()), float(d.sum())
+
+
+def _mean_std(values: Sequence[float]) -> tuple[float, float]:
+    if len(values) == 0:
+        return math.nan, math.nan
+    a = np.asarray(values, float)
+    return float(a.mean()), float(a.std())
+
+
+def summarize(episodes: Iterable[Episode]) -> dict:
+    """Aggregates the episodes of one planner and setting into the paper's metrics.
+
+    Returns a JSON-serialisable dict: success rates (% mean, std over seeds) at each
+    tolerance, steps / final error / steps-over-optimal (mean, std over successes),
+    planning time per step (s), failure counts by cause, and episode / seed counts.
+    """
+    episodes = list(episodes)
+    if not episodes:
+        raise ValueError("summarize needs at least one episode")
+    seeds = sorted({e.seed for e in episodes})
+    out: dict = {"episodes": len(episodes), "seeds": seeds}
+    for tol in SUCCESS_TOLERANCES_M:
+        per_seed = [
+            100.0 * np.mean([e.success(tol) for e in episodes if e.seed == s]) for s in seeds
+        ]
+        out[f"success_rate_{_tol_name(tol)}"] = _mean_std(per_seed)
+    solved = [e for e in episodes if e.success()]
+    out["steps"] = _mean_std([e.steps for e in solved])
+    out["final_error_m"] = _mean_std([e.final_error_m for e in solved])
+    out["steps_over_optimal"] = _mean_std(
+        [e.steps / e.optimal_length for e in solved if e.optimal_length > 0]
+    )
+    out["optimal_length"] = _mean_std([e.optimal_length for e in episodes])
+    total_steps = sum(e.steps for e in episodes)
+    out["plan_time_per_step_s"] = (
+        sum(e.plan_time_s for e in episodes) / total_steps if total_steps else math.nan
+    )
+    out["failures"] = {
+        c: sum(1 for e in episodes if not e.success() and e.failure == c) for c in FAILURE_CAUSES
+    }
+    return out
+
+
+def _tol_name(tol: float) -> str:
+    return f"{round(tol * 1000)}mm"
+
+
+def _fmt(ms: tuple[float, float], digits: int) -> str:
+    m, s = ms
+    if math.isnan(m):
+        return "-"
+    return f"{m:.{digits}f} +- {s:.{digits}f}"
+
+
+def format_table(rows: dict[str, dict], title: str = "") -> str:
+    """A text table shaped like the paper's Tables I-III, one row per setting.
+
+    Args:
+      rows: setting name (planner, object count or ablation) -> `summarize` output.
+    """
+    header = (
+        "setting",
+        "success % (5 mm)",
+        "1 cm",
+        "2 cm",
+        "steps",
+        "steps/optimal",
+        "final error (m)",
+        "s/step",
+    )
+    lines = []
+    for name, s in rows.items():
+        lines.append(
+            (
+                name,
+                _fmt(s["success_rate_5mm"], 2),
+                _fmt(s["success_rate_10mm"], 1),
+                _fmt(s["success_rate_20mm"], 1),
+                _fmt(s["steps"], 2),
+                _fmt(s["steps_over_optimal"], 2),
+                _fmt(s["final_error_m"], 3),
+                f"{s['plan_time_per_step_s']:.3f}",
+            )
+        )
+    widths = [max(len(r[i]) for r in [header, *lines]) for i in range(len(header))]
+
+    def fmt_row(r):
+        return " | ".join(c.ljust(w) for c, w in zip(r, widths))
+
+    sep = "-+-".join("-" * w for w in widths)
+    body = [fmt_row(header), sep, *[fmt_row(r) for r in lines]]
+    return "\n".join(([title] if title else []) + body)
