@@ -1,0 +1,276 @@
+"""Unknown tabletop objects: convex meshes of a few procedural families, plus user meshes.
+
+Every object is a convex hull of at most `MAX_VERTICES` vertices (MJX-friendly) in its
+object frame: the centroid of its footprint (the xy convex hull) at x = y = 0, its
+bottom face at z = 0, metres. Sizes suit tabletop grasping: footprint 3-8 cm across,
+height 3-10 cm.
+
+Train/test split. `sample_shape(rng, split)` draws from split-specific families and
+parameter ranges, so test objects are never seen in training:
+
+| family   | train                          | test                              |
+|----------|--------------------------------|-----------------------------------|
+| box      | aspect (long/short) 1.0-1.5    | aspect 1.6-2.4                    |
+| prism    | regular 8 or 10 sides          | regular 9 or 11 sides             |
+| capsule  | length/diameter 1.1-1.5        | length/diameter 1.6-2.1           |
+| hull     | 10-16 random points            | 18-26 random points               |
+| frustum  | -                              | 5-7 sided tapered prism (test only)|
+
+Seed streams are separated by the caller (see `envs.problems.generate_problem`, which
+seeds the generator from `(split tag, seed)`), so the same integer seed never gives the
+same random draws in both splits.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull
+
+MAX_VERTICES = 32  # MJX handles convex meshes of up to this many vertices well.
+SPLITS = ("train", "test")
+FAMILIES = {
+    "train": ("box", "prism", "capsule", "hull"),
+    "test": ("box", "prism", "capsule", "hull", "frustum"),
+}
+FOOTPRINT_RANGE = (0.03, 0.08)  # Extent of the footprint's longest side (m).
+HEIGHT_RANGE = (0.03, 0.10)  # Object height (m).
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectShape:
+    """A convex object in its object frame (bottom-centre origin, metres).
+
+    Attributes:
+      name: unique-ish readable name, e.g. "box_3fa2".
+      family: shape family ("box", "prism", "capsule", "hull", "frustum", "mesh").
+      vertices: f64[V, 3] convex hull vertices, V <= 32.
+      faces: int[F, 3] triangles of the hull, outward winding.
+      rgba: colour in [0, 1].
+    """
+
+    name: str
+    family: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    rgba: tuple[float, float, float, float]
+
+    def __post_init__(self):
+        v = np.asarray(self.vertices, dtype=np.float64)
+        f = np.asarray(self.faces, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or not 4 <= v.shape[0] <= MAX_VERTICES:
+            raise ValueError(f"ObjectShape {self.name!r}: vertices must be [V,3] with "
+                             f"4 <= V <= {MAX_VERTICES}, got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"ObjectShape {self.name!r}: vertices are not finite")
+        if f.ndim != 2 or f.shape[1] != 3 or f.size == 0 or f.min() < 0 or f.max() >= len(v):
+            raise ValueError(f"ObjectShape {self.name!r}: faces must be [F,3] indices into "
+                             f"{len(v)} vertices")
+        if len(self.rgba) != 4 or not all(0.0 <= c <= 1.0 for c in self.rgba):
+            raise ValueError(f"ObjectShape {self.name!r}: rgba must be 4 values in [0,1]")
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+        object.__setattr__(self, "rgba", tuple(float(c) for c in self.rgba))
+
+    @property
+    def height(self) -> float:
+        """Height of the top above the bottom face (m)."""
+        return float(self.vertices[:, 2].max())
+
+    @property
+    def footprint_radius(self) -> float:
+        """Largest xy distance of a vertex from the object origin (m)."""
+        return float(np.linalg.norm(self.vertices[:, :2], axis=1).max())
+
+    def footprint(self) -> np.ndarray:
+        """f64[K, 2] counter-clockwise convex polygon of the xy projection (object frame)."""
+        xy = self.vertices[:, :2]
+        return xy[ConvexHull(xy).vertices]
+
+    def volume(self) -> float:
+        """Volume of the hull (m^3)."""
+        return float(ConvexHull(self.vertices).volume)
+
+
+def _hull_shape(points: np.ndarray, name: str, family: str, rgba) -> ObjectShape:
+    """Convex hull of `points`, recentred to the footprint centroid with bottom at z=0."""
+    mesh = trimesh.convex.convex_hull(np.asarray(points, dtype=np.float64))
+    if len(mesh.vertices) > MAX_VERTICES:
+        keep = _farthest_point_subset(np.asarray(mesh.vertices), MAX_VERTICES)
+        mesh = trimesh.convex.convex_hull(np.asarray(mesh.vertices)[keep])
+    vertices = np.asarray(mesh.vertices, dtype=np.float64).copy()
+    vertices[:, 2] -= vertices[:, 2].min()
+    vertices[:, :2] -= _polygon_centroid(vertices[:, :2][ConvexHull(vertices[:, :2]).vertices])
+    return ObjectShape(name, family, vertices, np.asarray(mesh.faces), rgba)
+
+
+def _polygon_centroid(poly: np.ndarray) -> np.ndarray:
+    """Area centroid of a simple polygon f[K,2] (shoelace formula)."""
+    x, y = poly[:, 0], poly[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    area = cross.sum() / 2.0
+    return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6.0 * area)
+
+
+def _farthest_point_subset(points: np.ndarray, k: int) -> np.ndarray:
+    """Indices of k points chosen by farthest-point sampling, starting at the extremes."""
+    start = int(np.argmax(np.linalg.norm(points - points.mean(0), axis=1)))
+    chosen = [start]
+    dist = np.linalg.norm(points - points[start], axis=1)
+    for _ in range(k - 1):
+        nxt = int(np.argmax(dist))
+        chosen.append(nxt)
+        dist = np.minimum(dist, np.linalg.norm(points - points[nxt], axis=1))
+    return np.array(sorted(set(chosen)))
+
+
+def _random_rgba(rng: np.random.Generator) -> tuple[float, float, float, float]:
+    """A saturated colour, far from the table's grey."""
+    r, g, b = colorsys.hsv_to_rgb(rng.uniform(), rng.uniform(0.55, 1.0), rng.uniform(0.55, 1.0))
+    return (r, g, b, 1.0)
+
+
+def _regular_polygon(sides: int, radius: float, phase: float = 0.0) -> np.ndarray:
+    """f[sides, 2] vertices of a regular polygon of circumradius `radius`."""
+    angles = phase + 2.0 * np.pi * np.arange(sides) / sides
+    return radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+def _box(rng, split):
+    lo, hi = (1.0, 1.5) if split == "train" else (1.6, 2.4)
+    aspect = rng.uniform(lo, hi)
+    long_side = rng.uniform(max(FOOTPRINT_RANGE[0] * aspect, 0.045), FOOTPRINT_RANGE[1])
+    sx, sy, sz = long_side, long_side / aspect, rng.uniform(*HEIGHT_RANGE)
+    corners = np.array([[x, y, z] for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2)
+                        for z in (0.0, sz)])
+    return corners
+
+
+def _prism(rng, split):
+    sides = int(rng.choice([8, 10] if split == "train" else [9, 11]))
+    radius = rng.uniform(*FOOTPRINT_RANGE) / 2.0
+    ring = _regular_polygon(sides, radius, rng.uniform(0, 2 * np.pi / sides))
+    h = rng.uniform(*HEIGHT_RANGE)
+    return np.concatenate([np.c_[ring, np.zeros(sides)], np.c_[ring, np.full(sides, h)]])
+
+
+def _capsule(rng, split):
+    """A capsule lying along x: octagonal cylinder rings plus a hexagonal ring and a
+    tip per hemispherical cap (30 points), with a flat face at the bottom."""
+    lo, hi = (1.1, 1.5) if split == "train" else (1.6, 2.1)
+    ratio = rng.uniform(lo, hi)
+    radius = rng.uniform(0.0165, min(FOOTPRINT_RANGE[1] / (2 * ratio), 0.035))
+    half_cyl = max(radius * ratio - radius, 0.002)
+    ring8 = _regular_polygon(8, radius, np.pi / 8)  # Flat edges at top and bottom.
+    ring6 = _regular_polygon(6, radius * np.cos(np.pi / 4), 0.0)
+    cap_x = half_cyl + radius * np.sin(np.pi / 4)
+    pts = []
+    for sign in (-1.0, 1.0):
+        pts.append(np.c_[np.full(8, sign * half_cyl), ring8])
+        pts.append(np.c_[np.full(6, sign * cap_x), ring6])
+        pts.append(np.array([[sign * (half_cyl + radius), 0.0, 0.0]]))
+    pts = np.concatenate(pts)  # (x, y, z) with the ring's 2-D coords as (y, z).
+    return pts
+
+
+def _hull(rng, split):
+    n = int(rng.integers(10, 17) if split == "train" else rng.integers(18, 27))
+    a, b = rng.uniform(*FOOTPRINT_RANGE, size=2) / 2.0
+    h = rng.uniform(*HEIGHT_RANGE)
+    n_base = max(4, n // 3)
+    t = np.sort(rng.uniform(0, 2 * np.pi, n_base))
+    base = np.c_[a * np.cos(t), b * np.sin(t), np.zeros(n_base)]
+    u = rng.normal(size=(n - n_base, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    upper = np.c_[a * u[:, 0], b * u[:, 1], h * np.abs(u[:, 2])]
+    upper[np.argmax(upper[:, 2]), 2] = h  # The requested height is reached.
+    return np.concatenate([base, upper])
+
+
+def _frustum(rng, split):
+    sides = int(rng.integers(5, 8))
+    radius = rng.uniform(*FOOTPRINT_RANGE) / 2.0
+    phase = rng.uniform(0, 2 * np.pi / sides)
+    top = _regular_polygon(sides, radius * rng.uniform(0.45, 0.8), phase)
+    h = rng.uniform(*HEIGHT_RANGE)
+    return np.concatenate([np.c_[_regular_polygon(sides, radius, phase), np.zeros(sides)],
+                           np.c_[top, np.full(sides, h)]])
+
+
+_GENERATORS = {"box": _box, "prism": _prism, "capsule": _capsule, "hull": _hull,
+               "frustum": _frustum}
+
+
+def sample_shape(rng: np.random.Generator, split: str, family: str | None = None) -> ObjectShape:
+    """Draws a random object of the given split.
+
+    Args:
+      rng: numpy generator (the caller owns the seed stream).
+      split: "train" or "test" (families and parameter ranges differ, see module doc).
+      family: force one family of the split; None picks one uniformly.
+    Returns:
+      an ObjectShape, footprint 3-8 cm, height 3-10 cm, <= 32 vertices.
+    """
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    if family is None:
+        family = str(rng.choice(FAMILIES[split]))
+    elif family not in FAMILIES[split]:
+        raise ValueError(f"family {family!r} is not in split {split!r}: {FAMILIES[split]}")
+    points = np.asarray(_GENERATORS[family](rng, split), dtype=np.float64)
+    # Random hulls and odd polygons can fall just outside the footprint range: rescale xy.
+    extent = np.ptp(points[:, :2], axis=0).max()
+    points[:, :2] *= np.clip(extent, *FOOTPRINT_RANGE) / extent
+    name = f"{family}_{split}_{int(rng.integers(16**6)):06x}"
+    return _hull_shape(points, name, family, _random_rgba(rng))
+
+
+def load_mesh_shape(path, size: float = 0.06, rgba=None, name: str | None = None) -> ObjectShape:
+    """Turns any mesh file trimesh loads (OBJ, STL, PLY, GLB, ...) into a tabletop object.
+
+    The mesh keeps its orientation (z up); it is replaced by its convex hull, simplified
+    to <= 32 vertices by farthest-point sampling of the hull vertices, recentred to the
+    object frame and uniformly scaled so that its largest bounding-box extent is `size`.
+
+    Args:
+      path: mesh file.
+      size: largest extent after scaling (m), in [0.02, 0.15].
+      rgba: colour; a mid grey-blue when None.
+      name: shape name; the file's stem when None.
+    Raises:
+      ValueError naming the file if it is missing, unreadable, empty or flat.
+    """
+    path = os.fspath(path)
+    if not 0.02 <= float(size) <= 0.15:
+        raise ValueError(f"size must be in [0.02, 0.15] m, got {size}")
+    if not os.path.isfile(path):
+        raise ValueError(f"mesh file {path!r} does not exist")
+    try:
+        loaded = trimesh.load(path, force="mesh")
+        points = np.asarray(loaded.vertices, dtype=np.float64)
+    except Exception as exc:  # trimesh raises many types for malformed files.
+        raise ValueError(f"mesh file {path!r} could not be read: {exc}") from exc
+    if points.ndim != 2 or points.shape[0] < 4 or not np.all(np.isfinite(points)):
+        raise ValueError(f"mesh file {path!r} is empty or has fewer than 4 valid vertices")
+    extent = points.max(0) - points.min(0)
+    if extent.max() <= 0 or extent.min() < 1e-6 * extent.max():
+        raise ValueError(f"mesh file {path!r} has zero volume (flat or degenerate)")
+    points = (points - points.mean(0)) * (float(size) / extent.max())
+    try:
+        hull = trimesh.convex.convex_hull(points)
+    except Exception as exc:
+        raise ValueError(f"mesh file {path!r} has no 3-D convex hull: {exc}") from exc
+    if hull.volume <= 1e-9 * float(size) ** 3:
+        raise ValueError(f"mesh file {path!r} has zero volume (flat or degenerate)")
+    stem = os.path.splitext(os.path.basename(path))[0]
+    colour = (0.35, 0.55, 0.8, 1.0) if rgba is None else tuple(rgba)
+    shape = _hull_shape(np.asarray(hull.vertices), name or stem, "mesh", colour)
+    # Farthest-point simplification may shrink the hull slightly: restore the size.
+    ext = shape.vertices.max(0) - shape.vertices.min(0)
+    return ObjectShape(shape.name, "mesh", shape.vertices * (float(size) / ext.max()),
+                       shape.faces, shape.rgba)
