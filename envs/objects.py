@@ -75,6 +75,15 @@ class ObjectShape:
         object.__setattr__(self, "vertices", v)
         object.__setattr__(self, "faces", f)
         object.__setattr__(self, "rgba", tuple(float(c) for c in self.rgba))
+        v.setflags(write=False)
+        f.setflags(write=False)
+        xy = v[:, :2]
+        try:
+            footprint = xy[ConvexHull(xy).vertices]
+        except Exception as exc:  # qhull rejects degenerate (collinear) footprints.
+            raise ValueError(f"ObjectShape {self.name!r}: footprint is degenerate") from exc
+        footprint.setflags(write=False)
+        object.__setattr__(self, "_footprint", footprint)
 
     @property
     def height(self) -> float:
@@ -88,24 +97,36 @@ class ObjectShape:
 
     def footprint(self) -> np.ndarray:
         """f64[K, 2] counter-clockwise convex polygon of the xy projection (object frame)."""
-        xy = self.vertices[:, :2]
-        return xy[ConvexHull(xy).vertices]
+        return self._footprint
 
     def volume(self) -> float:
         """Volume of the hull (m^3)."""
         return float(ConvexHull(self.vertices).volume)
 
 
+def _convex_hull(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices f64[V,3], faces int[F,3]) of the hull, faces wound outward."""
+    hull = ConvexHull(points)
+    index = np.full(len(points), -1)
+    index[hull.vertices] = np.arange(len(hull.vertices))
+    faces = index[hull.simplices]
+    vertices = points[hull.vertices]
+    tri = vertices[faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    flip = np.einsum("fk,fk->f", normals, hull.equations[:, :3]) < 0
+    faces[flip] = faces[flip][:, ::-1]
+    return vertices, faces
+
+
 def _hull_shape(points: np.ndarray, name: str, family: str, rgba) -> ObjectShape:
     """Convex hull of `points`, recentred to the footprint centroid with bottom at z=0."""
-    mesh = trimesh.convex.convex_hull(np.asarray(points, dtype=np.float64))
-    if len(mesh.vertices) > MAX_VERTICES:
-        keep = _farthest_point_subset(np.asarray(mesh.vertices), MAX_VERTICES)
-        mesh = trimesh.convex.convex_hull(np.asarray(mesh.vertices)[keep])
-    vertices = np.asarray(mesh.vertices, dtype=np.float64).copy()
+    vertices, faces = _convex_hull(np.asarray(points, dtype=np.float64))
+    if len(vertices) > MAX_VERTICES:
+        vertices, faces = _convex_hull(vertices[_farthest_point_subset(vertices, MAX_VERTICES)])
+    vertices = vertices.copy()
     vertices[:, 2] -= vertices[:, 2].min()
     vertices[:, :2] -= _polygon_centroid(vertices[:, :2][ConvexHull(vertices[:, :2]).vertices])
-    return ObjectShape(name, family, vertices, np.asarray(mesh.faces), rgba)
+    return ObjectShape(name, family, vertices, faces, rgba)
 
 
 def _polygon_centroid(poly: np.ndarray) -> np.ndarray:
