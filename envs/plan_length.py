@@ -23,10 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from envs.problems import Problem
+from envs.problems import Problem, objects_overlap
 
 # Largest strongly connected component solved exactly (2**16 subsets of 16 x 16 bits).
 MAX_EXACT_COMPONENT = 16
@@ -103,7 +100,7 @@ def min_feedback_vertex_set(adj) -> int:
     return total
 
 
-def _positions(problem: "Problem", positions) -> np.ndarray:
+def _positions(problem: Problem, positions) -> np.ndarray:
     n = problem.num_objects
     if positions is None:
         return np.asarray(problem.start_pos, dtype=np.float64)
@@ -115,14 +112,14 @@ def _positions(problem: "Problem", positions) -> np.ndarray:
     return positions
 
 
-def objects_at_goal(problem: "Problem", positions=None, tolerance: float = GOAL_TOLERANCE
+def objects_at_goal(problem: Problem, positions=None, tolerance: float = GOAL_TOLERANCE
                     ) -> np.ndarray:
     """bool[n]: object within `tolerance` (m, Euclidean) of its goal position."""
     positions = _positions(problem, positions)
     return np.linalg.norm(positions - problem.goal_pos, axis=-1) <= tolerance
 
 
-def dependency_graph(problem: "Problem", positions=None, margin: float = 0.0) -> np.ndarray:
+def dependency_graph(problem: Problem, positions=None, margin: float = 0.0) -> np.ndarray:
     """bool[n, n] dependency graph: edge i -> j when i's goal overlaps j's placement.
 
     Args:
@@ -132,8 +129,6 @@ def dependency_graph(problem: "Problem", positions=None, margin: float = 0.0) ->
     Objects already at their goal have no edges (they never need to move), and there
     are no self-loops (an object may be placed over its own old footprint).
     """
-    from envs.problems import objects_overlap  # the world layer's exact footprint test
-
     positions = _positions(problem, positions)
     n = problem.num_objects
     pending = ~objects_at_goal(problem, positions)
@@ -147,7 +142,7 @@ def dependency_graph(problem: "Problem", positions=None, margin: float = 0.0) ->
     return adj
 
 
-def optimal_plan_length(problem: "Problem", positions=None) -> int:
+def optimal_plan_length(problem: Problem, positions=None) -> int:
     """Fewest pick-and-place moves solving `problem` from `positions`: n' + MFVS."""
     positions = _positions(problem, positions)
     num_pending = int(np.sum(~objects_at_goal(problem, positions)))

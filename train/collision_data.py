@@ -53,9 +53,9 @@ class CollisionDataConfig:
     near_band: float = 0.005  # near-contact band (m)
     far_band: float = 0.04  # largest |signed distance| of the other pairs (m)
     min_abs_distance: float = 2e-4  # smallest |target distance| (m): keeps labels unambiguous
-    workspace_x: tuple[float, float] = (0.25, 0.70)  # x range of object A (m, robot base frame)
-    workspace_y: tuple[float, float] = (-0.30, 0.30)  # y range of object A (m)
-    table_height: tuple[float, float] = (0.0, 0.0)  # range of the table top z (m)
+    workspace_x: tuple[float, float] = (0.15, 0.60)  # x range of object A (m, robot base frame)
+    workspace_y: tuple[float, float] = (-0.35, 0.35)  # y range of object A (m)
+    table_height: tuple[float, float] = (0.40, 0.40)  # range of the table top z (m)
     camera_pos: tuple[float, float, float] = (0.45, 0.0, 1.0)  # eye above the table top (m)
     depth_noise_std: float = 0.001  # noise along the viewing ray (m)
 

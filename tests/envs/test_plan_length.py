@@ -113,3 +113,66 @@ def test_rejects_bad_adjacency():
         plan_length.min_feedback_vertex_set(np.full((2, 2), 0.5))
     with pytest.raises(ValueError, match="component"):
         plan_length.min_feedback_vertex_set(~np.eye(17, dtype=bool))
+
+
+# ---------------------------------------------------------------- problems on a table
+from envs.objects import sample_shape  # noqa: E402
+from envs.problems import Problem, generate_problem  # noqa: E402
+
+
+def line_problem(goal_of, n=None):
+    """n equal objects on a row 10 cm apart; object i's goal is the spot of goal_of[i]."""
+    n = len(goal_of)
+    shape = sample_shape(np.random.default_rng(0), "train", family="box")
+    spots = np.stack([np.full(n, 0.35), np.linspace(-0.15, 0.15, n), np.full(n, 0.4)], 1)
+    return Problem(table_half_extents=np.array([0.25, 0.4]), table_height=0.4,
+                   shapes=(shape,) * n, start_pos=spots, goal_pos=spots[list(goal_of)],
+                   yaw=np.zeros(n), seed=-1, split="train",
+                   table_center=np.array([0.35, 0.0]))
+
+
+def test_dependency_graph_of_hand_made_problems():
+    cycle = line_problem([1, 2, 0])  # object 0 goes where 1 stands, ...
+    np.testing.assert_array_equal(plan_length.dependency_graph(cycle),
+                                  edges_to_adj(3, [(0, 1), (1, 2), (2, 0)]))
+    assert plan_length.optimal_plan_length(cycle) == 4
+    swaps = line_problem([1, 0, 3, 2])
+    assert plan_length.optimal_plan_length(swaps) == 6
+    mixed = line_problem([0, 2, 1, 3])  # objects 0 and 3 already placed
+    assert plan_length.optimal_plan_length(mixed) == 3
+    # From the goal nothing is left. With object 2 parked in storage its old spot (goal
+    # of object 1) is free, so only 0 -> 1 and 2 -> 0 remain: a chain, 3 moves.
+    assert plan_length.optimal_plan_length(cycle, cycle.goal_pos) == 0
+    parked = cycle.start_pos.copy()
+    parked[2] = [0.55, 0.3, 0.4]
+    np.testing.assert_array_equal(plan_length.dependency_graph(cycle, parked),
+                                  edges_to_adj(3, [(0, 1), (2, 0)]))
+    assert plan_length.optimal_plan_length(cycle, parked) == 3
+
+
+def test_generated_problem_contains_its_derangement():
+    for seed in range(3):
+        problem = generate_problem(seed, 5, "test")
+        adj = plan_length.dependency_graph(problem)
+        # goal i is start of sigma(i): i's goal overlaps sigma(i)'s start.
+        sigma = [int(np.argmin(np.linalg.norm(problem.start_pos - g, axis=1)))
+                 for g in problem.goal_pos]
+        assert all(adj[i, sigma[i]] for i in range(5))
+        assert not np.any(np.diagonal(adj))
+        cycles, seen = 0, set()
+        for i in range(5):
+            if i not in seen:
+                cycles += 1
+                while i not in seen:
+                    seen.add(i)
+                    i = sigma[i]
+        assert plan_length.min_feedback_vertex_set(adj) >= cycles
+        assert plan_length.optimal_plan_length(problem) >= 5 + cycles
+
+
+def test_rejects_bad_positions():
+    problem = line_problem([1, 0])
+    with pytest.raises(ValueError, match="shape"):
+        plan_length.optimal_plan_length(problem, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="NaN"):
+        plan_length.dependency_graph(problem, np.full((2, 3), np.nan))
