@@ -40,7 +40,7 @@ HOME_ARM_Q = HOME_QPOS[:7]
 
 @dataclass(frozen=True)
 class IKConfig:
-    iterations: int = 60  # damped least-squares iterations (fixed, jit friendly)
+    iterations: int = 30  # damped least-squares iterations (fixed, jit friendly)
     damping: float = 1e-2  # Levenberg damping lambda^2 added to J J^T
     max_step: float = 0.4  # largest joint update per iteration (rad, inf-norm)
     rot_weight: float = 0.3  # metres per radian: weight of orientation error vs position
@@ -184,14 +184,31 @@ def ik_top_down(
     return q, ok
 
 
+def _gripper_yaw(target_pos, yaw):
+    """yaw or yaw + pi, whichever seeds joint 7 farther from its limits.
+
+    A parallel gripper is symmetric under a half turn, and joint 7's range (5.79 rad)
+    leaves a gap shorter than pi, so one of the two always seeds inside the range.
+    """
+    lo, hi = ARM_JOINT_RANGES[6]
+    q1 = jnp.arctan2(target_pos[1], target_pos[0])
+    candidates = jnp.stack([yaw, yaw + np.pi])
+    q7 = q1 + np.pi / 4 - candidates
+    q7 = jnp.arctan2(jnp.sin(q7), jnp.cos(q7))
+    slack = jnp.minimum(q7 - lo, hi - q7)
+    best = candidates[jnp.argmax(slack)]
+    return jnp.arctan2(jnp.sin(best), jnp.cos(best))
+
+
 def reachable_top_down(pos: jnp.ndarray, yaw=0.0, config: IKConfig = IKConfig()) -> jnp.ndarray:
     """bool[]: a top-down TCP pose at `pos` (base frame, m) is reachable within limits.
 
-    A two-finger grasp is symmetric under a half turn, and the boxes and prisms used here
-    under a quarter turn, so the pose counts as reachable if IK succeeds at any of
-    `yaw + k pi/2`, k = 0..3 (each wrapped to (-pi, pi]).
+    `yaw` (rad) is the wanted hand x axis; as the gripper is symmetric under a half turn,
+    one IK solve is run at whichever of `yaw`, `yaw + pi` suits joint 7 better.
     """
-    yaws = jnp.asarray(yaw, dtype=jnp.float32) + jnp.arange(4, dtype=jnp.float32) * (np.pi / 2)
-    yaws = jnp.arctan2(jnp.sin(yaws), jnp.cos(yaws))
-    _, ok = jax.vmap(lambda y: ik_top_down(pos, y, config=config))(yaws)
-    return jnp.any(ok)
+    pos = jnp.asarray(pos, dtype=jnp.float32)
+    if pos.shape != (3,):
+        raise ValueError(f"pos must have shape (3,), got {pos.shape}")
+    yaw = jnp.asarray(yaw, dtype=jnp.float32)
+    _, ok = ik_top_down(pos, _gripper_yaw(pos, yaw), config=config)
+    return ok
