@@ -1,0 +1,139 @@
+"""PointNet++ building blocks in JAX: farthest point sampling, ball query, set abstraction.
+
+All functions work on one cloud (no batch axis) and vmap outside. Sampling runs as a
+`lax.fori_loop` over the samples and ball query as vectorised distance + `lax.top_k`;
+there is no Python loop over points.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+def _check_cloud(points: jnp.ndarray, name: str) -> None:
+    if points.ndim != 2 or points.shape[-1] != 3 or points.shape[0] < 1:
+        raise ValueError(f"{name} must have shape [M, 3] with M >= 1, got {points.shape}")
+
+
+def farthest_point_sampling(points: jnp.ndarray, num_samples: int) -> jnp.ndarray:
+    """Iterative farthest point sampling, starting from point 0.
+
+    Sample i is the point whose squared distance to the nearest already chosen sample is
+    largest (first index on ties), as in PointNet++.
+
+    Args:
+      points: f32[M, 3].
+      num_samples: S, static, 1 <= S <= M.
+
+    Returns:
+      int32[S] indices into `points`, distinct while the cloud has S distinct points.
+    """
+    _check_cloud(points, "points")
+    m = points.shape[0]
+    if int(num_samples) != num_samples or not 1 <= num_samples <= m:
+        raise ValueError(f"num_samples must be an integer in [1, {m}], got {num_samples!r}")
+
+    def body(i, state):
+        chosen, nearest_sq = state
+        last = points[chosen[i - 1]]
+        nearest_sq = jnp.minimum(nearest_sq, jnp.sum((points - last) ** 2, axis=-1))
+        return chosen.at[i].set(jnp.argmax(nearest_sq).astype(jnp.int32)), nearest_sq
+
+    chosen = jnp.zeros((num_samples,), jnp.int32)
+    nearest_sq = jnp.full((m,), jnp.inf, points.dtype)
+    chosen, _ = jax.lax.fori_loop(1, num_samples, body, (chosen, nearest_sq))
+    return chosen
+
+
+def ball_query(
+    points: jnp.ndarray, centroids: jnp.ndarray, radius: float, max_neighbours: int
+) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The first `max_neighbours` points (in index order) within `radius` of each centroid.
+
+    Args:
+      points: f32[M, 3].
+      centroids: f32[S, 3].
+      radius: ball radius (same units as the points), > 0; inclusive (d <= radius).
+      max_neighbours: K, static, >= 1. If K > M only M can be found.
+
+    Returns:
+      (idx int32[S, K], valid bool[S, K]): neighbour indices in increasing order; slots
+      past the neighbours found are invalid and repeat the first neighbour (index 0 when
+      there is none), so gathers stay in range.
+    """
+    _check_cloud(points, "points")
+    _check_cloud(centroids, "centroids")
+    if not radius > 0:
+        raise ValueError(f"radius must be > 0, got {radius!r}")
+    if int(max_neighbours) != max_neighbours or max_neighbours < 1:
+        raise ValueError(f"max_neighbours must be a positive integer, got {max_neighbours!r}")
+    m = points.shape[0]
+    k = min(int(max_neighbours), m)
+    sq = jnp.sum((centroids[:, None, :] - points[None, :, :]) ** 2, axis=-1)
+    inside = sq <= radius * radius
+    order_key = jnp.where(inside, jnp.arange(m, dtype=jnp.int32), m)
+    neg_smallest, _ = jax.lax.top_k(-order_key, k)
+    idx = -neg_smallest
+    valid = idx < m
+    first = jnp.where(valid[:, :1], idx[:, :1], 0)
+    idx = jnp.where(valid, idx, first).astype(jnp.int32)
+    if k < max_neighbours:
+        pad = max_neighbours - k
+        idx = jnp.concatenate([idx, jnp.repeat(first, pad, axis=1)], axis=1)
+        valid = jnp.concatenate([valid, jnp.zeros((valid.shape[0], pad), bool)], axis=1)
+    return idx, valid
+
+
+class PointMLP(nn.Module):
+    """Shared per-point MLP: Dense -> ReLU for every width."""
+
+    widths: Sequence[int]  # output width of each layer
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        """x f32[..., D] -> f32[..., widths[-1]]."""
+        for i, width in enumerate(self.widths):
+            x = nn.relu(nn.Dense(width, name=f"dense_{i}")(x))
+        return x
+
+
+class SetAbstraction(nn.Module):
+    """PointNet++ SA(ratio, radius, MLP): FPS centroids, ball groups, MLP, max pool.
+
+    The MLP input for neighbour j of centroid c is [features_j, pos_j - pos_c], as in
+    PointNet++ (and PyG's PointNetConv).
+    """
+
+    ratio: float  # fraction of the input points kept as centroids
+    radius: float  # ball query radius (units of `pos`)
+    max_neighbours: int  # K, ball query group size
+    widths: Sequence[int]  # MLP widths after the input layer
+
+    @nn.compact
+    def __call__(self, pos: jnp.ndarray, features: jnp.ndarray):
+        """pos f32[M,3], features f32[M,C] -> (pos f32[S,3], features f32[S,widths[-1]])."""
+        num_centroids = max(1, int(round(self.ratio * pos.shape[0])))
+        centre_idx = farthest_point_sampling(pos, num_centroids)
+        centres = pos[centre_idx]
+        idx, valid = ball_query(pos, centres, self.radius, self.max_neighbours)
+        grouped = jnp.concatenate([features[idx], pos[idx] - centres[:, None, :]], axis=-1)
+        encoded = PointMLP(self.widths, name="mlp")(grouped)
+        pooled = jnp.max(jnp.where(valid[..., None], encoded, -jnp.inf), axis=1)
+        pooled = jnp.where(valid.any(axis=1, keepdims=True), pooled, 0.0)
+        return centres, pooled
+
+
+class GlobalSetAbstraction(nn.Module):
+    """PointNet++ GlobalSA(MLP): MLP on [features, pos] of every point, then max pool."""
+
+    widths: Sequence[int]  # MLP widths
+
+    @nn.compact
+    def __call__(self, pos: jnp.ndarray, features: jnp.ndarray) -> jnp.ndarray:
+        """pos f32[M,3], features f32[M,C] -> f32[widths[-1]]."""
+        encoded = PointMLP(self.widths, name="mlp")(jnp.concatenate([features, pos], axis=-1))
+        return jnp.max(encoded, axis=0)
