@@ -1,0 +1,129 @@
+"""Scene assembly, checked against C MuJoCo kinematics."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from envs.panda import HOME_QPOS, JOINT_NAMES
+from envs.problems import generate_problem, placed_footprint
+from envs.scene import (ROBOT_GEOM_GROUP, build_scene, object_positions, object_qpos,
+                        yaw_quat)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return build_scene(generate_problem(3, 5, "train"))
+
+
+def _forward(scene, qpos):
+    data = mujoco.MjData(scene.mj_model)
+    data.qpos[:] = qpos
+    mujoco.mj_forward(scene.mj_model, data)
+    return data
+
+
+def test_ids_and_addresses(scene):
+    m, n = scene.mj_model, scene.num_objects
+    assert n == 5 and m.nmat >= 1
+    assert not np.any(m.geom_type == mujoco.mjtGeom.mjGEOM_CYLINDER)
+    for i in range(n):
+        assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, scene.obj_body_ids[i]) == f"object_{i}"
+        g = scene.obj_geom_ids[i]
+        assert m.geom_bodyid[g] == scene.obj_body_ids[i]
+        assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+        assert m.mesh_vertnum[m.geom_dataid[g]] <= 32
+        np.testing.assert_allclose(m.geom_rgba[g], scene.problem.shapes[i].rgba, rtol=1e-6)
+        (jnt,) = np.flatnonzero(m.jnt_bodyid == scene.obj_body_ids[i])
+        assert m.jnt_type[jnt] == mujoco.mjtJoint.mjJNT_FREE
+        assert m.jnt_qposadr[jnt] == scene.obj_qpos_adr[i]
+        assert m.jnt_dofadr[jnt] == scene.obj_dof_adr[i]
+        assert 0.0 < m.body_mass[scene.obj_body_ids[i]] < 0.5  # kg
+    assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, scene.table_geom_id) == "table"
+    assert m.geom_type[scene.table_geom_id] == mujoco.mjtGeom.mjGEOM_BOX
+    np.testing.assert_allclose(m.geom_size[scene.table_geom_id, :2],
+                               scene.problem.table_half_extents)
+    for k, name in enumerate(JOINT_NAMES):
+        jnt = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+        assert m.jnt_qposadr[jnt] == scene.panda_qpos_adr[k]
+        assert m.jnt_dofadr[jnt] == scene.panda_dof_adr[k]
+    np.testing.assert_allclose(scene.home_qpos[scene.panda_qpos_adr], HOME_QPOS)
+    robot = m.geom_bodyid >= mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "panda_link0")
+    robot &= ~np.isin(np.arange(m.ngeom), scene.obj_geom_ids)
+    assert robot.sum() > 5 and np.all(m.geom_group[robot] == ROBOT_GEOM_GROUP)
+    assert np.all(m.geom_group[~robot] == 0)
+
+
+def test_home_pose_oracles(scene):
+    """The Panda base sits at (0, 0, table_height): its TCP matches DESIGN's oracle."""
+    data = _forward(scene, scene.home_qpos)
+    tcp = data.site_xpos[mujoco.mj_name2id(scene.mj_model, mujoco.mjtObj.mjOBJ_SITE, "panda_tcp")]
+    np.testing.assert_allclose(tcp, [0.5545, 0.0, 0.5211 + scene.problem.table_height],
+                               atol=1e-3)
+    np.testing.assert_allclose(data.xpos[scene.obj_body_ids], scene.problem.start_pos, atol=1e-12)
+
+
+def test_object_qpos_places_meshes(scene):
+    p = scene.problem
+    qpos = object_qpos(scene, p.goal_pos)
+    np.testing.assert_allclose(object_positions(scene, qpos), p.goal_pos)
+    np.testing.assert_array_equal(qpos[scene.panda_qpos_adr], scene.home_qpos[scene.panda_qpos_adr])
+    data = _forward(scene, qpos)
+    m = scene.mj_model
+    np.testing.assert_allclose(data.xpos[scene.obj_body_ids], p.goal_pos, atol=1e-12)
+    np.testing.assert_allclose(np.abs(data.xquat[scene.obj_body_ids]),
+                               np.abs(yaw_quat(p.yaw)), atol=1e-12)
+    for i in range(p.num_objects):
+        g = scene.obj_geom_ids[i]
+        adr, num = m.mesh_vertadr[m.geom_dataid[g]], m.mesh_vertnum[m.geom_dataid[g]]
+        world = m.mesh_vert[adr:adr + num] @ data.geom_xmat[g].reshape(3, 3).T + data.geom_xpos[g]
+        assert world[:, 2].min() == pytest.approx(p.table_height, abs=1e-6)
+        assert world[:, 2].max() == pytest.approx(p.table_height + p.shapes[i].height, abs=1e-6)
+        expect = placed_footprint(p.shapes[i], p.goal_pos[i], p.yaw[i])
+        dist = np.linalg.norm(world[:, None, :2] - expect[None], axis=-1).min(0)
+        assert dist.max() < 1e-6  # Every footprint corner is a mesh vertex in place.
+    with pytest.raises(ValueError, match="positions"):
+        object_qpos(scene, p.goal_pos[:2])
+    with pytest.raises(ValueError, match="positions"):
+        object_qpos(scene, np.full_like(p.goal_pos, np.nan))
+    with pytest.raises(ValueError, match="qpos"):
+        object_qpos(scene, p.goal_pos, qpos=np.zeros(3))
+
+
+def test_objects_rest_in_c_mujoco(scene):
+    m = scene.mj_model
+    data = mujoco.MjData(m)
+    data.qpos[:], data.ctrl[:] = scene.home_qpos, scene.home_ctrl
+    for _ in range(250):  # 1 s
+        mujoco.mj_step(m, data)
+    drift = np.abs(object_positions(scene, data.qpos) - scene.problem.start_pos).max()
+    assert drift < 2e-3
+
+
+def test_camera_sees_table(scene):
+    m, p = scene.mj_model, scene.problem
+    data = _forward(scene, scene.home_qpos)
+    pos, rot = data.cam_xpos[scene.camera_id], data.cam_xmat[scene.camera_id].reshape(3, 3)
+    half_fov = np.tan(np.deg2rad(m.cam_fovy[scene.camera_id]) / 2)
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            corner = np.r_[p.table_center + [sx, sy] * p.table_half_extents, p.table_height]
+            local = rot.T @ (corner - pos)
+            assert local[2] < 0  # In front of the camera (it looks along its -z).
+            assert np.all(np.abs(local[:2] / -local[2]) < half_fov)
+
+
+def test_mjx_model_kinematics_match_c(scene):
+    mx = mjx.put_model(scene.mj_model)
+    qpos = object_qpos(scene, scene.problem.goal_pos)
+    dx = jax.jit(mjx.kinematics)(mx, mjx.make_data(mx).replace(qpos=jnp.asarray(qpos)))
+    data = _forward(scene, qpos)
+    np.testing.assert_allclose(np.asarray(dx.xpos), data.xpos, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(dx.geom_xpos), data.geom_xpos, atol=1e-5)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="Problem"):
+        build_scene("not a problem")
