@@ -112,6 +112,7 @@ class NeRPCore(nn.Module):
         Padding slots give z = 0 and never change valid slots' z. Equivariant under any
         reordering of the slots.
         """
+        nodes, mask = jnp.asarray(nodes), jnp.asarray(mask)
         if nodes.ndim != 2 or nodes.shape[-1] != NODE_FEATURE_DIM:
             raise ValueError(f"nodes must have shape [N, {NODE_FEATURE_DIM}], got {nodes.shape}")
         if mask.shape != nodes.shape[:1]:
@@ -140,6 +141,7 @@ class NeRPCore(nn.Module):
 
         Leading axes broadcast (e.g. z [hidden] with delta [B, 3]).
         """
+        z, delta = jnp.asarray(z), jnp.asarray(delta)
         _check_embedding(z, self.config.hidden)
         if delta.ndim < 1 or delta.shape[-1] != 3:
             raise ValueError(f"delta must have shape [..., 3], got {delta.shape}")
@@ -215,6 +217,7 @@ class CollisionNet(nn.Module):
         Returns the collision logit f32[] (sigmoid > epsilon means "collides").
         """
         c = self.config
+        points_a, points_b = jnp.asarray(points_a), jnp.asarray(points_b)
         for name, pts in (("points_a", points_a), ("points_b", points_b)):
             if pts.ndim != 2 or pts.shape[-1] != 3:
                 raise ValueError(f"{name} must have shape [P, 3], got {pts.shape}")

@@ -32,6 +32,7 @@ def farthest_point_sampling(points: jnp.ndarray, num_samples: int) -> jnp.ndarra
     Returns:
       int32[S] indices into `points`, distinct while the cloud has S distinct points.
     """
+    points = jnp.asarray(points)
     _check_cloud(points, "points")
     m = points.shape[0]
     if int(num_samples) != num_samples or not 1 <= num_samples <= m:
@@ -65,6 +66,7 @@ def ball_query(
       past the neighbours found are invalid and repeat the first neighbour (index 0 when
       there is none), so gathers stay in range.
     """
+    points, centroids = jnp.asarray(points), jnp.asarray(centroids)
     _check_cloud(points, "points")
     _check_cloud(centroids, "centroids")
     if not radius > 0:
@@ -116,6 +118,7 @@ class SetAbstraction(nn.Module):
     @nn.compact
     def __call__(self, pos: jnp.ndarray, features: jnp.ndarray):
         """pos f32[M,3], features f32[M,C] -> (pos f32[S,3], features f32[S,widths[-1]])."""
+        pos, features = jnp.asarray(pos), jnp.asarray(features)
         num_centroids = max(1, int(round(self.ratio * pos.shape[0])))
         centre_idx = farthest_point_sampling(pos, num_centroids)
         centres = pos[centre_idx]
@@ -135,5 +138,6 @@ class GlobalSetAbstraction(nn.Module):
     @nn.compact
     def __call__(self, pos: jnp.ndarray, features: jnp.ndarray) -> jnp.ndarray:
         """pos f32[M,3], features f32[M,C] -> f32[widths[-1]]."""
+        pos, features = jnp.asarray(pos), jnp.asarray(features)
         encoded = PointMLP(self.widths, name="mlp")(jnp.concatenate([features, pos], axis=-1))
         return jnp.max(encoded, axis=0)

@@ -1,0 +1,122 @@
+"""Object alignment: which target object is which current object.
+
+The paper matches objects by L2 distance between ImageNet ResNet50 features of their RGB
+crops and a Hungarian assignment. Pretrained weights are not part of this package, so
+the default descriptor (`object_features`) is built from each segmented cloud and its
+colours and is invariant to translation, which is what changes an object between the
+current and the target scene (objects keep their yaw, and the descriptor's geometric part
+is rotation invariant anyway). Pass `feature_fn` to use your own features (e.g. a ResNet
+run on image crops): any function Observation -> f32[N, D].
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+import jax.numpy as jnp
+import optax
+
+from nerp_jax.graph import check_observation
+from nerp_jax.types import Observation
+
+COLOR_QUANTILES = (0.25, 0.5, 0.75)  # per-channel RGB quantiles in the descriptor
+GEOMETRY_SCALE_M = 0.1  # geometric terms are in units of this length, so 1 cm = 0.1
+
+FeatureFn = Callable[[Observation], jnp.ndarray]
+
+
+def object_features(obs: Observation) -> jnp.ndarray:
+    """Default translation-invariant descriptor of each object.
+
+    Per object: RGB mean (3) and quantiles 25/50/75 % (9); and, in units of
+    GEOMETRY_SCALE_M, the sorted principal standard deviations of the cloud (3, rotation
+    invariant), its vertical extent max z - min z (1) and the standard deviation of z (1).
+
+    Args:
+      obs: Observation, points f32[N,P,3] (m), colors f32[N,P,3] in [0,1], mask bool[N].
+
+    Returns:
+      f32[N, 17]; rows of padding slots are zeros.
+    """
+    check_observation(obs, "obs")
+    points = obs.points.astype(jnp.float32)
+    colors = obs.colors.astype(jnp.float32)
+    rgb_mean = colors.mean(axis=1)
+    rgb_quantiles = jnp.quantile(colors, jnp.asarray(COLOR_QUANTILES), axis=1)  # [Q,N,3]
+    rgb_quantiles = jnp.moveaxis(rgb_quantiles, 0, 1).reshape(points.shape[0], -1)
+    centred = points - points.mean(axis=1, keepdims=True)
+    cov = jnp.einsum("npi,npj->nij", centred, centred) / points.shape[1]
+    principal_var = jnp.linalg.eigvalsh(cov)  # ascending
+    principal_std = jnp.sqrt(jnp.maximum(principal_var, 0.0))
+    z = points[..., 2]
+    height = z.max(axis=1) - z.min(axis=1)
+    z_std = centred[..., 2].std(axis=1)
+    geometry = jnp.concatenate(
+        [principal_std, height[:, None], z_std[:, None]], axis=-1
+    ) / GEOMETRY_SCALE_M
+    feats = jnp.concatenate([rgb_mean, rgb_quantiles, geometry], axis=-1)
+    return jnp.where(obs.mask[:, None], feats, 0.0)
+
+
+def feature_distances(current_features: jnp.ndarray, target_features: jnp.ndarray) -> jnp.ndarray:
+    """L2 distances f32[N, N] between current rows [N,D] and target rows [N,D]."""
+    diff = current_features[:, None, :] - target_features[None, :, :]
+    sq = jnp.sum(diff * diff, axis=-1)
+    return jnp.sqrt(jnp.maximum(sq, 0.0))
+
+
+def assignment_cost(
+    distances: jnp.ndarray, current_mask: jnp.ndarray, target_mask: jnp.ndarray
+) -> jnp.ndarray:
+    """Cost matrix f32[N,N] for the Hungarian step with padding rules.
+
+    valid-valid: the feature distance; padding-padding: 0; valid-padding: a cost larger
+    than any full assignment of valid pairs, so padding goes to padding and, when the
+    counts differ, as few objects as possible are matched to padding.
+    """
+    distances = jnp.where(jnp.isfinite(distances), distances, 0.0)
+    both = current_mask[:, None] & target_mask[None, :]
+    neither = ~current_mask[:, None] & ~target_mask[None, :]
+    n = distances.shape[0]
+    mismatch = (n + 1.0) * (jnp.max(jnp.where(both, distances, 0.0)) + 1.0)
+    return jnp.where(both, distances, jnp.where(neither, 0.0, mismatch))
+
+
+def align(
+    current: Observation, target: Observation, feature_fn: Optional[FeatureFn] = None
+) -> jnp.ndarray:
+    """Matches target objects to current objects (L2 feature distance + Hungarian).
+
+    Args:
+      current, target: Observations with the same N (and P for the default features).
+      feature_fn: Observation -> f32[N, D]; `object_features` when None.
+
+    Returns:
+      perm int32[N] such that `target.permute(perm)` slot k is current slot k. Padding
+      slots of current get padding slots of target when the valid counts agree.
+      Jittable (feature_fn static) and vmappable.
+    """
+    check_observation(current, "current")
+    check_observation(target, "target")
+    if current.num_slots != target.num_slots:
+        raise ValueError(
+            f"current and target must have the same number of slots N, got "
+            f"{current.num_slots} and {target.num_slots}"
+        )
+    feature_fn = object_features if feature_fn is None else feature_fn
+    if not callable(feature_fn):
+        raise ValueError(f"feature_fn must be callable, got {type(feature_fn).__name__}")
+    cur_feats = feature_fn(current)
+    tgt_feats = feature_fn(target)
+    n = current.num_slots
+    for name, feats in (("current", cur_feats), ("target", tgt_feats)):
+        if feats.ndim != 2 or feats.shape[0] != n:
+            raise ValueError(f"feature_fn({name}) must return shape [{n}, D], got {feats.shape}")
+    if cur_feats.shape != tgt_feats.shape:
+        raise ValueError(
+            f"feature_fn gave different shapes {cur_feats.shape} and {tgt_feats.shape}"
+        )
+    cost = assignment_cost(feature_distances(cur_feats, tgt_feats), current.mask, target.mask)
+    rows, cols = optax.assignment.hungarian_algorithm(cost)
+    return jnp.zeros((n,), jnp.int32).at[rows].set(cols.astype(jnp.int32))
+

@@ -1,0 +1,64 @@
+"""Tests of the aligned scene graph (node features, fully connected jraph graph)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nerp_jax.graph import fully_connected_edges, node_features, scene_graph
+from nerp_jax.types import make_observation
+
+
+def _observations(seed, n=4, p=8, mask=None):
+    rng = np.random.default_rng(seed)
+    cur = rng.uniform(-0.3, 0.3, (n, p, 3)) + rng.uniform(0, 1, (n, 1, 3))
+    tgt = rng.uniform(-0.3, 0.3, (n, p, 3)) + rng.uniform(0, 1, (n, 1, 3))
+    return make_observation(cur, mask=mask), make_observation(tgt, mask=mask), cur, tgt
+
+
+def test_fully_connected_edges_brute_force():
+    senders, receivers = fully_connected_edges(4)
+    pairs = sorted(zip(senders.tolist(), receivers.tolist()))
+    assert pairs == sorted((s, r) for s in range(4) for r in range(4) if s != r)
+    assert fully_connected_edges(1)[0].shape == (0,)
+    with pytest.raises(ValueError, match="num_nodes"):
+        fully_connected_edges(0)
+
+
+def test_node_features_are_centroids_and_padding_zero():
+    mask = np.array([True, False, True, True])
+    cur_obs, tgt_obs, cur, tgt = _observations(0, mask=mask)
+    feats = np.asarray(jax.jit(node_features)(cur_obs, tgt_obs))
+    expected = np.concatenate([cur.mean(axis=1), tgt.mean(axis=1)], axis=1)
+    expected[~mask] = 0.0
+    np.testing.assert_allclose(feats, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_scene_graph_masks_and_vmap():
+    mask = np.array([True, True, False, True])
+    cur_obs, tgt_obs, _, _ = _observations(1, mask=mask)
+    graph = jax.jit(scene_graph)(cur_obs, tgt_obs)
+    assert graph.nodes["features"].shape == (4, 6)
+    assert graph.senders.shape == graph.receivers.shape == (12,)
+    assert int(graph.n_node[0]) == 4 and int(graph.n_edge[0]) == 12
+    s, r = np.asarray(graph.senders), np.asarray(graph.receivers)
+    np.testing.assert_array_equal(np.asarray(graph.edges["mask"]), mask[s] & mask[r])
+    np.testing.assert_array_equal(np.asarray(graph.nodes["mask"]), mask)
+    batched = jax.vmap(node_features)(
+        jax.tree.map(lambda x: jnp.stack([x, x]), cur_obs),
+        jax.tree.map(lambda x: jnp.stack([x, x]), tgt_obs),
+    )
+    np.testing.assert_allclose(np.asarray(batched[1]), np.asarray(graph.nodes["features"]))
+
+
+def test_graph_rejects_bad_input():
+    cur_obs, tgt_obs, _, _ = _observations(2)
+    other, _, _, _ = _observations(3, n=5)
+    with pytest.raises(ValueError, match="same number of slots"):
+        node_features(cur_obs, other)
+    with pytest.raises(ValueError, match="current.mask"):
+        node_features(cur_obs.replace(mask=jnp.ones(4)), tgt_obs)
+    with pytest.raises(ValueError, match="target.points"):
+        scene_graph(cur_obs, tgt_obs.replace(points=jnp.zeros((4, 8, 2))))
+    with pytest.raises(ValueError, match="Observation"):
+        node_features(np.zeros((4, 8, 3)), tgt_obs)
