@@ -56,7 +56,7 @@ class CollisionDataConfig:
     workspace_x: tuple[float, float] = (0.15, 0.60)  # x range of object A (m, robot base frame)
     workspace_y: tuple[float, float] = (-0.35, 0.35)  # y range of object A (m)
     table_height: tuple[float, float] = (0.40, 0.40)  # range of the table top z (m)
-    camera_pos: tuple[float, float, float] = (0.45, 0.0, 1.0)  # eye above the table top (m)
+    camera_pos: tuple[float, float, float] = (0.38, 0.0, 1.0)  # eye, z above the table top (m)
     depth_noise_std: float = 0.001  # noise along the viewing ray (m)
 
     def __post_init__(self):
