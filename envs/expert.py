@@ -24,8 +24,10 @@ top, with the occupant's fixed yaw; those whose footprint leaves the table (minu
 verified in batches of `settle_batch` with the physics settle (`envs.settle`), and the
 first valid one is executed. A goal move is verified the same way. The executed move
 takes the settled positions of all objects as the new state, so the expert never
-relies on a placement the simulator rejected. Moves the settle rejects count as failed
-attempts (at most `max_failed_attempts`), not as steps.
+relies on a placement the simulator rejected. Moves the settle rejects (e.g. an object
+the Panda cannot reach top-down) count as failed attempts, not as steps; the object
+picked is then skipped until some move succeeds, and the expert gives up when every
+pending object was skipped or after `max_failed_attempts` failures.
 """
 
 from __future__ import annotations
@@ -37,9 +39,9 @@ import numpy as np
 
 from envs.problems import Problem, objects_overlap, placed_footprint
 
-# Verifier: candidate positions f64[B,n,3] and moved object ids int[B] -> (settled
-# positions f64[B,n,3], valid bool[B]).
-Verifier = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+# Verifier: (positions before the move f64[n,3], candidate positions f64[B,n,3], moved
+# object ids int[B]) -> (settled positions f64[B,n,3], valid bool[B]).
+Verifier = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,7 +163,7 @@ def _try_placements(positions: np.ndarray, j: int, spots: np.ndarray, verify: Ve
             return None
         batch = np.repeat(positions[None], len(batch_spots), axis=0)
         batch[:, j] = batch_spots
-        settled, valid = verify(batch, np.full(len(batch_spots), j, dtype=np.int32))
+        settled, valid = verify(positions, batch, np.full(len(batch_spots), j, np.int32))
         ok = np.flatnonzero(valid)
         if len(ok):
             return np.asarray(settled[ok[0]], dtype=np.float64)
@@ -176,7 +178,8 @@ def footprint_verifier(problem: Problem, clearance: float = 0.0) -> Verifier:
     """
     from envs.problems import footprint_inside_table
 
-    def verify(batch, moved):
+    def verify(current, batch, moved):
+        del current  # static placements: the arrangement before the move does not matter
         valid = np.zeros(len(batch), dtype=bool)
         for b, (positions, j) in enumerate(zip(batch, moved)):
             valid[b] = footprint_inside_table(
@@ -196,8 +199,9 @@ def settle_verifier(scene, settle_config=None) -> Verifier:
 
     config = settle.SettleConfig() if settle_config is None else settle_config
 
-    def verify(batch, moved):
-        result = settle.settle_placements(scene, batch, config, moved=moved)
+    def verify(current, batch, moved):
+        result = settle.settle_placements(scene, batch, config, moved=moved,
+                                          current_positions=current)
         return np.asarray(result.positions, np.float64), np.asarray(result.valid, bool)
 
     return verify
@@ -217,17 +221,17 @@ def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfi
         raise ValueError(f"positions must be finite with shape ({n}, 3), got {current.shape}")
     rng = np.random.default_rng([max(problem.seed, 0) if seed is None else seed, 0xE4])
     trajectory, moved, to_goal, reached, failed = [current], [], [], [], 0
+    rejected: set[int] = set()  # objects whose move failed in the current state
     while len(moved) < config.max_steps_per_object * n and failed <= config.max_failed_attempts:
-        pending = np.flatnonzero(~at_goal(problem, current, config.goal_tolerance))
-        if len(pending) == 0:
+        pending = [int(i) for i in np.flatnonzero(~at_goal(problem, current,
+                                                           config.goal_tolerance))]
+        choices = [i for i in pending if i not in rejected]
+        if not choices:
             break
-        occupants = {int(i): goal_occupants(problem, current, i, config.goal_clearance)
-                     for i in pending}
-        free = [i for i in occupants if len(occupants[i]) == 0]
-        if config.prefer_free_goals and free:
-            i = int(rng.choice(free))
-        else:
-            i = int(rng.choice(pending))
+        occupants = {i: goal_occupants(problem, current, i, config.goal_clearance)
+                     for i in choices}
+        free = [i for i in choices if len(occupants[i]) == 0]
+        i = int(rng.choice(free if config.prefer_free_goals and free else choices))
         if len(occupants[i]):
             j = int(rng.choice(occupants[i]))
             spots = storage_candidates(problem, current, j, rng, config)
@@ -236,7 +240,9 @@ def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfi
         settled = _try_placements(current, j, spots, verify, config)
         if settled is None:
             failed += 1
+            rejected.add(i)
             continue
+        rejected.clear()
         current = settled
         trajectory.append(current)
         moved.append(j)

@@ -195,3 +195,242 @@ def load_collision(path: str) -> dict[str, np.ndarray]:
     if read_meta(path)["kind"] != "collision":
         raise ValueError(f"{path!r} is not a collision dataset")
     return load_dataset(path)
+
+
+# ------------------------------------------------------------------ demonstrations
+def _default(factory_path: str):
+    """default_factory importing a config class lazily (keeps `import train.data` light)."""
+    module, name = factory_path.rsplit(".", 1)
+
+    def make():
+        import importlib
+
+        return getattr(importlib.import_module(module), name)()
+
+    return dataclasses.field(default_factory=make)
+
+
+def _problem_config(**overrides):
+    from envs.problems import ProblemConfig
+
+    return ProblemConfig(**overrides)
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoConfig:
+    """How a demonstration dataset is generated."""
+
+    seed: int = 0  # problem i is generate_problem(seed + i, ...)
+    split: str = "train"  # "train" or "test" objects and seed stream
+    num_objects: int = 5  # objects per problem (paper: 5)
+    max_objects: int = 0  # padded slots N of the stored arrays (0: num_objects)
+    points_store: int = 64  # points kept per object cloud on disk (of the camera's P)
+    keep_failed: bool = False  # also store the moves of problems the expert failed
+    backend: str = "c"  # settle backend: "c" (C MuJoCo, CPU) or "mjx" (batched, GPU)
+    observer: str = "c"  # camera: "c" (mj_multiRay, no per-scene jit) or "mjx" (envs.camera)
+    expert: object = _default("envs.expert.ExpertConfig")  # the expert's settings
+    settle: object = _default("envs.settle.SettleConfig")  # physics settle settings
+    camera: object = _default("envs.camera.CameraConfig")  # camera and point sampling
+    # Problem generation. min_reach 0.30 m: with the default 0.25 m about 40 % of the
+    # problems put an object where the Panda cannot reach top-down (settle: UNREACHABLE).
+    problem: object = dataclasses.field(default_factory=lambda: _problem_config(min_reach=0.30))
+
+    def __post_init__(self):
+        if self.split not in ("train", "test"):
+            raise ValueError(f"split must be 'train' or 'test', got {self.split!r}")
+        if self.num_objects < 2 or (self.max_objects and self.max_objects < self.num_objects):
+            raise ValueError(f"need num_objects >= 2 and max_objects (0 or >= num_objects), "
+                             f"got {self.num_objects}, {self.max_objects}")
+        if self.points_store < 1:
+            raise ValueError(f"points_store must be positive, got {self.points_store}")
+        for name in ("backend", "observer"):
+            if getattr(self, name) not in ("c", "mjx"):
+                raise ValueError(f"{name} must be 'c' or 'mjx', got {getattr(self, name)!r}")
+
+    @property
+    def slots(self) -> int:
+        """N, padded object slots of the stored arrays."""
+        return self.max_objects or self.num_objects
+
+
+def observe_points_c(scene, positions: np.ndarray, rng: np.random.Generator, config,
+                     max_objects: int) -> tuple[np.ndarray, np.ndarray]:
+    """C MuJoCo twin of `envs.camera.observe` for the points only (no jit per scene).
+
+    Casts the same pixel rays (`envs.camera.pixel_rays`, robot transparent) with
+    `mujoco.mj_multiRay` and resamples each object's hit points with replacement to
+    P = config.num_points, with the same depth noise, dropout and jitter models.
+    Args:
+      positions: f[T,n,3] object bottom-centre positions of T states (m).
+    Returns:
+      points f32[T,N,P,3] (world, m; zeros where invalid) and mask bool[T,N].
+    """
+    import mujoco
+
+    from envs import camera, scene as scene_lib
+
+    if config.see_robot:
+        raise ValueError("observe_points_c casts rays with the Panda transparent only")
+    model, data = scene.mj_model, mujoco.MjData(scene.mj_model)
+    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, config.camera_name)
+    if cam < 0:
+        raise ValueError(f"scene has no camera named {config.camera_name!r}")
+    groups = np.array([g != scene_lib.ROBOT_GEOM_GROUP for g in range(mujoco.mjNGROUP)],
+                      np.uint8)
+    geom_slot = np.full(model.ngeom, -1, np.int64)
+    geom_slot[scene.obj_geom_ids] = np.arange(scene.num_objects)
+    num_rays, p = config.width * config.height, config.num_points
+    points = np.zeros((len(positions), max_objects, p, 3), np.float32)
+    mask = np.zeros((len(positions), max_objects), bool)
+    geom, dist = np.zeros(num_rays, np.int32), np.zeros(num_rays)
+    for t, state in enumerate(positions):
+        data.qpos[:] = scene_lib.object_qpos(scene, state)
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_camlight(model, data)
+        dirs = camera.pixel_rays(config, model.cam_fovy[cam]).astype(np.float64) \
+            @ data.cam_xmat[cam].reshape(3, 3).T
+        origin = data.cam_xpos[cam] + config.position_jitter * rng.normal(size=3)
+        mujoco.mj_multiRay(model, data, origin, dirs.ravel(), groups, 1, -1, geom, dist,
+                           None, num_rays, np.inf)
+        hit = geom >= 0
+        depth = np.where(hit, dist, 0.0) + config.depth_noise_std * rng.normal(size=num_rays)
+        label = np.where(hit, geom_slot[np.maximum(geom, 0)], -1)
+        label[rng.random(num_rays) < config.dropout_prob] = -1
+        cloud = origin + depth[:, None] * dirs
+        for k in range(scene.num_objects):
+            pixels = np.flatnonzero(label == k)
+            if len(pixels) >= config.min_pixels:
+                points[t, k] = cloud[pixels[rng.integers(0, len(pixels), p)]]
+                mask[t, k] = True
+    return points, mask
+
+
+def _observe(scene, positions, key, rng, config: DemoConfig):
+    """Camera clouds f32[T,N,P,3] and masks bool[T,N] of T object arrangements."""
+    if config.observer == "c":
+        return observe_points_c(scene, positions, rng, config.camera, config.slots)
+    import jax
+
+    from envs import camera, scene as scene_lib
+
+    out = [camera.observe(scene, scene_lib.object_qpos(scene, state),
+                          jax.random.fold_in(key, t), config.camera, config.slots)
+           for t, state in enumerate(positions)]
+    return (np.stack([np.asarray(o.points, np.float32) for o in out]),
+            np.stack([np.asarray(o.mask, bool) for o in out]))
+
+
+def make_demo_item(config: DemoConfig, index: int) -> dict[str, np.ndarray]:
+    """Solves problem `index` with the expert and turns every move into a sample."""
+    import jax
+
+    from envs import expert, plan_length, problems, scene as scene_lib
+
+    seed = config.seed + index
+    problem = problems.generate_problem(seed, config.num_objects, config.split, config.problem)
+    scene = scene_lib.build_scene(problem)
+    verify = expert.settle_verifier(scene, dataclasses.replace(config.settle,
+                                                               backend=config.backend))
+    result = expert.solve(problem, verify, config.expert)
+    n, slots, steps = problem.num_objects, config.slots, result.num_steps
+    keep = result.success or config.keep_failed
+    num = steps if keep else 0
+    key = jax.random.fold_in(jax.random.key(config.seed), index)
+    rng = np.random.default_rng([seed, 0xDA7A])
+    states = np.concatenate([problem.goal_pos[None], result.positions[:num]])
+    clouds, masks = _observe(scene, states, key, rng, config)
+    tgt_points, mask, cur_points, mask_now = clouds[0], masks[0], clouds[1:], masks[1:]
+    centroid = lambda pts, m: np.where(m[..., None], pts.mean(axis=-2), 0.0)  # noqa: E731
+    nodes = np.concatenate([centroid(cur_points, mask_now),
+                            np.broadcast_to(centroid(tgt_points, mask), (num, slots, 3))], -1)
+    if config.points_store > tgt_points.shape[-2]:
+        raise ValueError(f"points_store {config.points_store} exceeds the camera's "
+                         f"{tgt_points.shape[-2]} points per object")
+    subset = np.sort(rng.choice(tgt_points.shape[-2], config.points_store, replace=False))
+    pad = lambda a: np.pad(a, [(0, 0), (0, slots - n), (0, 0)])  # noqa: E731
+    return {
+        "nodes": nodes.astype(np.float32),
+        "mask": mask_now & mask[None],
+        "selected": result.moved[:num].astype(np.int32),
+        "delta": result.deltas[:num].astype(np.float32),
+        "goal_reached": result.goal_reached[:num],
+        "problem_id": np.full(num, index, np.int32),
+        "step": np.arange(num, dtype=np.int32),
+        "cur_points": cur_points[:, :, subset].astype(np.float16),
+        "tgt_points": np.broadcast_to(tgt_points[:, subset], (num,) + tgt_points[:, subset]
+                                      .shape).astype(np.float16),
+        "true_pos": pad(result.positions[:num]).astype(np.float32),
+        "goal_pos": np.broadcast_to(pad(problem.goal_pos[None])[0], (num, slots, 3))
+        .astype(np.float32),
+        "problem_index": np.array([index], np.int32),
+        "problem_seed": np.array([seed], np.int64),
+        "problem_num_objects": np.array([n], np.int32),
+        "problem_success": np.array([result.success]),
+        "problem_num_steps": np.array([steps], np.int32),
+        "problem_optimal_length": np.array([plan_length.optimal_plan_length(problem)], np.int32),
+    }
+
+
+def summarize_demos(arrays: dict[str, np.ndarray]) -> dict:
+    """Expert statistics of a demonstration dataset (for meta.json)."""
+    ok = arrays["problem_success"]
+    steps, optimal = arrays["problem_num_steps"], arrays["problem_optimal_length"]
+    return {"num_problems": int(len(ok)), "expert_success_rate": float(np.mean(ok)),
+            "expert_mean_steps": float(np.mean(steps[ok])) if ok.any() else None,
+            "expert_std_steps": float(np.std(steps[ok])) if ok.any() else None,
+            "mean_optimal_length": float(np.mean(optimal)),
+            "goal_reached_rate": float(np.mean(arrays["goal_reached"]))
+            if len(arrays["goal_reached"]) else None}
+
+
+def generate_demos(out_dir: str, config: DemoConfig, num_problems: int,
+                   problems_per_shard: int = 100, progress: bool = True) -> dict:
+    """Generates (or resumes) a demonstration dataset of `num_problems`; returns meta."""
+    return generate_sharded(out_dir, kind="demos", split=config.split, config=config,
+                            num_items=num_problems, items_per_shard=problems_per_shard,
+                            make_item=lambda i: make_demo_item(config, i),
+                            summarize=summarize_demos, progress=progress)
+
+
+def main(argv=None) -> dict:
+    """Command line entry point (`python -m train.data --help`)."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--kind", choices=("demos", "collision"), default="demos",
+                        help="dataset to generate")
+    parser.add_argument("--out", required=True, help="output directory (resumed if present)")
+    parser.add_argument("--num-problems", type=int, default=7000,
+                        help="demos: problems to solve (paper: 7000)")
+    parser.add_argument("--num-pairs", type=int, default=200000, help="collision: pairs")
+    parser.add_argument("--objects", type=int, default=5, help="demos: objects per problem")
+    parser.add_argument("--max-objects", type=int, default=0,
+                        help="demos: padded slots N (0: --objects)")
+    parser.add_argument("--points-store", type=int, default=64,
+                        help="demos: points stored per cloud")
+    parser.add_argument("--split", choices=("train", "test"), default="train",
+                        help="object families and seed stream")
+    parser.add_argument("--seed", type=int, default=0, help="item i uses seed + i")
+    parser.add_argument("--backend", choices=("c", "mjx"), default="c",
+                        help="settle physics: C MuJoCo (CPU) or batched MJX (GPU)")
+    parser.add_argument("--per-shard", type=int, default=0,
+                        help="items per shard (0: 100 problems or 5000 pairs)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    if args.kind == "demos":
+        config = DemoConfig(seed=args.seed, split=args.split, num_objects=args.objects,
+                            max_objects=args.max_objects, points_store=args.points_store,
+                            backend=args.backend)
+        meta = generate_demos(args.out, config, args.num_problems, args.per_shard or 100,
+                              progress=not args.quiet)
+    else:
+        from train.collision_data import CollisionDataConfig, generate_collision
+
+        config = CollisionDataConfig(seed=args.seed, split=args.split)
+        meta = generate_collision(args.out, config, args.num_pairs, args.per_shard or 5000,
+                                  progress=not args.quiet)
+    print(json.dumps({k: meta[k] for k in ("kind", "split", "num_items", "num_samples")}
+                     | {"summary": meta.get("summary")}, indent=2))
+    return meta
+
+
+if __name__ == "__main__":
+    main()

@@ -119,9 +119,12 @@ def test_paper_rule_is_seeded_and_can_waste_moves():
 
 def test_rejected_moves_are_not_executed():
     problem = line_problem([1, 0])
-    reject_all = lambda batch, moved: (batch, np.zeros(len(batch), bool))  # noqa: E731
+    reject_all = lambda current, batch, moved: (batch, np.zeros(len(batch), bool))  # noqa: E731
     result = expert.solve(problem, reject_all, expert.ExpertConfig(max_failed_attempts=3))
-    assert result.num_steps == 0 and not result.success and result.failed_attempts == 4
+    # Each pending object is tried once in the unchanged state, then the expert gives up.
+    assert result.num_steps == 0 and not result.success and result.failed_attempts == 2
+    result = expert.solve(problem, reject_all, expert.ExpertConfig(max_failed_attempts=0))
+    assert result.failed_attempts == 1
     np.testing.assert_array_equal(result.positions, problem.start_pos[None])
 
 
