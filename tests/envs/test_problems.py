@@ -178,3 +178,34 @@ def test_impossible_requests_fail_fast():
 def test_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         generate_problem(**kwargs)
+
+
+def test_render_panels(tmp_path, problems):
+    """Footprints land where the problem says, in the object's colour (envs.render)."""
+    import matplotlib.image as mpimg
+    import matplotlib.pyplot as plt
+
+    from envs.render import draw_arrangement, save_strip
+
+    p = problems[3]
+    fig, ax = plt.subplots(figsize=(4, 4), dpi=100)
+    draw_arrangement(ax, p, p.goal_pos, labels=False)
+    fig.canvas.draw()
+    image = np.asarray(fig.canvas.buffer_rgba())[..., :3] / 255.0
+    for i, s in enumerate(p.shapes):  # Panel coordinates are (-y, x).
+        u, v = ax.transData.transform([-p.goal_pos[i, 1], p.goal_pos[i, 0]])
+        pixel = image[image.shape[0] - int(round(v)), int(round(u))]
+        np.testing.assert_allclose(pixel, s.rgba[:3], atol=0.02)
+    plt.close(fig)
+    path = save_strip(tmp_path / "strip.png", [
+        dict(problem=p, outline_positions=p.goal_pos, title="start"),
+        dict(problem=p, positions=p.goal_pos, highlight=1,
+             moves=[[p.start_pos[1, :2], p.goal_pos[1, :2]]], title="goal")],
+        panel_size=2.0, dpi=50)
+    assert mpimg.imread(path).shape[:2] == (100, 200)
+    with pytest.raises(ValueError, match="highlight"):
+        save_strip(tmp_path / "x.png", [dict(problem=p, highlight=99)])
+    with pytest.raises(ValueError, match="positions"):
+        save_strip(tmp_path / "x.png", [dict(problem=p, positions=np.zeros((2, 3)))])
+    with pytest.raises(ValueError, match="panel"):
+        save_strip(tmp_path / "x.png", [])
