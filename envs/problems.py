@@ -38,8 +38,8 @@ class ProblemConfig:
     table_depth_range: tuple[float, float] = (0.40, 0.55)  # Table extent along x.
     table_width_range: tuple[float, float] = (0.55, 0.85)  # Table extent along y.
     table_height: float = 0.40  # z of the table top (the Panda base height).
-    max_reach: float = 0.80  # Every table point lies within this xy distance of the base.
-    min_reach: float = 0.25  # Object centres stay at least this far from the base (xy).
+    max_reach: float = 0.78  # Every table point lies within this xy distance of the base.
+    min_reach: float = 0.30  # Object centres stay at least this far from the base (xy).
     edge_margin: float = 0.03  # Footprints stay this far inside the table edges.
     clearance: float = 0.02  # Minimum gap between two footprints, at start and goal.
     max_attempts: int = 40  # Full resamples (table, shapes, scatter) before giving up.

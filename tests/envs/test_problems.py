@@ -107,7 +107,7 @@ def test_layout_properties(problems):
                     pa = placed_footprint(p.shapes[i], layout[i], p.yaw[i])
                     pb = placed_footprint(p.shapes[j], layout[j], p.yaw[j])
                     assert _area(_clip(list(pa), pb)) == 0.0
-                    assert _boundary_distance(pa, pb) >= cfg.clearance - 1e-3
+                    assert _boundary_distance(pa, pb, 160) >= cfg.clearance - 1e-3
         # Every goal is blocked by another object at the start.
         for i in range(n):
             blockers = [j for j in range(n) if j != i and objects_overlap(
@@ -209,3 +209,23 @@ def test_render_panels(tmp_path, problems):
         save_strip(tmp_path / "x.png", [dict(problem=p, positions=np.zeros((2, 3)))])
     with pytest.raises(ValueError, match="panel"):
         save_strip(tmp_path / "x.png", [])
+
+
+@pytest.mark.timeout(120)
+def test_every_placement_is_top_down_reachable(problems):
+    """The Panda's IK reaches a grasp and a pre-grasp 10 cm above every object."""
+    import jax
+    import jax.numpy as jnp
+
+    from envs.kinematics import reachable_top_down
+
+    targets, yaws = [], []
+    for p in problems:
+        for i, s in enumerate(p.shapes):
+            grasp = p.start_pos[i] + [0.0, 0.0, s.height - min(0.02, s.height / 2)]
+            grasp[2] -= p.table_height  # Base frame: the base sits at the table height.
+            targets += [grasp, grasp + [0.0, 0.0, 0.10]]
+            yaws += [p.yaw[i]] * 2
+    ok = jax.jit(jax.vmap(reachable_top_down))(jnp.asarray(np.array(targets), jnp.float32),
+                                               jnp.asarray(np.array(yaws), jnp.float32))
+    assert bool(np.all(np.asarray(ok)))
