@@ -34,11 +34,11 @@ class ModelConfig:
     collision_points: int = 128  # points sampled per object for u_xi (joint cloud: 2x)
     sa1_ratio: float = 0.5  # SA1 sampling ratio (paper: 0.5)
     sa1_radius: float = 0.4  # SA1 ball radius, in joint bounding-sphere radii (paper: 0.4)
-    sa1_widths: tuple[int, ...] = (32, 32, 64)  # SA1 MLP after its 4-wide input (paper)
+    sa1_widths: tuple[int, ...] = (32, 32, 64)  # SA1 MLP widths on its 1+3 input (paper)
     sa2_ratio: float = 0.25  # SA2 sampling ratio (paper: 0.25)
     sa2_radius: float = 0.6  # SA2 ball radius, in joint bounding-sphere radii (paper: 0.6)
-    sa2_widths: tuple[int, ...] = (128, 128)  # SA2 MLP after its 64+3 input (paper)
-    global_widths: tuple[int, ...] = (256, 512)  # GlobalSA MLP after its 128+3 input (paper)
+    sa2_widths: tuple[int, ...] = (128, 128)  # SA2 MLP widths on its 64+3 input (paper)
+    global_widths: tuple[int, ...] = (256, 512)  # GlobalSA MLP widths on its 128+3 input
     collision_fc_widths: tuple[int, ...] = (256, 128)  # FC layers before the logit (paper)
     ball_query_k: int = 64  # max neighbours per ball group (PointNet++/PyG default 64)
 

@@ -1,7 +1,8 @@
 """PointNet++ building blocks in JAX: farthest point sampling, ball query, set abstraction.
 
 All functions work on one cloud (no batch axis) and vmap outside. Sampling runs as a
-`lax.fori_loop` over the samples and ball query as vectorised distance + `lax.top_k`;
+`lax.fori_loop` over the samples and ball query as vectorised distances, a cumulative
+count and one scatter;
 there is no Python loop over points.
 """
 
@@ -59,7 +60,7 @@ def ball_query(
       points: f32[M, 3].
       centroids: f32[S, 3].
       radius: ball radius (same units as the points), > 0; inclusive (d <= radius).
-      max_neighbours: K, static, >= 1. If K > M only M can be found.
+      max_neighbours: K, static, >= 1 (at most M can be found).
 
     Returns:
       (idx int32[S, K], valid bool[S, K]): neighbour indices in increasing order; slots
@@ -73,20 +74,19 @@ def ball_query(
         raise ValueError(f"radius must be > 0, got {radius!r}")
     if int(max_neighbours) != max_neighbours or max_neighbours < 1:
         raise ValueError(f"max_neighbours must be a positive integer, got {max_neighbours!r}")
-    m = points.shape[0]
-    k = min(int(max_neighbours), m)
+    m, s = points.shape[0], centroids.shape[0]
+    k = int(max_neighbours)
     sq = jnp.sum((centroids[:, None, :] - points[None, :, :]) ** 2, axis=-1)
     inside = sq <= radius * radius
-    order_key = jnp.where(inside, jnp.arange(m, dtype=jnp.int32), m)
-    neg_smallest, _ = jax.lax.top_k(-order_key, k)
-    idx = -neg_smallest
+    # The r-th point inside a ball (in index order) goes to slot r; slots >= K drop out.
+    rank = jnp.cumsum(inside, axis=1, dtype=jnp.int32) - 1
+    slot = jnp.where(inside & (rank < k), rank, k)
+    rows = jnp.broadcast_to(jnp.arange(s, dtype=jnp.int32)[:, None], (s, m))
+    cols = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32)[None, :], (s, m))
+    idx = jnp.full((s, k), m, jnp.int32).at[rows, slot].set(cols, mode="drop")
     valid = idx < m
     first = jnp.where(valid[:, :1], idx[:, :1], 0)
-    idx = jnp.where(valid, idx, first).astype(jnp.int32)
-    if k < max_neighbours:
-        pad = max_neighbours - k
-        idx = jnp.concatenate([idx, jnp.repeat(first, pad, axis=1)], axis=1)
-        valid = jnp.concatenate([valid, jnp.zeros((valid.shape[0], pad), bool)], axis=1)
+    idx = jnp.where(valid, idx, first)
     return idx, valid
 
 
@@ -107,7 +107,9 @@ class SetAbstraction(nn.Module):
     """PointNet++ SA(ratio, radius, MLP): FPS centroids, ball groups, MLP, max pool.
 
     The MLP input for neighbour j of centroid c is [features_j, pos_j - pos_c], as in
-    PointNet++ (and PyG's PointNetConv).
+    PointNet++ (and PyG's PointNetConv). Its first (linear) layer is evaluated once per
+    point and once per centroid, features_j W_f + b + pos_j W_p - pos_c W_p, which is the
+    same map at a fraction of the cost of applying it to every (centroid, neighbour).
     """
 
     ratio: float  # fraction of the input points kept as centroids
@@ -123,8 +125,12 @@ class SetAbstraction(nn.Module):
         centre_idx = farthest_point_sampling(pos, num_centroids)
         centres = pos[centre_idx]
         idx, valid = ball_query(pos, centres, self.radius, self.max_neighbours)
-        grouped = jnp.concatenate([features[idx], pos[idx] - centres[:, None, :]], axis=-1)
-        encoded = PointMLP(self.widths, name="mlp")(grouped)
+        first_width = self.widths[0]
+        offset_layer = nn.Dense(first_width, use_bias=False, name="input_offset")
+        per_point = nn.Dense(first_width, name="input_features")(features) + offset_layer(pos)
+        per_centre = offset_layer(centres)
+        hidden = nn.relu(per_point[idx] - per_centre[:, None, :])
+        encoded = PointMLP(tuple(self.widths[1:]), name="mlp")(hidden)
         pooled = jnp.max(jnp.where(valid[..., None], encoded, -jnp.inf), axis=1)
         pooled = jnp.where(valid.any(axis=1, keepdims=True), pooled, 0.0)
         return centres, pooled

@@ -321,8 +321,14 @@ def test_init_params_paper_sizes():
         512, 384, 256, 128, 3]
     assert core["goal"]["dense_0"]["kernel"].shape == (515, 512)
     coll = shapes["collision"]["params"]
-    assert coll["sa1"]["mlp"]["dense_0"]["kernel"].shape == (4, 32)
-    assert coll["sa2"]["mlp"]["dense_0"]["kernel"].shape == (64 + 3, 128)
+    # First SA layers are split into a features part and a 3-D offset part: 1 + 3 = 4 inputs.
+    assert coll["sa1"]["input_features"]["kernel"].shape == (1, 32)
+    assert coll["sa1"]["input_offset"]["kernel"].shape == (3, 32)
+    assert [coll["sa1"]["mlp"][f"dense_{i}"]["kernel"].shape for i in range(2)] == [
+        (32, 32), (32, 64)]
+    assert coll["sa2"]["input_features"]["kernel"].shape == (64, 128)
+    assert coll["sa2"]["input_offset"]["kernel"].shape == (3, 128)
+    assert coll["sa2"]["mlp"]["dense_0"]["kernel"].shape == (128, 128)
     assert coll["global_sa"]["mlp"]["dense_0"]["kernel"].shape == (128 + 3, 256)
     assert coll["global_sa"]["mlp"]["dense_1"]["kernel"].shape == (256, 512)
     assert [coll["fc"][f"dense_{i}"]["kernel"].shape for i in range(3)] == [

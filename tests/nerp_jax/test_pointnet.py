@@ -109,10 +109,14 @@ def test_set_abstraction_matches_numpy():
     centres, pooled = jax.jit(sa.apply)(params, pos, feats)
     centre_idx = numpy_fps(pos, 12)
     np.testing.assert_allclose(np.asarray(centres), pos[centre_idx])
-    mlp = params["params"]["mlp"]
+    p = params["params"]
+    w_feat, bias = np.asarray(p["input_features"]["kernel"]), np.asarray(p["input_features"]["bias"])
+    w_pos = np.asarray(p["input_offset"]["kernel"])
     for s, group in enumerate(numpy_ball_query(pos, pos[centre_idx], 0.7, 5)):
+        # Dense + ReLU on [features_j, pos_j - pos_c], then the rest of the MLP, max pool.
         x = np.concatenate([feats[group], pos[group] - pos[centre_idx[s]]], axis=1)
-        np.testing.assert_allclose(np.asarray(pooled[s]), _numpy_mlp(mlp, x).max(0),
+        first = np.maximum(x @ np.concatenate([w_feat, w_pos]) + bias, 0.0)
+        np.testing.assert_allclose(np.asarray(pooled[s]), _numpy_mlp(p["mlp"], first).max(0),
                                    rtol=1e-5, atol=1e-5)
 
     gsa = GlobalSetAbstraction(widths=(5, 3))
