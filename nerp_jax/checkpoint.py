@@ -1,0 +1,273 @@
+"""Checkpoints of NeRP: training checkpoints (orbax) and exported models.
+
+A training task directory holds:
+  model_config.json   the `ModelConfig` its parameters belong to;
+  latest/<step>/      periodic checkpoints (orbax `CheckpointManager`): item "state"
+                      (any pytree: step, params, optimiser state) and "model_config";
+  best/<step>/        the best-by-validation parameters: items "params", "metrics" and
+                      "model_config".
+orbax writes each step into a temporary directory and renames it when complete, so a
+save killed midway leaves no step behind (its temporary directory is removed the next
+time the directory is opened) and `latest` stays the previous, complete checkpoint.
+
+An exported model (what the planner loads) is a directory with `model_config.json` and
+`params/` (an orbax pytree of {"core": ..., "collision": ...} variables); it is written
+beside its final place and renamed into it. `load_model()` without a path loads the
+model shipped inside this package (`nerp_jax/default_model`).
+
+Everything that restores checks the stored model config against the expected one first
+and raises ValueError listing the fields that differ; a checkpoint that cannot be read
+(truncated, corrupt, or arrays of other shapes) raises ValueError naming its path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import uuid
+from pathlib import Path
+from typing import Any, Mapping
+
+import jax
+import orbax.checkpoint as ocp
+
+from nerp_jax.models import ModelConfig, init_params
+
+MODEL_CONFIG_FILE = "model_config.json"
+DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "default_model"
+
+
+# ----------------------------------------------------------------------------- model config
+
+
+def model_config_to_dict(config: ModelConfig) -> dict:
+    """JSON-able dict of a ModelConfig."""
+    if not isinstance(config, ModelConfig):
+        raise ValueError(f"expected a ModelConfig, got {type(config).__name__}")
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def model_config_from_dict(values: Mapping[str, Any]) -> ModelConfig:
+    """ModelConfig from `model_config_to_dict` output; ValueError on unknown fields."""
+    fields = {f.name: f for f in dataclasses.fields(ModelConfig)}
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ValueError(f"stored model config has fields this ModelConfig lacks: {unknown}")
+    defaults = ModelConfig()
+    kwargs = {k: tuple(v) if isinstance(getattr(defaults, k), tuple) else v
+              for k, v in values.items()}
+    return ModelConfig(**kwargs)
+
+
+def config_differences(stored: ModelConfig, expected: ModelConfig) -> list[str]:
+    """'field: stored != expected' for every field that differs."""
+    a, b = dataclasses.asdict(stored), dataclasses.asdict(expected)
+    return [f"{k}: {a[k]!r} != {b[k]!r}" for k in a if a[k] != b[k]]
+
+
+def check_model_config(stored: ModelConfig, expected: ModelConfig, where: str) -> None:
+    """Raises ValueError listing the differing fields unless `stored == expected`."""
+    diffs = config_differences(stored, expected)
+    if diffs:
+        raise ValueError(
+            f"model config of checkpoint {where} does not match the expected one "
+            f"(stored != expected): {'; '.join(diffs)}"
+        )
+
+
+def _write_json_atomic(path: Path, values: Mapping) -> None:
+    tmp = path.with_name(f"{path.name}.tmp-{uuid.uuid4().hex}")
+    tmp.write_text(json.dumps(values, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def _read_model_config(path: Path) -> ModelConfig:
+    try:
+        values = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"cannot read model config {path}: {err}") from err
+    return model_config_from_dict(values)
+
+
+def _abstract(tree: Any) -> Any:
+    return jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, tree)
+
+
+def _unreadable(where: Path, err: Exception) -> ValueError:
+    return ValueError(
+        f"cannot restore checkpoint {where}: it is corrupt, truncated, or holds arrays "
+        f"of other shapes than expected ({type(err).__name__}: {str(err)[:300]})"
+    )
+
+
+# ----------------------------------------------------------------------------- training
+
+
+class TrainCheckpointer:
+    """Periodic and best-by-validation checkpoints of one training task.
+
+    Args:
+      directory: the task directory (created if missing).
+      model_config: config of the parameters; if the directory already holds another
+        one, construction raises ValueError.
+      max_to_keep: periodic checkpoints kept (the best is kept separately).
+    """
+
+    def __init__(self, directory, model_config: ModelConfig, max_to_keep: int = 2):
+        if max_to_keep < 1:
+            raise ValueError(f"max_to_keep must be >= 1, got {max_to_keep}")
+        self.directory = Path(directory).resolve()
+        self.model_config = model_config
+        self.directory.mkdir(parents=True, exist_ok=True)
+        config_path = self.directory / MODEL_CONFIG_FILE
+        if config_path.exists():
+            check_model_config(_read_model_config(config_path), model_config, str(self.directory))
+        else:
+            _write_json_atomic(config_path, model_config_to_dict(model_config))
+
+        def manager(name: str, keep: int) -> ocp.CheckpointManager:
+            options = ocp.CheckpointManagerOptions(
+                max_to_keep=keep, create=True, cleanup_tmp_directories=True,
+                enable_async_checkpointing=False)
+            return ocp.CheckpointManager(self.directory / name, options=options)
+
+        self._latest = manager("latest", max_to_keep)
+        self._best = manager("best", 1)
+
+    def latest_step(self) -> int | None:
+        """Step of the newest complete periodic checkpoint, or None."""
+        return self._latest.latest_step()
+
+    def save(self, step: int, state: Any) -> None:
+        """Saves `state` (a pytree) as the periodic checkpoint of `step`."""
+        self._latest.save(int(step), args=ocp.args.Composite(
+            state=ocp.args.StandardSave(state),
+            model_config=ocp.args.JsonSave(model_config_to_dict(self.model_config))),
+            force=True)
+        self._latest.wait_until_finished()
+
+    def _restore(self, manager: ocp.CheckpointManager, step: int, **items) -> Any:
+        where = Path(manager.directory) / str(step)
+        try:
+            stored = manager.restore(step, args=ocp.args.Composite(
+                model_config=ocp.args.JsonRestore()))
+            stored_config = model_config_from_dict(stored.model_config)
+        except ValueError as err:
+            if "model config" in str(err):
+                raise
+            raise _unreadable(where, err) from err
+        except Exception as err:  # orbax/tensorstore raise many kinds
+            raise _unreadable(where, err) from err
+        check_model_config(stored_config, self.model_config, str(where))
+        try:
+            return manager.restore(step, args=ocp.args.Composite(**items))
+        except Exception as err:
+            raise _unreadable(where, err) from err
+
+    def restore(self, template: Any, step: int | None = None) -> Any:
+        """The periodic checkpoint `step` (default: latest) shaped and placed like `template`.
+
+        Raises ValueError when there is none, on config mismatch or unreadable data.
+        """
+        step = self.latest_step() if step is None else step
+        if step is None or step not in self._latest.all_steps():
+            raise ValueError(f"no checkpoint {step} in {self.directory / 'latest'}")
+        restored = self._restore(self._latest, step,
+                                 state=ocp.args.StandardRestore(_abstract(template)))
+        return restored.state
+
+    def best(self) -> tuple[int, dict] | None:
+        """(step, metrics) of the best checkpoint so far, or None."""
+        step = self._best.latest_step()
+        if step is None:
+            return None
+        try:
+            metrics = self._best.restore(step, args=ocp.args.Composite(
+                metrics=ocp.args.JsonRestore())).metrics
+        except Exception as err:
+            raise _unreadable(Path(self._best.directory) / str(step), err) from err
+        return step, metrics
+
+    def save_best(self, step: int, params: Any, metrics: Mapping[str, Any]) -> None:
+        """Replaces the best checkpoint with `params` of `step` and its `metrics`."""
+        if int(step) in self._best.all_steps():
+            self._best.delete(int(step))  # a resumed run re-saving the same epoch
+        self._best.save(int(step), args=ocp.args.Composite(
+            params=ocp.args.StandardSave(params),
+            metrics=ocp.args.JsonSave(dict(metrics)),
+            model_config=ocp.args.JsonSave(model_config_to_dict(self.model_config))),
+            force=True)
+        self._best.wait_until_finished()
+
+    def restore_best(self, template: Any) -> Any:
+        """Parameters of the best checkpoint, shaped and placed like `template`."""
+        found = self.best()
+        if found is None:
+            raise ValueError(f"no best checkpoint in {self.directory / 'best'}")
+        restored = self._restore(self._best, found[0],
+                                 params=ocp.args.StandardRestore(_abstract(template)))
+        return restored.params
+
+    def close(self) -> None:
+        """Waits for pending writes and releases the managers."""
+        self._latest.close()
+        self._best.close()
+
+
+# ----------------------------------------------------------------------------- exported model
+
+
+def save_model(directory, params: Mapping[str, Any], config: ModelConfig) -> Path:
+    """Exports {"core", "collision"} variables with their config to `directory`, atomically.
+
+    An existing model there is replaced only once the new one is completely written.
+    """
+    expected = _abstract(jax.eval_shape(lambda: init_params(jax.random.key(0), config)))
+    if jax.tree_util.tree_structure(expected) != jax.tree_util.tree_structure(params):
+        raise ValueError("params do not have the structure init_params(config) gives")
+    directory = Path(directory).resolve()
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    tag = uuid.uuid4().hex
+    staging = directory.with_name(f"{directory.name}.tmp-{tag}")
+    staging.mkdir()
+    checkpointer = ocp.StandardCheckpointer()
+    checkpointer.save(staging / "params", params)
+    checkpointer.wait_until_finished()
+    checkpointer.close()
+    _write_json_atomic(staging / MODEL_CONFIG_FILE, model_config_to_dict(config))
+    old = directory.with_name(f"{directory.name}.old-{tag}")
+    if directory.exists():
+        os.replace(directory, old)
+    os.replace(staging, directory)
+    shutil.rmtree(old, ignore_errors=True)
+    return directory
+
+
+def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict, ModelConfig]:
+    """Loads an exported model: ({"core": ..., "collision": ...} variables, ModelConfig).
+
+    Args:
+      directory: made by `save_model`; None loads the model shipped with the package.
+      config: when given, the stored config must equal it (ValueError otherwise).
+    """
+    directory = DEFAULT_MODEL_DIR if directory is None else Path(directory).resolve()
+    config_path = directory / MODEL_CONFIG_FILE
+    if not config_path.is_file() or not (directory / "params").is_dir():
+        raise ValueError(f"no exported model at {directory} (needs {MODEL_CONFIG_FILE} and params/)")
+    stored = _read_model_config(config_path)
+    if config is not None:
+        check_model_config(stored, config, str(directory))
+    template = jax.eval_shape(lambda: init_params(jax.random.key(0), stored))
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    abstract = jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device), template)
+    checkpointer = ocp.StandardCheckpointer()
+    try:
+        params = checkpointer.restore(directory / "params", abstract)
+    except Exception as err:
+        raise _unreadable(directory, err) from err
+    finally:
+        checkpointer.close()
+    return params, stored

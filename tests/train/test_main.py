@@ -1,0 +1,105 @@
+"""`python -m train.main`: flags, --help, an end-to-end tiny run, resume and config checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from nerp_jax import checkpoint
+from train import config as config_lib
+from train import main, synthetic
+from train.config import TrainConfig
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_help_lists_every_flag_with_its_comment():
+    proc = subprocess.run([sys.executable, "-m", "train.main", "--help"], cwd=REPO,
+                          capture_output=True, text=True, timeout=120,
+                          env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    text = " ".join(proc.stdout.split())
+    for flag in config_lib.flatten(TrainConfig()):
+        assert f"--{flag} " in text, flag
+    assert "passes over the training split (default: 50)" in text
+    assert "Adagrad's initial squared-gradient sum (default: 0.0)" in text
+    assert "width of z and of the heads' first layer" in text  # ModelConfig's own comment
+
+
+def test_flags_override_nested_fields():
+    config = config_lib.parse_args(["--core.epochs", "3", "--model.hidden", "64",
+                                    "--progress", "false", "--tasks", "core",
+                                    "--model.sa1_widths", "8,16", "--loss.goal_tolerance",
+                                    "0.004"])
+    assert config.core.epochs == 3 and config.collision.epochs == TrainConfig().collision.epochs
+    assert config.model.hidden == 64 and config.model.sa1_widths == (8, 16)
+    assert config.progress is False and config.tasks == ("core",)
+    assert config.loss.goal_tolerance == 0.004
+    assert config_lib.from_dict(TrainConfig, config_lib.to_dict(config)) == config
+
+
+def test_bad_flags_are_rejected():
+    with pytest.raises(ValueError, match="core.batch_size must be >= 1"):
+        config_lib.parse_args(["--core.batch_size", "0"])
+    with pytest.raises(ValueError, match="perturb_min"):
+        config_lib.parse_args(["--loss.perturb_min", "0.001"])
+    with pytest.raises(ValueError, match="tasks"):
+        config_lib.parse_args(["--tasks", "core,planner"])
+    with pytest.raises(SystemExit):
+        config_lib.parse_args(["--progress", "maybe"])
+    with pytest.raises(ValueError, match="no fields"):
+        config_lib.from_dict(TrainConfig, {"epochs": 3})
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("main")
+    synthetic.write_tiny_datasets(str(root / "data"))
+    config = synthetic.tiny_train_config(str(root / "run"), str(root / "data"), epochs=3)
+    return config, main.run(config)
+
+
+def test_run_trains_both_tasks_and_exports_the_best(finished_run):
+    config, summary = finished_run
+    run_dir = Path(config.run_dir)
+    assert config_lib.load_json(run_dir / main.CONFIG_FILE) == config
+    assert json.loads((run_dir / main.SUMMARY_FILE).read_text()) == json.loads(
+        json.dumps(summary))
+    for name in ("core", "collision"):
+        task = summary["tasks"][name]
+        assert task["trained_in_this_call"] and task["best_step"] is not None
+        assert (run_dir / name / "metrics.jsonl").is_file()
+        assert (run_dir / name / "curves.png").is_file()
+        assert (run_dir / name / checkpoint.MODEL_CONFIG_FILE).is_file()
+    assert set(summary["tasks"]["core"]["best_metrics"]) >= {
+        "selection_accuracy", "delta_l2_goal", "goal_auc"}
+    params, model_config = checkpoint.load_model(run_dir / main.MODEL_DIR, config.model)
+    assert model_config == config.model
+    best = checkpoint.TrainCheckpointer(run_dir / "core", config.model).restore_best(
+        params["core"])
+    for a, b in zip(jax.tree_util.tree_leaves(params["core"]), jax.tree_util.tree_leaves(best)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_rerun_resumes_and_changed_config_is_refused(finished_run):
+    config, summary = finished_run
+    again = main.run(dataclasses.replace(config, tasks=("core",)))  # nothing left to train
+    assert again["tasks"]["core"]["best_step"] == summary["tasks"]["core"]["best_step"]
+    assert again["tasks"]["core"]["first_epoch_seconds"] is None
+    assert again["tasks"]["collision"] == {"trained_in_this_call": False,
+                                           "has_trained_params": True}
+    changed = dataclasses.replace(config, seed=1,
+                                  optim=dataclasses.replace(config.optim, learning_rate=0.1))
+    with pytest.raises(ValueError, match=r"learning_rate: 0.01 != 0.1.*seed: 0 != 1"):
+        main.run(changed)
+    with pytest.raises(ValueError, match="no complete dataset"):
+        main.run(dataclasses.replace(config, run_dir=config.run_dir + "_new",
+                                     data=dataclasses.replace(config.data, data_dir="missing")))

@@ -1,0 +1,275 @@
+"""Training configuration: frozen dataclasses, JSON round trips and CLI flags.
+
+Every field of every config is a command-line flag named `--<section>.<field>` (for
+example `--core.epochs 5`, `--model.hidden 32`); the one-line comment beside each field
+is its `--help` text. Booleans take `true`/`false`, tuples take comma-separated values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import json
+import re
+from typing import Any, Mapping, Sequence
+
+from nerp_jax.models import ModelConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """Where the datasets live and how big they are when generated."""
+
+    data_dir: str = "data/default"  # root holding demos_{train,test}/ and collision_{train,test}/
+    generate_if_missing: bool = True  # generate a missing dataset instead of failing
+    train_problems: int = 7000  # problems in the generated demonstration train split (paper: 7000)
+    test_problems: int = 500  # problems in the generated demonstration test (validation) split
+    num_objects: int = 5  # objects per generated problem (paper: 5)
+    collision_train_pairs: int = 200000  # object pairs in the generated collision train split
+    collision_test_pairs: int = 10000  # object pairs in the generated collision test split
+    data_seed: int = 0  # seed of dataset generation (the test split has its own seed stream)
+    backend: str = "c"  # physics of demonstration generation: "c" (C MuJoCo) or "mjx" (GPU)
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """Optimiser (paper: Adagrad, lr 0.01, no decay, initial accumulator 0, eps 1e-10)."""
+
+    name: str = "adagrad"  # one of: adagrad, adam
+    learning_rate: float = 0.01  # step size
+    initial_accumulator_value: float = 0.0  # Adagrad's initial squared-gradient sum
+    eps: float = 1e-10  # added to the denominator
+    grad_clip_norm: float = 0.0  # clip the global gradient norm to this (0: no clipping)
+
+
+@dataclasses.dataclass(frozen=True)
+class LossConfig:
+    """Weights of the joint objective and the goal net's perturbed negatives."""
+
+    select_weight: float = 1.0  # weight of the selection BCE (h_Phi)
+    delta_weight: float = 1.0  # weight of the delta L2 error norm (pi_Omega), metres
+    goal_weight: float = 1.0  # weight of the goal-satisfaction BCE (r_Psi)
+    goal_tolerance: float = 0.005  # a move within this distance of the goal reaches it (m)
+    num_perturbed: int = 4  # perturbed negatives per goal move (label 0)
+    perturb_min: float = 0.01  # smallest perturbation of a true goal delta (m, > tolerance)
+    perturb_max: float = 0.15  # largest perturbation of a true goal delta (m)
+    collision_threshold: float = 0.5  # sigmoid(u_xi) above this means "collides" in metrics
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    """Schedule of one training task (the core nets or the collision net)."""
+
+    epochs: int = 50  # passes over the training split
+    batch_size: int = 256  # global batch (split over all devices; must divide evenly)
+    log_every: int = 50  # steps per jitted chunk: one progress/metrics record per chunk
+    checkpoint_every: int = 200  # steps between periodic checkpoints (rounded up to a chunk)
+    eval_batch_size: int = 1024  # samples per vmapped validation batch
+    max_to_keep: int = 2  # periodic checkpoints kept besides the best one
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run: both tasks, their data, optimiser and output directory."""
+
+    run_dir: str = "runs/default"  # checkpoints, config.json, metrics.jsonl, curves.png go here
+    seed: int = 0  # seed of initialisation, data order, dropout and perturbations
+    progress: bool = True  # show a progress bar
+    tasks: tuple[str, ...] = ("core", "collision")  # which tasks to train, in this order
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)  # network sizes
+    data: DataConfig = dataclasses.field(default_factory=DataConfig)  # datasets
+    optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)  # optimiser of both tasks
+    loss: LossConfig = dataclasses.field(default_factory=LossConfig)  # objective
+    core: LoopConfig = dataclasses.field(default_factory=LoopConfig)  # f_Theta, h_Phi, pi_Omega, r_Psi
+    collision: LoopConfig = dataclasses.field(
+        default_factory=lambda: LoopConfig(epochs=10, batch_size=64, eval_batch_size=128)
+    )  # u_xi
+
+
+TASKS = ("core", "collision")
+# Fields that may change between a run and its resumption (they do not alter the result).
+RESUMABLE_FIELDS = frozenset(
+    {"run_dir", "progress", "tasks", "core.epochs", "collision.epochs",
+     "core.log_every", "collision.log_every", "core.checkpoint_every",
+     "collision.checkpoint_every", "core.max_to_keep", "collision.max_to_keep",
+     "core.eval_batch_size", "collision.eval_batch_size", "data.generate_if_missing",
+     "data.backend"}
+)
+
+
+def validate(config: TrainConfig) -> TrainConfig:
+    """Raises ValueError naming the first bad field of `config`; returns it unchanged."""
+    for name in ("core", "collision"):
+        loop = getattr(config, name)
+        for field in ("epochs", "batch_size", "log_every", "checkpoint_every",
+                      "eval_batch_size", "max_to_keep"):
+            if getattr(loop, field) < 1:
+                raise ValueError(f"{name}.{field} must be >= 1, got {getattr(loop, field)}")
+    bad = [t for t in config.tasks if t not in TASKS]
+    if bad or not config.tasks:
+        raise ValueError(f"tasks must be a non-empty subset of {TASKS}, got {config.tasks}")
+    if config.data.backend not in ("c", "mjx"):
+        raise ValueError(f"data.backend must be 'c' or 'mjx', got {config.data.backend!r}")
+    if config.optim.name not in ("adagrad", "adam"):
+        raise ValueError(f"optim.name must be 'adagrad' or 'adam', got {config.optim.name!r}")
+    if config.optim.learning_rate <= 0:
+        raise ValueError(f"optim.learning_rate must be > 0, got {config.optim.learning_rate}")
+    loss = config.loss
+    if not 0 < loss.goal_tolerance < loss.perturb_min <= loss.perturb_max:
+        raise ValueError(
+            "need 0 < loss.goal_tolerance < loss.perturb_min <= loss.perturb_max, got "
+            f"{loss.goal_tolerance}, {loss.perturb_min}, {loss.perturb_max}"
+        )
+    if loss.num_perturbed < 0:
+        raise ValueError(f"loss.num_perturbed must be >= 0, got {loss.num_perturbed}")
+    if not 0 < loss.collision_threshold < 1:
+        raise ValueError(f"loss.collision_threshold must be in (0, 1), got {loss.collision_threshold}")
+    if min(loss.select_weight, loss.delta_weight, loss.goal_weight) < 0:
+        raise ValueError("loss weights must be >= 0")
+    return config
+
+
+# ----------------------------------------------------------------------------- JSON
+
+
+def to_dict(config: Any) -> dict:
+    """Nested plain-Python dict of a (nested) config dataclass."""
+    return dataclasses.asdict(config)
+
+
+def from_dict(cls: type, values: Mapping[str, Any]) -> Any:
+    """Builds `cls` from a nested dict as written by `to_dict`.
+
+    Raises ValueError on keys `cls` does not have. Missing keys take their defaults.
+    """
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(names))
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no fields {unknown}")
+    defaults = cls()
+    kwargs = {}
+    for name, value in values.items():
+        default = getattr(defaults, name)
+        if dataclasses.is_dataclass(default):
+            kwargs[name] = from_dict(type(default), value)
+        elif isinstance(default, tuple):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+def flatten(config: Any, prefix: str = "") -> dict[str, Any]:
+    """{"section.field": value} for every leaf field of a nested config."""
+    out = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            out.update(flatten(value, f"{prefix}{f.name}."))
+        else:
+            out[prefix + f.name] = value
+    return out
+
+
+def differences(a: Any, b: Any, ignore: frozenset = frozenset()) -> list[str]:
+    """Human-readable list of leaf fields that differ between configs a and b."""
+    fa, fb = flatten(a), flatten(b)
+    return [f"{k}: {fa.get(k)!r} != {fb.get(k)!r}" for k in sorted(set(fa) | set(fb))
+            if k not in ignore and fa.get(k) != fb.get(k)]
+
+
+def save_json(path, config: Any) -> None:
+    """Writes `config` as indented JSON."""
+    with open(path, "w") as f:
+        json.dump(to_dict(config), f, indent=2, sort_keys=True)
+        f.write("\n")
+
+
+def load_json(path, cls: type = TrainConfig) -> Any:
+    """Reads a config written by `save_json`."""
+    with open(path) as f:
+        return from_dict(cls, json.load(f))
+
+
+# ----------------------------------------------------------------------------- CLI
+
+_COMMENT = re.compile(r"^\s*(\w+)\s*:[^#]*#\s*(.+?)\s*$")
+
+
+def field_comments(cls: type) -> dict[str, str]:
+    """The trailing one-line comment of each field in `cls`'s source (its help text)."""
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    comments = {}
+    for line in source.splitlines():
+        match = _COMMENT.match(line)
+        if match:
+            comments.setdefault(match.group(1), match.group(2))
+    return comments
+
+
+def _parse_bool(text: str) -> bool:
+    lowered = text.strip().lower()
+    if lowered in ("1", "true", "yes", "on"):
+        return True
+    if lowered in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
+
+
+def _parser_for(default: Any):
+    if isinstance(default, bool):
+        return _parse_bool
+    if isinstance(default, tuple):
+        item = type(default[0]) if default else str
+        item = _parse_bool if item is bool else item
+        return lambda text: tuple(item(v) for v in text.split(",") if v.strip())
+    return type(default)
+
+
+def add_flags(parser: argparse.ArgumentParser, config: Any, prefix: str = "") -> None:
+    """Adds one `--prefix.field` flag per leaf field of `config`, defaulting to its value."""
+    comments = field_comments(type(config))
+    group = parser.add_argument_group(prefix.rstrip(".") or type(config).__name__)
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            add_flags(parser, value, f"{prefix}{f.name}.")
+            continue
+        shown = ",".join(map(str, value)) if isinstance(value, tuple) else value
+        group.add_argument(
+            f"--{prefix}{f.name}", dest=f"{prefix}{f.name}", type=_parser_for(value),
+            default=value, metavar=type(value).__name__.upper(),
+            help=f"{comments.get(f.name, '')} (default: {shown})",
+        )
+
+
+def _rebuild(config: Any, flat: Mapping[str, Any], prefix: str = "") -> Any:
+    updates = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            updates[f.name] = _rebuild(value, flat, f"{prefix}{f.name}.")
+        else:
+            updates[f.name] = flat[prefix + f.name]
+    return dataclasses.replace(config, **updates)
+
+
+def make_parser(defaults: TrainConfig = TrainConfig()) -> argparse.ArgumentParser:
+    """argparse parser with one flag per field of `defaults`."""
+    parser = argparse.ArgumentParser(
+        prog="python -m train.main",
+        description="Train NeRP (f_Theta, h_Phi, pi_Omega, r_Psi jointly; u_xi separately).",
+    )
+    add_flags(parser, defaults)
+    return parser
+
+
+def parse_args(argv: Sequence[str] | None = None,
+               defaults: TrainConfig = TrainConfig()) -> TrainConfig:
+    """TrainConfig from command-line flags (validated)."""
+    args = make_parser(defaults).parse_args(argv)
+    return validate(_rebuild(defaults, vars(args)))

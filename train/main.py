@@ -1,0 +1,167 @@
+"""Trains NeRP from nothing: `python -m train.main [--flags]` (see `--help`).
+
+`run(config)` is the library entry point. It generates any missing dataset under
+`data.data_dir` (demos_train/, demos_test/, collision_train/, collision_test/; the
+test splits use held-out object families), trains the core nets jointly and then u_xi,
+each resumable from `run_dir/<task>/`, and exports the best-by-validation parameters of
+both to `run_dir/model/` (loadable with `nerp_jax.checkpoint.load_model`). The run's
+config is written to `run_dir/config.json`; rerunning in the same directory resumes and
+fails with a ValueError if the config changed in a field that alters the result.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import jax
+import numpy as np
+
+from nerp_jax.checkpoint import TrainCheckpointer, save_model
+from nerp_jax.models import ModelConfig, init_params
+from train import config as config_lib
+from train import losses, sharding
+from train.config import DataConfig, TrainConfig
+
+CONFIG_FILE = "config.json"
+SUMMARY_FILE = "summary.json"
+MODEL_DIR = "model"
+
+
+def dataset_dirs(data: DataConfig) -> dict[tuple[str, str], Path]:
+    """{(task, split): dataset directory} under `data.data_dir`."""
+    root = Path(data.data_dir)
+    return {("core", "train"): root / "demos_train", ("core", "test"): root / "demos_test",
+            ("collision", "train"): root / "collision_train",
+            ("collision", "test"): root / "collision_test"}
+
+
+def _complete(path: Path) -> bool:
+    meta = path / "meta.json"
+    return meta.is_file() and json.loads(meta.read_text()).get("complete", False)
+
+
+def ensure_dataset(task: str, split: str, data: DataConfig, progress: bool) -> Path:
+    """Directory of the (task, split) dataset, generating or resuming it when allowed."""
+    from train import data as data_lib
+
+    path = dataset_dirs(data)[(task, split)]
+    if _complete(path):
+        return path
+    if not data.generate_if_missing:
+        raise ValueError(f"no complete dataset at {path} and data.generate_if_missing is off")
+    if task == "core":
+        demo_config = data_lib.DemoConfig(seed=data.data_seed, split=split,
+                                          num_objects=data.num_objects, backend=data.backend)
+        count = data.train_problems if split == "train" else data.test_problems
+        data_lib.generate_demos(str(path), demo_config, count, progress=progress)
+    else:
+        from train.collision_data import CollisionDataConfig, generate_collision
+
+        count = data.collision_train_pairs if split == "train" else data.collision_test_pairs
+        generate_collision(str(path), CollisionDataConfig(seed=data.data_seed, split=split),
+                           count, progress=progress)
+    return path
+
+
+def load_task_data(task: str, data: DataConfig, progress: bool = False) -> tuple[dict, dict]:
+    """(train, validation) arrays of `task`, restricted to what its loss reads."""
+    from train import data as data_lib
+
+    splits = []
+    for split in ("train", "test"):
+        path = ensure_dataset(task, split, data, progress)
+        if task == "core":
+            arrays = data_lib.load_demos(str(path))
+            losses.check_demos(arrays)
+            keys = losses.DEMO_KEYS
+        else:
+            arrays = data_lib.load_collision(str(path))
+            losses.check_collisions(arrays)
+            keys = losses.COLLISION_KEYS
+        splits.append({k: np.asarray(arrays[k]) for k in keys})
+    return splits[0], splits[1]
+
+
+@functools.lru_cache(maxsize=4)
+def initial_params(seed: int, model_config: ModelConfig) -> dict:
+    """init_params(key(seed), model_config), computed once per process (read-only)."""
+    return init_params(jax.random.key(seed), model_config)
+
+
+def _check_run_config(run_dir: Path, config: TrainConfig) -> None:
+    path = run_dir / CONFIG_FILE
+    if path.is_file():
+        stored = config_lib.load_json(path)
+        diffs = config_lib.differences(stored, config, ignore=config_lib.RESUMABLE_FIELDS)
+        if diffs:
+            raise ValueError(f"{run_dir} holds a run with another config (stored != given): "
+                             f"{'; '.join(diffs)}; use a new --run_dir")
+    if jax.process_index() == 0:
+        config_lib.save_json(path, config)
+
+
+def run(config: TrainConfig, mesh=None) -> dict:
+    """Trains (or resumes) every task of `config`; exports the model; returns a summary."""
+    from train import loop
+
+    config_lib.validate(config)
+    run_dir = Path(config.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    _check_run_config(run_dir, config)
+    mesh = sharding.data_mesh() if mesh is None else mesh
+    initial = initial_params(config.seed, config.model)
+    exported, summary = {}, {"devices": mesh.size, "backend": jax.default_backend(),
+                             "tasks": {}}
+    for name in config_lib.TASKS:
+        directory = run_dir / name
+        if name not in config.tasks:
+            checkpointer = TrainCheckpointer(directory, config.model)
+            trained = checkpointer.best() is not None
+            exported[name] = (checkpointer.restore_best(initial[name]) if trained
+                              else initial[name])
+            summary["tasks"][name] = {"trained_in_this_call": False,
+                                      "has_trained_params": trained}
+            continue
+        train_data, val_data = load_task_data(name, config.data, config.progress)
+        loop_config = getattr(config, name)
+        task = (loop.core_task(config.model, config.loss, loop_config.eval_batch_size,
+                               config.seed) if name == "core" else
+                loop.collision_task(config.model, config.loss, loop_config.eval_batch_size))
+        began = time.perf_counter()
+        result = loop.fit(task, initial[name], train_data, val_data, loop=loop_config,
+                          optim=config.optim, seed=config.seed, directory=directory,
+                          model_config=config.model, mesh=mesh, progress=config.progress)
+        exported[name] = sharding.to_host(result.best_params)
+        epochs = result.epoch_seconds
+        summary["tasks"][name] = {
+            "trained_in_this_call": True, "has_trained_params": result.best_step is not None,
+            "num_train": len(next(iter(train_data.values()))),
+            "num_val": len(next(iter(val_data.values()))),
+            "steps_per_epoch": result.steps_per_epoch, "best_step": result.best_step,
+            "best_metrics": result.best_metrics, "seconds": time.perf_counter() - began,
+            # the first epoch of a call includes compilation
+            "first_epoch_seconds": epochs[0] if epochs else None,
+            "later_epoch_seconds_mean": float(np.mean(epochs[1:])) if len(epochs) > 1 else None,
+        }
+    if jax.process_index() == 0:
+        save_model(run_dir / MODEL_DIR, sharding.to_host(exported), config.model)
+        (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    """Parses flags (`--help` lists them), trains, prints the summary as JSON."""
+    sharding.maybe_initialize_distributed()
+    config = config_lib.parse_args(argv)
+    summary = run(config)
+    print(json.dumps(summary, indent=2))
+    return summary
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
