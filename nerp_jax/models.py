@@ -60,8 +60,12 @@ class ModelConfig:
                 raise ValueError(f"ModelConfig.{name} must be > 0, got {getattr(self, name)}")
         for name in ("sa1_widths", "sa2_widths", "global_widths", "collision_fc_widths"):
             widths = getattr(self, name)
-            if not widths or any(not isinstance(w, int) or w < 1 for w in widths):
-                raise ValueError(f"ModelConfig.{name} must be positive ints, got {widths!r}")
+            if (not isinstance(widths, tuple) or not widths
+                    or any(not isinstance(w, int) or w < 1 for w in widths)):
+                raise ValueError(
+                    f"ModelConfig.{name} must be a non-empty tuple of positive ints "
+                    f"(hashable, so the config can be a static jit argument), got {widths!r}"
+                )
 
 
 class MLPHead(nn.Module):
@@ -122,7 +126,10 @@ class NeRPCore(nn.Module):
         return self.encoder(nodes.astype(jnp.float32), mask)
 
     def select_logits(self, z: jnp.ndarray) -> jnp.ndarray:
-        """h_Phi before its sigmoid. z f32[..., hidden] -> f32[...]."""
+        """h_Phi before its sigmoid. z f32[..., hidden] -> f32[...].
+
+        A padding slot (z = 0) still gets a logit: mask it at the caller.
+        """
         _check_embedding(z, self.config.hidden)
         return self.selector(z)[..., 0]
 

@@ -251,7 +251,7 @@ def test_core_rejects_bad_input(core):
     with pytest.raises(ValueError, match="broadcast"):
         model.apply(p, jnp.zeros((N, SMALL.hidden)), jnp.zeros((N + 1, 3)), method=model.goal_logits)
     for bad in (dict(hidden=0), dict(hidden=18), dict(dropout_rate=1.0), dict(sa1_radius=0.0),
-                dict(sa2_ratio=1.5), dict(sa1_widths=())):
+                dict(sa2_ratio=1.5), dict(sa1_widths=()), dict(sa2_widths=[16, 16])):
         with pytest.raises(ValueError, match="ModelConfig"):
             ModelConfig(**bad)
     with pytest.raises(ValueError, match="config"):
