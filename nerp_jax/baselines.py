@@ -1,0 +1,210 @@
+"""Model-free baselines of the paper's Results, sharing the planner's search code.
+
+Both use only object alignment and the collision net u_xi (no selector, no proposals, no
+goal net), and return the same `PlanResult` as `nerp_jax.plan`:
+
+- Classical (heuristic, parallelized): pick a random object that is away from its goal;
+  if u_xi says its goal spot is free, move it there; otherwise move the object blocking
+  it (the highest collision score) to storage, sampling B storage spots in parallel and
+  rejecting those u_xi says collide. Greedy: one step, no lookahead.
+- Classical (random, parallelized): Algorithm 1's search (n_rollouts rollouts to the
+  horizon, first action of the least-error rollout) with that heuristic step inside the
+  rollouts in place of NeRP's networks.
+
+Storage spots are drawn uniformly in an xy box: `storage_region` if given (the robot knows
+its table), else the observed extent of all current and target clouds plus a margin.
+Spots overlapping another object's target cloud (by u_xi) are avoided while others exist.
+The heuristic is memoryless (it re-picks an object each call), which suits replanning.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field, replace
+
+import jax
+import jax.numpy as jnp
+
+from nerp_jax import validate
+from nerp_jax.planner import (
+    PlanConfig,
+    PlanProblem,
+    PlanResult,
+    SceneState,
+    StepOutcome,
+    call_checked,
+    candidate_collisions,
+    collides_with_others,
+    other_slots,
+    prepare,
+    rollout_search,
+    scan_length,
+    uniform_object_logits,
+)
+from nerp_jax.types import Observation
+
+BASELINES = ("heuristic", "random")
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    """Static baseline settings (hashable: a jit static argument)."""
+
+    # shared search settings: n_rollouts, B (storage samples), horizon, epsilon, tolerances,
+    # collision options; the NeRP ablation switches in it are unused here
+    search: PlanConfig = field(default_factory=PlanConfig)
+    storage_region: tuple[float, float, float, float] | None = None  # x_min,x_max,y_min,y_max (m)
+    storage_margin: float = 0.05  # m, growth of the observed extent when storage_region is None
+    avoid_goals: bool = True  # prefer storage spots clear of other objects' target clouds
+
+    def __post_init__(self):
+        if not isinstance(self.search, PlanConfig):
+            raise ValueError("BaselineConfig.search must be a PlanConfig")
+        if self.storage_region is not None:
+            region = tuple(float(v) for v in self.storage_region)
+            if len(region) != 4 or not (region[0] < region[1] and region[2] < region[3]):
+                raise ValueError(
+                    "BaselineConfig.storage_region must be (x_min, x_max, y_min, y_max) with "
+                    "min < max"
+                )
+        if not self.storage_margin >= 0.0:
+            raise ValueError("BaselineConfig.storage_margin must be >= 0")
+
+
+def storage_bounds(config: BaselineConfig, problem: PlanProblem, state: SceneState):
+    """(lo f32[2], hi f32[2]): the xy box storage spots are drawn from (m)."""
+    if config.storage_region is not None:
+        x0, x1, y0, y1 = config.storage_region
+        return jnp.array([x0, y0], jnp.float32), jnp.array([x1, y1], jnp.float32)
+    valid = jnp.concatenate([problem.mask, problem.mask])[:, None, None]
+    xy = jnp.concatenate([state.points, problem.target_points], axis=0)[..., :2]
+    lo = jnp.where(valid, xy, jnp.inf).min(axis=(0, 1)) - config.storage_margin
+    hi = jnp.where(valid, xy, -jnp.inf).max(axis=(0, 1)) + config.storage_margin
+    return lo, hi
+
+
+def heuristic_step(config: BaselineConfig, collision_params, bounds, problem: PlanProblem,
+                   state: SceneState, key: jax.Array) -> StepOutcome:
+    """One classical-heuristic move for one imagined scene (see module docstring)."""
+    search = config.search
+    num_slots, num_cand = problem.mask.shape[0], search.num_candidates
+    k_object, k_storage, k_pick = jax.random.split(key, 3)
+    obj = jax.random.categorical(
+        k_object, uniform_object_logits(state, problem, search.goal_tolerance))
+    to_goal = problem.target_centroids[obj] - state.centroids[obj]
+    if search.planar_deltas:
+        to_goal = to_goal.at[2].set(0.0)
+    others = other_slots(obj, num_slots)
+    hit, prob = candidate_collisions(
+        search, collision_params, state.points[obj], state.centroids[obj], problem.radius[obj],
+        to_goal[None], state.points[others], state.centroids[others], problem.radius[others],
+        problem.mask[others])
+    blocked = hit[0].any() if num_slots > 1 else jnp.bool_(False)
+    blocker = others[jnp.argmax(jnp.where(hit[0], prob[0], -1.0))] if num_slots > 1 else obj
+    mover = jnp.where(blocked, blocker, obj)
+
+    lo, hi = bounds
+    spots = jax.random.uniform(k_storage, (num_cand, 2), minval=lo, maxval=hi)
+    storage = jnp.concatenate(
+        [spots - state.centroids[mover, :2], jnp.zeros((num_cand, 1))], axis=-1)
+    free = ~collides_with_others(search, collision_params, problem, state, mover, storage)
+    pool = free
+    if config.avoid_goals:
+        rest = other_slots(mover, num_slots)
+        on_goal, _ = candidate_collisions(
+            search, collision_params, state.points[mover], state.centroids[mover],
+            problem.radius[mover], storage, problem.target_points[rest],
+            problem.target_centroids[rest], problem.radius[rest], problem.mask[rest])
+        clear = free & ~on_goal.any(-1)
+        pool = jnp.where(clear.any(), clear, free)
+    pick = jnp.argmax(jnp.where(pool, jax.random.gumbel(k_pick, (num_cand,)), -jnp.inf))
+    goal_only = jnp.arange(num_cand) == 0
+    return StepOutcome(
+        object=mover.astype(jnp.int32),
+        deltas=jnp.where(blocked, storage, jnp.broadcast_to(to_goal, (num_cand, 3))),
+        free=jnp.where(blocked, free, goal_only),
+        choice=jnp.where(blocked, pick, 0).astype(jnp.int32),
+    )
+
+
+def baseline_core(params, current: Observation, target: Observation, key: jax.Array,
+                  horizon: jax.Array, config: BaselineConfig, kind: str) -> PlanResult:
+    """Jit side of the baselines for one validated problem (no host checks)."""
+    search = config.search
+    if kind == "heuristic":  # greedy: one rollout of one step
+        search = replace(search, n_rollouts=1)
+        horizon = jnp.int32(1)
+    problem, state0, perm = prepare(current, target, search)
+    bounds = storage_bounds(config, problem, state0)
+    step = functools.partial(heuristic_step, replace(config, search=search),
+                             params["collision"], bounds)
+    return rollout_search(step, search, problem, state0, key, horizon, perm)
+
+
+_baseline_jit = jax.jit(baseline_core, static_argnames=("config", "kind"))
+
+
+@functools.partial(jax.jit, static_argnames=("config", "kind"))
+def _baseline_batch_jit(params, current, target, keys, horizons, config, kind):
+    core = functools.partial(baseline_core, config=config, kind=kind)
+    return jax.vmap(core, in_axes=(None, 0, 0, 0, 0))(params, current, target, keys, horizons)
+
+
+def _check(kind, params, current, target, config, batched):
+    if kind not in BASELINES:
+        raise ValueError(f"kind must be one of {BASELINES}, got {kind!r}")
+    if not isinstance(config, BaselineConfig):
+        raise ValueError(f"config must be a BaselineConfig, got {type(config).__name__}")
+    validate.check_params(params, required=("collision",))
+    return validate.check_observation_pair(
+        current, target, config.search.max_objects,
+        aligned=not config.search.align_objects, batched=batched)
+
+
+def plan_baseline(kind: str, params, current: Observation, target: Observation,
+                  key: jax.Array, config: BaselineConfig = BaselineConfig(),
+                  horizon: int | None = None) -> PlanResult:
+    """Next action of a model-free baseline for one scene.
+
+    Args:
+      kind: "heuristic" (greedy, parallel storage sampling) or "random" (Algorithm 1's
+        rollout search over heuristic steps with random object choices).
+      params: dict with a "collision" tree (u_xi); "core" is not used.
+      current, target: Observations, points f32[N,P,3] (m); aligned inside unless
+        config.search.align_objects is off.
+      key: PRNG key. config: static BaselineConfig. horizon: steps (random only; None:
+        the search config's rule).
+
+    Returns:
+      PlanResult as from `nerp_jax.plan`. Raises ValueError on bad input.
+    """
+    current, target = _check(kind, params, current, target, config, batched=False)
+    key = validate.check_key(key)
+    steps = scan_length(config.search.horizon_mode, current.num_slots)
+    horizon = jnp.int32(validate.check_horizon(horizon, steps))
+    return call_checked(_baseline_jit, params, current, target, key, horizon,
+                        config=config, kind=kind)
+
+
+def plan_baseline_batch(kind: str, params, current: Observation, target: Observation,
+                        keys: jax.Array, config: BaselineConfig = BaselineConfig(),
+                        horizon=None) -> PlanResult:
+    """`plan_baseline` for M problems (points f32[M,N,P,3]) with M keys; vmapped core."""
+    current, target = _check(kind, params, current, target, config, batched=True)
+    num = current.points.shape[0]
+    keys = validate.check_key(keys, batch_size=num)
+    horizons = validate.check_horizons(
+        horizon, num, scan_length(config.search.horizon_mode, current.num_slots))
+    return call_checked(_baseline_batch_jit, params, current, target, keys,
+                        jnp.asarray(horizons, jnp.int32), config=config, kind=kind)
+
+
+def heuristic_plan(params, current, target, key, config: BaselineConfig = BaselineConfig()):
+    """Classical (heuristic, parallelized): `plan_baseline("heuristic", ...)`."""
+    return plan_baseline("heuristic", params, current, target, key, config)
+
+
+def random_plan(params, current, target, key, config: BaselineConfig = BaselineConfig(),
+                horizon: int | None = None):
+    """Classical (random, parallelized): `plan_baseline("random", ...)`."""
+    return plan_baseline("random", params, current, target, key, config, horizon)
