@@ -1,0 +1,128 @@
+"""Benchmark of `nerp_jax.plan`: compile time and latency per object count, beside the
+Python-loop reference (`eval.reference_plan`) in the same run, plus decision agreement of
+the fidelity-trading options (sphere culling, bfloat16 u_xi) against dense float32.
+
+    python -m eval.bench_plan            # paper-sized config (10 rollouts x 64), GPU
+    python -m eval.bench_plan --quick    # CPU-sized PlanConfig.cpu(), fewer repeats
+
+Scenes are synthetic (box-like clouds of P points on a grid, goals a cyclic shift of the
+starts so every goal is blocked); params are untrained, which does not change the cost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from eval.reference_plan import reference_plan
+from nerp_jax import planner
+from nerp_jax.models import ModelConfig, init_params
+from nerp_jax.planner import PlanConfig, plan, scan_length
+from nerp_jax.types import make_observation
+
+
+def synthetic_scene(num_objects: int, points: int, seed: int = 0):
+    """(current, target) Observations of `num_objects` boxes, goals cyclically shifted."""
+    rng = np.random.default_rng(seed)
+    cols = int(np.ceil(np.sqrt(num_objects)))
+    grid = np.array([[0.3 + 0.14 * (k // cols), -0.3 + 0.14 * (k % cols), 0.04]
+                     for k in range(num_objects)])
+    half = rng.uniform(0.02, 0.04, (num_objects, 1, 3))
+    shape = rng.uniform(-1.0, 1.0, (num_objects, points, 3)) * half
+    colors = np.broadcast_to(rng.uniform(0, 1, (num_objects, 1, 3)), shape.shape)
+    current = make_observation(grid[:, None] + shape, colors)
+    target = make_observation(np.roll(grid, 1, axis=0)[:, None] + shape, colors)
+    return current, target
+
+
+def _time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def bench_one(params, config: PlanConfig, num_objects: int, points: int, repeats: int,
+              with_reference: bool) -> dict:
+    """Compile time (s), plan latency (s) and reference latency (s) at one object count."""
+    current, target = synthetic_scene(num_objects, points)
+    key = jax.random.key(0)
+    horizon = jnp.int32(0)
+    start = time.perf_counter()
+    compiled = planner._plan_jit.lower(params, current, target, key, horizon,
+                                       config=config).compile()
+    compile_s = time.perf_counter() - start
+    run = lambda: compiled(params, current, target, key, horizon)  # noqa: E731
+    jax.block_until_ready(run())
+    latency = _time(run, repeats)
+    row = {"objects": num_objects, "compile_s": compile_s, "plan_s": latency,
+           "steps": scan_length(config.horizon_mode, num_objects)}
+    if with_reference:
+        dense = dataclasses.replace(config, pair_budget=None)
+        reference_plan(params, current, target, key, dense)  # compiles its networks
+        row["reference_s"] = _time(lambda: reference_plan(params, current, target, key, dense),
+                                   1)
+    return row
+
+
+def agreement(params, config: PlanConfig, variant: PlanConfig, num_objects: int, points: int,
+              trials: int) -> float:
+    """Fraction of keys for which `variant` picks the same object and delta as `config`."""
+    current, target = synthetic_scene(num_objects, points, seed=1)
+    same = 0
+    for seed in range(trials):
+        key = jax.random.key(100 + seed)
+        a, b = plan(params, current, target, key, config), plan(params, current, target, key,
+                                                                 variant)
+        same += int(a.object) == int(b.object) and np.allclose(a.delta, b.delta, atol=1e-5)
+    return same / trials
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="CPU-sized config, few repeats")
+    parser.add_argument("--objects", type=int, nargs="+", default=[3, 5, 8, 12])
+    parser.add_argument("--points", type=int, default=256, help="points per object P")
+    parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument("--no-reference", action="store_true")
+    parser.add_argument("--agreement-trials", type=int, default=None)
+    args = parser.parse_args(argv)
+    model = ModelConfig()
+    config = (PlanConfig.cpu(model=model) if args.quick else PlanConfig.paper(model=model))
+    repeats = args.repeats or (3 if args.quick else 10)
+    trials = args.agreement_trials if args.agreement_trials is not None else (
+        2 if args.quick else 10)
+    params = init_params(jax.random.key(0), model)
+    print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax "
+          f"{jax.__version__}")
+    print(f"config: n_rollouts={config.n_rollouts} B={config.num_candidates} "
+          f"pair_budget={config.pair_budget} horizon={config.horizon_mode} P={args.points}")
+    print(f"{'objects':>7} {'steps':>5} {'compile s':>9} {'plan ms':>9} {'reference s':>11} "
+          f"{'speedup':>8}")
+    for n in args.objects:
+        row = bench_one(params, config, n, args.points, repeats, not args.no_reference)
+        ref = row.get("reference_s")
+        print(f"{n:>7} {row['steps']:>5} {row['compile_s']:>9.1f} {1e3 * row['plan_s']:>9.1f} "
+              + (f"{ref:>11.2f} {ref / row['plan_s']:>7.1f}x" if ref else f"{'-':>11} {'-':>8}"),
+              flush=True)
+    if trials:
+        n = 8 if 8 in args.objects else args.objects[0]
+        dense = dataclasses.replace(config, pair_budget=None)
+        for name, variant in (
+            ("pair_budget=2B (sphere culling) vs dense", dataclasses.replace(
+                dense, pair_budget=2 * config.num_candidates)),
+            ("bfloat16 u_xi vs float32", dataclasses.replace(dense, collision_dtype="bfloat16")),
+        ):
+            frac = agreement(params, dense, variant, n, args.points, trials)
+            print(f"same decision, {name}, {n} objects: {frac:.2f} of {trials} keys")
+
+
+if __name__ == "__main__":
+    main()
