@@ -19,7 +19,8 @@ free.
 Storage spots: `num_storage_samples` spots are drawn at once, uniformly over the table
 top, with the occupant's fixed yaw; those whose footprint leaves the table (minus
 `edge_margin`) or comes closer than `storage_clearance` to another object are dropped
-(exact footprint tests, after a vectorised bounding-circle prefilter). With
+(exact footprint tests, after a vectorised bounding-circle prefilter), as are spots
+outside the Panda's top-down reach (`storage_reach`). With
 `avoid_goals`, spots that would block a pending goal are tried last. The survivors are
 verified in batches of `settle_batch` with the physics settle (`envs.settle`), and the
 first valid one is executed. A goal move is verified the same way. The executed move
@@ -56,6 +57,8 @@ class ExpertConfig:
     storage_clearance: float = 0.01  # least footprint gap of a storage spot to other objects
     goal_clearance: float = 0.002  # a goal is occupied when another footprint is this close
     edge_margin: float = 0.02  # storage footprints stay this far inside the table edges
+    storage_reach: tuple[float, float] = (0.30, 0.78)  # xy distance range of storage spots
+    # from the Panda base at the world origin (m): its top-down reach, as in ProblemConfig
     avoid_goals: bool = True  # try storage spots that block no pending goal first
     prefer_free_goals: bool = True  # pick among objects whose goal is free first (False: paper)
     max_failed_attempts: int = 8  # rejected moves tolerated before the expert gives up
@@ -68,6 +71,9 @@ class ExpertConfig:
         for name in ("goal_tolerance", "storage_clearance", "goal_clearance", "edge_margin"):
             if getattr(self, name) < 0:
                 raise ValueError(f"ExpertConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.storage_reach[0] < self.storage_reach[1]:
+            raise ValueError(f"ExpertConfig.storage_reach must be 0 <= lo < hi, got "
+                             f"{self.storage_reach}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,8 +139,9 @@ def storage_candidates(problem: Problem, positions: np.ndarray, j: int,
                        rng: np.random.Generator, config: ExpertConfig) -> np.ndarray:
     """f64[K',3] feasible storage spots for object j, random order, best class first.
 
-    Feasible: footprint inside the table shrunk by edge_margin and at least
-    storage_clearance away from every other object's current footprint. With
+    Feasible: footprint inside the table shrunk by edge_margin, centre within
+    storage_reach of the Panda base, and at least storage_clearance away from every
+    other object's current footprint. With
     avoid_goals, spots clear of every other pending object's goal come first.
     """
     n, half, centre = problem.num_objects, problem.table_half_extents, problem.table_center
@@ -143,7 +150,9 @@ def storage_candidates(problem: Problem, positions: np.ndarray, j: int,
     foot = placed_footprint(problem.shapes[j], np.zeros(3), problem.yaw[j])  # [V,2] at origin
     limit = half - config.edge_margin
     inside = np.all(np.abs(xy[:, None, :] + foot[None] - centre) <= limit, axis=(1, 2))
-    spots = spots[inside]
+    reach = np.linalg.norm(xy, axis=1)
+    lo, hi = config.storage_reach
+    spots = spots[inside & (reach >= lo) & (reach <= hi)]
     others = [(k, positions[k]) for k in range(n) if k != j]
     spots = spots[~_blocked(problem, j, spots, others, config.storage_clearance)]
     if config.avoid_goals and len(spots):

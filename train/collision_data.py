@@ -29,6 +29,7 @@ Train pairs use train-split shapes, test pairs test-split shapes (`envs.objects`
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import mujoco
 import numpy as np
@@ -209,9 +210,11 @@ def summarize(arrays: dict[str, np.ndarray], near_band: float) -> dict:
 
 
 def generate_collision(out_dir: str, config: CollisionDataConfig, num_pairs: int,
-                       pairs_per_shard: int = 5000, progress: bool = True) -> dict:
+                       pairs_per_shard: int = 5000, progress: bool = True,
+                       workers: int = 1) -> dict:
     """Generates (or resumes) a collision dataset of `num_pairs` pairs; returns meta."""
     return data_lib.generate_sharded(
         out_dir, kind="collision", split=config.split, config=config, num_items=num_pairs,
-        items_per_shard=pairs_per_shard, make_item=lambda i: make_pair(config, i),
-        summarize=lambda a: summarize(a, config.near_band), progress=progress)
+        items_per_shard=pairs_per_shard, make_item=functools.partial(make_pair, config),
+        summarize=functools.partial(summarize, near_band=config.near_band),
+        progress=progress, workers=workers)

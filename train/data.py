@@ -1,9 +1,21 @@
 """Training datasets: on-disk format, resumable sharded generation, loading, entry point.
 
-Usage:
+Usage (`python -m train.data --help` lists every flag):
 
-    python -m train.data --kind demos --num-problems 7000 --objects 5 --out data/demos
-    python -m train.data --kind collision --num-pairs 20000 --split test --out data/coll_test
+    python -m train.data --kind demos --num-problems 7000 --objects 5 --out data/demos_train
+    python -m train.data --kind demos --split test --num-problems 500 --out data/demos_test
+    python -m train.data --kind collision --num-pairs 200000 --out data/collision_train
+    python -m train.data --kind collision --split test --num-pairs 10000 --out data/collision_test
+
+Generation is seeded (item i from seed + i), shows a tqdm progress bar, and resumes: run
+the same command again after an interruption and it skips finished shards and redoes
+the partial one, giving exactly the files of an uninterrupted run. `--workers K`
+generates K shards in parallel processes. Demonstrations: each problem is drawn by
+`envs.problems.generate_problem`, solved by the model-based expert (`envs.expert`, its
+placements verified by the batched physics settle of `envs.settle`; `--backend c` is C
+MuJoCo for CPUs, `--backend mjx` the jitted, vmapped MJX settle for accelerators), and
+observed by the overhead camera before every move and at the goal (`observer` "c" casts
+the camera's rays with C MuJoCo, no jit per scene; "mjx" calls `envs.camera.observe`).
 
 On-disk format
 --------------
@@ -27,7 +39,9 @@ n..N-1 are padding with zeros and mask False), P = `points_store`:
   centroids of the camera clouds (`envs.camera.observe`, all P_obs points);
 - `mask bool[S,N]`; `selected int32[S]` the moved object; `delta f32[S,3]` its
   translation (m, settled position after minus before); `goal_reached bool[S]` whether
-  the move put it within 5 mm of its goal; `problem_id int32[S]`; `step int32[S]`;
+  the move put it within 5 mm of its goal; `problem_id int32[S]`; `step int32[S]` (the
+  move's index in its problem's expert run; a move whose object the camera did not see
+  now or at the target is dropped, so steps can have gaps);
 - `cur_points f16[S,N,P,3]`, `tgt_points f16[S,N,P,3]`: the camera clouds, a random
   subset of P points of each (world frame, m);
 - `true_pos f32[S,N,3]`, `goal_pos f32[S,N,3]`: simulator bottom-centre positions
@@ -37,6 +51,9 @@ n..N-1 are padding with zeros and mask False), P = `points_store`:
   `problem_num_steps int32[Q]` (expert moves), `problem_optimal_length int32[Q]`
   (n' + MFVS, `envs.plan_length`). Problems the expert failed keep their per-problem
   row but contribute no samples unless `keep_failed` was set.
+Size: about 4 KB per demonstration sample at N = 5, P = 64 (a 5-object problem gives
+about 6.5 samples, so 7000 problems take about 180 MB); collision pairs take 6 KB each
+at P = 256 (float32).
 Collision shards (`kind == "collision"`), M pairs: `points_a f32[M,P,3]`, `points_b
 f32[M,P,3]` (world frame, m), `collides bool[M]`, `distance f32[M]` (exact signed
 distance between the two convex meshes, m, negative when penetrating), plus
@@ -48,12 +65,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 from typing import Callable
 
+import jax
+import mujoco
 import numpy as np
 from tqdm import tqdm
+
+from envs import camera, expert, plan_length, problems, scene as scene_lib
+from envs.camera import CameraConfig
+from envs.expert import ExpertConfig
+from envs.problems import ProblemConfig
 
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
@@ -114,24 +139,44 @@ def stack_items(items: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([np.asarray(it[k]) for it in items]) for k in items[0]}
 
 
+def _make_shard(path: str, first: int, stop: int, make_item: Callable, bar=None) -> str:
+    """Generates items [first, stop) and writes them as one shard (atomically)."""
+    items = []
+    for i in range(first, stop):
+        items.append(make_item(i))
+        if bar is not None:
+            bar.update(1)
+    write_shard(path, stack_items(items))
+    return path
+
+
+def _shard_entry(out_dir: str, k: int, items: list[int]) -> dict:
+    with np.load(os.path.join(out_dir, shard_name(k))) as z:
+        sample_keys = [f for f in z.files if not f.startswith(ITEM_PREFIX)]
+        num_samples = int(z[sample_keys[0]].shape[0]) if sample_keys else 0
+    return dict(file=shard_name(k), items=items, num_samples=num_samples)
+
+
 def generate_sharded(out_dir: str, *, kind: str, split: str, config, num_items: int,
                      items_per_shard: int, make_item: Callable[[int], dict],
                      summarize: Callable[[dict], dict] | None = None,
-                     progress: bool = True) -> dict:
+                     progress: bool = True, workers: int = 1) -> dict:
     """Generates a dataset of `num_items` items into `out_dir`, resuming if present.
 
     Args:
       make_item: item index -> dict of arrays (sample arrays with a leading sample axis,
         `problem_*` arrays with a leading axis of length 1); must depend only on the
-        index and `config` so that a resumed run equals an uninterrupted one.
+        index and `config` so that a resumed run equals an uninterrupted one. Picklable
+        (e.g. a functools.partial of a module-level function) when workers > 1.
       summarize: all arrays concatenated -> JSON-able statistics for `meta["summary"]`.
+      workers: processes generating shards in parallel (1: in this process).
     Returns:
       the final meta dict. Finished shards are skipped; a shard interrupted mid-way
       (only its temporary file exists) is regenerated from its first item.
     """
-    if num_items < 1 or items_per_shard < 1:
-        raise ValueError(f"num_items ({num_items}) and items_per_shard ({items_per_shard}) "
-                         "must be positive")
+    if num_items < 1 or items_per_shard < 1 or workers < 1:
+        raise ValueError(f"num_items ({num_items}), items_per_shard ({items_per_shard}) "
+                         f"and workers ({workers}) must be positive")
     os.makedirs(out_dir, exist_ok=True)
     num_shards = -(-num_items // items_per_shard)
     header = dict(format_version=FORMAT_VERSION, kind=kind, split=split,
@@ -143,28 +188,42 @@ def generate_sharded(out_dir: str, *, kind: str, split: str, config, num_items: 
         if mismatched:
             raise ValueError(f"{out_dir!r} holds a dataset made with different settings "
                              f"({', '.join(mismatched)}); use another directory")
-    shards = []
-    bar = tqdm(total=num_items, desc=f"{kind} ({split})", disable=not progress, unit="item")
-    for k in range(num_shards):
-        path = os.path.join(out_dir, shard_name(k))
-        first, stop = k * items_per_shard, min((k + 1) * items_per_shard, num_items)
+    ranges = [[k * items_per_shard, min((k + 1) * items_per_shard, num_items)]
+              for k in range(num_shards)]
+    paths = [os.path.join(out_dir, shard_name(k)) for k in range(num_shards)]
+    for path in paths:
         if os.path.exists(path + ".tmp"):
             os.remove(path + ".tmp")  # left by an interrupted write
-        if not os.path.isfile(path):
-            items = []
-            for i in range(first, stop):
-                items.append(make_item(i))
-                bar.update(1)
-            write_shard(path, stack_items(items))
-        else:
-            bar.update(stop - first)
-        with np.load(path) as z:
-            sample_keys = [f for f in z.files if not f.startswith(ITEM_PREFIX)]
-            num_samples = int(z[sample_keys[0]].shape[0]) if sample_keys else 0
-        shards.append(dict(file=shard_name(k), items=[first, stop], num_samples=num_samples))
+    finished = {k: _shard_entry(out_dir, k, ranges[k]) for k in range(num_shards)
+                if os.path.isfile(paths[k])}
+    todo = [k for k in range(num_shards) if k not in finished]
+
+    def record(k):
+        finished[k] = _shard_entry(out_dir, k, ranges[k])
+        shards = [finished[j] for j in sorted(finished)]
         write_meta(out_dir, dict(header, shards=shards, complete=False,
                                  num_samples=sum(s["num_samples"] for s in shards)))
+
+    bar = tqdm(total=num_items, desc=f"{kind} ({split})", disable=not progress, unit="item")
+    bar.update(sum(stop - first for k, (first, stop) in enumerate(ranges) if k in finished))
+    if workers == 1:
+        for k in todo:
+            _make_shard(paths[k], *ranges[k], make_item, bar)
+            record(k)
+    else:
+        import concurrent.futures
+        import multiprocessing
+
+        context = multiprocessing.get_context("spawn")  # jax is not fork-safe
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+            jobs = {pool.submit(_make_shard, paths[k], *ranges[k], make_item): k for k in todo}
+            for job in concurrent.futures.as_completed(jobs):
+                job.result()
+                k = jobs[job]
+                bar.update(ranges[k][1] - ranges[k][0])
+                record(k)
     bar.close()
+    shards = [finished[k] for k in range(num_shards)]
     meta = dict(header, shards=shards, complete=True,
                 num_samples=sum(s["num_samples"] for s in shards))
     if summarize is not None:
@@ -198,22 +257,10 @@ def load_collision(path: str) -> dict[str, np.ndarray]:
 
 
 # ------------------------------------------------------------------ demonstrations
-def _default(factory_path: str):
-    """default_factory importing a config class lazily (keeps `import train.data` light)."""
-    module, name = factory_path.rsplit(".", 1)
+def _settle_config():
+    from envs.settle import SettleConfig  # imported on use: it pulls in MJX
 
-    def make():
-        import importlib
-
-        return getattr(importlib.import_module(module), name)()
-
-    return dataclasses.field(default_factory=make)
-
-
-def _problem_config(**overrides):
-    from envs.problems import ProblemConfig
-
-    return ProblemConfig(**overrides)
+    return SettleConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -228,12 +275,10 @@ class DemoConfig:
     keep_failed: bool = False  # also store the moves of problems the expert failed
     backend: str = "c"  # settle backend: "c" (C MuJoCo, CPU) or "mjx" (batched, GPU)
     observer: str = "c"  # camera: "c" (mj_multiRay, no per-scene jit) or "mjx" (envs.camera)
-    expert: object = _default("envs.expert.ExpertConfig")  # the expert's settings
-    settle: object = _default("envs.settle.SettleConfig")  # physics settle settings
-    camera: object = _default("envs.camera.CameraConfig")  # camera and point sampling
-    # Problem generation. min_reach 0.30 m: with the default 0.25 m about 40 % of the
-    # problems put an object where the Panda cannot reach top-down (settle: UNREACHABLE).
-    problem: object = dataclasses.field(default_factory=lambda: _problem_config(min_reach=0.30))
+    expert: ExpertConfig = dataclasses.field(default_factory=ExpertConfig)  # the expert
+    settle: "SettleConfig" = dataclasses.field(default_factory=_settle_config)  # physics settle
+    camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)  # camera model
+    problem: ProblemConfig = dataclasses.field(default_factory=ProblemConfig)  # problems
 
     def __post_init__(self):
         if self.split not in ("train", "test"):
@@ -265,10 +310,6 @@ def observe_points_c(scene, positions: np.ndarray, rng: np.random.Generator, con
     Returns:
       points f32[T,N,P,3] (world, m; zeros where invalid) and mask bool[T,N].
     """
-    import mujoco
-
-    from envs import camera, scene as scene_lib
-
     if config.see_robot:
         raise ValueError("observe_points_c casts rays with the Panda transparent only")
     model, data = scene.mj_model, mujoco.MjData(scene.mj_model)
@@ -309,10 +350,6 @@ def _observe(scene, positions, key, rng, config: DemoConfig):
     """Camera clouds f32[T,N,P,3] and masks bool[T,N] of T object arrangements."""
     if config.observer == "c":
         return observe_points_c(scene, positions, rng, config.camera, config.slots)
-    import jax
-
-    from envs import camera, scene as scene_lib
-
     out = [camera.observe(scene, scene_lib.object_qpos(scene, state),
                           jax.random.fold_in(key, t), config.camera, config.slots)
            for t, state in enumerate(positions)]
@@ -322,10 +359,6 @@ def _observe(scene, positions, key, rng, config: DemoConfig):
 
 def make_demo_item(config: DemoConfig, index: int) -> dict[str, np.ndarray]:
     """Solves problem `index` with the expert and turns every move into a sample."""
-    import jax
-
-    from envs import expert, plan_length, problems, scene as scene_lib
-
     seed = config.seed + index
     problem = problems.generate_problem(seed, config.num_objects, config.split, config.problem)
     scene = scene_lib.build_scene(problem)
@@ -348,9 +381,11 @@ def make_demo_item(config: DemoConfig, index: int) -> dict[str, np.ndarray]:
                          f"{tgt_points.shape[-2]} points per object")
     subset = np.sort(rng.choice(tgt_points.shape[-2], config.points_store, replace=False))
     pad = lambda a: np.pad(a, [(0, 0), (0, slots - n), (0, 0)])  # noqa: E731
-    return {
-        "nodes": nodes.astype(np.float32),
-        "mask": mask_now & mask[None],
+    both = mask_now & mask[None]
+    rows = np.flatnonzero(both[np.arange(num), result.moved[:num]])  # moved object seen
+    samples = {
+        "nodes": np.where(both[..., None], nodes, 0.0).astype(np.float32),
+        "mask": both,
         "selected": result.moved[:num].astype(np.int32),
         "delta": result.deltas[:num].astype(np.float32),
         "goal_reached": result.goal_reached[:num],
@@ -362,6 +397,8 @@ def make_demo_item(config: DemoConfig, index: int) -> dict[str, np.ndarray]:
         "true_pos": pad(result.positions[:num]).astype(np.float32),
         "goal_pos": np.broadcast_to(pad(problem.goal_pos[None])[0], (num, slots, 3))
         .astype(np.float32),
+    }
+    return {k: v[rows] for k, v in samples.items()} | {
         "problem_index": np.array([index], np.int32),
         "problem_seed": np.array([seed], np.int64),
         "problem_num_objects": np.array([n], np.int32),
@@ -384,12 +421,13 @@ def summarize_demos(arrays: dict[str, np.ndarray]) -> dict:
 
 
 def generate_demos(out_dir: str, config: DemoConfig, num_problems: int,
-                   problems_per_shard: int = 100, progress: bool = True) -> dict:
+                   problems_per_shard: int = 100, progress: bool = True,
+                   workers: int = 1) -> dict:
     """Generates (or resumes) a demonstration dataset of `num_problems`; returns meta."""
     return generate_sharded(out_dir, kind="demos", split=config.split, config=config,
                             num_items=num_problems, items_per_shard=problems_per_shard,
-                            make_item=lambda i: make_demo_item(config, i),
-                            summarize=summarize_demos, progress=progress)
+                            make_item=functools.partial(make_demo_item, config),
+                            summarize=summarize_demos, progress=progress, workers=workers)
 
 
 def main(argv=None) -> dict:
@@ -411,22 +449,26 @@ def main(argv=None) -> dict:
     parser.add_argument("--seed", type=int, default=0, help="item i uses seed + i")
     parser.add_argument("--backend", choices=("c", "mjx"), default="c",
                         help="settle physics: C MuJoCo (CPU) or batched MJX (GPU)")
+    parser.add_argument("--observer", choices=("c", "mjx"), default="c",
+                        help="demos camera: C MuJoCo ray casts or envs.camera (MJX)")
     parser.add_argument("--per-shard", type=int, default=0,
                         help="items per shard (0: 100 problems or 5000 pairs)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes generating shards in parallel")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.kind == "demos":
         config = DemoConfig(seed=args.seed, split=args.split, num_objects=args.objects,
                             max_objects=args.max_objects, points_store=args.points_store,
-                            backend=args.backend)
+                            backend=args.backend, observer=args.observer)
         meta = generate_demos(args.out, config, args.num_problems, args.per_shard or 100,
-                              progress=not args.quiet)
+                              progress=not args.quiet, workers=args.workers)
     else:
         from train.collision_data import CollisionDataConfig, generate_collision
 
         config = CollisionDataConfig(seed=args.seed, split=args.split)
         meta = generate_collision(args.out, config, args.num_pairs, args.per_shard or 5000,
-                                  progress=not args.quiet)
+                                  progress=not args.quiet, workers=args.workers)
     print(json.dumps({k: meta[k] for k in ("kind", "split", "num_items", "num_samples")}
                      | {"summary": meta.get("summary")}, indent=2))
     return meta

@@ -64,6 +64,7 @@ def test_storage_candidates_are_feasible_and_prefer_free_space():
     np.testing.assert_allclose(spots[:, 2], problem.table_height)
     on_goal = []
     for s in spots:
+        assert 0.30 <= np.hypot(*s[:2]) <= 0.78
         assert footprint_inside_table(problem.table_center, problem.table_half_extents,
                                       problem.shapes[1], s, problem.yaw[1], config.edge_margin)
         for k in (0, 2):
@@ -80,7 +81,7 @@ def test_storage_candidates_are_feasible_and_prefer_free_space():
     rng = np.random.default_rng(0)
     xy = problem.table_center + rng.uniform(-1, 1, (400, 2)) * problem.table_half_extents
     feasible = sum(
-        footprint_inside_table(problem.table_center, problem.table_half_extents,
+        0.30 <= np.hypot(x, y) <= 0.78 and footprint_inside_table(problem.table_center, problem.table_half_extents,
                                problem.shapes[1], [x, y, 0.4], problem.yaw[1],
                                config.edge_margin)
         and not any(objects_overlap(problem.shapes[1], [x, y, 0.4], problem.yaw[1],
@@ -134,3 +135,5 @@ def test_bad_input():
         expert.solve(problem, expert.footprint_verifier(problem), positions=np.zeros((3, 3)))
     with pytest.raises(ValueError, match="settle_batch"):
         expert.ExpertConfig(settle_batch=0)
+    with pytest.raises(ValueError, match="storage_reach"):
+        expert.ExpertConfig(storage_reach=(0.5, 0.4))

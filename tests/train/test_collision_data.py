@@ -125,3 +125,16 @@ def test_config_validation():
         cd.CollisionDataConfig(near_band=0.1)
     with pytest.raises(ValueError, match="collide_fraction"):
         cd.CollisionDataConfig(collide_fraction=1.5)
+
+
+@pytest.mark.timeout(120)
+def test_parallel_workers_write_the_same_dataset(tmp_path):
+    config = cd.CollisionDataConfig(seed=2, num_points=8)
+    serial = cd.generate_collision(str(tmp_path / "serial"), config, 6, 2, progress=False)
+    parallel = cd.generate_collision(str(tmp_path / "parallel"), config, 6, 2, progress=False,
+                                     workers=2)
+    assert serial == parallel
+    a = data_lib.load_collision(str(tmp_path / "serial"))
+    b = data_lib.load_collision(str(tmp_path / "parallel"))
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])

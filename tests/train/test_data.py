@@ -106,3 +106,27 @@ def test_bad_arguments(tmp_path):
     make(tmp_path / "d", num_items=2)
     with pytest.raises(ValueError, match="not a collision dataset"):
         data.load_collision(str(tmp_path / "d"))
+
+
+# ---------------------------------------------------------------- camera twin
+@pytest.mark.timeout(300)
+def test_c_observer_sees_the_same_pixels_as_the_mjx_camera():
+    import jax
+
+    from envs import camera, problems, scene as scene_lib
+
+    problem = problems.generate_problem(2, 3, "test")
+    scene = scene_lib.build_scene(problem)
+    config = camera.CameraConfig(width=48, height=48)
+    points, mask = data.observe_points_c(scene, problem.start_pos[None],
+                                         np.random.default_rng(0), config, 4)
+    obs = camera.observe(scene, scene_lib.object_qpos(scene, problem.start_pos),
+                         jax.random.key(0), config, 4)
+    np.testing.assert_array_equal(mask[0], np.asarray(obs.mask))
+    for k in range(3):
+        ours = np.unique(np.round(points[0, k], 4), axis=0)
+        theirs = np.unique(np.round(np.asarray(obs.points[k]), 4), axis=0)
+        # Both resample the same pixel hits with replacement; with P >> pixels nearly
+        # every pixel shows up in both, and every point is a hit of the other's set.
+        dist = np.linalg.norm(ours[:, None] - theirs[None], axis=-1).min(axis=1)
+        assert np.max(dist) < 2e-4 and abs(len(ours) - len(theirs)) <= 2
