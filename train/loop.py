@@ -223,24 +223,26 @@ class MetricsLog:
 
 
 def plot_curves(records: list[dict], path, title: str) -> None:
-    """PNG of training terms (left) and validation metrics (right) against step."""
+    """PNG of training terms, validation losses and validation scores against step."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_train, ax_val) = plt.subplots(1, 2, figsize=(11, 4))
-    for ax, kind in ((ax_train, "train"), (ax_val, "val")):
+    skip = ("step", "epoch", "seconds", "epoch_seconds", "nonfinite")
+    is_loss = lambda name: "loss" in name or "l2" in name  # noqa: E731
+    panels = (("train", "train", lambda name: True), ("val", "validation losses", is_loss),
+              ("val", "validation scores", lambda name: not is_loss(name)))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for ax, (kind, label, keep) in zip(axes, panels):
         rows = [r for r in records if r["kind"] == kind]
-        names = sorted({k for r in rows for k, v in r.items()
-                        if isinstance(v, (int, float)) and k not in
-                        ("step", "epoch", "seconds", "epoch_seconds", "nonfinite")})
+        names = sorted({k for r in rows for k, v in r.items() if k not in skip and keep(k)
+                        and isinstance(v, (int, float))})
         for name in names:
             points = [(r["step"], r[name]) for r in rows if r.get(name) is not None]
-            if points:
-                ax.plot(*zip(*points), label=name, marker="." if kind == "val" else None)
+            ax.plot(*zip(*points), label=name, marker="." if kind == "val" else None)
         ax.set_xlabel("step")
-        ax.set_title(f"{title}: {kind}")
+        ax.set_title(f"{title}: {label}")
         ax.grid(alpha=0.3)
         if names:
             ax.legend(fontsize=7)

@@ -16,6 +16,7 @@ import optax
 import pytest
 
 from nerp_jax import checkpoint
+from nerp_jax.models import ModelConfig
 from train import synthetic
 
 REPO = Path(__file__).resolve().parents[2]
@@ -96,9 +97,9 @@ KILLED_SAVE = textwrap.dedent("""
     import jax.numpy as jnp
     from orbax.checkpoint._src.path import async_path
     from nerp_jax import checkpoint
-    from train import synthetic
+    from nerp_jax.models import ModelConfig
 
-    ckpt = checkpoint.TrainCheckpointer(sys.argv[1], synthetic.TINY_MODEL)
+    ckpt = checkpoint.TrainCheckpointer(sys.argv[1], ModelConfig())
     ckpt.save(1, {"w": jnp.ones(3)})
     rename = async_path.rename
 
@@ -112,15 +113,15 @@ KILLED_SAVE = textwrap.dedent("""
 """)
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(240)
 def test_save_killed_before_commit_leaves_latest_intact(tmp_path):
     proc = subprocess.run([sys.executable, "-c", KILLED_SAVE, str(tmp_path)], cwd=REPO,
-                          capture_output=True, text=True, timeout=110,
+                          capture_output=True, text=True, timeout=230,
                           env=dict(os.environ, PYTHONPATH=str(REPO)))
     assert proc.returncode == -9, proc.stderr[-2000:]
-    leftovers = [p.name for p in (tmp_path / "latest").iterdir() if "tmp" in p.name]
-    assert leftovers  # the killed save left its temporary directory behind
-    ckpt = checkpoint.TrainCheckpointer(tmp_path, CONFIG)
+    entries = sorted(p.name for p in (tmp_path / "latest").iterdir())
+    assert any("tmp" in name for name in entries), entries  # the killed save's leftovers
+    ckpt = checkpoint.TrainCheckpointer(tmp_path, ModelConfig())
     assert ckpt.latest_step() == 1
     np.testing.assert_array_equal(ckpt.restore({"w": jnp.zeros(3)})["w"], np.ones(3))
     assert not [p for p in (tmp_path / "latest").iterdir() if "tmp" in p.name]

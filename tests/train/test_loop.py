@@ -147,7 +147,9 @@ def test_collision_net_training_lowers_its_loss(workdir):
                       optim=CONFIG.optim, seed=CONFIG.seed, directory=directory,
                       model_config=CONFIG.model)
     train = _records(directory, "train")
-    assert np.mean([r["loss"] for r in train[-2:]]) < train[0]["loss"]
+    val = _records(directory, "val")
+    assert np.mean([r["loss"] for r in train[-4:]]) < 0.95 * train[0]["loss"]
+    assert val[-1]["val_loss"] < val[0]["val_loss"]
     assert result.best_metrics["collision_accuracy"] > 0.5
     assert set(result.best_metrics) >= {"collision_precision", "collision_recall"}
 

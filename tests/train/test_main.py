@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
@@ -18,15 +15,13 @@ from train import config as config_lib
 from train import main, synthetic
 from train.config import TrainConfig
 
-REPO = Path(__file__).resolve().parents[2]
 
-
-def test_help_lists_every_flag_with_its_comment():
-    proc = subprocess.run([sys.executable, "-m", "train.main", "--help"], cwd=REPO,
-                          capture_output=True, text=True, timeout=120,
-                          env=dict(os.environ, PYTHONPATH=str(REPO)))
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    text = " ".join(proc.stdout.split())
+def test_help_lists_every_flag_with_its_comment(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main.main(["--help"])
+    assert exit_info.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert text.startswith("usage: python -m train.main")
     for flag in config_lib.flatten(TrainConfig()):
         assert f"--{flag} " in text, flag
     assert "passes over the training split (default: 50)" in text
@@ -98,7 +93,7 @@ def test_rerun_resumes_and_changed_config_is_refused(finished_run):
                                            "has_trained_params": True}
     changed = dataclasses.replace(config, seed=1,
                                   optim=dataclasses.replace(config.optim, learning_rate=0.1))
-    with pytest.raises(ValueError, match=r"learning_rate: 0.01 != 0.1.*seed: 0 != 1"):
+    with pytest.raises(ValueError, match=r"learning_rate: 0.03 != 0.1.*seed: 0 != 1"):
         main.run(changed)
     with pytest.raises(ValueError, match="no complete dataset"):
         main.run(dataclasses.replace(config, run_dir=config.run_dir + "_new",

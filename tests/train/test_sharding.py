@@ -31,10 +31,10 @@ def _run_chunk(params, train, mesh):
     state = loop.TrainState(step=np.int32(7), params=params, opt_state=optimizer.init(params))
     state = sharding.put_replicated(sharding.to_host(state), mesh)
     data = sharding.put_replicated(train, mesh)
-    out = chunk(state, data, 1, 2, NUM_STEPS)
-    hlo = (chunk.lower(state, data, 1, 2, NUM_STEPS).compile().as_text()
-           if mesh.size > 1 else "")
-    return sharding.to_host(out), hlo
+    if mesh.size == 1:  # same compiled function as the training loop (cached)
+        return sharding.to_host(chunk(state, data, 1, 2, NUM_STEPS)), ""
+    compiled = chunk.lower(state, data, 1, 2, NUM_STEPS).compile()
+    return sharding.to_host(compiled(state, data, 1, 2, NUM_STEPS)), compiled.as_text()
 
 
 TWO_DEVICES = textwrap.dedent("""
@@ -77,7 +77,7 @@ def test_one_and_two_devices_agree(tmp_path):
         np.testing.assert_allclose(two_sums[name], one_sums[name], rtol=2e-5, atol=1e-6,
                                    err_msg=name)
     for a, b in zip(jax.tree_util.tree_leaves(two_state), jax.tree_util.tree_leaves(one_state)):
-        np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-6)
+        np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-5)  # Adagrad divides by |g|
     moved = [np.abs(a - b).max() for a, b in zip(jax.tree_util.tree_leaves(one_state.params),
                                                  jax.tree_util.tree_leaves(params))]
     assert max(moved) > 1e-3  # the compared steps did change the parameters
