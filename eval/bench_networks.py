@@ -6,7 +6,8 @@
 Rows: alignment, f_Theta (encode), h_Phi (select), pi_Omega (B proposals, dropout on),
 r_Psi (B goal scores), the whole core, and u_xi on 1, 1k and 10k pairs of 256-point
 clouds (pairs run through `lax.map` in chunks to bound memory). FLOPs are XLA's
-`cost_analysis()` of the compiled call; times are the median of timed calls after one
+`cost_analysis()` of the compiled call (collision rows: pairs x one pair's, because XLA
+counts a loop body once); times are the median of timed calls after one
 warm-up call.
 """
 
@@ -102,22 +103,23 @@ def main(argv=None) -> None:
     dropout_key = jax.random.fold_in(key, 4)
 
     rows = [
-        ("alignment (N=%d)" % args.objects, lambda c, t: align(c, t), (current, target), reps),
+        ("alignment (N=%d)" % args.objects, lambda c, t: align(c, t), (current, target),
+         reps, None),
         ("f_Theta encode (N=%d)" % args.objects,
          lambda pr, x, m: core.apply(pr, x, m, method=NeRPCore.encode),
-         (params["core"], nodes, mask), reps),
+         (params["core"], nodes, mask), reps, None),
         ("h_Phi select (N=%d)" % args.objects,
          lambda pr, zz: core.apply(pr, zz, method=NeRPCore.select_logits),
-         (params["core"], z), reps),
+         (params["core"], z), reps, None),
         ("pi_Omega propose (B=%d, dropout)" % args.candidates,
          lambda pr, zz, k: core.apply(pr, zz, False, method=NeRPCore.propose,
                                       rngs={"dropout": k}),
-         (params["core"], z_rep, dropout_key), reps),
+         (params["core"], z_rep, dropout_key), reps, None),
         ("r_Psi goal (B=%d)" % args.candidates,
          lambda pr, zz, d: core.apply(pr, zz, d, method=NeRPCore.goal_logits),
-         (params["core"], z_rep, deltas), reps),
+         (params["core"], z_rep, deltas), reps, None),
         ("core all heads (N=%d)" % args.objects,
-         lambda pr, x, m: core.apply(pr, x, m), (params["core"], nodes, mask), reps),
+         lambda pr, x, m: core.apply(pr, x, m), (params["core"], nodes, mask), reps, None),
     ]
     for pairs in pair_counts:
         a, b = collision_batch(jax.random.fold_in(key, 10 + pairs), pairs, p)
@@ -128,7 +130,7 @@ def main(argv=None) -> None:
             return jax.lax.map(one, (xa, xb), batch_size=chunk)
 
         rows.append((f"u_xi collision ({pairs} pairs)", batched,
-                     (params["collision"], a, b), collision_reps))
+                     (params["collision"], a, b), collision_reps, pairs))
 
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind}  jax {jax.__version__}  "
@@ -136,8 +138,15 @@ def main(argv=None) -> None:
           f"ball_query_k={config.ball_query_k} chunk={args.chunk}")
     print(f"{'network':<34} {'compile s':>9} {'median ms':>11} {'GFLOP/call':>11} "
           f"{'GFLOP/s':>9}")
-    for name, fn, fn_args, row_reps in rows:
+    # XLA's cost analysis counts a loop body once, so a lax.map row's FLOPs are taken as
+    # pairs x the FLOPs of one pair's compiled call.
+    one_pair = lambda pr, xa, xb: collision.apply(pr, xa, xb)
+    a1, b1 = collision_batch(key, 1, p)
+    pair_flops = compile_and_time(one_pair, params["collision"], a1[0], b1[0], reps=1)[1]
+    for name, fn, fn_args, row_reps, pairs in rows:
         compile_s, flops, median = compile_and_time(fn, *fn_args, reps=row_reps)
+        if pairs is not None:
+            flops = pairs * pair_flops
         rate = flops / median / 1e9 if median > 0 else float("nan")
         print(f"{name:<34} {compile_s:>9.2f} {median * 1e3:>11.3f} {flops / 1e9:>11.4f} "
               f"{rate:>9.1f}", flush=True)
