@@ -16,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from train import loop, losses, main, sharding, synthetic
+from nerp_jax import checkpoint
+from train import loop, main, synthetic
 from train.config import LossConfig, OptimConfig
 
 REPO = Path(__file__).resolve().parents[2]
@@ -94,48 +95,75 @@ def test_tiny_training_lowers_the_loss_and_logs(uninterrupted, workdir):
     assert int(uninterrupted.state.step) == 6 * steps_per_epoch
 
 
+def _linear_loss(params, batch, key):
+    """Dropout-regularised linear regression of delta on the moved object's node features."""
+    features = jnp.take_along_axis(batch["nodes"], batch["selected"][:, None, None], 1)[:, 0]
+    keep = jax.random.bernoulli(key, 0.8, features.shape)
+    error = jnp.where(keep, features, 0.0) / 0.8 @ params["w"] + params["b"] - batch["delta"]
+    loss = jnp.mean(jnp.sum(error**2, -1))
+    return loss, {"loss": loss}
+
+
+def _linear_eval(params, data):
+    loss = _linear_loss(params, data, jax.random.key(0))[0]  # fixed key: deterministic
+    return {"val_loss": float(loss)}
+
+
+# A generic task that compiles in about a second: resuming is the loop's job, not the model's.
+LINEAR = loop.Task("linear", _linear_loss, _linear_eval, best_metric="val_loss", minimize=True)
+LINEAR_PARAMS = {"w": np.zeros((6, 3), np.float32), "b": np.zeros(3, np.float32)}
+
 RESUME_SCRIPT = textwrap.dedent("""
     import os, pickle, signal, sys
-    from train import loop, synthetic
-    config = synthetic.tiny_train_config("unused", "unused", epochs=6)
+    from tests.train.test_loop import CONFIG, LINEAR, LINEAR_PARAMS
+    from train import loop
     with open(sys.argv[1], "rb") as f:
-        params, train, val = pickle.load(f)
+        train, val = pickle.load(f)
     kill_at = int(sys.argv[3])
 
     def die(step):
         if step >= kill_at:
             os.kill(os.getpid(), signal.SIGKILL)
 
-    task = loop.core_task(config.model, config.loss, config.core.eval_batch_size, config.seed)
-    loop.fit(task, params, train, val, loop=config.core, optim=config.optim,
-             seed=config.seed, directory=sys.argv[2], model_config=config.model, on_chunk=die)
+    loop.fit(LINEAR, LINEAR_PARAMS, train, val, loop=CONFIG.core, optim=CONFIG.optim,
+             seed=CONFIG.seed, directory=sys.argv[2], model_config=CONFIG.model, on_chunk=die)
 """)
 
 
+def _fit_linear(directory, core_data):
+    return loop.fit(LINEAR, LINEAR_PARAMS, *core_data, loop=CONFIG.core, optim=CONFIG.optim,
+                    seed=CONFIG.seed, directory=directory, model_config=CONFIG.model)
+
+
 @pytest.mark.timeout(240)
-def test_sigkilled_run_resumes_to_the_uninterrupted_params(uninterrupted, workdir, core_data):
+def test_sigkilled_run_resumes_to_the_uninterrupted_params(workdir, core_data):
     directory = workdir / "killed"
     inputs = workdir / "inputs.pkl"
     with open(inputs, "wb") as f:
-        pickle.dump((sharding.to_host(synthetic.tiny_params()["core"]),) + core_data, f)
-    proc = subprocess.run(
+        pickle.dump(core_data, f)
+    proc = subprocess.Popen(
         [sys.executable, "-c", RESUME_SCRIPT, str(inputs), str(directory), str(KILL_AT)],
-        cwd=REPO, capture_output=True, text=True, timeout=230,
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env=dict(os.environ, PYTHONPATH=str(REPO)))
-    assert proc.returncode == -9, proc.stderr[-3000:]
+    uninterrupted = _fit_linear(workdir / "linear_uninterrupted", core_data)  # meanwhile
+    _, stderr = proc.communicate(timeout=230)
+    assert proc.returncode == -9, stderr[-3000:]
     killed_steps = [r["step"] for r in _records(directory, "train")]
     assert killed_steps[-1] == KILL_AT  # steps 7..9 ran but were never checkpointed
-    resumed = _fit_core(directory, core_data)
-    assert int(resumed.state.step) == int(uninterrupted.state.step)
+    assert checkpoint.TrainCheckpointer(directory, CONFIG.model).latest_step() == 6
+    resumed = _fit_linear(directory, core_data)
+    assert int(resumed.state.step) == int(uninterrupted.state.step) == 6 * 10
     for a, b in zip(jax.tree_util.tree_leaves(resumed.state),
                     jax.tree_util.tree_leaves(uninterrupted.state)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
     # the log holds every step once, with the uninterrupted run's losses
-    train_a, train_b = _records(directory, "train"), _records(workdir / "uninterrupted", "train")
+    train_a = _records(directory, "train")
+    train_b = _records(workdir / "linear_uninterrupted", "train")
     assert [r["step"] for r in train_a] == [r["step"] for r in train_b]
     np.testing.assert_allclose([r["loss"] for r in train_a], [r["loss"] for r in train_b],
                                rtol=1e-6)
     assert resumed.best_step == uninterrupted.best_step
+    assert train_b[-1]["loss"] < train_b[0]["loss"]  # it did learn something
 
 
 def test_collision_net_training_lowers_its_loss(workdir):
