@@ -23,7 +23,9 @@ top, with the occupant's fixed yaw; those whose footprint leaves the table (minu
 outside the Panda's top-down reach (`storage_reach`). With
 `avoid_goals`, spots that would block a pending goal are tried last. The survivors are
 verified in batches of `settle_batch` with the physics settle (`envs.settle`), and the
-first valid one is executed. A goal move is verified the same way. The executed move
+first valid one is executed. A goal move is verified the same way, and it must also
+settle within `goal_tolerance` of the goal (an object that slides or tips away from its
+goal is not counted as placed). The executed move
 takes the settled positions of all objects as the new state, so the expert never
 relies on a placement the simulator rejected. Moves the settle rejects (e.g. an object
 the Panda cannot reach top-down) count as failed attempts, not as steps; the object
@@ -164,8 +166,11 @@ def storage_candidates(problem: Problem, positions: np.ndarray, j: int,
 
 
 def _try_placements(positions: np.ndarray, j: int, spots: np.ndarray, verify: Verifier,
-                    config: ExpertConfig):
-    """Settles object j at the spots batch by batch; the first valid outcome or None."""
+                    config: ExpertConfig, goal=None):
+    """Settles object j at the spots batch by batch; the first valid outcome or None.
+
+    With `goal` f[3], an outcome is valid only if j settled within goal_tolerance of it.
+    """
     for b in range(config.max_settle_batches):
         batch_spots = spots[b * config.settle_batch:(b + 1) * config.settle_batch]
         if len(batch_spots) == 0:
@@ -173,6 +178,9 @@ def _try_placements(positions: np.ndarray, j: int, spots: np.ndarray, verify: Ve
         batch = np.repeat(positions[None], len(batch_spots), axis=0)
         batch[:, j] = batch_spots
         settled, valid = verify(positions, batch, np.full(len(batch_spots), j, np.int32))
+        if goal is not None:
+            valid = valid & (np.linalg.norm(settled[:, j] - goal, axis=-1)
+                             <= config.goal_tolerance)
         ok = np.flatnonzero(valid)
         if len(ok):
             return np.asarray(settled[ok[0]], dtype=np.float64)
@@ -242,11 +250,12 @@ def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfi
         free = [i for i in choices if len(occupants[i]) == 0]
         i = int(rng.choice(free if config.prefer_free_goals and free else choices))
         if len(occupants[i]):
-            j = int(rng.choice(occupants[i]))
+            j, goal = int(rng.choice(occupants[i])), None
             spots = storage_candidates(problem, current, j, rng, config)
         else:
-            j, spots = i, problem.goal_pos[i][None]
-        settled = _try_placements(current, j, spots, verify, config)
+            j, goal = i, problem.goal_pos[i]
+            spots = goal[None]
+        settled = _try_placements(current, j, spots, verify, config, goal)
         if settled is None:
             failed += 1
             rejected.add(i)
