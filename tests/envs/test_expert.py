@@ -137,3 +137,19 @@ def test_bad_input():
         expert.ExpertConfig(settle_batch=0)
     with pytest.raises(ValueError, match="storage_reach"):
         expert.ExpertConfig(storage_reach=(0.5, 0.4))
+
+
+def test_goal_move_that_slides_away_is_not_counted():
+    problem = line_problem([1, 2, 0])
+    exact = expert.footprint_verifier(problem)
+
+    def sliding(current, batch, moved):  # object 2 always ends 1 cm beside where it is put
+        settled, valid = exact(current, batch, moved)
+        settled = settled.copy()
+        settled[moved == 2, 2, 0] += 0.01
+        return settled, valid
+
+    result = expert.solve(problem, sliding, seed=0)
+    assert not result.success
+    assert not np.any(result.to_goal & (result.moved == 2))  # never counted as placed
+    assert np.all(result.goal_reached == result.to_goal)
