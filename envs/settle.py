@@ -1,0 +1,465 @@
+"""Batched settling and validity checks of candidate placements (MJX or C MuJoCo).
+
+`settle_placements(scene, positions)` takes B candidate arrangements of one Scene (all n
+objects at given bottom-centre positions, typically one of them moved), simulates each
+with the Panda held at home by its actuators until every object is at rest or a step
+limit, and says for each candidate whether it is valid and, if not, why.
+
+Checks, in priority order (the first that applies is the reason):
+  NAN               the state became non-finite (positions fall back to the placement).
+  INTERPENETRATION  a contact involving an object penetrates deeper than
+                    `penetration_tol` in the placed (unsimulated) state, or an object
+                    that stayed on the table got pushed farther than `max_displacement`.
+  FELL_OFF_TABLE    an object's bottom centre ended below the table top or outside it.
+  STILL_MOVING      an object still moves faster than the rest thresholds at the end.
+  UNREACHABLE       the Panda cannot reach top-down above the moved object at its
+                    current position or at its placement (grasp and pre-grasp poses).
+
+Time stepping: chunks of `check_every` steps are scanned; after each chunk (and after
+`min_steps`), the loop ends early once every candidate of the batch is at rest, else it
+stops at `max_steps`. The MJX backend jits one vmapped chunk inside a lax.while_loop; the
+C backend runs the same schedule per candidate with `mujoco.mj_step` (far faster than
+MJX on a CPU for small batches). Both use the same model and agree closely.
+
+Broadphase of the held arm: the settle model is a copy of the scene's model in which
+Panda geoms that, at home, are farther than `arm_cull_margin` from the table's object
+volume do not collide. The arm is held at home, so those geoms never meet an object;
+this removes most arm-object pairs, which MJX (no dynamic broadphase) would otherwise
+evaluate every step.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import weakref
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from envs import kinematics, panda
+
+OK, INTERPENETRATION, FELL_OFF_TABLE, STILL_MOVING, UNREACHABLE, NAN = range(6)
+REASON_NAMES = ("ok", "interpenetration", "fell_off_table", "still_moving", "unreachable", "nan")
+BACKENDS = ("mjx", "c")
+
+
+@dataclass(frozen=True)
+class SettleConfig:
+    max_steps: int = 400  # physics step limit (steps of the model's timestep)
+    min_steps: int = 50  # steps before the first rest check
+    check_every: int = 25  # steps per chunk between rest checks
+    rest_lin_vel: float = 0.01  # an object is at rest below this speed (m/s)
+    rest_ang_vel: float = 0.2  # ... and below this angular speed (rad/s)
+    penetration_tol: float = 0.004  # allowed initial contact penetration (m)
+    max_displacement: float = 0.02  # larger xy push of an on-table object: interpenetration (m)
+    fall_tol: float = 0.01  # bottom centre this far below the table top counts as fallen (m)
+    check_reachability: bool = True  # run the top-down IK checks
+    grasp_depth: float = 0.02  # TCP this far below the object's top, capped at half its height (m)
+    approach_height: float = 0.10  # pre-grasp TCP height above the grasp point (m)
+    arm_cull_margin: float = 0.05  # arm geoms farther than this from the object volume never collide (m)
+    backend: str = "mjx"  # "mjx" (jitted, vmapped) or "c" (C MuJoCo per candidate)
+    fast_compile: bool = False  # MJX: low XLA optimisation, ~4x faster compile, slower steps
+
+
+@struct.dataclass
+class SettleResult:
+    """Outcome of settling B candidates of one scene with n objects.
+
+    Attributes:
+      positions: f32[B, n, 3] settled bottom-centre positions (m, world).
+      valid: bool[B] the candidate passed every check.
+      reason: int32[B] index into REASON_NAMES (OK when valid).
+      moved: int32[B] the moved object per candidate (-1 if none).
+      steps: int32[] physics steps simulated.
+      penetration: f32[B] deepest initial contact penetration (m, >= 0).
+    """
+
+    positions: jnp.ndarray
+    valid: jnp.ndarray
+    reason: jnp.ndarray
+    moved: jnp.ndarray
+    steps: jnp.ndarray
+    penetration: jnp.ndarray
+
+    def reason_names(self) -> list[str]:
+        """Human-readable reason per candidate."""
+        return [REASON_NAMES[int(r)] for r in np.asarray(self.reason)]
+
+
+@dataclass(frozen=True)
+class _Engine:
+    """Per-Scene state built once: settle model, MJX model, ids and the arm's base."""
+
+    model: mujoco.MjModel  # settle model (copy of the scene's, far arm geoms culled)
+    mjx_model: object  # mjx.put_model(model)
+    qpos_adr: np.ndarray  # int[n] object free-joint qpos starts
+    dof_adr: np.ndarray  # int[n] object dof starts
+    obj_geom_mask: np.ndarray  # bool[ngeom] geoms that belong to objects
+    ctrl: np.ndarray  # f64[nu] actuator targets holding the Panda at home
+    base_pos: np.ndarray  # f64[3] Panda base position (world)
+    base_rot: np.ndarray  # f64[3,3] Panda base orientation (world)
+    heights: np.ndarray  # f64[n] object heights (m)
+    table_height: float  # z of the table top (m)
+    culled_arm_geoms: int  # arm geoms removed from collision
+
+
+_ENGINES: dict[tuple[int, float], _Engine] = {}
+_MJX_RUNNERS: dict[tuple, object] = {}
+
+
+def _build_engine(scene, cull_margin: float) -> _Engine:
+    model = scene.mj_model
+    settle_model = copy.deepcopy(model)
+    problem = scene.problem
+    heights = np.array([shape.height for shape in problem.shapes], dtype=np.float64)
+    base_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, panda.BODY_NAMES[0])
+    if base_id < 0:
+        raise ValueError("scene model has no Panda (body 'panda_link0')")
+    data = mujoco.MjData(settle_model)
+    data.qpos[:] = scene.home_qpos
+    mujoco.mj_forward(settle_model, data)
+
+    # Cull arm geoms whose bounding sphere at home stays clear of the object volume.
+    panda_bodies = {
+        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name in panda.BODY_NAMES
+    }
+    centre, half = np.asarray(problem.table_center), np.asarray(problem.table_half_extents)
+    lo = np.array([*(centre - half), problem.table_height])
+    hi = np.array([*(centre + half), problem.table_height + 2.0 * heights.max()])
+    culled = 0
+    for g in range(settle_model.ngeom):
+        if settle_model.geom_bodyid[g] not in panda_bodies:
+            continue
+        p, radius = data.geom_xpos[g], settle_model.geom_rbound[g]
+        gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo - p, p - hi))) - radius
+        if gap > cull_margin:
+            settle_model.geom_contype[g] = 0
+            settle_model.geom_conaffinity[g] = 0
+            culled += 1
+
+    # The floor only catches objects that already fell off the table (flagged by height).
+    floor = getattr(scene, "floor_geom_id", -1)
+    if floor is not None and floor >= 0:
+        settle_model.geom_contype[floor] = 0
+        settle_model.geom_conaffinity[floor] = 0
+
+    ctrl = np.zeros(settle_model.nu)
+    for i, name in enumerate(panda.ACTUATOR_NAMES):
+        act = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
+        if act < 0:
+            raise ValueError(f"scene model lacks actuator {name!r}")
+        ctrl[act] = scene.home_qpos[scene.panda_qpos_adr[i]]
+    obj_geom_mask = np.zeros(settle_model.ngeom, bool)
+    obj_geom_mask[np.asarray(scene.obj_geom_ids)] = True
+    return _Engine(
+        model=settle_model,
+        mjx_model=mjx.put_model(settle_model),
+        qpos_adr=np.asarray(scene.obj_qpos_adr),
+        dof_adr=np.asarray(scene.obj_dof_adr),
+        obj_geom_mask=obj_geom_mask,
+        ctrl=ctrl,
+        base_pos=data.xpos[base_id].copy(),
+        base_rot=data.xmat[base_id].reshape(3, 3).copy(),
+        heights=heights,
+        table_height=float(problem.table_height),
+        culled_arm_geoms=culled,
+    )
+
+
+def _engine(scene, config: SettleConfig) -> _Engine:
+    """The cached engine of `scene` (built on first use, dropped with the scene)."""
+    key = (id(scene), float(config.arm_cull_margin))
+    engine = _ENGINES.get(key)
+    if engine is None:
+        engine = _build_engine(scene, config.arm_cull_margin)
+        _ENGINES[key] = engine
+        weakref.finalize(scene, _ENGINES.pop, key, None)
+    return engine
+
+
+def _chunks(config: SettleConfig) -> tuple[int, int]:
+    """(chunks before the first rest check, maximum chunks)."""
+    return math.ceil(config.min_steps / config.check_every), math.ceil(
+        config.max_steps / config.check_every
+    )
+
+
+def _velocity_index(dof_adr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """int[n,3] linear and int[n,3] angular dof indices of each object's free joint."""
+    lin = dof_adr[:, None] + np.arange(3)
+    return lin, lin + 3
+
+
+def _at_rest(qvel, lin_idx, ang_idx, config: SettleConfig, ignore=None) -> bool:
+    """Every object (except those flagged in `ignore` bool[n]) below the rest thresholds."""
+    lin = np.linalg.norm(qvel[lin_idx], axis=-1)
+    ang = np.linalg.norm(qvel[ang_idx], axis=-1)
+    still = (lin < config.rest_lin_vel) & (ang < config.rest_ang_vel)
+    return bool(np.all(still | (False if ignore is None else ignore)))
+
+
+def _contact(data):
+    """The Contact struct of MJX data (public field or the JAX implementation's)."""
+    return data.contact if hasattr(data, "contact") else data._impl.contact
+
+
+def _mjx_runner(engine: _Engine, config: SettleConfig, batch: int):
+    """Compiled f(mjx_model, qpos f[B,nq]) -> (qpos, qvel, penetration f[B], steps)."""
+    key = (id(engine), batch, config.min_steps, config.check_every, config.max_steps,
+           config.rest_lin_vel, config.rest_ang_vel, config.fall_tol, config.fast_compile)
+    if key in _MJX_RUNNERS:
+        return _MJX_RUNNERS[key]
+    lin_idx, ang_idx = _velocity_index(engine.dof_adr)
+    z_idx = engine.qpos_adr + 2
+    obj_mask = jnp.asarray(engine.obj_geom_mask)
+    ctrl = jnp.asarray(engine.ctrl, jnp.float32)
+    min_chunks, max_chunks = _chunks(config)
+    fallen_z = engine.table_height - config.fall_tol
+
+    def penetration(d):
+        contact = _contact(d)
+        involved = obj_mask[contact.geom[:, 0]] | obj_mask[contact.geom[:, 1]]
+        return jnp.maximum(jnp.max(jnp.where(involved, -contact.dist, 0.0), initial=0.0), 0.0)
+
+    def chunk_one(m, d, depth, first):
+        def step(i, carry):
+            d, depth = carry
+            d = mjx.step(m, d)  # d.contact now holds the contacts of the pre-step state
+            return d, jnp.where(first & (i == 0), penetration(d), depth)
+
+        return jax.lax.fori_loop(0, config.check_every, step, (d, depth))
+
+    def finished(d):
+        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+        lin = jnp.linalg.norm(d.qvel[lin_idx], axis=-1)
+        ang = jnp.linalg.norm(d.qvel[ang_idx], axis=-1)
+        still = (lin < config.rest_lin_vel) & (ang < config.rest_ang_vel)
+        return ~finite | jnp.all(still | (d.qpos[z_idx] < fallen_z))
+
+    def run(m, qpos):
+        d = jax.vmap(lambda q: mjx.make_data(m).replace(qpos=q, ctrl=ctrl))(qpos)
+        depth = jnp.zeros(qpos.shape[0], qpos.dtype)
+
+        def cond(carry):
+            d, _, k = carry
+            waiting = (k < min_chunks) | ~jnp.all(jax.vmap(finished)(d))
+            return (k < max_chunks) & waiting
+
+        def body(carry):
+            d, depth, k = carry
+            d, depth = jax.vmap(chunk_one, in_axes=(None, 0, 0, None))(m, d, depth, k == 0)
+            return d, depth, k + 1
+
+        d, depth, k = jax.lax.while_loop(cond, body, (d, depth, jnp.int32(0)))
+        return d.qpos, d.qvel, depth, k * config.check_every
+
+    options = (
+        {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+        if config.fast_compile
+        else None
+    )
+    qpos_spec = jax.ShapeDtypeStruct((batch, engine.model.nq), jnp.float32)
+    compiled = jax.jit(run).lower(engine.mjx_model, qpos_spec).compile(options)
+    _MJX_RUNNERS[key] = compiled
+    weakref.finalize(engine, _MJX_RUNNERS.pop, key, None)
+    return compiled
+
+
+def _run_c(engine: _Engine, config: SettleConfig, qpos: np.ndarray):
+    """C MuJoCo: the same chunked schedule, per candidate (early exit per candidate)."""
+    lin_idx, ang_idx = _velocity_index(engine.dof_adr)
+    min_chunks, max_chunks = _chunks(config)
+    model, data = engine.model, mujoco.MjData(engine.model)
+    out_qpos, out_qvel = np.empty_like(qpos), np.empty((len(qpos), model.nv))
+    depth = np.zeros(len(qpos))
+    most_chunks = 0
+    for b in range(len(qpos)):
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = qpos[b]
+        data.ctrl[:] = engine.ctrl
+        mujoco.mj_forward(model, data)
+        if data.ncon:
+            geoms = data.contact.geom[: data.ncon]
+            involved = engine.obj_geom_mask[geoms[:, 0]] | engine.obj_geom_mask[geoms[:, 1]]
+            if involved.any():
+                depth[b] = max(0.0, float(-data.contact.dist[: data.ncon][involved].min()))
+        chunks = 0
+        while chunks < max_chunks:
+            mujoco.mj_step(model, data, nstep=config.check_every)
+            chunks += 1
+            if chunks < min_chunks:
+                continue
+            if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+                break
+            fallen = data.qpos[engine.qpos_adr + 2] < engine.table_height - config.fall_tol
+            if _at_rest(data.qvel, lin_idx, ang_idx, config, ignore=fallen):
+                break
+        most_chunks = max(most_chunks, chunks)
+        out_qpos[b], out_qvel[b] = data.qpos, data.qvel
+    return out_qpos, out_qvel, depth, most_chunks * config.check_every
+
+
+@jax.jit
+def _reach_grasps(pos, height, yaw, base_pos, base_rot, grasp_depth, approach_height):
+    """bool[M]: top-down grasp and pre-grasp above each object are reachable.
+
+    pos f[M,3] bottom-centre (world, m), height f[M] (m), yaw f[M] (world, rad).
+    """
+    grasp_z = height - jnp.minimum(grasp_depth, 0.5 * height)
+    up = jnp.array([0.0, 0.0, 1.0], jnp.float32)
+    grasp = pos + grasp_z[:, None] * up
+    targets = jnp.stack([grasp, grasp + approach_height * up], axis=1)  # [M, 2, 3]
+    local = (targets - base_pos) @ base_rot  # world -> base frame, row vectors
+    local_yaw = yaw - jnp.arctan2(base_rot[1, 0], base_rot[0, 0])
+    ok = jax.vmap(
+        lambda t, y: jax.vmap(lambda p: kinematics.reachable_top_down(p, y))(t)
+    )(local, local_yaw)
+    return jnp.all(ok, axis=1)
+
+
+def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
+    """f64[..., 3, 3] rotation matrices from unit quaternions f[..., 4] (w x y z)."""
+    w, x, y, z = np.moveaxis(quat / np.linalg.norm(quat, axis=-1, keepdims=True), -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def _validate(scene, positions, moved, current, config: SettleConfig):
+    n = scene.num_objects
+    positions = np.asarray(positions, dtype=np.float64)
+    if positions.ndim != 3 or positions.shape[1:] != (n, 3) or positions.shape[0] < 1:
+        raise ValueError(f"positions must have shape (B >= 1, {n}, 3), got {positions.shape}")
+    if not np.all(np.isfinite(positions)):
+        raise ValueError("positions contain NaN or inf")
+    current = np.asarray(scene.problem.start_pos if current is None else current, np.float64)
+    if current.shape != (n, 3) or not np.all(np.isfinite(current)):
+        raise ValueError(f"current_positions must be finite with shape ({n}, 3), got {current.shape}")
+    if moved is None:
+        changed = np.abs(positions - current[None]).max(axis=-1) > 1e-6  # [B, n]
+        if np.any(changed.sum(axis=1) > 1):
+            raise ValueError(
+                "several objects differ from current_positions in one candidate; pass moved="
+            )
+        moved = np.where(changed.any(axis=1), changed.argmax(axis=1), -1)
+    moved = np.asarray(moved)
+    if moved.shape != (len(positions),) or not np.issubdtype(moved.dtype, np.integer):
+        raise ValueError(f"moved must be int[{len(positions)}], got {moved.dtype}{moved.shape}")
+    if np.any((moved < -1) | (moved >= n)):
+        raise ValueError(f"moved entries must lie in [-1, {n}), got {moved}")
+    if config.backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {config.backend!r}")
+    if config.check_every < 1 or config.max_steps < 1 or config.min_steps < 0:
+        raise ValueError("check_every and max_steps must be >= 1, min_steps >= 0")
+    for name in ("rest_lin_vel", "rest_ang_vel", "penetration_tol", "max_displacement"):
+        if not getattr(config, name) > 0:
+            raise ValueError(f"SettleConfig.{name} must be > 0")
+    return positions, moved.astype(np.int32), current
+
+
+def settle_placements(
+    scene,
+    positions,
+    config: SettleConfig = SettleConfig(),
+    moved=None,
+    current_positions=None,
+) -> SettleResult:
+    """Settles B candidate arrangements of `scene` and checks each one.
+
+    Args:
+      scene: an envs.scene.Scene (n objects, the Panda, the table).
+      positions: f[B, n, 3] bottom-centre world positions (m) of all n objects per
+        candidate; every object keeps its yaw (pure translations).
+      config: step limits, thresholds and the backend ("mjx" or "c").
+      moved: int[B] the object moved in each candidate (-1: none), used for reachability;
+        inferred as the one object whose position differs from `current_positions`
+        when None (a ValueError if several do).
+      current_positions: f[n, 3] arrangement before the move (defaults to the problem's
+        start); the moved object must be reachable there and at its placement.
+
+    Returns:
+      SettleResult with settled positions, validity and a reason per candidate.
+    """
+    positions, moved, current = _validate(scene, positions, moved, current_positions, config)
+    engine = _engine(scene, config)
+    problem = scene.problem
+
+    # Candidate qpos: translate each object's free joint by its displacement from current.
+    from envs.scene import object_qpos
+
+    base_qpos = np.asarray(object_qpos(scene, current), np.float64)
+    qpos = np.repeat(base_qpos[None], len(positions), axis=0)
+    pos_index = engine.qpos_adr[:, None] + np.arange(3)
+    qpos[:, pos_index] += positions - current[None]
+    # Offset of each object frame from its body origin, in the body frame (fixed per object).
+    quat_index = engine.qpos_adr[:, None] + 3 + np.arange(4)
+    body_rot0 = _quat_to_mat(base_qpos[quat_index])  # [n, 3, 3]
+    local_offset = np.einsum("nji,nj->ni", body_rot0, current - base_qpos[pos_index])
+
+    if config.backend == "mjx":
+        run = _mjx_runner(engine, config, len(qpos))
+        out = run(engine.mjx_model, jnp.asarray(qpos, jnp.float32))
+        q_end, v_end, depth, steps = (np.asarray(x, np.float64) for x in out)
+    else:
+        q_end, v_end, depth, steps = _run_c(engine, config, qpos)
+
+    finite = np.isfinite(q_end).all(axis=1) & np.isfinite(v_end).all(axis=1)
+    q_end = np.where(finite[:, None], q_end, qpos)
+    v_end = np.where(finite[:, None], v_end, 0.0)
+    rot_end = _quat_to_mat(q_end[:, quat_index])  # [B, n, 3, 3]
+    settled = q_end[:, pos_index] + np.einsum("bnij,nj->bni", rot_end, local_offset)
+
+    centre, half = np.asarray(problem.table_center), np.asarray(problem.table_half_extents)
+    outside = np.any(np.abs(settled[..., :2] - centre) > half, axis=-1)
+    fell = outside | (settled[..., 2] < problem.table_height - config.fall_tol)  # [B, n]
+    pushed = np.linalg.norm(settled[..., :2] - positions[..., :2], axis=-1) > config.max_displacement
+    interpenetrating = (depth > config.penetration_tol) | np.any(pushed & ~fell, axis=1)
+    lin_idx, ang_idx = _velocity_index(engine.dof_adr)
+    moving = ~np.array([_at_rest(v, lin_idx, ang_idx, config) for v in v_end], dtype=bool)
+
+    reachable = np.ones(len(positions), bool)
+    if config.check_reachability and np.any(moved >= 0):
+        yaw = np.asarray(problem.yaw, np.float64)
+        args = (engine.base_pos, engine.base_rot, config.grasp_depth, config.approach_height)
+        args = tuple(jnp.asarray(a, jnp.float32) for a in args)
+        start_ok = np.asarray(
+            _reach_grasps(jnp.asarray(current, jnp.float32), jnp.asarray(engine.heights, jnp.float32),
+                          jnp.asarray(yaw, jnp.float32), *args)
+        )
+        obj = np.maximum(moved, 0)
+        rows = np.arange(len(positions))
+        place_ok = np.asarray(
+            _reach_grasps(jnp.asarray(positions[rows, obj], jnp.float32),
+                          jnp.asarray(engine.heights[obj], jnp.float32),
+                          jnp.asarray(yaw[obj], jnp.float32), *args)
+        )
+        reachable = (moved < 0) | (start_ok[obj] & place_ok)
+
+    reason = np.full(len(positions), OK, np.int32)
+    for code, flagged in (
+        (UNREACHABLE, ~reachable),
+        (STILL_MOVING, moving),
+        (FELL_OFF_TABLE, fell.any(axis=1)),
+        (INTERPENETRATION, interpenetrating),
+        (NAN, ~finite),
+    ):  # lowest priority first, so the highest-priority reason wins
+        reason = np.where(flagged, code, reason)
+    return SettleResult(
+        positions=jnp.asarray(np.where(finite[:, None, None], settled, positions), jnp.float32),
+        valid=jnp.asarray(reason == OK),
+        reason=jnp.asarray(reason),
+        moved=jnp.asarray(moved),
+        steps=jnp.asarray(int(steps), jnp.int32),
+        penetration=jnp.asarray(depth, jnp.float32),
+    )

@@ -1,0 +1,149 @@
+"""Settle checks on a small scene: C MuJoCo backend, MJX backend, and their agreement."""
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+
+from envs import kinematics, settle
+from envs.problems import generate_problem
+from envs.scene import build_scene, object_qpos
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return build_scene(generate_problem(3, 2))
+
+
+@pytest.fixture(scope="module")
+def candidates(scene):
+    """f64[5, 2, 3]: free spot, inside object 1, off the table, out of reach, unchanged."""
+    p = scene.problem
+    start = p.start_pos
+    lo = p.table_center - p.table_half_extents
+    hi = p.table_center + p.table_half_extents
+    cands = np.repeat(start[None], 5, axis=0)
+    # Free spot: the far corner region, clear of object 1.
+    corners = [np.array([hi[0] - 0.07, y, p.table_height]) for y in (lo[1] + 0.07, hi[1] - 0.07)]
+    cands[0, 0] = max(corners, key=lambda c: np.linalg.norm(c[:2] - start[1, :2]))
+    cands[1, 0] = start[1] + np.array([0.005, 0.0, 0.0])
+    cands[2, 0] = [p.table_center[0], hi[1] + 0.3, p.table_height]
+    cands[3, 0] = [lo[0] + 0.04, p.table_center[1], p.table_height]  # on the table, 14 cm from base
+    return cands
+
+
+@pytest.fixture(scope="module")
+def c_result(scene, candidates):
+    return settle.settle_placements(scene, candidates, settle.SettleConfig(backend="c"))
+
+
+# Compiling MJX's convex-mesh collisions takes minutes on a 2-core CPU, beyond this file's
+# time budget; the agreement test runs where NERP_MJX_TESTS=1 (e.g. on the GPU machine).
+needs_mjx = pytest.mark.skipif(
+    os.environ.get("NERP_MJX_TESTS") != "1", reason="MJX settle compile is slow; set NERP_MJX_TESTS=1"
+)
+
+
+@pytest.fixture(scope="module")
+def mjx_result(scene, candidates):
+    config = settle.SettleConfig(backend="mjx", fast_compile=True)
+    return settle.settle_placements(scene, candidates, config)
+
+
+EXPECTED = [settle.OK, settle.INTERPENETRATION, settle.FELL_OFF_TABLE, settle.UNREACHABLE, settle.OK]
+
+
+def test_candidate_spots_are_what_they_claim(scene, candidates):
+    p = scene.problem
+    base = np.array([0.0, 0.0, p.table_height])
+    assert np.linalg.norm(candidates[0, 0, :2] - p.start_pos[1, :2]) > 0.12
+    # The out-of-reach spot lies on the table but IK finds no top-down grasp there.
+    spot = candidates[3, 0]
+    assert np.all(np.abs(spot[:2] - p.table_center) < p.table_half_extents)
+    assert not bool(kinematics.reachable_top_down(spot - base + [0, 0, p.shapes[0].height - 0.02]))
+
+
+def test_c_backend_reasons(c_result):
+    assert c_result.reason_names() == [settle.REASON_NAMES[r] for r in EXPECTED]
+    np.testing.assert_array_equal(np.asarray(c_result.valid), np.array(EXPECTED) == settle.OK)
+    np.testing.assert_array_equal(np.asarray(c_result.moved), [0, 0, 0, 0, -1])
+    assert float(c_result.penetration[1]) > 0.01
+
+
+def test_free_placement_settles_within_2mm(c_result, candidates):
+    for b in (0, 4):
+        err = np.linalg.norm(np.asarray(c_result.positions[b]) - candidates[b], axis=-1)
+        assert err.max() < 2e-3, err
+
+
+@needs_mjx
+@pytest.mark.timeout(1800)
+def test_mjx_backend_agrees_with_c(mjx_result, c_result, candidates):
+    np.testing.assert_array_equal(np.asarray(mjx_result.reason), EXPECTED)
+    for b in (0, 3, 4):  # candidates that stay on the table
+        np.testing.assert_allclose(
+            np.asarray(mjx_result.positions[b]), np.asarray(c_result.positions[b]), atol=2e-3
+        )
+        err = np.linalg.norm(np.asarray(mjx_result.positions[b]) - candidates[b], axis=-1)
+        assert err.max() < 2e-3
+    assert float(mjx_result.penetration[1]) > 0.01
+    assert np.isfinite(np.asarray(mjx_result.positions)).all()
+
+
+@pytest.mark.timeout(120)
+def test_still_moving_and_drop(scene):
+    p = scene.problem
+    dropped = p.start_pos.copy()
+    dropped[0, 2] += 0.03
+    short = settle.SettleConfig(backend="c", min_steps=0, check_every=10, max_steps=10,
+                                check_reachability=False)
+    result = settle.settle_placements(scene, dropped[None], short)
+    assert result.reason_names() == ["still_moving"] and int(result.steps) == 10
+    full = settle.settle_placements(scene, dropped[None], settle.SettleConfig(backend="c"))
+    # A 3 cm drop lands upright where it was let go.
+    assert full.reason_names() == ["ok"]
+    np.testing.assert_allclose(np.asarray(full.positions[0, 0, 2]), p.table_height, atol=3e-3)
+
+
+def test_unreachable_start_flags_every_move(scene, candidates):
+    p = scene.problem
+    current = p.start_pos.copy()
+    current[0] = candidates[3, 0]  # object 0 currently sits out of reach
+    moved_to = current.copy()
+    moved_to[0] = candidates[0, 0]
+    config = settle.SettleConfig(backend="c")
+    result = settle.settle_placements(scene, moved_to[None], config, current_positions=current)
+    assert result.reason_names() == ["unreachable"]
+    unchecked = dataclasses.replace(config, check_reachability=False)
+    result = settle.settle_placements(scene, moved_to[None], unchecked, current_positions=current)
+    assert result.reason_names() == ["ok"]
+
+
+def test_candidate_qpos_matches_object_qpos(scene, candidates):
+    # settle translates free joints by the displacement; object_qpos is the reference.
+    ref = object_qpos(scene, candidates[0])
+    base = object_qpos(scene, scene.problem.start_pos)
+    idx = scene.obj_qpos_adr[:, None] + np.arange(3)
+    moved = base.copy()
+    moved[idx] += candidates[0] - scene.problem.start_pos
+    np.testing.assert_allclose(moved, ref, atol=1e-12)
+
+
+def test_rejects_bad_input(scene, candidates):
+    with pytest.raises(ValueError, match="shape"):
+        settle.settle_placements(scene, candidates[:, :1])
+    bad = candidates.copy()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        settle.settle_placements(scene, bad)
+    with pytest.raises(ValueError, match="backend"):
+        settle.settle_placements(scene, candidates, settle.SettleConfig(backend="gpu"))
+    two_moved = candidates[:1].copy()
+    two_moved[0, 1] += 0.05
+    with pytest.raises(ValueError, match="moved="):
+        settle.settle_placements(scene, two_moved)
+    with pytest.raises(ValueError, match="moved"):
+        settle.settle_placements(scene, candidates, moved=np.array([0, 0, 0, 0, 5]))
+    with pytest.raises(ValueError, match="rest_lin_vel"):
+        settle.settle_placements(scene, candidates, settle.SettleConfig(rest_lin_vel=0.0))
