@@ -17,9 +17,12 @@ observation were taken with the arm out of view; then object poses are computed 
 from their free-joint qpos (exact, no full kinematics pass). With `see_robot=True` the arm
 occludes objects and its pixels are discarded (MJX kinematics runs; slower to compile).
 
-Resolution: the default 96x96 image of a table of 0.55 x 0.85 m sees about 8 mm per pixel;
-a 5 cm object shows about 30-60 pixels (top face plus some sides), so its P = 256 points
-repeat pixels. 128x128 gives about 1.8x as many pixels.
+Resolution: the scene frames the table for a 4:3 image (image up = world +x, right =
+world -y). At the default 128x96 a pixel covers about 6-7 mm of table; over 24 objects
+of 3 problems (8 objects each) an object showed 19 / 63 / 156 pixels (min / median /
+max; top face plus some sides), so its P = 256 points repeat pixels. 64x48 gives about a
+quarter of that; pixel counts scale with width * height. A non-4:3 image crops or
+widens the view sideways (the vertical field of view is the camera's fovy).
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from nerp_jax.types import Observation
 class CameraConfig:
     """Image, pose and noise model of the simulated depth camera (metres)."""
 
-    width: int = 96  # Image width (pixels).
+    width: int = 128  # Image width (pixels); the scene frames the table for 4:3.
     height: int = 96  # Image height (pixels).
     camera_name: str = "overhead"  # Scene camera whose pose and fovy are used.
     position_jitter: float = 0.0  # Std of a random camera offset per observation (m).

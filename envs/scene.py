@@ -28,8 +28,13 @@ TABLE_FRICTION = (0.8, 0.005, 0.0001)
 TIMESTEP = 0.004  # Physics step (s).
 SOLVER_ITERATIONS = 20  # Constraint solver iterations (MJX cost scales with these).
 LS_ITERATIONS = 10  # Line-search iterations.
-CAMERA_FOVY = 45.0  # Vertical field of view of the overhead camera (deg).
-CAMERA_VIEW_MARGIN = 0.06  # Extra visible border around the table (m).
+CAMERA_HEIGHT = 1.0  # Overhead camera above the table top (m): above the arm at home.
+CAMERA_ASPECT = 4.0 / 3.0  # Image width / height the camera is framed for.
+CAMERA_VIEW_MARGIN = 0.04  # Extra visible border around the table (m).
+# Overhead camera orientation: looks straight down, image right = world -y and image up =
+# world +x (the robot's view across the table), so the table's long side (y) spans the
+# image width. Quaternion (w, x, y, z) of a -90 deg turn about z.
+CAMERA_QUAT = (np.sqrt(0.5), 0.0, 0.0, -np.sqrt(0.5))
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,10 +81,10 @@ def yaw_quat(yaw) -> np.ndarray:
                      np.sin(yaw / 2)], axis=-1)
 
 
-def _camera_height(problem: Problem) -> float:
-    """Height above the table at which a CAMERA_FOVY square view covers the table."""
-    half = float(np.max(problem.table_half_extents)) + CAMERA_VIEW_MARGIN
-    return half / np.tan(np.deg2rad(CAMERA_FOVY) / 2)
+def _camera_fovy(problem: Problem) -> float:
+    """Vertical field of view (deg) at which a CAMERA_ASPECT image covers the table."""
+    hx, hy = np.asarray(problem.table_half_extents) + CAMERA_VIEW_MARGIN
+    return float(np.rad2deg(2 * np.arctan(max(hx, hy / CAMERA_ASPECT) / CAMERA_HEIGHT)))
 
 
 def build_scene(problem: Problem) -> Scene:
@@ -112,8 +117,8 @@ def build_scene(problem: Problem) -> Scene:
                    friction=list(TABLE_FRICTION))
     world.add_light(name="sun", pos=[cx, cy, top + 2.0], dir=[0.0, 0.0, -1.0],
                     type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
-    world.add_camera(name="overhead", pos=[cx, cy, top + _camera_height(problem)],
-                     quat=[1.0, 0.0, 0.0, 0.0], fovy=CAMERA_FOVY)
+    world.add_camera(name="overhead", pos=[cx, cy, top + CAMERA_HEIGHT],
+                     quat=list(CAMERA_QUAT), fovy=_camera_fovy(problem))
 
     geoms_before = len(spec.geoms)
     panda = add_panda(spec, base_pos=(0.0, 0.0, top))

@@ -7,7 +7,7 @@ from mujoco import mjx
 
 from envs.panda import HOME_QPOS, JOINT_NAMES
 from envs.problems import generate_problem, placed_footprint
-from envs.scene import (ROBOT_GEOM_GROUP, build_scene, object_positions, object_qpos,
+from envs.scene import (CAMERA_ASPECT, ROBOT_GEOM_GROUP, build_scene, object_positions, object_qpos,
                         yaw_quat)
 
 
@@ -105,12 +105,18 @@ def test_camera_sees_table(scene):
     data = _forward(scene, scene.home_qpos)
     pos, rot = data.cam_xpos[scene.camera_id], data.cam_xmat[scene.camera_id].reshape(3, 3)
     half_fov = np.tan(np.deg2rad(m.cam_fovy[scene.camera_id]) / 2)
+    robot = m.geom_group == ROBOT_GEOM_GROUP  # The arm at home stays below the camera.
+    assert pos[2] > np.max(data.geom_xpos[robot, 2] + m.geom_rbound[robot]) + 0.05
     for sx in (-1, 1):
         for sy in (-1, 1):
             corner = np.r_[p.table_center + [sx, sy] * p.table_half_extents, p.table_height]
             local = rot.T @ (corner - pos)
             assert local[2] < 0  # In front of the camera (it looks along its -z).
-            assert np.all(np.abs(local[:2] / -local[2]) < half_fov)
+            assert abs(local[0] / -local[2]) < half_fov * CAMERA_ASPECT  # Image width.
+            assert abs(local[1] / -local[2]) < half_fov
+            # Image up is world +x (away from the robot), image right world -y.
+            np.testing.assert_allclose(rot[:, 0], [0, -1, 0], atol=1e-12)
+            np.testing.assert_allclose(rot[:, 1], [1, 0, 0], atol=1e-12)
 
 
 def test_mjx_put_model(scene):
