@@ -25,7 +25,13 @@ Broadphase of the held arm: the settle model is a copy of the scene's model in w
 Panda geoms that, at home, are farther than `arm_cull_margin` from the table's object
 volume do not collide. The arm is held at home, so those geoms never meet an object;
 this removes most arm-object pairs, which MJX (no dynamic broadphase) would otherwise
-evaluate every step.
+evaluate every step. The floor plane is culled too: an object that reaches it has already
+fallen off the table (flagged by height), and objects below the table top count as
+finished for the early exit.
+
+Cost on a 2-core CPU: the C backend settles a few dozen candidates per second; compiling
+the MJX program for a mesh scene takes minutes there (convex-mesh collision code), so
+MJX is the backend for the GPU machine and for large batches.
 """
 
 from __future__ import annotations
