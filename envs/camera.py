@@ -224,3 +224,89 @@ def observe(scene: Scene, qpos, key, config: CameraConfig = CameraConfig(),
       occluded objects and padding slots have mask False and zero points.
     """
     return observe_with_counts(scene, qpos, key, config, max_objects)[0]
+
+
+def observe_c(scene: Scene, positions, rng: np.random.Generator,
+              config: CameraConfig = CameraConfig(), max_objects: int | None = None,
+              return_counts: bool = False):
+    """C MuJoCo twin of `observe` for an arrangement of the objects (no per-scene jit).
+
+    Casts the same pixel rays as `observe` with `mujoco.mj_multiRay` (the Panda
+    transparent) and applies the same depth-noise, dropout, jitter and colour models with
+    numpy randomness, so it suits loops over many different scenes (data generation,
+    closed-loop evaluation) where compiling `observe` per scene would dominate.
+
+    Args:
+      scene: the scene; positions: f[n,3] object bottom-centre positions (m, world).
+      rng: numpy Generator for noise and point resampling.
+      config: camera model (`see_robot` must be False); max_objects: N >= n (default n).
+      return_counts: also return int32[N] visible pixel counts per slot.
+    Returns:
+      Observation (points f32[N,P,3] world metres, colors f32[N,P,3], mask bool[N]);
+      occluded objects and padding slots have mask False and zero points/colours.
+    """
+    if not isinstance(scene, Scene):
+        raise ValueError(f"observe_c needs a Scene, got {type(scene).__name__}")
+    _validate(config)
+    if config.see_robot:
+        raise ValueError("observe_c casts rays with the Panda transparent (see_robot=False)")
+    n = scene.num_objects
+    max_objects = n if max_objects is None else int(max_objects)
+    if max_objects < n:
+        raise ValueError(f"max_objects={max_objects} is smaller than the scene's {n} objects")
+    positions = np.asarray(positions, np.float64)
+    if positions.shape != (n, 3) or not np.all(np.isfinite(positions)):
+        raise ValueError(f"positions must be finite with shape ({n}, 3), got {positions.shape}")
+    model, data, cam, dirs_cam, groups, geom_slot = _c_ray_setup(scene, config)
+    from envs.scene import object_qpos
+
+    data.qpos[:] = object_qpos(scene, positions)
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_camlight(model, data)
+    dirs = dirs_cam @ data.cam_xmat[cam].reshape(3, 3).T
+    origin = data.cam_xpos[cam] + config.position_jitter * rng.normal(size=3)
+    num_rays = len(dirs)
+    geom, dist = np.zeros(num_rays, np.int32), np.zeros(num_rays)
+    mujoco.mj_multiRay(model, data, origin, dirs.ravel(), groups, 1, -1, geom, dist, None,
+                       num_rays, np.inf)
+    hit = geom >= 0
+    depth = np.where(hit, dist, 0.0) + config.depth_noise_std * rng.normal(size=num_rays)
+    label = np.where(hit, geom_slot[np.maximum(geom, 0)], -1)
+    label[rng.random(num_rays) < config.dropout_prob] = -1
+    cloud = origin + depth[:, None] * dirs
+    p = config.num_points
+    points = np.zeros((max_objects, p, 3), np.float32)
+    colors = np.zeros((max_objects, p, 3), np.float32)
+    counts = np.bincount(label[label >= 0], minlength=max_objects).astype(np.int32)
+    mask = counts >= config.min_pixels
+    for k in np.flatnonzero(mask):
+        pixels = np.flatnonzero(label == k)
+        points[k] = cloud[pixels[rng.integers(0, len(pixels), p)]]
+        rgb = np.asarray(scene.problem.shapes[k].rgba[:3], np.float32)
+        colors[k] = np.clip(rgb + config.color_noise_std * rng.normal(size=(p, 3)), 0.0, 1.0)
+    obs = Observation(points=points, colors=colors, mask=mask)
+    return (obs, counts) if return_counts else obs
+
+
+_C_RAYS: dict = {}  # (id(scene), config) -> (weakref(scene), setup tuple)
+
+
+def _c_ray_setup(scene: Scene, config: CameraConfig):
+    """MjData, camera id, camera-frame rays, geom groups and geom -> slot map (cached)."""
+    key = (id(scene), config)
+    hit = _C_RAYS.get(key)
+    if hit is not None and hit[0]() is scene:
+        return hit[1]
+    model = scene.mj_model
+    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, config.camera_name)
+    if cam < 0:
+        raise ValueError(f"scene has no camera named {config.camera_name!r}")
+    groups = np.array([g != ROBOT_GEOM_GROUP for g in range(mujoco.mjNGROUP)], np.uint8)
+    geom_slot = np.full(model.ngeom, -1, np.int64)
+    geom_slot[scene.obj_geom_ids] = np.arange(scene.num_objects)
+    setup = (model, mujoco.MjData(model), cam,
+             pixel_rays(config, model.cam_fovy[cam]).astype(np.float64), groups, geom_slot)
+    if len(_C_RAYS) >= 16:
+        _C_RAYS.pop(next(iter(_C_RAYS)))
+    _C_RAYS[key] = (weakref.ref(scene), setup)
+    return setup

@@ -6,7 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs.camera import CameraConfig, make_observer, observe, observe_with_counts, pixel_rays
+from envs.camera import (CameraConfig, make_observer, observe, observe_c, observe_with_counts,
+                         pixel_rays)
 from envs.problems import generate_problem, placed_footprint
 from envs.scene import ROBOT_GEOM_GROUP, build_scene, object_qpos
 
@@ -160,3 +161,27 @@ def test_bad_input(scene):
         make_observer(scene, CameraConfig(depth_noise_std=-1.0))
     with pytest.raises(ValueError, match="key"):
         observe(scene, scene.home_qpos, np.zeros(5))
+
+
+@pytest.mark.timeout(240)
+def test_c_observer_matches_mjx_observer(scene, clean):
+    """The C MuJoCo observer sees the same pixels and surfaces as the MJX one."""
+    p = scene.problem
+    positions = p.goal_pos.copy()
+    positions[1] = [p.table_center[0], p.table_center[1], p.table_height - 0.3]  # Hidden.
+    obs_c, counts_c = observe_c(scene, positions, np.random.default_rng(0), CameraConfig(),
+                                N_SLOTS, return_counts=True)
+    _, counts_j = clean(jnp.asarray(object_qpos(scene, positions)), jax.random.PRNGKey(0))
+    np.testing.assert_allclose(counts_c, np.asarray(counts_j), atol=2)
+    np.testing.assert_array_equal(obs_c.mask, [True, False, True, True, False, False])
+    assert obs_c.points.shape == obs_c.colors.shape == (N_SLOTS, 256, 3)
+    assert np.all(obs_c.points[~obs_c.mask] == 0) and np.all(obs_c.colors[~obs_c.mask] == 0)
+    for k in (0, 2, 3):
+        dist = _surface_distance(p.shapes[k], positions[k], p.yaw[k], obs_c.points[k])
+        assert np.abs(dist).max() < 2e-4
+        np.testing.assert_allclose(obs_c.colors[k], np.broadcast_to(p.shapes[k].rgba[:3],
+                                                                    (256, 3)), atol=1e-6)
+    again = observe_c(scene, positions, np.random.default_rng(0), CameraConfig(), N_SLOTS)
+    np.testing.assert_array_equal(again.points, obs_c.points)  # Seeded.
+    with pytest.raises(ValueError, match="positions must be finite"):
+        observe_c(scene, positions[:2], np.random.default_rng(0))
