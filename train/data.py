@@ -14,8 +14,9 @@ generates K shards in parallel processes. Demonstrations: each problem is drawn 
 `envs.problems.generate_problem`, solved by the model-based expert (`envs.expert`, its
 placements verified by the batched physics settle of `envs.settle`; `--backend c` is C
 MuJoCo for CPUs, `--backend mjx` the jitted, vmapped MJX settle for accelerators), and
-observed by the overhead camera before every move and at the goal (`observer` "c" casts
-the camera's rays with C MuJoCo, no jit per scene; "mjx" calls `envs.camera.observe`).
+observed by the overhead camera before every move and at the goal (`observer` "c" is
+`envs.camera.observe_c`, C MuJoCo ray casts with no jit per scene; "mjx" is
+`envs.camera.observe`, compiled once per scene).
 
 On-disk format
 --------------
@@ -71,7 +72,6 @@ import os
 from typing import Callable
 
 import jax
-import mujoco
 import numpy as np
 from tqdm import tqdm
 
@@ -79,6 +79,7 @@ from envs import camera, expert, plan_length, problems, scene as scene_lib
 from envs.camera import CameraConfig
 from envs.expert import ExpertConfig
 from envs.problems import ProblemConfig
+from envs.settle import SettleConfig
 
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
@@ -257,12 +258,6 @@ def load_collision(path: str) -> dict[str, np.ndarray]:
 
 
 # ------------------------------------------------------------------ demonstrations
-def _settle_config():
-    from envs.settle import SettleConfig  # imported on use: it pulls in MJX
-
-    return SettleConfig()
-
-
 @dataclasses.dataclass(frozen=True)
 class DemoConfig:
     """How a demonstration dataset is generated."""
@@ -274,9 +269,9 @@ class DemoConfig:
     points_store: int = 64  # points kept per object cloud on disk (of the camera's P)
     keep_failed: bool = False  # also store the moves of problems the expert failed
     backend: str = "c"  # settle backend: "c" (C MuJoCo, CPU) or "mjx" (batched, GPU)
-    observer: str = "c"  # camera: "c" (mj_multiRay, no per-scene jit) or "mjx" (envs.camera)
+    observer: str = "c"  # camera: "c" (camera.observe_c, no per-scene jit) or "mjx" (observe)
     expert: ExpertConfig = dataclasses.field(default_factory=ExpertConfig)  # the expert
-    settle: "SettleConfig" = dataclasses.field(default_factory=_settle_config)  # physics settle
+    settle: SettleConfig = dataclasses.field(default_factory=SettleConfig)  # physics settle
     camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)  # camera model
     problem: ProblemConfig = dataclasses.field(default_factory=ProblemConfig)  # problems
 
@@ -298,61 +293,15 @@ class DemoConfig:
         return self.max_objects or self.num_objects
 
 
-def observe_points_c(scene, positions: np.ndarray, rng: np.random.Generator, config,
-                     max_objects: int) -> tuple[np.ndarray, np.ndarray]:
-    """C MuJoCo twin of `envs.camera.observe` for the points only (no jit per scene).
-
-    Casts the same pixel rays (`envs.camera.pixel_rays`, robot transparent) with
-    `mujoco.mj_multiRay` and resamples each object's hit points with replacement to
-    P = config.num_points, with the same depth noise, dropout and jitter models.
-    Args:
-      positions: f[T,n,3] object bottom-centre positions of T states (m).
-    Returns:
-      points f32[T,N,P,3] (world, m; zeros where invalid) and mask bool[T,N].
-    """
-    if config.see_robot:
-        raise ValueError("observe_points_c casts rays with the Panda transparent only")
-    model, data = scene.mj_model, mujoco.MjData(scene.mj_model)
-    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, config.camera_name)
-    if cam < 0:
-        raise ValueError(f"scene has no camera named {config.camera_name!r}")
-    groups = np.array([g != scene_lib.ROBOT_GEOM_GROUP for g in range(mujoco.mjNGROUP)],
-                      np.uint8)
-    geom_slot = np.full(model.ngeom, -1, np.int64)
-    geom_slot[scene.obj_geom_ids] = np.arange(scene.num_objects)
-    num_rays, p = config.width * config.height, config.num_points
-    points = np.zeros((len(positions), max_objects, p, 3), np.float32)
-    mask = np.zeros((len(positions), max_objects), bool)
-    geom, dist = np.zeros(num_rays, np.int32), np.zeros(num_rays)
-    for t, state in enumerate(positions):
-        data.qpos[:] = scene_lib.object_qpos(scene, state)
-        mujoco.mj_kinematics(model, data)
-        mujoco.mj_camlight(model, data)
-        dirs = camera.pixel_rays(config, model.cam_fovy[cam]).astype(np.float64) \
-            @ data.cam_xmat[cam].reshape(3, 3).T
-        origin = data.cam_xpos[cam] + config.position_jitter * rng.normal(size=3)
-        mujoco.mj_multiRay(model, data, origin, dirs.ravel(), groups, 1, -1, geom, dist,
-                           None, num_rays, np.inf)
-        hit = geom >= 0
-        depth = np.where(hit, dist, 0.0) + config.depth_noise_std * rng.normal(size=num_rays)
-        label = np.where(hit, geom_slot[np.maximum(geom, 0)], -1)
-        label[rng.random(num_rays) < config.dropout_prob] = -1
-        cloud = origin + depth[:, None] * dirs
-        for k in range(scene.num_objects):
-            pixels = np.flatnonzero(label == k)
-            if len(pixels) >= config.min_pixels:
-                points[t, k] = cloud[pixels[rng.integers(0, len(pixels), p)]]
-                mask[t, k] = True
-    return points, mask
-
-
 def _observe(scene, positions, key, rng, config: DemoConfig):
     """Camera clouds f32[T,N,P,3] and masks bool[T,N] of T object arrangements."""
     if config.observer == "c":
-        return observe_points_c(scene, positions, rng, config.camera, config.slots)
-    out = [camera.observe(scene, scene_lib.object_qpos(scene, state),
-                          jax.random.fold_in(key, t), config.camera, config.slots)
-           for t, state in enumerate(positions)]
+        out = [camera.observe_c(scene, state, rng, config.camera, config.slots)
+               for state in positions]
+    else:
+        out = [camera.observe(scene, scene_lib.object_qpos(scene, state),
+                              jax.random.fold_in(key, t), config.camera, config.slots)
+               for t, state in enumerate(positions)]
     return (np.stack([np.asarray(o.points, np.float32) for o in out]),
             np.stack([np.asarray(o.mask, bool) for o in out]))
 

@@ -153,3 +153,30 @@ def test_goal_move_that_slides_away_is_not_counted():
     assert not result.success
     assert not np.any(result.to_goal & (result.moved == 2))  # never counted as placed
     assert np.all(result.goal_reached == result.to_goal)
+
+
+# ---------------------------------------------------------------- with the physics settle
+@pytest.mark.timeout(240)
+def test_three_cycle_with_c_settle_never_interpenetrates():
+    import mujoco
+
+    from envs import settle
+    from envs.scene import build_scene, object_qpos
+
+    problem = line_problem([1, 2, 0])
+    scene = build_scene(problem)
+    verify = expert.settle_verifier(scene, settle.SettleConfig(backend="c"))
+    result = expert.solve(problem, verify, seed=1)
+    assert result.success and result.num_steps == 4 and result.failed_attempts == 0
+    np.testing.assert_allclose(result.positions[-1], problem.goal_pos, atol=0.005)
+    assert_never_in_collision(problem, result)
+    model = scene.mj_model
+    data = mujoco.MjData(model)
+    geoms = scene.obj_geom_ids
+    for state in result.positions:
+        data.qpos[:] = object_qpos(scene, state)
+        mujoco.mj_forward(model, data)
+        for a in range(3):
+            for b in range(a):
+                gap = mujoco.mj_geomDistance(model, data, geoms[a], geoms[b], 1.0, None)
+                assert gap > 0.005  # exact 3-D distance between the convex meshes

@@ -108,25 +108,93 @@ def test_bad_arguments(tmp_path):
         data.load_collision(str(tmp_path / "d"))
 
 
-# ---------------------------------------------------------------- camera twin
+# ---------------------------------------------------------------- demonstrations
+DEMO_CONFIG = data.DemoConfig(seed=40, split="test", num_objects=3, max_objects=4,
+                              points_store=16)
+
+
+@pytest.fixture(scope="module")
+def demo_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos")
+    data.generate_demos(str(out), DEMO_CONFIG, num_problems=2, problems_per_shard=1,
+                        progress=False)
+    return out
+
+
 @pytest.mark.timeout(300)
-def test_c_observer_sees_the_same_pixels_as_the_mjx_camera():
-    import jax
+def test_demo_samples_follow_the_expert(demo_dir):
+    meta = data.read_meta(str(demo_dir))
+    d = data.load_demos(str(demo_dir))
+    s = meta["num_samples"]
+    assert meta["complete"] and meta["summary"]["num_problems"] == 2 and s == len(d["selected"])
+    assert d["nodes"].shape == (s, 4, 6) and d["mask"].shape == (s, 4)
+    assert d["cur_points"].shape == (s, 4, 16, 3) and d["cur_points"].dtype == np.float16
+    assert d["tgt_points"].shape == (s, 4, 16, 3)
+    # Padding slot: masked, all zeros.
+    assert not d["mask"][:, 3].any() and not np.any(d["nodes"][:, 3]) \
+        and not np.any(d["cur_points"][:, 3])
+    assert d["mask"][:, :3].all()
+    ok = d["problem_success"]
+    assert np.sum(d["problem_num_steps"][ok]) == s  # failed problems store no samples
+    assert np.all(d["problem_num_steps"][ok] >= d["problem_optimal_length"][ok])
+    for pid in np.unique(d["problem_id"]):
+        rows = np.flatnonzero(d["problem_id"] == pid)
+        np.testing.assert_array_equal(d["step"][rows], np.arange(len(rows)))
+        pos, goal = d["true_pos"][rows], d["goal_pos"][rows]
+        sel = d["selected"][rows]
+        after = np.concatenate([pos[1:], goal[:1]])  # the last move reaches the goal layout
+        moved_after = after[np.arange(len(rows)), sel]
+        np.testing.assert_allclose(pos[np.arange(len(rows)), sel] + d["delta"][rows],
+                                   moved_after, atol=0.006)
+        reached = np.linalg.norm(moved_after - goal[np.arange(len(rows)), sel], axis=1) < 0.0051
+        np.testing.assert_array_equal(d["goal_reached"][rows], reached)
+        assert d["goal_reached"][rows][-1]
+    # Observed centroids sit above the true bottom-centres (partial top-down clouds).
+    valid = d["mask"]
+    err = np.linalg.norm(d["nodes"][..., :2] - d["true_pos"][..., :2], axis=-1)[valid]
+    assert np.max(err) < 0.02
+    err_t = np.linalg.norm(d["nodes"][..., 3:5] - d["goal_pos"][..., :2], axis=-1)[valid]
+    assert np.max(err_t) < 0.02
+    assert np.all(d["nodes"][..., 2][valid] > 0.4)
 
-    from envs import camera, problems, scene as scene_lib
 
-    problem = problems.generate_problem(2, 3, "test")
-    scene = scene_lib.build_scene(problem)
-    config = camera.CameraConfig(width=48, height=48)
-    points, mask = data.observe_points_c(scene, problem.start_pos[None],
-                                         np.random.default_rng(0), config, 4)
-    obs = camera.observe(scene, scene_lib.object_qpos(scene, problem.start_pos),
-                         jax.random.key(0), config, 4)
-    np.testing.assert_array_equal(mask[0], np.asarray(obs.mask))
-    for k in range(3):
-        ours = np.unique(np.round(points[0, k], 4), axis=0)
-        theirs = np.unique(np.round(np.asarray(obs.points[k]), 4), axis=0)
-        # Both resample the same pixel hits with replacement; with P >> pixels nearly
-        # every pixel shows up in both, and every point is a hit of the other's set.
-        dist = np.linalg.norm(ours[:, None] - theirs[None], axis=-1).min(axis=1)
-        assert np.max(dist) < 2e-4 and abs(len(ours) - len(theirs)) <= 2
+@pytest.mark.timeout(300)
+def test_demo_resume_equals_uninterrupted(demo_dir, tmp_path, monkeypatch):
+    original = data.make_demo_item
+
+    def dies_on_second(config, index):
+        if index == 1:
+            raise KeyboardInterrupt("simulated interruption")
+        return original(config, index)
+
+    monkeypatch.setattr(data, "make_demo_item", dies_on_second)
+    with pytest.raises(KeyboardInterrupt):
+        data.generate_demos(str(tmp_path), DEMO_CONFIG, 2, 1, progress=False)
+    monkeypatch.setattr(data, "make_demo_item", original)
+    data.generate_demos(str(tmp_path), DEMO_CONFIG, 2, 1, progress=False)
+    a, b = data.load_demos(str(demo_dir)), data.load_demos(str(tmp_path))
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@pytest.mark.timeout(300)
+def test_mjx_observer_agrees_with_c(demo_dir):
+    config = dataclasses.replace(DEMO_CONFIG, observer="mjx")
+    mjx_item = data.make_demo_item(config, 0)
+    c = data.load_demos(str(demo_dir))
+    rows = c["problem_id"] == 0
+    np.testing.assert_array_equal(mjx_item["selected"], c["selected"][rows])
+    np.testing.assert_array_equal(mjx_item["mask"], c["mask"][rows])
+    np.testing.assert_allclose(mjx_item["delta"], c["delta"][rows], atol=1e-6)
+    # Same pixels, different resampling of them: centroids agree to a few millimetres.
+    np.testing.assert_allclose(mjx_item["nodes"], c["nodes"][rows], atol=0.006)
+
+
+def test_demo_config_validation():
+    with pytest.raises(ValueError, match="max_objects"):
+        data.DemoConfig(num_objects=5, max_objects=3)
+    with pytest.raises(ValueError, match="backend"):
+        data.DemoConfig(backend="gpu")
+    with pytest.raises(ValueError, match="split"):
+        data.DemoConfig(split="val")
