@@ -36,6 +36,8 @@ import orbax.checkpoint as ocp
 from nerp_jax.models import ModelConfig, init_params
 
 MODEL_CONFIG_FILE = "model_config.json"
+EXPORT_FILE = "export.json"  # how an exported model's arrays are stored
+STORAGE_DTYPES = ("float32", "bfloat16")
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "default_model"
 
 
@@ -219,14 +221,20 @@ class TrainCheckpointer:
 # ----------------------------------------------------------------------------- exported model
 
 
-def save_model(directory, params: Mapping[str, Any], config: ModelConfig) -> Path:
+def save_model(directory, params: Mapping[str, Any], config: ModelConfig,
+               storage_dtype: str = "float32") -> Path:
     """Exports {"core", "collision"} variables with their config to `directory`, atomically.
 
     An existing model there is replaced only once the new one is completely written.
+    `storage_dtype="bfloat16"` halves the files (the paper-sized model is about 25 MB in
+    float32); `load_model` casts the stored arrays back to float32.
     """
     expected = _abstract(jax.eval_shape(lambda: init_params(jax.random.key(0), config)))
     if jax.tree_util.tree_structure(expected) != jax.tree_util.tree_structure(params):
         raise ValueError("params do not have the structure init_params(config) gives")
+    if storage_dtype not in STORAGE_DTYPES:
+        raise ValueError(f"storage_dtype must be one of {STORAGE_DTYPES}, got {storage_dtype!r}")
+    params = jax.tree_util.tree_map(lambda x: jax.numpy.asarray(x, storage_dtype), params)
     directory = Path(directory).resolve()
     directory.parent.mkdir(parents=True, exist_ok=True)
     tag = uuid.uuid4().hex
@@ -237,6 +245,7 @@ def save_model(directory, params: Mapping[str, Any], config: ModelConfig) -> Pat
     checkpointer.wait_until_finished()
     checkpointer.close()
     _write_json_atomic(staging / MODEL_CONFIG_FILE, model_config_to_dict(config))
+    _write_json_atomic(staging / EXPORT_FILE, {"storage_dtype": storage_dtype})
     old = directory.with_name(f"{directory.name}.old-{tag}")
     if directory.exists():
         os.replace(directory, old)
@@ -259,10 +268,18 @@ def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict,
     stored = _read_model_config(config_path)
     if config is not None:
         check_model_config(stored, config, str(directory))
+    export_path = directory / EXPORT_FILE
+    try:
+        storage_dtype = (json.loads(export_path.read_text())["storage_dtype"]
+                         if export_path.is_file() else "float32")
+    except (json.JSONDecodeError, KeyError) as err:
+        raise _unreadable(directory, err) from err
+    if storage_dtype not in STORAGE_DTYPES:
+        raise ValueError(f"{export_path}: unknown storage_dtype {storage_dtype!r}")
     template = jax.eval_shape(lambda: init_params(jax.random.key(0), stored))
     device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     abstract = jax.tree_util.tree_map(
-        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device), template)
+        lambda x: jax.ShapeDtypeStruct(x.shape, storage_dtype, sharding=device), template)
     checkpointer = ocp.StandardCheckpointer()
     try:
         params = checkpointer.restore(directory / "params", abstract)
@@ -270,4 +287,5 @@ def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict,
         raise _unreadable(directory, err) from err
     finally:
         checkpointer.close()
+    params = jax.tree_util.tree_map(lambda x, t: jax.numpy.asarray(x, t.dtype), params, template)
     return params, stored

@@ -30,6 +30,7 @@ class DataConfig:
     collision_test_pairs: int = 10000  # object pairs in the generated collision test split
     data_seed: int = 0  # seed of dataset generation (the test split has its own seed stream)
     backend: str = "c"  # physics of demonstration generation: "c" (C MuJoCo) or "mjx" (GPU)
+    workers: int = 1  # processes generating dataset shards in parallel
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +78,7 @@ class TrainConfig:
     seed: int = 0  # seed of initialisation, data order, dropout and perturbations
     progress: bool = True  # show a progress bar
     tasks: tuple[str, ...] = ("core", "collision")  # which tasks to train, in this order
+    export_dtype: str = "bfloat16"  # dtype of the exported model's stored arrays (float32 or bfloat16)
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)  # network sizes
     data: DataConfig = dataclasses.field(default_factory=DataConfig)  # datasets
     optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)  # optimiser of both tasks
@@ -94,7 +96,7 @@ RESUMABLE_FIELDS = frozenset(
      "core.log_every", "collision.log_every", "core.checkpoint_every",
      "collision.checkpoint_every", "core.max_to_keep", "collision.max_to_keep",
      "core.eval_batch_size", "collision.eval_batch_size", "data.generate_if_missing",
-     "data.backend"}
+     "data.backend", "data.workers", "export_dtype"}
 )
 
 
@@ -109,6 +111,8 @@ def validate(config: TrainConfig) -> TrainConfig:
     bad = [t for t in config.tasks if t not in TASKS]
     if bad or not config.tasks:
         raise ValueError(f"tasks must be a non-empty subset of {TASKS}, got {config.tasks}")
+    if config.export_dtype not in ("float32", "bfloat16"):
+        raise ValueError(f"export_dtype must be 'float32' or 'bfloat16', got {config.export_dtype!r}")
     if config.data.backend not in ("c", "mjx"):
         raise ValueError(f"data.backend must be 'c' or 'mjx', got {config.data.backend!r}")
     if config.optim.name not in ("adagrad", "adam"):

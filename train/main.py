@@ -58,13 +58,14 @@ def ensure_dataset(task: str, split: str, data: DataConfig, progress: bool) -> P
         demo_config = data_lib.DemoConfig(seed=data.data_seed, split=split,
                                           num_objects=data.num_objects, backend=data.backend)
         count = data.train_problems if split == "train" else data.test_problems
-        data_lib.generate_demos(str(path), demo_config, count, progress=progress)
+        data_lib.generate_demos(str(path), demo_config, count, progress=progress,
+                                workers=data.workers)
     else:
         from train.collision_data import CollisionDataConfig, generate_collision
 
         count = data.collision_train_pairs if split == "train" else data.collision_test_pairs
         generate_collision(str(path), CollisionDataConfig(seed=data.data_seed, split=split),
-                           count, progress=progress)
+                           count, progress=progress, workers=data.workers)
     return path
 
 
@@ -149,7 +150,8 @@ def run(config: TrainConfig, mesh=None) -> dict:
             "later_epoch_seconds_mean": float(np.mean(epochs[1:])) if len(epochs) > 1 else None,
         }
     if jax.process_index() == 0:
-        save_model(run_dir / MODEL_DIR, sharding.to_host(exported), config.model)
+        save_model(run_dir / MODEL_DIR, sharding.to_host(exported), config.model,
+                   storage_dtype=config.export_dtype)
         (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 

@@ -143,6 +143,21 @@ def test_exported_model_round_trip_and_mismatch(tmp_path):
         checkpoint.save_model(tmp_path / "bad", {"core": params["core"]}, CONFIG)
 
 
+def test_exported_model_bfloat16_storage(tmp_path):
+    params = synthetic.tiny_params()
+    checkpoint.save_model(tmp_path / "f32", params, CONFIG)
+    checkpoint.save_model(tmp_path / "bf16", params, CONFIG, storage_dtype="bfloat16")
+    loaded, _ = checkpoint.load_model(tmp_path / "bf16")
+    for a, b in zip(jax.tree_util.tree_leaves(loaded), jax.tree_util.tree_leaves(params)):
+        assert a.dtype == jnp.float32 and a.shape == b.shape
+        # bfloat16 keeps 8 significant bits: relative error <= 2^-8
+        np.testing.assert_allclose(a, b, rtol=2 ** -8, atol=1e-30)
+    size = lambda d: sum(f.stat().st_size for f in (tmp_path / d).rglob("*") if f.is_file())  # noqa: E731
+    assert size("bf16") < size("f32")
+    with pytest.raises(ValueError, match="storage_dtype"):
+        checkpoint.save_model(tmp_path / "f16", params, CONFIG, storage_dtype="float16")
+
+
 def test_model_config_json_round_trip():
     values = checkpoint.model_config_to_dict(CONFIG)
     assert checkpoint.model_config_from_dict(values) == CONFIG
