@@ -80,8 +80,10 @@ def test_run_trains_both_tasks_and_exports_the_best(finished_run):
     assert model_config == config.model
     best = checkpoint.TrainCheckpointer(run_dir / "core", config.model).restore_best(
         params["core"])
+    assert config.export_dtype == "bfloat16"  # the export is the best params, rounded
     for a, b in zip(jax.tree_util.tree_leaves(params["core"]), jax.tree_util.tree_leaves(best)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        rounded = np.asarray(jax.numpy.asarray(b, jax.numpy.bfloat16), np.float32)
+        np.testing.assert_array_equal(np.asarray(a), rounded)
 
 
 def test_rerun_resumes_and_changed_config_is_refused(finished_run):
