@@ -1,0 +1,227 @@
+"""Closed-loop evaluation of rearrangement planners on unseen test problems.
+
+The loop is the paper's simulation protocol: observe both scenes with the overhead camera
+(segmented partial clouds) -> align -> plan -> execute the placement by teleporting the
+chosen object (translation, kept on the table top) and settling the physics -> observe
+again and replan, until every object is at its target or the planning budget is spent.
+
+The budget is the paper's horizon h = 2K planning steps (or K + 1), decremented after each
+executed action. A placement that the physics settle rejects (interpenetration, fell off
+the table, unreachable for the Panda, still moving, NaN) is not executed: the object stays
+where it was and, as the paper does for failed executions, h is not decremented, up to
+`max_failed_executions` such failures per episode. A plan call that finds no
+collision-free candidate costs one step of budget.
+
+Problems are batched: all episodes of one seed run in lockstep and every plan call plans
+`plan_batch` problems at once (`jax.vmap` of the jitted planner); observations and physics
+run per problem in C MuJoCo, which needs no per-scene compile.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable, Sequence
+
+import jax
+import numpy as np
+
+from envs import camera, expert, plan_length, problems, scene as scene_lib, settle
+from eval.metrics import Episode, displacement_stats
+
+# Problem seeds of evaluation seed s are EVAL_SEED_BASE + s * SEED_STRIDE + i: far from the
+# training data's seed stream, and the test split's object families are unseen in training.
+EVAL_SEED_BASE = 10_000_000
+SEED_STRIDE = 100_000
+
+LEARNED_PLANNERS = ("nerp", "nerp_no_dropout", "nerp_no_selector", "nerp_no_goal_net")
+BASELINE_PLANNERS = ("heuristic", "random")
+PLANNERS = LEARNED_PLANNERS + ("expert",) + BASELINE_PLANNERS
+PAPER_NAMES = {
+    "nerp": "NeRP",
+    "expert": "Model-based expert",
+    "heuristic": "Classical (heuristic, parallelized)",
+    "random": "Classical (random, parallelized)",
+    "nerp_no_dropout": "w/o Dropout",
+    "nerp_no_selector": "w/o OS h_Phi",
+    "nerp_no_goal_net": "w/o GS r_Psi",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    """Closed-loop protocol settings."""
+
+    success_tolerance: float = 0.005  # m, every object this close to its target (paper)
+    horizon_mode: str = "2K"  # planning budget: "2K" (simulation) or "K+1"
+    max_failed_executions: int | None = None  # rejected placements tolerated (None: K)
+    plan_batch: int = 16  # problems planned per jitted call
+    camera: camera.CameraConfig = camera.CameraConfig()  # overhead camera model
+    settle: settle.SettleConfig = dataclasses.field(
+        default_factory=lambda: settle.SettleConfig(backend="c"))  # physics check
+
+
+@dataclasses.dataclass
+class Trace:
+    """What happened in one episode, step by step (for pictures and the JSON file)."""
+
+    positions: list  # f64[n,3] true positions before each executed step and at the end
+    moved: list  # int object moved at each executed step
+    events: list  # one string per plan call: "moved", "rejected:<reason>", "no_candidate"
+
+
+def problem_seed(seed: int, index: int) -> int:
+    """Seed of test problem `index` of evaluation seed `seed`."""
+    return EVAL_SEED_BASE + seed * SEED_STRIDE + index
+
+
+def make_problems(seed: int, count: int, num_objects: int) -> list[problems.Problem]:
+    """The fixed test problems of one evaluation seed (test-split objects)."""
+    return [problems.generate_problem(problem_seed(seed, i), num_objects, "test")
+            for i in range(count)]
+
+
+def _horizon(mode: str, n: int) -> int:
+    if mode not in ("2K", "K+1"):
+        raise ValueError(f"horizon_mode must be '2K' or 'K+1', got {mode!r}")
+    return 2 * n if mode == "2K" else n + 1
+
+
+def _finish(planner, seed, index, problem, positions, steps, plan_time, failure,
+            tolerance) -> Episode:
+    max_d, total = displacement_stats(positions, problem.goal_pos)
+    if max_d <= tolerance:
+        failure = None
+    elif failure is None:
+        failure = "budget_spent"
+    return Episode(planner=planner, seed=seed, problem_id=index,
+                   num_objects=problem.num_objects, steps=int(steps),
+                   optimal_length=plan_length.optimal_plan_length(problem),
+                   max_displacement_m=max_d, final_error_m=total,
+                   plan_time_s=float(plan_time), failure=failure)
+
+
+def run_expert(planner_name: str, seed: int, problem_list: Sequence[problems.Problem],
+               config: LoopConfig, progress=None) -> tuple[list[Episode], list[Trace]]:
+    """The model-based expert (ground truth, exact collisions) on each problem."""
+    episodes, traces = [], []
+    for index, problem in enumerate(problem_list):
+        scene = scene_lib.build_scene(problem)
+        verify = expert.settle_verifier(scene, config.settle)
+        start = time.perf_counter()
+        result = expert.solve(problem, verify, expert.ExpertConfig(
+            goal_tolerance=config.success_tolerance,
+            max_steps_per_object=2 if config.horizon_mode == "2K" else 1))
+        elapsed = time.perf_counter() - start
+        failure = None if result.success else (
+            "physics_invalid_placement" if result.failed_attempts else "budget_spent")
+        episodes.append(_finish(planner_name, seed, index, problem, result.positions[-1],
+                                result.num_steps, elapsed, failure, config.success_tolerance))
+        traces.append(Trace(list(result.positions), list(result.moved.tolist()),
+                            ["moved"] * result.num_steps))
+        if progress is not None:
+            progress.update(1)
+    return episodes, traces
+
+
+# A batched planner: (current Observation [M,...], target Observation [M,...], keys [M],
+# horizons int[M]) -> PlanResult with a leading axis M.
+BatchPlanner = Callable
+
+
+def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
+                problem_list: Sequence[problems.Problem], config: LoopConfig,
+                key: jax.Array, max_objects: int, progress=None
+                ) -> tuple[list[Episode], list[Trace]]:
+    """Closed loop of a model-free planner (NeRP, ablations, classical baselines).
+
+    All problems of `problem_list` run in lockstep; `plan_fn` plans a padded batch of
+    `config.plan_batch` problems per call (padding repeats the last active problem and its
+    result is ignored), so the planner compiles once.
+    """
+    count = len(problem_list)
+    scenes = [scene_lib.build_scene(p) for p in problem_list]
+    rng = np.random.default_rng([seed, 0xE7A1])
+    observe = lambda s, pos: camera.observe_c(  # noqa: E731
+        s, pos, rng, config.camera, max_objects)
+    targets = [observe(s, p.goal_pos) for s, p in zip(scenes, problem_list)]
+    positions = [np.array(p.start_pos, np.float64) for p in problem_list]
+    budget = [_horizon(config.horizon_mode, p.num_objects) for p in problem_list]
+    failed = [0] * count
+    steps = [0] * count
+    plan_time = [0.0] * count
+    failure: list[str | None] = [None] * count
+    active = [True] * count
+    traces = [Trace([pos.copy()], [], []) for pos in positions]
+    call = 0
+
+    def solved(i):
+        return displacement_stats(positions[i], problem_list[i].goal_pos)[0] \
+            <= config.success_tolerance
+
+    for i in range(count):
+        if solved(i):
+            active[i] = False
+    while any(active):
+        idx = [i for i in range(count) if active[i]][: config.plan_batch]
+        padded = idx + [idx[-1]] * (config.plan_batch - len(idx))
+        current = [observe(scenes[i], positions[i]) for i in padded]
+        batch_cur = jax.tree.map(lambda *xs: np.stack(xs), *current)
+        batch_tgt = jax.tree.map(lambda *xs: np.stack(xs), *[targets[i] for i in padded])
+        keys = jax.random.split(jax.random.fold_in(key, call), config.plan_batch)
+        horizons = np.array([budget[i] for i in padded], np.int32)
+        start = time.perf_counter()
+        result = jax.block_until_ready(plan_fn(batch_cur, batch_tgt, keys, horizons))
+        elapsed = (time.perf_counter() - start) / len(idx)
+        result = jax.tree.map(np.asarray, result)
+        call += 1
+        for slot, i in enumerate(idx):
+            plan_time[i] += elapsed
+            _execute(i, slot, result, problem_list[i], scenes[i], positions, budget, failed,
+                     steps, failure, traces[i], config)
+            max_failed = (problem_list[i].num_objects if config.max_failed_executions is None
+                          else config.max_failed_executions)
+            if solved(i) or budget[i] <= 0 or failed[i] > max_failed or result.done[slot]:
+                active[i] = False
+                if progress is not None:
+                    progress.update(1)
+            if not np.array_equal(result.target_order[slot][: problem_list[i].num_objects],
+                                  np.arange(problem_list[i].num_objects)):
+                failure[i] = "wrong_object_matching"
+    episodes = [_finish(planner_name, seed, i, problem_list[i], positions[i], steps[i],
+                        plan_time[i], failure[i], config.success_tolerance)
+                for i in range(count)]
+    return episodes, traces
+
+
+def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, failure,
+             trace, config):
+    """Teleports and settles problem i's planned action (result row `slot`)."""
+    if result.done[slot]:
+        trace.events.append("planner_done")
+        return
+    if result.no_free_candidate[slot]:
+        budget[i] -= 1
+        failure[i] = "no_collision_free_placement"
+        trace.events.append("no_candidate")
+        return
+    obj = int(result.object[slot])
+    if not 0 <= obj < problem.num_objects:
+        raise RuntimeError(f"planner returned object {obj} for a {problem.num_objects}-object "
+                           "problem")
+    candidate = positions[i].copy()
+    candidate[obj] += np.asarray(result.delta[slot], np.float64)
+    candidate[obj, 2] = problem.table_height
+    out = settle.settle_placements(scene, candidate[None], config.settle, moved=np.array([obj]),
+                                   current_positions=positions[i])
+    if bool(out.valid[0]):
+        positions[i] = np.asarray(out.positions[0], np.float64)
+        budget[i] -= 1
+        steps[i] += 1
+        trace.positions.append(positions[i].copy())
+        trace.moved.append(obj)
+        trace.events.append("moved")
+    else:
+        failed[i] += 1
+        failure[i] = "physics_invalid_placement"
+        trace.events.append(f"rejected:{out.reason_names()[0]}")

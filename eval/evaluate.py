@@ -1,0 +1,185 @@
+"""Evaluation runs: planners x object counts x seeds -> episodes JSON, tables, plan strips.
+
+`evaluate(EvalConfig(...))` writes into `out_dir`:
+  episodes.jsonl   one JSON object per finished episode (appended as they finish, so an
+                   interrupted run keeps what it did; a rerun skips finished settings);
+  summary.json     the metrics of every (planner, object count) setting;
+  tables.txt       the printed tables (paper Tables I-III layout);
+  strip_*.png      top-down plan strips of chosen episodes (current, target, each step).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+from tqdm import tqdm
+
+from eval import closed_loop, metrics, planners
+from nerp_jax.planner import PlanConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """One evaluation run."""
+
+    object_counts: tuple[int, ...] = (8,)  # objects per problem; several = Table II sweep
+    planners: tuple[str, ...] = ("nerp", "expert", "heuristic", "random")  # who is evaluated
+    problems: int = 500  # problems per seed and setting (paper: 500)
+    seeds: tuple[int, ...] = (0, 1, 2)  # evaluation seeds; each fixes its problem set
+    checkpoint: str | None = None  # exported model directory (None: the shipped model)
+    plan: str = "cpu"  # planner size: "cpu" (PlanConfig.cpu) or "paper" (10 x 64)
+    n_rollouts: int | None = None  # override the preset's rollouts per plan call
+    num_candidates: int | None = None  # override the preset's B (delta candidates)
+    out_dir: str = "results/eval"  # where episodes, summary, tables and strips go
+    strips: int = 2  # plan strips drawn per planner (first episodes of seed 0)
+    loop: closed_loop.LoopConfig = closed_loop.LoopConfig()  # closed-loop protocol
+    progress: bool = True  # show a progress bar
+
+    def __post_init__(self):
+        unknown = [p for p in self.planners if p not in closed_loop.PLANNERS]
+        if unknown:
+            raise ValueError(f"unknown planners {unknown}; choose from {closed_loop.PLANNERS}")
+        bad = [n for n in self.object_counts if not 2 <= n <= 12]
+        if bad:
+            raise ValueError(f"object counts must be in 2..12, got {bad}")
+        if self.problems < 1 or not self.seeds:
+            raise ValueError("need at least one problem and one seed")
+        if self.plan not in ("cpu", "paper"):
+            raise ValueError(f"plan must be 'cpu' or 'paper', got {self.plan!r}")
+
+
+def _load_params(config: EvalConfig):
+    from nerp_jax.checkpoint import load_model
+
+    return load_model(config.checkpoint)
+
+
+def _base_plan_config(config: EvalConfig, model_config, num_objects: int) -> PlanConfig:
+    make = PlanConfig.cpu if config.plan == "cpu" else PlanConfig.paper
+    overrides = {k: getattr(config, k) for k in ("n_rollouts", "num_candidates")
+                 if getattr(config, k) is not None}
+    return make(model=model_config, max_objects=max(12, num_objects),
+                horizon_mode=config.loop.horizon_mode, **overrides)
+
+
+def _done_settings(path: Path) -> tuple[dict, list[metrics.Episode]]:
+    """Episodes already in episodes.jsonl, grouped by (planner, objects, seed)."""
+    episodes = []
+    if path.exists():
+        with open(path) as f:
+            for line in f:
+                line = line.strip()
+                if line:
+                    try:
+                        episodes.append(metrics.Episode(**json.loads(line)))
+                    except (json.JSONDecodeError, TypeError):
+                        continue  # a line cut by an interruption
+    groups: dict = {}
+    for e in episodes:
+        groups.setdefault((e.planner, e.num_objects, e.seed), []).append(e)
+    return groups, episodes
+
+
+def _draw_strip(path, problem, trace: closed_loop.Trace, title: str):
+    from envs import render
+
+    panels = [dict(problem=problem, positions=problem.start_pos, title="current"),
+              dict(problem=problem, positions=problem.goal_pos, title="target")]
+    for t, obj in enumerate(trace.moved):
+        before, after = trace.positions[t], trace.positions[t + 1]
+        panels.append(dict(problem=problem, positions=after, highlight=obj,
+                           moves=np.array([[before[obj, :2], after[obj, :2]]]),
+                           outline_positions=problem.goal_pos, title=f"step {t + 1}"))
+    render.save_strip(path, panels, ncols=min(len(panels), 6), suptitle=title)
+
+
+def evaluate(config: EvalConfig) -> dict:
+    """Runs every (planner, object count, seed) setting; returns the summary dict."""
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    episodes_path = out / "episodes.jsonl"
+    groups, _ = _done_settings(episodes_path)
+    needs_model = any(p != "expert" for p in config.planners)
+    params, model_config = _load_params(config) if needs_model else (None, None)
+    total = len(config.planners) * len(config.object_counts) * len(config.seeds) \
+        * config.problems
+    bar = tqdm(total=total, desc="episodes", disable=not config.progress)
+    for n in config.object_counts:
+        base = _base_plan_config(config, model_config, n) if needs_model else None
+        for name in config.planners:
+            fn = planners.make_batch_planner(name, params, base) if name != "expert" else None
+            for seed in config.seeds:
+                if len(groups.get((name, n, seed), [])) >= config.problems:
+                    bar.update(config.problems)
+                    continue
+                problem_list = closed_loop.make_problems(seed, config.problems, n)
+                if name == "expert":
+                    episodes, traces = closed_loop.run_expert(name, seed, problem_list,
+                                                              config.loop, bar)
+                else:
+                    key = jax.random.fold_in(jax.random.key(seed), n)
+                    episodes, traces = closed_loop.run_learned(
+                        name, fn, seed, problem_list, config.loop, key, n, bar)
+                with open(episodes_path, "a") as f:
+                    for e in episodes:
+                        f.write(json.dumps(dataclasses.asdict(e)) + "\n")
+                    f.flush()
+                    os.fsync(f.fileno())
+                groups[(name, n, seed)] = episodes
+                if seed == config.seeds[0]:
+                    for i in range(min(config.strips, len(traces))):
+                        _draw_strip(out / f"strip_{name}_{n}obj_{i}.png", problem_list[i],
+                                    traces[i], f"{closed_loop.PAPER_NAMES[name]}, {n} objects,"
+                                    f" problem {i}")
+    bar.close()
+    summary = {}
+    for n in config.object_counts:
+        for name in config.planners:
+            eps = [e for s in config.seeds for e in groups.get((name, n, s), [])
+                   [: config.problems]]
+            summary[f"{name}/{n}"] = metrics.summarize(eps)
+    report = {"config": dataclasses.asdict(config), "summary": summary,
+              "device": str(jax.devices()[0])}
+    (out / "summary.json").write_text(json.dumps(_jsonable(report), indent=2))
+    text = tables(summary, config)
+    (out / "tables.txt").write_text(text + "\n")
+    return {"summary": summary, "tables": text}
+
+
+def _jsonable(value):
+    """`value` as plain JSON: NaN (no successful episode to average) becomes null."""
+    def clean(v):
+        if isinstance(v, float) and v != v:
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        return v
+
+    return clean(json.loads(json.dumps(value, default=str)))
+
+
+def tables(summary: dict, config: EvalConfig) -> str:
+    """Paper-shaped tables: planners per object count (Table I), NeRP per object count
+    (Table II) when several counts were run, ablations (Table III) when any were run."""
+    parts = []
+    for n in config.object_counts:
+        rows = {closed_loop.PAPER_NAMES[p]: summary[f"{p}/{n}"] for p in config.planners
+                if p not in planners.ABLATIONS or p == "nerp"}
+        if rows:
+            parts.append(metrics.format_table(rows, f"Planners, {n} objects"))
+    if len(config.object_counts) > 1 and "nerp" in config.planners:
+        rows = {f"{n} objects": summary[f"nerp/{n}"] for n in config.object_counts}
+        parts.append(metrics.format_table(rows, "NeRP by number of objects"))
+    ablations = [p for p in config.planners if p in planners.ABLATIONS]
+    if len(ablations) > 1:
+        for n in config.object_counts:
+            rows = {closed_loop.PAPER_NAMES[p]: summary[f"{p}/{n}"] for p in ablations}
+            parts.append(metrics.format_table(rows, f"Ablations, {n} objects"))
+    return "\n\n".join(parts)

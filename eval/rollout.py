@@ -1,0 +1,70 @@
+"""`python -m eval.rollout`: closed-loop evaluation of NeRP and the paper's baselines.
+
+Examples:
+  python -m eval.rollout --objects 8                   # Table I at 8 objects
+  python -m eval.rollout --sweep                       # Table II: NeRP at 3..12 objects
+  python -m eval.rollout --ablations --objects 5       # Table III
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from typing import Sequence
+
+from eval.closed_loop import PLANNERS, LoopConfig
+from eval.evaluate import EvalConfig, evaluate
+
+
+def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
+    """Builds the EvalConfig from command-line flags."""
+    p = argparse.ArgumentParser(prog="python -m eval.rollout", description=__doc__.split("\n")[0])
+    p.add_argument("--objects", type=int, default=8, help="objects per problem (2..12)")
+    p.add_argument("--sweep", action="store_true",
+                   help="NeRP over 3..12 objects (Table II) instead of one count")
+    p.add_argument("--ablations", action="store_true",
+                   help="NeRP and its ablations w/o Dropout, w/o OS, w/o GS (Table III)")
+    p.add_argument("--planners", default="nerp,expert,heuristic,random",
+                   help=f"comma-separated planners from {','.join(PLANNERS)}")
+    p.add_argument("--problems", type=int, default=500, help="problems per seed and setting")
+    p.add_argument("--seeds", type=int, default=3, help="evaluation seeds 0..S-1")
+    p.add_argument("--checkpoint", default=None,
+                   help="exported model directory (default: the model shipped with nerp_jax)")
+    p.add_argument("--plan", choices=("cpu", "paper"), default="cpu",
+                   help="planner size: cpu (4 rollouts x 16) or paper (10 rollouts x 64)")
+    p.add_argument("--plan-batch", type=int, default=16, help="problems per jitted plan call")
+    p.add_argument("--horizon", choices=("2K", "K+1"), default="2K", help="planning budget")
+    p.add_argument("--strips", type=int, default=2, help="plan strips (PNG) per planner")
+    p.add_argument("--out", default="results/eval", help="output directory")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    a = p.parse_args(argv)
+    if a.sweep and a.ablations:
+        p.error("--sweep and --ablations are separate tables: pass one")
+    planners = tuple(x for x in a.planners.split(",") if x)
+    counts = (a.objects,)
+    if a.sweep:
+        planners, counts = ("nerp",), tuple(range(3, 13))
+    if a.ablations:
+        planners = ("nerp", "nerp_no_dropout", "nerp_no_selector", "nerp_no_goal_net")
+    if a.seeds < 1:
+        p.error("--seeds must be >= 1")
+    try:
+        return EvalConfig(
+            object_counts=counts, planners=planners, problems=a.problems,
+            seeds=tuple(range(a.seeds)), checkpoint=a.checkpoint, plan=a.plan,
+            out_dir=a.out, strips=a.strips, progress=not a.quiet,
+            loop=dataclasses.replace(LoopConfig(), plan_batch=a.plan_batch,
+                                     horizon_mode=a.horizon))
+    except ValueError as err:
+        p.error(str(err))
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    """Parses flags, runs the evaluation, prints the tables."""
+    result = evaluate(parse_args(argv))
+    print(result["tables"])
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,52 @@
+"""The whole closed loop on tiny problems: every planner, JSON, tables and plan strips."""
+
+import json
+
+import pytest
+
+from eval import closed_loop
+from eval.evaluate import EvalConfig, evaluate
+from eval.metrics import FAILURE_CAUSES
+from nerp_jax import checkpoint
+from train import synthetic
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    path = tmp_path_factory.mktemp("model") / "tiny"
+    checkpoint.save_model(path, synthetic.tiny_params(), synthetic.TINY_MODEL)
+    return str(path)
+
+
+@pytest.mark.timeout(600)
+def test_every_planner_runs_the_loop_and_writes_results(tiny_model, tmp_path):
+    config = EvalConfig(object_counts=(3,), planners=closed_loop.PLANNERS, problems=2,
+                        seeds=(0,), checkpoint=tiny_model, n_rollouts=2, num_candidates=4,
+                        out_dir=str(tmp_path), strips=1, progress=False,
+                        loop=closed_loop.LoopConfig(plan_batch=2))
+    result = evaluate(config)
+    lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    episodes = [json.loads(line) for line in lines]
+    assert len(episodes) == 2 * len(closed_loop.PLANNERS)
+    for e in episodes:
+        assert e["num_objects"] == 3 and e["optimal_length"] == 4  # derangement of 3: 3 + 1
+        assert 0 <= e["steps"] <= 2 * 3
+        assert e["failure"] is None or e["failure"] in FAILURE_CAUSES
+        assert (e["failure"] is None) == (e["max_displacement_m"] <= 0.005)
+    expert = [e for e in episodes if e["planner"] == "expert"]
+    assert all(e["failure"] is None and e["steps"] == 4 for e in expert)  # optimal
+    summary = json.loads((tmp_path / "summary.json").read_text())["summary"]
+    assert summary["expert/3"]["success_rate_5mm"][0] == 100.0
+    assert "Model-based expert" in result["tables"] and "w/o Dropout" in result["tables"]
+    assert (tmp_path / "strip_expert_3obj_0.png").stat().st_size > 1000
+    # A rerun finds every setting finished and re-plans nothing.
+    again = evaluate(config)
+    assert again["summary"] == result["summary"]
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == len(lines)
+
+
+def test_config_rejects_bad_settings():
+    with pytest.raises(ValueError, match="unknown planners"):
+        EvalConfig(planners=("nerp", "oracle"))
+    with pytest.raises(ValueError, match="object counts"):
+        EvalConfig(object_counts=(1,))
