@@ -30,6 +30,7 @@ Decisions where the paper is silent:
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 from typing import Callable
@@ -73,6 +74,7 @@ class PlanConfig:
     collision_chunk: int | None = None  # pairs per u_xi batch, bounds memory (None: all at once)
     collision_dtype: str = "float32"  # u_xi compute dtype: "float32" or "bfloat16"
     collision_precision: str = "default"  # u_xi matmul precision: default/tensorfloat32/float32
+    collision_points: int | None = None  # u_xi points per object at plan time (None: model's)
 
     def __post_init__(self):
         positive = ("n_rollouts", "num_candidates", "max_objects")
@@ -98,6 +100,8 @@ class PlanConfig:
             )
         if not isinstance(self.model, ModelConfig):
             raise ValueError("PlanConfig.model must be a ModelConfig")
+        if self.collision_points is not None and self.collision_points < 1:
+            raise ValueError("PlanConfig.collision_points must be None or >= 1")
 
     @classmethod
     def paper(cls, **overrides) -> "PlanConfig":
@@ -106,8 +110,9 @@ class PlanConfig:
 
     @classmethod
     def cpu(cls, **overrides) -> "PlanConfig":
-        """A CPU-sized setting: fewer rollouts and candidates, culled collision pairs."""
-        base = {"n_rollouts": 4, "num_candidates": 16, "pair_budget": 24}
+        """A CPU-sized setting: fewer rollouts and candidates, culled collision pairs, and
+        64 u_xi points per object (8 objects plan in about 1.2 s on 2 CPU cores)."""
+        base = {"n_rollouts": 4, "num_candidates": 16, "pair_budget": 8, "collision_points": 64}
         return cls(**{**base, **overrides})
 
 
@@ -220,7 +225,10 @@ def other_slots(obj: jax.Array, num_slots: int) -> jax.Array:
 
 def collision_logits(config, params, points_a: jax.Array, points_b: jax.Array) -> jax.Array:
     """u_xi logits f32[Q] for Q cloud pairs points_a, points_b f32[Q,P,3]."""
-    net = CollisionNet(config.model)
+    model = config.model
+    if config.collision_points is not None:
+        model = dataclasses.replace(model, collision_points=config.collision_points)
+    net = CollisionNet(model)
     dtype = jnp.bfloat16 if config.collision_dtype == "bfloat16" else jnp.float32
     cast = lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x  # noqa: E731
     params = jax.tree_util.tree_map(cast, params)
