@@ -16,7 +16,7 @@ from typing import Callable, Optional
 import jax.numpy as jnp
 import optax
 
-from nerp_jax.graph import check_observation
+from nerp_jax.graph import check_observation, check_pair
 from nerp_jax.types import Observation
 
 COLOR_QUANTILES = (0.25, 0.5, 0.75)  # per-channel RGB quantiles in the descriptor
@@ -96,13 +96,7 @@ def align(
       slots of current get padding slots of target when the valid counts agree.
       Jittable (feature_fn static) and vmappable.
     """
-    check_observation(current, "current")
-    check_observation(target, "target")
-    if current.num_slots != target.num_slots:
-        raise ValueError(
-            f"current and target must have the same number of slots N, got "
-            f"{current.num_slots} and {target.num_slots}"
-        )
+    check_pair(current, target)
     feature_fn = object_features if feature_fn is None else feature_fn
     if not callable(feature_fn):
         raise ValueError(f"feature_fn must be callable, got {type(feature_fn).__name__}")

@@ -60,7 +60,8 @@ def check_observation(obs: Observation, name: str) -> None:
         raise ValueError(f"{name} needs at least one slot and one point, got {points.shape}")
 
 
-def _check_pair(current: Observation, target: Observation) -> None:
+def check_pair(current: Observation, target: Observation) -> None:
+    """Validates both observations and that they have the same number of slots N."""
     check_observation(current, "current")
     check_observation(target, "target")
     if current.num_slots != target.num_slots:
@@ -80,7 +81,7 @@ def node_features(current: Observation, target: Observation) -> jnp.ndarray:
     Returns:
       f32[N, 6]: [centroid now, centroid at target] (m); zeros where either slot is padding.
     """
-    _check_pair(current, target)
+    check_pair(current, target)
     valid = current.mask & target.mask
     feats = jnp.concatenate([current.centroids(), target.centroids()], axis=-1)
     return jnp.where(valid[:, None], feats, 0.0).astype(jnp.float32)
