@@ -35,6 +35,8 @@ class EvalConfig:
     plan: str = "cpu"  # planner size: "cpu" (PlanConfig.cpu) or "paper" (10 x 64)
     n_rollouts: int | None = None  # override the preset's rollouts per plan call
     num_candidates: int | None = None  # override the preset's B (delta candidates)
+    goal_tolerance: float = 0.004  # m, observed-centroid distance at which planners stop moving an object
+    goal_snap_radius: float = 0.02  # m, NeRP placements this close to the target snap onto it (0: paper)
     out_dir: str = "results/eval"  # where episodes, summary, tables and strips go
     strips: int = 2  # plan strips drawn per planner (first episodes of seed 0)
     loop: closed_loop.LoopConfig = closed_loop.LoopConfig()  # closed-loop protocol
@@ -64,7 +66,8 @@ def _base_plan_config(config: EvalConfig, model_config, num_objects: int) -> Pla
     overrides = {k: getattr(config, k) for k in ("n_rollouts", "num_candidates")
                  if getattr(config, k) is not None}
     return make(model=model_config, max_objects=max(12, num_objects),
-                horizon_mode=config.loop.horizon_mode, **overrides)
+                horizon_mode=config.loop.horizon_mode, goal_tolerance=config.goal_tolerance,
+                goal_snap_radius=config.goal_snap_radius, **overrides)
 
 
 def _done_settings(path: Path) -> tuple[dict, list[metrics.Episode]]:

@@ -34,6 +34,10 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
                    help="planner size: cpu (4 rollouts x 16) or paper (10 rollouts x 64)")
     p.add_argument("--plan-batch", type=int, default=16, help="problems per jitted plan call")
     p.add_argument("--horizon", choices=("2K", "K+1"), default="2K", help="planning budget")
+    p.add_argument("--goal-tolerance", type=float, default=0.004,
+                   help="m, observed distance at which planners consider an object placed")
+    p.add_argument("--goal-snap", type=float, default=0.02,
+                   help="m, NeRP placements this close to the target snap onto it (0: paper)")
     p.add_argument("--strips", type=int, default=2, help="plan strips (PNG) per planner")
     p.add_argument("--out", default="results/eval", help="output directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -52,6 +56,7 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
         return EvalConfig(
             object_counts=counts, planners=planners, problems=a.problems,
             seeds=tuple(range(a.seeds)), checkpoint=a.checkpoint, plan=a.plan,
+            goal_tolerance=a.goal_tolerance, goal_snap_radius=a.goal_snap,
             out_dir=a.out, strips=a.strips, progress=not a.quiet,
             loop=dataclasses.replace(LoopConfig(), plan_batch=a.plan_batch,
                                      horizon_mode=a.horizon))

@@ -14,6 +14,10 @@ Shapes are static: the horizon is a `lax.scan` over the largest horizon the N sl
 candidates and object pairs inside that.
 
 Decisions where the paper is silent:
+- `goal_snap_radius` (off by default): when the chosen first move lands within that
+  distance of the object's target centroid, the returned delta is exactly the move to the
+  target centroid (the placements are then ranked around it). It turns "close to the
+  goal" proposals into goal placements precise enough for a 5 mm success test.
 - Alignment happens inside `plan` (`align_objects=True`): the target is permuted so that
   its slot k is current slot k, and `PlanResult.object` indexes the caller's *current*
   observation. Pass `align_objects=False` for inputs that are aligned already.
@@ -75,6 +79,7 @@ class PlanConfig:
     collision_dtype: str = "float32"  # u_xi compute dtype: "float32" or "bfloat16"
     collision_precision: str = "default"  # u_xi matmul precision: default/tensorfloat32/float32
     collision_points: int | None = None  # u_xi points per object at plan time (None: model's)
+    goal_snap_radius: float = 0.0  # m; a best placement this close to the target centroid becomes it (0: off)
 
     def __post_init__(self):
         positive = ("n_rollouts", "num_candidates", "max_objects")
@@ -100,6 +105,8 @@ class PlanConfig:
             )
         if not isinstance(self.model, ModelConfig):
             raise ValueError("PlanConfig.model must be a ModelConfig")
+        if not self.goal_snap_radius >= 0.0:
+            raise ValueError("PlanConfig.goal_snap_radius must be >= 0")
         if self.collision_points is not None and self.collision_points < 1:
             raise ValueError("PlanConfig.collision_points must be None or >= 1")
 
@@ -360,6 +367,12 @@ def rollout_search(step_fn: StepFn, config, problem: PlanProblem, state0: SceneS
     deltas = first.deltas[best]
     free = first.free[best] & ~no_free & ~done
     delta = jnp.where(free.any(), deltas[first.choice[best]], 0.0)
+    if config.goal_snap_radius > 0.0:
+        to_goal = problem.target_centroids[obj] - state0.centroids[obj]
+        if config.planar_deltas:
+            to_goal = to_goal.at[2].set(0.0)
+        near = jnp.linalg.norm(delta - to_goal) <= config.goal_snap_radius
+        delta = jnp.where(free.any() & near, to_goal, delta)
     centres = state0.centroids[obj] + deltas
     dist = jnp.linalg.norm(centres - (state0.centroids[obj] + delta), axis=-1)
     in_ball = free & (dist <= config.placement_radius)

@@ -356,3 +356,17 @@ def test_tiny_trained_params_reach_the_goal(params, scene):
     untrained = plan(with_collision_bias(params, -100.0), current, target, jax.random.key(0),
                      config)
     assert float(result.predicted_error) < float(untrained.predicted_error)
+
+
+def test_goal_snap_moves_exactly_to_the_target_centroid(params, scene):
+    current, target, _ = scene
+    free = with_collision_bias(params, -100.0)
+    snap = dataclasses.replace(BASE, goal_snap_radius=1.0)
+    got = plan(free, current, target, jax.random.key(3), snap)
+    k = int(got.object)
+    want = (np.asarray(target.points[k]).mean(0) - np.asarray(current.points[k]).mean(0)) * [1, 1, 0]
+    np.testing.assert_allclose(np.asarray(got.delta), want, atol=1e-5)
+    plain = plan(free, current, target, jax.random.key(3), BASE)
+    assert int(plain.object) == k and not np.allclose(np.asarray(plain.delta), want, atol=1e-3)
+    with pytest.raises(ValueError, match="goal_snap_radius"):
+        dataclasses.replace(BASE, goal_snap_radius=-1.0)
