@@ -107,6 +107,18 @@ def _unreadable(where: Path, err: Exception) -> ValueError:
 # ----------------------------------------------------------------------------- training
 
 
+def _remove_unfinished_saves(directory: Path) -> None:
+    """Deletes the temporary step directories a killed save left behind.
+
+    orbax's own `cleanup_tmp_directories` did not always remove them when the manager was
+    opened (seen inside a long test session), so they are removed here explicitly.
+    """
+    if directory.is_dir():
+        for entry in directory.iterdir():
+            if entry.is_dir() and ".orbax-checkpoint-tmp" in entry.name:
+                shutil.rmtree(entry, ignore_errors=True)
+
+
 class TrainCheckpointer:
     """Periodic and best-by-validation checkpoints of one training task.
 
@@ -130,6 +142,7 @@ class TrainCheckpointer:
             _write_json_atomic(config_path, model_config_to_dict(model_config))
 
         def manager(name: str, keep: int) -> ocp.CheckpointManager:
+            _remove_unfinished_saves(self.directory / name)
             options = ocp.CheckpointManagerOptions(
                 max_to_keep=keep, create=True, cleanup_tmp_directories=True,
                 enable_async_checkpointing=False)
