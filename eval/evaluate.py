@@ -70,22 +70,20 @@ def _base_plan_config(config: EvalConfig, model_config, num_objects: int) -> Pla
                 goal_snap_radius=config.goal_snap_radius, **overrides)
 
 
-def _done_settings(path: Path) -> tuple[dict, list[metrics.Episode]]:
+def _done_settings(path: Path) -> dict:
     """Episodes already in episodes.jsonl, grouped by (planner, objects, seed)."""
-    episodes = []
+    groups: dict = {}
     if path.exists():
         with open(path) as f:
             for line in f:
                 line = line.strip()
                 if line:
                     try:
-                        episodes.append(metrics.Episode(**json.loads(line)))
+                        e = metrics.Episode(**json.loads(line))
                     except (json.JSONDecodeError, TypeError):
                         continue  # a line cut by an interruption
-    groups: dict = {}
-    for e in episodes:
-        groups.setdefault((e.planner, e.num_objects, e.seed), []).append(e)
-    return groups, episodes
+                    groups.setdefault((e.planner, e.num_objects, e.seed), []).append(e)
+    return groups
 
 
 def _draw_strip(path, problem, trace: closed_loop.Trace, title: str):
@@ -106,7 +104,7 @@ def evaluate(config: EvalConfig) -> dict:
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     episodes_path = out / "episodes.jsonl"
-    groups, _ = _done_settings(episodes_path)
+    groups = _done_settings(episodes_path)
     needs_model = any(p != "expert" for p in config.planners)
     params, model_config = _load_params(config) if needs_model else (None, None)
     total = len(config.planners) * len(config.object_counts) * len(config.seeds) \
