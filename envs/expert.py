@@ -87,6 +87,10 @@ class ExpertResult:
       moved: int32[T] the object moved at each step.
       to_goal: bool[T] True for a move to the object's goal, False for a storage move.
       goal_reached: bool[T] the moved object ended within goal_tolerance of its goal.
+      options: bool[T,n] the objects the expert's rule could equally have moved at step t
+        (it draws uniformly among them): the pending objects with a free goal when there
+        are any (`prefer_free_goals`), else the occupants of pending goals; the moved
+        object is always one of them.
       success: every object within goal_tolerance of its goal at the end.
       failed_attempts: moves the settle rejected (not executed).
     """
@@ -95,6 +99,7 @@ class ExpertResult:
     moved: np.ndarray
     to_goal: np.ndarray
     goal_reached: np.ndarray
+    options: np.ndarray
     success: bool
     failed_attempts: int
 
@@ -224,6 +229,21 @@ def settle_verifier(scene, settle_config=None) -> Verifier:
     return verify
 
 
+def _equal_choices(n: int, choices: list[int], free: list[int], occupants: dict,
+                   prefer_free_goals: bool) -> np.ndarray:
+    """bool[n]: every object the selection rule could move this step (see ExpertResult)."""
+    mask = np.zeros(n, bool)
+    if prefer_free_goals and free:
+        mask[free] = True
+        return mask
+    for i in choices:
+        if len(occupants[i]):
+            mask[list(occupants[i])] = True
+        else:
+            mask[i] = True
+    return mask
+
+
 def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfig(),
           seed: int | None = None, positions=None) -> ExpertResult:
     """Runs the expert on `problem` from `positions` (its start when None).
@@ -237,7 +257,7 @@ def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfi
     if current.shape != (n, 3) or not np.all(np.isfinite(current)):
         raise ValueError(f"positions must be finite with shape ({n}, 3), got {current.shape}")
     rng = np.random.default_rng([max(problem.seed, 0) if seed is None else seed, 0xE4])
-    trajectory, moved, to_goal, reached, failed = [current], [], [], [], 0
+    trajectory, moved, to_goal, reached, options, failed = [current], [], [], [], [], 0
     rejected: set[int] = set()  # objects whose move failed in the current state
     while len(moved) < config.max_steps_per_object * n and failed <= config.max_failed_attempts:
         pending = [int(i) for i in np.flatnonzero(~at_goal(problem, current,
@@ -249,6 +269,7 @@ def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfi
                      for i in choices}
         free = [i for i in choices if len(occupants[i]) == 0]
         i = int(rng.choice(free if config.prefer_free_goals and free else choices))
+        step_options = _equal_choices(n, choices, free, occupants, config.prefer_free_goals)
         if len(occupants[i]):
             j, goal = int(rng.choice(occupants[i])), None
             spots = storage_candidates(problem, current, j, rng, config)
@@ -265,10 +286,12 @@ def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfi
         trajectory.append(current)
         moved.append(j)
         to_goal.append(j == i)
+        options.append(step_options)
         reached.append(bool(np.linalg.norm(current[j] - problem.goal_pos[j])
                             <= config.goal_tolerance))
     return ExpertResult(
         positions=np.stack(trajectory), moved=np.array(moved, np.int32),
         to_goal=np.array(to_goal, bool), goal_reached=np.array(reached, bool),
+        options=np.array(options, bool).reshape(len(moved), n),
         success=bool(np.all(at_goal(problem, current, config.goal_tolerance))),
         failed_attempts=failed)

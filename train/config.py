@@ -49,6 +49,8 @@ class LossConfig:
     """Weights of the joint objective and the goal net's perturbed negatives."""
 
     select_weight: float = 1.0  # weight of the selection BCE (h_Phi)
+    select_target: str = "options"  # selection BCE labels: "options" (every object the
+    # expert could equally have moved) or "moved" (only the one it moved: the paper's labels)
     delta_weight: float = 1.0  # weight of the delta L2 error norm (pi_Omega), metres
     goal_weight: float = 1.0  # weight of the goal-satisfaction BCE (r_Psi)
     goal_tolerance: float = 0.005  # a move within this distance of the goal reaches it (m)
@@ -127,6 +129,9 @@ def validate(config: TrainConfig) -> TrainConfig:
         )
     if loss.num_perturbed < 0:
         raise ValueError(f"loss.num_perturbed must be >= 0, got {loss.num_perturbed}")
+    if loss.select_target not in ("options", "moved"):
+        raise ValueError(f"loss.select_target must be 'options' or 'moved', got "
+                         f"{loss.select_target!r}")
     if not 0 < loss.collision_threshold < 1:
         raise ValueError(f"loss.collision_threshold must be in (0, 1), got {loss.collision_threshold}")
     if min(loss.select_weight, loss.delta_weight, loss.goal_weight) < 0:

@@ -38,7 +38,9 @@ N = `max_objects` slots (object k of the problem in slot k: the aligned order; s
 n..N-1 are padding with zeros and mask False), P = `points_store`:
 - `nodes f32[S,N,6]`: [observed centroid now, observed centroid at target] (m, world),
   centroids of the camera clouds (`envs.camera.observe`, all P_obs points);
-- `mask bool[S,N]`; `selected int32[S]` the moved object; `delta f32[S,3]` its
+- `mask bool[S,N]`; `selected int32[S]` the moved object; `select_options bool[S,N]`
+  every object the expert could equally have moved at that step (it draws uniformly
+  among them, `envs.expert.ExpertResult.options`; masked like `mask`); `delta f32[S,3]` its
   translation (m, settled position after minus before); `goal_reached bool[S]` whether
   the move put it within 5 mm of its goal; `problem_id int32[S]`; `step int32[S]` (the
   move's index in its problem's expert run; a move whose object the camera did not see
@@ -336,6 +338,7 @@ def make_demo_item(config: DemoConfig, index: int) -> dict[str, np.ndarray]:
         "nodes": np.where(both[..., None], nodes, 0.0).astype(np.float32),
         "mask": both,
         "selected": result.moved[:num].astype(np.int32),
+        "select_options": np.pad(result.options[:num], [(0, 0), (0, slots - n)]) & both,
         "delta": result.deltas[:num].astype(np.float32),
         "goal_reached": result.goal_reached[:num],
         "problem_id": np.full(num, index, np.int32),

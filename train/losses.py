@@ -27,7 +27,7 @@ from scipy.stats import rankdata
 
 from train.config import LossConfig
 
-DEMO_KEYS = ("nodes", "mask", "selected", "delta", "goal_reached")
+DEMO_KEYS = ("nodes", "mask", "selected", "select_options", "delta", "goal_reached")
 COLLISION_KEYS = ("points_a", "points_b", "collides")
 
 
@@ -56,13 +56,16 @@ def core_terms(model, params, batch: Mapping[str, jnp.ndarray], key: jax.Array,
     """Per-sample quantities of the core objective for a batch of B expert steps.
 
     Returns select_bce_sum f32[B] and num_valid f32[B] (selection BCE summed over valid
-    nodes, and their count), select_correct bool[B] (argmax over valid nodes is the moved
-    object), delta_error f32[B] (m), goal_logits f32[B,1+K] (true delta first, then K
+    nodes, and their count; targets are `select_options` or the moved object, per
+    `config.select_target`), select_correct bool[B] (argmax over valid nodes is one of the
+    objects the expert could equally have moved), select_moved bool[B] (argmax is the
+    object it did move), delta_error f32[B] (m), goal_logits f32[B,1+K] (true delta first, then K
     perturbed), goal_labels f32[B,1+K] and goal_weights f32[B,1+K] (perturbed negatives
     count only for goal moves).
     """
     nodes, mask = batch["nodes"], batch["mask"]
     selected, delta = batch["selected"], batch["delta"]
+    options = batch["select_options"] & mask
     goal_reached = batch["goal_reached"].astype(jnp.float32)
     num_slots = mask.shape[-1]
     dropout_key, perturb_key = jax.random.split(key)
@@ -71,8 +74,10 @@ def core_terms(model, params, batch: Mapping[str, jnp.ndarray], key: jax.Array,
     maskf = mask.astype(jnp.float32)
     select_logits = model.apply(params, z, method="select_logits")  # [B,N]
     is_moved = jax.nn.one_hot(selected, num_slots)
-    select_bce = optax.sigmoid_binary_cross_entropy(select_logits, is_moved)
+    select_target = options.astype(jnp.float32) if config.select_target == "options" else is_moved
+    select_bce = optax.sigmoid_binary_cross_entropy(select_logits, select_target)
     masked_logits = jnp.where(mask, select_logits, -jnp.inf)
+    choice = jnp.argmax(masked_logits, axis=-1)
 
     z_moved = jnp.take_along_axis(z, selected[:, None, None], axis=1)[:, 0]  # [B,H]
     rngs = None if deterministic else {"dropout": dropout_key}
@@ -90,7 +95,8 @@ def core_terms(model, params, batch: Mapping[str, jnp.ndarray], key: jax.Array,
     return {
         "select_bce_sum": jnp.sum(select_bce * maskf, axis=-1),
         "num_valid": jnp.sum(maskf, axis=-1),
-        "select_correct": jnp.argmax(masked_logits, axis=-1) == selected,
+        "select_correct": jnp.take_along_axis(options, choice[:, None], axis=1)[:, 0],
+        "select_moved": choice == selected,
         "delta_error": safe_norm(proposal - delta),
         "goal_logits": goal_logits,
         "goal_labels": goal_labels,
@@ -163,7 +169,8 @@ def core_metrics(terms: Mapping[str, np.ndarray], goal_reached: np.ndarray,
                  config: LossConfig) -> dict[str, float | None]:
     """Validation metrics from host copies of `core_terms` (deterministic) over a split.
 
-    selection_accuracy, delta_l2_goal (mean error norm on goal moves, m), delta_l2 (all
+    selection_accuracy (argmax among the expert's equal choices), selection_accuracy_moved
+    (argmax is the object the expert moved: capped below 1 where it had several), delta_l2_goal (mean error norm on goal moves, m), delta_l2 (all
     moves), goal_auc (true goal deltas vs storage moves and perturbed deltas), and the
     losses. A metric whose samples are missing (e.g. no goal moves) is None.
     """
@@ -174,6 +181,7 @@ def core_metrics(terms: Mapping[str, np.ndarray], goal_reached: np.ndarray,
     return {
         **{f"val_{k}": float(v) for k, v in losses.items()},
         "selection_accuracy": float(np.mean(terms["select_correct"])),
+        "selection_accuracy_moved": float(np.mean(terms["select_moved"])),
         "delta_l2_goal": float(np.mean(terms["delta_error"][goal])) if goal.any() else None,
         "delta_l2": float(np.mean(terms["delta_error"])),
         "goal_auc": roc_auc(logits[goal, 0], negatives),
@@ -215,8 +223,8 @@ def check_demos(data: Mapping[str, np.ndarray], max_objects: int | None = None) 
         raise ValueError(f"nodes must be f32[S,N,6], got shape {nodes.shape}")
     if max_objects is not None and nodes.shape[1] != max_objects:
         raise ValueError(f"nodes have N={nodes.shape[1]} slots, model expects {max_objects}")
-    expected = {"mask": nodes.shape[:2], "selected": (count,), "delta": (count, 3),
-                "goal_reached": (count,)}
+    expected = {"mask": nodes.shape[:2], "selected": (count,), "select_options": nodes.shape[:2],
+                "delta": (count, 3), "goal_reached": (count,)}
     for key, shape in expected.items():
         if np.shape(data[key]) != shape:
             raise ValueError(f"{key} must have shape {shape}, got {np.shape(data[key])}")
@@ -228,6 +236,18 @@ def check_demos(data: Mapping[str, np.ndarray], max_objects: int | None = None) 
         raise ValueError("selected holds indices outside [0, N)")
     if not np.all(mask.astype(bool)[np.arange(count), selected]):
         raise ValueError("selected points at padded (masked-out) slots")
+    if not np.all(np.asarray(data["select_options"], bool)[np.arange(count), selected]):
+        raise ValueError("select_options must include the selected object of every sample")
+
+
+def with_select_options(data: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """`data` with `select_options` bool[S,N] added as one-hot(selected) where it is missing
+    (datasets written before the expert recorded its equal choices)."""
+    data = dict(data)
+    if "select_options" not in data and "selected" in data and "mask" in data:
+        slots = np.shape(data["mask"])[1]
+        data["select_options"] = np.arange(slots) == np.asarray(data["selected"])[:, None]
+    return data
 
 
 def check_collisions(data: Mapping[str, np.ndarray]) -> None:

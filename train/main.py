@@ -77,7 +77,7 @@ def load_task_data(task: str, data: DataConfig, progress: bool = False) -> tuple
     for split in ("train", "test"):
         path = ensure_dataset(task, split, data, progress)
         if task == "core":
-            arrays = data_lib.load_demos(str(path))
+            arrays = losses.with_select_options(data_lib.load_demos(str(path)))
             losses.check_demos(arrays)
             keys = losses.DEMO_KEYS
         else:

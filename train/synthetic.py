@@ -101,6 +101,7 @@ def make_demo_problem(config: SyntheticDemoConfig, index: int) -> dict[str, np.n
             tgt_points[k] = _disc_cloud(rng, goal[k], config.radius, config.points_store)
         samples.append(dict(
             nodes=nodes, mask=np.arange(slots) < n, selected=np.int32(moved),
+            select_options=np.arange(slots) == moved,  # this expert's choice is deterministic
             delta=(target - current[moved]).astype(np.float32), goal_reached=np.bool_(reached),
             problem_id=np.int32(index), step=np.int32(step),
             cur_points=cur_points, tgt_points=tgt_points))

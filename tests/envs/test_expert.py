@@ -38,6 +38,7 @@ def check_consistent(problem, result):
         dist = np.linalg.norm(result.positions[t + 1, result.moved[t]]
                               - problem.goal_pos[result.moved[t]])
         assert result.goal_reached[t] == (dist <= 0.005)
+        assert result.options[t, result.moved[t]]
     np.testing.assert_allclose(result.positions[-1][None] - result.positions[0][None],
                                np.sum([np.eye(problem.num_objects)[m][:, None] * d for m, d in
                                        zip(result.moved, result.deltas)], axis=0)[None])
@@ -51,6 +52,8 @@ def test_three_cycle_in_four_moves_without_collision():
         assert result.success and result.num_steps == 4
         assert list(result.to_goal) == [False, True, True, True]
         assert list(result.goal_reached) == [False, True, True, True]
+        # all goals blocked: any of the three can be parked; then one free goal at a time
+        assert [int(o.sum()) for o in result.options] == [3, 1, 1, 1]
         assert_never_in_collision(problem, result, clearance=0.01 - 1e-9)
         check_consistent(problem, result)
 

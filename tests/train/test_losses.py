@@ -26,6 +26,9 @@ def _bce(logit, label):
 def batch():
     arrays = [synthetic.make_demo_problem(synthetic.SyntheticDemoConfig(), i) for i in range(3)]
     batch = {k: np.concatenate([a[k] for a in arrays]) for k in losses.DEMO_KEYS}
+    # several equal choices per sample, as the expert records them (the moved one among them)
+    extra = np.random.default_rng(5).random(batch["mask"].shape) < 0.4
+    batch["select_options"] = (batch["select_options"] | extra) & batch["mask"]
     # one sample with a padded slot (3 objects in 4 slots) is guaranteed by the config
     assert not batch["mask"].all()
     return batch
@@ -98,11 +101,14 @@ def test_core_terms_match_per_sample_reference(batch, params, terms_fn):
     select_sum = valid = delta_sum = goal_sum = goal_count = 0.0
     for b in range(len(batch["selected"])):  # reference: one scene at a time, numpy losses
         mask, moved = batch["mask"][b], batch["selected"][b]
+        options = batch["select_options"][b]
         z = np.asarray(apply(params, batch["nodes"][b], mask, method="encode"))
         logits = np.asarray(apply(params, z, method="select_logits"))
-        select_sum += np.sum(_bce(logits, np.arange(len(mask)) == moved)[mask])
+        select_sum += np.sum(_bce(logits, options)[mask])
         valid += mask.sum()
-        assert terms["select_correct"][b] == (np.argmax(np.where(mask, logits, -np.inf)) == moved)
+        choice = np.argmax(np.where(mask, logits, -np.inf))
+        assert terms["select_correct"][b] == options[choice]
+        assert terms["select_moved"][b] == (choice == moved)
         z_all.append(z[moved])
         reached = bool(batch["goal_reached"][b])
         deltas = np.concatenate([batch["delta"][b][None], negatives[b]]) if reached \
@@ -156,3 +162,14 @@ def test_check_demos_names_the_problem(batch):
         losses.check_demos(dict(batch, delta=batch["delta"][:, :2]))
     with pytest.raises(ValueError, match="model expects"):
         losses.check_demos(batch, max_objects=5)
+
+
+def test_select_options_fallback_and_check():
+    data = synthetic.make_demo_problem(synthetic.SyntheticDemoConfig(), 0)
+    legacy = {k: v for k, v in data.items() if k != "select_options"}
+    filled = losses.with_select_options(legacy)
+    np.testing.assert_array_equal(filled["select_options"], data["select_options"])
+    losses.check_demos(filled)
+    bad = dict(filled, select_options=np.zeros_like(filled["select_options"]))
+    with pytest.raises(ValueError, match="select_options must include the selected"):
+        losses.check_demos(bad)
