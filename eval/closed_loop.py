@@ -75,10 +75,11 @@ def problem_seed(seed: int, index: int) -> int:
     return EVAL_SEED_BASE + seed * SEED_STRIDE + index
 
 
-def make_problems(seed: int, count: int, num_objects: int) -> list[problems.Problem]:
-    """The fixed test problems of one evaluation seed (test-split objects)."""
+def make_problems(seed: int, count: int, num_objects: int,
+                  first: int = 0) -> list[problems.Problem]:
+    """Test problems first .. first + count - 1 of one evaluation seed (test-split objects)."""
     return [problems.generate_problem(problem_seed(seed, i), num_objects, "test")
-            for i in range(count)]
+            for i in range(first, first + count)]
 
 
 def _horizon(mode: str, n: int) -> int:

@@ -39,6 +39,7 @@ class EvalConfig:
     goal_snap_radius: float = 0.02  # m, NeRP placements this close to the target snap onto it (0: paper)
     out_dir: str = "results/eval"  # where episodes, summary, tables and strips go
     strips: int = 2  # plan strips drawn per planner (first episodes of seed 0)
+    chunk: int = 64  # problems run in lockstep and appended to episodes.jsonl together
     loop: closed_loop.LoopConfig = closed_loop.LoopConfig()  # closed-loop protocol
     progress: bool = True  # show a progress bar
 
@@ -49,6 +50,8 @@ class EvalConfig:
         bad = [n for n in self.object_counts if not 2 <= n <= 12]
         if bad:
             raise ValueError(f"object counts must be in 2..12, got {bad}")
+        if self.chunk < 1:
+            raise ValueError(f"chunk must be >= 1, got {self.chunk}")
         if self.problems < 1 or not self.seeds:
             raise ValueError("need at least one problem and one seed")
         if self.plan not in ("cpu", "paper"):
@@ -70,9 +73,20 @@ def _base_plan_config(config: EvalConfig, model_config, num_objects: int) -> Pla
                 goal_snap_radius=config.goal_snap_radius, **overrides)
 
 
+def _append_episodes(path: Path, episodes) -> None:
+    """Appends episodes to episodes.jsonl, one JSON line each, synced to disk."""
+    with open(path, "a") as f:
+        for e in episodes:
+            f.write(json.dumps(dataclasses.asdict(e)) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def _done_settings(path: Path) -> dict:
-    """Episodes already in episodes.jsonl, grouped by (planner, objects, seed)."""
+    """Episodes already in episodes.jsonl, grouped by (planner, objects, seed) in problem
+    order; a problem recorded twice (a chunk rerun after an interruption) counts once."""
     groups: dict = {}
+    seen: set = set()
     if path.exists():
         with open(path) as f:
             for line in f:
@@ -82,7 +96,12 @@ def _done_settings(path: Path) -> dict:
                         e = metrics.Episode(**json.loads(line))
                     except (json.JSONDecodeError, TypeError):
                         continue  # a line cut by an interruption
+                    if (e.planner, e.num_objects, e.seed, e.problem_id) in seen:
+                        continue
+                    seen.add((e.planner, e.num_objects, e.seed, e.problem_id))
                     groups.setdefault((e.planner, e.num_objects, e.seed), []).append(e)
+    for episodes in groups.values():
+        episodes.sort(key=lambda e: e.problem_id)
     return groups
 
 
@@ -115,28 +134,28 @@ def evaluate(config: EvalConfig) -> dict:
         for name in config.planners:
             fn = planners.make_batch_planner(name, params, base) if name != "expert" else None
             for seed in config.seeds:
-                if len(groups.get((name, n, seed), [])) >= config.problems:
-                    bar.update(config.problems)
-                    continue
-                problem_list = closed_loop.make_problems(seed, config.problems, n)
-                if name == "expert":
-                    episodes, traces = closed_loop.run_expert(name, seed, problem_list,
-                                                              config.loop, bar)
-                else:
-                    key = jax.random.fold_in(jax.random.key(seed), n)
-                    episodes, traces = closed_loop.run_learned(
-                        name, fn, seed, problem_list, config.loop, key, n, bar)
-                with open(episodes_path, "a") as f:
-                    for e in episodes:
-                        f.write(json.dumps(dataclasses.asdict(e)) + "\n")
-                    f.flush()
-                    os.fsync(f.fileno())
-                groups[(name, n, seed)] = episodes
-                if seed == config.seeds[0]:
-                    for i in range(min(config.strips, len(traces))):
-                        _draw_strip(out / f"strip_{name}_{n}obj_{i}.png", problem_list[i],
-                                    traces[i], f"{closed_loop.PAPER_NAMES[name]}, {n} objects,"
-                                    f" problem {i}")
+                done = groups.setdefault((name, n, seed), [])
+                bar.update(min(len(done), config.problems))
+                for first in range(len(done), config.problems, config.chunk):
+                    count = min(config.chunk, config.problems - first)
+                    problem_list = closed_loop.make_problems(seed, count, n, first)
+                    if name == "expert":
+                        episodes, traces = closed_loop.run_expert(name, seed, problem_list,
+                                                                  config.loop, bar)
+                    else:
+                        key = jax.random.fold_in(jax.random.key(seed), n)
+                        episodes, traces = closed_loop.run_learned(
+                            name, fn, seed, problem_list, config.loop,
+                            jax.random.fold_in(key, first), n, bar)
+                    episodes = [dataclasses.replace(e, problem_id=e.problem_id + first)
+                                for e in episodes]
+                    _append_episodes(episodes_path, episodes)
+                    done.extend(episodes)
+                    if seed == config.seeds[0] and first == 0:
+                        for i in range(min(config.strips, len(traces))):
+                            _draw_strip(out / f"strip_{name}_{n}obj_{i}.png", problem_list[i],
+                                        traces[i], f"{closed_loop.PAPER_NAMES[name]}, "
+                                        f"{n} objects, problem {i}")
     bar.close()
     summary = {}
     for n in config.object_counts:

@@ -39,6 +39,8 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
     p.add_argument("--goal-snap", type=float, default=0.02,
                    help="m, NeRP placements this close to the target snap onto it (0: paper)")
     p.add_argument("--strips", type=int, default=2, help="plan strips (PNG) per planner")
+    p.add_argument("--chunk", type=int, default=64,
+                   help="problems run in lockstep and saved together (resume granularity)")
     p.add_argument("--out", default="results/eval", help="output directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
@@ -57,7 +59,7 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
             object_counts=counts, planners=planners, problems=a.problems,
             seeds=tuple(range(a.seeds)), checkpoint=a.checkpoint, plan=a.plan,
             goal_tolerance=a.goal_tolerance, goal_snap_radius=a.goal_snap,
-            out_dir=a.out, strips=a.strips, progress=not a.quiet,
+            out_dir=a.out, strips=a.strips, chunk=a.chunk, progress=not a.quiet,
             loop=dataclasses.replace(LoopConfig(), plan_batch=a.plan_batch,
                                      horizon_mode=a.horizon))
     except ValueError as err:

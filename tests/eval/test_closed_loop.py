@@ -1,5 +1,6 @@
 """The whole closed loop on tiny problems: every planner, JSON, tables and plan strips."""
 
+import dataclasses
 import json
 
 import pytest
@@ -50,3 +51,23 @@ def test_config_rejects_bad_settings():
         EvalConfig(planners=("nerp", "oracle"))
     with pytest.raises(ValueError, match="object counts"):
         EvalConfig(object_counts=(1,))
+
+
+def test_chunked_run_resumes_where_it_stopped(tmp_path):
+    config = EvalConfig(object_counts=(3,), planners=("expert",), problems=3, seeds=(1,),
+                        chunk=2, out_dir=str(tmp_path / "full"), strips=0, progress=False)
+    full = evaluate(config)
+    lines = (tmp_path / "full" / "episodes.jsonl").read_text().splitlines()
+    assert [json.loads(line)["problem_id"] for line in lines] == [0, 1, 2]
+    # Interrupted after the first chunk, with a line cut short and a duplicated episode.
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    (cut / "episodes.jsonl").write_text("\n".join([lines[0], lines[1], lines[0],
+                                                   lines[2][:20]]) + "\n")
+    resumed = evaluate(dataclasses.replace(config, out_dir=str(cut)))
+    ids = [json.loads(line)["problem_id"] for line in
+           (cut / "episodes.jsonl").read_text().splitlines()[4:]]
+    assert ids == [2]  # only the unfinished chunk's problem was run again
+    timeless = lambda r: {k: v for k, v in r["summary"]["expert/3"].items()  # noqa: E731
+                          if k != "plan_time_per_step_s"}
+    assert timeless(resumed) == timeless(full)
