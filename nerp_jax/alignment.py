@@ -7,22 +7,71 @@ colours and is invariant to translation, which is what changes an object between
 current and the target scene (objects keep their yaw, and the descriptor's geometric part
 is rotation invariant anyway). Pass `feature_fn` to use your own features (e.g. a ResNet
 run on image crops): any function Observation -> f32[N, D].
+
+Input checks: shapes and dtypes always (ValueError). Called with concrete arrays (not
+under jit or vmap), `align` and `object_features` also reject NaN/inf points or colours
+of a valid object and points beyond `validate.MAX_COORDINATE` m, which would otherwise
+give NaN features and an arbitrary matching; under tracing those values are not checked
+(`plan` validates them on the host before its jitted code).
 """
 
 from __future__ import annotations
 
 from typing import Callable, Optional
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from nerp_jax.graph import check_observation, check_pair
 from nerp_jax.types import Observation
+from nerp_jax.validate import MAX_COORDINATE
 
 COLOR_QUANTILES = (0.25, 0.5, 0.75)  # per-channel RGB quantiles in the descriptor
 GEOMETRY_SCALE_M = 0.1  # geometric terms are in units of this length, so 1 cm = 0.1
 
 FeatureFn = Callable[[Observation], jnp.ndarray]
+
+
+def _as_arrays(obs: Observation, name: str) -> Observation:
+    """obs with every field an array (lists and tuples converted); ValueError otherwise."""
+    if not isinstance(obs, Observation):
+        raise ValueError(f"{name} must be an Observation, got {type(obs).__name__}")
+    fields = {}
+    for field in ("points", "colors", "mask"):
+        value = getattr(obs, field)
+        if not (hasattr(value, "ndim") and hasattr(value, "dtype")):
+            try:
+                value = np.asarray(value)
+            except Exception as err:  # noqa: BLE001 - any conversion failure is a bad input
+                raise ValueError(f"{name}.{field} cannot be converted to an array: {err}") from err
+        fields[field] = value
+    return Observation(**fields)
+
+
+def _check_values(obs: Observation, name: str) -> None:
+    """Value checks of a concrete observation (skipped for tracers under jit or vmap)."""
+    if any(isinstance(x, jax.core.Tracer) for x in (obs.points, obs.colors, obs.mask)):
+        return
+    points, colors = np.asarray(obs.points), np.asarray(obs.colors)
+    mask = np.asarray(obs.mask)
+    for field, values in (("points", points), ("colors", colors)):
+        if not (np.issubdtype(values.dtype, np.number) or values.dtype == np.bool_):
+            raise ValueError(f"{name}.{field} must be numeric, got dtype {values.dtype}")
+        if not np.all(np.isfinite(values[mask])):
+            raise ValueError(f"{name}.{field} has NaN or inf in a valid object")
+    valid = points[mask]
+    if valid.size and np.abs(valid).max() > MAX_COORDINATE:
+        raise ValueError(f"{name}.points has a coordinate beyond {MAX_COORDINATE:g} m from "
+                         "the origin in a valid object (world frame in metres expected)")
+
+
+def _checked(obs: Observation, name: str) -> Observation:
+    obs = _as_arrays(obs, name)
+    check_observation(obs, name)
+    _check_values(obs, name)
+    return obs
 
 
 def object_features(obs: Observation) -> jnp.ndarray:
@@ -36,9 +85,10 @@ def object_features(obs: Observation) -> jnp.ndarray:
       obs: Observation, points f32[N,P,3] (m), colors f32[N,P,3] in [0,1], mask bool[N].
 
     Returns:
-      f32[N, 17]; rows of padding slots are zeros.
+      f32[N, 17]; rows of padding slots are zeros. Raises ValueError on bad input (see
+      the module docstring).
     """
-    check_observation(obs, "obs")
+    obs = _checked(obs, "obs")
     points = obs.points.astype(jnp.float32)
     colors = obs.colors.astype(jnp.float32)
     rgb_mean = colors.mean(axis=1)
@@ -93,9 +143,12 @@ def align(
 
     Returns:
       perm int32[N] such that `target.permute(perm)` slot k is current slot k. Padding
-      slots of current get padding slots of target when the valid counts agree.
-      Jittable (feature_fn static) and vmappable.
+      slots of current get padding slots of target when the valid counts agree (when
+      they differ, as few objects as possible are matched to padding; an all-padding
+      scene gives some permutation). Jittable (feature_fn static) and vmappable.
+      Raises ValueError on bad input (see the module docstring).
     """
+    current, target = _checked(current, "current"), _checked(target, "target")
     check_pair(current, target)
     feature_fn = object_features if feature_fn is None else feature_fn
     if not callable(feature_fn):

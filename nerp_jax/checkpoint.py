@@ -10,19 +10,25 @@ orbax writes each step into a temporary directory and renames it when complete, 
 save killed midway leaves no step behind (its temporary directory is removed the next
 time the directory is opened) and `latest` stays the previous, complete checkpoint.
 
-An exported model (what the planner loads) is a directory with `model_config.json` and
-`params/` (an orbax pytree of {"core": ..., "collision": ...} variables); it is written
-beside its final place and renamed into it. `load_model()` without a path loads the
-model shipped inside this package (`nerp_jax/default_model`).
+An exported model (what the planner loads) is a directory with `model_config.json`,
+`params/` (an orbax pytree of {"core": ..., "collision": ...} variables) and `export.json`
+(the storage dtype and the SHA-256 of every file under `params/`); it is written beside
+its final place and renamed into it. `load_model` checks those digests before restoring,
+because orbax does not notice a flipped byte inside an array chunk (it would load wrong
+weights silently); a model written without digests (older exports, the shipped model)
+loads unchecked. `load_model()` without a path loads the model shipped inside this
+package (`nerp_jax/default_model`).
 
 Everything that restores checks the stored model config against the expected one first
 and raises ValueError listing the fields that differ; a checkpoint that cannot be read
-(truncated, corrupt, or arrays of other shapes) raises ValueError naming its path.
+(truncated, corrupt, a malformed JSON file, or arrays of other shapes) raises ValueError
+naming its path.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import shutil
@@ -88,9 +94,40 @@ def _write_json_atomic(path: Path, values: Mapping) -> None:
 def _read_model_config(path: Path) -> ModelConfig:
     try:
         values = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ValueError(f"cannot read model config {path}: {err}") from err
-    return model_config_from_dict(values)
+    if not isinstance(values, dict):
+        raise ValueError(f"model config {path} must hold a JSON object, got "
+                         f"{type(values).__name__}")
+    try:
+        return model_config_from_dict(values)
+    except ValueError as err:
+        raise ValueError(f"model config {path} is invalid: {err}") from err
+    except (TypeError, AttributeError) as err:  # e.g. a string where a number belongs
+        raise ValueError(f"model config {path} is invalid: {type(err).__name__}: {err}") from err
+
+
+def _file_digests(directory: Path) -> dict[str, str]:
+    """{path relative to directory: SHA-256 hex} of every file below `directory`."""
+    digests = {}
+    for path in sorted(directory.rglob("*")):
+        if path.is_file():
+            digests[path.relative_to(directory).as_posix()] = hashlib.sha256(
+                path.read_bytes()).hexdigest()
+    return digests
+
+
+def _check_digests(directory: Path, recorded: Any, where: Path) -> None:
+    """Raises ValueError naming the first file under `directory` that differs from `recorded`."""
+    if not isinstance(recorded, dict):
+        raise ValueError(f"{where}: sha256 must map file names to digests")
+    for name, digest in sorted(recorded.items()):
+        path = directory / name
+        if not path.is_file():
+            raise ValueError(f"checkpoint {where.parent} is incomplete: {path} is missing")
+        if hashlib.sha256(path.read_bytes()).hexdigest() != digest:
+            raise ValueError(f"checkpoint {where.parent} is corrupt: {path} does not match "
+                             f"the SHA-256 recorded in {where.name}")
 
 
 def _abstract(tree: Any) -> Any:
@@ -258,7 +295,8 @@ def save_model(directory, params: Mapping[str, Any], config: ModelConfig,
     checkpointer.wait_until_finished()
     checkpointer.close()
     _write_json_atomic(staging / MODEL_CONFIG_FILE, model_config_to_dict(config))
-    _write_json_atomic(staging / EXPORT_FILE, {"storage_dtype": storage_dtype})
+    _write_json_atomic(staging / EXPORT_FILE, {"storage_dtype": storage_dtype,
+                                               "sha256": _file_digests(staging / "params")})
     old = directory.with_name(f"{directory.name}.old-{tag}")
     if directory.exists():
         os.replace(directory, old)
@@ -273,6 +311,11 @@ def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict,
     Args:
       directory: made by `save_model`; None loads the model shipped with the package.
       config: when given, the stored config must equal it (ValueError otherwise).
+
+    Raises:
+      ValueError naming the directory or file: no model there, a malformed or mismatching
+      config, a file under params/ missing or changed since `save_model` (SHA-256), or
+      arrays orbax cannot read.
     """
     directory = DEFAULT_MODEL_DIR if directory is None else Path(directory).resolve()
     config_path = directory / MODEL_CONFIG_FILE
@@ -283,12 +326,17 @@ def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict,
         check_model_config(stored, config, str(directory))
     export_path = directory / EXPORT_FILE
     try:
-        storage_dtype = (json.loads(export_path.read_text())["storage_dtype"]
-                         if export_path.is_file() else "float32")
-    except (json.JSONDecodeError, KeyError) as err:
+        export = (json.loads(export_path.read_text()) if export_path.is_file()
+                  else {"storage_dtype": "float32"})
+        if not isinstance(export, dict):
+            raise TypeError(f"{EXPORT_FILE} must hold a JSON object")
+        storage_dtype = export["storage_dtype"]
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, TypeError, KeyError) as err:
         raise _unreadable(directory, err) from err
-    if storage_dtype not in STORAGE_DTYPES:
+    if not isinstance(storage_dtype, str) or storage_dtype not in STORAGE_DTYPES:
         raise ValueError(f"{export_path}: unknown storage_dtype {storage_dtype!r}")
+    if "sha256" in export:
+        _check_digests(directory / "params", export["sha256"], export_path)
     template = jax.eval_shape(lambda: init_params(jax.random.key(0), stored))
     device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     abstract = jax.tree_util.tree_map(

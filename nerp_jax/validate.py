@@ -13,8 +13,13 @@ import numpy as np
 from nerp_jax.types import Observation
 
 # A valid object whose points all lie within this distance (m) of each other is empty:
-# a segment with no real points (for example an all-zero fill for a lost mask).
+# a segment with no real points (for example an all-zero fill for a lost mask) or a
+# single point.
 MIN_OBJECT_EXTENT = 1e-6
+# Largest accepted |coordinate| (m) of a valid object's point. Objects anywhere within
+# this of the world origin are planned for (far off the table is still a valid, finite
+# plan); beyond it float32 sums and covariances overflow and the networks return NaN.
+MAX_COORDINATE = 1e4
 
 
 def _as_numpy(name: str, value) -> np.ndarray:
@@ -56,14 +61,22 @@ def _check_one(name: str, obs: Observation, batch_ndim: int) -> tuple[np.ndarray
         raise ValueError(f"{name}.colors has NaN or inf in a valid object")
     if valid_colors.size and (valid_colors.min() < 0.0 or valid_colors.max() > 1.0):
         raise ValueError(f"{name}.colors must lie in [0, 1]")
+    if valid_points.size and np.abs(valid_points).max() > MAX_COORDINATE:
+        raise ValueError(
+            f"{name}.points has a coordinate beyond {MAX_COORDINATE:g} m from the origin in a "
+            "valid object (world frame in metres expected)"
+        )
     counts = mask.reshape(mask.shape[:batch_ndim] + (-1,)).sum(-1)
     if np.any(counts == 0):
         raise ValueError(f"{name} has no valid objects (mask is all False)")
-    extent = np.ptp(points, axis=-2).max(-1)  # [..., N]
+    extent = np.ptp(np.where(mask[..., None, None], points, 0.0), axis=-2).max(-1)  # [..., N]
     empty = mask & (extent < MIN_OBJECT_EXTENT)
     if np.any(empty):
         slot = np.argwhere(empty)[0].tolist()
-        raise ValueError(f"{name} object at index {slot} is empty (all its points coincide)")
+        raise ValueError(
+            f"{name} object at index {slot} is empty (all its points coincide, e.g. a "
+            "single point)"
+        )
     return points, colors, mask
 
 
@@ -89,7 +102,8 @@ def check_observation_pair(
 
     Raises:
       ValueError naming the problem: wrong type, shape or dtype, NaN/inf, colours outside
-      [0, 1], no valid object, an empty object, N > max_objects, different shapes or
+      [0, 1], a point beyond MAX_COORDINATE m, no valid object, an empty or single-point
+      object, N > max_objects, different shapes or
       object counts between current and target, or (aligned) different masks.
     """
     batch_ndim = 1 if batched else 0
