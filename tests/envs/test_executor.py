@@ -1,0 +1,166 @@
+"""Panda pick-and-place executor: grasp planning, placement choice, C backend, MJX opt-in."""
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+
+from envs import executor, kinematics
+from envs.problems import generate_problem
+from envs.scene import build_scene
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return build_scene(generate_problem(3, 2))
+
+
+@pytest.fixture(scope="module")
+def spots(scene):
+    """f64[3, 3] bottom centres: a free reachable spot, a second one, one out of reach."""
+    p = scene.problem
+    lo = p.table_center - p.table_half_extents
+    hi = p.table_center + p.table_half_extents
+    free = np.array([hi[0] - 0.08, lo[1] + 0.1, p.table_height])
+    second = np.array([hi[0] - 0.12, lo[1] + 0.2, p.table_height])
+    near_base = np.array([lo[0] + 0.04, p.table_center[1], p.table_height])
+    return np.stack([free, second, near_base])
+
+
+@pytest.fixture(scope="module")
+def moved(scene, spots):
+    return executor.execute(scene, scene.problem.start_pos, 0, spots[:1])
+
+
+def test_reachable_move_places_object_within_1cm(scene, spots, moved):
+    assert moved.reason_name == "ok", moved
+    assert moved.placement == 0
+    final = moved.positions
+    assert np.linalg.norm(final[0] - spots[0]) < 0.01
+    assert moved.error < 0.01
+    # The other object stays put and everything rests on the table.
+    np.testing.assert_allclose(final[1], scene.problem.start_pos[1], atol=3e-3)
+    np.testing.assert_allclose(final[:, 2], scene.problem.table_height, atol=3e-3)
+
+
+def test_unreachable_placement_moves_nothing(scene, spots):
+    start = scene.problem.start_pos
+    result = executor.execute(scene, start, 0, spots[2:3])
+    assert result.reason_name == "unreachable"
+    assert result.placement == -1 and result.steps == 0 and np.isnan(result.error)
+    np.testing.assert_array_equal(result.positions, start)
+
+
+def test_lowest_cost_reachable_placement_is_chosen(scene, spots):
+    start = scene.problem.start_pos
+    points = spots[[2, 0, 1]]  # out of reach (cost 0), free (cost 2), second (cost 1)
+    cost = np.array([0.0, 2.0, 1.0], np.float32)
+    plan = executor.plan_execution(scene, start, 0, points, np.ones(3, bool), cost)
+    assert plan.reason == executor.OK and plan.placement == 2
+    np.testing.assert_allclose(plan.target, spots[1])
+    # A masked-out slot is never used, whatever its cost.
+    mask = np.array([True, True, False])
+    plan = executor.plan_execution(scene, start, 0, points, mask, cost)
+    assert plan.placement == 1
+
+
+def test_reference_point_translates_placements(scene, spots):
+    # Placement points of the observed centroid: the bottom centre moves by point - reference.
+    start = scene.problem.start_pos
+    reference = start[0] + np.array([0.003, -0.002, 0.02])
+    plan = executor.plan_execution(scene, start, 0, (spots[0] + reference - start[0])[None],
+                                   reference=reference)
+    np.testing.assert_allclose(plan.target, spots[0], atol=1e-9)
+
+
+def test_grasp_closes_across_the_narrow_side():
+    box = np.array([[x, y, z] for x in (-0.04, 0.04) for y in (-0.015, 0.015) for z in (0.4, 0.45)])
+    c, s = np.cos(0.3), np.sin(0.3)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    points = box @ rot.T + np.array([0.5, 0.1, 0.0])
+    grasp = executor.plan_grasp(points, 0.4)
+    assert grasp.width == pytest.approx(0.03, abs=1e-6)
+    closing = np.array([np.sin(grasp.yaw), -np.cos(grasp.yaw)])
+    assert abs(closing @ (rot[:2, :2] @ [0.0, 1.0])) == pytest.approx(1.0, abs=1e-6)
+    np.testing.assert_allclose(grasp.centre[:2], [0.5, 0.1], atol=1e-9)
+    # TCP below the top, finger tips above the table, the hand box above the top.
+    assert 0.4 + executor.PAD_TIP_BELOW_TCP < grasp.centre[2] < 0.45
+    assert grasp.centre[2] + 0.0434 > 0.45
+
+
+def test_too_wide_object_is_not_grasped(scene, spots):
+    start = scene.problem.start_pos
+    wide = np.array([[x, y, z] for x in (-0.05, 0.05) for y in (-0.05, 0.05)
+                     for z in (0.4, 0.45)]) + [start[0, 0], start[0, 1], 0.0]
+    result = executor.execute(scene, start, 0, spots[:1], points=wide)
+    assert result.reason_name == "too_wide"
+    np.testing.assert_array_equal(result.positions, start)
+
+
+def test_waypoints_agree_with_kinematics(scene, spots):
+    plan = executor.plan_execution(scene, scene.problem.start_pos, 0, spots[:1])
+    base = np.array([0.0, 0.0, scene.problem.table_height])
+    # Every IK point of the path puts the TCP on the straight Cartesian path.
+    import jax
+
+    tcp = np.asarray(jax.vmap(lambda q: kinematics.fk_tcp(q)[0])(plan.path_q)) + base
+    per = executor.ExecutorConfig().waypoints_per_segment
+    keys = plan.keys
+    np.testing.assert_allclose(tcp[0], keys[0], atol=2e-3)  # pre-grasp
+    np.testing.assert_allclose(tcp[per], keys[1], atol=2e-3)  # grasp
+    np.testing.assert_allclose(tcp[4 * per], keys[4], atol=2e-3)  # place
+    assert plan.ctrl.shape == (plan.phase_end[-1], 9)
+    # The simulated Panda reaches the pre-grasp at the end of the approach phase.
+    engine = executor._engine(scene, executor.ExecutorConfig())
+    from envs.scene import object_qpos
+
+    ctrl = plan.ctrl[: plan.phase_end[0]]
+    _, _, sim_tcp, depth = executor._run_c(engine, scene, object_qpos(scene, scene.problem.start_pos),
+                                           ctrl, 0)
+    np.testing.assert_allclose(sim_tcp[-1], keys[0], atol=5e-3)
+    assert depth.max() == 0.0
+
+
+def test_rejects_bad_input(scene, spots):
+    start = scene.problem.start_pos
+    with pytest.raises(ValueError, match="positions"):
+        executor.execute(scene, start[:1], 0, spots[:1])
+    with pytest.raises(ValueError, match="obj must be an object index"):
+        executor.execute(scene, start, 2, spots[:1])
+    with pytest.raises(ValueError, match="obj must be an object index"):
+        executor.execute(scene, start, -1, spots[:1])
+    with pytest.raises(ValueError, match="placement_points"):
+        executor.execute(scene, start, 0, spots[0])
+    bad = spots[:2].copy()
+    bad[1, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        executor.execute(scene, start, 0, bad)
+    with pytest.raises(ValueError, match="placement_mask"):
+        executor.execute(scene, start, 0, spots[:2], np.ones(3, bool))
+    with pytest.raises(ValueError, match="placement_mask marks no"):
+        executor.execute(scene, start, 0, spots[:2], np.zeros(2, bool))
+    with pytest.raises(ValueError, match="cost_map"):
+        executor.execute(scene, start, 0, spots[:2], np.ones(2, bool), np.zeros(3))
+    with pytest.raises(ValueError, match="backend"):
+        executor.execute(scene, start, 0, spots[:1], config=executor.ExecutorConfig(backend="gpu"))
+    # A NaN in a masked-out slot is ignored (planner padding).
+    plan = executor.plan_execution(scene, start, 0, bad, np.array([True, False]))
+    assert plan.reason == executor.OK
+
+
+needs_mjx = pytest.mark.skipif(
+    os.environ.get("NERP_MJX_TESTS") != "1",
+    reason="MJX compile of mesh scenes is slow on CPU; set NERP_MJX_TESTS=1")
+
+
+@needs_mjx
+@pytest.mark.timeout(1800)
+def test_mjx_backend_agrees_with_c(scene, spots, moved):
+    config = executor.ExecutorConfig(backend="mjx", fast_compile=True)
+    start = scene.problem.start_pos
+    results = executor.execute_batch(scene, np.stack([start, start]), [0, 0],
+                                     np.stack([spots[:1], spots[1:2]]), config=config)
+    assert [r.reason_name for r in results] == ["ok", "ok"]
+    np.testing.assert_allclose(results[0].positions, moved.positions, atol=5e-3)
+    assert results[1].error < 0.01
