@@ -12,8 +12,8 @@ time the directory is opened) and `latest` stays the previous, complete checkpoi
 
 An exported model (what the planner loads) is a directory with `model_config.json`,
 `params/` (an orbax pytree of {"core": ..., "collision": ...} variables) and `export.json`
-(the storage dtype and the SHA-256 of every file under `params/`); it is written beside
-its final place and renamed into it. `load_model` checks those digests before restoring,
+(the storage dtype and the SHA-256 of every other file of the model); it is written
+beside its final place and renamed into it. `load_model` checks those digests before restoring,
 because orbax does not notice a flipped byte inside an array chunk (it would load wrong
 weights silently); a model written without digests (older exports, the shipped model)
 loads unchecked. `load_model()` without a path loads the model shipped inside this
@@ -107,11 +107,11 @@ def _read_model_config(path: Path) -> ModelConfig:
         raise ValueError(f"model config {path} is invalid: {type(err).__name__}: {err}") from err
 
 
-def _file_digests(directory: Path) -> dict[str, str]:
-    """{path relative to directory: SHA-256 hex} of every file below `directory`."""
+def _file_digests(directory: Path, skip: str) -> dict[str, str]:
+    """{path relative to directory: SHA-256 hex} of every file below `directory` but `skip`."""
     digests = {}
     for path in sorted(directory.rglob("*")):
-        if path.is_file():
+        if path.is_file() and path.name != skip:
             digests[path.relative_to(directory).as_posix()] = hashlib.sha256(
                 path.read_bytes()).hexdigest()
     return digests
@@ -295,8 +295,8 @@ def save_model(directory, params: Mapping[str, Any], config: ModelConfig,
     checkpointer.wait_until_finished()
     checkpointer.close()
     _write_json_atomic(staging / MODEL_CONFIG_FILE, model_config_to_dict(config))
-    _write_json_atomic(staging / EXPORT_FILE, {"storage_dtype": storage_dtype,
-                                               "sha256": _file_digests(staging / "params")})
+    _write_json_atomic(staging / EXPORT_FILE, {
+        "storage_dtype": storage_dtype, "sha256": _file_digests(staging, skip=EXPORT_FILE)})
     old = directory.with_name(f"{directory.name}.old-{tag}")
     if directory.exists():
         os.replace(directory, old)
@@ -314,16 +314,13 @@ def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict,
 
     Raises:
       ValueError naming the directory or file: no model there, a malformed or mismatching
-      config, a file under params/ missing or changed since `save_model` (SHA-256), or
-      arrays orbax cannot read.
+      config, a file missing or changed since `save_model` (SHA-256), or arrays orbax
+      cannot read.
     """
     directory = DEFAULT_MODEL_DIR if directory is None else Path(directory).resolve()
     config_path = directory / MODEL_CONFIG_FILE
     if not config_path.is_file() or not (directory / "params").is_dir():
         raise ValueError(f"no exported model at {directory} (needs {MODEL_CONFIG_FILE} and params/)")
-    stored = _read_model_config(config_path)
-    if config is not None:
-        check_model_config(stored, config, str(directory))
     export_path = directory / EXPORT_FILE
     try:
         export = (json.loads(export_path.read_text()) if export_path.is_file()
@@ -336,7 +333,10 @@ def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict,
     if not isinstance(storage_dtype, str) or storage_dtype not in STORAGE_DTYPES:
         raise ValueError(f"{export_path}: unknown storage_dtype {storage_dtype!r}")
     if "sha256" in export:
-        _check_digests(directory / "params", export["sha256"], export_path)
+        _check_digests(directory, export["sha256"], export_path)
+    stored = _read_model_config(config_path)
+    if config is not None:
+        check_model_config(stored, config, str(directory))
     template = jax.eval_shape(lambda: init_params(jax.random.key(0), stored))
     device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     abstract = jax.tree_util.tree_map(
