@@ -44,6 +44,11 @@ table top, keeping its yaw; `reference` defaults to the bottom centre itself.
 
 from __future__ import annotations
 
+import os
+
+if __name__ == "__main__":  # offscreen rendering (--video) needs EGL chosen before mujoco loads
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
 import copy
 import time
 import weakref
@@ -100,10 +105,11 @@ class ExecutorConfig:
     drop_height: float = 0.03  # the object sinking this far in the hand: object lost (m)
     collision_depth: float = 0.003  # arm penetration into table/others counted a collision (m)
     disturb_tol: float = 0.01  # another object pushed farther than this: arm_collided (m)
-    finger_friction: float = 1.2  # sliding friction of the finger pads in the executor model
+    finger_friction: float = 1.5  # sliding friction of the (rubber) finger pads
     finger_torsion: float = 0.02  # torsional friction of the pads (condim 4)
-    finger_solimp: tuple = (0.9, 0.95, 0.001)  # contact impedance of the pads (MuJoCo solimp)
-    finger_solref: tuple = (0.02, 1.0)  # contact time constant, damping ratio of the pads
+    finger_solimp: tuple = (0.95, 0.99, 0.001)  # contact impedance of the pads (MuJoCo solimp)
+    finger_solref: tuple = (0.008, 1.0)  # contact time constant, damping ratio of the pads
+    finger_armature: float = 0.1  # rotor inertia of the finger slides (kg)
     impratio: float = 10.0  # friction-to-normal impedance ratio (less creep in the grip)
     elliptic_cones: bool = False  # elliptic friction cones in the executor model
     arm_joint_damping: float = 0.5  # passive arm joint damping left in the model (N m s/rad)
@@ -205,6 +211,7 @@ def _build_engine(scene, config: ExecutorConfig) -> _Engine:
     # a velocity reference through the lead term (see the module docstring).
     dof = np.asarray(scene.panda_dof_adr[:7])
     damping = model.dof_damping[dof].copy()
+    model.dof_armature[np.asarray(scene.panda_dof_adr[7:])] = config.finger_armature
     passive = np.minimum(config.arm_joint_damping, damping)
     model.dof_damping[dof] = passive
     arm_act = ctrl_index[:7]
@@ -236,7 +243,8 @@ def _build_engine(scene, config: ExecutorConfig) -> _Engine:
 def _engine(scene, config: ExecutorConfig) -> _Engine:
     key = (id(scene), config.finger_friction, config.finger_torsion, config.phase_seconds,
            config.arm_joint_damping, config.impratio, config.elliptic_cones,
-           config.finger_solimp, config.finger_solref, config.path_clearance)
+           config.finger_solimp, config.finger_solref, config.path_clearance,
+           config.finger_armature)
     engine = _ENGINES.get(key)
     if engine is None:
         engine = _build_engine(scene, config)
@@ -463,9 +471,11 @@ def _arm_penetration_c(engine: _Engine, data, other_geoms: np.ndarray) -> float:
     return max(0.0, float(-data.contact.dist[: data.ncon][hit].min()))
 
 
-def _run_c(engine: _Engine, scene, qpos0: np.ndarray, ctrl: np.ndarray, obj: int):
+def _run_c(engine: _Engine, scene, qpos0: np.ndarray, ctrl: np.ndarray, obj: int,
+           on_step=None):
     """Replays `ctrl` f[T,9] from `qpos0` f[nq] in C MuJoCo.
 
+    `on_step(t, model, data)`, if given, is called after every step (e.g. to render).
     Returns (qpos f64[nq] at the end, obj_pos f64[T,3], tcp f64[T,3], depth f64[T]).
     """
     model = engine.model
@@ -484,6 +494,8 @@ def _run_c(engine: _Engine, scene, qpos0: np.ndarray, ctrl: np.ndarray, obj: int
         obj_pos[t] = data.xpos[body]
         tcp[t] = data.site_xpos[engine.tcp_site]
         depth[t] = _arm_penetration_c(engine, data, other)
+        if on_step is not None:
+            on_step(t, model, data)
         if not np.isfinite(data.qpos).all():
             obj_pos[t:], tcp[t:], depth[t:] = np.nan, np.nan, np.nan
             break
@@ -691,8 +703,9 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
 
     Placements are taken in cost order; for each, the grasp axes (narrowest first) and the
     two hand yaws are tried; the first whose whole path has IK solutions and passes the
-    static collision check (`_path_collides`) is planned. None: UNREACHABLE (no reachable,
-    collision-free path); every axis wider than the open gripper: TOO_WIDE.
+    static collision check (`_path_collides`) is planned; placements off the table top are
+    skipped. None: UNREACHABLE (no reachable, collision-free path to an on-table
+    placement); every axis wider than the open gripper: TOO_WIDE.
 
     Args: as `execute`; `points` f[P,3] the object's cloud (world, m), by default its
     hull vertices at `positions[obj]` (the simulator's ground truth).
@@ -706,6 +719,9 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
     order = [int(i) for i in np.argsort(np.where(mask, cost, np.inf), kind="stable") if mask[i]]
     targets = positions[obj] + pts[order] - ref
     targets[:, 2] = table
+    # A placement whose bottom centre is off the table top is never feasible.
+    on_table = np.all(np.abs(targets[:, :2] - scene.problem.table_center)
+                      <= scene.problem.table_half_extents, axis=1)
     nan3 = np.full(3, np.nan)
     fits = [g for g in grasps if g.width <= MAX_GRIPPER_GAP - 2 * config.finger_margin]
     if not fits:
@@ -741,7 +757,7 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
 
     # Placements in cost order; per placement, every grasp axis. Axes are solved lazily
     # (one vmapped IK call each), the next only when no earlier axis gave a path.
-    for k in range(len(targets)):
+    for k in np.flatnonzero(on_table):
         for axis in range(len(fits)):
             grasp, place_tcp, transfer_z, yaws, q, ok = solve(axis)
             # Of the two yaws, the one turning joint 7 least from home first.
@@ -858,3 +874,9 @@ def execute_batch(scene, positions, objs, placement_points, placement_mask=None,
         for b, r in zip(good, sims):
             results[b] = r
     return results
+
+
+if __name__ == "__main__":
+    from envs.executor_video import main
+
+    main()

@@ -12,6 +12,15 @@ where it was and, as the paper does for failed executions, h is not decremented,
 `max_failed_executions` such failures per episode. A plan call that finds no
 collision-free candidate costs one step of budget.
 
+With `LoopConfig.executor="panda"` the planned action is executed by the simulated Panda
+instead (envs.executor: top-down grasp from the object's geometry, the lowest-cost
+reachable placement among the planner's delta and its placement points, finger-contact
+hold, release and settle). An execution that fails (unreachable, too wide, grasp slipped,
+dropped early, arm collided, NaN) counts like a rejected placement: h is not decremented
+and the planner replans from the resulting state, which may have changed (e.g. a dropped
+object). The expert always teleports (it is the ground truth the executor is measured
+against, see eval.bench_executor).
+
 Problems are batched: all episodes of one seed run in lockstep and every plan call plans
 `plan_batch` problems at once (`jax.vmap` of the jitted planner); observations and physics
 run per problem in C MuJoCo, which needs no per-scene compile.
@@ -27,6 +36,7 @@ import jax
 import numpy as np
 
 from envs import camera, expert, plan_length, problems, scene as scene_lib, settle
+from envs import executor as panda_executor
 from eval.metrics import Episode, displacement_stats
 
 # Problem seeds of evaluation seed s are EVAL_SEED_BASE + s * SEED_STRIDE + i: far from the
@@ -34,6 +44,7 @@ from eval.metrics import Episode, displacement_stats
 EVAL_SEED_BASE = 10_000_000
 SEED_STRIDE = 100_000
 
+EXECUTORS = ("teleport", "panda")
 LEARNED_PLANNERS = ("nerp", "nerp_no_dropout", "nerp_no_selector", "nerp_no_goal_net")
 BASELINE_PLANNERS = ("heuristic", "random")
 PLANNERS = LEARNED_PLANNERS + ("expert",) + BASELINE_PLANNERS
@@ -59,6 +70,12 @@ class LoopConfig:
     camera: camera.CameraConfig = camera.CameraConfig()  # overhead camera model
     settle: settle.SettleConfig = dataclasses.field(
         default_factory=lambda: settle.SettleConfig(backend="c"))  # physics check
+    executor: str = "teleport"  # "teleport" (paper protocol) or "panda" (envs.executor)
+    executor_config: panda_executor.ExecutorConfig = panda_executor.ExecutorConfig()  # its settings
+
+    def __post_init__(self):
+        if self.executor not in EXECUTORS:
+            raise ValueError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
 
 
 @dataclasses.dataclass
@@ -179,7 +196,7 @@ def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
         for slot, i in enumerate(idx):
             plan_time[i] += elapsed
             _execute(i, slot, result, problem_list[i], scenes[i], positions, budget, failed,
-                     steps, failure, traces[i], config)
+                     steps, failure, traces[i], config, current[slot])
             max_failed = (problem_list[i].num_objects if config.max_failed_executions is None
                           else config.max_failed_executions)
             if solved(i) or budget[i] <= 0 or failed[i] > max_failed or result.done[slot]:
@@ -196,8 +213,12 @@ def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
 
 
 def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, failure,
-             trace, config):
-    """Teleports and settles problem i's planned action (result row `slot`)."""
+             trace, config, observation=None):
+    """Teleports and settles (or has the Panda execute) problem i's planned action.
+
+    `observation` is the current observation the plan was made from (its centroids are
+    the reference of the placement points for the Panda executor).
+    """
     if result.done[slot]:
         trace.events.append("planner_done")
         return
@@ -210,6 +231,10 @@ def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, 
     if not 0 <= obj < problem.num_objects:
         raise RuntimeError(f"planner returned object {obj} for a {problem.num_objects}-object "
                            "problem")
+    if config.executor == "panda":
+        _execute_panda(i, slot, obj, result, scene, positions, budget, failed, steps, failure,
+                       trace, config, observation)
+        return
     candidate = positions[i].copy()
     candidate[obj] += np.asarray(result.delta[slot], np.float64)
     candidate[obj, 2] = problem.table_height
@@ -226,3 +251,35 @@ def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, 
         failed[i] += 1
         failure[i] = "physics_invalid_placement"
         trace.events.append(f"rejected:{out.reason_names()[0]}")
+
+
+def _execute_panda(i, slot, obj, result, scene, positions, budget, failed, steps, failure,
+                   trace, config, observation):
+    """The Panda executes the planned action: the delta first, then the placement points.
+
+    Placements are the object's observed centroid moved by the planned delta (cost -1, so
+    tried first) and the planner's placement points with their cost map.
+    """
+    if observation is None:
+        raise ValueError("the Panda executor needs the observation the plan was made from")
+    centroids = observation.centroids  # a method or a property, as nerp_jax.types has it
+    centroid = np.asarray(centroids() if callable(centroids) else centroids, np.float64)[obj]
+    points = np.concatenate([(centroid + np.asarray(result.delta[slot], np.float64))[None],
+                             np.asarray(result.placement_points[slot], np.float64)])
+    mask = np.concatenate([[True], np.asarray(result.placement_mask[slot], bool)])
+    cost = np.concatenate([[-1.0], np.asarray(result.cost_map[slot], np.float64)])
+    points[~mask] = 0.0
+    out = panda_executor.execute(scene, positions[i], obj, points, mask, cost,
+                                 config.executor_config, reference=centroid)
+    changed = not np.array_equal(out.positions, positions[i])
+    positions[i] = np.asarray(out.positions, np.float64)
+    if out.ok:
+        budget[i] -= 1
+        steps[i] += 1
+    else:
+        failed[i] += 1
+        failure[i] = "physics_invalid_placement"
+    if out.ok or changed:
+        trace.positions.append(positions[i].copy())
+        trace.moved.append(obj)
+    trace.events.append("moved" if out.ok else f"failed:{out.reason_name}")

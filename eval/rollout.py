@@ -4,6 +4,7 @@ Examples:
   python -m eval.rollout --objects 8                   # Table I at 8 objects
   python -m eval.rollout --sweep                       # Table II: NeRP at 3..12 objects
   python -m eval.rollout --ablations --objects 5       # Table III
+  python -m eval.rollout --objects 5 --executor panda  # the simulated Panda executes
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ import argparse
 import dataclasses
 from typing import Sequence
 
-from eval.closed_loop import PLANNERS, LoopConfig
+from envs.executor import BACKENDS, ExecutorConfig
+from eval.closed_loop import EXECUTORS, PLANNERS, LoopConfig
 from eval.evaluate import EvalConfig, evaluate
 
 
@@ -41,7 +43,14 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
     p.add_argument("--strips", type=int, default=2, help="plan strips (PNG) per planner")
     p.add_argument("--chunk", type=int, default=64,
                    help="problems run in lockstep and saved together (resume granularity)")
-    p.add_argument("--out", default="results/eval", help="output directory")
+    p.add_argument("--executor", choices=EXECUTORS, default="teleport",
+                   help="how actions are executed: teleport + settle (paper) or the simulated "
+                        "Panda (envs.executor)")
+    p.add_argument("--executor-backend", choices=BACKENDS, default="c",
+                   help="Panda executor physics: c (C MuJoCo, CPU) or mjx")
+    p.add_argument("--out", default=None,
+                   help="output directory (default results/eval, or results/eval_panda with "
+                        "--executor panda)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     if a.sweep and a.ablations:
@@ -59,9 +68,12 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
             object_counts=counts, planners=planners, problems=a.problems,
             seeds=tuple(range(a.seeds)), checkpoint=a.checkpoint, plan=a.plan,
             goal_tolerance=a.goal_tolerance, goal_snap_radius=a.goal_snap,
-            out_dir=a.out, strips=a.strips, chunk=a.chunk, progress=not a.quiet,
-            loop=dataclasses.replace(LoopConfig(), plan_batch=a.plan_batch,
-                                     horizon_mode=a.horizon))
+            out_dir=a.out or ("results/eval_panda" if a.executor == "panda" else "results/eval"),
+            strips=a.strips, chunk=a.chunk, progress=not a.quiet,
+            loop=dataclasses.replace(
+                LoopConfig(), plan_batch=a.plan_batch, horizon_mode=a.horizon,
+                executor=a.executor,
+                executor_config=ExecutorConfig(backend=a.executor_backend)))
     except ValueError as err:
         p.error(str(err))
 

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from eval import closed_loop
@@ -71,3 +72,75 @@ def test_chunked_run_resumes_where_it_stopped(tmp_path):
     timeless = lambda r: {k: v for k, v in r["summary"]["expert/3"].items()  # noqa: E731
                           if k != "plan_time_per_step_s"}
     assert timeless(resumed) == timeless(full)
+
+
+def _fake_plan(obj, delta, points, mask, cost):
+    """A one-row PlanResult stand-in with the fields the executors read."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(
+        object=np.array([obj]), delta=np.asarray(delta, np.float32)[None],
+        placement_points=np.asarray(points, np.float32)[None],
+        placement_mask=np.asarray(mask, bool)[None], cost_map=np.asarray(cost, np.float32)[None],
+        done=np.array([False]), no_free_candidate=np.array([False]))
+
+
+def test_panda_executor_moves_or_keeps_the_budget():
+    from types import SimpleNamespace
+
+    from envs.problems import generate_problem
+    from envs.scene import build_scene
+
+    problem = generate_problem(3, 2)
+    scene = build_scene(problem)
+    config = closed_loop.LoopConfig(executor="panda")
+    lo = problem.table_center - problem.table_half_extents
+    hi = problem.table_center + problem.table_half_extents
+    free = np.array([hi[0] - 0.08, lo[1] + 0.1, problem.table_height])
+    centroid = problem.start_pos[0] + [0.0, 0.0, 0.02]  # observed centroid of object 0
+    observation = SimpleNamespace(centroids=np.stack([centroid, problem.start_pos[1]]))
+
+    def run(delta):
+        positions, budget, failed, steps, failure = [problem.start_pos.copy()], [4], [0], [0], [None]
+        trace = closed_loop.Trace([positions[0].copy()], [], [])
+        result = _fake_plan(0, delta, np.zeros((4, 3)), np.zeros(4, bool), np.full(4, np.inf))
+        closed_loop._execute(0, 0, result, problem, scene, positions, budget, failed, steps,
+                             failure, trace, config, observation)
+        return positions[0], budget[0], failed[0], steps[0], failure[0], trace
+
+    pos, budget, failed, steps, failure, trace = run(free - problem.start_pos[0])
+    assert trace.events == ["moved"] and (budget, failed, steps) == (3, 0, 1)
+    assert np.linalg.norm(pos[0] - free) < 0.01
+    # Out of reach (next to the base): not executed, h kept, nothing moves.
+    near_base = np.array([lo[0] + 0.04, problem.table_center[1], problem.table_height])
+    pos, budget, failed, steps, failure, trace = run(near_base - problem.start_pos[0])
+    assert trace.events == ["failed:unreachable"] and (budget, failed, steps) == (4, 1, 0)
+    assert failure == "physics_invalid_placement"
+    np.testing.assert_array_equal(pos, problem.start_pos)
+
+
+@pytest.mark.timeout(600)
+def test_closed_loop_with_the_panda_executor(tiny_model, tmp_path):
+    config = EvalConfig(object_counts=(3,), planners=("nerp", "expert"), problems=2,
+                        seeds=(0,), checkpoint=tiny_model, n_rollouts=2, num_candidates=4,
+                        out_dir=str(tmp_path), strips=0, progress=False,
+                        loop=closed_loop.LoopConfig(plan_batch=2, executor="panda"))
+    evaluate(config)
+    episodes = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert len(episodes) == 4
+    for e in episodes:
+        assert 0 <= e["steps"] <= 2 * 3
+        assert e["failure"] is None or e["failure"] in FAILURE_CAUSES
+    assert all(e["failure"] is None for e in episodes if e["planner"] == "expert")
+
+
+def test_rollout_executor_flag():
+    from eval.rollout import parse_args
+
+    config = parse_args(["--executor", "panda", "--objects", "3"])
+    assert config.loop.executor == "panda" and config.out_dir == "results/eval_panda"
+    assert config.loop.executor_config.backend == "c"
+    default = parse_args([])
+    assert default.loop.executor == "teleport" and default.out_dir == "results/eval"
+    with pytest.raises(ValueError, match="executor"):
+        closed_loop.LoopConfig(executor="robot")

@@ -1,0 +1,121 @@
+"""Panda executor accuracy and cost on the expert's moves of unseen test problems.
+
+    python -m eval.bench_executor [--problems 100] [--objects 5] [--backend c|mjx]
+
+For each test-split problem of evaluation seed `--seed` (eval.closed_loop.make_problems),
+the model-based expert solves it with the teleport-and-settle protocol; every one of its
+moves (state before, moved object, settled placement) is then executed by the simulated
+Panda from that same state (moves are independent: an executor failure does not change
+the next move's start). Reported: executed actions ending within 1 cm (and 5 mm) of the
+planned placement, failures by reason, placement error, seconds per action. The "c"
+backend runs the moves one by one; "mjx" runs all moves of a problem in one vmapped
+rollout (GPU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+
+from envs import executor, expert, scene as scene_lib, settle
+from eval.closed_loop import make_problems
+
+
+def expert_moves(problem, scene) -> list[tuple[np.ndarray, int, np.ndarray]]:
+    """(positions before f64[n,3], object, settled placement f64[3]) of each expert move."""
+    verify = expert.settle_verifier(scene, settle.SettleConfig(backend="c"))
+    result = expert.solve(problem, verify, expert.ExpertConfig())
+    return [(result.positions[t], int(result.moved[t]), result.positions[t + 1, result.moved[t]])
+            for t in range(result.num_steps)]
+
+
+def run(problems: int, objects: int, seed: int, config: executor.ExecutorConfig,
+        progress: bool = True) -> dict:
+    """Executes every expert move of `problems` test problems; returns the statistics."""
+    rows = []
+    expert_seconds = 0.0
+    for index, problem in enumerate(make_problems(seed, problems, objects)):
+        scene = scene_lib.build_scene(problem)
+        t0 = time.perf_counter()
+        moves = expert_moves(problem, scene)
+        expert_seconds += time.perf_counter() - t0
+        if not moves:
+            continue
+        t0 = time.perf_counter()
+        results = executor.execute_batch(
+            scene, np.stack([m[0] for m in moves]), [m[1] for m in moves],
+            np.stack([m[2][None] for m in moves]), config=config)
+        per_action = (time.perf_counter() - t0) / len(moves)
+        for (_, obj, _), r in zip(moves, results):
+            rows.append(dict(problem=index, object=obj, reason=r.reason_name,
+                             error=r.error, seconds=per_action))
+        if progress:
+            ok = sum(r.reason == executor.OK for r in results)
+            print(f"problem {index}: {ok}/{len(results)} ok, {per_action:.2f} s per action",
+                  flush=True)
+    return summarize(rows, expert_seconds)
+
+
+def summarize(rows: list[dict], expert_seconds: float = 0.0) -> dict:
+    """Fractions within 1 cm / 5 mm, failures by reason, errors and time per action."""
+    errors = np.array([r["error"] for r in rows], np.float64)
+    executed = np.isfinite(errors)
+    counts = {name: sum(r["reason"] == name for r in rows) for name in executor.REASON_NAMES}
+    frac = lambda x: float(np.mean(x)) if len(x) else float("nan")  # noqa: E731
+    return {
+        "actions": len(rows),
+        "executed": int(executed.sum()),
+        "within_1cm_of_executed": frac(errors[executed] < 0.01),
+        "within_1cm_of_all": frac(np.where(executed, errors, np.inf) < 0.01),
+        "within_5mm_of_executed": frac(errors[executed] < 0.005),
+        "ok_within_1cm": frac((errors < 0.01) & np.array([r["reason"] == "ok" for r in rows])),
+        "median_error_m": float(np.median(errors[executed])) if executed.any() else float("nan"),
+        "reasons": counts,
+        "seconds_per_action": frac([r["seconds"] for r in rows]),
+        "expert_seconds": expert_seconds,
+    }
+
+
+def format_table(stats: dict, title: str) -> str:
+    """A markdown table of `run`'s statistics."""
+    pct = lambda x: f"{100 * x:.1f} %"  # noqa: E731
+    lines = [f"### {title}", "", "| metric | value |", "|---|---|",
+             f"| actions (expert moves) | {stats['actions']} |",
+             f"| executed (a path was found) | {stats['executed']} |",
+             f"| within 1 cm of the placement, of executed | {pct(stats['within_1cm_of_executed'])} |",
+             f"| within 1 cm, of all actions | {pct(stats['within_1cm_of_all'])} |",
+             f"| within 5 mm, of executed | {pct(stats['within_5mm_of_executed'])} |",
+             f"| reason ok and within 1 cm, of all | {pct(stats['ok_within_1cm'])} |",
+             f"| median placement error (executed) | {1000 * stats['median_error_m']:.1f} mm |",
+             f"| seconds per action | {stats['seconds_per_action']:.2f} |"]
+    lines += [f"| failures: {name} | {count} |" for name, count in stats["reasons"].items()
+              if name != "ok"]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(prog="python -m eval.bench_executor",
+                                description=__doc__.split("\n")[0])
+    p.add_argument("--problems", type=int, default=100, help="test problems")
+    p.add_argument("--objects", type=int, default=5, help="objects per problem")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed of the problem set")
+    p.add_argument("--backend", choices=executor.BACKENDS, default="c")
+    p.add_argument("--json", default=None, help="also write the statistics to this file")
+    p.add_argument("--quiet", action="store_true")
+    a = p.parse_args(argv)
+    config = dataclasses.replace(executor.ExecutorConfig(), backend=a.backend)
+    stats = run(a.problems, a.objects, a.seed, config, progress=not a.quiet)
+    print(format_table(stats, f"Panda executor, {a.problems} test problems x {a.objects} "
+                              f"objects, backend {a.backend}"))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(stats, f, indent=2)
+    return stats
+
+
+if __name__ == "__main__":
+    main()
