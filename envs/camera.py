@@ -2,8 +2,10 @@
 
 One ray per pixel of the scene's "overhead" camera is cast with `mjx.ray` (vmapped over
 pixels, jitted); the geom id each ray hits is the instance segmentation (the stand-in for
-an unknown-object segmenter). Hit points of object k are resampled with replacement to P
-points, coloured with the object's rgba (plus optional noise) and put in slot k of an
+an unknown-object segmenter). Hit points of object k are resampled to P points by
+systematic sampling (P evenly spaced draws over its pixels from one random offset: each
+pixel appears floor or ceil of P / pixels times, an evenly spread subset when there are
+more than P), coloured with the object's rgba (plus optional noise) and put in slot k of an
 `Observation` padded to `max_objects` (slot order = problem order; alignment shuffles
 later).
 
@@ -173,7 +175,8 @@ def _build_observer(scene: Scene, config: CameraConfig, max_objects: int) -> Cal
             is_slot = (label == slot).astype(jnp.int32)
             cdf = jnp.cumsum(is_slot)
             count = cdf[-1]
-            u = jax.random.uniform(k, (config.num_points,)) * count
+            u = (jnp.arange(config.num_points) + jax.random.uniform(k)) / config.num_points \
+                * count  # systematic resampling: every pixel drawn equally often (+-1)
             idx = jnp.clip(jnp.searchsorted(cdf, u, side="right"), 0, label.shape[0] - 1)
             return points[idx], count
 
@@ -281,7 +284,8 @@ def observe_c(scene: Scene, positions, rng: np.random.Generator,
     mask = counts >= config.min_pixels
     for k in np.flatnonzero(mask):
         pixels = np.flatnonzero(label == k)
-        points[k] = cloud[pixels[rng.integers(0, len(pixels), p)]]
+        rank = ((np.arange(p) + rng.random()) * len(pixels) / p).astype(np.int64)
+        points[k] = cloud[pixels[np.minimum(rank, len(pixels) - 1)]]  # as in `observe`
         rgb = np.asarray(scene.problem.shapes[k].rgba[:3], np.float32)
         colors[k] = np.clip(rgb + config.color_noise_std * rng.normal(size=(p, 3)), 0.0, 1.0)
     obs = Observation(points=points, colors=colors, mask=mask)

@@ -37,7 +37,8 @@ Demonstration shards (`kind == "demos"`), one sample per expert move, S samples,
 N = `max_objects` slots (object k of the problem in slot k: the aligned order; slots
 n..N-1 are padding with zeros and mask False), P = `points_store`:
 - `nodes f32[S,N,6]`: [observed centroid now, observed centroid at target] (m, world),
-  centroids of the camera clouds (`envs.camera.observe`, all P_obs points);
+  `nerp_jax.types.cloud_centroids` of the camera clouds (`envs.camera.observe`, all
+  P_obs points, as the planner computes them);
 - `mask bool[S,N]`; `selected int32[S]` the moved object; `select_options bool[S,N]`
   every object the expert could equally have moved at that step (it draws uniformly
   among them, `envs.expert.ExpertResult.options`; masked like `mask`); `delta f32[S,3]` its
@@ -82,6 +83,7 @@ from envs.camera import CameraConfig
 from envs.expert import ExpertConfig
 from envs.problems import ProblemConfig
 from envs.settle import SettleConfig
+from nerp_jax.types import cloud_centroids
 
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
@@ -324,7 +326,7 @@ def make_demo_item(config: DemoConfig, index: int) -> dict[str, np.ndarray]:
     states = np.concatenate([problem.goal_pos[None], result.positions[:num]])
     clouds, masks = _observe(scene, states, key, rng, config)
     tgt_points, mask, cur_points, mask_now = clouds[0], masks[0], clouds[1:], masks[1:]
-    centroid = lambda pts, m: np.where(m[..., None], pts.mean(axis=-2), 0.0)  # noqa: E731
+    centroid = lambda pts, m: np.asarray(cloud_centroids(pts, m))  # noqa: E731
     nodes = np.concatenate([centroid(cur_points, mask_now),
                             np.broadcast_to(centroid(tgt_points, mask), (num, slots, 3))], -1)
     if config.points_store > tgt_points.shape[-2]:

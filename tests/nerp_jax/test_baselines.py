@@ -29,7 +29,7 @@ def _collides(collision_params, moved, others):
 
 
 def _centroids(obs):
-    return np.asarray(obs.points).mean(1)
+    return np.asarray(obs.centroids())
 
 
 def test_heuristic_goes_to_a_free_goal(params):

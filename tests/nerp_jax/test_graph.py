@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from nerp_jax.graph import fully_connected_edges, node_features, scene_graph
-from nerp_jax.types import make_observation
+from nerp_jax.types import TOP_BAND_M, cloud_centroids, make_observation
 
 
 def _observations(seed, n=4, p=8, mask=None):
@@ -25,11 +25,37 @@ def test_fully_connected_edges_brute_force():
         fully_connected_edges(0)
 
 
+def top_surface_centroids(points: np.ndarray, band: float = TOP_BAND_M) -> np.ndarray:
+    """Reference of cloud_centroids, one object at a time: top-surface x, y; mean z."""
+    out = []
+    for cloud in np.asarray(points, np.float64):
+        top = cloud[cloud[:, 2] >= cloud[:, 2].max() - band]
+        out.append([top[:, 0].mean(), top[:, 1].mean(), cloud[:, 2].mean()])
+    return np.array(out)
+
+
+def test_cloud_centroids_match_reference_and_batch():
+    rng = np.random.default_rng(7)
+    points = rng.uniform(0, 0.05, (3, 4, 32, 3)).astype(np.float32)
+    points[..., :5, 2] = 0.06  # a flat top of five points per object
+    mask = np.array([[True, True, False, True]] * 3)
+    got = np.asarray(jax.jit(cloud_centroids)(points, mask))
+    for b in range(3):
+        want = top_surface_centroids(points[b])
+        want[~mask[b]] = 0.0
+        np.testing.assert_allclose(got[b], want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got[0, 0, :2], points[0, 0, :5, :2].mean(0), rtol=1e-5)
+    # a translated cloud's reference point moves by the same translation
+    shift = np.array([0.1, -0.2, 0.0], np.float32)
+    moved = np.asarray(cloud_centroids(points[0] + shift, mask[0]))
+    np.testing.assert_allclose(moved[mask[0]], got[0][mask[0]] + shift, atol=1e-6)
+
+
 def test_node_features_are_centroids_and_padding_zero():
     mask = np.array([True, False, True, True])
     cur_obs, tgt_obs, cur, tgt = _observations(0, mask=mask)
     feats = np.asarray(jax.jit(node_features)(cur_obs, tgt_obs))
-    expected = np.concatenate([cur.mean(axis=1), tgt.mean(axis=1)], axis=1)
+    expected = np.concatenate([top_surface_centroids(cur), top_surface_centroids(tgt)], axis=1)
     expected[~mask] = 0.0
     np.testing.assert_allclose(feats, expected, rtol=1e-5, atol=1e-6)
 

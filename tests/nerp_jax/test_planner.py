@@ -104,7 +104,7 @@ def check_invariants(result, current, config):
     delta, cost = np.asarray(result.delta), np.asarray(result.cost_map)
     keep, pts = np.asarray(result.placement_mask), np.asarray(result.placement_points)
     assert np.all(np.isfinite(delta)) and delta[2] == 0.0
-    centroid = np.asarray(current.points[obj]).mean(0)
+    centroid = np.asarray(current.centroids())[obj]
     if not bool(result.no_free_candidate):
         assert keep[0] and cost[0] == 0.0
         np.testing.assert_allclose(pts[0], centroid + delta, atol=1e-5)
@@ -348,9 +348,9 @@ def test_tiny_trained_params_reach_the_goal(params, scene):
     result = plan(trained, current, target, jax.random.key(0), config)
     check_invariants(result, current, config)
     obj = int(result.object)
-    want = np.asarray(target.points[obj].mean(0) - current.points[obj].mean(0))
+    want = np.asarray(target.centroids()[obj] - current.centroids()[obj])
     assert np.linalg.norm(np.asarray(result.delta)[:2] - want[:2]) < 0.5 * np.linalg.norm(want)
-    initial = np.linalg.norm(np.asarray(target.points.mean(1) - current.points.mean(1)),
+    initial = np.linalg.norm(np.asarray(target.centroids() - current.centroids()),
                              axis=-1)[:3].sum()
     assert float(result.predicted_error) < 0.6 * initial
     untrained = plan(with_collision_bias(params, -100.0), current, target, jax.random.key(0),
@@ -364,7 +364,7 @@ def test_goal_snap_moves_exactly_to_the_target_centroid(params, scene):
     snap = dataclasses.replace(BASE, goal_snap_radius=1.0)
     got = plan(free, current, target, jax.random.key(3), snap)
     k = int(got.object)
-    want = (np.asarray(target.points[k]).mean(0) - np.asarray(current.points[k]).mean(0)) * [1, 1, 0]
+    want = (np.asarray(target.centroids())[k] - np.asarray(current.centroids())[k]) * [1, 1, 0]
     np.testing.assert_allclose(np.asarray(got.delta), want, atol=1e-5)
     plain = plan(free, current, target, jax.random.key(3), BASE)
     assert int(plain.object) == k and not np.allclose(np.asarray(plain.delta), want, atol=1e-3)
