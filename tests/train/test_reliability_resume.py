@@ -183,14 +183,6 @@ def test_sigkilled_dataset_generation_resumes_to_the_same_dataset(tmp_path):
     timed_proc = subprocess.Popen([sys.executable, "-m", "train.data", *DATA_FLAGS,
                                    "--out", str(timed)], cwd=REPO, env=ENV,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    resumed = subprocess.run([sys.executable, "-m", "train.data", *DATA_FLAGS,
-                              "--out", str(killed)],
-                             cwd=REPO, env=ENV, capture_output=True, text=True, timeout=280)
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert dataset_hash(killed) == dataset_hash(straight)
-    assert data_lib.read_meta(str(killed)) == data_lib.read_meta(str(straight))
-    assert not list(killed.glob("*.tmp"))
-
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and timed_proc.poll() is None:
         meta_path = timed / data_lib.META_FILE
@@ -201,7 +193,14 @@ def test_sigkilled_dataset_generation_resumes_to_the_same_dataset(tmp_path):
     timed_proc.wait(timeout=60)
     assert timed_proc.returncode == -signal.SIGKILL  # it was still generating
     assert not data_lib.read_meta(str(timed))["complete"]
-    done = subprocess.run([sys.executable, "-m", "train.data", *DATA_FLAGS, "--out", str(timed)],
-                          cwd=REPO, env=ENV, capture_output=True, text=True, timeout=280)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert dataset_hash(timed) == dataset_hash(straight)
+
+    reruns = [subprocess.Popen([sys.executable, "-m", "train.data", *DATA_FLAGS, "--out",
+                                str(out)], cwd=REPO, env=ENV, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True) for out in (killed, timed)]
+    for proc in reruns:
+        _, stderr = proc.communicate(timeout=280)
+        assert proc.returncode == 0, stderr[-3000:]
+    for out in (killed, timed):
+        assert dataset_hash(out) == dataset_hash(straight)
+        assert data_lib.read_meta(str(out)) == data_lib.read_meta(str(straight))
+        assert not list(out.glob("*.tmp"))
