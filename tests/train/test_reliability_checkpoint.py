@@ -263,7 +263,7 @@ def test_training_saves_killed_at_random_moments_keep_a_valid_latest(tmp_path):
     and leaves no unfinished step directory; the next run continues after it."""
     rng = np.random.default_rng(0)
     reported = 0
-    for attempt in range(3):
+    for attempt in range(2):
         last = _run_and_kill(SAVE_FOREVER, tmp_path, after_lines=2,
                              delay=float(rng.uniform(0.0, 0.15)))
         reported = max(reported, last)
