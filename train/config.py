@@ -81,6 +81,7 @@ class TrainConfig:
     progress: bool = True  # show a progress bar
     tasks: tuple[str, ...] = ("core", "collision")  # which tasks to train, in this order
     export_dtype: str = "bfloat16"  # dtype of the exported model's stored arrays (float32 or bfloat16)
+    init_model: str = ""  # exported model whose nets stand in for tasks never trained in run_dir ("": random init)
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)  # network sizes
     data: DataConfig = dataclasses.field(default_factory=DataConfig)  # datasets
     optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)  # optimiser of both tasks
@@ -98,7 +99,7 @@ RESUMABLE_FIELDS = frozenset(
      "core.log_every", "collision.log_every", "core.checkpoint_every",
      "collision.checkpoint_every", "core.max_to_keep", "collision.max_to_keep",
      "core.eval_batch_size", "collision.eval_batch_size", "data.generate_if_missing",
-     "data.backend", "data.workers", "export_dtype"}
+     "data.backend", "data.workers", "export_dtype", "init_model"}
 )
 
 

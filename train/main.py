@@ -21,7 +21,7 @@ from typing import Sequence
 import jax
 import numpy as np
 
-from nerp_jax.checkpoint import TrainCheckpointer, save_model
+from nerp_jax.checkpoint import TrainCheckpointer, load_model, save_model
 from nerp_jax.models import ModelConfig, init_params
 from train import config as config_lib
 from train import losses, sharding
@@ -106,6 +106,17 @@ def _check_run_config(run_dir: Path, config: TrainConfig) -> None:
         config_lib.save_json(path, config)
 
 
+def _stand_in_params(config: TrainConfig) -> dict:
+    """Params of `config.init_model` by task ({} when unset); its model config must match."""
+    if not config.init_model:
+        return {}
+    params, model_config = load_model(config.init_model)
+    if model_config != config.model:
+        raise ValueError(f"init_model {config.init_model!r} has another model config than this "
+                         f"run: {config_lib.differences(model_config, config.model)}")
+    return jax.tree.map(lambda x: np.asarray(x, np.float32), params)
+
+
 def run(config: TrainConfig, mesh=None) -> dict:
     """Trains (or resumes) every task of `config`; exports the model; returns a summary."""
     from train import loop
@@ -116,6 +127,7 @@ def run(config: TrainConfig, mesh=None) -> dict:
     _check_run_config(run_dir, config)
     mesh = sharding.data_mesh() if mesh is None else mesh
     initial = initial_params(config.seed, config.model)
+    stand_in = _stand_in_params(config)
     exported, summary = {}, {"devices": mesh.size, "backend": jax.default_backend(),
                              "tasks": {}}
     for name in config_lib.TASKS:
@@ -124,9 +136,11 @@ def run(config: TrainConfig, mesh=None) -> dict:
             checkpointer = TrainCheckpointer(directory, config.model)
             trained = checkpointer.best() is not None
             exported[name] = (checkpointer.restore_best(initial[name]) if trained
-                              else initial[name])
+                              else stand_in.get(name, initial[name]))
             summary["tasks"][name] = {"trained_in_this_call": False,
-                                      "has_trained_params": trained}
+                                      "has_trained_params": trained or name in stand_in}
+            if not trained and name in stand_in:
+                summary["tasks"][name]["params_from"] = config.init_model
             continue
         train_data, val_data = load_task_data(name, config.data, config.progress)
         loop_config = getattr(config, name)

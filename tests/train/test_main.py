@@ -100,3 +100,23 @@ def test_rerun_resumes_and_changed_config_is_refused(finished_run):
     with pytest.raises(ValueError, match="no complete dataset"):
         main.run(dataclasses.replace(config, run_dir=config.run_dir + "_new",
                                      data=dataclasses.replace(config.data, data_dir="missing")))
+
+
+def test_init_model_stands_in_for_an_untrained_task(finished_run, tmp_path):
+    config, _ = finished_run
+    shipped = str(Path(config.run_dir) / main.MODEL_DIR)
+    core_only = dataclasses.replace(config, run_dir=str(tmp_path / "run"), tasks=("core",),
+                                    init_model=shipped,
+                                    core=dataclasses.replace(config.core, epochs=1))
+    summary = main.run(core_only)
+    assert summary["tasks"]["collision"] == {"trained_in_this_call": False,
+                                             "has_trained_params": True,
+                                             "params_from": shipped}
+    new, _ = checkpoint.load_model(tmp_path / "run" / main.MODEL_DIR, config.model)
+    old, _ = checkpoint.load_model(shipped, config.model)
+    for a, b in zip(jax.tree_util.tree_leaves(new["collision"]),
+                    jax.tree_util.tree_leaves(old["collision"])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    other = dataclasses.replace(config.model, hidden=config.model.hidden * 2)
+    with pytest.raises(ValueError, match="another model config"):
+        main.run(dataclasses.replace(core_only, run_dir=str(tmp_path / "other"), model=other))
