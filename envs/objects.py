@@ -39,6 +39,10 @@ FAMILIES = {
 }
 FOOTPRINT_RANGE = (0.03, 0.08)  # Extent of the footprint's longest side (m).
 HEIGHT_RANGE = (0.03, 0.10)  # Object height (m).
+MAX_MESH_FILE_BYTES = 512 * 2**20  # load_mesh_shape refuses larger files.
+HULL_INPUT_LIMIT = 50_000  # Above this many vertices a mesh is thinned before its hull.
+HULL_GRID_CELLS = 64  # Thinning grid per axis: the hull is kept to within 1/64 of the size.
+MIN_THICKNESS = 1e-4  # A user mesh thinner than this fraction of its size (2 V / A) is flat.
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,12 +255,35 @@ def sample_shape(rng: np.random.Generator, split: str, family: str | None = None
     return _hull_shape(points, name, family, _random_rgba(rng))
 
 
+def _thin_for_hull(points: np.ndarray, cells: int = HULL_GRID_CELLS) -> np.ndarray:
+    """At most one point per cell of a cells^3 grid over the bounding box (the point of
+    each cell farthest from the centroid): the convex hull of the result is within one
+    cell of the full hull, and computing it takes a fraction of a second."""
+    lo, hi = points.min(0), points.max(0)
+    index = np.minimum(((points - lo) / (hi - lo) * cells).astype(np.int64), cells - 1)
+    code = (index[:, 0] * cells + index[:, 1]) * cells + index[:, 2]
+    centred = points - points.mean(0)
+    dist = np.einsum("ij,ij->i", centred, centred)
+    best = np.full(cells**3, -np.inf)
+    np.maximum.at(best, code, dist)
+    keep = np.flatnonzero(dist == best[code])
+    _, first = np.unique(code[keep], return_index=True)  # one point per cell on ties
+    return points[keep[first]]
+
+
 def load_mesh_shape(path, size: float = 0.06, rgba=None, name: str | None = None) -> ObjectShape:
     """Turns any mesh file trimesh loads (OBJ, STL, PLY, GLB, ...) into a tabletop object.
 
-    The mesh keeps its orientation (z up); it is replaced by its convex hull, simplified
-    to <= 32 vertices by farthest-point sampling of the hull vertices, recentred to the
-    object frame and uniformly scaled so that its largest bounding-box extent is `size`.
+    The mesh keeps its orientation (z up); it is replaced by the convex hull of its
+    vertices, simplified to <= 32 vertices by farthest-point sampling of the hull vertices,
+    recentred to the object frame and uniformly scaled so that its largest bounding-box
+    extent is `size`.
+
+    Only the vertices matter: a mesh that is not watertight, has holes, inverted or
+    missing faces, or is a bare triangle soup or vertex list gives the hull of its
+    vertices. Large meshes load in bounded time: with more than HULL_INPUT_LIMIT vertices
+    the cloud is first thinned to one point per cell of a 64^3 grid (a 10^6-face mesh
+    takes a few seconds, mostly parsing); files over MAX_MESH_FILE_BYTES are refused.
 
     Args:
       path: mesh file.
@@ -264,30 +291,47 @@ def load_mesh_shape(path, size: float = 0.06, rgba=None, name: str | None = None
       rgba: colour; a mid grey-blue when None.
       name: shape name; the file's stem when None.
     Raises:
-      ValueError naming the file if it is missing, unreadable, empty or flat.
+      ValueError naming the file if it is missing, too large, not a mesh trimesh can
+      read (random bytes, text), empty, has NaN/inf vertices or fewer than 4, or has zero
+      volume (all vertices on a point, line or plane, up to MIN_THICKNESS).
     """
     path = os.fspath(path)
     if not 0.02 <= float(size) <= 0.15:
         raise ValueError(f"size must be in [0.02, 0.15] m, got {size}")
     if not os.path.isfile(path):
         raise ValueError(f"mesh file {path!r} does not exist")
+    if os.path.getsize(path) > MAX_MESH_FILE_BYTES:
+        raise ValueError(f"mesh file {path!r} is {os.path.getsize(path) / 2**20:.0f} MB, more "
+                         f"than the {MAX_MESH_FILE_BYTES // 2**20} MB load_mesh_shape reads")
     try:
-        loaded = trimesh.load(path, force="mesh")
+        # process=False: no vertex merging or repair (only the vertices' hull is used)
+        loaded = trimesh.load(path, force="mesh", process=False)
         points = np.asarray(loaded.vertices, dtype=np.float64)
     except Exception as exc:  # trimesh raises many types for malformed files.
         raise ValueError(f"mesh file {path!r} could not be read: {exc}") from exc
-    if points.ndim != 2 or points.shape[0] < 4 or not np.all(np.isfinite(points)):
-        raise ValueError(f"mesh file {path!r} is empty or has fewer than 4 valid vertices")
+    if points.ndim != 2 or points.shape[1:] != (3,) or points.shape[0] == 0:
+        raise ValueError(f"mesh file {path!r} is empty or not a mesh (no vertices read)")
+    if not np.all(np.isfinite(points)):
+        raise ValueError(f"mesh file {path!r} has NaN or inf vertices")
+    if len(points) < 4 or (len(points) <= HULL_INPUT_LIMIT
+                           and len(np.unique(points, axis=0)) < 4):
+        raise ValueError(f"mesh file {path!r} has fewer than 4 distinct vertices")
     extent = points.max(0) - points.min(0)
-    if extent.max() <= 0 or extent.min() < 1e-6 * extent.max():
+    if not np.all(np.isfinite(extent)) or extent.max() <= 0 \
+            or extent.min() < 1e-6 * extent.max():
         raise ValueError(f"mesh file {path!r} has zero volume (flat or degenerate)")
     points = (points - points.mean(0)) * (float(size) / extent.max())
+    if len(points) > HULL_INPUT_LIMIT:
+        points = _thin_for_hull(points)
     try:
         hull = trimesh.convex.convex_hull(points)
     except Exception as exc:
         raise ValueError(f"mesh file {path!r} has no 3-D convex hull: {exc}") from exc
-    if hull.volume <= 1e-9 * float(size) ** 3:
-        raise ValueError(f"mesh file {path!r} has zero volume (flat or degenerate)")
+    # 2 V / A is the thickness of a slab: a plane stored in float32 far from the origin
+    # gets a hull a fraction of a micrometre thick, which is no object to simulate
+    if not hull.volume > 0 or not 2 * hull.volume / hull.area > MIN_THICKNESS * float(size):
+        raise ValueError(f"mesh file {path!r} has zero volume (flat or degenerate: thinner "
+                         f"than {MIN_THICKNESS:g} of its size)")
     stem = os.path.splitext(os.path.basename(path))[0]
     colour = (0.35, 0.55, 0.8, 1.0) if rgba is None else tuple(rgba)
     shape = _hull_shape(np.asarray(hull.vertices), name or stem, "mesh", colour)
