@@ -4,38 +4,52 @@
 planned action (the planner's placement points and cost map, nerp_jax.planner.PlanResult)
 into a pick-and-place by the simulated Franka Panda of the scene and reports how it went.
 
-1. Grasp (`plan_grasp`): from the object's point cloud (world, m): the top height, and
-   the narrowest width of its xy convex hull (rotating calipers); the fingers close across
-   that width, through the middle of the object's extent along both hull axes. An object
-   wider than the open gripper minus `finger_margin` on each side is "too_wide".
-2. Placement choice: the candidate placements (masked, sorted by cost, lowest first) are
-   tried in that order; the first whose whole Cartesian path (pre-grasp, grasp, lift,
-   transfer, lower, retreat) has a top-down IK solution (envs.kinematics.ik_top_down, the
-   same solver as kinematics.reachable_top_down) for either of the two equivalent hand
-   yaws (a half turn apart) is executed. None: "unreachable", nothing moves.
-3. Trajectory: the key TCP poses are interpolated in Cartesian space (straight vertical
-   descents and lifts, a straight transfer at a height that clears every other object),
-   solved by IK with warm starts (a lax.scan), and the joint targets of the Panda's
-   position actuators are interpolated between them with a smooth (cosine) time profile;
-   the fingers open, close (grasp), and open (release) on the same clock. Phases:
-   PHASES. The arm ends at home, so the next observation sees an unoccluded table.
-4. Simulation: the control schedule is replayed by one of two backends that share the
-   model, the schedule and the outcome rules:
-   "c"   C MuJoCo (`mujoco.mj_step`), one execution at a time; fast on a CPU.
-   "mjx" MJX: `execute_batch` vmaps B executions of one scene (e.g. B candidate
-         placements, or B start states) and scans the control steps (jax.lax.scan); for
-         the GPU (compiling mesh collisions takes minutes on a small CPU).
-5. Outcome (first that applies): "nan" (state not finite), "grasp_slipped" (after the lift
-   the object did not rise with the hand), "dropped_early" (it left the hand before the
-   release), "arm_collided" (an arm geom penetrated the table or another object deeper
-   than `collision_depth`, or another object was pushed farther than `disturb_tol`), else
-   "ok". Final positions are read after the release, the retreat home and a short settle.
+1. Grasps (`grasp_candidates`): from the object's point cloud (world, m; by default the
+   simulator's hull vertices): closing directions along hull edge normals, narrowest
+   first (rotating calipers); the fingers close through the middle of the object's extent,
+   at the height where it is widest across the fingers (horizontal contact normals, so a
+   taper does not squeeze it out), finger tips above the table, the hand box above the
+   object's top; raised variants follow for tight spots. Wider than the open gripper
+   minus `finger_margin` each side: "too_wide".
+2. Placement choice (`plan_execution`): placements are tried in cost order (masked slots
+   and off-table spots skipped); for each, the grasps and the two equivalent hand yaws (a
+   half turn apart) are tried; the first whose whole Cartesian path (pre-grasp, grasp,
+   lift, transfer, lower, retreat) has top-down IK solutions (envs.kinematics.ik_top_down,
+   the solver of kinematics.reachable_top_down) and passes a static collision check (arm
+   and carried object against the table and the other objects, `path_clearance`) is
+   executed. None: "unreachable", nothing moves.
+3. Trajectory (`control_schedule`): the key TCP poses are interpolated in Cartesian space
+   (vertical descents and lifts; the transfer, above the objects near it, along an arc
+   about the base, linear in radius, azimuth and height), solved
+   by warm-started IK (a lax.scan), and the arm's position targets are interpolated between
+   them with a cosine time profile, plus a velocity feed-forward; the fingers open, close
+   and open on the same clock. Phases: PHASES; the arm ends at home, out of the camera's
+   way.
+4. Simulation: one control schedule, two backends with the same model and outcome rules:
+   "c"   C MuJoCo (`mujoco.mj_step`), one execution at a time; fast on a CPU (tests, CI).
+   "mjx" MJX: `execute_batch` vmaps B executions of one scene (B start states or
+         placements) in one jitted rollout, a jax.lax.scan over the control steps; for
+         the GPU (compiling convex-mesh collisions takes minutes on a small CPU).
+5. Outcome (`classify`, first that applies): "nan" (state not finite), "grasp_slipped"
+   (after the lift the object did not rise with the hand), "dropped_early" (it left the
+   hand before the release: moved `slip_tol` sideways or sank `drop_height` in it),
+   "arm_collided" (an arm geom penetrated the table or another object deeper than
+   `collision_depth`, or another object was pushed farther than `disturb_tol`), else "ok".
+   Final positions are read after the release, the return home and a short settle.
 
-Holding: pure finger contact. The object is held only by the friction of the two finger
-pads (position actuators squeezing it, the Panda's 70 N finger force limit); no weld or
-attachment is used. In the executor's copy of the scene model the finger pads get
-`finger_friction` and torsional friction (condim 4) so that a grasp off the centre of mass
-does not spin the object about the finger axis; nothing else changes.
+Holding: pure finger contact, no weld and no attachment. The object is held by the
+friction of the two finger pads, squeezed by the finger position actuators (70 N force
+limit). The executor simulates a copy of the scene model with these changes (the scene's
+own model, used by settle and the camera, is untouched):
+  - finger pads: friction `finger_friction` (rubber), torsional friction (condim 4),
+    stiffer contacts (`finger_solimp`, `finger_solref`), finger slide armature
+    `finger_armature`; and `impratio` for the whole model. With the scene's light fingers
+    and soft contacts the pads chattered (4-5 mm penetration) and objects crept out of
+    the grip: 75 % of 200 expert moves ended within 1 cm, against about 90 % now.
+  - arm: the joints' viscous damping moves into the torque-limited actuators (kv) and the
+    targets get a velocity feed-forward (ctrl = q + lead * dq/dt). With the damping on the
+    joints, outside the torque limits, joint 7 (60 N m s/rad, 12 N m) could not turn
+    faster than 0.2 rad/s, and the arm lagged its targets by a radian.
 
 Placement points are reference points of the moved object (the planner's are observed
 centroids): the object's bottom centre goes to positions[obj] + (point - reference), on the
@@ -71,8 +85,8 @@ PHASES = ("approach", "descend", "close", "lift", "transfer", "lower", "release"
 BACKENDS = ("c", "mjx")
 # Cartesian segments (interpolated with IK), in path order: start key -> end key.
 _CARTESIAN = ("descend", "lift", "transfer", "lower", "retreat")
-# Inner gap between the finger pads per metre of finger opening (two fingers) and at zero.
-_PAD_INNER_OFFSET = panda._FINGER_BOX[1][1] - panda._FINGER_BOX[0][1]  # pad face off the slide (m)
+# Inner face of a finger pad beyond its slide position (m): pad centre y - half width.
+_PAD_INNER_OFFSET = panda._FINGER_BOX[1][1] - panda._FINGER_BOX[0][1]
 # Finger pad tip below the TCP (m): finger frame z + pad centre z + half height - TCP offset.
 PAD_TIP_BELOW_TCP = (panda._FINGER_POS[2] + panda._FINGER_BOX[1][2] + panda._FINGER_BOX[0][2]
                      - panda.TCP_OFFSET)
@@ -81,16 +95,20 @@ MAX_GRIPPER_GAP = 2 * (panda.FINGER_RANGE[1] + _PAD_INNER_OFFSET)  # fully open 
 
 @dataclass(frozen=True)
 class ExecutorConfig:
+    """Executor settings (metres, seconds, radians unless noted)."""
+
     backend: str = "c"  # "c" (C MuJoCo, one execution at a time) or "mjx" (vmapped, GPU)
     contact_above_tcp: float = 0.006  # TCP this far below the object's widest height (m)
     width_band: float = 0.003  # points this close to the widest extent define its height (m)
     pad_table_clearance: float = 0.004  # finger tips stay this far above the table (m)
-    hand_clearance_below_top: float = 0.036  # TCP at most this far below the top (the hand
-    # box bottom is 0.0434 m above the TCP)
-    approach_height: float = 0.10  # pre-grasp / retreat TCP height above grasp / place (m)
-    transfer_clearance: float = 0.04  # carried bottom above the tallest other object (m)
+    hand_clearance_below_top: float = 0.036  # TCP no lower than this below the top (the
+    # hand box bottom is 0.0434 m above the TCP)
+    approach_height: float = 0.08  # pre-grasp / retreat TCP height above grasp / place (m)
+    transfer_clearance: float = 0.03  # carried bottom above other objects near the path (m)
+    lift_height: float = 0.05  # least lift above the grasp and the place (m)
+    corridor: float = 0.1  # objects this close to the transfer (plus radii) are cleared (m)
     place_gap: float = 0.002  # object bottom above the table top when released (m)
-    finger_margin: float = 0.005  # free gap each side of the object when open (m)
+    finger_margin: float = 0.003  # free gap each side of the object when open (m)
     # Seconds per phase, in PHASES order.
     phase_seconds: tuple = (1.2, 0.8, 0.6, 0.8, 1.6, 0.9, 0.5, 0.6, 1.2, 0.4)
     waypoints_per_segment: int = 8  # IK points per Cartesian segment
@@ -346,18 +364,33 @@ def plan_grasp(points, table_height: float, config: ExecutorConfig = ExecutorCon
 
 
 def _key_poses(grasp_tcp, place_tcp, transfer_z, approach):
-    """f[6,3] key TCP positions: pre-grasp, grasp, lift, above place, place, retreat."""
+    """f[6,3] key TCP positions: pre-grasp, grasp, lift, above place, place, retreat.
+
+    transfer_z: TCP height of the transfer (m); approach: pre-grasp / retreat height (m).
+    """
     up = jnp.array([0.0, 0.0, 1.0])
-    lift = grasp_tcp.at[2].set(jnp.maximum(transfer_z, grasp_tcp[2] + approach))
-    above = place_tcp.at[2].set(lift[2])
+    lift = grasp_tcp.at[2].set(transfer_z)
+    above = place_tcp.at[2].set(transfer_z)
     return jnp.stack([grasp_tcp + approach * up, grasp_tcp, lift, above, place_tcp,
                       place_tcp + approach * up])
 
 
 def _path_points(keys, per_segment: int):
-    """f[5*S+1, 3] Cartesian path through the 6 keys (S points per segment after a key)."""
+    """f[5*S+1, 3] path through the 6 keys (base frame; S points per segment after a key).
+
+    Straight lines, except the transfer (keys 2 -> 3), which moves linearly in radius,
+    azimuth and height about the base: a straight chord between two far points can pass
+    closer to the base than the folded elbow allows.
+    """
     t = jnp.arange(1, per_segment + 1, dtype=keys.dtype) / per_segment
     segs = keys[:-1, None, :] + t[None, :, None] * (keys[1:] - keys[:-1])[:, None, :]
+    a, b = keys[2], keys[3]
+    ra, rb = jnp.linalg.norm(a[:2]), jnp.linalg.norm(b[:2])
+    ta, tb = jnp.arctan2(a[1], a[0]), jnp.arctan2(b[1], b[0])
+    turn = jnp.arctan2(jnp.sin(tb - ta), jnp.cos(tb - ta))
+    r, th = ra + t * (rb - ra), ta + t * turn
+    arc = jnp.stack([r * jnp.cos(th), r * jnp.sin(th), a[2] + t * (b[2] - a[2])], axis=-1)
+    segs = segs.at[2].set(arc)
     return jnp.concatenate([keys[:1], segs.reshape(-1, 3)])
 
 
@@ -379,15 +412,18 @@ def _solve_path(points, yaw, q_start, ik_config, track_config):
 
 def _plan_candidates(grasp_tcp, place_tcp, transfer_z, yaws, q_home, approach, per_segment,
                      ik_config, track_config):
-    """IK paths of K placements x 2 yaws: (q f[K,2,M,7], ok bool[K,2])."""
+    """IK paths of K placements x 2 yaws: (q f[K,2,M,7], ok bool[K,2]).
 
-    def one(place, yaw):
-        keys = _key_poses(grasp_tcp, place, transfer_z, approach)
+    place_tcp f[K,3] and transfer_z f[K] per placement, yaws f[2] (base frame, m, rad).
+    """
+
+    def one(place, height, yaw):
+        keys = _key_poses(grasp_tcp, place, height, approach)
         q, ok = _solve_path(_path_points(keys, per_segment), yaw, q_home, ik_config,
                             track_config)
         return q, jnp.all(ok)
 
-    return jax.vmap(lambda p: jax.vmap(lambda y: one(p, y))(yaws))(place_tcp)
+    return jax.vmap(lambda p, h: jax.vmap(lambda y: one(p, h, y))(yaws))(place_tcp, transfer_z)
 
 
 _plan_candidates_jit = jax.jit(_plan_candidates, static_argnums=(6, 7, 8))
@@ -644,7 +680,7 @@ class Plan:
 
 
 def _path_collides(engine: _Engine, base_qpos, obj, path_q, path_tcp, grasp: Grasp,
-                   per_segment: int) -> bool:
+                   per_segment: int, clearance: float) -> bool:
     """Static check of a planned path: arm or carried object too close to the others.
 
     Poses: a few joint-space points from home to the pre-grasp and back, and every IK
@@ -686,9 +722,35 @@ def _path_collides(engine: _Engine, base_qpos, obj, path_q, path_tcp, grasp: Gra
         at_table = (g[:, 0] == table) | (g[:, 1] == table)
         held = (g[:, 0] == held_geom) | (g[:, 1] == held_geom)
         held_other = held & ~at_table & (others[g[:, 0]] | others[g[:, 1]])
-        if np.any(arm_other & (~at_table | (dist < 0.0))) or (carrying and np.any(held_other)):
+        # (MuJoCo reports pairs within the sum of the two margins: compare dist here.)
+        limit = np.where(at_table, 0.0, clearance)
+        if np.any(arm_other & (dist < limit)) or (carrying and np.any(held_other & (dist < limit))):
             return True
     return False
+
+
+def _transfer_heights(grasp: Grasp, place_tcp, positions, others, radius, obj, heights,
+                      config: ExecutorConfig) -> np.ndarray:
+    """f64[K] transfer TCP height per placement (world, m).
+
+    At least `lift_height` above the grasp and the place; the carried object's bottom
+    `transfer_clearance` above every other object near the straight transfer (within the
+    hand's reach, `corridor` plus the two footprint radii, of the segment in xy). Lower is
+    better: top-down reach near the base shrinks with height.
+    """
+    a = grasp.centre[:2]
+    seg = place_tcp[:, :2] - a  # [K, 2]
+    rel = positions[others, :2] - a  # [J, 2]
+    t = np.clip(np.einsum("kd,jd->kj", seg, rel) / np.maximum(
+        np.einsum("kd,kd->k", seg, seg), 1e-12)[:, None], 0.0, 1.0)
+    closest = a + t[..., None] * seg[:, None, :]  # [K, J, 2]
+    dist = np.linalg.norm(closest - positions[others, None, :2].transpose(1, 0, 2), axis=-1)
+    near = dist < config.corridor + radius[others][None] + radius[obj]
+    tops = positions[others, 2] + heights[others]  # [J]
+    tallest = np.max(np.where(near, tops[None], -np.inf), axis=1, initial=-np.inf)
+    bottom_below_tcp = grasp.centre[2] - positions[obj, 2]
+    floor = np.maximum(grasp.centre[2], place_tcp[:, 2]) + config.lift_height
+    return np.maximum(floor, tallest + config.transfer_clearance + bottom_below_tcp)
 
 
 def _bucket(k: int) -> int:
@@ -726,8 +788,8 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
     fits = [g for g in grasps if g.width <= MAX_GRIPPER_GAP - 2 * config.finger_margin]
     if not fits:
         return Plan(TOO_WIDE, -1, nan3, grasps[0], grasps[0].yaw, None, None, None, None)
-    others = np.arange(scene.num_objects) != obj
-    tallest = max([table] + list(positions[others, 2] + engine.heights[others]))
+    others = np.flatnonzero(np.arange(scene.num_objects) != obj)
+    radius = np.array([sh.footprint_radius for sh in scene.problem.shapes])
     base = engine.base_pos
     base_qpos = object_qpos(scene, positions)
     per = int(config.waypoints_per_segment)
@@ -742,13 +804,15 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
         # TCP relative to the bottom centre is kept; the carried object is lifted by place_gap.
         offset = grasp.centre - positions[obj]
         place_tcp = targets + offset + np.array([0.0, 0.0, config.place_gap])
-        transfer_z = tallest + config.transfer_clearance + grasp.centre[2] - positions[obj, 2]
+        transfer_z = _transfer_heights(grasp, place_tcp, positions, others, radius, obj,
+                                       engine.heights, config)
         yaws = np.array([grasp.yaw, grasp.yaw + np.pi])
         yaws = np.arctan2(np.sin(yaws), np.cos(yaws))
-        padded = np.concatenate([place_tcp, np.repeat(place_tcp[-1:], k_pad - len(targets), 0)])
+        pad = np.minimum(np.arange(k_pad), len(targets) - 1)
         q, ok = _plan_candidates_jit(
-            jnp.asarray(grasp.centre - base, jnp.float32), jnp.asarray(padded - base, jnp.float32),
-            jnp.float32(transfer_z - base[2]), jnp.asarray(yaws, jnp.float32),
+            jnp.asarray(grasp.centre - base, jnp.float32),
+            jnp.asarray(place_tcp[pad] - base, jnp.float32),
+            jnp.asarray(transfer_z[pad] - base[2], jnp.float32), jnp.asarray(yaws, jnp.float32),
             jnp.asarray(engine.home_arm, jnp.float32), float(config.approach_height), per,
             config.ik, config.ik_track)
         solved[axis] = (grasp, place_tcp, transfer_z, yaws, np.asarray(q, np.float64),
@@ -765,9 +829,11 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
                 if not ok[k, y]:
                     continue
                 keys = np.asarray(_key_poses(jnp.asarray(grasp.centre), jnp.asarray(place_tcp[k]),
-                                             transfer_z, config.approach_height), np.float64)
-                path_tcp = np.asarray(_path_points(jnp.asarray(keys), per), np.float64)
-                if _path_collides(engine, base_qpos, obj, q[k, y], path_tcp, grasp, per):
+                                             transfer_z[k], config.approach_height), np.float64)
+                path_tcp = np.asarray(_path_points(jnp.asarray(keys - base), per),
+                                      np.float64) + base
+                if _path_collides(engine, base_qpos, obj, q[k, y], path_tcp, grasp, per,
+                                  config.path_clearance):
                     continue
                 ctrl, phase_end = control_schedule(engine, q[k, y], per)
                 return Plan(OK, order[k], targets[k], grasp, float(yaws[y]), q[k, y], ctrl,
@@ -831,12 +897,14 @@ def simulate(plans, scene, positions, objs, config: ExecutorConfig, start=None
         outs = [_run_c(engine, scene, q, p.ctrl, o) for q, p, o in zip(qpos0, plans, objs)]
     else:
         steps = len(plans[0].ctrl)
-        full = np.zeros((len(plans), steps, engine.model.nu))
-        full[:, :, engine.ctrl_index] = np.stack([p.ctrl for p in plans])
-        other = np.stack([_other_geoms(engine, o) for o in objs])
-        run = _mjx_runner(engine, len(plans), steps, config)
-        res = run(jnp.asarray(qpos0, jnp.float32), jnp.asarray(full, jnp.float32),
-                  jnp.asarray(engine.obj_bodies[np.asarray(objs)], jnp.int32),
+        # Pad the batch to a power of two (repeating the last row) to limit recompiles.
+        rows = np.minimum(np.arange(_bucket(len(plans))), len(plans) - 1)
+        full = np.zeros((len(rows), steps, engine.model.nu))
+        full[:, :, engine.ctrl_index] = np.stack([plans[r].ctrl for r in rows])
+        other = np.stack([_other_geoms(engine, objs[r]) for r in rows])
+        run = _mjx_runner(engine, len(rows), steps, config)
+        res = run(jnp.asarray(qpos0[rows], jnp.float32), jnp.asarray(full, jnp.float32),
+                  jnp.asarray(engine.obj_bodies[np.asarray(objs)[rows]], jnp.int32),
                   jnp.asarray(other))
         res = [np.asarray(r, np.float64) for r in res]
         outs = [tuple(r[b] for r in res) for b in range(len(plans))]

@@ -86,7 +86,8 @@ def format_table(stats: dict, title: str) -> str:
     lines = [f"### {title}", "", "| metric | value |", "|---|---|",
              f"| actions (expert moves) | {stats['actions']} |",
              f"| executed (a path was found) | {stats['executed']} |",
-             f"| within 1 cm of the placement, of executed | {pct(stats['within_1cm_of_executed'])} |",
+             f"| within 1 cm of the placement, of executed "
+             f"| {pct(stats['within_1cm_of_executed'])} |",
              f"| within 1 cm, of all actions | {pct(stats['within_1cm_of_all'])} |",
              f"| within 5 mm, of executed | {pct(stats['within_5mm_of_executed'])} |",
              f"| reason ok and within 1 cm, of all | {pct(stats['ok_within_1cm'])} |",

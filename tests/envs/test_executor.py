@@ -116,8 +116,8 @@ def test_waypoints_agree_with_kinematics(scene, spots):
     from envs.scene import object_qpos
 
     ctrl = plan.ctrl[: plan.phase_end[0]]
-    _, _, sim_tcp, depth = executor._run_c(engine, scene, object_qpos(scene, scene.problem.start_pos),
-                                           ctrl, 0)
+    qpos0 = object_qpos(scene, scene.problem.start_pos)
+    _, _, sim_tcp, depth = executor._run_c(engine, scene, qpos0, ctrl, 0)
     np.testing.assert_allclose(sim_tcp[-1], keys[0], atol=5e-3)
     assert depth.max() == 0.0
 

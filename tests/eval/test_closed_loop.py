@@ -101,7 +101,8 @@ def test_panda_executor_moves_or_keeps_the_budget():
     observation = SimpleNamespace(centroids=np.stack([centroid, problem.start_pos[1]]))
 
     def run(delta):
-        positions, budget, failed, steps, failure = [problem.start_pos.copy()], [4], [0], [0], [None]
+        positions, budget, failed = [problem.start_pos.copy()], [4], [0]
+        steps, failure = [0], [None]
         trace = closed_loop.Trace([positions[0].copy()], [], [])
         result = _fake_plan(0, delta, np.zeros((4, 3)), np.zeros(4, bool), np.full(4, np.inf))
         closed_loop._execute(0, 0, result, problem, scene, positions, budget, failed, steps,
