@@ -220,15 +220,18 @@ SAVE_FOREVER = textwrap.dedent("""
 EXPORT_FOREVER = textwrap.dedent("""
     import sys
     import jax
+    import numpy as np
     from nerp_jax import checkpoint
+    from nerp_jax.models import init_params
     from train import synthetic
 
-    params = synthetic.tiny_params()
+    # the tiny model's structure without running its initialisation (no compile)
+    shapes = jax.eval_shape(lambda: init_params(jax.random.key(0), synthetic.TINY_MODEL))
     version = 0
     while True:
         version += 1
-        scaled = jax.tree_util.tree_map(lambda x: x * 0 + version, params)
-        checkpoint.save_model(sys.argv[1], scaled, synthetic.TINY_MODEL)
+        params = jax.tree_util.tree_map(lambda s: np.full(s.shape, version, s.dtype), shapes)
+        checkpoint.save_model(sys.argv[1], params, synthetic.TINY_MODEL)
         print("saved", version, flush=True)
 """)
 
