@@ -106,8 +106,9 @@ def _horizon(mode: str, n: int) -> int:
 
 
 def _finish(planner, seed, index, problem, positions, steps, plan_time, failure,
-            tolerance) -> Episode:
+            tolerance, events=()) -> Episode:
     max_d, total = displacement_stats(positions, problem.goal_pos)
+    reasons = [e.split(":", 1)[1] for e in events if e.startswith(("rejected:", "failed:"))]
     if max_d <= tolerance:
         failure = None
     elif failure is None:
@@ -116,7 +117,8 @@ def _finish(planner, seed, index, problem, positions, steps, plan_time, failure,
                    num_objects=problem.num_objects, steps=int(steps),
                    optimal_length=plan_length.optimal_plan_length(problem),
                    max_displacement_m=max_d, final_error_m=total,
-                   plan_time_s=float(plan_time), failure=failure)
+                   plan_time_s=float(plan_time), failure=failure,
+                   rejections={r: reasons.count(r) for r in sorted(set(reasons))})
 
 
 def run_expert(planner_name: str, seed: int, problem_list: Sequence[problems.Problem],
@@ -207,7 +209,7 @@ def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
                                   np.arange(problem_list[i].num_objects)):
                 failure[i] = "wrong_object_matching"
     episodes = [_finish(planner_name, seed, i, problem_list[i], positions[i], steps[i],
-                        plan_time[i], failure[i], config.success_tolerance)
+                        plan_time[i], failure[i], config.success_tolerance, traces[i].events)
                 for i in range(count)]
     return episodes, traces
 

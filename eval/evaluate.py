@@ -74,7 +74,13 @@ def _base_plan_config(config: EvalConfig, model_config, num_objects: int) -> Pla
 
 
 def _append_episodes(path: Path, episodes) -> None:
-    """Appends episodes to episodes.jsonl, one JSON line each, synced to disk."""
+    """Appends episodes to episodes.jsonl, one JSON line each, synced to disk; a last line
+    cut short by an interruption is dropped first (its episode is not in the groups)."""
+    if path.exists():
+        with open(path, "rb+") as f:
+            data = f.read()
+            if data and not data.endswith(b"\n"):
+                f.truncate(data.rfind(b"\n") + 1)
     with open(path, "a") as f:
         for e in episodes:
             f.write(json.dumps(dataclasses.asdict(e)) + "\n")

@@ -45,6 +45,8 @@ class Episode:
     final_error_m: float  # sum over objects of |true - target| (m) at the end
     plan_time_s: float  # total planning wall time over the episode (s)
     failure: str | None = None  # a FAILURE_CAUSES entry, None when solved at 5 mm
+    rejections: dict = dataclasses.field(default_factory=dict)  # rejected placements by
+    # physics or executor reason ("nan", "fell_off_table", "grasp_slipped", ...): count
 
     def success(self, tol: float = SUCCESS_TOLERANCES_M[0]) -> bool:
         """Whether every object ended within `tol` metres of its target."""
@@ -99,6 +101,8 @@ def summarize(episodes: Iterable[Episode]) -> dict:
     out["failures"] = {
         c: sum(1 for e in episodes if not e.success() and e.failure == c) for c in FAILURE_CAUSES
     }
+    reasons = sorted({r for e in episodes for r in e.rejections})
+    out["rejections"] = {r: sum(e.rejections.get(r, 0) for e in episodes) for r in reasons}
     return out
 
 

@@ -98,11 +98,6 @@ def test_physics_blow_ups_are_failed_episodes_and_the_run_goes_on(blow_ups, tiny
     assert json.loads((tmp_path / "summary.json").read_text())["summary"][f"{planner}/3"]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "eval/closed_loop.py records every rejected or blown-up placement as the one cause "
-    "'physics_invalid_placement'; the settle reason ('nan', 'fell_off_table', ...) stays "
-    "in the in-memory Trace.events and never reaches episodes.jsonl, so a NaN blow-up "
-    "cannot be told from an object falling off the table afterwards"))
 @pytest.mark.timeout(600)
 def test_blow_up_cause_is_recorded_in_the_episode(blow_ups, tiny_model, tmp_path):
     evaluate(_config(tmp_path, ("nerp",), problems=2, checkpoint=tiny_model))
@@ -176,12 +171,6 @@ def test_sigkilled_run_continues_where_it_stopped(expert_reference, tmp_path):
     assert _comparable(_read_episodes(path)) == expert_reference
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "eval/evaluate.py _append_episodes opens episodes.jsonl in append mode without first "
-    "ending a line cut by a kill mid-write, so the first episode appended by the resumed "
-    "run is glued onto the cut line, becomes unparseable and is lost from the file "
-    "(_done_settings skips it); fix: truncate the file after its last newline (or write "
-    "a newline) before appending"))
 @pytest.mark.timeout(600)
 def test_run_killed_mid_line_continues_without_losing_an_episode(expert_reference, tmp_path):
     path = tmp_path / "episodes.jsonl"
