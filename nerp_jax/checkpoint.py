@@ -9,6 +9,10 @@ A training task directory holds:
 orbax writes each step into a temporary directory and renames it when complete, so a
 save killed midway leaves no step behind (its temporary directory is removed the next
 time the directory is opened) and `latest` stays the previous, complete checkpoint.
+After a step is complete its files' SHA-256 digests are written into it
+(`<step>/digests.json`) and checked before it is restored: orbax itself does not notice a
+changed byte inside an array chunk. A step saved without digests (killed between the
+two, or written by an older version) restores unchecked.
 
 An exported model (what the planner loads) is a directory with `model_config.json`,
 `params/` (an orbax pytree of {"core": ..., "collision": ...} variables) and `export.json`
@@ -124,10 +128,32 @@ def _check_digests(directory: Path, recorded: Any, where: Path) -> None:
     for name, digest in sorted(recorded.items()):
         path = directory / name
         if not path.is_file():
-            raise ValueError(f"checkpoint {where.parent} is incomplete: {path} is missing")
+            raise ValueError(f"cannot restore checkpoint {where.parent}: it is corrupt, "
+                             f"truncated or incomplete ({path} is missing)")
         if hashlib.sha256(path.read_bytes()).hexdigest() != digest:
-            raise ValueError(f"checkpoint {where.parent} is corrupt: {path} does not match "
-                             f"the SHA-256 recorded in {where.name}")
+            raise ValueError(f"cannot restore checkpoint {where.parent}: it is corrupt, "
+                             f"truncated or changed since it was saved ({path} does not "
+                             f"match the SHA-256 recorded in {where.name})")
+
+
+STEP_DIGESTS_FILE = "digests.json"
+
+
+def _write_step_digests(step_dir: Path) -> None:
+    _write_json_atomic(step_dir / STEP_DIGESTS_FILE,
+                       {"sha256": _file_digests(step_dir, skip=STEP_DIGESTS_FILE)})
+
+
+def _check_step_digests(step_dir: Path) -> None:
+    path = step_dir / STEP_DIGESTS_FILE
+    if not path.is_file():
+        return
+    try:
+        recorded = json.loads(path.read_text())["sha256"]
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, TypeError, KeyError) as err:
+        raise ValueError(f"cannot restore checkpoint {step_dir}: it is corrupt, truncated "
+                         f"or incomplete (cannot read {path}: {err})") from err
+    _check_digests(step_dir, recorded, path)
 
 
 def _abstract(tree: Any) -> Any:
@@ -199,9 +225,12 @@ class TrainCheckpointer:
             model_config=ocp.args.JsonSave(model_config_to_dict(self.model_config))),
             force=True)
         self._latest.wait_until_finished()
+        if jax.process_index() == 0:
+            _write_step_digests(Path(self._latest.directory) / str(int(step)))
 
     def _restore(self, manager: ocp.CheckpointManager, step: int, **items) -> Any:
         where = Path(manager.directory) / str(step)
+        _check_step_digests(where)
         try:
             stored = manager.restore(step, args=ocp.args.Composite(
                 model_config=ocp.args.JsonRestore()))
@@ -252,6 +281,8 @@ class TrainCheckpointer:
             model_config=ocp.args.JsonSave(model_config_to_dict(self.model_config))),
             force=True)
         self._best.wait_until_finished()
+        if jax.process_index() == 0:
+            _write_step_digests(Path(self._best.directory) / str(int(step)))
 
     def restore_best(self, template: Any) -> Any:
         """Parameters of the best checkpoint, shaped and placed like `template`."""

@@ -165,14 +165,11 @@ def test_malformed_export_file_is_a_named_error(exported, tmp_path, text):
 
 
 @PROPERTY
-@given(data=st.data(), how=st.sampled_from(["truncate", "garbage", "delete"]))
+@given(data=st.data(), how=st.sampled_from(["flip", "truncate", "garbage", "delete"]))
 def test_damaged_training_checkpoint_is_an_error_or_restores_exactly(tmp_path_factory, data,
                                                                      how):
-    """One file of a periodic training checkpoint truncated, overwritten or deleted.
-
-    (A single changed byte inside an orbax array chunk is not detected for training
-    checkpoints: orbax keeps no checksum there. Exported models carry digests.)
-    """
+    """One file of a periodic training checkpoint (its digests file included) with a
+    changed byte, truncated, overwritten or deleted."""
     root = tmp_path_factory.mktemp("train_ckpt")
     state = {"step": jnp.int32(3), "params": {"w": jnp.arange(12.0).reshape(3, 4)},
              "opt": {"acc": jnp.full((3, 4), 0.5)}}
@@ -200,6 +197,23 @@ def test_damaged_training_checkpoint_is_an_error_or_restores_exactly(tmp_path_fa
         return
     TRIED["train/-> restored"] += 1
     assert step == 3 and _equal_trees(restored, state), f"{how} of {name} changed the state"
+
+
+def test_flipped_byte_in_a_training_checkpoint_is_detected(tmp_path):
+    state = {"w": jnp.arange(4096.0)}
+    ckpt = checkpoint.TrainCheckpointer(tmp_path, CONFIG)
+    ckpt.save(1, state)
+    ckpt.save_best(1, state, {"val_loss": 1.0})
+    for kind in ("latest", "best"):
+        chunk = max((p for p in (tmp_path / kind / "1").rglob("*")
+                     if p.is_file() and p.parent.name == "d"), key=lambda p: p.stat().st_size)
+        raw = bytearray(chunk.read_bytes())
+        raw[len(raw) // 2] ^= 0x10
+        chunk.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="does not match the SHA-256"):
+        ckpt.restore(state)
+    with pytest.raises(ValueError, match="does not match the SHA-256"):
+        ckpt.restore_best(state)
 
 
 # ----------------------------------------------------------------- saves killed mid-write
