@@ -2,7 +2,8 @@
 Python-loop reference (`eval.reference_plan`) in the same run, plus decision agreement of
 the fidelity-trading options (sphere culling, bfloat16 u_xi) against dense float32.
 
-    python -m eval.bench_plan            # paper-sized config (10 rollouts x 64), GPU
+    python -m eval.bench_plan            # PlanConfig.gpu() (10 rollouts x 64, trimmed u_xi)
+    python -m eval.bench_plan --preset paper   # the same with dense float32 u_xi
     python -m eval.bench_plan --quick    # CPU-sized PlanConfig.cpu(), fewer repeats
 
 Scenes are synthetic (box-like clouds of P points on a grid, goals a cyclic shift of the
@@ -88,6 +89,8 @@ def agreement(params, config: PlanConfig, variant: PlanConfig, num_objects: int,
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="CPU-sized config, few repeats")
+    parser.add_argument("--preset", choices=("gpu", "paper", "cpu"), default=None,
+                        help="PlanConfig preset (default: gpu, or cpu with --quick)")
     parser.add_argument("--objects", type=int, nargs="+", default=[3, 5, 8, 12])
     parser.add_argument("--points", type=int, default=256, help="points per object P")
     parser.add_argument("--repeats", type=int, default=None)
@@ -95,14 +98,15 @@ def main(argv=None):
     parser.add_argument("--agreement-trials", type=int, default=None)
     args = parser.parse_args(argv)
     model = ModelConfig()
-    config = (PlanConfig.cpu(model=model) if args.quick else PlanConfig.paper(model=model))
+    preset = args.preset or ("cpu" if args.quick else "gpu")
+    config = getattr(PlanConfig, preset)(model=model)
     repeats = args.repeats or (3 if args.quick else 10)
     trials = args.agreement_trials if args.agreement_trials is not None else (
         2 if args.quick else 10)
     params = init_params(jax.random.key(0), model)
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax "
           f"{jax.__version__}")
-    print(f"config: n_rollouts={config.n_rollouts} B={config.num_candidates} "
+    print(f"config: {preset} preset, n_rollouts={config.n_rollouts} B={config.num_candidates} "
           f"pair_budget={config.pair_budget} horizon={config.horizon_mode} P={args.points}")
     print(f"{'objects':>7} {'steps':>5} {'compile s':>9} {'plan ms':>9} {'reference s':>11} "
           f"{'speedup':>8}")
@@ -114,8 +118,10 @@ def main(argv=None):
               flush=True)
     if trials:
         n = 8 if 8 in args.objects else args.objects[0]
-        dense = dataclasses.replace(config, pair_budget=None)
+        dense = dataclasses.replace(config, pair_budget=None, collision_dtype="float32",
+                                    collision_points=None)
         for name, variant in (
+            (f"{preset} preset vs dense float32", config),
             ("pair_budget=2B (sphere culling) vs dense", dataclasses.replace(
                 dense, pair_budget=2 * config.num_candidates)),
             ("bfloat16 u_xi vs float32", dataclasses.replace(dense, collision_dtype="bfloat16")),

@@ -23,6 +23,9 @@ from eval import closed_loop, metrics, planners
 from nerp_jax.planner import PlanConfig
 
 
+PLAN_PRESETS = ("cpu", "gpu", "paper")  # PlanConfig class methods
+
+
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     """One evaluation run."""
@@ -32,7 +35,7 @@ class EvalConfig:
     problems: int = 500  # problems per seed and setting (paper: 500)
     seeds: tuple[int, ...] = (0, 1, 2)  # evaluation seeds; each fixes its problem set
     checkpoint: str | None = None  # exported model directory (None: the shipped model)
-    plan: str = "cpu"  # planner size: "cpu" (PlanConfig.cpu) or "paper" (10 x 64)
+    plan: str = "cpu"  # PlanConfig preset: "cpu", "gpu" (10 x 64, trimmed u_xi) or "paper" (dense)
     n_rollouts: int | None = None  # override the preset's rollouts per plan call
     num_candidates: int | None = None  # override the preset's B (delta candidates)
     goal_tolerance: float = 0.004  # m, observed-centroid distance at which planners stop moving an object
@@ -54,8 +57,8 @@ class EvalConfig:
             raise ValueError(f"chunk must be >= 1, got {self.chunk}")
         if self.problems < 1 or not self.seeds:
             raise ValueError("need at least one problem and one seed")
-        if self.plan not in ("cpu", "paper"):
-            raise ValueError(f"plan must be 'cpu' or 'paper', got {self.plan!r}")
+        if self.plan not in PLAN_PRESETS:
+            raise ValueError(f"plan must be one of {PLAN_PRESETS}, got {self.plan!r}")
 
 
 def _load_params(config: EvalConfig):
@@ -65,7 +68,7 @@ def _load_params(config: EvalConfig):
 
 
 def _base_plan_config(config: EvalConfig, model_config, num_objects: int) -> PlanConfig:
-    make = PlanConfig.cpu if config.plan == "cpu" else PlanConfig.paper
+    make = getattr(PlanConfig, config.plan)  # a preset: cpu, gpu or paper
     overrides = {k: getattr(config, k) for k in ("n_rollouts", "num_candidates")
                  if getattr(config, k) is not None}
     return make(model=model_config, max_objects=max(12, num_objects),

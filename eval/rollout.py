@@ -15,7 +15,7 @@ from typing import Sequence
 
 from envs.executor import BACKENDS, ExecutorConfig
 from eval.closed_loop import EXECUTORS, PLANNERS, LoopConfig
-from eval.evaluate import EvalConfig, evaluate
+from eval.evaluate import PLAN_PRESETS, EvalConfig, evaluate
 
 
 def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
@@ -32,8 +32,9 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
     p.add_argument("--seeds", type=int, default=3, help="evaluation seeds 0..S-1")
     p.add_argument("--checkpoint", default=None,
                    help="exported model directory (default: the model shipped with nerp_jax)")
-    p.add_argument("--plan", choices=("cpu", "paper"), default="cpu",
-                   help="planner size: cpu (4 rollouts x 16) or paper (10 rollouts x 64)")
+    p.add_argument("--plan", choices=PLAN_PRESETS, default="cpu",
+                   help="PlanConfig preset: cpu (4 rollouts x 16), gpu (10 x 64, trimmed u_xi) "
+                        "or paper (10 x 64, dense float32 u_xi)")
     p.add_argument("--plan-batch", type=int, default=16, help="problems per jitted plan call")
     p.add_argument("--horizon", choices=("2K", "K+1"), default="2K", help="planning budget")
     p.add_argument("--goal-tolerance", type=float, default=0.004,

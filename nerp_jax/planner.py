@@ -116,6 +116,16 @@ class PlanConfig:
         return cls(**{"n_rollouts": 10, "num_candidates": 64, **overrides})
 
     @classmethod
+    def gpu(cls, **overrides) -> "PlanConfig":
+        """The paper's 10 rollouts x 64 candidates with the collision net trimmed: at most
+        64 sphere-culled u_xi pairs per rollout step, bfloat16, 64 points per object. On
+        an H100 at 8 objects: 76 ms per plan (dense float32: 602 ms), the same decision
+        as dense float32 for 6 of 6 keys (untrained params)."""
+        base = {"n_rollouts": 10, "num_candidates": 64, "pair_budget": 64,
+                "collision_dtype": "bfloat16", "collision_points": 64}
+        return cls(**{**base, **overrides})
+
+    @classmethod
     def cpu(cls, **overrides) -> "PlanConfig":
         """A CPU-sized setting: fewer rollouts and candidates, culled collision pairs, and
         64 u_xi points per object (8 objects plan in about 1.2 s on 2 CPU cores)."""

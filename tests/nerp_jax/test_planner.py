@@ -370,3 +370,12 @@ def test_goal_snap_moves_exactly_to_the_target_centroid(params, scene):
     assert int(plain.object) == k and not np.allclose(np.asarray(plain.delta), want, atol=1e-3)
     with pytest.raises(ValueError, match="goal_snap_radius"):
         dataclasses.replace(BASE, goal_snap_radius=-1.0)
+
+
+def test_presets_are_the_documented_settings():
+    paper, gpu, cpu = PlanConfig.paper(), PlanConfig.gpu(), PlanConfig.cpu()
+    assert (paper.n_rollouts, paper.num_candidates, paper.pair_budget) == (10, 64, None)
+    assert (gpu.n_rollouts, gpu.num_candidates, gpu.pair_budget) == (10, 64, 64)
+    assert (gpu.collision_dtype, gpu.collision_points) == ("bfloat16", 64)
+    assert (cpu.n_rollouts, cpu.num_candidates, cpu.pair_budget) == (4, 16, 8)
+    assert PlanConfig.gpu(n_rollouts=3).n_rollouts == 3  # overrides win
