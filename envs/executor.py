@@ -112,7 +112,10 @@ class ExecutorConfig:
     # Seconds per phase, in PHASES order.
     phase_seconds: tuple = (1.2, 0.8, 0.6, 0.8, 1.6, 0.9, 0.5, 0.6, 1.2, 0.4)
     waypoints_per_segment: int = 8  # IK points per Cartesian segment
-    path_clearance: float = 0.004  # planned arm / carried object keep this far from others (m)
+    path_clearance: float = 0.004  # the planned arm keeps this far from other objects (m)
+    held_penetration_tol: float = 0.004  # the carried object may overlap others this much
+    # in the plan (m; as envs.settle's penetration_tol)
+    open_extra: float = 0.01  # open fingers this much wider than width/2 + finger_margin (m)
     max_grasp_axes: int = 4  # closing directions tried per object, narrowest first
     axis_separation: float = 40.0  # least angle between two tried closing directions (deg)
     raise_steps: tuple = (0.01, 0.02)  # fallback grasps this much higher (m): the hand box
@@ -435,17 +438,27 @@ def _smooth(n: int) -> np.ndarray:
     return 0.5 * (1.0 - np.cos(np.pi * tau))
 
 
-def control_schedule(engine: _Engine, path_q: np.ndarray, per_segment: int) -> tuple:
+def finger_opening(width: float, config: ExecutorConfig) -> float:
+    """Finger slide position (m, each finger) leaving `finger_margin` plus `open_extra`
+    beside an object `width` wide: no wider than needed, so the fingers meet fewer
+    neighbours while opening at the release."""
+    q = width / 2 + config.finger_margin + config.open_extra - _PAD_INNER_OFFSET
+    return float(np.clip(q, panda.FINGER_RANGE[0], panda.FINGER_RANGE[1]))
+
+
+def control_schedule(engine: _Engine, path_q: np.ndarray, per_segment: int,
+                     opening: float = panda.FINGER_RANGE[1]) -> tuple:
     """Joint targets per physics step for one execution.
 
     Args:
       path_q: f[5*S+1, 7] IK solutions along the Cartesian path (pre-grasp first).
+      opening: finger position (m) while open (`finger_opening`).
     Returns:
       (ctrl f64[T, 9] targets of panda joints 1..7 and the two fingers,
        phase_end int[len(PHASES)] the step index (exclusive) where each phase ends).
     """
     steps = dict(zip(PHASES, engine.steps_per_phase))
-    open_, closed = panda.FINGER_RANGE[1], panda.FINGER_RANGE[0]
+    open_, closed = opening, panda.FINGER_RANGE[0]
     rows, ends = [], []
     q = engine.home_arm
     finger = open_
@@ -547,13 +560,18 @@ def _other_geoms(engine: _Engine, obj: int) -> np.ndarray:
     return mask
 
 
-def _mjx_runner(engine: _Engine, batch: int, steps: int, config: ExecutorConfig):
+def _mjx_runner(engine: _Engine, batch: int, steps: int, config: ExecutorConfig,
+                lower_only: bool = False):
     """Compiled f(qpos f[B,nq], ctrl f[B,T,nu], body int[B], other bool[B,ngeom]) ->
-    (qpos f[B,nq], obj_pos f[B,T,3], tcp f[B,T,3], depth f[B,T])."""
+    (qpos f[B,nq], obj_pos f[B,T,3], tcp f[B,T,3], depth f[B,T]).
+
+    lower_only: return the traced and lowered program without compiling it (a cheap check
+    that the MJX program builds, e.g. on a CPU where compiling takes very long).
+    """
     from mujoco import mjx
 
     key = (id(engine), batch, steps, config.fast_compile)
-    if key in _MJX_RUNNERS:
+    if key in _MJX_RUNNERS and not lower_only:
         return _MJX_RUNNERS[key]
     mjx_model = mjx.put_model(engine.model)
     arm = jnp.asarray(engine.arm_geoms)
@@ -584,7 +602,10 @@ def _mjx_runner(engine: _Engine, batch: int, steps: int, config: ExecutorConfig)
              jax.ShapeDtypeStruct((batch, steps, engine.model.nu), jnp.float32),
              jax.ShapeDtypeStruct((batch,), jnp.int32),
              jax.ShapeDtypeStruct((batch, engine.model.ngeom), jnp.bool_))
-    compiled = run.lower(*specs).compile(options)
+    lowered = run.lower(*specs)
+    if lower_only:
+        return lowered
+    compiled = lowered.compile(options)
     _MJX_RUNNERS[key] = compiled
     weakref.finalize(engine, _MJX_RUNNERS.pop, key, None)
     return compiled
@@ -680,14 +701,15 @@ class Plan:
 
 
 def _path_collides(engine: _Engine, base_qpos, obj, path_q, path_tcp, grasp: Grasp,
-                   per_segment: int, clearance: float) -> bool:
+                   per_segment: int, clearance: float, held_tol: float, opening: float) -> bool:
     """Static check of a planned path: arm or carried object too close to the others.
 
     Poses: a few joint-space points from home to the pre-grasp and back, and every IK
     point of the Cartesian path (fingers open before the grasp and after the place,
     closed to the object's width while carrying it, which moves with the TCP). A contact
-    counts when an arm geom comes within `path_clearance` of another object or touches
-    the table, or the carried object comes within it of another object.
+    counts when an arm geom comes within `clearance` of another object or touches the
+    table, or the carried object penetrates another deeper than `held_tol` (the settle
+    check's tolerance: planned placements may touch their neighbours).
     """
     m, d = engine.check_model, engine.check_data
     arm_adr, finger_adr = engine.panda_qpos_adr[:7], engine.panda_qpos_adr[7:]
@@ -703,7 +725,8 @@ def _path_collides(engine: _Engine, base_qpos, obj, path_q, path_tcp, grasp: Gra
     grasp_i, place_i = len(approach) + per_segment, len(approach) + 4 * per_segment
     tcp = np.concatenate([np.repeat(path_tcp[:1], len(approach), 0), path_tcp,
                           np.repeat(path_tcp[-1:], len(back), 0)])
-    open_, closed = panda.FINGER_RANGE[1], max(0.0, grasp.width / 2 - _PAD_INNER_OFFSET)
+    open_ = opening
+    closed = max(0.0, grasp.width / 2 - _PAD_INNER_OFFSET)
     for j, q in enumerate(configs):
         carrying = grasp_i <= j <= place_i
         d.qpos[:] = base_qpos
@@ -724,7 +747,8 @@ def _path_collides(engine: _Engine, base_qpos, obj, path_q, path_tcp, grasp: Gra
         held_other = held & ~at_table & (others[g[:, 0]] | others[g[:, 1]])
         # (MuJoCo reports pairs within the sum of the two margins: compare dist here.)
         limit = np.where(at_table, 0.0, clearance)
-        if np.any(arm_other & (dist < limit)) or (carrying and np.any(held_other & (dist < limit))):
+        if np.any(arm_other & (dist < limit)) or (carrying and np.any(held_other
+                                                                      & (dist < -held_tol))):
             return True
     return False
 
@@ -832,10 +856,11 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
                                              transfer_z[k], config.approach_height), np.float64)
                 path_tcp = np.asarray(_path_points(jnp.asarray(keys - base), per),
                                       np.float64) + base
+                opening = finger_opening(grasp.width, config)
                 if _path_collides(engine, base_qpos, obj, q[k, y], path_tcp, grasp, per,
-                                  config.path_clearance):
+                                  config.path_clearance, config.held_penetration_tol, opening):
                     continue
-                ctrl, phase_end = control_schedule(engine, q[k, y], per)
+                ctrl, phase_end = control_schedule(engine, q[k, y], per, opening)
                 return Plan(OK, order[k], targets[k], grasp, float(yaws[y]), q[k, y], ctrl,
                             phase_end, keys)
     return Plan(UNREACHABLE, -1, nan3, fits[0], fits[0].yaw, None, None, None, None)

@@ -18,8 +18,9 @@ reachable placement among the planner's delta and its placement points, finger-c
 hold, release and settle). An execution that fails (unreachable, too wide, grasp slipped,
 dropped early, arm collided, NaN) counts like a rejected placement: h is not decremented
 and the planner replans from the resulting state, which may have changed (e.g. a dropped
-object). The expert always teleports (it is the ground truth the executor is measured
-against, see eval.bench_executor).
+object, set upright where it landed: the loop's state is positions with fixed yaws). The
+expert always teleports (it is the ground truth the executor is measured against, see
+eval.bench_executor).
 
 Problems are batched: all episodes of one seed run in lockstep and every plan call plans
 `plan_batch` problems at once (`jax.vmap` of the jitted planner); observations and physics
@@ -273,8 +274,16 @@ def _execute_panda(i, slot, obj, result, scene, positions, budget, failed, steps
     points[~mask] = 0.0
     out = panda_executor.execute(scene, positions[i], obj, points, mask, cost,
                                  config.executor_config, reference=centroid)
-    changed = not np.array_equal(out.positions, positions[i])
-    positions[i] = np.asarray(out.positions, np.float64)
+    # The loop's state is positions with the problem's yaws (objects upright, as the
+    # teleport protocol keeps them): objects left on the table top (e.g. a dropped one,
+    # maybe tipped) stand upright on it at the xy where they ended.
+    final = np.array(out.positions, np.float64)
+    problem = scene.problem
+    on_table = np.all(np.abs(final[:, :2] - problem.table_center) <= problem.table_half_extents,
+                      axis=1) & (final[:, 2] > problem.table_height - 0.05)
+    final[on_table, 2] = problem.table_height
+    changed = not np.array_equal(final, positions[i])
+    positions[i] = final
     if out.ok:
         budget[i] -= 1
         steps[i] += 1

@@ -164,3 +164,44 @@ def test_mjx_backend_agrees_with_c(scene, spots, moved):
     assert [r.reason_name for r in results] == ["ok", "ok"]
     np.testing.assert_allclose(results[0].positions, moved.positions, atol=5e-3)
     assert results[1].error < 0.01
+
+
+def test_outcome_rules_on_synthetic_records(scene, spots):
+    """classify: ok, grasp_slipped, dropped_early, arm_collided and nan from the records."""
+    from envs.scene import object_qpos
+
+    config = executor.ExecutorConfig()
+    engine = executor._engine(scene, config)
+    plan = executor.plan_execution(scene, scene.problem.start_pos, 0, spots[:1])
+    ends = dict(zip(executor.PHASES, plan.phase_end))
+    steps = plan.phase_end[-1]
+    start = scene.problem.start_pos
+    t = np.arange(steps)
+    tcp = np.zeros((steps, 3))
+    tcp[:, 2] = np.interp(t, [ends["close"], ends["lift"]], [0.0, 0.1])  # lifted 10 cm
+    held = tcp + [0.0, 0.0, -0.02]
+    qpos = object_qpos(scene, start)
+    depth = np.zeros(steps)
+
+    def reason(obj_pos, tcp=tcp, depth=depth, qpos=qpos):
+        out, _ = executor.classify(engine, start, qpos, 0, obj_pos, tcp, depth, plan.phase_end,
+                                   config, scene)
+        return executor.REASON_NAMES[out]
+
+    assert reason(held) == "ok"
+    assert reason(np.repeat(held[:1], steps, axis=0)) == "grasp_slipped"  # never rose
+    dropped = held.copy()
+    dropped[ends["lift"] + 10:, 2] -= 0.05  # fell out during the transfer
+    assert reason(dropped) == "dropped_early"
+    slid = held.copy()
+    slid[ends["lift"] + 10:, 0] += 0.02  # slid sideways in the hand
+    assert reason(slid) == "dropped_early"
+    hit = depth.copy()
+    hit[ends["transfer"] - 5] = 0.01
+    assert reason(held, depth=hit) == "arm_collided"
+    pushed = qpos.copy()
+    pushed[scene.obj_qpos_adr[1]] += 0.03  # the other object was shoved 3 cm
+    assert reason(held, qpos=pushed) == "arm_collided"
+    broken = qpos.copy()
+    broken[0] = np.nan
+    assert reason(held, qpos=broken) == "nan"
