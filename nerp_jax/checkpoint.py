@@ -325,6 +325,8 @@ def save_model(directory, params: Mapping[str, Any], config: ModelConfig,
     checkpointer.save(staging / "params", params)
     checkpointer.wait_until_finished()
     checkpointer.close()
+    # orbax's completion marker names the absolute staging path; a portable model drops it
+    (staging / "params" / "commit_success.txt").unlink(missing_ok=True)
     _write_json_atomic(staging / MODEL_CONFIG_FILE, model_config_to_dict(config))
     _write_json_atomic(staging / EXPORT_FILE, {
         "storage_dtype": storage_dtype, "sha256": _file_digests(staging, skip=EXPORT_FILE)})

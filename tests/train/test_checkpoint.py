@@ -135,6 +135,8 @@ def test_exported_model_round_trip_and_mismatch(tmp_path):
     assert config == CONFIG
     _assert_trees_equal(loaded, params)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model"]  # no staging left
+    for path in (tmp_path / "model").rglob("*"):  # portable: no file names where it was made
+        assert not path.is_file() or str(tmp_path) not in path.read_bytes().decode("latin-1")
     with pytest.raises(ValueError, match="ball_query_k: 8 != 9"):
         checkpoint.load_model(tmp_path / "model", dataclasses.replace(CONFIG, ball_query_k=9))
     with pytest.raises(ValueError, match="no exported model"):
