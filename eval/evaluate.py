@@ -79,11 +79,12 @@ def _base_plan_config(config: EvalConfig, model_config, num_objects: int) -> Pla
 def _append_episodes(path: Path, episodes) -> None:
     """Appends episodes to episodes.jsonl, one JSON line each, synced to disk; a last line
     cut short by an interruption is dropped first (its episode is not in the groups)."""
-    if path.exists():
+    if path.exists() and path.stat().st_size:
         with open(path, "rb+") as f:
-            data = f.read()
-            if data and not data.endswith(b"\n"):
-                f.truncate(data.rfind(b"\n") + 1)
+            f.seek(-1, os.SEEK_END)
+            if f.read(1) != b"\n":  # only then read the file to find the last whole line
+                f.seek(0)
+                f.truncate(f.read().rfind(b"\n") + 1)
     with open(path, "a") as f:
         for e in episodes:
             f.write(json.dumps(dataclasses.asdict(e)) + "\n")
