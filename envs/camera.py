@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from envs.precision import float32_matmuls
 from envs.scene import ROBOT_GEOM_GROUP, Scene
 from nerp_jax.types import Observation
 
@@ -191,7 +192,7 @@ def _build_observer(scene: Scene, config: CameraConfig, max_objects: int) -> Cal
                           mask=valid)
         return obs, counts.astype(jnp.int32)
 
-    return jax.jit(observe_fn)
+    return jax.jit(float32_matmuls(observe_fn))
 
 
 def _check_args(scene, qpos, key):

@@ -16,6 +16,7 @@ import numpy as np
 
 from envs.executor_config import ExecutorConfig, _bucket
 from envs.executor_sim import _arm_hits, _Engine, _other_geoms
+from envs.precision import float32_matmuls
 
 _MJX_RUNNERS: dict = {}
 
@@ -40,6 +41,7 @@ def _mjx_runner(engine: _Engine, batch: int, steps: int, config: ExecutorConfig,
     def contact_of(d):
         return d.contact if hasattr(d, "contact") else d._impl.contact
 
+    @float32_matmuls
     def one(qpos, ctrl, body, other):
         d0 = mjx.make_data(mjx_model).replace(qpos=qpos)
         d0 = mjx.forward(mjx_model, d0)

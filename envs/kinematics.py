@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.panda import ARM_JOINT_RANGES, HOME_QPOS, TCP_OFFSET
+from envs.precision import float32_matmuls
 
 # Modified DH rows (a_{i-1}, d_i, alpha_{i-1}) for joints 1..7 (m, m, rad).
 DH_PARAMS = np.array(
@@ -62,6 +63,7 @@ def _dh_transform(a, d, alpha, theta):
     )
 
 
+@float32_matmuls
 def fk_tcp(q: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     """TCP pose of the Panda in its base frame.
 
@@ -130,6 +132,7 @@ def _initial_guess(target_pos, yaw, q_init):
     return q_init.at[0].set(q1).at[6].set(q7)
 
 
+@float32_matmuls
 def ik_top_down(
     target_pos: jnp.ndarray,
     yaw=0.0,
@@ -200,6 +203,7 @@ def _gripper_yaw(target_pos, yaw):
     return jnp.arctan2(jnp.sin(best), jnp.cos(best))
 
 
+@float32_matmuls
 def reachable_top_down(pos: jnp.ndarray, yaw=0.0, config: IKConfig = IKConfig()) -> jnp.ndarray:
     """bool[]: a top-down TCP pose at `pos` (base frame, m) is reachable within limits.
 

@@ -49,6 +49,7 @@ from flax import struct
 from mujoco import mjx
 
 from envs import kinematics, panda
+from envs.precision import float32_matmuls
 
 OK, INTERPENETRATION, FELL_OFF_TABLE, STILL_MOVING, UNREACHABLE, NAN = range(6)
 REASON_NAMES = ("ok", "interpenetration", "fell_off_table", "still_moving", "unreachable", "nan")
@@ -215,11 +216,14 @@ def _contact(data):
     return data.contact if hasattr(data, "contact") else data._impl.contact
 
 
-def _mjx_runner(engine: _Engine, config: SettleConfig, batch: int):
-    """Compiled f(mjx_model, qpos f[B,nq]) -> (qpos, qvel, penetration f[B], steps)."""
+def _mjx_runner(engine: _Engine, config: SettleConfig, batch: int, lower_only: bool = False):
+    """Compiled f(mjx_model, qpos f[B,nq]) -> (qpos, qvel, penetration f[B], steps).
+
+    lower_only: return the lowered program without compiling it (a cheap check on a CPU).
+    """
     key = (id(engine), batch, config.min_steps, config.check_every, config.max_steps,
            config.rest_lin_vel, config.rest_ang_vel, config.fall_tol, config.fast_compile)
-    if key in _MJX_RUNNERS:
+    if key in _MJX_RUNNERS and not lower_only:
         return _MJX_RUNNERS[key]
     lin_idx, ang_idx = _velocity_index(engine.dof_adr)
     z_idx = engine.qpos_adr + 2
@@ -248,6 +252,7 @@ def _mjx_runner(engine: _Engine, config: SettleConfig, batch: int):
         still = (lin < config.rest_lin_vel) & (ang < config.rest_ang_vel)
         return ~finite | jnp.all(still | (d.qpos[z_idx] < fallen_z))
 
+    @float32_matmuls
     def run(m, qpos):
         d = jax.vmap(lambda q: mjx.make_data(m).replace(qpos=q, ctrl=ctrl))(qpos)
         depth = jnp.zeros(qpos.shape[0], qpos.dtype)
@@ -271,7 +276,10 @@ def _mjx_runner(engine: _Engine, config: SettleConfig, batch: int):
         else None
     )
     qpos_spec = jax.ShapeDtypeStruct((batch, engine.model.nq), jnp.float32)
-    compiled = jax.jit(run).lower(engine.mjx_model, qpos_spec).compile(options)
+    lowered = jax.jit(run).lower(engine.mjx_model, qpos_spec)
+    if lower_only:
+        return lowered
+    compiled = lowered.compile(options)
     _MJX_RUNNERS[key] = compiled
     weakref.finalize(engine, _MJX_RUNNERS.pop, key, None)
     return compiled
@@ -312,6 +320,7 @@ def _run_c(engine: _Engine, config: SettleConfig, qpos: np.ndarray):
 
 
 @jax.jit
+@float32_matmuls
 def _reach_grasps(pos, height, yaw, base_pos, base_rot, grasp_depth, approach_height):
     """bool[M]: top-down grasp and pre-grasp above each object are reachable.
 

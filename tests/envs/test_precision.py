@@ -1,0 +1,92 @@
+"""Geometry and physics trace their matmuls at full float32 precision (GPUs default to TF32)."""
+
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs import kinematics, settle
+from envs.camera import CameraConfig, make_observer
+from envs.executor_config import ExecutorConfig
+from envs.executor_mjx import _mjx_runner as executor_runner
+from envs.executor_sim import _engine as executor_engine
+from envs.precision import float32_matmuls
+from envs.problems import generate_problem
+from envs.scene import build_scene
+
+HIGHEST = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
+
+
+def _dot_precisions(jaxpr) -> list:
+    """precision of every dot_general in a (closed) jaxpr and the jaxprs nested in it."""
+    jaxpr = getattr(jaxpr, "jaxpr", jaxpr)
+    found = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            found.append(eqn.params["precision"])
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                if hasattr(sub, "eqns") or hasattr(getattr(sub, "jaxpr", None), "eqns"):
+                    found += _dot_precisions(sub)
+    return found
+
+
+def _assert_all_highest(precisions):
+    assert precisions, "no matmul traced: the check would pass vacuously"
+    assert all(p == HIGHEST for p in precisions), precisions
+
+
+def _assert_lowered_highest(lowered):
+    lines = [l for l in lowered.as_text().splitlines() if "stablehlo.dot_general" in l]
+    assert lines, "no matmul lowered"
+    # MJX pins some of its own matmuls to HIGH (3-pass); none may stay at the default
+    bad = [l for l in lines if not re.search(r"precision = \[HIGH(EST)?, HIGH(EST)?\]", l)]
+    assert not bad, bad[:3]
+
+
+def test_decorator_sets_precision_and_keeps_values():
+    def product(a, b):
+        return a @ b
+
+    a = jnp.arange(6.0).reshape(2, 3)
+    assert _dot_precisions(jax.make_jaxpr(product)(a, a.T)) == [None]  # the default
+    wrapped = float32_matmuls(product)
+    _assert_all_highest(_dot_precisions(jax.make_jaxpr(wrapped)(a, a.T)))
+    np.testing.assert_array_equal(jax.jit(wrapped)(a, a.T), np.asarray(a) @ np.asarray(a).T)
+    assert wrapped.__name__ == "product"
+
+
+def test_kinematics_and_reachability_use_full_precision():
+    q = jnp.zeros(7)
+    target = jnp.array([0.5, 0.1, 0.3])
+    _assert_all_highest(_dot_precisions(jax.make_jaxpr(kinematics.fk_tcp)(q)))
+    _assert_all_highest(_dot_precisions(jax.make_jaxpr(
+        lambda p: kinematics.ik_top_down(p, 0.0, q))(target)))
+    _assert_all_highest(_dot_precisions(jax.make_jaxpr(kinematics.reachable_top_down)(target)))
+    m = 3
+    _assert_all_highest(_dot_precisions(jax.make_jaxpr(settle._reach_grasps)(
+        jnp.zeros((m, 3)), jnp.full(m, 0.05), jnp.zeros(m), jnp.zeros(3), jnp.eye(3),
+        0.02, 0.1)))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return build_scene(generate_problem(3, 2, "test"))
+
+
+def test_camera_uses_full_precision(scene):
+    observe = make_observer(scene, CameraConfig(width=16, height=12, num_points=8), 3)
+    qpos = jnp.asarray(scene.mj_model.qpos0, jnp.float32)
+    _assert_all_highest(_dot_precisions(jax.make_jaxpr(observe)(qpos, jax.random.key(0))))
+
+
+@pytest.mark.timeout(300)
+def test_mjx_rollouts_lower_with_full_precision(scene):
+    config = settle.SettleConfig(backend="mjx", max_steps=20, min_steps=10, check_every=10)
+    _assert_lowered_highest(settle._mjx_runner(settle._engine(scene, config), config, 2,
+                                               lower_only=True))
+    exec_config = ExecutorConfig(backend="mjx")
+    _assert_lowered_highest(executor_runner(executor_engine(scene, exec_config), 2, 8,
+                                            exec_config, lower_only=True))
