@@ -267,7 +267,7 @@ def collision_logits(config, params, points_a: jax.Array, points_b: jax.Array) -
 
 def candidate_collisions(
     config, collision_params, moving_points, moving_centroid, moving_radius, deltas,
-    obstacle_points, obstacle_centroids, obstacle_radius, obstacle_valid,
+    obstacle_points, obstacle_centroids, obstacle_radius, obstacle_valid, priority=None,
 ) -> tuple[jax.Array, jax.Array]:
     """Which of B translated copies of one cloud collide with which of M obstacles.
 
@@ -276,12 +276,16 @@ def candidate_collisions(
       deltas f32[B,3]: candidate translations (m).
       obstacle_points f32[M,P,3], obstacle_centroids f32[M,3], obstacle_radius f32[M],
       obstacle_valid bool[M]: the other objects (invalid ones never collide).
+      priority f32[B] or None: with a pair budget, the near pairs of higher-priority
+        candidates go through u_xi first (the planner passes r_Psi's value, so the
+        candidates it would choose are the ones checked); None: closest pairs first.
 
     Returns:
       (collides bool[B,M], prob f32[B,M]): u_xi says sigmoid > epsilon. With
       `config.pair_budget`, pairs whose bounding spheres (plus sphere_margin) are apart are
-      free without the network (prob 0), the `pair_budget` closest others go through
-      u_xi, and near pairs beyond the budget count as colliding (prob 1, conservative).
+      free without the network (prob 0), `pair_budget` near pairs go through u_xi (in
+      `priority` order, else closest first), and near pairs beyond the budget count as
+      colliding (prob 1, conservative).
     """
     num_cand, num_obs = deltas.shape[0], obstacle_points.shape[0]
     if num_obs == 0:
@@ -300,7 +304,12 @@ def candidate_collisions(
            - moving_radius - obstacle_radius[None] - config.sphere_margin)  # [B,M]
     near = (valid & (gap < 0.0)).reshape(-1)
     budget = min(config.pair_budget, num_cand * num_obs)
-    rank, idx = jax.lax.top_k(jnp.where(near, -gap.reshape(-1), -jnp.inf), budget)
+    if priority is None:
+        order = -gap
+    else:  # whole candidates in priority order: the rank of each pair's candidate
+        cand_rank = jnp.argsort(jnp.argsort(-priority)).astype(jnp.float32)
+        order = jnp.broadcast_to(-cand_rank[:, None], (num_cand, num_obs))
+    rank, idx = jax.lax.top_k(jnp.where(near, order.reshape(-1), -jnp.inf), budget)
     checked = jnp.isfinite(rank)  # [budget] really near pairs among the chosen
     logits = collision_logits(config, collision_params, moved[idx // num_obs],
                               obstacle_points[idx % num_obs])
@@ -311,13 +320,15 @@ def candidate_collisions(
     return prob > eps, prob
 
 
-def collides_with_others(config, collision_params, problem, state, obj, deltas) -> jax.Array:
-    """bool[B]: candidate translations `deltas` f32[B,3] of object `obj` hitting any other."""
+def collides_with_others(config, collision_params, problem, state, obj, deltas,
+                         priority=None) -> jax.Array:
+    """bool[B]: candidate translations `deltas` f32[B,3] of object `obj` hitting any other
+    (`priority` f32[B]: see `candidate_collisions`)."""
     others = other_slots(obj, state.centroids.shape[0])
     hit, _ = candidate_collisions(
         config, collision_params, state.points[obj], state.centroids[obj], problem.radius[obj],
         deltas, state.points[others], state.centroids[others], problem.radius[others],
-        problem.mask[others],
+        problem.mask[others], priority,
     )
     return hit.any(-1)
 
@@ -423,11 +434,12 @@ def _nerp_step(config: PlanConfig, params, problem: PlanProblem, state: SceneSta
         deltas = core.apply(params["core"], z_obj, True, method=NeRPCore.propose)
     if config.planar_deltas:
         deltas = deltas.at[:, 2].set(0.0)
-    free = ~collides_with_others(config, params["collision"], problem, state, obj, deltas)
     if config.use_goal_net:
         value = core.apply(params["core"], z_obj, deltas, method=NeRPCore.goal_logits)
     else:
         value = jax.random.gumbel(k_pick, (config.num_candidates,))
+    free = ~collides_with_others(config, params["collision"], problem, state, obj, deltas,
+                                 priority=value)
     choice = jnp.argmax(jnp.where(free, value, -jnp.inf))
     return StepOutcome(object=obj.astype(jnp.int32), deltas=deltas, free=free,
                        choice=choice.astype(jnp.int32))

@@ -297,6 +297,19 @@ def test_sphere_culling_against_dense(params, scene):
     np.testing.assert_allclose(np.asarray(tight)[closest], np.asarray(dense)[closest], rtol=1e-5)
     overflow = near.copy(); overflow[closest] = False
     assert np.all(np.asarray(tight)[overflow] == 1.0)  # beyond the budget: conservative
+    # With a priority, whole candidates are checked in its order (highest first): the
+    # near pairs of the top candidate go through u_xi, every other near pair stays conservative.
+    per_cand = near.sum(-1)
+    closest_gap = np.where(near, gap, np.inf).min(-1)
+    assert (per_cand > 0).sum() >= 2
+    top = int(np.argmax(np.where(per_cand > 0, closest_gap, -np.inf)))  # the farthest near one
+    priority = jnp.where(jnp.arange(4) == top, 1.0, 0.0)
+    budget_cfg = dataclasses.replace(BASE, pair_budget=int(per_cand[top]))
+    _, ranked = check(budget_cfg, params["collision"], *args, priority)
+    np.testing.assert_allclose(np.asarray(ranked)[top][near[top]],
+                               np.asarray(dense)[top][near[top]], rtol=1e-5)
+    rest = near.copy(); rest[top] = False
+    assert np.all(np.asarray(ranked)[rest] == 1.0)
     logits = jax.jit(planner.collision_logits, static_argnums=0)
     bf16 = logits(dataclasses.replace(BASE, collision_dtype="bfloat16"), params["collision"],
                   pts[:2], pts[1:3])
