@@ -41,9 +41,10 @@ import numpy as np
 
 # The executor's public names (and `_engine`, `_run_c`, used by envs.executor_video and
 # the tests) stay importable from here.
+from envs.batching import bucket_size
 from envs.executor_config import (  # noqa: F401
     ARM_COLLIDED, BACKENDS, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PHASES, REASON_NAMES,
-    TOO_WIDE, UNREACHABLE, ExecutorConfig, _bucket)
+    TOO_WIDE, UNREACHABLE, ExecutorConfig)
 from envs.executor_mjx import _run_mjx
 from envs.executor_path import (
     _key_poses, _path_collides, _path_points, _plan_candidates_jit, _transfer_heights,
@@ -179,7 +180,7 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
     base = engine.base_pos
     base_qpos = object_qpos(scene, positions)
     per = int(config.waypoints_per_segment)
-    k_pad = _bucket(len(targets))
+    k_pad = bucket_size(len(targets))
     solved: dict = {}
 
     def solve(axis):

@@ -1,8 +1,7 @@
 """Settings and shared definitions of the Panda executor (envs.executor).
 
 Outcome codes (REASON_NAMES), execution phases (PHASES), physics backends (BACKENDS) and
-ExecutorConfig, the settings every part of the executor reads; `_bucket`, the padded
-batch sizes of its jitted calls.
+ExecutorConfig, the settings every part of the executor reads.
 """
 
 from __future__ import annotations
@@ -65,7 +64,3 @@ class ExecutorConfig:
     ik_track: kinematics.IKConfig = field(default_factory=lambda: kinematics.IKConfig(iterations=8))
     fast_compile: bool = False  # MJX: low XLA optimisation (faster compile, slower steps)
 
-
-def _bucket(k: int) -> int:
-    """Padded batch or placement count (powers of two >= 4), so a jit sees few shapes."""
-    return max(4, 1 << (k - 1).bit_length())

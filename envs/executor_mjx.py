@@ -14,7 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.executor_config import ExecutorConfig, _bucket
+from envs.batching import padded_rows
+from envs.executor_config import ExecutorConfig
 from envs.executor_sim import _arm_hits, _Engine, _other_geoms
 from envs.precision import float32_matmuls
 
@@ -81,7 +82,7 @@ def _run_mjx(engine: _Engine, qpos0: np.ndarray, ctrls: list, objs, config: Exec
     """
     steps = len(ctrls[0])
     # Pad the batch to a power of two (repeating the last row) to limit recompiles.
-    rows = np.minimum(np.arange(_bucket(len(ctrls))), len(ctrls) - 1)
+    rows = padded_rows(len(ctrls))
     full = np.zeros((len(rows), steps, engine.model.nu))
     full[:, :, engine.ctrl_index] = np.stack([ctrls[r] for r in rows])
     other = np.stack([_other_geoms(engine, objs[r]) for r in rows])

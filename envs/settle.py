@@ -49,6 +49,7 @@ from flax import struct
 from mujoco import mjx
 
 from envs import kinematics, panda
+from envs.batching import padded_rows
 from envs.precision import float32_matmuls
 
 OK, INTERPENETRATION, FELL_OFF_TABLE, STILL_MOVING, UNREACHABLE, NAN = range(6)
@@ -423,9 +424,12 @@ def settle_placements(
     local_offset = np.einsum("nji,nj->ni", body_rot0, current - base_qpos[pos_index])
 
     if config.backend == "mjx":
-        run = _mjx_runner(engine, config, len(qpos))
-        out = run(engine.mjx_model, jnp.asarray(qpos, jnp.float32))
+        # Pad the batch to a power of two (repeating the last row) to limit recompiles.
+        rows = padded_rows(len(qpos))
+        run = _mjx_runner(engine, config, len(rows))
+        out = run(engine.mjx_model, jnp.asarray(qpos[rows], jnp.float32))
         q_end, v_end, depth, steps = (np.asarray(x, np.float64) for x in out)
+        q_end, v_end, depth = q_end[: len(qpos)], v_end[: len(qpos)], depth[: len(qpos)]
     else:
         q_end, v_end, depth, steps = _run_c(engine, config, qpos)
 
