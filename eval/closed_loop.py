@@ -73,10 +73,14 @@ class LoopConfig:
         default_factory=lambda: settle.SettleConfig(backend="c"))  # physics check
     executor: str = "teleport"  # "teleport" (paper protocol) or "panda" (envs.executor)
     executor_config: panda_executor.ExecutorConfig = panda_executor.ExecutorConfig()  # its settings
+    placement_fallbacks: int = 0  # teleport: placement points tried, in cost order, when the physics rejects the planned delta (0: paper)
 
     def __post_init__(self):
         if self.executor not in EXECUTORS:
             raise ValueError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
+        if int(self.placement_fallbacks) != self.placement_fallbacks or self.placement_fallbacks < 0:
+            raise ValueError(f"placement_fallbacks must be an integer >= 0, got "
+                             f"{self.placement_fallbacks!r}")
 
 
 @dataclasses.dataclass
@@ -238,13 +242,18 @@ def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, 
         _execute_panda(i, slot, obj, result, scene, positions, budget, failed, steps, failure,
                        trace, config, observation)
         return
-    candidate = positions[i].copy()
-    candidate[obj] += np.asarray(result.delta[slot], np.float64)
-    candidate[obj, 2] = problem.table_height
-    out = settle.settle_placements(scene, candidate[None], config.settle, moved=np.array([obj]),
-                                   current_positions=positions[i])
-    if bool(out.valid[0]):
-        positions[i] = np.asarray(out.positions[0], np.float64)
+    delta = np.asarray(result.delta[slot], np.float64)
+    out, k = _teleport(scene, positions[i], obj, delta[None], config)
+    if k is None and config.placement_fallbacks and observation is not None:
+        points, mask, cost, centroid = _placements(result, slot, obj, observation)
+        fallback = points[mask][1:] - centroid  # the planner's points in cost order
+        fallback = fallback[np.linalg.norm(fallback - delta, axis=1) > 1e-3]
+        if len(fallback):
+            trace.events.append(f"rejected:{out.reason_names()[0]}")  # one failure per call
+            out, k = _teleport(scene, positions[i], obj, fallback[: config.placement_fallbacks],
+                               config)
+    if k is not None:
+        positions[i] = np.asarray(out.positions[k], np.float64)
         budget[i] -= 1
         steps[i] += 1
         trace.positions.append(positions[i].copy())
@@ -256,15 +265,25 @@ def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, 
         trace.events.append(f"rejected:{out.reason_names()[0]}")
 
 
-def _execute_panda(i, slot, obj, result, scene, positions, budget, failed, steps, failure,
-                   trace, config, observation):
-    """The Panda executes the planned action: the delta first, then the placement points.
+def _teleport(scene, current, obj, deltas, config):
+    """Settles object `obj` translated by each of `deltas` f64[D,3] (m) on the table top:
+    (SettleResult, index of the first valid candidate or None)."""
+    candidates = np.repeat(current[None], len(deltas), axis=0)
+    candidates[:, obj] += deltas
+    candidates[:, obj, 2] = scene.problem.table_height
+    out = settle.settle_placements(scene, candidates, config.settle,
+                                   moved=np.full(len(deltas), obj), current_positions=current)
+    valid = np.asarray(out.valid, bool)
+    return out, (int(np.argmax(valid)) if valid.any() else None)
 
-    Placements are the object's observed centroid moved by the planned delta (cost -1, so
-    tried first) and the planner's placement points with their cost map.
+
+def _placements(result, slot, obj, observation):
+    """Where problem `slot`'s planned action may put object `obj` (observed frame, m):
+    (points f64[1+K,3], mask bool[1+K], cost f64[1+K], centroid f64[3]).
+
+    The first point is the object's observed centroid moved by the planned delta (cost -1,
+    so tried first); then the planner's placement points, in its cost order.
     """
-    if observation is None:
-        raise ValueError("the Panda executor needs the observation the plan was made from")
     centroids = observation.centroids  # a method or a property, as nerp_jax.types has it
     centroid = np.asarray(centroids() if callable(centroids) else centroids, np.float64)[obj]
     points = np.concatenate([(centroid + np.asarray(result.delta[slot], np.float64))[None],
@@ -272,6 +291,16 @@ def _execute_panda(i, slot, obj, result, scene, positions, budget, failed, steps
     mask = np.concatenate([[True], np.asarray(result.placement_mask[slot], bool)])
     cost = np.concatenate([[-1.0], np.asarray(result.cost_map[slot], np.float64)])
     points[~mask] = 0.0
+    return points, mask, cost, centroid
+
+
+def _execute_panda(i, slot, obj, result, scene, positions, budget, failed, steps, failure,
+                   trace, config, observation):
+    """The Panda executes the planned action: the delta first, then the placement points
+    (`_placements`)."""
+    if observation is None:
+        raise ValueError("the Panda executor needs the observation the plan was made from")
+    points, mask, cost, centroid = _placements(result, slot, obj, observation)
     out = panda_executor.execute(scene, positions[i], obj, points, mask, cost,
                                  config.executor_config, reference=centroid)
     # The loop's state is positions with the problem's yaws (objects upright, as the

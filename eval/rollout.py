@@ -41,6 +41,9 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
                    help="m, observed distance at which planners consider an object placed")
     p.add_argument("--goal-snap", type=float, default=0.02,
                    help="m, NeRP placements this close to the target snap onto it (0: paper)")
+    p.add_argument("--placement-fallbacks", type=int, default=4,
+                   help="teleport: planner placement points tried, in cost order, when the "
+                        "physics rejects the planned delta (0: paper)")
     p.add_argument("--strips", type=int, default=2, help="plan strips (PNG) per planner")
     p.add_argument("--chunk", type=int, default=64,
                    help="problems run in lockstep and saved together (resume granularity)")
@@ -73,7 +76,7 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
             strips=a.strips, chunk=a.chunk, progress=not a.quiet,
             loop=dataclasses.replace(
                 LoopConfig(), plan_batch=a.plan_batch, horizon_mode=a.horizon,
-                executor=a.executor,
+                executor=a.executor, placement_fallbacks=a.placement_fallbacks,
                 executor_config=ExecutorConfig(backend=a.executor_backend)))
     except ValueError as err:
         p.error(str(err))

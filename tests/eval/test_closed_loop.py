@@ -120,6 +120,44 @@ def test_panda_executor_moves_or_keeps_the_budget():
     np.testing.assert_array_equal(pos, problem.start_pos)
 
 
+def test_teleport_falls_back_to_the_placement_points():
+    from types import SimpleNamespace
+
+    from envs.problems import generate_problem
+    from envs.scene import build_scene
+
+    problem = generate_problem(3, 2)
+    scene = build_scene(problem)
+    hi = problem.table_center + problem.table_half_extents
+    lo = problem.table_center - problem.table_half_extents
+    free = np.array([hi[0] - 0.08, lo[1] + 0.1, problem.table_height])
+    centroid = problem.start_pos[0] + [0.0, 0.0, 0.02]  # observed centroid of object 0
+    observation = SimpleNamespace(centroids=np.stack([centroid, problem.start_pos[1]]))
+    onto_other = problem.start_pos[1] - problem.start_pos[0]  # inside object 1: rejected
+    points = np.stack([centroid + onto_other, centroid + (free - problem.start_pos[0]),
+                       np.zeros(3), np.zeros(3)])
+    result = _fake_plan(0, onto_other, points, [True, True, False, False], [0.0, 0.1, 9, 9])
+
+    def run(fallbacks):
+        config = closed_loop.LoopConfig(placement_fallbacks=fallbacks)
+        positions, budget, failed, steps, failure = [problem.start_pos.copy()], [4], [0], [0], [None]
+        trace = closed_loop.Trace([positions[0].copy()], [], [])
+        closed_loop._execute(0, 0, result, problem, scene, positions, budget, failed, steps,
+                             failure, trace, config, observation)
+        return positions[0], budget[0], failed[0], steps[0], failure[0], trace.events
+
+    pos, budget, failed, steps, failure, events = run(0)  # the paper: one try
+    assert (budget, failed, steps, failure) == (4, 1, 0, "physics_invalid_placement")
+    assert events == ["rejected:interpenetration"]
+    np.testing.assert_array_equal(pos, problem.start_pos)
+    pos, budget, failed, steps, failure, events = run(2)  # the next point by cost is free
+    assert (budget, failed, steps, failure) == (3, 0, 1, None)
+    assert events == ["rejected:interpenetration", "moved"]
+    assert np.linalg.norm(pos[0, :2] - free[:2]) < 0.005
+    with pytest.raises(ValueError, match="placement_fallbacks"):
+        closed_loop.LoopConfig(placement_fallbacks=-1)
+
+
 @pytest.mark.timeout(600)
 def test_closed_loop_with_the_panda_executor(tiny_model, tmp_path):
     config = EvalConfig(object_counts=(3,), planners=("nerp", "expert"), problems=2,
