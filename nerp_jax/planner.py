@@ -73,7 +73,7 @@ class PlanConfig:
     use_dropout: bool = True  # ablation switch: stochastic pi_Omega at plan time
     use_selector: bool = True  # ablation switch: h_Phi (off: uniform over objects not at goal)
     use_goal_net: bool = True  # ablation switch: r_Psi (off: random collision-free candidate)
-    pair_budget: int | None = None  # u_xi pairs per rollout step after sphere culling (None: all)
+    pair_budget: int | None = None  # u_xi pairs per rollout step after sphere culling, best-valued candidates first (None: all)
     sphere_margin: float = 0.02  # m, slack added to bounding spheres before culling a pair
     collision_chunk: int | None = None  # pairs per u_xi batch, bounds memory (None: all at once)
     collision_dtype: str = "float32"  # u_xi compute dtype: "float32" or "bfloat16"
