@@ -38,6 +38,7 @@ class EvalConfig:
     plan: str = "cpu"  # PlanConfig preset: "cpu", "gpu" (10 x 64, trimmed u_xi) or "paper" (dense)
     n_rollouts: int | None = None  # override the preset's rollouts per plan call
     num_candidates: int | None = None  # override the preset's B (delta candidates)
+    pair_budget: int | None = None  # override the preset's u_xi pairs per rollout step
     goal_tolerance: float = 0.004  # m, observed-centroid distance at which planners stop moving an object
     goal_snap_radius: float = 0.02  # m, NeRP placements this close to the target snap onto it (0: paper)
     out_dir: str = "results/eval"  # where episodes, summary, tables and strips go
@@ -69,7 +70,7 @@ def _load_params(config: EvalConfig):
 
 def _base_plan_config(config: EvalConfig, model_config, num_objects: int) -> PlanConfig:
     make = getattr(PlanConfig, config.plan)  # a preset: cpu, gpu or paper
-    overrides = {k: getattr(config, k) for k in ("n_rollouts", "num_candidates")
+    overrides = {k: getattr(config, k) for k in ("n_rollouts", "num_candidates", "pair_budget")
                  if getattr(config, k) is not None}
     return make(model=model_config, max_objects=max(12, num_objects),
                 horizon_mode=config.loop.horizon_mode, goal_tolerance=config.goal_tolerance,

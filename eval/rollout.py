@@ -36,6 +36,8 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
                    help="PlanConfig preset: cpu (4 rollouts x 16), gpu (10 x 64, trimmed u_xi) "
                         "or paper (10 x 64, dense float32 u_xi)")
     p.add_argument("--plan-batch", type=int, default=16, help="problems per jitted plan call")
+    p.add_argument("--pair-budget", type=int, default=None,
+                   help="u_xi pairs per imagined step (default: the preset's)")
     p.add_argument("--horizon", choices=("2K", "K+1"), default="2K", help="planning budget")
     p.add_argument("--goal-tolerance", type=float, default=0.004,
                    help="m, observed distance at which planners consider an object placed")
@@ -71,6 +73,7 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
         return EvalConfig(
             object_counts=counts, planners=planners, problems=a.problems,
             seeds=tuple(range(a.seeds)), checkpoint=a.checkpoint, plan=a.plan,
+            pair_budget=a.pair_budget,
             goal_tolerance=a.goal_tolerance, goal_snap_radius=a.goal_snap,
             out_dir=a.out or ("results/eval_panda" if a.executor == "panda" else "results/eval"),
             strips=a.strips, chunk=a.chunk, progress=not a.quiet,

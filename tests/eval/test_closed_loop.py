@@ -183,3 +183,16 @@ def test_rollout_executor_flag():
     assert default.loop.executor == "teleport" and default.out_dir == "results/eval"
     with pytest.raises(ValueError, match="executor"):
         closed_loop.LoopConfig(executor="robot")
+    assert default.loop.placement_fallbacks == 4 and default.pair_budget is None
+
+
+def test_plan_overrides_reach_the_plan_config():
+    from eval.evaluate import _base_plan_config
+    from eval.rollout import parse_args
+    from nerp_jax.models import ModelConfig
+
+    config = parse_args(["--pair-budget", "32", "--placement-fallbacks", "0"])
+    assert config.loop.placement_fallbacks == 0
+    plan = _base_plan_config(config, ModelConfig(), 8)
+    assert plan.pair_budget == 32 and plan.num_candidates == 16  # the cpu preset otherwise
+    assert _base_plan_config(parse_args([]), ModelConfig(), 8).pair_budget == 8
