@@ -128,8 +128,8 @@ class PlanConfig:
     @classmethod
     def cpu(cls, **overrides) -> "PlanConfig":
         """A CPU-sized setting: fewer rollouts and candidates, culled collision pairs, and
-        64 u_xi points per object (8 objects plan in about 1.2 s on 2 CPU cores)."""
-        base = {"n_rollouts": 4, "num_candidates": 16, "pair_budget": 8, "collision_points": 64}
+        64 u_xi points per object (8 objects plan in about 1.5 s on 2 CPU cores)."""
+        base = {"n_rollouts": 4, "num_candidates": 16, "pair_budget": 16, "collision_points": 64}
         return cls(**{**base, **overrides})
 
 

@@ -195,4 +195,4 @@ def test_plan_overrides_reach_the_plan_config():
     assert config.loop.placement_fallbacks == 0
     plan = _base_plan_config(config, ModelConfig(), 8)
     assert plan.pair_budget == 32 and plan.num_candidates == 16  # the cpu preset otherwise
-    assert _base_plan_config(parse_args([]), ModelConfig(), 8).pair_budget == 8
+    assert _base_plan_config(parse_args([]), ModelConfig(), 8).pair_budget == 16

@@ -390,5 +390,5 @@ def test_presets_are_the_documented_settings():
     assert (paper.n_rollouts, paper.num_candidates, paper.pair_budget) == (10, 64, None)
     assert (gpu.n_rollouts, gpu.num_candidates, gpu.pair_budget) == (10, 64, 64)
     assert (gpu.collision_dtype, gpu.collision_points) == ("bfloat16", 64)
-    assert (cpu.n_rollouts, cpu.num_candidates, cpu.pair_budget) == (4, 16, 8)
+    assert (cpu.n_rollouts, cpu.num_candidates, cpu.pair_budget) == (4, 16, 16)
     assert PlanConfig.gpu(n_rollouts=3).n_rollouts == 3  # overrides win
