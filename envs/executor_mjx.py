@@ -8,8 +8,6 @@ the GPU: compiling convex-mesh collisions takes minutes on a small CPU.
 
 from __future__ import annotations
 
-import weakref
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,6 +15,7 @@ import numpy as np
 from envs.batching import padded_rows
 from envs.executor_config import ExecutorConfig
 from envs.executor_sim import _arm_hits, _Engine, _other_geoms
+from envs.mjx_programs import compile_cached, contact
 from envs.precision import float32_matmuls
 
 _MJX_RUNNERS: dict = {}
@@ -39,9 +38,6 @@ def _mjx_runner(engine: _Engine, batch: int, steps: int, config: ExecutorConfig,
     arm = jnp.asarray(engine.arm_geoms)
     site = engine.tcp_site
 
-    def contact_of(d):
-        return d.contact if hasattr(d, "contact") else d._impl.contact
-
     @float32_matmuls
     def one(qpos, ctrl, body, other):
         d0 = mjx.make_data(mjx_model).replace(qpos=qpos)
@@ -49,7 +45,7 @@ def _mjx_runner(engine: _Engine, batch: int, steps: int, config: ExecutorConfig,
 
         def step(d, u):
             d = mjx.step(mjx_model, d.replace(ctrl=u))
-            c = contact_of(d)
+            c = contact(d)
             hit = _arm_hits(arm, other, c.geom)
             depth = jnp.maximum(jnp.max(jnp.where(hit, -c.dist, 0.0), initial=0.0), 0.0)
             return d, (d.xpos[body], d.site_xpos[site], depth)
@@ -58,8 +54,6 @@ def _mjx_runner(engine: _Engine, batch: int, steps: int, config: ExecutorConfig,
         return (d.qpos,) + rec
 
     run = jax.jit(jax.vmap(one))
-    options = ({"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
-               if config.fast_compile else None)
     specs = (jax.ShapeDtypeStruct((batch, engine.model.nq), jnp.float32),
              jax.ShapeDtypeStruct((batch, steps, engine.model.nu), jnp.float32),
              jax.ShapeDtypeStruct((batch,), jnp.int32),
@@ -67,10 +61,7 @@ def _mjx_runner(engine: _Engine, batch: int, steps: int, config: ExecutorConfig,
     lowered = run.lower(*specs)
     if lower_only:
         return lowered
-    compiled = lowered.compile(options)
-    _MJX_RUNNERS[key] = compiled
-    weakref.finalize(engine, _MJX_RUNNERS.pop, key, None)
-    return compiled
+    return compile_cached(lowered, config.fast_compile, _MJX_RUNNERS, key, engine)
 
 
 def _run_mjx(engine: _Engine, qpos0: np.ndarray, ctrls: list, objs, config: ExecutorConfig

@@ -50,6 +50,7 @@ from mujoco import mjx
 
 from envs import kinematics, panda
 from envs.batching import padded_rows
+from envs.mjx_programs import compile_cached, contact
 from envs.precision import float32_matmuls
 
 OK, INTERPENETRATION, FELL_OFF_TABLE, STILL_MOVING, UNREACHABLE, NAN = range(6)
@@ -212,11 +213,6 @@ def _at_rest(qvel, lin_idx, ang_idx, config: SettleConfig, ignore=None) -> bool:
     return bool(np.all(still | (False if ignore is None else ignore)))
 
 
-def _contact(data):
-    """The Contact struct of MJX data (public field or the JAX implementation's)."""
-    return data.contact if hasattr(data, "contact") else data._impl.contact
-
-
 def _mjx_runner(engine: _Engine, config: SettleConfig, batch: int, lower_only: bool = False):
     """Compiled f(mjx_model, qpos f[B,nq]) -> (qpos, qvel, penetration f[B], steps).
 
@@ -234,9 +230,9 @@ def _mjx_runner(engine: _Engine, config: SettleConfig, batch: int, lower_only: b
     fallen_z = engine.table_height - config.fall_tol
 
     def penetration(d):
-        contact = _contact(d)
-        involved = obj_mask[contact.geom[:, 0]] | obj_mask[contact.geom[:, 1]]
-        return jnp.maximum(jnp.max(jnp.where(involved, -contact.dist, 0.0), initial=0.0), 0.0)
+        found = contact(d)
+        involved = obj_mask[found.geom[:, 0]] | obj_mask[found.geom[:, 1]]
+        return jnp.maximum(jnp.max(jnp.where(involved, -found.dist, 0.0), initial=0.0), 0.0)
 
     def chunk_one(m, d, depth, first):
         def step(i, carry):
@@ -271,19 +267,11 @@ def _mjx_runner(engine: _Engine, config: SettleConfig, batch: int, lower_only: b
         d, depth, k = jax.lax.while_loop(cond, body, (d, depth, jnp.int32(0)))
         return d.qpos, d.qvel, depth, k * config.check_every
 
-    options = (
-        {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
-        if config.fast_compile
-        else None
-    )
     qpos_spec = jax.ShapeDtypeStruct((batch, engine.model.nq), jnp.float32)
     lowered = jax.jit(run).lower(engine.mjx_model, qpos_spec)
     if lower_only:
         return lowered
-    compiled = lowered.compile(options)
-    _MJX_RUNNERS[key] = compiled
-    weakref.finalize(engine, _MJX_RUNNERS.pop, key, None)
-    return compiled
+    return compile_cached(lowered, config.fast_compile, _MJX_RUNNERS, key, engine)
 
 
 def _run_c(engine: _Engine, config: SettleConfig, qpos: np.ndarray):
