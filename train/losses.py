@@ -171,8 +171,9 @@ def core_metrics(terms: Mapping[str, np.ndarray], goal_reached: np.ndarray,
 
     selection_accuracy (argmax among the expert's equal choices), selection_accuracy_moved
     (argmax is the object the expert moved: capped below 1 where it had several),
-    delta_l2_goal (mean error norm on goal moves, m), delta_l2 (all moves), goal_auc (true goal deltas vs storage moves and perturbed deltas), and the
-    losses. A metric whose samples are missing (e.g. no goal moves) is None.
+    delta_l2_goal (mean error norm on goal moves, m), delta_l2 (all moves), goal_auc (true
+    goal deltas vs storage moves and perturbed deltas), and the losses. A metric whose
+    samples are missing (e.g. no goal moves) is None.
     """
     goal = np.asarray(goal_reached, bool)
     losses = core_objective({k: jnp.asarray(v) for k, v in terms.items()}, config)
