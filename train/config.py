@@ -25,7 +25,8 @@ class DataConfig:
     generate_if_missing: bool = True  # generate a missing dataset instead of failing
     train_problems: int = 7000  # problems in the generated demonstration train split (paper: 7000)
     test_problems: int = 500  # problems in the generated demonstration test (validation) split
-    num_objects: int = 5  # objects per generated problem (paper: 5)
+    num_objects: int = 5  # objects per generated problem, the most with min_objects (paper: 5)
+    min_objects: int = 0  # fewest objects per generated problem (0: all have num_objects)
     collision_train_pairs: int = 200000  # object pairs in the generated collision train split
     collision_test_pairs: int = 10000  # object pairs in the generated collision test split
     data_seed: int = 0  # seed of dataset generation (the test split has its own seed stream)
@@ -42,6 +43,8 @@ class OptimConfig:
     initial_accumulator_value: float = 0.0  # Adagrad's initial squared-gradient sum
     eps: float = 1e-10  # added to the denominator
     grad_clip_norm: float = 0.0  # clip the global gradient norm to this (0: no clipping)
+    decay_steps: int = 0  # cosine-decay the step size over this many steps (0: constant)
+    final_lr_fraction: float = 0.01  # step size after decay_steps, as a fraction of learning_rate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,6 +125,9 @@ def validate(config: TrainConfig) -> TrainConfig:
         raise ValueError(f"optim.name must be 'adagrad' or 'adam', got {config.optim.name!r}")
     if config.optim.learning_rate <= 0:
         raise ValueError(f"optim.learning_rate must be > 0, got {config.optim.learning_rate}")
+    if config.optim.decay_steps < 0 or not 0 <= config.optim.final_lr_fraction <= 1:
+        raise ValueError("need optim.decay_steps >= 0 and 0 <= optim.final_lr_fraction <= 1, "
+                         f"got {config.optim.decay_steps}, {config.optim.final_lr_fraction}")
     loss = config.loss
     if not 0 < loss.goal_tolerance < loss.perturb_min <= loss.perturb_max:
         raise ValueError(

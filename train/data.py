@@ -268,7 +268,8 @@ class DemoConfig:
 
     seed: int = 0  # problem i is generate_problem(seed + i, ...)
     split: str = "train"  # "train" or "test" objects and seed stream
-    num_objects: int = 5  # objects per problem (paper: 5)
+    num_objects: int = 5  # objects per problem, or the most of them with min_objects (paper: 5)
+    min_objects: int = 0  # fewest objects per problem (0: num_objects): counts cycle from it
     max_objects: int = 0  # padded slots N of the stored arrays (0: num_objects)
     points_store: int = 64  # points kept per object cloud on disk (of the camera's P)
     keep_failed: bool = False  # also store the moves of problems the expert failed
@@ -285,6 +286,9 @@ class DemoConfig:
         if self.num_objects < 2 or (self.max_objects and self.max_objects < self.num_objects):
             raise ValueError(f"need num_objects >= 2 and max_objects (0 or >= num_objects), "
                              f"got {self.num_objects}, {self.max_objects}")
+        if self.min_objects and not 2 <= self.min_objects <= self.num_objects:
+            raise ValueError(f"need 2 <= min_objects <= num_objects (or min_objects 0), "
+                             f"got {self.min_objects}, {self.num_objects}")
         if self.points_store < 1:
             raise ValueError(f"points_store must be positive, got {self.points_store}")
         for name in ("backend", "observer"):
@@ -295,6 +299,11 @@ class DemoConfig:
     def slots(self) -> int:
         """N, padded object slots of the stored arrays."""
         return self.max_objects or self.num_objects
+
+    def objects_of(self, index: int) -> int:
+        """Objects in problem `index`: num_objects, or min..num_objects in turn."""
+        low = self.min_objects or self.num_objects
+        return low + index % (self.num_objects - low + 1)
 
 
 def _observe(scene, positions, key, rng, config: DemoConfig):
@@ -313,7 +322,8 @@ def _observe(scene, positions, key, rng, config: DemoConfig):
 def make_demo_item(config: DemoConfig, index: int) -> dict[str, np.ndarray]:
     """Solves problem `index` with the expert and turns every move into a sample."""
     seed = config.seed + index
-    problem = problems.generate_problem(seed, config.num_objects, config.split, config.problem)
+    problem = problems.generate_problem(seed, config.objects_of(index), config.split,
+                                        config.problem)
     scene = scene_lib.build_scene(problem)
     verify = expert.settle_verifier(scene, dataclasses.replace(config.settle,
                                                                backend=config.backend))
@@ -393,7 +403,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--num-problems", type=int, default=7000,
                         help="demos: problems to solve (paper: 7000)")
     parser.add_argument("--num-pairs", type=int, default=200000, help="collision: pairs")
-    parser.add_argument("--objects", type=int, default=5, help="demos: objects per problem")
+    parser.add_argument("--objects", type=int, default=5,
+                        help="demos: objects per problem (the most, with --min-objects)")
+    parser.add_argument("--min-objects", type=int, default=0,
+                        help="demos: fewest objects; problem i has min + i mod (range) objects "
+                             "(0: every problem has --objects)")
     parser.add_argument("--max-objects", type=int, default=0,
                         help="demos: padded slots N (0: --objects)")
     parser.add_argument("--points-store", type=int, default=64,
@@ -413,7 +427,7 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     if args.kind == "demos":
         config = DemoConfig(seed=args.seed, split=args.split, num_objects=args.objects,
-                            max_objects=args.max_objects, points_store=args.points_store,
+                            min_objects=args.min_objects, max_objects=args.max_objects, points_store=args.points_store,
                             backend=args.backend, observer=args.observer)
         meta = generate_demos(args.out, config, args.num_problems, args.per_shard or 100,
                               progress=not args.quiet, workers=args.workers)

@@ -73,13 +73,16 @@ class FitResult:
 
 
 def make_optimizer(config: OptimConfig) -> optax.GradientTransformation:
-    """The configured optimiser (default: the paper's Adagrad)."""
+    """The configured optimiser (default: the paper's Adagrad at a constant step size)."""
+    lr = config.learning_rate
+    if config.decay_steps > 0:
+        lr = optax.cosine_decay_schedule(lr, config.decay_steps, config.final_lr_fraction)
     if config.name == "adagrad":
-        tx = optax.adagrad(config.learning_rate,
+        tx = optax.adagrad(lr,
                            initial_accumulator_value=config.initial_accumulator_value,
                            eps=config.eps)
     elif config.name == "adam":
-        tx = optax.adam(config.learning_rate, eps=config.eps)
+        tx = optax.adam(lr, eps=config.eps)
     else:
         raise ValueError(f"unknown optimiser {config.name!r}")
     if config.grad_clip_norm > 0:

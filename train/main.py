@@ -56,7 +56,8 @@ def ensure_dataset(task: str, split: str, data: DataConfig, progress: bool) -> P
         raise ValueError(f"no complete dataset at {path} and data.generate_if_missing is off")
     if task == "core":
         demo_config = data_lib.DemoConfig(seed=data.data_seed, split=split,
-                                          num_objects=data.num_objects, backend=data.backend)
+                                          num_objects=data.num_objects,
+                                          min_objects=data.min_objects, backend=data.backend)
         count = data.train_problems if split == "train" else data.test_problems
         data_lib.generate_demos(str(path), demo_config, count, progress=progress,
                                 workers=data.workers)

@@ -191,9 +191,25 @@ def test_mjx_observer_agrees_with_c(demo_dir):
     np.testing.assert_allclose(mjx_item["nodes"], c["nodes"][rows], atol=0.006)
 
 
+@pytest.mark.timeout(300)
+def test_mixed_object_counts_cycle_and_pad():
+    config = dataclasses.replace(DEMO_CONFIG, min_objects=2)
+    assert [config.objects_of(i) for i in range(5)] == [2, 3, 2, 3, 2]
+    assert [DEMO_CONFIG.objects_of(i) for i in range(3)] == [3, 3, 3]
+    item = data.make_demo_item(config, 2)  # a 2-object problem in 4 slots
+    assert item["problem_num_objects"].tolist() == [2]
+    assert len(item["selected"]) >= 2 and item["nodes"].shape[1:] == (4, 6)
+    assert item["mask"][:, :2].all() and not item["mask"][:, 2:].any()
+    assert set(item["selected"].tolist()) <= {0, 1}
+
+
 def test_demo_config_validation():
     with pytest.raises(ValueError, match="max_objects"):
         data.DemoConfig(num_objects=5, max_objects=3)
+    with pytest.raises(ValueError, match="min_objects"):
+        data.DemoConfig(num_objects=5, min_objects=6)
+    with pytest.raises(ValueError, match="min_objects"):
+        data.DemoConfig(num_objects=5, min_objects=1)
     with pytest.raises(ValueError, match="backend"):
         data.DemoConfig(backend="gpu")
     with pytest.raises(ValueError, match="split"):

@@ -68,6 +68,18 @@ def test_adagrad_follows_the_paper_hyperparameters():
     np.testing.assert_allclose(params, expected, rtol=1e-6)
 
 
+def test_cosine_decay_scales_each_step_to_the_schedule():
+    steps, fraction = 4, 0.1
+    tx = loop.make_optimizer(OptimConfig(decay_steps=steps, final_lr_fraction=fraction))
+    params = jnp.zeros(1)
+    state = tx.init(params)
+    for t in range(6):  # constant gradient 1: Adagrad's denominator is sqrt(t + 1)
+        updates, state = tx.update(jnp.ones(1), state, params)
+        cosine = 0.5 * (1 + np.cos(np.pi * min(t, steps) / steps))
+        rate = 0.01 * (fraction + (1 - fraction) * cosine)
+        np.testing.assert_allclose(updates, [-rate / np.sqrt(t + 1)], rtol=1e-5)
+
+
 def test_map_batches_does_not_depend_on_batch_size():
     data = {"x": jnp.arange(10.0), "y": jnp.arange(20.0).reshape(10, 2)}
     fn = lambda index, b: {"s": b["x"] * 2 + b["y"].sum(-1)}  # noqa: E731
