@@ -61,6 +61,7 @@ class LossConfig:
     perturb_min: float = 0.01  # smallest perturbation of a true goal delta (m, > tolerance)
     perturb_max: float = 0.15  # largest perturbation of a true goal delta (m)
     collision_threshold: float = 0.5  # sigmoid(u_xi) above this means "collides" in metrics
+    collision_near_band: float = 0.005  # |signed distance| (m) of the near-contact pairs in metrics
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,6 +140,8 @@ def validate(config: TrainConfig) -> TrainConfig:
     if loss.select_target not in ("options", "moved"):
         raise ValueError(f"loss.select_target must be 'options' or 'moved', got "
                          f"{loss.select_target!r}")
+    if loss.collision_near_band <= 0:
+        raise ValueError(f"loss.collision_near_band must be > 0, got {loss.collision_near_band}")
     if not 0 < loss.collision_threshold < 1:
         raise ValueError(f"loss.collision_threshold must be in (0, 1), got {loss.collision_threshold}")
     if min(loss.select_weight, loss.delta_weight, loss.goal_weight) < 0:

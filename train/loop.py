@@ -144,8 +144,10 @@ def collision_task(model_config: ModelConfig, loss_config: LossConfig,
         return map_batches(one, {k: data[k] for k in losses.COLLISION_KEYS}, eval_batch_size)
 
     def eval_fn(params, data):
-        return losses.collision_metrics(sharding.to_host(logits(params, data)),
-                                        sharding.to_host(data["collides"]), loss_config)
+        distance = data.get("distance")
+        return losses.collision_metrics(
+            sharding.to_host(logits(params, data)), sharding.to_host(data["collides"]),
+            loss_config, None if distance is None else sharding.to_host(distance))
 
     return Task("collision",
                 lambda p, b, k: losses.collision_loss(model, p, b, k, loss_config),

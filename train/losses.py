@@ -189,23 +189,32 @@ def core_metrics(terms: Mapping[str, np.ndarray], goal_reached: np.ndarray,
     }
 
 
-def collision_metrics(logits: np.ndarray, collides: np.ndarray,
-                      config: LossConfig) -> dict[str, float | None]:
+def collision_metrics(logits: np.ndarray, collides: np.ndarray, config: LossConfig,
+                      distance: np.ndarray | None = None) -> dict[str, float | None]:
     """val_loss (BCE), accuracy, precision and recall of u_xi at `collision_threshold`.
 
-    Precision (recall) is None when nothing is predicted (labelled) colliding.
+    With the pairs' signed distances f[M] (m), also the accuracy inside and outside
+    |distance| <= `config.collision_near_band` (`collision_accuracy_near`, `_far`).
+    Precision (recall) is None when nothing is predicted (labelled) colliding; a band's
+    accuracy is None when it holds no pair.
     """
     logits = np.asarray(logits, np.float64)
     labels = np.asarray(collides, bool)
     predicted = 1.0 / (1.0 + np.exp(-logits)) > config.collision_threshold
     true_positive = np.sum(predicted & labels)
     bce = np.mean(np.maximum(logits, 0) - logits * labels + np.log1p(np.exp(-np.abs(logits))))
-    return {
+    metrics = {
         "val_loss": float(bce),
         "collision_accuracy": float(np.mean(predicted == labels)),
         "collision_precision": float(true_positive / predicted.sum()) if predicted.any() else None,
         "collision_recall": float(true_positive / labels.sum()) if labels.any() else None,
     }
+    if distance is not None:
+        near = np.abs(np.asarray(distance)) <= config.collision_near_band
+        for name, rows in (("near", near), ("far", ~near)):
+            metrics[f"collision_accuracy_{name}"] = (
+                float(np.mean(predicted[rows] == labels[rows])) if rows.any() else None)
+    return metrics
 
 
 # ----------------------------------------------------------------------------- input checks

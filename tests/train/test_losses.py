@@ -68,6 +68,14 @@ def test_collision_metrics_match_counts():
     assert m["val_loss"] == pytest.approx(np.mean(_bce(logits, labels)))
     none = losses.collision_metrics(np.array([-1.0]), np.array([False]), LossConfig())
     assert none["collision_precision"] is None and none["collision_recall"] is None
+    assert "collision_accuracy_near" not in m
+    # Pairs 0, 2, 3 lie within 5 mm of contact (2 of them right), 1, 4, 5 farther (2 right).
+    distance = np.array([-0.001, -0.02, 0.004, 0.0049, -0.03, 0.01])
+    banded = losses.collision_metrics(logits, labels, LossConfig(), distance)
+    assert banded["collision_accuracy_near"] == pytest.approx(2 / 3)
+    assert banded["collision_accuracy_far"] == pytest.approx(2 / 3)
+    only_far = losses.collision_metrics(logits[4:], labels[4:], LossConfig(), distance[4:])
+    assert only_far["collision_accuracy_near"] is None and only_far["collision_accuracy_far"] == 1.0
 
 
 def test_safe_norm_value_and_gradient():
