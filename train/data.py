@@ -427,8 +427,9 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     if args.kind == "demos":
         config = DemoConfig(seed=args.seed, split=args.split, num_objects=args.objects,
-                            min_objects=args.min_objects, max_objects=args.max_objects, points_store=args.points_store,
-                            backend=args.backend, observer=args.observer)
+                            min_objects=args.min_objects, max_objects=args.max_objects,
+                            points_store=args.points_store, backend=args.backend,
+                            observer=args.observer)
         meta = generate_demos(args.out, config, args.num_problems, args.per_shard or 100,
                               progress=not args.quiet, workers=args.workers)
     else:

@@ -84,8 +84,10 @@ def load_task_data(task: str, data: DataConfig, progress: bool = False) -> tuple
         else:
             arrays = data_lib.load_collision(str(path))
             losses.check_collisions(arrays)
-            keys = losses.COLLISION_KEYS + ("distance",) * (split == "test")
-        splits.append({k: np.asarray(arrays[k]) for k in keys if k in arrays})
+            keys = losses.COLLISION_KEYS
+            if split == "test" and "distance" in arrays:  # banded validation metrics
+                keys += ("distance",)
+        splits.append({k: np.asarray(arrays[k]) for k in keys})
     return splits[0], splits[1]
 
 
