@@ -8,6 +8,7 @@ def bucket_size(k: int) -> int:
     return max(4, 1 << (k - 1).bit_length())
 
 
-def padded_rows(k: int) -> np.ndarray:
-    """int[bucket_size(k)]: row indices 0..k-1, the last one repeated as padding."""
-    return np.minimum(np.arange(bucket_size(k)), k - 1)
+def padded_rows(k: int, at_least: int = 1) -> np.ndarray:
+    """int[bucket_size(max(k, at_least))]: row indices 0..k-1, the last one repeated as
+    padding (`at_least` keeps calls of varying k on one compiled shape)."""
+    return np.minimum(np.arange(bucket_size(max(k, at_least))), k - 1)

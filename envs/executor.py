@@ -3,7 +3,8 @@
 `execute(scene, positions, obj, placement_points, placement_mask, cost_map)` turns one
 planned action (the planner's placement points and cost map, nerp_jax.planner.PlanResult)
 into a pick-and-place by the simulated Franka Panda of the scene and reports how it went
-(ExecResult); `execute_batch` runs B of them in one scene. The steps, and where they live:
+(ExecResult); `execute_batch` runs B of them in one scene, `execute_many` B of them in B
+scenes (for a batch of problems). The steps, and where they live:
 
 1. Grasps (envs.grasp): top-down grasps from the object's point cloud, narrowest first;
    none narrow enough for the open gripper: "too_wide".
@@ -17,8 +18,8 @@ into a pick-and-place by the simulated Franka Panda of the scene and reports how
 4. Simulation, one control schedule, two backends with the same model and outcome rules
    (envs.executor_sim: the executor's MuJoCo model, `classify`):
    "c"   C MuJoCo (envs.executor_sim), one execution at a time; fast on a CPU (tests, CI).
-   "mjx" MJX (envs.executor_mjx): `execute_batch` vmaps B executions of one scene (B start
-         states or placements) in one jitted rollout; for the GPU.
+   "mjx" MJX (envs.executor_mjx): `execute_many` / `execute_batch` vmap B executions (of B scenes of
+         one layout, or of one scene) in one jitted rollout; for the GPU.
 5. Outcome: REASON_NAMES, "ok" or the first failure that applies (`classify`).
 
 Placement points are reference points of the moved object (the planner's are observed
@@ -138,6 +139,8 @@ def _validate(scene, positions, obj, placement_points, placement_mask, cost_map,
         raise ValueError(f"phase_seconds must be {len(PHASES)} positive durations")
     if config.waypoints_per_segment < 1:
         raise ValueError("waypoints_per_segment must be >= 1")
+    if not (isinstance(config.min_rows, int) and config.min_rows >= 1):
+        raise ValueError(f"min_rows must be an integer >= 1, got {config.min_rows!r}")
     return positions, int(obj), points, mask, cost, ref
 
 
@@ -267,29 +270,66 @@ def execute(scene, positions, obj, placement_points, placement_mask=None, cost_m
     positions = np.asarray(positions, np.float64)
     if plan.reason != OK:
         return _result(plan, plan.reason, positions, int(obj), 0, start)
-    return simulate([plan], scene, positions[None], [int(obj)], config, start)[0]
+    return simulate([plan], [scene], positions[None], [int(obj)], config, start)[0]
 
 
-def simulate(plans, scene, positions, objs, config: ExecutorConfig, start=None
+def simulate(plans, scenes, positions, objs, config: ExecutorConfig, start=None
              ) -> list[ExecResult]:
-    """Runs B planned executions (all OK plans of one scene) on the configured backend.
+    """Runs B planned executions (OK plans, row b in scenes[b]) on the configured backend.
 
     positions f[B,n,3] start arrangements, objs int[B] moved objects. The MJX backend
-    runs them in one vmapped scan (all schedules have the same length); the C backend
-    one after another.
+    runs them in one vmapped scan (all schedules have the same length, all scenes one
+    layout); the C backend one after another.
     """
     start = time.perf_counter() if start is None else start
-    engine = _engine(scene, config)
-    qpos0 = np.stack([object_qpos(scene, p) for p in positions])
+    engines = [_engine(s, config) for s in scenes]
+    qpos0 = np.stack([object_qpos(s, p) for s, p in zip(scenes, positions)])
     if config.backend == "c":
-        outs = [_run_c(engine, scene, q, p.ctrl, o) for q, p, o in zip(qpos0, plans, objs)]
+        outs = [_run_c(e, s, q, p.ctrl, o)
+                for e, s, q, p, o in zip(engines, scenes, qpos0, plans, objs)]
     else:
-        outs = _run_mjx(engine, qpos0, [p.ctrl for p in plans], objs, config)
+        outs = _run_mjx(engines, qpos0, [p.ctrl for p in plans], objs, config)
     results = []
-    for plan, pos0, o, (q_end, obj_pos, tcp, depth) in zip(plans, positions, objs, outs):
+    for plan, engine, scene, pos0, o, (q_end, obj_pos, tcp, depth) in zip(
+            plans, engines, scenes, positions, objs, outs):
         reason, final = classify(engine, pos0, q_end, o, obj_pos, tcp, depth, plan.phase_end,
                                  config, scene)
         results.append(_result(plan, reason, final, o, len(plan.ctrl), start))
+    return results
+
+
+def execute_many(scenes, positions, objs, placement_points, placement_mask=None,
+                 cost_map=None, config: ExecutorConfig = ExecutorConfig(), references=None
+                 ) -> list[ExecResult]:
+    """B independent executions, row b in scenes[b] (MJX: one vmapped rollout).
+
+    Scenes may repeat; with the MJX backend they must share a layout (object count).
+    positions: B arrays f[n_b,3]; objs int[B]; placement_points B arrays f[K,3];
+    placement_mask, cost_map, references: None or B entries (as `execute` takes them).
+    Returns one ExecResult per row.
+    """
+    start = time.perf_counter()
+    batch = len(scenes)
+    if not (len(positions) == len(objs) == len(placement_points) == batch):
+        raise ValueError(f"execute_many needs one entry per row: {batch} scenes, "
+                         f"{len(positions)} positions, {len(objs)} objs, "
+                         f"{len(placement_points)} placement_points")
+    row = lambda a, b: None if a is None else a[b]  # noqa: E731
+    plans = [plan_execution(scenes[b], positions[b], objs[b], placement_points[b],
+                            row(placement_mask, b), row(cost_map, b), config,
+                            row(references, b)) for b in range(batch)]
+    results = [None] * batch
+    for b in range(batch):
+        if plans[b].reason != OK:
+            results[b] = _result(plans[b], plans[b].reason, np.asarray(positions[b], np.float64),
+                                 int(objs[b]), 0, start)
+    good = [b for b in range(batch) if plans[b].reason == OK]
+    if good:
+        sims = simulate([plans[b] for b in good], [scenes[b] for b in good],
+                        [np.asarray(positions[b], np.float64) for b in good],
+                        [int(objs[b]) for b in good], config, start)
+        for b, r in zip(good, sims):
+            results[b] = r
     return results
 
 
@@ -301,24 +341,8 @@ def execute_batch(scene, positions, objs, placement_points, placement_mask=None,
     positions f[B,n,3], objs int[B], placement_points f[B,K,3], placement_mask bool[B,K],
     cost_map f[B,K], references f[B,3] or None. Returns one ExecResult per row.
     """
-    start = time.perf_counter()
-    positions = np.asarray(positions, np.float64)
-    batch = len(positions)
-    row = lambda a, b: None if a is None else a[b]  # noqa: E731
-    plans = [plan_execution(scene, positions[b], objs[b], placement_points[b],
-                            row(placement_mask, b), row(cost_map, b), config,
-                            row(references, b)) for b in range(batch)]
-    good = [b for b in range(batch) if plans[b].reason == OK]
-    results = [None] * batch
-    for b in range(batch):
-        if plans[b].reason != OK:
-            results[b] = _result(plans[b], plans[b].reason, positions[b], int(objs[b]), 0, start)
-    if good:
-        sims = simulate([plans[b] for b in good], scene, positions[good],
-                        [int(objs[b]) for b in good], config, start)
-        for b, r in zip(good, sims):
-            results[b] = r
-    return results
+    return execute_many([scene] * len(positions), np.asarray(positions, np.float64), objs,
+                        placement_points, placement_mask, cost_map, config, references)
 
 
 if __name__ == "__main__":

@@ -63,4 +63,5 @@ class ExecutorConfig:
     # IK of each later path point, warm started from the previous one
     ik_track: kinematics.IKConfig = field(default_factory=lambda: kinematics.IKConfig(iterations=8))
     fast_compile: bool = False  # MJX: low XLA optimisation (faster compile, slower steps)
+    min_rows: int = 1  # MJX: pad every rollout to at least this many rows (one compiled shape)
 

@@ -4,6 +4,7 @@
 objects at given bottom-centre positions, typically one of them moved), simulates each
 with the Panda held at home by its actuators until every object is at rest or a step
 limit, and says for each candidate whether it is valid and, if not, why.
+`settle_scenes(scenes, positions)` does the same for candidates of S scenes at once.
 
 Checks, in priority order (the first that applies is the reason):
   NAN               the state became non-finite (positions fall back to the placement).
@@ -17,13 +18,17 @@ Checks, in priority order (the first that applies is the reason):
 
 Time stepping: chunks of `check_every` steps are scanned; after each chunk (and after
 `min_steps`), the loop ends early once every candidate of the batch is at rest, else it
-stops at `max_steps`. The MJX backend jits one vmapped chunk inside a lax.while_loop; the
+stops at `max_steps`. The MJX backend (envs.settle_mjx) runs vmapped chunks inside a
+lax.while_loop, with the scene's canonical model (envs.mjx_stack) as an argument: every
+scene with the same object count shares one compiled program per batch bucket, and
+`settle_scenes` stacks the scenes' models to settle all their candidates in one call. The
 C backend runs the same schedule per candidate with `mujoco.mj_step` (far faster than
 MJX on a CPU for small batches). Both use the same model and agree closely.
 
 Broadphase of the held arm: the settle model is a copy of the scene's model in which
 Panda geoms that, at home, are farther than `arm_cull_margin` from the table's object
-volume do not collide. The arm is held at home, so those geoms never meet an object;
+volume (or from the largest table ProblemConfig draws, so that generated scenes
+share one layout) do not collide. The arm is held at home, so those geoms never meet an object;
 this removes most arm-object pairs, which MJX (no dynamic broadphase) would otherwise
 evaluate every step. The floor plane is culled too: an object that reaches it has already
 fallen off the table (flagged by height), and objects below the table top count as
@@ -37,7 +42,6 @@ MJX is the backend for the GPU machine and for large batches.
 from __future__ import annotations
 
 import copy
-import math
 import weakref
 from dataclasses import dataclass
 
@@ -46,12 +50,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
 
 from envs import kinematics, panda
-from envs.batching import padded_rows
-from envs.mjx_programs import compile_cached, contact
+from envs.mjx_stack import canonical_model, stack_models
 from envs.precision import float32_matmuls
+from envs.problems import ProblemConfig
+from envs.settle_mjx import SettleLayout, chunks as _chunks, mjx_settle
+from envs.settle_mjx import velocity_index as _velocity_index
 
 OK, INTERPENETRATION, FELL_OFF_TABLE, STILL_MOVING, UNREACHABLE, NAN = range(6)
 REASON_NAMES = ("ok", "interpenetration", "fell_off_table", "still_moving", "unreachable", "nan")
@@ -106,7 +111,8 @@ class _Engine:
     """Per-Scene state built once: settle model, MJX model, ids and the arm's base."""
 
     model: mujoco.MjModel  # settle model (copy of the scene's, far arm geoms culled)
-    mjx_model: object  # mjx.put_model(model)
+    mjx_model: object  # envs.mjx_stack.canonical_model(model): shared by a layout
+    layout: SettleLayout  # the addresses the MJX program closes over
     qpos_adr: np.ndarray  # int[n] object free-joint qpos starts
     dof_adr: np.ndarray  # int[n] object dof starts
     obj_geom_mask: np.ndarray  # bool[ngeom] geoms that belong to objects
@@ -119,7 +125,22 @@ class _Engine:
 
 
 _ENGINES: dict[tuple[int, float], _Engine] = {}
-_MJX_RUNNERS: dict[tuple, object] = {}
+MAX_OBJECT_HEIGHT = 0.10  # the tallest generated object (m), for the culling volume
+
+
+def _object_volume(problem, heights) -> tuple[np.ndarray, np.ndarray]:
+    """Corners (lo, hi) of a box holding every object of `problem`: the table top up to
+    twice the tallest object, or the largest table ProblemConfig draws if that is larger
+    (so that every generated scene culls the same arm geoms and shares one MJX program)."""
+    cfg = ProblemConfig()
+    centre, half = np.asarray(problem.table_center), np.asarray(problem.table_half_extents)
+    lo = np.array([*(centre - half), problem.table_height])
+    hi = np.array([*(centre + half), problem.table_height + 2.0 * heights.max()])
+    widest = 0.5 * cfg.table_width_range[1]
+    lo_max = np.array([cfg.table_near_edge_x, -widest, cfg.table_height])
+    hi_max = np.array([cfg.table_near_edge_x + cfg.table_depth_range[1], widest,
+                       cfg.table_height + 2.0 * MAX_OBJECT_HEIGHT])
+    return np.minimum(lo, lo_max), np.maximum(hi, hi_max)
 
 
 def _build_engine(scene, cull_margin: float) -> _Engine:
@@ -138,9 +159,7 @@ def _build_engine(scene, cull_margin: float) -> _Engine:
     panda_bodies = {
         mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name in panda.BODY_NAMES
     }
-    centre, half = np.asarray(problem.table_center), np.asarray(problem.table_half_extents)
-    lo = np.array([*(centre - half), problem.table_height])
-    hi = np.array([*(centre + half), problem.table_height + 2.0 * heights.max()])
+    lo, hi = _object_volume(problem, heights)
     culled = 0
     for g in range(settle_model.ngeom):
         if settle_model.geom_bodyid[g] not in panda_bodies:
@@ -166,9 +185,15 @@ def _build_engine(scene, cull_margin: float) -> _Engine:
         ctrl[act] = scene.home_qpos[scene.panda_qpos_adr[i]]
     obj_geom_mask = np.zeros(settle_model.ngeom, bool)
     obj_geom_mask[np.asarray(scene.obj_geom_ids)] = True
+    layout = SettleLayout(
+        qpos_adr=tuple(int(a) for a in scene.obj_qpos_adr),
+        dof_adr=tuple(int(a) for a in scene.obj_dof_adr),
+        obj_geoms=tuple(int(g) for g in scene.obj_geom_ids), ngeom=int(settle_model.ngeom),
+        ctrl=tuple(float(c) for c in ctrl))
     return _Engine(
         model=settle_model,
-        mjx_model=mjx.put_model(settle_model),
+        mjx_model=canonical_model(settle_model),
+        layout=layout,
         qpos_adr=np.asarray(scene.obj_qpos_adr),
         dof_adr=np.asarray(scene.obj_dof_adr),
         obj_geom_mask=obj_geom_mask,
@@ -192,86 +217,12 @@ def _engine(scene, config: SettleConfig) -> _Engine:
     return engine
 
 
-def _chunks(config: SettleConfig) -> tuple[int, int]:
-    """(chunks before the first rest check, maximum chunks)."""
-    return math.ceil(config.min_steps / config.check_every), math.ceil(
-        config.max_steps / config.check_every
-    )
-
-
-def _velocity_index(dof_adr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """int[n,3] linear and int[n,3] angular dof indices of each object's free joint."""
-    lin = dof_adr[:, None] + np.arange(3)
-    return lin, lin + 3
-
-
 def _at_rest(qvel, lin_idx, ang_idx, config: SettleConfig, ignore=None) -> bool:
     """Every object (except those flagged in `ignore` bool[n]) below the rest thresholds."""
     lin = np.linalg.norm(qvel[lin_idx], axis=-1)
     ang = np.linalg.norm(qvel[ang_idx], axis=-1)
     still = (lin < config.rest_lin_vel) & (ang < config.rest_ang_vel)
     return bool(np.all(still | (False if ignore is None else ignore)))
-
-
-def _mjx_runner(engine: _Engine, config: SettleConfig, batch: int, lower_only: bool = False):
-    """Compiled f(mjx_model, qpos f[B,nq]) -> (qpos, qvel, penetration f[B], steps).
-
-    lower_only: return the lowered program without compiling it (a cheap check on a CPU).
-    """
-    key = (id(engine), batch, config.min_steps, config.check_every, config.max_steps,
-           config.rest_lin_vel, config.rest_ang_vel, config.fall_tol, config.fast_compile)
-    if key in _MJX_RUNNERS and not lower_only:
-        return _MJX_RUNNERS[key]
-    lin_idx, ang_idx = _velocity_index(engine.dof_adr)
-    z_idx = engine.qpos_adr + 2
-    obj_mask = jnp.asarray(engine.obj_geom_mask)
-    ctrl = jnp.asarray(engine.ctrl, jnp.float32)
-    min_chunks, max_chunks = _chunks(config)
-    fallen_z = engine.table_height - config.fall_tol
-
-    def penetration(d):
-        found = contact(d)
-        involved = obj_mask[found.geom[:, 0]] | obj_mask[found.geom[:, 1]]
-        return jnp.maximum(jnp.max(jnp.where(involved, -found.dist, 0.0), initial=0.0), 0.0)
-
-    def chunk_one(m, d, depth, first):
-        def step(i, carry):
-            d, depth = carry
-            d = mjx.step(m, d)  # d.contact now holds the contacts of the pre-step state
-            return d, jnp.where(first & (i == 0), penetration(d), depth)
-
-        return jax.lax.fori_loop(0, config.check_every, step, (d, depth))
-
-    def finished(d):
-        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-        lin = jnp.linalg.norm(d.qvel[lin_idx], axis=-1)
-        ang = jnp.linalg.norm(d.qvel[ang_idx], axis=-1)
-        still = (lin < config.rest_lin_vel) & (ang < config.rest_ang_vel)
-        return ~finite | jnp.all(still | (d.qpos[z_idx] < fallen_z))
-
-    @float32_matmuls
-    def run(m, qpos):
-        d = jax.vmap(lambda q: mjx.make_data(m).replace(qpos=q, ctrl=ctrl))(qpos)
-        depth = jnp.zeros(qpos.shape[0], qpos.dtype)
-
-        def cond(carry):
-            d, _, k = carry
-            waiting = (k < min_chunks) | ~jnp.all(jax.vmap(finished)(d))
-            return (k < max_chunks) & waiting
-
-        def body(carry):
-            d, depth, k = carry
-            d, depth = jax.vmap(chunk_one, in_axes=(None, 0, 0, None))(m, d, depth, k == 0)
-            return d, depth, k + 1
-
-        d, depth, k = jax.lax.while_loop(cond, body, (d, depth, jnp.int32(0)))
-        return d.qpos, d.qvel, depth, k * config.check_every
-
-    qpos_spec = jax.ShapeDtypeStruct((batch, engine.model.nq), jnp.float32)
-    lowered = jax.jit(run).lower(engine.mjx_model, qpos_spec)
-    if lower_only:
-        return lowered
-    return compile_cached(lowered, config.fast_compile, _MJX_RUNNERS, key, engine)
 
 
 def _run_c(engine: _Engine, config: SettleConfig, qpos: np.ndarray):
@@ -372,36 +323,27 @@ def _validate(scene, positions, moved, current, config: SettleConfig):
     return positions, moved.astype(np.int32), current
 
 
-def settle_placements(
-    scene,
-    positions,
-    config: SettleConfig = SettleConfig(),
-    moved=None,
-    current_positions=None,
-) -> SettleResult:
-    """Settles B candidate arrangements of `scene` and checks each one.
+@dataclass(frozen=True)
+class _Batch:
+    """One scene's candidates, ready to simulate and to classify afterwards."""
 
-    Args:
-      scene: an envs.scene.Scene (n objects, the Panda, the table).
-      positions: f[B, n, 3] bottom-centre world positions (m) of all n objects per
-        candidate; every object keeps its yaw (pure translations).
-      config: step limits, thresholds and the backend ("mjx" or "c").
-      moved: int[B] the object moved in each candidate (-1: none), used for reachability;
-        inferred as the one object whose position differs from `current_positions`
-        when None (a ValueError if several do).
-      current_positions: f[n, 3] arrangement before the move (defaults to the problem's
-        start); the moved object must be reachable there and at its placement.
+    engine: _Engine
+    positions: np.ndarray  # f64[B, n, 3] requested bottom centres
+    moved: np.ndarray  # int32[B]
+    current: np.ndarray  # f64[n, 3] arrangement before the move
+    qpos: np.ndarray  # f64[B, nq] start states
+    pos_index: np.ndarray  # int[n, 3] qpos indices of object positions
+    quat_index: np.ndarray  # int[n, 4] ... and quaternions
+    local_offset: np.ndarray  # f64[n, 3] bottom centre in each body frame
 
-    Returns:
-      SettleResult with settled positions, validity and a reason per candidate.
-    """
-    positions, moved, current = _validate(scene, positions, moved, current_positions, config)
-    engine = _engine(scene, config)
-    problem = scene.problem
 
-    # Candidate qpos: translate each object's free joint by its displacement from current.
+def _prepare(scene, positions, config: SettleConfig, moved, current_positions) -> _Batch:
+    """Validates one scene's candidates and builds their start states."""
     from envs.scene import object_qpos
 
+    positions, moved, current = _validate(scene, positions, moved, current_positions, config)
+    engine = _engine(scene, config)
+    # Candidate qpos: translate each object's free joint by its displacement from current.
     base_qpos = np.asarray(object_qpos(scene, current), np.float64)
     qpos = np.repeat(base_qpos[None], len(positions), axis=0)
     pos_index = engine.qpos_adr[:, None] + np.arange(3)
@@ -410,22 +352,22 @@ def settle_placements(
     quat_index = engine.qpos_adr[:, None] + 3 + np.arange(4)
     body_rot0 = _quat_to_mat(base_qpos[quat_index])  # [n, 3, 3]
     local_offset = np.einsum("nji,nj->ni", body_rot0, current - base_qpos[pos_index])
+    return _Batch(engine, positions, moved, current, qpos, pos_index, quat_index, local_offset)
 
-    if config.backend == "mjx":
-        # Pad the batch to a power of two (repeating the last row) to limit recompiles.
-        rows = padded_rows(len(qpos))
-        run = _mjx_runner(engine, config, len(rows))
-        out = run(engine.mjx_model, jnp.asarray(qpos[rows], jnp.float32))
-        q_end, v_end, depth, steps = (np.asarray(x, np.float64) for x in out)
-        q_end, v_end, depth = q_end[: len(qpos)], v_end[: len(qpos)], depth[: len(qpos)]
-    else:
-        q_end, v_end, depth, steps = _run_c(engine, config, qpos)
 
+def _fallen_z(batch: _Batch, config: SettleConfig) -> np.ndarray:
+    return np.full(len(batch.qpos), batch.engine.table_height - config.fall_tol)
+
+
+def _classify(scene, batch: _Batch, q_end, v_end, depth, steps, config: SettleConfig
+              ) -> SettleResult:
+    """Checks the simulated end states of one scene's candidates (module docstring)."""
+    engine, problem, positions, moved = batch.engine, scene.problem, batch.positions, batch.moved
     finite = np.isfinite(q_end).all(axis=1) & np.isfinite(v_end).all(axis=1)
-    q_end = np.where(finite[:, None], q_end, qpos)
+    q_end = np.where(finite[:, None], q_end, batch.qpos)
     v_end = np.where(finite[:, None], v_end, 0.0)
-    rot_end = _quat_to_mat(q_end[:, quat_index])  # [B, n, 3, 3]
-    settled = q_end[:, pos_index] + np.einsum("bnij,nj->bni", rot_end, local_offset)
+    rot_end = _quat_to_mat(q_end[:, batch.quat_index])  # [B, n, 3, 3]
+    settled = q_end[:, batch.pos_index] + np.einsum("bnij,nj->bni", rot_end, batch.local_offset)
 
     centre, half = np.asarray(problem.table_center), np.asarray(problem.table_half_extents)
     outside = np.any(np.abs(settled[..., :2] - centre) > half, axis=-1)
@@ -441,7 +383,8 @@ def settle_placements(
         args = (engine.base_pos, engine.base_rot, config.grasp_depth, config.approach_height)
         args = tuple(jnp.asarray(a, jnp.float32) for a in args)
         start_ok = np.asarray(
-            _reach_grasps(jnp.asarray(current, jnp.float32), jnp.asarray(engine.heights, jnp.float32),
+            _reach_grasps(jnp.asarray(batch.current, jnp.float32),
+                          jnp.asarray(engine.heights, jnp.float32),
                           jnp.asarray(yaw, jnp.float32), *args)
         )
         obj = np.maximum(moved, 0)
@@ -470,3 +413,81 @@ def settle_placements(
         steps=jnp.asarray(int(steps), jnp.int32),
         penetration=jnp.asarray(depth, jnp.float32),
     )
+
+
+def settle_placements(
+    scene,
+    positions,
+    config: SettleConfig = SettleConfig(),
+    moved=None,
+    current_positions=None,
+) -> SettleResult:
+    """Settles B candidate arrangements of `scene` and checks each one.
+
+    Args:
+      scene: an envs.scene.Scene (n objects, the Panda, the table).
+      positions: f[B, n, 3] bottom-centre world positions (m) of all n objects per
+        candidate; every object keeps its yaw (pure translations).
+      config: step limits, thresholds and the backend ("mjx" or "c").
+      moved: int[B] the object moved in each candidate (-1: none), used for reachability;
+        inferred as the one object whose position differs from `current_positions`
+        when None (a ValueError if several do).
+      current_positions: f[n, 3] arrangement before the move (defaults to the problem's
+        start); the moved object must be reachable there and at its placement.
+
+    Returns:
+      SettleResult with settled positions, validity and a reason per candidate.
+    """
+    batch = _prepare(scene, positions, config, moved, current_positions)
+    engine = batch.engine
+    if config.backend == "mjx":
+        out = mjx_settle(engine.mjx_model, np.zeros(len(batch.qpos), np.int32), batch.qpos,
+                         _fallen_z(batch, config), engine.layout, config, stacked=False)
+    else:
+        out = _run_c(engine, config, batch.qpos)
+    return _classify(scene, batch, *out, config)
+
+
+def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), moved=None,
+                  current_positions=None) -> list[SettleResult]:
+    """Settles the candidates of S scenes; with the MJX backend, in one program.
+
+    Scenes of one layout (the same object count) run as one vmapped rollout over all
+    their candidates, each row with its own scene's model (envs.mjx_stack).
+
+    Args:
+      scenes: S scenes.
+      positions: S arrays f[B_s, n_s, 3], as `settle_placements` takes them per scene.
+      config: as for `settle_placements` (the batch runs until its last row rests).
+      moved, current_positions: None, or S entries each, as for `settle_placements`.
+    Returns:
+      S SettleResults, in order.
+    Raises:
+      ValueError: argument lengths differ, or (MJX) the scenes' layouts differ.
+    """
+    scenes = list(scenes)
+    count = len(scenes)
+    moved = [None] * count if moved is None else list(moved)
+    current = [None] * count if current_positions is None else list(current_positions)
+    if not count or len(positions) != count or len(moved) != count or len(current) != count:
+        raise ValueError(f"settle_scenes needs S >= 1 scenes and S entries of positions, moved "
+                         f"and current_positions; got {count}, {len(positions)}, {len(moved)}, "
+                         f"{len(current)}")
+    batches = [_prepare(s, p, config, m, c) for s, p, m, c in zip(scenes, positions, moved, current)]
+    if config.backend != "mjx":
+        return [_classify(s, b, *_run_c(b.engine, config, b.qpos), config)
+                for s, b in zip(scenes, batches)]
+    layouts = {b.engine.layout for b in batches}
+    if len(layouts) > 1:
+        raise ValueError("settle_scenes needs scenes of one layout (the same object count) for "
+                         f"the MJX backend; got {len(layouts)} layouts")
+    models = stack_models([b.engine.mjx_model for b in batches])
+    scene_index = np.concatenate([np.full(len(b.qpos), s) for s, b in enumerate(batches)])
+    q_end, v_end, depth, steps = mjx_settle(
+        models, scene_index, np.concatenate([b.qpos for b in batches]),
+        np.concatenate([_fallen_z(b, config) for b in batches]), batches[0].engine.layout,
+        config, stacked=True)
+    splits = np.cumsum([len(b.qpos) for b in batches])[:-1]
+    parts = zip(*(np.split(x, splits) for x in (q_end, v_end, depth)))
+    return [_classify(s, b, q, v, d, steps, config)
+            for s, b, (q, v, d) in zip(scenes, batches, parts)]

@@ -8,8 +8,9 @@ moves (state before, moved object, settled placement) is then executed by the si
 Panda from that same state (moves are independent: an executor failure does not change
 the next move's start). Reported: executed actions ending within 1 cm (and 5 mm) of the
 planned placement, failures by reason, placement error, seconds per action. The "c"
-backend runs the moves one by one; "mjx" runs all moves of a problem in one vmapped
-rollout (GPU).
+backend runs the moves one by one; "mjx" runs `--batch` moves (of several problems, one
+compiled program for all, envs.mjx_stack) in one vmapped rollout (GPU). Seconds per
+action are each batch's wall time over its moves, the first batch's compile included.
 """
 
 from __future__ import annotations
@@ -34,29 +35,33 @@ def expert_moves(problem, scene) -> list[tuple[np.ndarray, int, np.ndarray]]:
 
 
 def run(problems: int, objects: int, seed: int, config: executor.ExecutorConfig,
-        progress: bool = True) -> dict:
-    """Executes every expert move of `problems` test problems; returns the statistics."""
-    rows = []
+        progress: bool = True, batch: int = 64) -> dict:
+    """Executes every expert move of `problems` test problems, `batch` moves per call;
+    returns the statistics."""
+    if batch < 1:
+        raise ValueError(f"batch must be >= 1, got {batch}")
+    moves = []  # (problem index, scene, positions before, object, placement)
     expert_seconds = 0.0
     for index, problem in enumerate(make_problems(seed, problems, objects)):
         scene = scene_lib.build_scene(problem)
         t0 = time.perf_counter()
-        moves = expert_moves(problem, scene)
+        moves += [(index, scene) + m for m in expert_moves(problem, scene)]
         expert_seconds += time.perf_counter() - t0
-        if not moves:
-            continue
+    rows = []
+    for first in range(0, len(moves), batch):
+        chunk = moves[first:first + batch]
         t0 = time.perf_counter()
-        results = executor.execute_batch(
-            scene, np.stack([m[0] for m in moves]), [m[1] for m in moves],
-            np.stack([m[2][None] for m in moves]), config=config)
-        per_action = (time.perf_counter() - t0) / len(moves)
-        for (_, obj, _), r in zip(moves, results):
-            rows.append(dict(problem=index, object=obj, reason=r.reason_name,
+        results = executor.execute_many([m[1] for m in chunk], [m[2] for m in chunk],
+                                        [m[3] for m in chunk], [m[4][None] for m in chunk],
+                                        config=config)
+        per_action = (time.perf_counter() - t0) / len(chunk)
+        for m, r in zip(chunk, results):
+            rows.append(dict(problem=m[0], object=m[3], reason=r.reason_name,
                              error=r.error, seconds=per_action))
         if progress:
             ok = sum(r.reason == executor.OK for r in results)
-            print(f"problem {index}: {ok}/{len(results)} ok, {per_action:.2f} s per action",
-                  flush=True)
+            print(f"moves {first}-{first + len(chunk) - 1}: {ok}/{len(results)} ok, "
+                  f"{per_action:.2f} s per action", flush=True)
     return summarize(rows, expert_seconds)
 
 
@@ -105,11 +110,15 @@ def main(argv=None) -> dict:
     p.add_argument("--objects", type=int, default=5, help="objects per problem")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed of the problem set")
     p.add_argument("--backend", choices=executor.BACKENDS, default="c")
+    p.add_argument("--batch", type=int, default=64, help="moves per executor call")
+    p.add_argument("--fast-compile", action="store_true",
+                   help="MJX: low XLA optimisation (compiles faster, steps slower)")
     p.add_argument("--json", default=None, help="also write the statistics to this file")
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
-    config = dataclasses.replace(executor.ExecutorConfig(), backend=a.backend)
-    stats = run(a.problems, a.objects, a.seed, config, progress=not a.quiet)
+    config = dataclasses.replace(executor.ExecutorConfig(), backend=a.backend,
+                                 fast_compile=a.fast_compile, min_rows=a.batch)
+    stats = run(a.problems, a.objects, a.seed, config, progress=not a.quiet, batch=a.batch)
     print(format_table(stats, f"Panda executor, {a.problems} test problems x {a.objects} "
                               f"objects, backend {a.backend}"))
     if a.json:

@@ -4,7 +4,9 @@
 
 Each candidate moves one object of an n-object problem to a random table spot; every
 candidate is simulated for exactly `--steps` steps (no early exit, so batches are
-comparable), plus the reachability IK. Compile time is the first call's extra cost.
+comparable), plus the reachability IK. Compile time is the first call's extra cost;
+"next scene" times the same batch for another problem with the same object count, which
+reuses the compiled MJX program (envs.mjx_stack). "why invalid" counts the reasons.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 
 from envs.problems import generate_problem
 from envs.scene import build_scene
-from envs.settle import SettleConfig, settle_placements
+from envs.settle import REASON_NAMES, SettleConfig, settle_placements
 
 
 def random_candidates(problem, batch: int, rng: np.random.Generator) -> np.ndarray:
@@ -30,20 +32,28 @@ def random_candidates(problem, batch: int, rng: np.random.Generator) -> np.ndarr
     return cands
 
 
-def bench(scene, backend: str, batch: int, steps: int, seed: int, fast_compile: bool) -> dict:
-    """Times one backend at one batch size; returns compile and run seconds and rate."""
+def bench(scenes, backend: str, batch: int, steps: int, seed: int, fast_compile: bool) -> dict:
+    """Times one backend at one batch size on scenes[0] (twice) and scenes[1] (once):
+    compile, run and next-scene seconds, rate, valid fraction and invalid reasons."""
     config = SettleConfig(backend=backend, max_steps=steps, min_steps=steps,
                           check_every=min(25, steps), fast_compile=fast_compile)
-    cands = random_candidates(scene.problem, batch, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed)
+    cands = [random_candidates(s.problem, batch, rng) for s in scenes[:2]]
     t0 = time.perf_counter()
-    jax.block_until_ready(settle_placements(scene, cands, config).positions)
+    jax.block_until_ready(settle_placements(scenes[0], cands[0], config).positions)
     first = time.perf_counter() - t0
     t0 = time.perf_counter()
-    result = settle_placements(scene, cands, config)
+    result = settle_placements(scenes[0], cands[0], config)
     jax.block_until_ready(result.positions)
     run = time.perf_counter() - t0
-    return {"compile_s": max(first - run, 0.0), "run_s": run, "per_s": batch / run,
-            "valid": float(np.mean(np.asarray(result.valid)))}
+    t0 = time.perf_counter()
+    jax.block_until_ready(settle_placements(scenes[1], cands[1], config).positions)
+    other = time.perf_counter() - t0
+    reasons = np.asarray(result.reason)
+    why = {REASON_NAMES[r]: int(np.sum(reasons == r)) for r in np.unique(reasons) if r}
+    return {"compile_s": max(first - run, 0.0), "run_s": run, "next_scene_s": other,
+            "per_s": batch / run, "valid": float(np.mean(np.asarray(result.valid))),
+            "why": " ".join(f"{k}:{v}" for k, v in why.items()) or "-"}
 
 
 def main(argv=None) -> None:
@@ -58,15 +68,17 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     if args.steps < 1 or min(args.batches) < 1 or args.objects < 1:
         raise ValueError("--steps, --batches and --objects must be >= 1")
-    scene = build_scene(generate_problem(args.seed, args.objects))
+    scenes = [build_scene(generate_problem(args.seed + k, args.objects)) for k in range(2)]
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), "
-          f"{args.objects} objects, {args.steps} steps of {scene.mj_model.opt.timestep} s")
-    print(f"{'backend':>7} {'batch':>6} {'compile s':>10} {'run s':>8} {'placements/s':>13} {'valid':>6}")
+          f"{args.objects} objects, {args.steps} steps of {scenes[0].mj_model.opt.timestep} s")
+    print(f"{'backend':>7} {'batch':>6} {'compile s':>10} {'run s':>8} {'next scene s':>13} "
+          f"{'placements/s':>13} {'valid':>6}  why invalid")
     for backend in args.backends:
         for batch in args.batches:
-            r = bench(scene, backend, batch, args.steps, args.seed, args.fast_compile)
+            r = bench(scenes, backend, batch, args.steps, args.seed, args.fast_compile)
             print(f"{backend:>7} {batch:>6} {r['compile_s']:>10.1f} {r['run_s']:>8.2f} "
-                  f"{r['per_s']:>13.1f} {r['valid']:>6.2f}", flush=True)
+                  f"{r['next_scene_s']:>13.2f} {r['per_s']:>13.1f} {r['valid']:>6.2f}  "
+                  f"{r['why']}", flush=True)
 
 
 if __name__ == "__main__":

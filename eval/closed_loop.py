@@ -23,8 +23,10 @@ expert always teleports (it is the ground truth the executor is measured against
 eval.bench_executor).
 
 Problems are batched: all episodes of one seed run in lockstep and every plan call plans
-`plan_batch` problems at once (`jax.vmap` of the jitted planner); observations and physics
-run per problem in C MuJoCo, which needs no per-scene compile.
+`plan_batch` problems at once (`jax.vmap` of the jitted planner); observations and the
+teleport settles run per problem in C MuJoCo. The Panda executions of one plan call run
+together (envs.executor.execute_many: with the MJX backend, one vmapped rollout over the
+problems' scenes, which share one compiled program, envs.mjx_stack).
 """
 
 from __future__ import annotations
@@ -200,10 +202,17 @@ def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
         elapsed = (time.perf_counter() - start) / len(idx)
         result = jax.tree.map(np.asarray, result)
         call += 1
+        requests = []  # Panda executions of this plan call, run together (one MJX rollout)
         for slot, i in enumerate(idx):
             plan_time[i] += elapsed
-            _execute(i, slot, result, problem_list[i], scenes[i], positions, budget, failed,
-                     steps, failure, traces[i], config, current[slot])
+            request = _execute(i, slot, result, problem_list[i], scenes[i], positions, budget,
+                               failed, steps, failure, traces[i], config, current[slot])
+            if request is not None:
+                requests.append(request)
+        if requests:
+            _execute_panda(requests, scenes, positions, budget, failed, steps, failure, traces,
+                           config)
+        for slot, i in enumerate(idx):
             max_failed = (problem_list[i].num_objects if config.max_failed_executions is None
                           else config.max_failed_executions)
             if solved(i) or budget[i] <= 0 or failed[i] > max_failed or result.done[slot]:
@@ -221,7 +230,8 @@ def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
 
 def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, failure,
              trace, config, observation=None):
-    """Teleports and settles (or has the Panda execute) problem i's planned action.
+    """Teleports and settles problem i's planned action, or returns the Panda executor's
+    request for it: (i, obj, points, mask, cost, centroid), see `_execute_panda`.
 
     `observation` is the current observation the plan was made from (its centroids are
     the reference of the placement points for the Panda executor).
@@ -239,9 +249,9 @@ def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, 
         raise RuntimeError(f"planner returned object {obj} for a {problem.num_objects}-object "
                            "problem")
     if config.executor == "panda":
-        _execute_panda(i, slot, obj, result, scene, positions, budget, failed, steps, failure,
-                       trace, config, observation)
-        return
+        if observation is None:
+            raise ValueError("the Panda executor needs the observation the plan was made from")
+        return (i, obj) + _placements(result, slot, obj, observation)
     delta = np.asarray(result.delta[slot], np.float64)
     out, k = _teleport(scene, positions[i], obj, delta[None], config)
     if k is None and config.placement_fallbacks and observation is not None:
@@ -294,20 +304,31 @@ def _placements(result, slot, obj, observation):
     return points, mask, cost, centroid
 
 
-def _execute_panda(i, slot, obj, result, scene, positions, budget, failed, steps, failure,
-                   trace, config, observation):
-    """The Panda executes the planned action: the delta first, then the placement points
-    (`_placements`)."""
-    if observation is None:
-        raise ValueError("the Panda executor needs the observation the plan was made from")
-    points, mask, cost, centroid = _placements(result, slot, obj, observation)
-    out = panda_executor.execute(scene, positions[i], obj, points, mask, cost,
-                                 config.executor_config, reference=centroid)
+def _execute_panda(requests, scenes, positions, budget, failed, steps, failure, traces,
+                   config):
+    """The Panda executes the planned actions `requests` [(i, obj, points, mask, cost,
+    centroid)] of several problems in one call (envs.executor.execute_many: one MJX rollout
+    for all): the delta first, then the placement points (`_placements`)."""
+    rows = [r[0] for r in requests]
+    # one rollout shape for every plan call (MJX compiles once per shape)
+    exec_config = dataclasses.replace(config.executor_config,
+                                      min_rows=max(config.executor_config.min_rows,
+                                                   config.plan_batch))
+    outs = panda_executor.execute_many(
+        [scenes[i] for i in rows], [positions[i] for i in rows], [r[1] for r in requests],
+        [r[2] for r in requests], [r[3] for r in requests], [r[4] for r in requests],
+        exec_config, references=[r[5] for r in requests])
+    for (i, obj, *_), out in zip(requests, outs):
+        _apply_execution(i, obj, out, scenes[i].problem, positions, budget, failed, steps,
+                         failure, traces[i])
+
+
+def _apply_execution(i, obj, out, problem, positions, budget, failed, steps, failure, trace):
+    """Problem i's state and counters after the Panda's execution `out` of object `obj`."""
     # The loop's state is positions with the problem's yaws (objects upright, as the
     # teleport protocol keeps them): objects left on the table top (e.g. a dropped one,
     # maybe tipped) stand upright on it at the xy where they ended.
     final = np.array(out.positions, np.float64)
-    problem = scene.problem
     on_table = np.all(np.abs(final[:, :2] - problem.table_center) <= problem.table_half_extents,
                       axis=1) & (final[:, 2] > problem.table_height - 0.05)
     final[on_table, 2] = problem.table_height

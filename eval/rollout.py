@@ -54,6 +54,8 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
                         "Panda (envs.executor)")
     p.add_argument("--executor-backend", choices=BACKENDS, default="c",
                    help="Panda executor physics: c (C MuJoCo, CPU) or mjx")
+    p.add_argument("--mjx-fast-compile", action="store_true",
+                   help="MJX executor: low XLA optimisation (compiles faster, steps slower)")
     p.add_argument("--out", default=None,
                    help="output directory (default results/eval, or results/eval_panda with "
                         "--executor panda)")
@@ -80,7 +82,8 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
             loop=dataclasses.replace(
                 LoopConfig(), plan_batch=a.plan_batch, horizon_mode=a.horizon,
                 executor=a.executor, placement_fallbacks=a.placement_fallbacks,
-                executor_config=ExecutorConfig(backend=a.executor_backend)))
+                executor_config=ExecutorConfig(backend=a.executor_backend,
+                                               fast_compile=a.mjx_fast_compile)))
     except ValueError as err:
         p.error(str(err))
 

@@ -205,3 +205,38 @@ def test_outcome_rules_on_synthetic_records(scene, spots):
     broken = qpos.copy()
     broken[0] = np.nan
     assert reason(held, qpos=broken) == "nan"
+
+
+def _second_scene():
+    """Another two-object problem (other meshes, same layout) and a free reachable spot."""
+    other = build_scene(generate_problem(5, 2))
+    p = other.problem
+    lo, hi = p.table_center - p.table_half_extents, p.table_center + p.table_half_extents
+    return other, np.array([[hi[0] - 0.08, lo[1] + 0.1, p.table_height]])
+
+
+def test_execute_many_runs_each_row_in_its_scene(scene, spots, moved):
+    other, free = _second_scene()
+    results = executor.execute_many([scene, other], [scene.problem.start_pos,
+                                                     other.problem.start_pos],
+                                    [0, 0], [spots[:1], free])
+    np.testing.assert_allclose(results[0].positions, moved.positions, atol=1e-9)  # C: exact
+    alone = executor.execute(other, other.problem.start_pos, 0, free)
+    np.testing.assert_allclose(results[1].positions, alone.positions, atol=1e-9)
+    with pytest.raises(ValueError, match="one entry per row"):
+        executor.execute_many([scene, other], [scene.problem.start_pos], [0, 0],
+                              [spots[:1], free])
+
+
+@needs_mjx
+@pytest.mark.timeout(1800)
+def test_mjx_rollout_over_two_scenes_agrees_with_c(scene, spots, moved):
+    other, free = _second_scene()
+    config = executor.ExecutorConfig(backend="mjx", fast_compile=True)
+    results = executor.execute_many([scene, other], [scene.problem.start_pos,
+                                                     other.problem.start_pos],
+                                    [0, 0], [spots[:1], free], config=config)
+    alone = executor.execute(other, other.problem.start_pos, 0, free)
+    assert [r.reason_name for r in results] == ["ok", alone.reason_name]
+    np.testing.assert_allclose(results[0].positions, moved.positions, atol=5e-3)
+    np.testing.assert_allclose(results[1].positions, alone.positions, atol=5e-3)

@@ -10,11 +10,12 @@ import pytest
 from envs import kinematics, settle
 from envs.camera import CameraConfig, make_observer
 from envs.executor_config import ExecutorConfig
-from envs.executor_mjx import _mjx_runner as executor_runner
+from envs.executor_mjx import lower_rollout
 from envs.executor_sim import _engine as executor_engine
 from envs.precision import float32_matmuls
 from envs.problems import generate_problem
 from envs.scene import build_scene
+from envs.settle_mjx import lower_settle
 
 HIGHEST = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
 
@@ -83,10 +84,17 @@ def test_camera_uses_full_precision(scene):
 
 
 @pytest.mark.timeout(300)
-def test_mjx_rollouts_lower_with_full_precision(scene):
+@pytest.mark.parametrize("stacked", [False, True])
+def test_mjx_rollouts_lower_with_full_precision(scene, stacked):
     config = settle.SettleConfig(backend="mjx", max_steps=20, min_steps=10, check_every=10)
-    _assert_lowered_highest(settle._mjx_runner(settle._engine(scene, config), config, 2,
-                                               lower_only=True))
-    exec_config = ExecutorConfig(backend="mjx")
-    _assert_lowered_highest(executor_runner(executor_engine(scene, exec_config), 2, 8,
-                                            exec_config, lower_only=True))
+    engine = settle._engine(scene, config)
+    models = settle.stack_models([engine.mjx_model] * 2) if stacked else engine.mjx_model
+    qpos = np.repeat(scene.home_qpos[None], 2, axis=0)
+    _assert_lowered_highest(lower_settle(models, [0, 1], qpos, [0.3, 0.3], engine.layout,
+                                         config, stacked))
+    exec_engine = executor_engine(scene, ExecutorConfig(backend="mjx"))
+    other = executor_engine(build_scene(generate_problem(4, 2, "test")),
+                            ExecutorConfig(backend="mjx"))
+    engines = [exec_engine, other] if stacked else [exec_engine, exec_engine]
+    ctrls = [np.zeros((8, 9))] * 2
+    _assert_lowered_highest(lower_rollout(engines, qpos, ctrls, [0, 1]))

@@ -91,6 +91,44 @@ def test_mjx_backend_agrees_with_c(mjx_result, c_result, candidates):
     assert np.isfinite(np.asarray(mjx_result.positions)).all()
 
 
+@pytest.fixture(scope="module")
+def other_scene():
+    """A second two-object problem: other meshes, the same layout."""
+    return build_scene(generate_problem(5, 2))
+
+
+def test_settle_scenes_matches_one_scene_at_a_time(scene, other_scene, candidates, c_result):
+    config = settle.SettleConfig(backend="c")
+    start = other_scene.problem.start_pos
+    other = np.repeat(start[None], 2, axis=0)
+    other[1, 1] += [0.0, 0.0, 0.02]  # a short drop of object 1
+    results = settle.settle_scenes([scene, other_scene], [candidates, other], config)
+    alone = settle.settle_placements(other_scene, other, config)
+    for got, ref in ((results[0], c_result), (results[1], alone)):
+        np.testing.assert_array_equal(np.asarray(got.reason), np.asarray(ref.reason))
+        np.testing.assert_allclose(np.asarray(got.positions), np.asarray(ref.positions))
+    with pytest.raises(ValueError, match="S >= 1 scenes"):
+        settle.settle_scenes([scene, other_scene], [candidates], config)
+    three = build_scene(generate_problem(0, 3))
+    with pytest.raises(ValueError, match="layout"):
+        settle.settle_scenes([scene, three], [candidates, three.problem.start_pos[None]],
+                             settle.SettleConfig(backend="mjx"))
+
+
+@needs_mjx
+@pytest.mark.timeout(1800)
+def test_mjx_settles_two_scenes_in_one_program(scene, other_scene, candidates, c_result):
+    config = settle.SettleConfig(backend="mjx", fast_compile=True)
+    start = other_scene.problem.start_pos
+    results = settle.settle_scenes([scene, other_scene], [candidates, start[None]], config)
+    np.testing.assert_array_equal(np.asarray(results[0].reason), EXPECTED)
+    for b in (0, 3, 4):
+        np.testing.assert_allclose(np.asarray(results[0].positions[b]),
+                                   np.asarray(c_result.positions[b]), atol=2e-3)
+    assert results[1].reason_names() == ["ok"]
+    np.testing.assert_allclose(np.asarray(results[1].positions[0]), start, atol=2e-3)
+
+
 @pytest.mark.timeout(120)
 def test_still_moving_and_drop(scene):
     p = scene.problem

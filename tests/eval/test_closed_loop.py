@@ -105,8 +105,11 @@ def test_panda_executor_moves_or_keeps_the_budget():
         steps, failure = [0], [None]
         trace = closed_loop.Trace([positions[0].copy()], [], [])
         result = _fake_plan(0, delta, np.zeros((4, 3)), np.zeros(4, bool), np.full(4, np.inf))
-        closed_loop._execute(0, 0, result, problem, scene, positions, budget, failed, steps,
-                             failure, trace, config, observation)
+        request = closed_loop._execute(0, 0, result, problem, scene, positions, budget, failed,
+                                       steps, failure, trace, config, observation)
+        assert request is not None and trace.events == []  # the loop executes it later
+        closed_loop._execute_panda([request], [scene], positions, budget, failed, steps,
+                                   failure, [trace], config)
         return positions[0], budget[0], failed[0], steps[0], failure[0], trace
 
     pos, budget, failed, steps, failure, trace = run(free - problem.start_pos[0])
@@ -142,8 +145,8 @@ def test_teleport_falls_back_to_the_placement_points():
         config = closed_loop.LoopConfig(placement_fallbacks=fallbacks)
         positions, budget, failed, steps, failure = [problem.start_pos.copy()], [4], [0], [0], [None]
         trace = closed_loop.Trace([positions[0].copy()], [], [])
-        closed_loop._execute(0, 0, result, problem, scene, positions, budget, failed, steps,
-                             failure, trace, config, observation)
+        assert closed_loop._execute(0, 0, result, problem, scene, positions, budget, failed,
+                                    steps, failure, trace, config, observation) is None
         return positions[0], budget[0], failed[0], steps[0], failure[0], trace.events
 
     pos, budget, failed, steps, failure, events = run(0)  # the paper: one try
