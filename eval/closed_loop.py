@@ -193,6 +193,22 @@ def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
         idx = [i for i in range(count) if active[i]][: config.plan_batch]
         padded = idx + [idx[-1]] * (config.plan_batch - len(idx))
         current = [observe(scenes[i], positions[i]) for i in padded]
+        # The planner needs every object in view (as many as in the target); an episode
+        # whose object left the view (e.g. knocked off the table) ends here.
+        keep = [k for k, i in enumerate(idx)
+                if int(np.sum(current[k].mask)) == int(np.sum(targets[i].mask))]
+        if len(keep) < len(idx):
+            for k in set(range(len(idx))) - set(keep):
+                active[idx[k]] = False
+                failure[idx[k]] = "object_lost"
+                traces[idx[k]].events.append("object_lost")
+                if progress is not None:
+                    progress.update(1)
+            if not keep:
+                continue
+            idx, current = [idx[k] for k in keep], [current[k] for k in keep]
+            padded = idx + [idx[-1]] * (config.plan_batch - len(idx))
+            current += [current[-1]] * (config.plan_batch - len(idx))
         batch_cur = jax.tree.map(lambda *xs: np.stack(xs), *current)
         batch_tgt = jax.tree.map(lambda *xs: np.stack(xs), *[targets[i] for i in padded])
         keys = jax.random.split(jax.random.fold_in(key, call), config.plan_batch)

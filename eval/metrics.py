@@ -28,6 +28,7 @@ FAILURE_CAUSES = (
     "no_collision_free_placement",  # the planner found no collision-free candidate
     "physics_invalid_placement",  # the placement was rejected or blew up in simulation
     "wrong_object_matching",  # the alignment paired objects wrongly
+    "object_lost",  # an object left the camera's view (e.g. knocked off the table)
 )
 
 

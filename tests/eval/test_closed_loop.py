@@ -3,6 +3,7 @@
 import dataclasses
 import json
 
+import jax
 import numpy as np
 import pytest
 
@@ -199,3 +200,21 @@ def test_plan_overrides_reach_the_plan_config():
     plan = _base_plan_config(config, ModelConfig(), 8)
     assert plan.pair_budget == 32 and plan.num_candidates == 16  # the cpu preset otherwise
     assert _base_plan_config(parse_args([]), ModelConfig(), 8).pair_budget == 16
+
+
+def test_object_out_of_view_ends_the_episode():
+    from envs.problems import generate_problem
+
+    problem = generate_problem(3, 2, "test")
+    start = problem.start_pos.copy()
+    start[1, :2] = problem.table_center + problem.table_half_extents + 1.0  # off the table
+    lost = dataclasses.replace(problem, start_pos=start)
+
+    def never_plans(*args):
+        raise AssertionError("the planner must not see an observation with a missing object")
+
+    episodes, traces = closed_loop.run_learned(
+        "nerp", never_plans, 0, [lost], closed_loop.LoopConfig(plan_batch=2),
+        jax.random.key(0), max_objects=2)
+    assert episodes[0].failure == "object_lost" and episodes[0].steps == 0
+    assert traces[0].events == ["object_lost"]
