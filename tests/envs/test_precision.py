@@ -42,8 +42,9 @@ def _assert_all_highest(precisions):
 def _assert_lowered_highest(lowered):
     lines = [l for l in lowered.as_text().splitlines() if "stablehlo.dot_general" in l]
     assert lines, "no matmul lowered"
-    # MJX pins some of its own matmuls to HIGH (3-pass); none may stay at the default
-    bad = [l for l in lines if not re.search(r"precision = \[HIGH(EST)?, HIGH(EST)?\]", l)]
+    # MJX asks for HIGH in its convex collisions (reduced precision on GPUs); envs.precision
+    # raises those to HIGHEST too, so every lowered matmul must be HIGHEST
+    bad = [l for l in lines if not re.search(r"precision = \[HIGHEST, HIGHEST\]", l)]
     assert not bad, bad[:3]
 
 
@@ -57,6 +58,16 @@ def test_decorator_sets_precision_and_keeps_values():
     _assert_all_highest(_dot_precisions(jax.make_jaxpr(wrapped)(a, a.T)))
     np.testing.assert_array_equal(jax.jit(wrapped)(a, a.T), np.asarray(a) @ np.asarray(a).T)
     assert wrapped.__name__ == "product"
+
+
+def test_mjx_convex_collision_dots_are_raised_to_highest():
+    from mujoco.mjx._src import collision_convex
+
+    a = jnp.ones((4, 3))
+    high = lambda x: collision_convex.jp.dot(x, x.T, precision=jax.lax.Precision.HIGH)  # noqa: E731
+    _assert_all_highest(_dot_precisions(jax.make_jaxpr(high)(a)))
+    assert collision_convex.jp.cross is jnp.cross  # everything else is jax.numpy itself
+    np.testing.assert_allclose(high(a), np.full((4, 4), 3.0))
 
 
 def test_kinematics_and_reachability_use_full_precision():
