@@ -18,8 +18,8 @@ scenes (for a batch of problems). The steps, and where they live:
 4. Simulation, one control schedule, two backends with the same model and outcome rules
    (envs.executor_sim: the executor's MuJoCo model, `classify`):
    "c"   C MuJoCo (envs.executor_sim), one execution at a time; fast on a CPU (tests, CI).
-   "mjx" MJX (envs.executor_mjx): `execute_many` / `execute_batch` vmap B executions (of B scenes of
-         one layout, or of one scene) in one jitted rollout; for the GPU.
+   "mjx" MJX (envs.executor_mjx): `execute_many` / `execute_batch` vmap B executions (of
+         B scenes of one layout, or of one scene) in one jitted rollout; for the GPU.
 5. Outcome: REASON_NAMES, "ok" or the first failure that applies (`classify`).
 
 Placement points are reference points of the moved object (the planner's are observed

@@ -372,7 +372,8 @@ def _classify(scene, batch: _Batch, q_end, v_end, depth, steps, config: SettleCo
     centre, half = np.asarray(problem.table_center), np.asarray(problem.table_half_extents)
     outside = np.any(np.abs(settled[..., :2] - centre) > half, axis=-1)
     fell = outside | (settled[..., 2] < problem.table_height - config.fall_tol)  # [B, n]
-    pushed = np.linalg.norm(settled[..., :2] - positions[..., :2], axis=-1) > config.max_displacement
+    shift = np.linalg.norm(settled[..., :2] - positions[..., :2], axis=-1)
+    pushed = shift > config.max_displacement
     interpenetrating = (depth > config.penetration_tol) | np.any(pushed & ~fell, axis=1)
     lin_idx, ang_idx = _velocity_index(engine.dof_adr)
     moving = ~np.array([_at_rest(v, lin_idx, ang_idx, config) for v in v_end], dtype=bool)
@@ -473,7 +474,8 @@ def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), move
         raise ValueError(f"settle_scenes needs S >= 1 scenes and S entries of positions, moved "
                          f"and current_positions; got {count}, {len(positions)}, {len(moved)}, "
                          f"{len(current)}")
-    batches = [_prepare(s, p, config, m, c) for s, p, m, c in zip(scenes, positions, moved, current)]
+    batches = [_prepare(s, p, config, m, c)
+               for s, p, m, c in zip(scenes, positions, moved, current)]
     if config.backend != "mjx":
         return [_classify(s, b, *_run_c(b.engine, config, b.qpos), config)
                 for s, b in zip(scenes, batches)]
