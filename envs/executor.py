@@ -12,7 +12,8 @@ scenes (for a batch of problems). The steps, and where they live:
    slots and off-table spots skipped); for each, the grasps and the two equivalent hand
    yaws (a half turn apart) are tried; the first whose whole Cartesian path (pre-grasp,
    grasp, lift, transfer, lower, retreat) has top-down IK solutions and passes a static
-   collision check (envs.executor_path) is executed. None: "unreachable", nothing moves.
+   collision check (envs.executor_path) is executed. None: "unreachable" (no IK path) or
+   "path_blocked" (IK paths exist, each collides), nothing moves.
 3. Trajectory (envs.executor_path.control_schedule): joint targets per physics step along
    that path, through the phases PHASES (envs.executor_config, with ExecutorConfig).
 4. Simulation, one control schedule, two backends with the same model and outcome rules
@@ -44,8 +45,8 @@ import numpy as np
 # the tests) stay importable from here.
 from envs.batching import bucket_size
 from envs.executor_config import (  # noqa: F401
-    ARM_COLLIDED, BACKENDS, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PHASES, REASON_NAMES,
-    TOO_WIDE, UNREACHABLE, ExecutorConfig)
+    ARM_COLLIDED, BACKENDS, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PATH_BLOCKED, PHASES,
+    REASON_NAMES, TOO_WIDE, UNREACHABLE, ExecutorConfig)
 from envs.executor_mjx import _run_mjx
 from envs.executor_path import (
     _key_poses, _path_collides, _path_points, _plan_candidates_jit, _transfer_heights,
@@ -93,7 +94,7 @@ class ExecResult:
 class Plan:
     """One execution ready to simulate (or the reason it cannot be)."""
 
-    reason: int  # OK, UNREACHABLE or TOO_WIDE
+    reason: int  # OK, UNREACHABLE, PATH_BLOCKED or TOO_WIDE
     placement: int  # chosen placement slot (-1 if none)
     target: np.ndarray  # f64[3] bottom-centre target of the object (NaN if none)
     grasp: Grasp  # the grasp
@@ -145,7 +146,7 @@ def _validate(scene, positions, obj, placement_points, placement_mask, cost_map,
 
 
 def _no_plan(reason: int, grasp: Grasp) -> Plan:
-    """A Plan that executes nothing (UNREACHABLE or TOO_WIDE), reporting `grasp`."""
+    """A Plan that executes nothing (UNREACHABLE, PATH_BLOCKED or TOO_WIDE), with `grasp`."""
     return Plan(reason, -1, np.full(3, np.nan), grasp, grasp.yaw, None, None, None, None)
 
 
@@ -157,8 +158,8 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
     Placements are taken in cost order; for each, the grasp axes (narrowest first) and the
     two hand yaws are tried; the first whose whole path has IK solutions and passes the
     static collision check (`_path_collides`) is planned; placements off the table top are
-    skipped. None: UNREACHABLE (no reachable, collision-free path to an on-table
-    placement); every axis wider than the open gripper: TOO_WIDE.
+    skipped. None: UNREACHABLE (no path with IK solutions to an on-table placement) or
+    PATH_BLOCKED (some, but each collides); every axis wider than the open gripper: TOO_WIDE.
 
     Args: as `execute`; `points` f[P,3] the object's cloud (world, m), by default its
     hull vertices at `positions[obj]` (the simulator's ground truth).
@@ -211,6 +212,7 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
 
     # Placements in cost order; per placement, every grasp axis. Axes are solved lazily
     # (one vmapped IK call each), the next only when no earlier axis gave a path.
+    blocked = False  # an IK path existed but collided
     for k in np.flatnonzero(on_table):
         for axis in range(len(fits)):
             grasp, place_tcp, transfer_z, yaws, q, ok = solve(axis)
@@ -225,11 +227,12 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
                 opening = finger_opening(grasp.width, config)
                 if _path_collides(engine, base_qpos, obj, q[k, y], path_tcp, grasp, per,
                                   config.path_clearance, config.held_penetration_tol, opening):
+                    blocked = True
                     continue
                 ctrl, phase_end = control_schedule(engine, q[k, y], per, opening)
                 return Plan(OK, order[k], targets[k], grasp, float(yaws[y]), q[k, y], ctrl,
                             phase_end, keys)
-    return _no_plan(UNREACHABLE, fits[0])
+    return _no_plan(PATH_BLOCKED if blocked else UNREACHABLE, fits[0])
 
 
 def _result(plan: Plan, reason, positions, obj, steps, start) -> ExecResult:

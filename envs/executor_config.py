@@ -10,9 +10,13 @@ from dataclasses import dataclass, field
 
 from envs import kinematics
 
-OK, UNREACHABLE, TOO_WIDE, GRASP_SLIPPED, DROPPED_EARLY, ARM_COLLIDED, NAN = range(7)
+(OK, UNREACHABLE, TOO_WIDE, GRASP_SLIPPED, DROPPED_EARLY, ARM_COLLIDED, NAN,
+ PATH_BLOCKED) = range(8)
+# unreachable: no placement has IK solutions along its path; path_blocked: some do, but
+# each such path fails the static collision check (the arm or the carried object would hit
+# the table or another object).
 REASON_NAMES = ("ok", "unreachable", "too_wide", "grasp_slipped", "dropped_early",
-                "arm_collided", "nan")
+                "arm_collided", "nan", "path_blocked")
 PHASES = ("approach", "descend", "close", "lift", "transfer", "lower", "release",
           "retreat", "home", "settle")
 BACKENDS = ("c", "mjx")

@@ -52,6 +52,16 @@ def test_unreachable_placement_moves_nothing(scene, spots):
     np.testing.assert_array_equal(result.positions, start)
 
 
+def test_placement_inside_another_object_is_path_blocked(scene, spots):
+    start = scene.problem.start_pos
+    inside = start[1:2].copy()  # object 0 onto object 1's spot: IK fine, the path collides
+    plan = executor.plan_execution(scene, start, 0, inside)
+    assert executor.REASON_NAMES[plan.reason] == "path_blocked"
+    # with a free spot among the placements the blocked one is skipped, not fatal
+    plan = executor.plan_execution(scene, start, 0, np.concatenate([inside, spots[:1]]))
+    assert plan.reason == executor.OK and plan.placement == 1
+
+
 def test_lowest_cost_reachable_placement_is_chosen(scene, spots):
     start = scene.problem.start_pos
     points = spots[[2, 0, 1]]  # out of reach (cost 0), free (cost 2), second (cost 1)
