@@ -10,8 +10,6 @@ model. For the GPU: compiling convex-mesh collisions takes minutes on a small CP
 
 from __future__ import annotations
 
-import weakref
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,20 +18,8 @@ from envs.batching import padded_rows
 from envs.executor_config import ExecutorConfig
 from envs.executor_sim import _arm_hits, _Engine, _other_geoms
 from envs.mjx_programs import compiled_program, contact
-from envs.mjx_stack import canonical_model, stack_models
+from envs.mjx_stack import cached_canonical_model, stack_models
 from envs.precision import float32_matmuls
-
-_CANONICAL: dict = {}
-
-
-def _canonical(engine: _Engine):
-    """The engine's canonical MJX model (built on first use, dropped with the engine)."""
-    key = id(engine)
-    if key not in _CANONICAL:
-        _CANONICAL[key] = canonical_model(engine.model)
-        weakref.finalize(engine, _CANONICAL.pop, key, None)
-    return _CANONICAL[key]
-
 
 def _rollout(arm: tuple, site: int, stacked: bool):
     """f(models, scene_index int[B], qpos f[B,nq], ctrl f[B,T,nu], body int[B],
@@ -66,12 +52,13 @@ def _rollout(arm: tuple, site: int, stacked: bool):
 
 
 def _arguments(engines, qpos0, ctrls, objs, min_rows: int = 1):
-    """(models, stacked, program arguments) for rows with engines[b], padded to a bucket."""
+    """(stacked, program arguments) for rows with engines[b], padded to a bucket of at
+    least `min_rows`; stacked: the rows come from several scenes (models are gathered)."""
     unique = list({id(e): e for e in engines}.values())
     stacked = len(unique) > 1
     slot = {id(e): i for i, e in enumerate(unique)}
-    models = (stack_models([_canonical(e) for e in unique]) if stacked
-              else _canonical(unique[0]))
+    models = (stack_models([cached_canonical_model(e.model) for e in unique]) if stacked
+              else cached_canonical_model(unique[0].model))
     # Pad the batch to a power of two (repeating the last row) to limit recompiles.
     rows = padded_rows(len(ctrls), min_rows)
     first = unique[0]
@@ -85,11 +72,15 @@ def _arguments(engines, qpos0, ctrls, objs, min_rows: int = 1):
     return stacked, args
 
 
+def _program_options(engine: _Engine, stacked: bool) -> tuple:
+    """(arm geom mask, TCP site, stacked): what the rollout closes over, its cache key."""
+    return tuple(bool(a) for a in engine.arm_geoms), int(engine.tcp_site), stacked
+
+
 def lower_rollout(engines, qpos0, ctrls, objs):
     """The lowered (uncompiled) rollout, for inspection (e.g. matmul precisions)."""
     stacked, args = _arguments(engines, qpos0, ctrls, objs)
-    arm = tuple(bool(a) for a in engines[0].arm_geoms)
-    return jax.jit(_rollout(arm, engines[0].tcp_site, stacked)).lower(*args)
+    return jax.jit(_rollout(*_program_options(engines[0], stacked))).lower(*args)
 
 
 def _run_mjx(engines, qpos0: np.ndarray, ctrls: list, objs, config: ExecutorConfig
@@ -103,9 +94,7 @@ def _run_mjx(engines, qpos0: np.ndarray, ctrls: list, objs, config: ExecutorConf
     if len({len(c) for c in ctrls}) != 1:
         raise ValueError("the MJX executor needs control schedules of one length")
     stacked, args = _arguments(engines, qpos0, ctrls, objs, config.min_rows)
-    arm = tuple(bool(a) for a in engines[0].arm_geoms)
-    site = int(engines[0].tcp_site)
-    run = compiled_program("executor", _rollout(arm, site, stacked), args, config.fast_compile,
-                           (arm, site, stacked))
+    options = _program_options(engines[0], stacked)
+    run = compiled_program("executor", _rollout(*options), args, config.fast_compile, options)
     res = [np.asarray(r, np.float64) for r in run(*args)]
     return [tuple(r[b] for r in res) for b in range(len(ctrls))]

@@ -23,6 +23,7 @@ in it (use the MuJoCo model's ids).
 from __future__ import annotations
 
 import dataclasses
+import weakref
 from typing import NamedTuple, Sequence
 
 import jax
@@ -120,6 +121,24 @@ def _same(x, y) -> bool:
     if isinstance(x, (tuple, list)) and isinstance(y, (tuple, list)):
         return len(x) == len(y) and all(_same(a, b) for a, b in zip(x, y))
     return type(x) is type(y) and x == y
+
+
+_CANONICAL: dict = {}
+
+
+def cached_canonical_model(model: mujoco.MjModel) -> mjx.Model:
+    """`canonical_model(model)`, built on first use and kept while `model` lives (so
+    backends that never run MJX never pay for `mjx.put_model`)."""
+    key = id(model)
+    if key not in _CANONICAL:
+        _CANONICAL[key] = canonical_model(model)
+        weakref.finalize(model, _CANONICAL.pop, key, None)
+    return _CANONICAL[key]
+
+
+def cached_models() -> int:
+    """Number of canonical models held by `cached_canonical_model`."""
+    return len(_CANONICAL)
 
 
 def layout_difference(a: mjx.Model, b: mjx.Model) -> str | None:

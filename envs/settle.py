@@ -52,7 +52,7 @@ import numpy as np
 from flax import struct
 
 from envs import kinematics, panda
-from envs.mjx_stack import canonical_model, stack_models
+from envs.mjx_stack import cached_canonical_model, stack_models
 from envs.precision import float32_matmuls
 from envs.problems import ProblemConfig
 from envs.settle_mjx import SettleLayout, chunks as _chunks, mjx_settle
@@ -111,7 +111,6 @@ class _Engine:
     """Per-Scene state built once: settle model, MJX model, ids and the arm's base."""
 
     model: mujoco.MjModel  # settle model (copy of the scene's, far arm geoms culled)
-    mjx_model: object  # envs.mjx_stack.canonical_model(model): shared by a layout
     layout: SettleLayout  # the addresses the MJX program closes over
     qpos_adr: np.ndarray  # int[n] object free-joint qpos starts
     dof_adr: np.ndarray  # int[n] object dof starts
@@ -192,7 +191,6 @@ def _build_engine(scene, cull_margin: float) -> _Engine:
         ctrl=tuple(float(c) for c in ctrl))
     return _Engine(
         model=settle_model,
-        mjx_model=canonical_model(settle_model),
         layout=layout,
         qpos_adr=np.asarray(scene.obj_qpos_adr),
         dof_adr=np.asarray(scene.obj_dof_adr),
@@ -442,8 +440,9 @@ def settle_placements(
     batch = _prepare(scene, positions, config, moved, current_positions)
     engine = batch.engine
     if config.backend == "mjx":
-        out = mjx_settle(engine.mjx_model, np.zeros(len(batch.qpos), np.int32), batch.qpos,
-                         _fallen_z(batch, config), engine.layout, config, stacked=False)
+        out = mjx_settle(cached_canonical_model(engine.model), np.zeros(len(batch.qpos), np.int32),
+                         batch.qpos, _fallen_z(batch, config), engine.layout, config,
+                         stacked=False)
     else:
         out = _run_c(engine, config, batch.qpos)
     return _classify(scene, batch, *out, config)
@@ -483,7 +482,7 @@ def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), move
     if len(layouts) > 1:
         raise ValueError("settle_scenes needs scenes of one layout (the same object count) for "
                          f"the MJX backend; got {len(layouts)} layouts")
-    models = stack_models([b.engine.mjx_model for b in batches])
+    models = stack_models([cached_canonical_model(b.engine.model) for b in batches])
     scene_index = np.concatenate([np.full(len(b.qpos), s) for s, b in enumerate(batches)])
     q_end, v_end, depth, steps = mjx_settle(
         models, scene_index, np.concatenate([b.qpos for b in batches]),

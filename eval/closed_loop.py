@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import jax
 import numpy as np
@@ -247,7 +247,7 @@ def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
 def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, failure,
              trace, config, observation=None):
     """Teleports and settles problem i's planned action, or returns the Panda executor's
-    request for it: (i, obj, points, mask, cost, centroid), see `_execute_panda`.
+    request for it (a PandaRequest, run by `_execute_panda`).
 
     `observation` is the current observation the plan was made from (its centroids are
     the reference of the placement points for the Panda executor).
@@ -267,7 +267,7 @@ def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, 
     if config.executor == "panda":
         if observation is None:
             raise ValueError("the Panda executor needs the observation the plan was made from")
-        return (i, obj) + _placements(result, slot, obj, observation)
+        return PandaRequest(i, obj, *_placements(result, slot, obj, observation))
     delta = np.asarray(result.delta[slot], np.float64)
     out, k = _teleport(scene, positions[i], obj, delta[None], config)
     if k is None and config.placement_fallbacks and observation is not None:
@@ -320,23 +320,34 @@ def _placements(result, slot, obj, observation):
     return points, mask, cost, centroid
 
 
+class PandaRequest(NamedTuple):
+    """One planned action for the Panda executor (world frame, m)."""
+
+    problem: int  # index of the problem in the loop
+    obj: int  # the object to move
+    points: np.ndarray  # f64[1+K,3] placements: the planned delta first, then the planner's
+    mask: np.ndarray  # bool[1+K] valid placements
+    cost: np.ndarray  # f64[1+K] cost of each placement, lowest tried first
+    centroid: np.ndarray  # f64[3] the object's observed centroid (reference of the points)
+
+
 def _execute_panda(requests, scenes, positions, budget, failed, steps, failure, traces,
                    config):
-    """The Panda executes the planned actions `requests` [(i, obj, points, mask, cost,
-    centroid)] of several problems in one call (envs.executor.execute_many: one MJX rollout
-    for all): the delta first, then the placement points (`_placements`)."""
-    rows = [r[0] for r in requests]
+    """The Panda executes the planned actions `requests` (PandaRequest) of several problems
+    in one call (envs.executor.execute_many: one MJX rollout for all): the delta first, then
+    the placement points (`_placements`)."""
+    rows = [r.problem for r in requests]
     # one rollout shape for every plan call (MJX compiles once per shape)
     exec_config = dataclasses.replace(config.executor_config,
                                       min_rows=max(config.executor_config.min_rows,
                                                    config.plan_batch))
     outs = panda_executor.execute_many(
-        [scenes[i] for i in rows], [positions[i] for i in rows], [r[1] for r in requests],
-        [r[2] for r in requests], [r[3] for r in requests], [r[4] for r in requests],
-        exec_config, references=[r[5] for r in requests])
-    for (i, obj, *_), out in zip(requests, outs):
-        _apply_execution(i, obj, out, scenes[i].problem, positions, budget, failed, steps,
-                         failure, traces[i])
+        [scenes[i] for i in rows], [positions[i] for i in rows], [r.obj for r in requests],
+        [r.points for r in requests], [r.mask for r in requests], [r.cost for r in requests],
+        exec_config, references=[r.centroid for r in requests])
+    for r, out in zip(requests, outs):
+        _apply_execution(r.problem, r.obj, out, scenes[r.problem].problem, positions, budget,
+                         failed, steps, failure, traces[r.problem])
 
 
 def _apply_execution(i, obj, out, problem, positions, budget, failed, steps, failure, trace):

@@ -99,7 +99,8 @@ def test_camera_uses_full_precision(scene):
 def test_mjx_rollouts_lower_with_full_precision(scene, stacked):
     config = settle.SettleConfig(backend="mjx", max_steps=20, min_steps=10, check_every=10)
     engine = settle._engine(scene, config)
-    models = settle.stack_models([engine.mjx_model] * 2) if stacked else engine.mjx_model
+    model = settle.cached_canonical_model(engine.model)
+    models = settle.stack_models([model] * 2) if stacked else model
     qpos = np.repeat(scene.home_qpos[None], 2, axis=0)
     _assert_lowered_highest(lower_settle(models, [0, 1], qpos, [0.3, 0.3], engine.layout,
                                          config, stacked))

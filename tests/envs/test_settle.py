@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from envs import kinematics, settle
+from envs import kinematics, mjx_stack, settle
 from envs.problems import generate_problem
 from envs.scene import build_scene, object_qpos
 
@@ -99,6 +99,7 @@ def other_scene():
 
 def test_settle_scenes_matches_one_scene_at_a_time(scene, other_scene, candidates, c_result):
     config = settle.SettleConfig(backend="c")
+    held = mjx_stack.cached_models()
     start = other_scene.problem.start_pos
     other = np.repeat(start[None], 2, axis=0)
     other[1, 1] += [0.0, 0.0, 0.02]  # a short drop of object 1
@@ -107,6 +108,7 @@ def test_settle_scenes_matches_one_scene_at_a_time(scene, other_scene, candidate
     for got, ref in ((results[0], c_result), (results[1], alone)):
         np.testing.assert_array_equal(np.asarray(got.reason), np.asarray(ref.reason))
         np.testing.assert_allclose(np.asarray(got.positions), np.asarray(ref.positions))
+    assert mjx_stack.cached_models() == held  # the C backend builds no MJX model
     with pytest.raises(ValueError, match="S >= 1 scenes"):
         settle.settle_scenes([scene, other_scene], [candidates], config)
     three = build_scene(generate_problem(0, 3))
