@@ -49,7 +49,7 @@ from envs.executor_config import (  # noqa: F401
     REASON_NAMES, TOO_WIDE, UNREACHABLE, ExecutorConfig)
 from envs.executor_mjx import _run_mjx
 from envs.executor_path import (
-    _key_poses, _path_collides, _path_points, _plan_candidates_jit, _transfer_heights,
+    StaticCheck, _key_poses, _path_points, _plan_candidates_jit, _transfer_heights,
     control_schedule)
 from envs.executor_sim import _engine, _run_c, classify
 from envs.grasp import (  # noqa: F401
@@ -157,7 +157,7 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
 
     Placements are taken in cost order; for each, the grasp axes (narrowest first) and the
     two hand yaws are tried; the first whose whole path has IK solutions and passes the
-    static collision check (`_path_collides`) is planned; placements off the table top are
+    static collision check (`StaticCheck`) is planned; placements off the table top are
     skipped. None: UNREACHABLE (no path with IK solutions to an on-table placement) or
     PATH_BLOCKED (some, but each collides); every axis wider than the open gripper: TOO_WIDE.
 
@@ -213,6 +213,7 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
     # Placements in cost order; per placement, every grasp axis. Axes are solved lazily
     # (one vmapped IK call each), the next only when no earlier axis gave a path.
     blocked = False  # an IK path existed but collided
+    check = StaticCheck(engine, base_qpos, obj, config)
     for k in np.flatnonzero(on_table):
         for axis in range(len(fits)):
             grasp, place_tcp, transfer_z, yaws, q, ok = solve(axis)
@@ -225,8 +226,7 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
                 path_tcp = np.asarray(_path_points(jnp.asarray(keys - base), per),
                                       np.float64) + base
                 opening = finger_opening(grasp.width, config)
-                if _path_collides(engine, base_qpos, obj, q[k, y], path_tcp, grasp, per,
-                                  config.path_clearance, config.held_penetration_tol, opening):
+                if check.path_collides((axis, y), q[k, y], path_tcp, grasp, per, opening):
                     blocked = True
                     continue
                 ctrl, phase_end = control_schedule(engine, q[k, y], per, opening)

@@ -5,7 +5,7 @@ vertical descents and lifts and a transfer above the objects near it (`_transfer
 along an arc about the base, linear in radius, azimuth and height; the path is solved by
 warm-started top-down IK (envs.kinematics.ik_top_down, a lax.scan), vmapped over the
 placements and the two hand yaws (`_plan_candidates_jit`), and checked statically against
-the table and the other objects (`_path_collides`). `control_schedule` interpolates the
+the table and the other objects (`StaticCheck`). `control_schedule` interpolates the
 arm's position targets between the IK solutions with a cosine time profile, plus a
 velocity feed-forward; the fingers open, close and open on the same clock. Phases: PHASES;
 the arm ends at home, out of the camera's way.
@@ -117,56 +117,103 @@ def _transfer_heights(grasp: Grasp, place_tcp, positions, others, radius, obj, h
     return np.maximum(floor, tallest + config.transfer_clearance + bottom_below_tcp)
 
 
-def _path_collides(engine: _Engine, base_qpos, obj, path_q, path_tcp, grasp: Grasp,
-                   per_segment: int, clearance: float, held_tol: float, opening: float) -> bool:
-    """Static check of a planned path: arm or carried object too close to the others.
+class StaticCheck:
+    """Static collision check of one object's candidate paths in one scene state.
 
     Poses: a few joint-space points from home to the pre-grasp and back, and every IK
     point of the Cartesian path (fingers open before the grasp and after the place,
     closed to the object's width while carrying it, which moves with the TCP). A contact
-    counts when an arm geom comes within `clearance` of another object or touches the
-    table, or the carried object penetrates another deeper than `held_tol` (the settle
-    check's tolerance: planned placements may touch their neighbours).
+    counts when an arm geom comes within `path_clearance` of another object or touches the
+    table, or the carried object penetrates another deeper than `held_penetration_tol`
+    (the settle check's tolerance: planned placements may touch their neighbours) or than
+    it already does at rest, whichever is deeper (lifting moves it out of that overlap).
+
+    The poses up to the grasp (the pick) depend on the grasp and the hand yaw only, not on
+    the placement: their verdict is computed once per `pick_key` and reused.
     """
-    m, d = engine.check_model, engine.check_data
-    arm_adr, finger_adr = engine.panda_qpos_adr[:7], engine.panda_qpos_adr[7:]
-    obj_adr = engine.obj_qpos_adr[obj] + np.arange(3)
-    obj0 = base_qpos[obj_adr].copy()
-    held_geom = engine.obj_geoms[obj]
-    others = _other_geoms(engine, obj)
-    table = engine.table_geom
-    lin = np.linspace(0.0, 1.0, 5)[1:-1, None]
-    approach = engine.home_arm + lin * (path_q[0] - engine.home_arm)
-    back = path_q[-1] + lin * (engine.home_arm - path_q[-1])
-    configs = np.concatenate([approach, path_q, back])
-    grasp_i, place_i = len(approach) + per_segment, len(approach) + 4 * per_segment
-    tcp = np.concatenate([np.repeat(path_tcp[:1], len(approach), 0), path_tcp,
-                          np.repeat(path_tcp[-1:], len(back), 0)])
-    open_ = opening
-    closed = max(0.0, grasp.width / 2 - _PAD_INNER_OFFSET)
-    for j, q in enumerate(configs):
-        carrying = grasp_i <= j <= place_i
-        d.qpos[:] = base_qpos
-        d.qpos[arm_adr] = q
-        d.qpos[finger_adr] = closed if carrying else open_
-        if carrying:
-            d.qpos[obj_adr] = obj0 + tcp[j] - grasp.centre
+
+    def __init__(self, engine: _Engine, base_qpos: np.ndarray, obj: int,
+                 config: ExecutorConfig):
+        """base_qpos f[nq]: the scene state (arm at home); obj: the object to move."""
+        self.engine, self.base_qpos, self.obj = engine, base_qpos, obj
+        self.clearance = float(config.path_clearance)
+        self.others = _other_geoms(engine, obj)
+        self.held_geom = engine.obj_geoms[obj]
+        self.obj_adr = engine.obj_qpos_adr[obj] + np.arange(3)
+        self.held_limit = np.maximum(config.held_penetration_tol, self._rest_overlap())
+        self._pick: dict = {}
+
+    def _contacts(self, qpos: np.ndarray):
+        """(geom int[C,2], dist f[C]) of the check model at `qpos`."""
+        m, d = self.engine.check_model, self.engine.check_data
+        d.qpos[:] = qpos
         mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
-        if d.ncon == 0:
-            continue
-        g = d.contact.geom[: d.ncon]
-        dist = d.contact.dist[: d.ncon]
-        arm_other = _arm_hits(engine.arm_geoms, others, g)
-        at_table = (g[:, 0] == table) | (g[:, 1] == table)
-        held = (g[:, 0] == held_geom) | (g[:, 1] == held_geom)
-        held_other = held & ~at_table & (others[g[:, 0]] | others[g[:, 1]])
-        # (MuJoCo reports pairs within the sum of the two margins: compare dist here.)
-        limit = np.where(at_table, 0.0, clearance)
-        if np.any(arm_other & (dist < limit)) or (carrying and np.any(held_other
-                                                                      & (dist < -held_tol))):
-            return True
-    return False
+        return d.contact.geom[: d.ncon].copy(), d.contact.dist[: d.ncon].copy()
+
+    def _rest_overlap(self) -> np.ndarray:
+        """f64[ngeom] penetration (m, >= 0) of the object into each geom at rest."""
+        depth = np.zeros(self.engine.check_model.ngeom)
+        g, dist = self._contacts(self.base_qpos)
+        held = (g[:, 0] == self.held_geom) | (g[:, 1] == self.held_geom)
+        for (a, b), x in zip(g[held], dist[held]):
+            other = b if a == self.held_geom else a
+            depth[other] = max(depth[other], -float(x))
+        return depth
+
+    def _poses(self, path_q, path_tcp, grasp: Grasp, per_segment: int, opening: float):
+        """(qpos f64[J,nq], carrying bool[J], pick int): the poses checked, in path order;
+        the first `pick` of them (home to the grasp) do not depend on the placement."""
+        e = self.engine
+        lin = np.linspace(0.0, 1.0, 5)[1:-1, None]
+        approach = e.home_arm + lin * (path_q[0] - e.home_arm)
+        back = path_q[-1] + lin * (e.home_arm - path_q[-1])
+        configs = np.concatenate([approach, path_q, back])
+        grasp_i, place_i = len(approach) + per_segment, len(approach) + 4 * per_segment
+        tcp = np.concatenate([np.repeat(path_tcp[:1], len(approach), 0), path_tcp,
+                              np.repeat(path_tcp[-1:], len(back), 0)])
+        carrying = (np.arange(len(configs)) >= grasp_i) & (np.arange(len(configs)) <= place_i)
+        closed = max(0.0, grasp.width / 2 - _PAD_INNER_OFFSET)
+        qpos = np.repeat(self.base_qpos[None], len(configs), axis=0)
+        qpos[:, e.panda_qpos_adr[:7]] = configs
+        qpos[:, e.panda_qpos_adr[7:]] = np.where(carrying, closed, opening)[:, None]
+        obj0 = self.base_qpos[self.obj_adr]
+        qpos[np.ix_(carrying, self.obj_adr)] = obj0 + tcp[carrying] - grasp.centre
+        return qpos, carrying, grasp_i + 1
+
+    def _any_collides(self, qpos: np.ndarray, carrying: np.ndarray) -> bool:
+        """Whether any of the poses qpos f[J,nq] collides (see the class docstring)."""
+        e, table = self.engine, self.engine.table_geom
+        for q, carried in zip(qpos, carrying):
+            g, dist = self._contacts(q)
+            if len(g) == 0:
+                continue
+            arm_other = _arm_hits(e.arm_geoms, self.others, g)
+            at_table = (g[:, 0] == table) | (g[:, 1] == table)
+            # (MuJoCo reports pairs within the sum of the two margins: compare dist here.)
+            if np.any(arm_other & (dist < np.where(at_table, 0.0, self.clearance))):
+                return True
+            if carried:
+                held = (g[:, 0] == self.held_geom) | (g[:, 1] == self.held_geom)
+                other = np.where(g[:, 0] == self.held_geom, g[:, 1], g[:, 0])
+                held_other = held & ~at_table & self.others[other]
+                if np.any(held_other & (dist < -self.held_limit[other])):
+                    return True
+        return False
+
+    def path_collides(self, pick_key, path_q, path_tcp, grasp: Grasp, per_segment: int,
+                      opening: float) -> bool:
+        """Whether the path collides anywhere.
+
+        Args:
+          pick_key: hashable id of (grasp, hand yaw): paths with the same key share the pick.
+          path_q: f[5*S+1, 7] IK solutions along the Cartesian path; path_tcp f[5*S+1, 3]
+            the TCP positions (world, m); opening: open finger position (m).
+        """
+        qpos, carrying, pick = self._poses(path_q, path_tcp, grasp, per_segment, opening)
+        if pick_key not in self._pick:
+            self._pick[pick_key] = self._any_collides(qpos[:pick], carrying[:pick])
+        return self._pick[pick_key] or self._any_collides(qpos[pick:], carrying[pick:])
 
 
 def _smooth(n: int) -> np.ndarray:
