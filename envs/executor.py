@@ -221,6 +221,9 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
             for y in np.argsort(np.abs(q[k, :, 0, 6] - engine.home_arm[6])):
                 if not ok[k, y]:
                     continue
+                if check.pick_blocked((axis, y)):
+                    blocked = True
+                    continue
                 keys = np.asarray(_key_poses(jnp.asarray(grasp.centre), jnp.asarray(place_tcp[k]),
                                              transfer_z[k], config.approach_height), np.float64)
                 path_tcp = np.asarray(_path_points(jnp.asarray(keys - base), per),

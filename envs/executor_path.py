@@ -155,11 +155,14 @@ class StaticCheck:
         """f64[ngeom] penetration (m, >= 0) of the object into each geom at rest."""
         depth = np.zeros(self.engine.check_model.ngeom)
         g, dist = self._contacts(self.base_qpos)
-        held = (g[:, 0] == self.held_geom) | (g[:, 1] == self.held_geom)
-        for (a, b), x in zip(g[held], dist[held]):
-            other = b if a == self.held_geom else a
-            depth[other] = max(depth[other], -float(x))
+        held, other = self._held_contacts(g)
+        np.maximum.at(depth, other[held], -dist[held])
         return depth
+
+    def _held_contacts(self, g: np.ndarray):
+        """(bool[C] contacts of the object, int[C] the other geom of each contact)."""
+        held = (g[:, 0] == self.held_geom) | (g[:, 1] == self.held_geom)
+        return held, np.where(g[:, 0] == self.held_geom, g[:, 1], g[:, 0])
 
     def _poses(self, path_q, path_tcp, grasp: Grasp, per_segment: int, opening: float):
         """(qpos f64[J,nq], carrying bool[J], pick int): the poses checked, in path order;
@@ -194,12 +197,16 @@ class StaticCheck:
             if np.any(arm_other & (dist < np.where(at_table, 0.0, self.clearance))):
                 return True
             if carried:
-                held = (g[:, 0] == self.held_geom) | (g[:, 1] == self.held_geom)
-                other = np.where(g[:, 0] == self.held_geom, g[:, 1], g[:, 0])
+                held, other = self._held_contacts(g)
                 held_other = held & ~at_table & self.others[other]
                 if np.any(held_other & (dist < -self.held_limit[other])):
                     return True
         return False
+
+    def pick_blocked(self, pick_key) -> bool:
+        """Whether an earlier path with this `pick_key` already collided on its pick (then
+        every path with it does, and it need not be built)."""
+        return self._pick.get(pick_key, False)
 
     def path_collides(self, pick_key, path_q, path_tcp, grasp: Grasp, per_segment: int,
                       opening: float) -> bool:
@@ -210,6 +217,8 @@ class StaticCheck:
           path_q: f[5*S+1, 7] IK solutions along the Cartesian path; path_tcp f[5*S+1, 3]
             the TCP positions (world, m); opening: open finger position (m).
         """
+        if self.pick_blocked(pick_key):
+            return True
         qpos, carrying, pick = self._poses(path_q, path_tcp, grasp, per_segment, opening)
         if pick_key not in self._pick:
             self._pick[pick_key] = self._any_collides(qpos[:pick], carrying[:pick])
