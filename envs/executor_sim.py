@@ -37,7 +37,7 @@ import numpy as np
 from envs import panda
 from envs.executor_config import (ARM_COLLIDED, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PHASES,
                                   ExecutorConfig)
-from envs.scene import object_positions
+from envs.scene import object_positions, table_top_as_plane
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,6 +69,7 @@ _ENGINES: dict = {}
 
 def _build_engine(scene, config: ExecutorConfig) -> _Engine:
     model = copy.deepcopy(scene.mj_model)
+    table_top_as_plane(model, scene.table_geom_id)
     name2id = lambda kind, name: mujoco.mj_name2id(model, kind, name)  # noqa: E731
     geom_body = model.geom_bodyid
     finger_bodies = [name2id(mujoco.mjtObj.mjOBJ_BODY, b) for b in panda.BODY_NAMES[9:]]

@@ -2,7 +2,8 @@
 
 Built with `mujoco.MjSpec` and MJX-ready (`mjx.put_model` works): objects are convex
 meshes of <= 32 vertices, the table is a box, the floor a plane, and no cylinder
-primitives exist. Geom groups: the table, floor and objects are in group 0, the Panda's
+primitives exist. The physics copies (settle, executor) turn the table box into a plane
+at its top surface (`table_top_as_plane`). Geom groups: the table, floor and objects are in group 0, the Panda's
 geoms in `ROBOT_GEOM_GROUP`, so ray casting can look through the arm (envs.camera).
 
 Object i is body "object_i" with a free joint whose qpos is its bottom-centre (world, m)
@@ -166,6 +167,25 @@ def build_scene(problem: Problem) -> Scene:
         camera_id=name2id(mujoco.mjtObj.mjOBJ_CAMERA, "overhead"),
         floor_geom_id=name2id(mujoco.mjtObj.mjOBJ_GEOM, "floor"),
         panda_dof_adr=model.jnt_dofadr[panda_joints])
+
+
+def table_top_as_plane(model: mujoco.MjModel, table_geom: int) -> None:
+    """Turns the table box of `model` (a physics copy of a scene's) into a plane at its
+    top surface, in place; its friction and collision filters stay.
+
+    MJX collides a box with a convex mesh by a separating-axis test whose edge axes
+    misjudge a wide, thin box: on these scenes a capsule resting on the table got a
+    contact 4.4 cm deep (C MuJoCo: none), which throws it off its spot. A plane uses the
+    exact plane-convex collider in both MJX and C. The plane extends past the table's
+    edges, so leaving the table shows as an object's bottom centre outside the table
+    top, not as a fall (envs.settle classifies it so).
+    """
+    if model.geom_type[table_geom] != mujoco.mjtGeom.mjGEOM_BOX:
+        raise ValueError(f"geom {table_geom} is not the table box")
+    model.geom_pos[table_geom, 2] += model.geom_size[table_geom, 2]
+    model.geom_type[table_geom] = mujoco.mjtGeom.mjGEOM_PLANE
+    model.geom_rbound[table_geom] = 0.0  # planes skip the bounding-sphere test
+    model.geom_aabb[table_geom] = [0.0, 0.0, -5e9, 1e10, 1e10, 5e9]  # the half-space below
 
 
 def object_qpos(scene: Scene, positions, qpos=None) -> np.ndarray:

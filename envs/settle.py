@@ -143,8 +143,11 @@ def _object_volume(problem, heights) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _build_engine(scene, cull_margin: float) -> _Engine:
+    from envs.scene import table_top_as_plane
+
     model = scene.mj_model
     settle_model = copy.deepcopy(model)
+    table_top_as_plane(settle_model, scene.table_geom_id)
     problem = scene.problem
     heights = np.array([shape.height for shape in problem.shapes], dtype=np.float64)
     base_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, panda.BODY_NAMES[0])

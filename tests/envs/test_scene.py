@@ -1,5 +1,9 @@
 """Scene assembly, checked against C MuJoCo kinematics."""
 
+import copy
+
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
@@ -7,8 +11,9 @@ from mujoco import mjx
 
 from envs.panda import HOME_QPOS, JOINT_NAMES
 from envs.problems import generate_problem, placed_footprint
+from envs.mjx_programs import contact
 from envs.scene import (CAMERA_ASPECT, ROBOT_GEOM_GROUP, build_scene, object_positions, object_qpos,
-                        yaw_quat)
+                        table_top_as_plane, yaw_quat)
 
 
 @pytest.fixture(scope="module")
@@ -131,3 +136,64 @@ def test_mjx_put_model(scene):
 def test_bad_input():
     with pytest.raises(ValueError, match="Problem"):
         build_scene("not a problem")
+
+
+def _table_and_objects(shapes, yaws) -> mujoco.MjModel:
+    """A 40 x 70 cm table box (top at z = 0.4) with `shapes` touching its top."""
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX,
+                            size=[0.2, 0.35, 0.02], pos=[0.3, 0.0, 0.38])
+    for k, (shape, yaw) in enumerate(zip(shapes, yaws)):
+        spec.add_mesh(name=f"shape_{k}", uservert=shape.vertices.ravel().tolist(),
+                      userface=shape.faces.ravel().tolist())
+        body = spec.worldbody.add_body(pos=[0.43, -0.28 + 0.3 * k, 0.4],
+                                       quat=yaw_quat(np.array([yaw]))[0].tolist())
+        body.add_freejoint()
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"shape_{k}")
+    return spec.compile()
+
+
+def _deepest_per_object(model, qpos) -> dict:
+    """{"c", "mjx"}: f[B, n] smallest table contact distance (m) of each object at each qpos
+    row f[B, nq] (1 without contact); MJX runs the rows in one jitted vmap."""
+    n = model.nbody - 1
+    mjx_model = mjx.put_model(model)
+    found = contact(jax.jit(jax.vmap(lambda q: mjx.forward(
+        mjx_model, mjx.make_data(mjx_model).replace(qpos=q))))(jnp.asarray(qpos)))
+    geom, dist = np.asarray(found.geom), np.asarray(found.dist)
+    out = {"mjx": np.stack([[dist[b][geom[b, :, 1] == 1 + k].min(initial=1.0) for k in range(n)]
+                            for b in range(len(qpos))])}
+    data, rows = mujoco.MjData(model), []
+    for q in qpos:
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        g, d = data.contact.geom[: data.ncon], data.contact.dist[: data.ncon]
+        rows.append([d[g[:, 1] == 1 + k].min(initial=1.0) for k in range(n)])
+    out["c"] = np.array(rows)
+    return out
+
+
+def test_table_plane_gives_exact_contacts_where_mjx_misjudges_the_table_box():
+    # On the table box, MJX's box-mesh separating-axis test gives objects of problem 0 that
+    # just touch the top contacts centimetres deep (here the capsule: 4 cm; C: none); which
+    # objects it misjudges depends on their shape, yaw and place on the table
+    problem = generate_problem(0, 8)
+    model = _table_and_objects([problem.shapes[0], problem.shapes[2]], problem.yaw[[0, 2]])
+    touching = model.qpos0.copy()
+    sunk = touching.copy()
+    sunk[[2, 9]] -= 1e-3  # both objects 1 mm into the table
+    box = _deepest_per_object(model, touching[None])
+    assert box["mjx"].min() < -0.01  # the misjudgement that the plane avoids
+    table_top_as_plane(model, 0)
+    assert model.geom_type[0] == mujoco.mjtGeom.mjGEOM_PLANE
+    np.testing.assert_allclose(model.geom_pos[0], [0.3, 0.0, 0.4])
+    plane = _deepest_per_object(model, np.stack([touching, sunk]))
+    for backend in ("c", "mjx"):
+        assert np.all(plane[backend][0] > -1e-5), backend
+        np.testing.assert_allclose(plane[backend][1], -1e-3, atol=2e-5)
+
+
+def test_table_plane_rejects_a_geom_that_is_not_a_box(scene):
+    model = copy.deepcopy(scene.mj_model)
+    with pytest.raises(ValueError, match="not the table box"):
+        table_top_as_plane(model, scene.floor_geom_id)
