@@ -30,9 +30,10 @@ Panda geoms that, at home, are farther than `arm_cull_margin` from the table's o
 volume (or from the largest table ProblemConfig draws, so that generated scenes
 share one layout) do not collide. The arm is held at home, so those geoms never meet an object;
 this removes most arm-object pairs, which MJX (no dynamic broadphase) would otherwise
-evaluate every step. The floor plane is culled too: an object that reaches it has already
-fallen off the table (flagged by height), and objects below the table top count as
-finished for the early exit.
+evaluate every step. The table box is a plane at its top in the settle model
+(`envs.scene.table_top_as_plane`: MJX misjudges mesh contacts with the box), so an object
+pushed past the table's edge stays at table height and is flagged by its bottom centre
+being outside the table top. The floor plane is culled.
 
 Cost on a 2-core CPU: the C backend settles a few dozen candidates per second; compiling
 the MJX program for a mesh scene takes minutes there (convex-mesh collision code), so
