@@ -10,7 +10,7 @@ batch with jax.vmap.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import flax.linen as nn
 import jax
@@ -74,15 +74,16 @@ class MLPHead(nn.Module):
     widths: Sequence[int]  # hidden widths, then the output width last
     dropout_rate: float = 0.0  # dropout after each of the first `dropout_layers` layers
     dropout_layers: int = 0  # how many leading hidden layers are followed by dropout
+    dtype: Any = jnp.float32  # compute dtype of the layers (parameters stay float32)
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, deterministic: bool = True) -> jnp.ndarray:
-        """x f32[..., D] -> f32[..., widths[-1]]."""
+        """x f[..., D] -> dtype[..., widths[-1]]."""
         for i, width in enumerate(self.widths[:-1]):
-            x = nn.relu(nn.Dense(width, name=f"dense_{i}")(x))
+            x = nn.relu(nn.Dense(width, dtype=self.dtype, name=f"dense_{i}")(x))
             if i < self.dropout_layers:
                 x = nn.Dropout(self.dropout_rate)(x, deterministic=deterministic)
-        return nn.Dense(self.widths[-1], name=f"dense_{len(self.widths) - 1}")(x)
+        return nn.Dense(self.widths[-1], dtype=self.dtype, name=f"dense_{len(self.widths) - 1}")(x)
 
 
 def _check_embedding(z: jnp.ndarray, hidden: int, name: str = "z") -> None:
@@ -212,10 +213,13 @@ class CollisionNet(nn.Module):
     radii in the normalised units the paper's PointNet++ setting assumes.
     SA(0.5, 0.4, [4,32,32,64]) -> SA(0.25, 0.6, [64+3,128,128]) -> GlobalSA([128+3,256,512])
     -> FC 512-256-128-1 (logit). All MLP layers are Dense + ReLU (no batch norm, so the
-    module stays a pure function of one pair).
+    module stays a pure function of one pair). `dtype` is the layers' compute dtype
+    (e.g. bfloat16 on a GPU); subsampling, normalisation, sampling and grouping stay in
+    float32, and the logit is float32.
     """
 
     config: ModelConfig  # network sizes
+    dtype: Any = jnp.float32  # compute dtype of every Dense layer (parameters stay float32)
 
     @nn.compact
     def __call__(self, points_a: jnp.ndarray, points_b: jnp.ndarray, key=None) -> jnp.ndarray:
@@ -243,13 +247,14 @@ class CollisionNet(nn.Module):
             [jnp.zeros((c.collision_points, 1)), jnp.ones((c.collision_points, 1))], axis=0
         )
         pos, feats = SetAbstraction(
-            c.sa1_ratio, c.sa1_radius, c.ball_query_k, c.sa1_widths, name="sa1"
+            c.sa1_ratio, c.sa1_radius, c.ball_query_k, c.sa1_widths, self.dtype, name="sa1"
         )(pos, labels)
         pos, feats = SetAbstraction(
-            c.sa2_ratio, c.sa2_radius, c.ball_query_k, c.sa2_widths, name="sa2"
+            c.sa2_ratio, c.sa2_radius, c.ball_query_k, c.sa2_widths, self.dtype, name="sa2"
         )(pos, feats)
-        pooled = GlobalSetAbstraction(c.global_widths, name="global_sa")(pos, feats)
-        return MLPHead(widths=tuple(c.collision_fc_widths) + (1,), name="fc")(pooled)[0]
+        pooled = GlobalSetAbstraction(c.global_widths, self.dtype, name="global_sa")(pos, feats)
+        head = MLPHead(widths=tuple(c.collision_fc_widths) + (1,), dtype=self.dtype, name="fc")
+        return head(pooled)[0].astype(jnp.float32)
 
 
 def init_params(key: jax.Array, config: ModelConfig = ModelConfig()) -> dict:

@@ -8,7 +8,7 @@ there is no Python loop over points.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import flax.linen as nn
 import jax
@@ -94,12 +94,13 @@ class PointMLP(nn.Module):
     """Shared per-point MLP: Dense -> ReLU for every width."""
 
     widths: Sequence[int]  # output width of each layer
+    dtype: Any = jnp.float32  # compute dtype of the layers (parameters stay float32)
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
-        """x f32[..., D] -> f32[..., widths[-1]]."""
+        """x f[..., D] -> dtype[..., widths[-1]]."""
         for i, width in enumerate(self.widths):
-            x = nn.relu(nn.Dense(width, name=f"dense_{i}")(x))
+            x = nn.relu(nn.Dense(width, dtype=self.dtype, name=f"dense_{i}")(x))
         return x
 
 
@@ -116,21 +117,23 @@ class SetAbstraction(nn.Module):
     radius: float  # ball query radius (units of `pos`)
     max_neighbours: int  # K, ball query group size
     widths: Sequence[int]  # MLP widths after the input layer
+    dtype: Any = jnp.float32  # compute dtype of the MLP; sampling and grouping use pos's
 
     @nn.compact
     def __call__(self, pos: jnp.ndarray, features: jnp.ndarray):
-        """pos f32[M,3], features f32[M,C] -> (pos f32[S,3], features f32[S,widths[-1]])."""
+        """pos f32[M,3], features f[M,C] -> (pos f32[S,3], features dtype[S,widths[-1]])."""
         pos, features = jnp.asarray(pos), jnp.asarray(features)
         num_centroids = max(1, int(round(self.ratio * pos.shape[0])))
         centre_idx = farthest_point_sampling(pos, num_centroids)
         centres = pos[centre_idx]
         idx, valid = ball_query(pos, centres, self.radius, self.max_neighbours)
         first_width = self.widths[0]
-        offset_layer = nn.Dense(first_width, use_bias=False, name="input_offset")
-        per_point = nn.Dense(first_width, name="input_features")(features) + offset_layer(pos)
+        offset_layer = nn.Dense(first_width, use_bias=False, dtype=self.dtype, name="input_offset")
+        per_point = (nn.Dense(first_width, dtype=self.dtype, name="input_features")(features)
+                     + offset_layer(pos))
         per_centre = offset_layer(centres)
         hidden = nn.relu(per_point[idx] - per_centre[:, None, :])
-        encoded = PointMLP(tuple(self.widths[1:]), name="mlp")(hidden)
+        encoded = PointMLP(tuple(self.widths[1:]), self.dtype, name="mlp")(hidden)
         pooled = jnp.max(jnp.where(valid[..., None], encoded, -jnp.inf), axis=1)
         pooled = jnp.where(valid.any(axis=1, keepdims=True), pooled, 0.0)
         return centres, pooled
@@ -140,10 +143,12 @@ class GlobalSetAbstraction(nn.Module):
     """PointNet++ GlobalSA(MLP): MLP on [features, pos] of every point, then max pool."""
 
     widths: Sequence[int]  # MLP widths
+    dtype: Any = jnp.float32  # compute dtype of the MLP
 
     @nn.compact
     def __call__(self, pos: jnp.ndarray, features: jnp.ndarray) -> jnp.ndarray:
-        """pos f32[M,3], features f32[M,C] -> f32[widths[-1]]."""
+        """pos f32[M,3], features f[M,C] -> dtype[widths[-1]]."""
         pos, features = jnp.asarray(pos), jnp.asarray(features)
-        encoded = PointMLP(self.widths, name="mlp")(jnp.concatenate([features, pos], axis=-1))
+        joint = jnp.concatenate([features.astype(self.dtype), pos.astype(self.dtype)], axis=-1)
+        encoded = PointMLP(self.widths, self.dtype, name="mlp")(joint)
         return jnp.max(encoded, axis=0)

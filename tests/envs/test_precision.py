@@ -16,22 +16,14 @@ from envs.precision import float32_matmuls
 from envs.problems import generate_problem
 from envs.scene import build_scene
 from envs.settle_mjx import lower_settle
+from tests.jaxprs import dot_generals
 
 HIGHEST = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
 
 
 def _dot_precisions(jaxpr) -> list:
     """precision of every dot_general in a (closed) jaxpr and the jaxprs nested in it."""
-    jaxpr = getattr(jaxpr, "jaxpr", jaxpr)
-    found = []
-    for eqn in jaxpr.eqns:
-        if eqn.primitive.name == "dot_general":
-            found.append(eqn.params["precision"])
-        for value in eqn.params.values():
-            for sub in value if isinstance(value, (tuple, list)) else (value,):
-                if hasattr(sub, "eqns") or hasattr(getattr(sub, "jaxpr", None), "eqns"):
-                    found += _dot_precisions(sub)
-    return found
+    return [eqn.params["precision"] for eqn in dot_generals(jaxpr)]
 
 
 def _assert_all_highest(precisions):

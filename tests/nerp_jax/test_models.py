@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore, init_params, normalize_pair_cloud
+from tests.jaxprs import dot_generals
 
 SMALL = ModelConfig(
     hidden=16,
@@ -284,6 +285,26 @@ def test_collision_logit_scalar_and_similarity_invariant(collision):
     # Identical clouds (zero radius after centring) stay finite.
     assert bool(jnp.isfinite(apply(jnp.zeros((32, 3)), jnp.zeros((32, 3)))))
 
+
+
+def test_collision_bfloat16_layers_keep_float32_geometry(collision):
+    _, params, apply = collision
+    bf16 = CollisionNet(SMALL, dtype=jnp.bfloat16)
+    a, b = _cloud(0, [0.5, 0.0, 0.05]), _cloud(1, [0.55, 0.02, 0.05])
+    dots = [tuple(str(v.aval.dtype) for v in eqn.invars) for eqn in
+            dot_generals(jax.make_jaxpr(lambda x, y: bf16.apply(params, x, y))(a, b))]
+    assert dots and all(d == ("bfloat16", "bfloat16") for d in dots), dots
+    run = jax.jit(lambda x, y: bf16.apply(params, x, y))
+    logit = run(a, b)
+    assert logit.dtype == jnp.float32
+    np.testing.assert_allclose(float(logit), float(apply(a, b)), atol=0.05)
+    # The points stay float32 until they are normalised: 0.7 m further from the origin
+    # (where bfloat16 spaces values 4 mm apart) the same pair gives the same logit.
+    shift = jnp.array([0.7, -0.7, 0.0])
+    np.testing.assert_allclose(float(run(a + shift, b + shift)), float(logit), atol=0.02)
+    # The parameters are the float32 ones: a bfloat16 module initialises float32 params.
+    init = jax.eval_shape(bf16.init, jax.random.PRNGKey(0), a, b)
+    assert {str(x.dtype) for x in jax.tree_util.tree_leaves(init)} == {"float32"}
 
 def test_normalize_pair_cloud_unit_sphere():
     pts = _cloud(2, [0.3, 0.2, 0.1], size=0.2, p=40)
