@@ -3,8 +3,9 @@
 Built with `mujoco.MjSpec` and MJX-ready (`mjx.put_model` works): objects are convex
 meshes of <= 32 vertices, the table is a box, the floor a plane, and no cylinder
 primitives exist. The physics copies (settle, executor) turn the table box into a plane
-at its top surface (`table_top_as_plane`). Geom groups: the table, floor and objects are in group 0, the Panda's
-geoms in `ROBOT_GEOM_GROUP`, so ray casting can look through the arm (envs.camera).
+at its top surface (`table_top_as_plane`). Geom groups: the table, floor and objects are
+in group 0, the Panda's geoms in `ROBOT_GEOM_GROUP`, so ray casting can look through the
+arm (envs.camera).
 
 Object i is body "object_i" with a free joint whose qpos is its bottom-centre (world, m)
 and orientation quaternion (w, x, y, z); its mesh is in the object frame, so the body

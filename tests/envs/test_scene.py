@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
+from envs.mjx_programs import contact
 from envs.panda import HOME_QPOS, JOINT_NAMES
 from envs.problems import generate_problem, placed_footprint
-from envs.mjx_programs import contact
 from envs.scene import (CAMERA_ASPECT, ROBOT_GEOM_GROUP, build_scene, object_positions, object_qpos,
                         table_top_as_plane, yaw_quat)
 

@@ -286,7 +286,6 @@ def test_collision_logit_scalar_and_similarity_invariant(collision):
     assert bool(jnp.isfinite(apply(jnp.zeros((32, 3)), jnp.zeros((32, 3)))))
 
 
-
 def test_collision_bfloat16_layers_keep_float32_geometry(collision):
     _, params, apply = collision
     bf16 = CollisionNet(SMALL, dtype=jnp.bfloat16)
@@ -305,6 +304,7 @@ def test_collision_bfloat16_layers_keep_float32_geometry(collision):
     # The parameters are the float32 ones: a bfloat16 module initialises float32 params.
     init = jax.eval_shape(bf16.init, jax.random.PRNGKey(0), a, b)
     assert {str(x.dtype) for x in jax.tree_util.tree_leaves(init)} == {"float32"}
+
 
 def test_normalize_pair_cloud_unit_sphere():
     pts = _cloud(2, [0.3, 0.2, 0.1], size=0.2, p=40)
