@@ -56,6 +56,7 @@ from envs import kinematics, panda
 from envs.mjx_stack import cached_canonical_model, stack_models
 from envs.precision import float32_matmuls
 from envs.problems import ProblemConfig
+from envs.scene import object_qpos, table_top_as_plane
 from envs.settle_mjx import SettleLayout, chunks as _chunks, mjx_settle
 from envs.settle_mjx import velocity_index as _velocity_index
 
@@ -144,8 +145,6 @@ def _object_volume(problem, heights) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _build_engine(scene, cull_margin: float) -> _Engine:
-    from envs.scene import table_top_as_plane
-
     model = scene.mj_model
     settle_model = copy.deepcopy(model)
     table_top_as_plane(settle_model, scene.table_geom_id)
@@ -341,8 +340,6 @@ class _Batch:
 
 def _prepare(scene, positions, config: SettleConfig, moved, current_positions) -> _Batch:
     """Validates one scene's candidates and builds their start states."""
-    from envs.scene import object_qpos
-
     positions, moved, current = _validate(scene, positions, moved, current_positions, config)
     engine = _engine(scene, config)
     # Candidate qpos: translate each object's free joint by its displacement from current.
