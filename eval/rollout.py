@@ -29,7 +29,10 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
     p.add_argument("--planners", default="nerp,expert,heuristic,random",
                    help=f"comma-separated planners from {','.join(PLANNERS)}")
     p.add_argument("--problems", type=int, default=500, help="problems per seed and setting")
-    p.add_argument("--seeds", type=int, default=3, help="evaluation seeds 0..S-1")
+    p.add_argument("--seeds", type=int, default=3, help="evaluation seeds F..F+S-1")
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="F, the first evaluation seed (split one protocol over processes; "
+                        "their episodes.jsonl files concatenate)")
     p.add_argument("--checkpoint", default=None,
                    help="exported model directory (default: the model shipped with nerp_jax)")
     p.add_argument("--plan", choices=PLAN_PRESETS, default="cpu",
@@ -71,10 +74,12 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
         planners = ("nerp", "nerp_no_dropout", "nerp_no_selector", "nerp_no_goal_net")
     if a.seeds < 1:
         p.error("--seeds must be >= 1")
+    if a.first_seed < 0:
+        p.error("--first-seed must be >= 0")
     try:
         return EvalConfig(
             object_counts=counts, planners=planners, problems=a.problems,
-            seeds=tuple(range(a.seeds)), checkpoint=a.checkpoint, plan=a.plan,
+            seeds=tuple(range(a.first_seed, a.first_seed + a.seeds)), checkpoint=a.checkpoint, plan=a.plan,
             pair_budget=a.pair_budget,
             goal_tolerance=a.goal_tolerance, goal_snap_radius=a.goal_snap,
             out_dir=a.out or ("results/eval_panda" if a.executor == "panda" else "results/eval"),

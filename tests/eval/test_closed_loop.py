@@ -190,6 +190,15 @@ def test_rollout_executor_flag():
     assert default.loop.placement_fallbacks == 4 and default.pair_budget is None
 
 
+def test_rollout_first_seed_picks_the_seed_range():
+    from eval.rollout import parse_args
+
+    assert parse_args([]).seeds == (0, 1, 2)
+    assert parse_args(["--seeds", "2", "--first-seed", "3"]).seeds == (3, 4)
+    with pytest.raises(SystemExit):
+        parse_args(["--first-seed", "-1"])
+
+
 def test_plan_overrides_reach_the_plan_config():
     from eval.evaluate import _base_plan_config
     from eval.rollout import parse_args
