@@ -34,6 +34,7 @@ class EvalConfig:
     planners: tuple[str, ...] = ("nerp", "expert", "heuristic", "random")  # who is evaluated
     problems: int = 500  # problems per seed and setting (paper: 500)
     seeds: tuple[int, ...] = (0, 1, 2)  # evaluation seeds; each fixes its problem set
+    first_problem: int = 0  # run problems first_problem.. of each seed's set (a multiple of chunk)
     checkpoint: str | None = None  # exported model directory (None: the shipped model)
     plan: str = "cpu"  # PlanConfig preset: "cpu", "gpu" (10 x 64, trimmed u_xi) or "paper" (dense)
     n_rollouts: int | None = None  # override the preset's rollouts per plan call
@@ -58,6 +59,10 @@ class EvalConfig:
             raise ValueError(f"chunk must be >= 1, got {self.chunk}")
         if self.problems < 1 or not self.seeds:
             raise ValueError("need at least one problem and one seed")
+        if self.first_problem < 0 or self.first_problem % self.chunk:
+            raise ValueError(f"first_problem must be a multiple of chunk ({self.chunk}) and >= 0, "
+                             f"got {self.first_problem}: other chunk boundaries would draw "
+                             "other planner keys than one whole run")
         if self.plan not in PLAN_PRESETS:
             raise ValueError(f"plan must be one of {PLAN_PRESETS}, got {self.plan!r}")
 
@@ -134,7 +139,9 @@ def evaluate(config: EvalConfig) -> dict:
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     episodes_path = out / "episodes.jsonl"
-    groups = _done_settings(episodes_path)
+    first_problem, end = config.first_problem, config.first_problem + config.problems
+    groups = {k: [e for e in v if first_problem <= e.problem_id < end]
+              for k, v in _done_settings(episodes_path).items()}
     needs_model = any(p != "expert" for p in config.planners)
     params, model_config = _load_params(config) if needs_model else (None, None)
     total = len(config.planners) * len(config.object_counts) * len(config.seeds) \
@@ -147,8 +154,8 @@ def evaluate(config: EvalConfig) -> dict:
             for seed in config.seeds:
                 done = groups.setdefault((name, n, seed), [])
                 bar.update(min(len(done), config.problems))
-                for first in range(len(done), config.problems, config.chunk):
-                    count = min(config.chunk, config.problems - first)
+                for first in range(first_problem + len(done), end, config.chunk):
+                    count = min(config.chunk, end - first)
                     problem_list = closed_loop.make_problems(seed, count, n, first)
                     if name == "expert":
                         episodes, traces = closed_loop.run_expert(name, seed, problem_list,
@@ -162,7 +169,7 @@ def evaluate(config: EvalConfig) -> dict:
                                 for e in episodes]
                     _append_episodes(episodes_path, episodes)
                     done.extend(episodes)
-                    if seed == config.seeds[0] and first == 0:
+                    if seed == config.seeds[0] and first == first_problem:
                         for i in range(min(config.strips, len(traces))):
                             _draw_strip(out / f"strip_{name}_{n}obj_{i}.png", problem_list[i],
                                         traces[i], f"{closed_loop.PAPER_NAMES[name]}, "
@@ -171,8 +178,7 @@ def evaluate(config: EvalConfig) -> dict:
     summary = {}
     for n in config.object_counts:
         for name in config.planners:
-            eps = [e for s in config.seeds for e in groups.get((name, n, s), [])
-                   [: config.problems]]
+            eps = [e for s in config.seeds for e in groups.get((name, n, s), [])]
             summary[f"{name}/{n}"] = metrics.summarize(eps)
     report = {"config": dataclasses.asdict(config), "summary": summary,
               "device": str(jax.devices()[0])}

@@ -33,6 +33,9 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
     p.add_argument("--first-seed", type=int, default=0,
                    help="F, the first evaluation seed (split one protocol over processes; "
                         "their episodes.jsonl files concatenate)")
+    p.add_argument("--first-problem", type=int, default=0,
+                   help="run problems P..P+N-1 of each seed's set (P a multiple of --chunk; "
+                        "the episodes equal those of one whole run)")
     p.add_argument("--checkpoint", default=None,
                    help="exported model directory (default: the model shipped with nerp_jax)")
     p.add_argument("--plan", choices=PLAN_PRESETS, default="cpu",
@@ -79,7 +82,8 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
     try:
         return EvalConfig(
             object_counts=counts, planners=planners, problems=a.problems,
-            seeds=tuple(range(a.first_seed, a.first_seed + a.seeds)), checkpoint=a.checkpoint, plan=a.plan,
+            seeds=tuple(range(a.first_seed, a.first_seed + a.seeds)),
+            first_problem=a.first_problem, checkpoint=a.checkpoint, plan=a.plan,
             pair_budget=a.pair_budget,
             goal_tolerance=a.goal_tolerance, goal_snap_radius=a.goal_snap,
             out_dir=a.out or ("results/eval_panda" if a.executor == "panda" else "results/eval"),

@@ -186,3 +186,22 @@ def test_run_killed_mid_line_continues_without_losing_an_episode(expert_referenc
         except json.JSONDecodeError:
             pass
     assert _comparable(parsed) == expert_reference
+
+
+@pytest.mark.timeout(600)
+def test_problem_shards_concatenate_to_the_whole_run(tiny_model, tmp_path):
+    """Problems 0 and 1 run as two shards (`first_problem`) in their own directories give
+    the episodes of one run over both, planner keys included; a shard that does not start
+    on a chunk boundary is refused."""
+    whole = tmp_path / "whole"
+    evaluate(_config(whole, ("nerp",), problems=2, chunk=1, checkpoint=tiny_model))
+    shards = []
+    for first in (0, 1):
+        out = tmp_path / f"shard{first}"
+        evaluate(_config(out, ("nerp",), problems=1, chunk=1, first_problem=first,
+                         checkpoint=tiny_model))
+        shards += _read_episodes(out / "episodes.jsonl")
+    assert [e["problem_id"] for e in shards] == [0, 1]
+    assert _comparable(shards) == _comparable(_read_episodes(whole / "episodes.jsonl"))
+    with pytest.raises(ValueError, match="multiple of chunk"):
+        _config(tmp_path, ("nerp",), problems=2, chunk=2, first_problem=1)
