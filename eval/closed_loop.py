@@ -253,6 +253,9 @@ def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, 
     the reference of the placement points for the Panda executor).
     """
     if result.done[slot]:
+        # Its observation put every object within goal_tolerance; if the truth is not within
+        # the success tolerance, this stop is what the episode failed on.
+        failure[i] = "stopped_off_target"
         trace.events.append("planner_done")
         return
     if result.no_free_candidate[slot]:

@@ -25,6 +25,7 @@ import numpy as np
 SUCCESS_TOLERANCES_M = (0.005, 0.01, 0.02)
 FAILURE_CAUSES = (
     "budget_spent",  # planning budget (horizon) ran out before success
+    "stopped_off_target",  # the planner judged every object placed, one was truly off target
     "no_collision_free_placement",  # the planner found no collision-free candidate
     "physics_invalid_placement",  # the placement was rejected or blew up in simulation
     "wrong_object_matching",  # the alignment paired objects wrongly

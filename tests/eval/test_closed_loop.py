@@ -227,3 +227,38 @@ def test_object_out_of_view_ends_the_episode():
         jax.random.key(0), max_objects=2)
     assert episodes[0].failure == "object_lost" and episodes[0].steps == 0
     assert traces[0].events == ["object_lost"]
+
+
+def test_planner_stopping_off_target_is_its_own_failure_cause():
+    """A planner that declares the problem done while an object is truly 8 mm off its target
+    fails as `stopped_off_target`, not as a spent budget."""
+    from envs.problems import generate_problem
+    from nerp_jax.planner import PlanResult
+
+    problem = generate_problem(3, 2, "test")
+    start = problem.goal_pos.copy()
+    start[0, 0] += 0.008
+    near = dataclasses.replace(problem, start_pos=start)
+    batch, n, k = 2, 2, 4
+    calls = []
+
+    def says_done(current, target, keys, horizons):
+        calls.append(1)
+        return PlanResult(
+            object=np.full(batch, -1, np.int32), delta=np.zeros((batch, 3), np.float32),
+            placement_points=np.zeros((batch, k, 3), np.float32),
+            placement_mask=np.zeros((batch, k), bool),
+            cost_map=np.full((batch, k), np.inf, np.float32),
+            predicted_error=np.zeros(batch, np.float32), no_free_candidate=np.zeros(batch, bool),
+            done=np.ones(batch, bool), target_order=np.tile(np.arange(n, dtype=np.int32),
+                                                            (batch, 1)),
+            rollout_errors=np.zeros((batch, 1), np.float32))
+
+    episodes, traces = closed_loop.run_learned(
+        "nerp", says_done, 0, [near], closed_loop.LoopConfig(plan_batch=batch),
+        jax.random.key(0), max_objects=n)
+    assert len(calls) == 1
+    assert episodes[0].failure == "stopped_off_target" and episodes[0].steps == 0
+    assert abs(episodes[0].max_displacement_m - 0.008) < 1e-9
+    assert traces[0].events == ["planner_done"]
+    assert "stopped_off_target" in FAILURE_CAUSES
