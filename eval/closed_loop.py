@@ -99,10 +99,12 @@ def problem_seed(seed: int, index: int) -> int:
     return EVAL_SEED_BASE + seed * SEED_STRIDE + index
 
 
-def make_problems(seed: int, count: int, num_objects: int,
-                  first: int = 0) -> list[problems.Problem]:
-    """Test problems first .. first + count - 1 of one evaluation seed (test-split objects)."""
-    return [problems.generate_problem(problem_seed(seed, i), num_objects, "test")
+def make_problems(seed: int, count: int, num_objects: int, first: int = 0,
+                  split: str = "test") -> list[problems.Problem]:
+    """Problems first .. first + count - 1 of one evaluation seed, of `split`'s objects
+    ("test": unseen objects, the evaluation; "train": the training objects in problems
+    the demonstrations never had, for tuning planner settings without the test set)."""
+    return [problems.generate_problem(problem_seed(seed, i), num_objects, split)
             for i in range(first, first + count)]
 
 

@@ -35,6 +35,7 @@ class EvalConfig:
     problems: int = 500  # problems per seed and setting (paper: 500)
     seeds: tuple[int, ...] = (0, 1, 2)  # evaluation seeds; each fixes its problem set
     first_problem: int = 0  # run problems first_problem.. of each seed's set (a multiple of chunk)
+    split: str = "test"  # object split of the problems: "test" (unseen) or "train" (tuning)
     checkpoint: str | None = None  # exported model directory (None: the shipped model)
     plan: str = "cpu"  # PlanConfig preset: "cpu", "gpu" (10 x 64, trimmed u_xi) or "paper" (dense)
     n_rollouts: int | None = None  # override the preset's rollouts per plan call
@@ -63,6 +64,8 @@ class EvalConfig:
             raise ValueError(f"first_problem must be a multiple of chunk ({self.chunk}) and >= 0, "
                              f"got {self.first_problem}: other chunk boundaries would draw "
                              "other planner keys than one whole run")
+        if self.split not in ("test", "train"):
+            raise ValueError(f"split must be 'test' or 'train', got {self.split!r}")
         if self.plan not in PLAN_PRESETS:
             raise ValueError(f"plan must be one of {PLAN_PRESETS}, got {self.plan!r}")
 
@@ -156,7 +159,8 @@ def evaluate(config: EvalConfig) -> dict:
                 bar.update(min(len(done), config.problems))
                 for first in range(first_problem + len(done), end, config.chunk):
                     count = min(config.chunk, end - first)
-                    problem_list = closed_loop.make_problems(seed, count, n, first)
+                    problem_list = closed_loop.make_problems(seed, count, n, first,
+                                                             config.split)
                     if name == "expert":
                         episodes, traces = closed_loop.run_expert(name, seed, problem_list,
                                                                   config.loop, bar)

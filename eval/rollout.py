@@ -36,6 +36,9 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
     p.add_argument("--first-problem", type=int, default=0,
                    help="run problems P..P+N-1 of each seed's set (P a multiple of --chunk; "
                         "the episodes equal those of one whole run)")
+    p.add_argument("--split", choices=("test", "train"), default="test",
+                   help="objects of the problems: test (unseen; the evaluation) or train "
+                        "(problems not in the demonstrations, for tuning settings)")
     p.add_argument("--checkpoint", default=None,
                    help="exported model directory (default: the model shipped with nerp_jax)")
     p.add_argument("--plan", choices=PLAN_PRESETS, default="cpu",
@@ -83,7 +86,8 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
         return EvalConfig(
             object_counts=counts, planners=planners, problems=a.problems,
             seeds=tuple(range(a.first_seed, a.first_seed + a.seeds)),
-            first_problem=a.first_problem, checkpoint=a.checkpoint, plan=a.plan,
+            first_problem=a.first_problem, split=a.split, checkpoint=a.checkpoint,
+            plan=a.plan,
             pair_budget=a.pair_budget,
             goal_tolerance=a.goal_tolerance, goal_snap_radius=a.goal_snap,
             out_dir=a.out or ("results/eval_panda" if a.executor == "panda" else "results/eval"),

@@ -199,6 +199,24 @@ def test_rollout_first_seed_picks_the_seed_range():
         parse_args(["--first-seed", "-1"])
 
 
+def test_split_flag_picks_the_object_split_of_the_problems():
+    from envs.problems import generate_problem
+    from eval.rollout import parse_args
+
+    assert parse_args([]).split == "test"
+    assert parse_args(["--split", "train"]).split == "train"
+    with pytest.raises(SystemExit):
+        parse_args(["--split", "val"])
+    names = {}
+    for split in ("train", "test"):
+        problem = closed_loop.make_problems(1, 2, 3, first=1, split=split)[0]
+        reference = generate_problem(closed_loop.problem_seed(1, 1), 3, split)
+        np.testing.assert_array_equal(problem.start_pos, reference.start_pos)
+        names[split] = [s.name for s in problem.shapes]
+        assert names[split] == [s.name for s in reference.shapes]
+    assert names["train"] != names["test"]
+
+
 def test_plan_overrides_reach_the_plan_config():
     from eval.evaluate import _base_plan_config
     from eval.rollout import parse_args
