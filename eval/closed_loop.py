@@ -127,7 +127,8 @@ def _finish(planner, seed, index, problem, positions, steps, plan_time, failure,
                    optimal_length=plan_length.optimal_plan_length(problem),
                    max_displacement_m=max_d, final_error_m=total,
                    plan_time_s=float(plan_time), failure=failure,
-                   rejections={r: reasons.count(r) for r in sorted(set(reasons))})
+                   rejections={r: reasons.count(r) for r in sorted(set(reasons))},
+                   split=problem.split)
 
 
 def run_expert(planner_name: str, seed: int, problem_list: Sequence[problems.Problem],

@@ -143,8 +143,13 @@ def evaluate(config: EvalConfig) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     episodes_path = out / "episodes.jsonl"
     first_problem, end = config.first_problem, config.first_problem + config.problems
+    done_settings = _done_settings(episodes_path)
+    other = {e.split for v in done_settings.values() for e in v} - {config.split}
+    if other:
+        raise ValueError(f"{episodes_path} holds episodes of the {sorted(other)} split, this "
+                         f"run is of the {config.split!r} split: give it another out_dir")
     groups = {k: [e for e in v if first_problem <= e.problem_id < end]
-              for k, v in _done_settings(episodes_path).items()}
+              for k, v in done_settings.items()}
     needs_model = any(p != "expert" for p in config.planners)
     params, model_config = _load_params(config) if needs_model else (None, None)
     total = len(config.planners) * len(config.object_counts) * len(config.seeds) \

@@ -49,6 +49,7 @@ class Episode:
     failure: str | None = None  # a FAILURE_CAUSES entry, None when solved at 5 mm
     rejections: dict = dataclasses.field(default_factory=dict)  # rejected placements by
     # physics or executor reason ("nan", "fell_off_table", "grasp_slipped", ...): count
+    split: str = "test"  # object split of the problem ("test": unseen objects)
 
     def success(self, tol: float = SUCCESS_TOLERANCES_M[0]) -> bool:
         """Whether every object ended within `tol` metres of its target."""

@@ -66,8 +66,8 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
     p.add_argument("--mjx-fast-compile", action="store_true",
                    help="MJX executor: low XLA optimisation (compiles faster, steps slower)")
     p.add_argument("--out", default=None,
-                   help="output directory (default results/eval, or results/eval_panda with "
-                        "--executor panda)")
+                   help="output directory (default results/eval, with _panda for --executor "
+                        "panda and _train for --split train)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     if a.sweep and a.ablations:
@@ -90,7 +90,8 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
             plan=a.plan,
             pair_budget=a.pair_budget,
             goal_tolerance=a.goal_tolerance, goal_snap_radius=a.goal_snap,
-            out_dir=a.out or ("results/eval_panda" if a.executor == "panda" else "results/eval"),
+            out_dir=a.out or ("results/eval" + ("_panda" if a.executor == "panda" else "")
+                              + ("_train" if a.split == "train" else "")),
             strips=a.strips, chunk=a.chunk, progress=not a.quiet,
             loop=dataclasses.replace(
                 LoopConfig(), plan_batch=a.plan_batch, horizon_mode=a.horizon,

@@ -205,3 +205,17 @@ def test_problem_shards_concatenate_to_the_whole_run(tiny_model, tmp_path):
     assert _comparable(shards) == _comparable(_read_episodes(whole / "episodes.jsonl"))
     with pytest.raises(ValueError, match="multiple of chunk"):
         _config(tmp_path, ("nerp",), problems=2, chunk=2, first_problem=1)
+
+
+def test_episodes_of_another_split_are_not_resumed(expert_reference, tmp_path):
+    """A train-split run refuses a directory that holds test-split episodes (it would
+    otherwise count them as its own finished problems)."""
+    from eval.rollout import parse_args
+
+    assert all(e["split"] == "test" for e in expert_reference)
+    (tmp_path / "episodes.jsonl").write_text(json.dumps(expert_reference[0]) + "\n")
+    with pytest.raises(ValueError, match="'train' split"):
+        evaluate(_config(tmp_path, ("expert",), problems=1, chunk=1, split="train"))
+    assert parse_args(["--split", "train"]).out_dir == "results/eval_train"
+    assert parse_args(["--split", "train", "--executor", "panda"]).out_dir == \
+        "results/eval_panda_train"
