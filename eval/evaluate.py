@@ -220,6 +220,7 @@ def tables(summary: dict, config: EvalConfig) -> str:
                 if p not in planners.ABLATIONS or p == "nerp"}
         if rows:
             parts.append(metrics.format_table(rows, f"Planners, {n} objects"))
+            parts.append(metrics.format_failures(rows, f"Failures by cause, {n} objects"))
     if len(config.object_counts) > 1 and "nerp" in config.planners:
         rows = {f"{n} objects": summary[f"nerp/{n}"] for n in config.object_counts}
         parts.append(metrics.format_table(rows, "NeRP by number of objects"))

@@ -150,6 +150,18 @@ def format_table(rows: dict[str, dict], title: str = "") -> str:
                 f"{s['plan_time_per_step_s']:.3f}",
             )
         )
+    return _text_table(header, lines, title)
+
+
+def format_failures(rows: dict[str, dict], title: str = "") -> str:
+    """A text table of failed episodes by cause (`FAILURE_CAUSES`), one row per setting."""
+    header = ("setting", "episodes", "failed", *FAILURE_CAUSES)
+    lines = [(name, str(s["episodes"]), str(sum(s["failures"].values())),
+              *(str(s["failures"][c]) for c in FAILURE_CAUSES)) for name, s in rows.items()]
+    return _text_table(header, lines, title)
+
+
+def _text_table(header: Sequence[str], lines: Sequence[Sequence[str]], title: str) -> str:
     widths = [max(len(r[i]) for r in [header, *lines]) for i in range(len(header))]
 
     def fmt_row(r):

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from eval.metrics import Episode, displacement_stats, format_table, summarize
+from eval.metrics import (FAILURE_CAUSES, Episode, displacement_stats, format_failures,
+                          format_table, summarize)
 
 
 def _ep(seed, pid, steps, opt, max_d, err, failure=None, t=1.0):
@@ -52,6 +53,14 @@ def test_summary_hand_computed():
     assert s["failures"]["no_collision_free_placement"] == 1
     table = format_table({"NeRP": s}, title="Table I")
     assert "58.33 +- 8.33" in table and table.startswith("Table I")
+    failures = format_failures({"NeRP": s}, title="Failures").splitlines()
+    header, row = [c.strip() for c in failures[1].split("|")], failures[3].split("|")
+    assert failures[0] == "Failures" and header[:3] == ["setting", "episodes", "failed"]
+    counts = dict(zip(header, (c.strip() for c in row)))
+    assert counts["episodes"] == "5" and counts["failed"] == "2"
+    assert counts["budget_spent"] == counts["no_collision_free_placement"] == "1"
+    assert all(counts[c] == "0" for c in FAILURE_CAUSES
+               if c not in ("budget_spent", "no_collision_free_placement"))
 
 
 def test_summary_rejects_empty():
