@@ -85,8 +85,8 @@ def _base_plan_config(config: EvalConfig, model_config, num_objects: int) -> Pla
                 goal_snap_radius=config.goal_snap_radius, **overrides)
 
 
-def _append_episodes(path: Path, episodes) -> None:
-    """Appends episodes to episodes.jsonl, one JSON line each, synced to disk; a last line
+def _append_lines(path: Path, records: list[dict]) -> None:
+    """Appends records to a JSON-lines file, one line each, synced to disk; a last line
     cut short by an interruption is dropped first (its episode is not in the groups)."""
     if path.exists() and path.stat().st_size:
         with open(path, "rb+") as f:
@@ -95,10 +95,21 @@ def _append_episodes(path: Path, episodes) -> None:
                 f.seek(0)
                 f.truncate(f.read().rfind(b"\n") + 1)
     with open(path, "a") as f:
-        for e in episodes:
-            f.write(json.dumps(dataclasses.asdict(e)) + "\n")
+        for record in records:
+            f.write(json.dumps(record) + "\n")
         f.flush()
         os.fsync(f.fileno())
+
+
+def trace_record(episode: metrics.Episode, trace: closed_loop.Trace) -> dict:
+    """One line of traces.jsonl: the episode's key, the object moved at each executed
+    step, one event per plan call, and the true positions (m, rounded to 0.1 mm) at the
+    start and after each executed step."""
+    return {"planner": episode.planner, "seed": episode.seed,
+            "problem_id": episode.problem_id, "num_objects": episode.num_objects,
+            "split": episode.split, "moved": [int(m) for m in trace.moved],
+            "events": list(trace.events),
+            "positions": np.round(np.asarray(trace.positions), 4).tolist()}
 
 
 def _done_settings(path: Path) -> dict:
@@ -122,6 +133,20 @@ def _done_settings(path: Path) -> dict:
     for episodes in groups.values():
         episodes.sort(key=lambda e: e.problem_id)
     return groups
+
+
+def load_traces(path) -> dict:
+    """traces.jsonl -> {(planner, num_objects, seed, problem_id): record}; the last line of
+    an episode wins (a chunk rerun after an interruption), a line cut short is skipped."""
+    traces = {}
+    with open(path) as f:
+        for line in f:
+            try:
+                r = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            traces[(r["planner"], r["num_objects"], r["seed"], r["problem_id"])] = r
+    return traces
 
 
 def _draw_strip(path, problem, trace: closed_loop.Trace, title: str):
@@ -176,7 +201,11 @@ def evaluate(config: EvalConfig) -> dict:
                             jax.random.fold_in(key, first), n, bar)
                     episodes = [dataclasses.replace(e, problem_id=e.problem_id + first)
                                 for e in episodes]
-                    _append_episodes(episodes_path, episodes)
+                    # Traces first: a kill between the two writes reruns the chunk, and
+                    # the reader of traces.jsonl keeps the last line of each episode.
+                    _append_lines(out / "traces.jsonl", [trace_record(e, t) for e, t in
+                                                         zip(episodes, traces)])
+                    _append_lines(episodes_path, [dataclasses.asdict(e) for e in episodes])
                     done.extend(episodes)
                     if seed == config.seeds[0] and first == first_problem:
                         for i in range(min(config.strips, len(traces))):

@@ -219,3 +219,22 @@ def test_episodes_of_another_split_are_not_resumed(expert_reference, tmp_path):
     assert parse_args(["--split", "train"]).out_dir == "results/eval_train"
     assert parse_args(["--split", "train", "--executor", "panda"]).out_dir == \
         "results/eval_panda_train"
+
+
+@pytest.mark.timeout(600)
+def test_traces_file_replays_each_episode(tmp_path):
+    """traces.jsonl holds, per episode, the moved objects and the true positions after each
+    step: as many moves as steps, and the last positions give the episode's final error."""
+    evaluate(_config(tmp_path, ("expert",), problems=2, chunk=1))
+    episodes = _read_episodes(tmp_path / "episodes.jsonl")
+    with open(tmp_path / "traces.jsonl", "a") as f:
+        f.write('{"planner": "expert", "cut')  # an interrupted last line is skipped
+    traces = evaluate_lib.load_traces(tmp_path / "traces.jsonl")
+    assert len(traces) == len(episodes) == 2
+    for e in episodes:
+        t = traces[(e["planner"], e["num_objects"], e["seed"], e["problem_id"])]
+        assert len(t["moved"]) == e["steps"] and len(t["positions"]) == e["steps"] + 1
+        problem = closed_loop.make_problems(0, 1, 3, first=e["problem_id"])[0]
+        np.testing.assert_allclose(t["positions"][0], problem.start_pos, atol=1e-4)
+        final = np.linalg.norm(np.asarray(t["positions"][-1]) - problem.goal_pos, axis=1)
+        assert final.max() == pytest.approx(e["max_displacement_m"], abs=2e-4)
