@@ -19,6 +19,7 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
+from envs.objects import SPLITS
 from eval import closed_loop, metrics, planners
 from nerp_jax.planner import PlanConfig
 
@@ -64,8 +65,8 @@ class EvalConfig:
             raise ValueError(f"first_problem must be a multiple of chunk ({self.chunk}) and >= 0, "
                              f"got {self.first_problem}: other chunk boundaries would draw "
                              "other planner keys than one whole run")
-        if self.split not in ("test", "train"):
-            raise ValueError(f"split must be 'test' or 'train', got {self.split!r}")
+        if self.split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
         if self.plan not in PLAN_PRESETS:
             raise ValueError(f"plan must be one of {PLAN_PRESETS}, got {self.plan!r}")
 

@@ -14,6 +14,7 @@ import dataclasses
 from typing import Sequence
 
 from envs.executor import BACKENDS, ExecutorConfig
+from envs.objects import SPLITS
 from eval.closed_loop import EXECUTORS, PLANNERS, LoopConfig
 from eval.evaluate import PLAN_PRESETS, EvalConfig, evaluate
 
@@ -36,7 +37,7 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
     p.add_argument("--first-problem", type=int, default=0,
                    help="run problems P..P+N-1 of each seed's set (P a multiple of --chunk; "
                         "the episodes equal those of one whole run)")
-    p.add_argument("--split", choices=("test", "train"), default="test",
+    p.add_argument("--split", choices=SPLITS, default="test",
                    help="objects of the problems: test (unseen; the evaluation) or train "
                         "(problems not in the demonstrations, for tuning settings)")
     p.add_argument("--checkpoint", default=None,
