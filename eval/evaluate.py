@@ -118,19 +118,15 @@ def _done_settings(path: Path) -> dict:
     order; a problem recorded twice (a chunk rerun after an interruption) counts once."""
     groups: dict = {}
     seen: set = set()
-    if path.exists():
-        with open(path) as f:
-            for line in f:
-                line = line.strip()
-                if line:
-                    try:
-                        e = metrics.Episode(**json.loads(line))
-                    except (json.JSONDecodeError, TypeError):
-                        continue  # a line cut by an interruption
-                    if (e.planner, e.num_objects, e.seed, e.problem_id) in seen:
-                        continue
-                    seen.add((e.planner, e.num_objects, e.seed, e.problem_id))
-                    groups.setdefault((e.planner, e.num_objects, e.seed), []).append(e)
+    for record in _json_lines(path) if path.exists() else ():
+        try:
+            e = metrics.Episode(**record)
+        except TypeError:
+            continue  # a record that is not an episode (missing or unknown fields)
+        if (e.planner, e.num_objects, e.seed, e.problem_id) in seen:
+            continue
+        seen.add((e.planner, e.num_objects, e.seed, e.problem_id))
+        groups.setdefault((e.planner, e.num_objects, e.seed), []).append(e)
     for episodes in groups.values():
         episodes.sort(key=lambda e: e.problem_id)
     return groups
@@ -139,15 +135,19 @@ def _done_settings(path: Path) -> dict:
 def load_traces(path) -> dict:
     """traces.jsonl -> {(planner, num_objects, seed, problem_id): record}; the last line of
     an episode wins (a chunk rerun after an interruption), a line cut short is skipped."""
-    traces = {}
+    return {(r["planner"], r["num_objects"], r["seed"], r["problem_id"]): r
+            for r in _json_lines(path)}
+
+
+def _json_lines(path):
+    """The records of a JSON-lines file; blank lines and lines cut short are skipped."""
     with open(path) as f:
         for line in f:
-            try:
-                r = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            traces[(r["planner"], r["num_objects"], r["seed"], r["problem_id"])] = r
-    return traces
+            if line.strip():
+                try:
+                    yield json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a line cut by an interruption
 
 
 def _draw_strip(path, problem, trace: closed_loop.Trace, title: str):
