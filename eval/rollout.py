@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 from typing import Sequence
 
+from envs.camera import CameraConfig
 from envs.executor import BACKENDS, ExecutorConfig
 from envs.objects import SPLITS
 from eval.closed_loop import EXECUTORS, PLANNERS, LoopConfig
@@ -56,6 +58,9 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
     p.add_argument("--placement-fallbacks", type=int, default=4,
                    help="teleport: planner placement points tried, in cost order, when the "
                         "physics rejects the planned delta (0: paper)")
+    p.add_argument("--camera", default="128x96", metavar="WxH",
+                   help="overhead depth camera resolution in pixels (default 128x96, the "
+                        "training data's); a finer camera locates objects more precisely")
     p.add_argument("--strips", type=int, default=2, help="plan strips (PNG) per planner")
     p.add_argument("--chunk", type=int, default=64,
                    help="problems run in lockstep and saved together (resume granularity)")
@@ -83,6 +88,7 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
         p.error("--seeds must be >= 1")
     if a.first_seed < 0:
         p.error("--first-seed must be >= 0")
+    width, height = _resolution(p, a.camera)
     try:
         return EvalConfig(
             object_counts=counts, planners=planners, problems=a.problems,
@@ -96,11 +102,21 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
             strips=a.strips, chunk=a.chunk, progress=not a.quiet,
             loop=dataclasses.replace(
                 LoopConfig(), plan_batch=a.plan_batch, horizon_mode=a.horizon,
+                camera=CameraConfig(width=width, height=height),
                 executor=a.executor, placement_fallbacks=a.placement_fallbacks,
                 executor_config=ExecutorConfig(backend=a.executor_backend,
                                                fast_compile=a.mjx_fast_compile)))
     except ValueError as err:
         p.error(str(err))
+
+
+def _resolution(parser: argparse.ArgumentParser, text: str) -> tuple[int, int]:
+    """'WxH' -> (W, H) pixels, both >= 2 (a parser error otherwise)."""
+    match = re.fullmatch(r"(\d+)[xX](\d+)", text.strip())
+    if not match or min(int(match[1]), int(match[2])) < 2:
+        parser.error(f"--camera must be WIDTHxHEIGHT in pixels, both >= 2 (e.g. 256x192), "
+                     f"got {text!r}")
+    return int(match[1]), int(match[2])
 
 
 def main(argv: Sequence[str] | None = None) -> dict:

@@ -185,3 +185,27 @@ def test_c_observer_matches_mjx_observer(scene, clean):
     np.testing.assert_array_equal(again.points, obs_c.points)  # Seeded.
     with pytest.raises(ValueError, match="positions must be finite"):
         observe_c(scene, positions[:2], np.random.default_rng(0))
+
+
+def test_finer_camera_measures_object_moves_more_precisely():
+    """The move of each object read off two observations (top-surface centroids, target
+    minus current) against the true move: a 256x192 camera errs less than 128x96."""
+    from nerp_jax.types import cloud_centroids
+
+    errors = {}
+    for width, height in ((128, 96), (256, 192)):
+        config, rng, err = CameraConfig(width=width, height=height), np.random.default_rng(0), []
+        for seed in range(6):
+            problem = generate_problem(100 + seed, 5, "test")
+            s = build_scene(problem)
+            a = observe_c(s, problem.start_pos, rng, config)
+            b = observe_c(s, problem.goal_pos, rng, config)
+            moved = np.asarray(cloud_centroids(b.points, b.mask) - cloud_centroids(a.points, a.mask))
+            true = problem.goal_pos - problem.start_pos
+            seen = a.mask & b.mask
+            err.extend(np.linalg.norm(moved[:, :2] - true[:, :2], axis=1)[seen])
+        errors[width] = np.asarray(err)
+    assert len(errors[128]) >= 25
+    assert np.mean(errors[128]) < 0.003  # the centroid definition's purpose: mm, not cm
+    assert np.mean(errors[256]) < 0.8 * np.mean(errors[128])
+    assert np.max(errors[256]) < np.max(errors[128])

@@ -280,3 +280,15 @@ def test_planner_stopping_off_target_is_its_own_failure_cause():
     assert abs(episodes[0].max_displacement_m - 0.008) < 1e-9
     assert traces[0].events == ["planner_done"]
     assert "stopped_off_target" in FAILURE_CAUSES
+
+
+def test_camera_flag_sets_the_loop_camera_resolution():
+    from eval.rollout import parse_args
+
+    default = parse_args([]).loop.camera
+    assert (default.width, default.height) == (128, 96)
+    camera = parse_args(["--camera", "256x192"]).loop.camera
+    assert (camera.width, camera.height) == (256, 192)
+    for bad in ("256", "256x", "1x96", "ax96", "-256x192"):
+        with pytest.raises(SystemExit):
+            parse_args(["--camera", bad])
