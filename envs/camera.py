@@ -232,7 +232,7 @@ def observe(scene: Scene, qpos, key, config: CameraConfig = CameraConfig(),
 
 def observe_c(scene: Scene, positions, rng: np.random.Generator,
               config: CameraConfig = CameraConfig(), max_objects: int | None = None,
-              return_counts: bool = False):
+              return_counts: bool = False, cast_all_rays: bool = False):
     """C MuJoCo twin of `observe` for an arrangement of the objects (no per-scene jit).
 
     Casts the same pixel rays as `observe` with `mujoco.mj_multiRay` (the Panda
@@ -245,6 +245,8 @@ def observe_c(scene: Scene, positions, rng: np.random.Generator,
       rng: numpy Generator for noise and point resampling.
       config: camera model (`see_robot` must be False); max_objects: N >= n (default n).
       return_counts: also return int32[N] visible pixel counts per slot.
+      cast_all_rays: cast every pixel's ray, not only those that may reach an object's
+        bounding sphere (`sphere_pixels`); the same observation, slower (a reference).
     Returns:
       Observation (points f32[N,P,3] world metres, colors f32[N,P,3], mask bool[N]);
       occluded objects and padding slots have mask False and zero points/colours.
@@ -270,14 +272,21 @@ def observe_c(scene: Scene, positions, rng: np.random.Generator,
     dirs = dirs_cam @ data.cam_xmat[cam].reshape(3, 3).T
     origin = data.cam_xpos[cam] + config.position_jitter * rng.normal(size=3)
     num_rays = len(dirs)
-    geom, dist = np.zeros(num_rays, np.int32), np.zeros(num_rays)
-    mujoco.mj_multiRay(model, data, origin, dirs.ravel(), groups, 1, -1, geom, dist, None,
-                       num_rays, np.inf)
+    # Only rays that can reach an object are cast; the others can hit only the table or
+    # nothing, which is labelled -1 either way.
+    cast = np.arange(num_rays) if cast_all_rays else np.flatnonzero(sphere_pixels(
+        config, model.cam_fovy[cam], origin, data.cam_xmat[cam].reshape(3, 3),
+        data.geom_xpos[scene.obj_geom_ids], model.geom_rbound[scene.obj_geom_ids]))
+    geom, dist = np.full(num_rays, -1, np.int32), np.zeros(num_rays)
+    if len(cast):
+        geom_cast, dist_cast = np.zeros(len(cast), np.int32), np.zeros(len(cast))
+        mujoco.mj_multiRay(model, data, origin, np.ascontiguousarray(dirs[cast]).ravel(),
+                           groups, 1, -1, geom_cast, dist_cast, None, len(cast), np.inf)
+        geom[cast], dist[cast] = geom_cast, dist_cast
     hit = geom >= 0
     depth = np.where(hit, dist, 0.0) + config.depth_noise_std * rng.normal(size=num_rays)
     label = np.where(hit, geom_slot[np.maximum(geom, 0)], -1)
     label[rng.random(num_rays) < config.dropout_prob] = -1
-    cloud = origin + depth[:, None] * dirs
     p = config.num_points
     points = np.zeros((max_objects, p, 3), np.float32)
     colors = np.zeros((max_objects, p, 3), np.float32)
@@ -286,7 +295,8 @@ def observe_c(scene: Scene, positions, rng: np.random.Generator,
     for k in np.flatnonzero(mask):
         pixels = np.flatnonzero(label == k)
         rank = ((np.arange(p) + rng.random()) * len(pixels) / p).astype(np.int64)
-        points[k] = cloud[pixels[np.minimum(rank, len(pixels) - 1)]]  # as in `observe`
+        ray = pixels[np.minimum(rank, len(pixels) - 1)]  # as in `observe`
+        points[k] = origin + depth[ray, None] * dirs[ray]
         rgb = np.asarray(scene.problem.shapes[k].rgba[:3], np.float32)
         colors[k] = np.clip(rgb + config.color_noise_std * rng.normal(size=(p, 3)), 0.0, 1.0)
     obs = Observation(points=points, colors=colors, mask=mask)
@@ -294,6 +304,33 @@ def observe_c(scene: Scene, positions, rng: np.random.Generator,
 
 
 _C_RAYS: dict = {}  # (id(scene), config) -> (weakref(scene), setup tuple)
+_C_RAYS_SIZE = 128  # scenes kept (about 0.5 MB each): a closed-loop chunk's scenes all fit
+
+
+def sphere_pixels(config: CameraConfig, fovy_deg: float, origin, rotation, centres,
+                  radii) -> np.ndarray:
+    """bool[H*W] (row-major, as `pixel_rays`): pixels whose ray may hit a geom inside one
+    of the bounding spheres `centres` f[G,3], `radii` f[G] (m, world), for a camera at
+    `origin` f[3] with rotation `rotation` f[3,3] (camera-to-world columns).
+
+    Each sphere's box projects to a convex region that holds the sphere's image; the
+    pixels of its bounding rectangle, one pixel wider each side, are marked. A box reaching
+    behind the image plane marks every pixel.
+    """
+    f = (config.height / 2) / np.tan(np.deg2rad(fovy_deg) / 2)
+    corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T  # [8,3]
+    box = np.asarray(centres, np.float64)[:, None] + np.asarray(radii)[:, None, None] * corners
+    local = (box - np.asarray(origin, np.float64)) @ np.asarray(rotation, np.float64)  # [G,8,3]
+    mask = np.zeros((config.height, config.width), bool)
+    if np.any(local[..., 2] > -1e-3):
+        mask[:] = True
+        return mask.ravel()
+    col = local[..., 0] / -local[..., 2] * f + config.width / 2 - 0.5
+    row = -local[..., 1] / -local[..., 2] * f + config.height / 2 - 0.5
+    for c0, c1, r0, r1 in zip(np.floor(col.min(1)) - 1, np.ceil(col.max(1)) + 1,
+                              np.floor(row.min(1)) - 1, np.ceil(row.max(1)) + 1):
+        mask[max(int(r0), 0):max(int(r1) + 1, 0), max(int(c0), 0):max(int(c1) + 1, 0)] = True
+    return mask.ravel()
 
 
 def _c_ray_setup(scene: Scene, config: CameraConfig):
@@ -311,7 +348,7 @@ def _c_ray_setup(scene: Scene, config: CameraConfig):
     geom_slot[scene.obj_geom_ids] = np.arange(scene.num_objects)
     setup = (model, mujoco.MjData(model), cam,
              pixel_rays(config, model.cam_fovy[cam]).astype(np.float64), groups, geom_slot)
-    if len(_C_RAYS) >= 16:
+    if len(_C_RAYS) >= _C_RAYS_SIZE:
         _C_RAYS.pop(next(iter(_C_RAYS)))
     _C_RAYS[key] = (weakref.ref(scene), setup)
     return setup

@@ -209,3 +209,52 @@ def test_finer_camera_measures_object_moves_more_precisely():
     assert np.mean(errors[128]) < 0.003  # the centroid definition's purpose: mm, not cm
     assert np.mean(errors[256]) < 0.8 * np.mean(errors[128])
     assert np.max(errors[256]) < np.max(errors[128])
+
+
+@pytest.mark.parametrize("config", [
+    CameraConfig(),
+    CameraConfig(width=256, height=192, position_jitter=0.01, depth_noise_std=0.001,
+                 dropout_prob=0.1, color_noise_std=0.05, num_points=64),
+])
+def test_culled_rays_give_the_observation_of_every_ray(config):
+    """observe_c casts only the pixels near objects; casting all of them gives
+    bit-identical points, colours, masks and counts."""
+    problem = generate_problem(7, 6, "test")
+    s = build_scene(problem)
+    arrangements = [problem.start_pos, problem.goal_pos]
+    culled = [observe_c(s, pos, np.random.default_rng(3), config, 8, return_counts=True)
+              for pos in arrangements]
+    full = [observe_c(s, pos, np.random.default_rng(3), config, 8, return_counts=True,
+                      cast_all_rays=True)
+            for pos in arrangements]
+    for (obs_a, counts_a), (obs_b, counts_b) in zip(culled, full):
+        np.testing.assert_array_equal(counts_a, counts_b)
+        assert counts_a.sum() > 0
+        for field in ("points", "colors", "mask"):
+            np.testing.assert_array_equal(getattr(obs_a, field), getattr(obs_b, field))
+
+
+def test_sphere_pixels_hold_every_ray_that_meets_a_sphere():
+    """Against the analytic ray-sphere test over every pixel ray: no ray that passes
+    within a sphere is left out, and small far spheres leave most pixels out."""
+    from envs.camera import sphere_pixels
+
+    config, fovy = CameraConfig(width=64, height=48), 40.0
+    dirs = pixel_rays(config, fovy).astype(np.float64)  # camera frame, unit
+    rng = np.random.default_rng(0)
+    angle = 0.3
+    rotation = np.array([[1, 0, 0], [0, np.cos(angle), -np.sin(angle)],
+                         [0, np.sin(angle), np.cos(angle)]])
+    origin = np.array([0.1, -0.2, 1.0])
+    for _ in range(20):
+        local = np.column_stack([rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.3, 0.3, 3),
+                                 -rng.uniform(0.5, 1.2, 3)])  # in front of the camera
+        radii = rng.uniform(0.01, 0.06, 3)
+        centres = origin + local @ rotation.T
+        mask = sphere_pixels(config, fovy, origin, rotation, centres, radii)
+        along = dirs @ local.T
+        meets = np.any((np.sum(local ** 2, 1) - along ** 2 <= radii ** 2) & (along > 0), 1)
+        assert not np.any(meets & ~mask)
+        assert mask.mean() < 0.5
+    behind = origin + np.array([0.0, 0.0, 0.05]) @ rotation.T
+    assert sphere_pixels(config, fovy, origin, rotation, behind[None], [0.01]).all()
