@@ -32,7 +32,9 @@ problems' scenes, which share one compiled program, envs.mjx_stack).
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, NamedTuple, Sequence
 
 import jax
@@ -76,10 +78,15 @@ class LoopConfig:
     executor: str = "teleport"  # "teleport" (paper protocol) or "panda" (envs.executor)
     executor_config: panda_executor.ExecutorConfig = panda_executor.ExecutorConfig()  # its settings
     placement_fallbacks: int = 0  # teleport: placement points tried, in cost order, when the physics rejects the planned delta (0: paper)
+    settle_threads: int | None = None  # threads settling one plan call's placements (None: one per CPU core, at most plan_batch)
 
     def __post_init__(self):
         if self.executor not in EXECUTORS:
             raise ValueError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
+        if self.settle_threads is not None and (
+                int(self.settle_threads) != self.settle_threads or self.settle_threads < 1):
+            raise ValueError(f"settle_threads must be None or an integer >= 1, got "
+                             f"{self.settle_threads!r}")
         if int(self.placement_fallbacks) != self.placement_fallbacks or self.placement_fallbacks < 0:
             raise ValueError(f"placement_fallbacks must be an integer >= 0, got "
                              f"{self.placement_fallbacks!r}")
@@ -167,8 +174,19 @@ def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
 
     All problems of `problem_list` run in lockstep; `plan_fn` plans a padded batch of
     `config.plan_batch` problems per call (padding repeats the last active problem and its
-    result is ignored), so the planner compiles once.
+    result is ignored), so the planner compiles once. The teleport settles of one plan
+    call run on `config.settle_threads` threads (each problem has its own scene and
+    physics data, so the episodes do not depend on the thread count).
     """
+    threads = config.settle_threads or max(1, min(config.plan_batch, os.cpu_count() or 1))
+    with ThreadPoolExecutor(threads) as pool:
+        return _run_learned(planner_name, plan_fn, seed, problem_list, config, key,
+                            max_objects, progress, pool)
+
+
+def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_objects,
+                 progress, pool):
+    """`run_learned` with a thread pool for the settles."""
     count = len(problem_list)
     scenes = [scene_lib.build_scene(p) for p in problem_list]
     rng = np.random.default_rng([seed, 0xE7A1])
@@ -221,13 +239,15 @@ def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
         elapsed = (time.perf_counter() - start) / len(idx)
         result = jax.tree.map(np.asarray, result)
         call += 1
-        requests = []  # Panda executions of this plan call, run together (one MJX rollout)
-        for slot, i in enumerate(idx):
+        for i in idx:
             plan_time[i] += elapsed
-            request = _execute(i, slot, result, problem_list[i], scenes[i], positions, budget,
-                               failed, steps, failure, traces[i], config, current[slot])
-            if request is not None:
-                requests.append(request)
+        # Each problem's action touches only its own entries of the per-problem lists.
+        outcomes = pool.map(lambda slot: _execute(
+            idx[slot], slot, result, problem_list[idx[slot]], scenes[idx[slot]], positions,
+            budget, failed, steps, failure, traces[idx[slot]], config, current[slot]),
+            range(len(idx)))
+        # Panda executions of this plan call, run together (one MJX rollout)
+        requests = [r for r in outcomes if r is not None]
         if requests:
             _execute_panda(requests, scenes, positions, budget, failed, steps, failure, traces,
                            config)

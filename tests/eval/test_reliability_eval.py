@@ -207,6 +207,24 @@ def test_problem_shards_concatenate_to_the_whole_run(tiny_model, tmp_path):
         _config(tmp_path, ("nerp",), problems=2, chunk=2, first_problem=1)
 
 
+@pytest.mark.timeout(600)
+def test_settle_threads_do_not_change_the_episodes(tiny_model, tmp_path):
+    """One plan call's settles on 1 or 3 threads: the same episodes and traces."""
+    runs = {}
+    for threads in (1, 3):
+        out = tmp_path / f"threads{threads}"
+        config = _config(out, ("nerp",), problems=3, chunk=3, checkpoint=tiny_model)
+        evaluate(dataclasses.replace(config, loop=dataclasses.replace(
+            config.loop, plan_batch=3, settle_threads=threads)))
+        runs[threads] = (_read_episodes(out / "episodes.jsonl"),
+                         (out / "traces.jsonl").read_text())
+    assert sum(e["steps"] for e in runs[1][0]) > 0
+    assert _comparable(runs[1][0]) == _comparable(runs[3][0])
+    assert runs[1][1] == runs[3][1]
+    with pytest.raises(ValueError, match="settle_threads"):
+        closed_loop.LoopConfig(settle_threads=0)
+
+
 def test_episodes_of_another_split_are_not_resumed(expert_reference, tmp_path):
     """A train-split run refuses a directory that holds test-split episodes (it would
     otherwise count them as its own finished problems)."""
