@@ -24,14 +24,17 @@ same random draws in both splits.
 from __future__ import annotations
 
 import colorsys
+import dataclasses
 import os
 from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from scipy.spatial import ConvexHull
+from scipy.spatial import ConvexHull, QhullError
 
 MAX_VERTICES = 32  # MJX handles convex meshes of up to this many vertices well.
+STAND_MARGIN = 0.003  # A drawn shape's centre of mass lies this far inside its base (m).
+MAX_SHAPE_DRAWS = 100  # Draws of a family's shape before sample_shape gives up.
 SPLITS = ("train", "test")
 FAMILIES = {
     "train": ("box", "prism", "capsule", "hull"),
@@ -239,7 +242,8 @@ def sample_shape(rng: np.random.Generator, split: str, family: str | None = None
       split: "train" or "test" (families and parameter ranges differ, see module doc).
       family: force one family of the split; None picks one uniformly.
     Returns:
-      an ObjectShape, footprint 3-8 cm, height 3-10 cm, <= 32 vertices.
+      an ObjectShape, footprint 3-8 cm, height 3-10 cm, <= 32 vertices, that stands on
+      its base (`standing_margin` >= STAND_MARGIN).
     """
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
@@ -247,12 +251,41 @@ def sample_shape(rng: np.random.Generator, split: str, family: str | None = None
         family = str(rng.choice(FAMILIES[split]))
     elif family not in FAMILIES[split]:
         raise ValueError(f"family {family!r} is not in split {split!r}: {FAMILIES[split]}")
-    points = np.asarray(_GENERATORS[family](rng, split), dtype=np.float64)
-    # Random hulls and odd polygons can fall just outside the footprint range: rescale xy.
-    extent = np.ptp(points[:, :2], axis=0).max()
-    points[:, :2] *= np.clip(extent, *FOOTPRINT_RANGE) / extent
+    # A shape that cannot stand on its base is drawn again (only random hulls can fail);
+    # a shape that stands at its first draw consumes the same draws as without the check.
+    for _ in range(MAX_SHAPE_DRAWS):
+        points = np.asarray(_GENERATORS[family](rng, split), dtype=np.float64)
+        # Random hulls and odd polygons can fall just outside the footprint range: rescale xy.
+        extent = np.ptp(points[:, :2], axis=0).max()
+        points[:, :2] *= np.clip(extent, *FOOTPRINT_RANGE) / extent
+        shape = _hull_shape(points, family, family, (1.0, 1.0, 1.0, 1.0))
+        if standing_margin(shape) >= STAND_MARGIN:
+            break
+    else:
+        raise RuntimeError(f"no {family!r} shape of split {split!r} that stands in "
+                           f"{MAX_SHAPE_DRAWS} draws")
     name = f"{family}_{split}_{int(rng.integers(16**6)):06x}"
-    return _hull_shape(points, name, family, _random_rgba(rng))
+    return dataclasses.replace(shape, name=name, rgba=_random_rgba(rng))
+
+
+def standing_margin(shape: ObjectShape) -> float:
+    """How far (m) the centre of mass of the solid `shape` (uniform density) lies inside
+    its base, the convex hull of the vertices within 0.1 mm of its bottom; negative
+    outside, -inf for a base of fewer than 3 points or no area. An object whose margin
+    is negative falls over from upright; near 0 it tips at the slightest push."""
+    v = shape.vertices
+    base = v[v[:, 2] <= v[:, 2].min() + 1e-4, :2]
+    if len(base) < 3:
+        return -np.inf
+    try:
+        hull = ConvexHull(base)
+    except QhullError:  # collinear points: no area
+        return -np.inf
+    solid = ConvexHull(v)  # tetrahedra from an inner point to each hull triangle
+    inner, tri = v[solid.vertices].mean(0), v[solid.simplices]
+    volume = np.abs(np.linalg.det(tri - inner))
+    com = ((inner + tri.sum(1)) / 4.0 * volume[:, None]).sum(0) / volume.sum()
+    return float(-(hull.equations[:, :2] @ com[:2] + hull.equations[:, 2]).max())
 
 
 def _thin_for_hull(points: np.ndarray, cells: int = HULL_GRID_CELLS) -> np.ndarray:

@@ -116,3 +116,66 @@ def test_user_mesh_errors_name_the_file(tmp_path):
         load_mesh_shape(flat)
     with pytest.raises(ValueError, match="size"):
         load_mesh_shape(flat, size=1.0)
+
+
+def _standing_box(sx, sy, h, lean=0.0):
+    """A box sx x sy x h (m) whose top is shifted by `lean` along x: a parallelepiped
+    whose centre of mass lies lean/2 from the base centre (analytic)."""
+    base = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]]) / 2
+    top = base + [lean, 0.0]
+    v = np.vstack([np.c_[base, np.zeros(4)], np.c_[top, np.full(4, h)]])
+    hull = ConvexHull(v)
+    return ObjectShape("box", "box", v, hull.simplices, (1.0, 0.0, 0.0, 1.0))
+
+
+def test_standing_margin_against_the_analytic_centre_of_mass():
+    from envs.objects import standing_margin
+
+    # Upright box: the centre of mass is over the base centre, half the short side in.
+    assert standing_margin(_standing_box(0.04, 0.02, 0.08)) == pytest.approx(0.01, abs=1e-9)
+    # Leaning by 3 cm: the centre of mass is 1.5 cm along x, 0.5 cm inside the edge ...
+    assert standing_margin(_standing_box(0.04, 0.06, 0.08, 0.03)) == pytest.approx(0.005)
+    # ... by 6 cm it is 1 cm outside: the object falls over.
+    assert standing_margin(_standing_box(0.04, 0.06, 0.08, 0.06)) == pytest.approx(-0.01)
+    # A base of one point (a hull on its tip) cannot stand.
+    tip = np.array([[0, 0, 0], [0.03, 0, 0.05], [-0.03, 0.02, 0.05], [0, -0.03, 0.05]])
+    assert standing_margin(ObjectShape("tip", "hull", tip, ConvexHull(tip).simplices,
+                                       (1.0, 0.0, 0.0, 1.0))) == -np.inf
+
+
+def _tilt_after_3s(shape) -> float:
+    """Tilt (deg) of `shape` after 3 s on a MuJoCo table box, released upright on it."""
+    import mujoco
+
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.3, 0.3, 0.02],
+                            pos=[0, 0, -0.02])
+    spec.add_mesh(name="m", uservert=shape.vertices.ravel().tolist(),
+                  userface=shape.faces.ravel().tolist())
+    body = spec.worldbody.add_body()
+    body.add_freejoint()
+    body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="m")
+    model = spec.compile()
+    model.opt.timestep = 0.004
+    data = mujoco.MjData(model)
+    mujoco.mj_step(model, data, nstep=750)
+    x, y = data.qpos[4:6]
+    return float(np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1, 1))))
+
+
+@pytest.mark.parametrize("split", ["train", "test"])
+def test_sampled_shapes_stand_where_rejected_hulls_fall_in_mujoco(split):
+    """Every drawn shape stands (margin >= STAND_MARGIN, and upright after 3 s on a
+    MuJoCo table); most random hulls that the check rejects fall over there."""
+    from envs import objects
+
+    rng = np.random.default_rng(7)
+    shapes = [sample_shape(rng, split, "hull") for _ in range(12)]
+    assert min(objects.standing_margin(s) for s in shapes) >= objects.STAND_MARGIN
+    assert max(_tilt_after_3s(s) for s in shapes) < 5.0
+    rejected = []
+    while len(rejected) < 12:  # the hull generator alone, without the check
+        raw = objects._hull_shape(objects._hull(rng, split), "raw", "hull", (1, 0, 0, 1))
+        if objects.standing_margin(raw) < 0.0:
+            rejected.append(raw)
+    assert sum(_tilt_after_3s(s) > 10.0 for s in rejected) >= 6

@@ -10,6 +10,7 @@ import pytest
 from mujoco import mjx
 
 from envs.mjx_programs import contact
+from envs.mjx_stack import without_plane_margins
 from envs.panda import HOME_QPOS, JOINT_NAMES
 from envs.problems import generate_problem, placed_footprint
 from envs.scene import (CAMERA_ASPECT, ROBOT_GEOM_GROUP, build_scene, object_positions, object_qpos,
@@ -157,7 +158,7 @@ def _deepest_per_object(model, qpos) -> dict:
     """{"c", "mjx"}: f[B, n] smallest table contact distance (m) of each object at each qpos
     row f[B, nq] (1 without contact); MJX runs the rows in one jitted vmap."""
     n = model.nbody - 1
-    mjx_model = mjx.put_model(model)
+    mjx_model = mjx.put_model(without_plane_margins(model))
     found = contact(jax.jit(jax.vmap(lambda q: mjx.forward(
         mjx_model, mjx.make_data(mjx_model).replace(qpos=q))))(jnp.asarray(qpos)))
     geom, dist = np.asarray(found.geom), np.asarray(found.dist)
@@ -174,10 +175,10 @@ def _deepest_per_object(model, qpos) -> dict:
 
 
 def test_table_plane_gives_exact_contacts_where_mjx_misjudges_the_table_box():
-    # On the table box, MJX's box-mesh separating-axis test gives objects of problem 0 that
-    # just touch the top contacts centimetres deep (here the capsule: 4 cm; C: none); which
+    # On the table box, MJX's box-mesh separating-axis test gives objects of problem 1 that
+    # just touch the top contacts centimetres deep (here a capsule: 3.7 cm; C: none); which
     # objects it misjudges depends on their shape, yaw and place on the table
-    problem = generate_problem(0, 8)
+    problem = generate_problem(1, 8)
     model = _table_and_objects([problem.shapes[0], problem.shapes[2]], problem.yaw[[0, 2]])
     touching = model.qpos0.copy()
     sunk = touching.copy()

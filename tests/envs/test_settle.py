@@ -187,3 +187,40 @@ def test_rejects_bad_input(scene, candidates):
         settle.settle_placements(scene, candidates, moved=np.array([0, 0, 0, 0, 5]))
     with pytest.raises(ValueError, match="rest_lin_vel"):
         settle.settle_placements(scene, candidates, settle.SettleConfig(rest_lin_vel=0.0))
+
+
+def _tilts_deg(scene, positions, model) -> np.ndarray:
+    """f[n] tilt (deg) of each object after 1.6 s of C MuJoCo physics from rest at
+    `positions` in `model` (a physics copy of the scene's)."""
+    import mujoco
+
+    data = mujoco.MjData(model)
+    data.qpos[:] = object_qpos(scene, positions)
+    data.ctrl[:] = settle._engine(scene, settle.SettleConfig(backend="c")).ctrl  # arm at home
+    mujoco.mj_forward(model, data)
+    mujoco.mj_step(model, data, nstep=400)
+    quat = data.qpos[np.asarray(scene.obj_qpos_adr)[:, None] + 3 + np.arange(4)]
+    return np.degrees(np.arccos(np.clip(1 - 2 * (quat[:, 1] ** 2 + quat[:, 2] ** 2), -1, 1)))
+
+
+def test_hull_that_stands_on_the_table_box_stands_on_the_settle_plane():
+    """Test problem 131 of evaluation seed 0: its object 2 (a hull 8.4 cm tall) stands on
+    the scene's table box; on the settle copy's table plane without a contact margin it
+    fell on its side (and every placement of it ended there); with the margin it stands,
+    and a settle of the goal scene leaves every object where it was."""
+    import copy
+
+    from envs.scene import PLANE_MARGIN
+
+    scene = build_scene(generate_problem(10_000_131, 5, "test"))
+    goal = scene.problem.goal_pos
+    engine = settle._engine(scene, settle.SettleConfig(backend="c"))
+    assert engine.model.geom_margin[scene.table_geom_id] == PLANE_MARGIN
+    assert _tilts_deg(scene, goal, scene.mj_model)[2] < 3.0  # the box
+    assert _tilts_deg(scene, goal, engine.model).max() < 3.0  # the plane with its margin
+    no_margin = copy.deepcopy(engine.model)
+    no_margin.geom_margin[scene.table_geom_id] = 0.0
+    assert _tilts_deg(scene, goal, no_margin)[2] > 45.0  # what the margin prevents
+    out = settle.settle_placements(scene, goal[None], settle.SettleConfig(backend="c"),
+                                   moved=np.array([-1]), current_positions=goal)
+    np.testing.assert_allclose(np.asarray(out.positions)[0], goal, atol=1e-3)
