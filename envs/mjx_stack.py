@@ -22,7 +22,6 @@ in it (use the MuJoCo model's ids).
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import weakref
 from typing import NamedTuple, Sequence
@@ -76,17 +75,6 @@ def pad_convex(convex, shape: ConvexShape = CONVEX_SHAPE):
     )
 
 
-def without_plane_margins(model: mujoco.MjModel) -> mujoco.MjModel:
-    """`model`, or a copy whose planes have no contact margin: MJX has no plane-mesh
-    margins, which C MuJoCo's physics copies of a scene use (envs.scene.PLANE_MARGIN)."""
-    planes = model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
-    if not np.any(model.geom_margin[planes]):
-        return model
-    model = copy.deepcopy(model)
-    model.geom_margin[planes] = 0.0
-    return model
-
-
 def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE) -> mjx.Model:
     """mjx.put_model(model) with padded convex meshes and scene-independent metadata.
 
@@ -101,7 +89,7 @@ def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE) ->
     """
     if model.nhfield:
         raise ValueError("canonical_model does not support height fields")
-    m = mjx.put_model(without_plane_margins(model))
+    m = mjx.put_model(model)
     impl = m._impl
     convex = tuple(None if c is None else pad_convex(c, shape) for c in impl.mesh_convex)
     impl = impl.replace(mesh_convex=convex,

@@ -170,10 +170,6 @@ def build_scene(problem: Problem) -> Scene:
         panda_dof_adr=model.jnt_dofadr[panda_joints])
 
 
-# Contact margin of the table plane (m): contacts form 0.1 mm before the base touches it.
-PLANE_MARGIN = 1e-4
-
-
 def table_top_as_plane(model: mujoco.MjModel, table_geom: int) -> None:
     """Turns the table box of `model` (a physics copy of a scene's) into a plane at its
     top surface, in place; its friction and collision filters stay.
@@ -184,16 +180,10 @@ def table_top_as_plane(model: mujoco.MjModel, table_geom: int) -> None:
     exact plane-convex collider in both MJX and C. The plane extends past the table's
     edges, so leaving the table shows as an object's bottom centre outside the table
     top, not as a fall (envs.settle classifies it so).
-
-    The plane gets a contact margin of PLANE_MARGIN: without one, C MuJoCo's plane-convex
-    contacts of a hull standing on its flat base come and go with the base vertices at the
-    plane, and some tall, narrow hulls tip over on it (on the box they stand). MJX has no
-    plane-mesh margins; `envs.mjx_stack.canonical_model` drops it.
     """
     if model.geom_type[table_geom] != mujoco.mjtGeom.mjGEOM_BOX:
         raise ValueError(f"geom {table_geom} is not the table box")
     model.geom_pos[table_geom, 2] += model.geom_size[table_geom, 2]
-    model.geom_margin[table_geom] = PLANE_MARGIN
     model.geom_type[table_geom] = mujoco.mjtGeom.mjGEOM_PLANE
     model.geom_rbound[table_geom] = 0.0  # planes skip the bounding-sphere test
     model.geom_aabb[table_geom] = [0.0, 0.0, -5e9, 1e10, 1e10, 5e9]  # the half-space below

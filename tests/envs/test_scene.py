@@ -10,7 +10,6 @@ import pytest
 from mujoco import mjx
 
 from envs.mjx_programs import contact
-from envs.mjx_stack import without_plane_margins
 from envs.panda import HOME_QPOS, JOINT_NAMES
 from envs.problems import generate_problem, placed_footprint
 from envs.scene import (CAMERA_ASPECT, ROBOT_GEOM_GROUP, build_scene, object_positions, object_qpos,
@@ -158,7 +157,7 @@ def _deepest_per_object(model, qpos) -> dict:
     """{"c", "mjx"}: f[B, n] smallest table contact distance (m) of each object at each qpos
     row f[B, nq] (1 without contact); MJX runs the rows in one jitted vmap."""
     n = model.nbody - 1
-    mjx_model = mjx.put_model(without_plane_margins(model))
+    mjx_model = mjx.put_model(model)
     found = contact(jax.jit(jax.vmap(lambda q: mjx.forward(
         mjx_model, mjx.make_data(mjx_model).replace(qpos=q))))(jnp.asarray(qpos)))
     geom, dist = np.asarray(found.geom), np.asarray(found.dist)
