@@ -12,6 +12,8 @@ Checks, in priority order (the first that applies is the reason):
                     `penetration_tol` in the placed (unsimulated) state, or an object
                     that stayed on the table got pushed farther than `max_displacement`.
   FELL_OFF_TABLE    an object's bottom centre ended below the table top or outside it.
+  TIPPED_OVER       an object on the table ended tilted more than `max_tilt_deg` from
+                    upright (the caller's state, positions with fixed yaws, cannot hold it).
   STILL_MOVING      an object still moves faster than the rest thresholds at the end.
   UNREACHABLE       the Panda cannot reach top-down above the moved object at its
                     current position or at its placement (grasp and pre-grasp poses).
@@ -60,8 +62,9 @@ from envs.scene import object_qpos, table_top_as_plane
 from envs.settle_mjx import SettleLayout, chunks as _chunks, mjx_settle
 from envs.settle_mjx import velocity_index as _velocity_index
 
-OK, INTERPENETRATION, FELL_OFF_TABLE, STILL_MOVING, UNREACHABLE, NAN = range(6)
-REASON_NAMES = ("ok", "interpenetration", "fell_off_table", "still_moving", "unreachable", "nan")
+OK, INTERPENETRATION, FELL_OFF_TABLE, STILL_MOVING, UNREACHABLE, NAN, TIPPED_OVER = range(7)
+REASON_NAMES = ("ok", "interpenetration", "fell_off_table", "still_moving", "unreachable", "nan",
+                "tipped_over")
 BACKENDS = ("mjx", "c")
 
 
@@ -75,6 +78,7 @@ class SettleConfig:
     penetration_tol: float = 0.004  # allowed initial contact penetration (m)
     max_displacement: float = 0.02  # larger xy push of an on-table object: interpenetration (m)
     fall_tol: float = 0.01  # bottom centre this far below the table top counts as fallen (m)
+    max_tilt_deg: float = 20.0  # an object tilted farther from upright has tipped over (deg)
     check_reachability: bool = True  # run the top-down IK checks
     grasp_depth: float = 0.02  # TCP this far below the object's top, capped at half its height (m)
     approach_height: float = 0.10  # pre-grasp TCP height above the grasp point (m)
@@ -321,6 +325,9 @@ def _validate(scene, positions, moved, current, config: SettleConfig):
     for name in ("rest_lin_vel", "rest_ang_vel", "penetration_tol", "max_displacement"):
         if not getattr(config, name) > 0:
             raise ValueError(f"SettleConfig.{name} must be > 0")
+    if not 0.0 < config.max_tilt_deg <= 180.0:
+        raise ValueError(f"SettleConfig.max_tilt_deg must lie in (0, 180], got "
+                         f"{config.max_tilt_deg}")
     return positions, moved.astype(np.int32), current
 
 
@@ -374,6 +381,8 @@ def _classify(scene, batch: _Batch, q_end, v_end, depth, steps, config: SettleCo
     shift = np.linalg.norm(settled[..., :2] - positions[..., :2], axis=-1)
     pushed = shift > config.max_displacement
     interpenetrating = (depth > config.penetration_tol) | np.any(pushed & ~fell, axis=1)
+    tilt = np.degrees(np.arccos(np.clip(rot_end[..., 2, 2], -1.0, 1.0)))  # [B, n]
+    tipped = np.any((tilt > config.max_tilt_deg) & ~fell, axis=1)
     lin_idx, ang_idx = _velocity_index(engine.dof_adr)
     moving = ~np.array([_at_rest(v, lin_idx, ang_idx, config) for v in v_end], dtype=bool)
 
@@ -400,6 +409,7 @@ def _classify(scene, batch: _Batch, q_end, v_end, depth, steps, config: SettleCo
     for code, flagged in (
         (UNREACHABLE, ~reachable),
         (STILL_MOVING, moving),
+        (TIPPED_OVER, tipped),
         (FELL_OFF_TABLE, fell.any(axis=1)),
         (INTERPENETRATION, interpenetrating),
         (NAN, ~finite),

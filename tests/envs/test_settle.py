@@ -187,3 +187,33 @@ def test_rejects_bad_input(scene, candidates):
         settle.settle_placements(scene, candidates, moved=np.array([0, 0, 0, 0, 5]))
     with pytest.raises(ValueError, match="rest_lin_vel"):
         settle.settle_placements(scene, candidates, settle.SettleConfig(rest_lin_vel=0.0))
+
+
+def test_an_object_that_tips_over_is_flagged():
+    """A 3 x 6 x 8 cm block leaning 4 cm over (its centre of mass 5 mm outside its
+    base), released upright on the table, falls onto its slanted side (63 degrees): the
+    settle says tipped_over; a scene of standing boxes is ok."""
+    from envs import objects
+
+    base = np.array([[-0.015, -0.03], [0.015, -0.03], [0.015, 0.03], [-0.015, 0.03]])
+    points = np.vstack([np.c_[base, np.zeros(4)], np.c_[base + [0.04, 0.0], np.full(4, 0.08)]])
+    hull = objects._hull_shape(points, "leaning_block", "mesh", (1.0, 0.0, 0.0, 1.0))
+    assert objects.standing_margin(hull) == pytest.approx(-0.005, abs=1e-6)
+    box = objects.sample_shape(np.random.default_rng(0), "test", "box")
+    scene = build_scene(generate_problem(5, 2, "test", shapes=[hull, box]))
+    start = scene.problem.start_pos
+    config = settle.SettleConfig(backend="c")
+    out = settle.settle_placements(scene, start[None], config, moved=np.array([-1]),
+                                   current_positions=start)
+    assert out.reason_names() == ["tipped_over"]
+    lenient = dataclasses.replace(config, max_tilt_deg=180.0)
+    out = settle.settle_placements(scene, start[None], lenient, moved=np.array([-1]),
+                                   current_positions=start)
+    assert out.reason_names() != ["tipped_over"]
+    standing = build_scene(generate_problem(5, 2, "test", shapes=[box, box]))
+    out = settle.settle_placements(standing, standing.problem.start_pos[None], config,
+                                   moved=np.array([-1]),
+                                   current_positions=standing.problem.start_pos)
+    assert out.reason_names() == ["ok"]
+    with pytest.raises(ValueError, match="max_tilt_deg"):
+        settle.settle_placements(scene, start[None], dataclasses.replace(config, max_tilt_deg=0))
