@@ -269,13 +269,14 @@ def observe_c(scene: Scene, positions, rng: np.random.Generator,
     data.qpos[:] = object_qpos(scene, positions)
     mujoco.mj_kinematics(model, data)
     mujoco.mj_camlight(model, data)
-    dirs = dirs_cam @ data.cam_xmat[cam].reshape(3, 3).T
+    rotation = data.cam_xmat[cam].reshape(3, 3)
+    dirs = dirs_cam @ rotation.T
     origin = data.cam_xpos[cam] + config.position_jitter * rng.normal(size=3)
     num_rays = len(dirs)
     # Only rays that can reach an object are cast; the others can hit only the table or
     # nothing, which is labelled -1 either way.
     cast = np.arange(num_rays) if cast_all_rays else np.flatnonzero(sphere_pixels(
-        config, model.cam_fovy[cam], origin, data.cam_xmat[cam].reshape(3, 3),
+        config, model.cam_fovy[cam], origin, rotation,
         data.geom_xpos[scene.obj_geom_ids], model.geom_rbound[scene.obj_geom_ids]))
     geom, dist = np.full(num_rays, -1, np.int32), np.zeros(num_rays)
     if len(cast):

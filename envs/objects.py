@@ -110,6 +110,13 @@ class ObjectShape:
         """Volume of the hull (m^3)."""
         return float(ConvexHull(self.vertices).volume)
 
+    def center_of_mass(self) -> np.ndarray:
+        """f64[3] centre of mass of the solid hull at uniform density (object frame, m):
+        tetrahedra from the vertex mean (inside the convex hull) to each face."""
+        inner, tri = self.vertices.mean(0), self.vertices[self.faces]
+        weight = np.abs(np.linalg.det(tri - inner))
+        return ((inner + tri.sum(1)) / 4.0 * weight[:, None]).sum(0) / weight.sum()
+
 
 def _convex_hull(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(vertices f64[V,3], faces int[F,3]) of the hull, faces wound outward."""
@@ -281,10 +288,7 @@ def standing_margin(shape: ObjectShape) -> float:
         hull = ConvexHull(base)
     except QhullError:  # collinear points: no area
         return -np.inf
-    solid = ConvexHull(v)  # tetrahedra from an inner point to each hull triangle
-    inner, tri = v[solid.vertices].mean(0), v[solid.simplices]
-    volume = np.abs(np.linalg.det(tri - inner))
-    com = ((inner + tri.sum(1)) / 4.0 * volume[:, None]).sum(0) / volume.sum()
+    com = shape.center_of_mass()
     return float(-(hull.equations[:, :2] @ com[:2] + hull.equations[:, 2]).max())
 
 
