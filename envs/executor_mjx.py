@@ -21,8 +21,8 @@ from envs.mjx_programs import compiled_program, contact
 from envs.mjx_stack import cached_canonical_model, stack_models
 from envs.precision import float32_matmuls
 
-def _rollout(arm: tuple, site: int, stacked: bool):
-    """f(models, scene_index int[B], qpos f[B,nq], ctrl f[B,T,nu], body int[B],
+def _rollout(arm: tuple, site: int):
+    """f(models [B stacked], scene_index int[B], qpos f[B,nq], ctrl f[B,T,nu], body int[B],
     other bool[B,ngeom]) -> (qpos f[B,nq], obj_pos f[B,T,3], tcp f[B,T,3], depth f[B,T])."""
     from mujoco import mjx
 
@@ -43,24 +43,21 @@ def _rollout(arm: tuple, site: int, stacked: bool):
 
     @float32_matmuls
     def run(models, scene_index, qpos, ctrl, body, other):
-        if stacked:
-            rows = jax.tree_util.tree_map(lambda x: x[scene_index], models)
-            return jax.vmap(one)(rows, qpos, ctrl, body, other)
-        return jax.vmap(one, in_axes=(None, 0, 0, 0, 0))(models, qpos, ctrl, body, other)
+        rows = jax.tree_util.tree_map(lambda x: x[scene_index], models)
+        return jax.vmap(one)(rows, qpos, ctrl, body, other)
 
     return run
 
 
 def _arguments(engines, qpos0, ctrls, objs, min_rows: int = 1):
-    """(stacked, program arguments) for rows with engines[b], padded to a bucket of at
-    least `min_rows`; stacked: the rows come from several scenes (models are gathered)."""
+    """Program arguments for rows with engines[b], padded to a bucket of at least
+    `min_rows` rows. The distinct scenes' models are stacked and padded to the bucket too,
+    so one program serves any mix of scenes (each row gathers its scene's model)."""
     unique = list({id(e): e for e in engines}.values())
-    stacked = len(unique) > 1
     slot = {id(e): i for i, e in enumerate(unique)}
-    models = (stack_models([cached_canonical_model(e.model) for e in unique]) if stacked
-              else cached_canonical_model(unique[0].model))
     # Pad the batch to a power of two (repeating the last row) to limit recompiles.
     rows = padded_rows(len(ctrls), min_rows)
+    models = stack_models([cached_canonical_model(e.model) for e in unique], size=len(rows))
     first = unique[0]
     full = np.zeros((len(rows), len(ctrls[0]), first.model.nu))
     full[:, :, first.ctrl_index] = np.stack([ctrls[r] for r in rows])
@@ -69,18 +66,18 @@ def _arguments(engines, qpos0, ctrls, objs, min_rows: int = 1):
     args = (models, jnp.asarray([slot[id(engines[r])] for r in rows], jnp.int32),
             jnp.asarray(qpos0[rows], jnp.float32), jnp.asarray(full, jnp.float32),
             jnp.asarray(body, jnp.int32), jnp.asarray(other))
-    return stacked, args
+    return args
 
 
-def _program_options(engine: _Engine, stacked: bool) -> tuple:
-    """(arm geom mask, TCP site, stacked): what the rollout closes over, its cache key."""
-    return tuple(bool(a) for a in engine.arm_geoms), int(engine.tcp_site), stacked
+def _program_options(engine: _Engine) -> tuple:
+    """(arm geom mask, TCP site): what the rollout closes over, its cache key."""
+    return tuple(bool(a) for a in engine.arm_geoms), int(engine.tcp_site)
 
 
 def lower_rollout(engines, qpos0, ctrls, objs):
     """The lowered (uncompiled) rollout, for inspection (e.g. matmul precisions)."""
-    stacked, args = _arguments(engines, qpos0, ctrls, objs)
-    return jax.jit(_rollout(*_program_options(engines[0], stacked))).lower(*args)
+    args = _arguments(engines, qpos0, ctrls, objs)
+    return jax.jit(_rollout(*_program_options(engines[0]))).lower(*args)
 
 
 def _run_mjx(engines, qpos0: np.ndarray, ctrls: list, objs, config: ExecutorConfig
@@ -93,8 +90,8 @@ def _run_mjx(engines, qpos0: np.ndarray, ctrls: list, objs, config: ExecutorConf
     """
     if len({len(c) for c in ctrls}) != 1:
         raise ValueError("the MJX executor needs control schedules of one length")
-    stacked, args = _arguments(engines, qpos0, ctrls, objs, config.min_rows)
-    options = _program_options(engines[0], stacked)
+    args = _arguments(engines, qpos0, ctrls, objs, config.min_rows)
+    options = _program_options(engines[0])
     run = compiled_program("executor", _rollout(*options), args, config.fast_compile, options)
     res = [np.asarray(r, np.float64) for r in run(*args)]
     return [tuple(r[b] for r in res) for b in range(len(ctrls))]

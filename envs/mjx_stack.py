@@ -157,21 +157,27 @@ def layout_difference(a: mjx.Model, b: mjx.Model) -> str | None:
     return None
 
 
-def stack_models(models: Sequence[mjx.Model]) -> mjx.Model:
+def stack_models(models: Sequence[mjx.Model], size: int | None = None) -> mjx.Model:
     """Canonical models of one layout stacked along a new leading axis (for jax.vmap).
 
     Args:
       models: S >= 1 models from `canonical_model` of scenes with the same layout.
+      size: length of the stacked axis (default S); S < size repeats the last model, so
+        calls with varying numbers of scenes share one compiled program.
     Returns:
-      an mjx.Model whose array leaves have a leading axis of size S.
+      an mjx.Model whose array leaves have a leading axis of size `size` (or S).
     Raises:
-      ValueError: empty input, or two layouts differ (the message names the field).
+      ValueError: empty input, size < S, or two layouts differ (the message names the field).
     """
     if not models:
         raise ValueError("stack_models needs at least one model")
+    size = len(models) if size is None else size
+    if size < len(models):
+        raise ValueError(f"stack_models: size {size} is smaller than the {len(models)} models")
     for i, m in enumerate(models[1:], start=1):
         field = layout_difference(models[0], m)
         if field is not None:
             raise ValueError(f"model {i} has another layout than model 0 (field {field!r}); "
                              "only scenes with the same objects count and collision setup stack")
-    return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *models)
+    padded = list(models) + [models[-1]] * (size - len(models))
+    return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *padded)

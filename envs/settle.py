@@ -55,6 +55,7 @@ import numpy as np
 from flax import struct
 
 from envs import kinematics, panda
+from envs.batching import bucket_size
 from envs.mjx_stack import cached_canonical_model, stack_models
 from envs.precision import float32_matmuls
 from envs.problems import ProblemConfig
@@ -493,7 +494,9 @@ def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), move
     if len(layouts) > 1:
         raise ValueError("settle_scenes needs scenes of one layout (the same object count) for "
                          f"the MJX backend; got {len(layouts)} layouts")
-    models = stack_models([cached_canonical_model(b.engine.model) for b in batches])
+    # The scene axis is padded to a power of two, so varying S compiles few programs.
+    models = stack_models([cached_canonical_model(b.engine.model) for b in batches],
+                          size=bucket_size(len(batches)))
     scene_index = np.concatenate([np.full(len(b.qpos), s) for s, b in enumerate(batches)])
     q_end, v_end, depth, steps = mjx_settle(
         models, scene_index, np.concatenate([b.qpos for b in batches]),

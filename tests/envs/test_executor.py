@@ -6,7 +6,9 @@ import os
 import numpy as np
 import pytest
 
-from envs import executor, kinematics
+from envs import executor, executor_mjx, executor_sim, kinematics
+from envs.mjx_programs import signature
+from envs.mjx_stack import cached_canonical_model
 from envs.problems import generate_problem
 from envs.scene import build_scene
 
@@ -236,6 +238,29 @@ def test_execute_many_runs_each_row_in_its_scene(scene, spots, moved):
     with pytest.raises(ValueError, match="one entry per row"):
         executor.execute_many([scene, other], [scene.problem.start_pos], [0, 0],
                               [spots[:1], free])
+
+
+def test_mjx_program_is_one_for_any_mix_of_scenes(scene):
+    """The rollout's arguments have one signature (so one compiled program) whether a
+    call's rows come from one, two or three scenes; each row indexes its own scene."""
+    config = executor.ExecutorConfig()
+    others = [build_scene(generate_problem(s, 2)) for s in (5, 6)]
+    engines = {k: executor_sim._engine(s, config) for k, s in
+               enumerate([scene] + others)}
+    nq = engines[0].model.nq
+    ctrls = [np.zeros((3, 9))] * 3
+    keys = []
+    for mix in ([0, 0, 0], [0, 1, 1], [0, 1, 2], [2]):
+        rows = [engines[k] for k in mix]
+        args = executor_mjx._arguments(rows, np.zeros((len(rows), nq)), ctrls[: len(rows)],
+                                       [0] * len(rows))
+        keys.append(signature(*args))
+        models, index = args[0], np.asarray(args[1])
+        for r, k in enumerate(mix):  # the row's gathered model is its own scene's
+            np.testing.assert_array_equal(
+                np.asarray(models.body_mass)[index[r]],
+                np.asarray(cached_canonical_model(engines[k].model).body_mass))
+    assert len(set(keys)) == 1
 
 
 @needs_mjx

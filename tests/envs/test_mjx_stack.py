@@ -46,6 +46,17 @@ def test_scenes_with_other_meshes_share_one_layout():
     np.testing.assert_array_equal(stacked.body_mass[1], canon[1].body_mass)  # values kept
 
 
+def test_stack_pads_to_a_fixed_size_with_the_last_model():
+    canon = [canonical_model(build_scene(generate_problem(s, 3)).mj_model) for s in (0, 1)]
+    padded = stack_models(canon, size=4)
+    assert padded.body_mass.shape == (4,) + canon[0].body_mass.shape
+    for k, source in enumerate([0, 1, 1, 1]):
+        np.testing.assert_array_equal(padded.body_mass[k], canon[source].body_mass)
+    assert signature(padded) == signature(stack_models(canon[:1] * 3, size=4))
+    with pytest.raises(ValueError, match="smaller"):
+        stack_models(canon, size=1)
+
+
 def test_other_object_counts_do_not_stack():
     two = canonical_model(build_scene(generate_problem(0, 2)).mj_model)
     three = canonical_model(build_scene(generate_problem(0, 3)).mj_model)
