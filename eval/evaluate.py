@@ -19,6 +19,7 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
+from envs.mjx_programs import enable_compilation_cache
 from envs.objects import SPLITS
 from eval import closed_loop, metrics, planners
 from nerp_jax.planner import PlanConfig
@@ -49,6 +50,7 @@ class EvalConfig:
     chunk: int = 64  # problems run in lockstep and appended to episodes.jsonl together
     loop: closed_loop.LoopConfig = closed_loop.LoopConfig()  # closed-loop protocol
     progress: bool = True  # show a progress bar
+    compile_cache: str | None = None  # directory of JAX's persistent compilation cache (None: off)
 
     def __post_init__(self):
         unknown = [p for p in self.planners if p not in closed_loop.PLANNERS]
@@ -167,6 +169,8 @@ def evaluate(config: EvalConfig) -> dict:
     """Runs every (planner, object count, seed) setting; returns the summary dict."""
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if config.compile_cache is not None:
+        enable_compilation_cache(config.compile_cache)
     episodes_path = out / "episodes.jsonl"
     first_problem, end = config.first_problem, config.first_problem + config.problems
     done_settings = _done_settings(episodes_path)

@@ -71,6 +71,9 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
                    help="Panda executor physics: c (C MuJoCo, CPU) or mjx")
     p.add_argument("--mjx-fast-compile", action="store_true",
                    help="MJX executor: low XLA optimisation (compiles faster, steps slower)")
+    p.add_argument("--compile-cache", default=None, metavar="DIR",
+                   help="persistent XLA compilation cache: later runs load the compiled "
+                        "planner and MJX programs from DIR instead of compiling them")
     p.add_argument("--out", default=None,
                    help="output directory (default results/eval, with _panda for --executor "
                         "panda and _train for --split train)")
@@ -100,6 +103,7 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
             out_dir=a.out or ("results/eval" + ("_panda" if a.executor == "panda" else "")
                               + ("_train" if a.split == "train" else "")),
             strips=a.strips, chunk=a.chunk, progress=not a.quiet,
+            compile_cache=a.compile_cache,
             loop=dataclasses.replace(
                 LoopConfig(), plan_batch=a.plan_batch, horizon_mode=a.horizon,
                 camera=CameraConfig(width=width, height=height),

@@ -1,7 +1,13 @@
 """Compile-and-cache helper shared by the MJX settle and executor programs."""
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from envs import mjx_programs
 from envs.mjx_programs import cached_programs, compiled_program, signature
@@ -34,3 +40,37 @@ def test_cache_drops_least_recently_used(monkeypatch):
     assert cached_programs() == 2
     assert compiled_program("p2", None, (jnp.ones(2),), True) is fns[2]  # still cached
     np.testing.assert_allclose(fns[0](jnp.ones(2)), [1.0, 1.0])
+
+
+_CACHE_PROBE = """
+import sys, jax, jax.numpy as jnp
+from envs.mjx_programs import compiled_program, enable_compilation_cache
+events = []
+jax.monitoring.register_event_listener(lambda name, **kw: events.append(name))
+enable_compilation_cache(sys.argv[1], min_compile_seconds=0.0)
+run = compiled_program("probe", lambda x: jnp.cumsum(jnp.sin(x) * 3.0), (jnp.ones(7),), False)
+hits = "/jax/compilation_cache/cache_hits" in events
+print(float(run(jnp.ones(7))[-1]), "hit" if hits else "miss")
+"""
+
+
+def test_persistent_cache_serves_a_second_process(tmp_path):
+    """The first process compiles and stores the program; a second one loads it."""
+    cache = tmp_path / "xla"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    runs = [subprocess.run([sys.executable, "-c", _CACHE_PROBE, str(cache)], env=env,
+                           capture_output=True, text=True, timeout=120) for _ in range(2)]
+    outputs = [r.stdout.split() for r in runs]
+    assert all(r.returncode == 0 for r in runs), [r.stderr[-500:] for r in runs]
+    expected = float(np.cumsum(np.sin(np.ones(7)) * 3.0)[-1])
+    assert [o[1] for o in outputs] == ["miss", "hit"]
+    np.testing.assert_allclose([float(o[0]) for o in outputs], expected, rtol=1e-6)
+    assert any(cache.iterdir())
+
+
+def test_cache_directory_must_be_a_directory(tmp_path):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match="not a directory"):
+        mjx_programs.enable_compilation_cache(str(tmp_path / "file"))
+    with pytest.raises(ValueError, match="min_compile_seconds"):
+        mjx_programs.enable_compilation_cache(str(tmp_path / "d"), min_compile_seconds=-1)

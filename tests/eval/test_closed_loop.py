@@ -188,6 +188,8 @@ def test_rollout_executor_flag():
     with pytest.raises(ValueError, match="executor"):
         closed_loop.LoopConfig(executor="robot")
     assert default.loop.placement_fallbacks == 4 and default.pair_budget is None
+    assert default.compile_cache is None
+    assert parse_args(["--compile-cache", "xla"]).compile_cache == "xla"
 
 
 def test_rollout_first_seed_picks_the_seed_range():
