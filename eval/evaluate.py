@@ -204,7 +204,8 @@ def evaluate(config: EvalConfig) -> dict:
                         episodes, traces = closed_loop.run_learned(
                             name, fn, seed, problem_list, config.loop,
                             jax.random.fold_in(key, first), n, bar)
-                    episodes = [dataclasses.replace(e, problem_id=e.problem_id + first)
+                    episodes = [dataclasses.replace(e, problem_id=e.problem_id + first,
+                                                    device=_device_name())
                                 for e in episodes]
                     # Traces first: a kill between the two writes reruns the chunk, and
                     # the reader of traces.jsonl keeps the last line of each episode.
@@ -222,13 +223,22 @@ def evaluate(config: EvalConfig) -> dict:
     for n in config.object_counts:
         for name in config.planners:
             eps = [e for s in config.seeds for e in groups.get((name, n, s), [])]
-            summary[f"{name}/{n}"] = metrics.summarize(eps)
+            summary[f"{name}/{n}"] = {**metrics.summarize(eps),
+                                      "devices": sorted({e.device for e in eps} - {""})}
+    # devices: where the episodes were planned (shards may have run elsewhere);
+    # summary_device: where this summary was written.
     report = {"config": dataclasses.asdict(config), "summary": summary,
-              "device": str(jax.devices()[0])}
+              "summary_device": _device_name()}
     (out / "summary.json").write_text(json.dumps(_jsonable(report), indent=2))
     text = tables(summary, config)
     (out / "tables.txt").write_text(text + "\n")
     return {"summary": summary, "tables": text}
+
+
+def _device_name() -> str:
+    """The default JAX device, as "platform: kind" (e.g. "gpu: NVIDIA H100 80GB HBM3")."""
+    device = jax.devices()[0]
+    return f"{device.platform}: {device.device_kind}"
 
 
 def _jsonable(value):

@@ -50,6 +50,7 @@ class Episode:
     rejections: dict = dataclasses.field(default_factory=dict)  # rejected placements by
     # physics or executor reason ("nan", "fell_off_table", "grasp_slipped", ...): count
     split: str = "test"  # object split of the problem ("test": unseen objects)
+    device: str = ""  # where it was planned, e.g. "gpu: NVIDIA H200" ("": not recorded)
 
     def success(self, tol: float = SUCCESS_TOLERANCES_M[0]) -> bool:
         """Whether every object ended within `tol` metres of its target."""

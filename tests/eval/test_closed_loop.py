@@ -40,6 +40,8 @@ def test_every_planner_runs_the_loop_and_writes_results(tiny_model, tmp_path):
     assert all(e["failure"] is None and e["steps"] == 4 for e in expert)  # optimal
     summary = json.loads((tmp_path / "summary.json").read_text())["summary"]
     assert summary["expert/3"]["success_rate_5mm"][0] == 100.0
+    assert summary["expert/3"]["devices"] == ["cpu: cpu"]  # where the episodes were planned
+    assert all(e["device"] == "cpu: cpu" for e in episodes)
     assert "Model-based expert" in result["tables"] and "w/o Dropout" in result["tables"]
     assert (tmp_path / "strip_expert_3obj_0.png").stat().st_size > 1000
     # A rerun finds every setting finished and re-plans nothing.
