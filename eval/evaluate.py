@@ -43,6 +43,7 @@ class EvalConfig:
     n_rollouts: int | None = None  # override the preset's rollouts per plan call
     num_candidates: int | None = None  # override the preset's B (delta candidates)
     pair_budget: int | None = None  # override the preset's u_xi pairs per rollout step
+    retry_pair_factor: int = 8  # a plan with no collision-free first move is redone with this many times the pair budget (0: off)
     goal_tolerance: float = 0.004  # m, observed-centroid distance at which planners stop moving an object
     goal_snap_radius: float = 0.02  # m, NeRP placements this close to the target snap onto it (0: paper)
     out_dir: str = "results/eval"  # where episodes, summary, tables and strips go
@@ -69,6 +70,9 @@ class EvalConfig:
                              "other planner keys than one whole run")
         if self.split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
+        if int(self.retry_pair_factor) != self.retry_pair_factor or self.retry_pair_factor < 0:
+            raise ValueError(f"retry_pair_factor must be an integer >= 0, got "
+                             f"{self.retry_pair_factor!r}")
         if self.plan not in PLAN_PRESETS:
             raise ValueError(f"plan must be one of {PLAN_PRESETS}, got {self.plan!r}")
 
@@ -188,7 +192,8 @@ def evaluate(config: EvalConfig) -> dict:
     for n in config.object_counts:
         base = _base_plan_config(config, model_config, n) if needs_model else None
         for name in config.planners:
-            fn = planners.make_batch_planner(name, params, base) if name != "expert" else None
+            fn = (planners.make_batch_planner(name, params, base, config.retry_pair_factor)
+                  if name != "expert" else None)
             for seed in config.seeds:
                 done = groups.setdefault((name, n, seed), [])
                 bar.update(min(len(done), config.problems))

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
+import numpy as np
+
 from nerp_jax.baselines import BaselineConfig, plan_baseline_batch
 from nerp_jax.planner import PlanConfig, plan_batch
 
@@ -27,20 +30,49 @@ def planner_config(name: str, base: PlanConfig) -> PlanConfig:
     return dataclasses.replace(base, **ABLATIONS[name])
 
 
-def make_batch_planner(name: str, params, base: PlanConfig):
-    """Returns the batched planner function of `name` (a NeRP variant or a baseline)."""
-    if name in ABLATIONS:
-        config = planner_config(name, base)
+def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: int = 0):
+    """Returns the batched planner function of `name` (a NeRP variant or a baseline).
 
-        def fn(current, target, keys, horizons):
-            return plan_batch(params, current, target, keys, config, horizons)
+    retry_pair_factor: with a pair budget, rows whose plan found no collision-free first
+    move are planned again with the same keys and `retry_pair_factor` times the budget
+    (see `with_pair_retry`); 0 or 1: no retry.
+    """
+    if retry_pair_factor < 0 or int(retry_pair_factor) != retry_pair_factor:
+        raise ValueError(f"retry_pair_factor must be an integer >= 0, got {retry_pair_factor!r}")
 
+    def build(search: PlanConfig):
+        if name in ABLATIONS:
+            config = planner_config(name, search)
+            return lambda cur, tgt, keys, hor: plan_batch(params, cur, tgt, keys, config, hor)
+        if name in ("heuristic", "random"):
+            config = BaselineConfig(search=search)
+            return lambda cur, tgt, keys, hor: plan_baseline_batch(
+                name, params, cur, tgt, keys, config, hor)
+        raise ValueError(f"unknown planner {name!r}")
+
+    fn = build(base)
+    if retry_pair_factor <= 1 or base.pair_budget is None:
         return fn
-    if name in ("heuristic", "random"):
-        config = BaselineConfig(search=base)
+    wider = dataclasses.replace(base, pair_budget=base.pair_budget * int(retry_pair_factor))
+    return with_pair_retry(fn, build(wider))
 
-        def fn(current, target, keys, horizons):
-            return plan_baseline_batch(name, params, current, target, keys, config, horizons)
 
-        return fn
-    raise ValueError(f"unknown planner {name!r}")
+def with_pair_retry(fn, wider_fn):
+    """`fn` whose rows that found no collision-free first move take `wider_fn`'s result.
+
+    Both are batched planners (current, target, keys, horizons) -> PlanResult. Under a
+    pair budget, near pairs beyond it count as colliding; where every object's goal is
+    taken, the top-ranked candidates (goal moves) spend the budget and the storage moves
+    go unchecked. `wider_fn` (a larger budget) runs only on calls with such a row, on the
+    same inputs and keys; the other rows keep `fn`'s result, so they do not change.
+    """
+    def retry(current, target, keys, horizons):
+        result = fn(current, target, keys, horizons)
+        stuck = np.asarray(result.no_free_candidate)
+        if not stuck.any():
+            return result
+        again = wider_fn(current, target, keys, horizons)
+        return jax.tree.map(lambda a, b: np.where(
+            stuck.reshape(stuck.shape + (1,) * (np.ndim(a) - 1)), b, a), result, again)
+
+    return retry

@@ -50,6 +50,9 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
     p.add_argument("--plan-batch", type=int, default=16, help="problems per jitted plan call")
     p.add_argument("--pair-budget", type=int, default=None,
                    help="u_xi pairs per imagined step (default: the preset's)")
+    p.add_argument("--retry-pairs", type=int, default=8, metavar="FACTOR",
+                   help="a plan call that finds no collision-free first move for a problem "
+                        "plans it again with FACTOR x the u_xi pair budget (0: no retry)")
     p.add_argument("--horizon", choices=("2K", "K+1"), default="2K", help="planning budget")
     p.add_argument("--goal-tolerance", type=float, default=0.004,
                    help="m, observed distance at which planners consider an object placed")
@@ -98,7 +101,7 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
             seeds=tuple(range(a.first_seed, a.first_seed + a.seeds)),
             first_problem=a.first_problem, split=a.split, checkpoint=a.checkpoint,
             plan=a.plan,
-            pair_budget=a.pair_budget,
+            pair_budget=a.pair_budget, retry_pair_factor=a.retry_pairs,
             goal_tolerance=a.goal_tolerance, goal_snap_radius=a.goal_snap,
             out_dir=a.out or ("results/eval" + ("_panda" if a.executor == "panda" else "")
                               + ("_train" if a.split == "train" else "")),

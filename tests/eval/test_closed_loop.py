@@ -55,6 +55,8 @@ def test_config_rejects_bad_settings():
         EvalConfig(planners=("nerp", "oracle"))
     with pytest.raises(ValueError, match="object counts"):
         EvalConfig(object_counts=(1,))
+    with pytest.raises(ValueError, match="retry_pair_factor"):
+        EvalConfig(retry_pair_factor=-2)
 
 
 def test_chunked_run_resumes_where_it_stopped(tmp_path):
@@ -231,6 +233,8 @@ def test_plan_overrides_reach_the_plan_config():
     plan = _base_plan_config(config, ModelConfig(), 8)
     assert plan.pair_budget == 32 and plan.num_candidates == 16  # the cpu preset otherwise
     assert _base_plan_config(parse_args([]), ModelConfig(), 8).pair_budget == 16
+    assert parse_args([]).retry_pair_factor == 8
+    assert parse_args(["--retry-pairs", "0"]).retry_pair_factor == 0
 
 
 def test_object_out_of_view_ends_the_episode():

@@ -1,0 +1,54 @@
+"""Batched planner functions: the retry of stuck rows with a wider u_xi pair budget."""
+
+import numpy as np
+import pytest
+
+from eval import planners
+from nerp_jax.planner import PlanConfig, PlanResult
+
+
+def _result(batch: int, stuck, fill: float) -> PlanResult:
+    """A PlanResult of `batch` rows, every number `fill`, no_free_candidate `stuck`."""
+    k, n, r = 4, 3, 2
+    return PlanResult(
+        object=np.full((batch,), int(fill), np.int32), delta=np.full((batch, 3), fill),
+        placement_points=np.full((batch, k, 3), fill), placement_mask=np.ones((batch, k), bool),
+        cost_map=np.full((batch, k), fill), predicted_error=np.full((batch,), fill),
+        no_free_candidate=np.asarray(stuck, bool), done=np.zeros((batch,), bool),
+        target_order=np.tile(np.arange(n, dtype=np.int32), (batch, 1)),
+        rollout_errors=np.full((batch, r), fill))
+
+
+def test_only_stuck_rows_take_the_wider_plan():
+    calls = []
+
+    def narrow(current, target, keys, horizons):
+        return _result(3, current, 1.0)
+
+    def wider(current, target, keys, horizons):
+        calls.append(keys)
+        return _result(3, [False, False, False], 2.0)
+
+    fn = planners.with_pair_retry(narrow, wider)
+    out = fn([True, False, True], None, "keys", None)
+    assert calls == ["keys"]  # the same inputs and keys
+    np.testing.assert_array_equal(out.delta[:, 0], [2.0, 1.0, 2.0])
+    np.testing.assert_array_equal(out.placement_points[:, 0, 0], [2.0, 1.0, 2.0])
+    np.testing.assert_array_equal(out.object, [2, 1, 2])
+    np.testing.assert_array_equal(out.no_free_candidate, [False, False, False])
+    # a call where no row is stuck never runs the wider planner
+    out = fn([False, False, False], None, "other", None)
+    assert calls == ["keys"] and np.all(out.delta == 1.0)
+
+
+def test_retry_factor_is_checked_and_needs_a_pair_budget():
+    base = PlanConfig.cpu()
+    with pytest.raises(ValueError, match="retry_pair_factor"):
+        planners.make_batch_planner("nerp", None, base, retry_pair_factor=-1)
+    with pytest.raises(ValueError, match="unknown planner"):
+        planners.make_batch_planner("oracle", None, base, retry_pair_factor=8)
+    plain = planners.make_batch_planner("nerp", None, base, retry_pair_factor=0)
+    retried = planners.make_batch_planner("nerp", None, base, retry_pair_factor=8)
+    assert plain.__name__ != "retry" and retried.__name__ == "retry"
+    dense = PlanConfig.cpu(pair_budget=None)  # every pair is checked already
+    assert planners.make_batch_planner("nerp", None, dense, 8).__name__ != "retry"
