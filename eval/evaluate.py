@@ -222,7 +222,7 @@ def evaluate(config: EvalConfig) -> dict:
                         for i in range(min(config.strips, len(traces))):
                             _draw_strip(out / f"strip_{name}_{n}obj_{i}.png", problem_list[i],
                                         traces[i], f"{closed_loop.PAPER_NAMES[name]}, "
-                                        f"{n} objects, problem {i}")
+                                        f"{n} objects, problem {first + i} of seed {seed}")
     bar.close()
     summary = {}
     for n in config.object_counts:
