@@ -70,9 +70,7 @@ class EvalConfig:
                              "other planner keys than one whole run")
         if self.split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
-        if int(self.retry_pair_factor) != self.retry_pair_factor or self.retry_pair_factor < 0:
-            raise ValueError(f"retry_pair_factor must be an integer >= 0, got "
-                             f"{self.retry_pair_factor!r}")
+        planners.check_retry_pair_factor(self.retry_pair_factor)
         if self.plan not in PLAN_PRESETS:
             raise ValueError(f"plan must be one of {PLAN_PRESETS}, got {self.plan!r}")
 
@@ -175,6 +173,7 @@ def evaluate(config: EvalConfig) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     if config.compile_cache is not None:
         enable_compilation_cache(config.compile_cache)
+    device = _device_name()  # recorded with every episode planned here
     episodes_path = out / "episodes.jsonl"
     first_problem, end = config.first_problem, config.first_problem + config.problems
     done_settings = _done_settings(episodes_path)
@@ -210,7 +209,7 @@ def evaluate(config: EvalConfig) -> dict:
                             name, fn, seed, problem_list, config.loop,
                             jax.random.fold_in(key, first), n, bar)
                     episodes = [dataclasses.replace(e, problem_id=e.problem_id + first,
-                                                    device=_device_name())
+                                                    device=device)
                                 for e in episodes]
                     # Traces first: a kill between the two writes reruns the chunk, and
                     # the reader of traces.jsonl keeps the last line of each episode.
@@ -233,7 +232,7 @@ def evaluate(config: EvalConfig) -> dict:
     # devices: where the episodes were planned (shards may have run elsewhere);
     # summary_device: where this summary was written.
     report = {"config": dataclasses.asdict(config), "summary": summary,
-              "summary_device": _device_name()}
+              "summary_device": device}
     (out / "summary.json").write_text(json.dumps(_jsonable(report), indent=2))
     text = tables(summary, config)
     (out / "tables.txt").write_text(text + "\n")

@@ -30,6 +30,12 @@ def planner_config(name: str, base: PlanConfig) -> PlanConfig:
     return dataclasses.replace(base, **ABLATIONS[name])
 
 
+def check_retry_pair_factor(factor) -> None:
+    """Raises ValueError unless `factor` (the pair-budget retry multiple) is an integer >= 0."""
+    if int(factor) != factor or factor < 0:
+        raise ValueError(f"retry_pair_factor must be an integer >= 0, got {factor!r}")
+
+
 def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: int = 0):
     """Returns the batched planner function of `name` (a NeRP variant or a baseline).
 
@@ -37,8 +43,7 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
     move are planned again with the same keys and `retry_pair_factor` times the budget
     (see `with_pair_retry`); 0 or 1: no retry.
     """
-    if retry_pair_factor < 0 or int(retry_pair_factor) != retry_pair_factor:
-        raise ValueError(f"retry_pair_factor must be an integer >= 0, got {retry_pair_factor!r}")
+    check_retry_pair_factor(retry_pair_factor)
 
     def build(search: PlanConfig):
         if name in ABLATIONS:

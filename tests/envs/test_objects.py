@@ -5,7 +5,8 @@ import pytest
 import trimesh
 from scipy.spatial import ConvexHull
 
-from envs.objects import FAMILIES, MAX_VERTICES, ObjectShape, load_mesh_shape, sample_shape
+from envs.objects import (FAMILIES, MAX_VERTICES, ObjectShape, _hull_shape, load_mesh_shape,
+                          sample_shape)
 
 
 def _fan_centroid(poly):
@@ -124,8 +125,7 @@ def _standing_box(sx, sy, h, lean=0.0):
     base = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]]) / 2
     top = base + [lean, 0.0]
     v = np.vstack([np.c_[base, np.zeros(4)], np.c_[top, np.full(4, h)]])
-    hull = ConvexHull(v)
-    return ObjectShape("box", "box", v, hull.simplices, (1.0, 0.0, 0.0, 1.0))
+    return _hull_shape(v, "box", "box", (1.0, 0.0, 0.0, 1.0))
 
 
 def test_standing_margin_against_the_analytic_centre_of_mass():
@@ -139,8 +139,7 @@ def test_standing_margin_against_the_analytic_centre_of_mass():
     assert standing_margin(_standing_box(0.04, 0.06, 0.08, 0.06)) == pytest.approx(-0.01)
     # A base of one point (a hull on its tip) cannot stand.
     tip = np.array([[0, 0, 0], [0.03, 0, 0.05], [-0.03, 0.02, 0.05], [0, -0.03, 0.05]])
-    assert standing_margin(ObjectShape("tip", "hull", tip, ConvexHull(tip).simplices,
-                                       (1.0, 0.0, 0.0, 1.0))) == -np.inf
+    assert standing_margin(_hull_shape(tip, "tip", "hull", (1.0, 0.0, 0.0, 1.0))) == -np.inf
 
 
 def _tilt_after_3s(shape) -> float:
