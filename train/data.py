@@ -6,6 +6,8 @@ Usage (`python -m train.data --help` lists every flag):
     python -m train.data --kind demos --split test --num-problems 500 --out data/demos_test
     python -m train.data --kind collision --num-pairs 200000 --out data/collision_train
     python -m train.data --kind collision --split test --num-pairs 10000 --out data/collision_test
+    python -m train.data --kind problem_pairs --split test --num-problems 400 --objects 8 \
+        --min-objects 4 --out data/problem_pairs_test
 
 Generation is seeded (item i from seed + i), shows a tqdm progress bar, and resumes: run
 the same command again after an interruption and it skips finished shards and redoes
@@ -302,8 +304,13 @@ class DemoConfig:
 
     def objects_of(self, index: int) -> int:
         """Objects in problem `index`: num_objects, or min..num_objects in turn."""
-        low = self.min_objects or self.num_objects
-        return low + index % (self.num_objects - low + 1)
+        return objects_in_problem(index, self.min_objects or self.num_objects,
+                                  self.num_objects)
+
+
+def objects_in_problem(index: int, low: int, high: int) -> int:
+    """Objects in problem `index` of a dataset of low..high objects in turn."""
+    return low + index % (high - low + 1)
 
 
 def _observe(scene, positions, key, rng, config: DemoConfig):
@@ -397,14 +404,18 @@ def generate_demos(out_dir: str, config: DemoConfig, num_problems: int,
 def main(argv=None) -> dict:
     """Command line entry point (`python -m train.data --help`)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--kind", choices=("demos", "collision"), default="demos",
-                        help="dataset to generate")
+    parser.add_argument("--kind", choices=("demos", "collision", "problem_pairs"),
+                        default="demos",
+                        help="dataset to generate (problem_pairs: u_xi's queries in "
+                             "problems, for validation; see train.problem_pairs)")
     parser.add_argument("--out", required=True, help="output directory (resumed if present)")
     parser.add_argument("--num-problems", type=int, default=7000,
-                        help="demos: problems to solve (paper: 7000)")
+                        help="demos: problems to solve (paper: 7000); problem_pairs: "
+                             "problems whose pairs are drawn")
     parser.add_argument("--num-pairs", type=int, default=200000, help="collision: pairs")
     parser.add_argument("--objects", type=int, default=5,
-                        help="demos: objects per problem (the most, with --min-objects)")
+                        help="demos, problem_pairs: objects per problem (the most, with "
+                             "--min-objects)")
     parser.add_argument("--min-objects", type=int, default=0,
                         help="demos: fewest objects; problem i has min + i mod (range) objects "
                              "(0: every problem has --objects)")
@@ -432,6 +443,15 @@ def main(argv=None) -> dict:
                             observer=args.observer)
         meta = generate_demos(args.out, config, args.num_problems, args.per_shard or 100,
                               progress=not args.quiet, workers=args.workers)
+    elif args.kind == "problem_pairs":
+        from train.problem_pairs import ProblemPairsConfig, generate_problem_pairs
+
+        config = ProblemPairsConfig(seed=args.seed, split=args.split,
+                                    num_objects=args.objects,
+                                    min_objects=args.min_objects or args.objects)
+        meta = generate_problem_pairs(args.out, config, args.num_problems,
+                                      args.per_shard or 50, progress=not args.quiet,
+                                      workers=args.workers)
     else:
         from train.collision_data import CollisionDataConfig, generate_collision
 
