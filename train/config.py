@@ -29,6 +29,7 @@ class DataConfig:
     min_objects: int = 0  # fewest objects per generated problem (0: all have num_objects)
     collision_train_pairs: int = 200000  # object pairs in the generated collision train split
     collision_test_pairs: int = 10000  # object pairs in the generated collision test split
+    collision_query_problems: int = 100  # test problems whose planner-query pairs (train.problem_pairs) also validate u_xi (0: none)
     data_seed: int = 0  # seed of dataset generation (the test split has its own seed stream)
     backend: str = "c"  # physics of demonstration generation: "c" (C MuJoCo) or "mjx" (GPU)
     workers: int = 1  # processes generating dataset shards in parallel
@@ -103,7 +104,8 @@ RESUMABLE_FIELDS = frozenset(
      "core.log_every", "collision.log_every", "core.checkpoint_every",
      "collision.checkpoint_every", "core.max_to_keep", "collision.max_to_keep",
      "core.eval_batch_size", "collision.eval_batch_size", "data.generate_if_missing",
-     "data.backend", "data.workers", "export_dtype", "init_model"}
+     "data.backend", "data.workers",
+     "data.collision_query_problems", "export_dtype", "init_model"}
 )
 
 
@@ -120,6 +122,9 @@ def validate(config: TrainConfig) -> TrainConfig:
         raise ValueError(f"tasks must be a non-empty subset of {TASKS}, got {config.tasks}")
     if config.export_dtype not in ("float32", "bfloat16"):
         raise ValueError(f"export_dtype must be 'float32' or 'bfloat16', got {config.export_dtype!r}")
+    if config.data.collision_query_problems < 0:
+        raise ValueError(f"data.collision_query_problems must be >= 0, got "
+                         f"{config.data.collision_query_problems}")
     if config.data.backend not in ("c", "mjx"):
         raise ValueError(f"data.backend must be 'c' or 'mjx', got {config.data.backend!r}")
     if config.optim.name not in ("adagrad", "adam"):

@@ -276,7 +276,8 @@ def _better(metrics: Mapping, best: tuple | None, task: Task) -> bool:
 def fit(task: Task, params: Any, train_data: Mapping[str, np.ndarray],
         val_data: Mapping[str, np.ndarray], *, loop: LoopConfig, optim: OptimConfig,
         seed: int, directory, model_config: ModelConfig, mesh=None,
-        progress: bool = False, on_chunk: Callable[[int], None] | None = None) -> FitResult:
+        progress: bool = False, on_chunk: Callable[[int], None] | None = None,
+        extra_val: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> FitResult:
     """Trains `params` on `task`, resuming from `directory`'s latest checkpoint if any.
 
     Args:
@@ -286,6 +287,8 @@ def fit(task: Task, params: Any, train_data: Mapping[str, np.ndarray],
       mesh: 1-D "data" mesh (default: all devices).
       on_chunk: called with the step count after each chunk is logged, before any
         checkpoint of that step is written (monitoring; tests kill the process there).
+      extra_val: {name: arrays} further validation sets, reported as `{name}_{metric}`
+        beside val_data's metrics; the best checkpoint is still chosen on val_data.
     """
     mesh = sharding.data_mesh() if mesh is None else mesh
     sharding.check_batch_size(loop.batch_size, mesh)
@@ -313,6 +316,8 @@ def fit(task: Task, params: Any, train_data: Mapping[str, np.ndarray],
     chunk_fn = make_chunk_fn(task, optim, loop.batch_size, num_train, seed, mesh)
     train_dev = sharding.put_replicated(dict(train_data), mesh)
     val_dev = sharding.put_replicated(dict(val_data), mesh)
+    extra_dev = {name: sharding.put_replicated(dict(arrays), mesh)
+                 for name, arrays in (extra_val or {}).items()}
     bar = tqdm(total=total, initial=step, desc=task.name, unit="step", disable=not progress)
     epoch_seconds, epoch_start, last_saved = [], time.perf_counter(), step
     while step < total:
@@ -337,6 +342,9 @@ def fit(task: Task, params: Any, train_data: Mapping[str, np.ndarray],
         if epoch_done:
             epoch_seconds.append(time.perf_counter() - epoch_start)
             metrics = task.eval_fn(state.params, val_dev)
+            for name, arrays in extra_dev.items():
+                metrics |= {f"{name}_{k}": v for k, v in task.eval_fn(state.params,
+                                                                      arrays).items()}
             log.append({"kind": "val", "step": step, "epoch": epoch + 1,
                         "epoch_seconds": epoch_seconds[-1], **metrics})
             if _better(metrics, best, task):

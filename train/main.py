@@ -37,7 +37,8 @@ def dataset_dirs(data: DataConfig) -> dict[tuple[str, str], Path]:
     root = Path(data.data_dir)
     return {("core", "train"): root / "demos_train", ("core", "test"): root / "demos_test",
             ("collision", "train"): root / "collision_train",
-            ("collision", "test"): root / "collision_test"}
+            ("collision", "test"): root / "collision_test",
+            ("collision", "queries"): root / "collision_queries_test"}
 
 
 def _complete(path: Path) -> bool:
@@ -61,6 +62,13 @@ def ensure_dataset(task: str, split: str, data: DataConfig, progress: bool) -> P
         count = data.train_problems if split == "train" else data.test_problems
         data_lib.generate_demos(str(path), demo_config, count, progress=progress,
                                 workers=data.workers)
+    elif split == "queries":
+        from train.problem_pairs import ProblemPairsConfig, generate_problem_pairs
+
+        pairs_config = ProblemPairsConfig(seed=data.data_seed, num_objects=data.num_objects,
+                                          min_objects=data.min_objects or data.num_objects)
+        generate_problem_pairs(str(path), pairs_config, data.collision_query_problems,
+                               progress=progress, workers=data.workers)
     else:
         from train.collision_data import CollisionDataConfig, generate_collision
 
@@ -89,6 +97,18 @@ def load_task_data(task: str, data: DataConfig, progress: bool = False) -> tuple
                 keys += ("distance",)
         splits.append({k: np.asarray(arrays[k]) for k in keys})
     return splits[0], splits[1]
+
+
+def load_query_pairs(data: DataConfig, progress: bool = False) -> dict | None:
+    """u_xi's second validation set: the planner's queries in `collision_query_problems`
+    test problems (`train.problem_pairs`), or None when that is 0."""
+    from train import data as data_lib
+
+    if data.collision_query_problems == 0:
+        return None
+    arrays = data_lib.load_collision(str(ensure_dataset("collision", "queries", data, progress)))
+    losses.check_collisions(arrays)
+    return {k: np.asarray(arrays[k]) for k in losses.COLLISION_KEYS + ("distance",)}
 
 
 @functools.lru_cache(maxsize=4)
@@ -146,6 +166,9 @@ def run(config: TrainConfig, mesh=None) -> dict:
                 summary["tasks"][name]["params_from"] = config.init_model
             continue
         train_data, val_data = load_task_data(name, config.data, config.progress)
+        queries = (load_query_pairs(config.data, config.progress) if name == "collision"
+                   else None)
+        extra_val = {} if queries is None else {"queries": queries}
         loop_config = getattr(config, name)
         task = (loop.core_task(config.model, config.loss, loop_config.eval_batch_size,
                                config.seed) if name == "core" else
@@ -153,13 +176,15 @@ def run(config: TrainConfig, mesh=None) -> dict:
         began = time.perf_counter()
         result = loop.fit(task, initial[name], train_data, val_data, loop=loop_config,
                           optim=config.optim, seed=config.seed, directory=directory,
-                          model_config=config.model, mesh=mesh, progress=config.progress)
+                          model_config=config.model, mesh=mesh, progress=config.progress,
+                          extra_val=extra_val)
         exported[name] = sharding.to_host(result.best_params)
         epochs = result.epoch_seconds
         summary["tasks"][name] = {
             "trained_in_this_call": True, "has_trained_params": result.best_step is not None,
             "num_train": len(next(iter(train_data.values()))),
             "num_val": len(next(iter(val_data.values()))),
+            **{f"num_val_{k}": len(v["collides"]) for k, v in extra_val.items()},
             "steps_per_epoch": result.steps_per_epoch, "best_step": result.best_step,
             "best_metrics": result.best_metrics, "seconds": time.perf_counter() - began,
             # the first epoch of a call includes compilation

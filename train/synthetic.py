@@ -178,5 +178,6 @@ def tiny_train_config(run_dir: str, data_dir: str, epochs: int = 3):
                            eval_batch_size=24, max_to_keep=2)
     # Adagrad as in the paper, with a larger step so that a few dozen steps visibly learn
     return TrainConfig(run_dir=run_dir, seed=0, progress=False, model=TINY_MODEL,
-                       data=DataConfig(data_dir=data_dir, generate_if_missing=False),
+                       data=DataConfig(data_dir=data_dir, generate_if_missing=False,
+                                       collision_query_problems=0),
                        optim=OptimConfig(learning_rate=0.03), core=core, collision=collision)

@@ -102,6 +102,27 @@ def test_rerun_resumes_and_changed_config_is_refused(finished_run):
                                      data=dataclasses.replace(config.data, data_dir="missing")))
 
 
+def test_collision_is_also_validated_on_planner_queries(finished_run, tmp_path):
+    config, _ = finished_run
+    data = dataclasses.replace(config.data, generate_if_missing=True, collision_query_problems=2,
+                               num_objects=3)
+    run = dataclasses.replace(config, run_dir=str(tmp_path / "run"), tasks=("collision",),
+                              data=data, collision=dataclasses.replace(config.collision, epochs=1))
+    summary = main.run(run)  # the synthetic sets exist; only the query pairs are generated
+    queries = Path(config.data.data_dir) / "collision_queries_test"
+    pairs = len(main.load_query_pairs(data)["collides"])
+    assert (queries / "meta.json").is_file() and pairs > 0
+    assert summary["tasks"]["collision"]["num_val_queries"] == pairs
+    (val,) = [r for r in map(json.loads, (tmp_path / "run" / "collision" / "metrics.jsonl")
+                             .read_text().splitlines()) if r["kind"] == "val"]
+    for name in ("collision_accuracy", "collision_precision", "collision_recall", "val_loss"):
+        assert name in val and f"queries_{name}" in val
+    assert summary["tasks"]["collision"]["best_metrics"]["val_loss"] == val["val_loss"]
+    with pytest.raises(ValueError, match="collision_query_problems"):
+        config_lib.validate(dataclasses.replace(run, data=dataclasses.replace(
+            data, collision_query_problems=-1)))
+
+
 def test_init_model_stands_in_for_an_untrained_task(finished_run, tmp_path):
     config, _ = finished_run
     shipped = str(Path(config.run_dir) / main.MODEL_DIR)
