@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from eval.metrics import _text_table
+from eval.metrics import text_table
 from nerp_jax.checkpoint import load_model
 from nerp_jax.planner import PlanConfig, collision_logits
 from train import data as data_lib
@@ -99,8 +99,8 @@ def format_tables(results: dict) -> str:
     bands = band_names()
     band_lines = [[d, p, *(f"{_fmt(a)} ({n})" for n, a in m["bands"].values())]
                   for (d, p), m in results.items()]
-    return (_text_table(header, lines, "u_xi at probability 0.5") + "\n\n" +
-            _text_table(["dataset", "preset", *bands], band_lines,
+    return (text_table(header, lines, "u_xi at probability 0.5") + "\n\n" +
+            text_table(["dataset", "preset", *bands], band_lines,
                         "accuracy (pairs) by exact signed distance, mm (negative: overlap)"))
 
 

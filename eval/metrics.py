@@ -151,7 +151,7 @@ def format_table(rows: dict[str, dict], title: str = "") -> str:
                 f"{s['plan_time_per_step_s']:.3f}",
             )
         )
-    return _text_table(header, lines, title)
+    return text_table(header, lines, title)
 
 
 def format_failures(rows: dict[str, dict], title: str = "") -> str:
@@ -159,10 +159,11 @@ def format_failures(rows: dict[str, dict], title: str = "") -> str:
     header = ("setting", "episodes", "failed", *FAILURE_CAUSES)
     lines = [(name, str(s["episodes"]), str(sum(s["failures"].values())),
               *(str(s["failures"][c]) for c in FAILURE_CAUSES)) for name, s in rows.items()]
-    return _text_table(header, lines, title)
+    return text_table(header, lines, title)
 
 
-def _text_table(header: Sequence[str], lines: Sequence[Sequence[str]], title: str) -> str:
+def text_table(header: Sequence[str], lines: Sequence[Sequence[str]], title: str) -> str:
+    """A plain-text table: `title`, the header row, a rule, then `lines` (columns padded)."""
     widths = [max(len(r[i]) for r in [header, *lines]) for i in range(len(header))]
 
     def fmt_row(r):
