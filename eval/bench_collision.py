@@ -77,10 +77,12 @@ def evaluate(config: PlanConfig, params, data: dict, batch_size: int = 1024,
                            progress)
     if not np.all(np.isfinite(logits)):
         raise ValueError("u_xi returned non-finite logits")
-    metrics = collision_metrics(logits, data["collides"], LossConfig(), data["distance"])
+    loss_config = LossConfig()  # threshold 0.5 and the 5 mm near-contact band
+    metrics = collision_metrics(logits, data["collides"], loss_config, data["distance"])
     counts, accuracy = band_accuracy(logits > 0.0, data["collides"], data["distance"])
+    near = np.abs(data["distance"]) <= loss_config.collision_near_band
     return metrics | {"pairs": int(len(logits)), "collide_rate": float(np.mean(data["collides"])),
-                      "near_rate": float(np.mean(np.abs(data["distance"]) <= 0.005)),
+                      "near_rate": float(np.mean(near)),
                       "bands": dict(zip(band_names(), zip(counts, accuracy)))}
 
 

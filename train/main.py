@@ -80,35 +80,43 @@ def ensure_dataset(task: str, split: str, data: DataConfig, progress: bool) -> P
 
 def load_task_data(task: str, data: DataConfig, progress: bool = False) -> tuple[dict, dict]:
     """(train, validation) arrays of `task`, restricted to what its loss reads."""
-    from train import data as data_lib
-
     splits = []
     for split in ("train", "test"):
         path = ensure_dataset(task, split, data, progress)
-        if task == "core":
-            arrays = losses.with_select_options(data_lib.load_demos(str(path)))
-            losses.check_demos(arrays)
-            keys = losses.DEMO_KEYS
-        else:
-            arrays = data_lib.load_collision(str(path))
-            losses.check_collisions(arrays)
-            keys = losses.COLLISION_KEYS
-            if split == "test" and "distance" in arrays:  # banded validation metrics
-                keys += ("distance",)
-        splits.append({k: np.asarray(arrays[k]) for k in keys})
+        splits.append(_demo_arrays(path) if task == "core"
+                      else _collision_arrays(path, with_distance=split == "test"))
     return splits[0], splits[1]
+
+
+def _demo_arrays(path: Path) -> dict:
+    """A checked demonstration dataset, restricted to what the core nets' loss reads."""
+    from train import data as data_lib
+
+    arrays = losses.with_select_options(data_lib.load_demos(str(path)))
+    losses.check_demos(arrays)
+    return {k: np.asarray(arrays[k]) for k in losses.DEMO_KEYS}
+
+
+def _collision_arrays(path: Path, with_distance: bool) -> dict:
+    """A checked collision dataset, restricted to what u_xi's loss reads (plus the signed
+    distances, when asked and present, for the banded validation metrics)."""
+    from train import data as data_lib
+
+    arrays = data_lib.load_collision(str(path))
+    losses.check_collisions(arrays)
+    keys = losses.COLLISION_KEYS
+    if with_distance and "distance" in arrays:
+        keys += ("distance",)
+    return {k: np.asarray(arrays[k]) for k in keys}
 
 
 def load_query_pairs(data: DataConfig, progress: bool = False) -> dict | None:
     """u_xi's second validation set: the planner's queries in `collision_query_problems`
     test problems (`train.problem_pairs`), or None when that is 0."""
-    from train import data as data_lib
-
     if data.collision_query_problems == 0:
         return None
-    arrays = data_lib.load_collision(str(ensure_dataset("collision", "queries", data, progress)))
-    losses.check_collisions(arrays)
-    return {k: np.asarray(arrays[k]) for k in losses.COLLISION_KEYS + ("distance",)}
+    return _collision_arrays(ensure_dataset("collision", "queries", data, progress),
+                             with_distance=True)
 
 
 @functools.lru_cache(maxsize=4)

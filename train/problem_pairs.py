@@ -17,8 +17,8 @@ dilute the metrics.
 Datasets are stored in the collision format (kind "collision"), so
 `train.data.load_collision` and `eval.bench_collision` read them. Per pair, beyond that
 format: `placement int8[M]` (PLACEMENTS index), `delta f32[M,3]` (the moved object's
-translation, m), `moved_object`, `other_object` and `source_problem` int32[M]. Per problem: `problem_index`, `problem_seed` and
-`problem_num_objects`.
+translation, m), `moved_object`, `other_object` and `source_problem` int32[M]. Per
+problem: `problem_index`, `problem_seed` and `problem_num_objects`.
 """
 
 from __future__ import annotations
@@ -91,29 +91,27 @@ def make_problem_pairs(config: ProblemPairsConfig, index: int) -> dict[str, np.n
     obs = camera.observe_c(scene_lib.build_scene(problem), problem.start_pos, rng,
                            config.camera)
     points, seen = np.asarray(obs.points, np.float32), np.flatnonzero(obs.mask)
-    rows = []
+    moved, other, delta, placement, distance = [], [], [], [], []
     for i in seen:
         deltas, kinds = candidate_deltas(problem, i, rng, config)
         for j in seen[seen != i]:
             dist = collision_data.PairDistance(problem.shapes[i], problem.shapes[j])
-            for delta, kind in zip(deltas, kinds):
-                d = dist(problem.start_pos[i] + delta, problem.yaw[i], problem.start_pos[j],
+            for shift, kind in zip(deltas, kinds):
+                d = dist(problem.start_pos[i] + shift, problem.yaw[i], problem.start_pos[j],
                          problem.yaw[j], distmax=config.max_distance + 0.01)
                 if d <= config.max_distance:
-                    rows.append((i, j, delta, kind, d))
-    p = points.shape[1]
+                    for column, value in zip((moved, other, delta, placement, distance),
+                                             (i, j, shift, kind, d)):
+                        column.append(value)
+    moved, other = np.array(moved, np.int32), np.array(other, np.int32)
+    delta = np.array(delta, np.float32).reshape(-1, 3)
+    distance = np.array(distance, np.float32)
     pairs = {
-        "points_a": np.stack([points[i] + np.float32(delta) for i, _, delta, _, _ in rows])
-        if rows else np.zeros((0, p, 3), np.float32),
-        "points_b": np.stack([points[j] for _, j, _, _, _ in rows]) if rows
-        else np.zeros((0, p, 3), np.float32),
-        "collides": np.array([r[4] < 0.0 for r in rows], bool),
-        "distance": np.array([r[4] for r in rows], np.float32),
-        "placement": np.array([r[3] for r in rows], np.int8),
-        "delta": np.array([r[2] for r in rows], np.float32).reshape(-1, 3),
-        "moved_object": np.array([r[0] for r in rows], np.int32),
-        "other_object": np.array([r[1] for r in rows], np.int32),
-        "source_problem": np.full(len(rows), index, np.int32),
+        "points_a": points[moved] + delta[:, None], "points_b": points[other],
+        "collides": distance < 0.0, "distance": distance,
+        "placement": np.array(placement, np.int8), "delta": delta,
+        "moved_object": moved, "other_object": other,
+        "source_problem": np.full(len(moved), index, np.int32),
     }
     return pairs | {"problem_index": np.array([index], np.int32),
                     "problem_seed": np.array([seed], np.int64),
