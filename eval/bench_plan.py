@@ -56,11 +56,12 @@ def bench_one(params, config: PlanConfig, num_objects: int, points: int, repeats
     current, target = synthetic_scene(num_objects, points)
     key = jax.random.key(0)
     horizon = jnp.int32(0)
+    avoid = jnp.zeros(num_objects, bool)
     start = time.perf_counter()
-    compiled = planner._plan_jit.lower(params, current, target, key, horizon,
+    compiled = planner._plan_jit.lower(params, current, target, key, horizon, avoid,
                                        config=config).compile()
     compile_s = time.perf_counter() - start
-    run = lambda: compiled(params, current, target, key, horizon)  # noqa: E731
+    run = lambda: compiled(params, current, target, key, horizon, avoid)  # noqa: E731
     jax.block_until_ready(run())
     latency = _time(run, repeats)
     row = {"objects": num_objects, "compile_s": compile_s, "plan_s": latency,

@@ -18,7 +18,10 @@ reachable placement among the planner's delta and its placement points, finger-c
 hold, release and settle). An execution that fails (unreachable, too wide, grasp slipped,
 dropped early, arm collided, NaN) counts like a rejected placement: h is not decremented
 and the planner replans from the resulting state, which may have changed (e.g. a dropped
-object, set upright where it landed: the loop's state is positions with fixed yaws). The
+object, set upright where it landed: the loop's state is positions with fixed yaws). An
+execution that moved nothing (no grasp or path for the object among its neighbours) would
+be planned again as it was, so by default (`avoid_failed_objects`) the next plan calls
+avoid that object (`nerp_jax.plan`'s `avoid`) until an action changes the scene. The
 expert always teleports (it is the ground truth the executor is measured against, see
 eval.bench_executor).
 
@@ -78,6 +81,7 @@ class LoopConfig:
     executor: str = "teleport"  # "teleport" (paper protocol) or "panda" (envs.executor)
     executor_config: panda_executor.ExecutorConfig = panda_executor.ExecutorConfig()  # its settings
     placement_fallbacks: int = 0  # teleport: placement points tried, in cost order, when the physics rejects the planned delta (0: paper)
+    avoid_failed_objects: bool = True  # Panda: an object whose execution moved nothing is not chosen again until the scene changes
     settle_threads: int | None = None  # threads settling one plan call's placements (None: one per CPU core, at most plan_batch)
 
     def __post_init__(self):
@@ -87,6 +91,9 @@ class LoopConfig:
                 int(self.settle_threads) != self.settle_threads or self.settle_threads < 1):
             raise ValueError(f"settle_threads must be None or an integer >= 1, got "
                              f"{self.settle_threads!r}")
+        if not isinstance(self.avoid_failed_objects, (bool, np.bool_)):
+            raise ValueError(f"avoid_failed_objects must be a bool, got "
+                             f"{self.avoid_failed_objects!r}")
         if int(self.placement_fallbacks) != self.placement_fallbacks or self.placement_fallbacks < 0:
             raise ValueError(f"placement_fallbacks must be an integer >= 0, got "
                              f"{self.placement_fallbacks!r}")
@@ -162,7 +169,7 @@ def run_expert(planner_name: str, seed: int, problem_list: Sequence[problems.Pro
 
 
 # A batched planner: (current Observation [M,...], target Observation [M,...], keys [M],
-# horizons int[M]) -> PlanResult with a leading axis M.
+# horizons int[M], avoid bool[M,N]) -> PlanResult with a leading axis M.
 BatchPlanner = Callable
 
 
@@ -201,6 +208,7 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
     failure: list[str | None] = [None] * count
     active = [True] * count
     traces = [Trace([pos.copy()], [], []) for pos in positions]
+    avoid = np.zeros((count, max_objects), bool)  # objects the next plan must not choose
     call = 0
 
     def solved(i):
@@ -235,7 +243,8 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
         keys = jax.random.split(jax.random.fold_in(key, call), config.plan_batch)
         horizons = np.array([budget[i] for i in padded], np.int32)
         start = time.perf_counter()
-        result = jax.block_until_ready(plan_fn(batch_cur, batch_tgt, keys, horizons))
+        result = jax.block_until_ready(plan_fn(batch_cur, batch_tgt, keys, horizons,
+                                               avoid[padded]))
         elapsed = (time.perf_counter() - start) / len(idx)
         result = jax.tree.map(np.asarray, result)
         call += 1
@@ -249,8 +258,13 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
         # Panda executions of this plan call, run together (one MJX rollout)
         requests = [r for r in outcomes if r is not None]
         if requests:
-            _execute_panda(requests, scenes, positions, budget, failed, steps, failure, traces,
-                           config)
+            moved = _execute_panda(requests, scenes, positions, budget, failed, steps, failure,
+                                   traces, config)
+            for r, changed in zip(requests, moved):
+                if changed:
+                    avoid[r.problem] = False
+                elif config.avoid_failed_objects:
+                    avoid[r.problem, r.obj] = True
         for slot, i in enumerate(idx):
             max_failed = (problem_list[i].num_objects if config.max_failed_executions is None
                           else config.max_failed_executions)
@@ -361,7 +375,8 @@ def _execute_panda(requests, scenes, positions, budget, failed, steps, failure, 
                    config):
     """The Panda executes the planned actions `requests` (PandaRequest) of several problems
     in one call (envs.executor.execute_many: one MJX rollout for all): the delta first, then
-    the placement points (`_placements`)."""
+    the placement points (`_placements`). Returns, per request, whether the execution
+    moved anything (a success, or a failure that left an object elsewhere)."""
     rows = [r.problem for r in requests]
     # one rollout shape for every plan call (MJX compiles once per shape)
     exec_config = dataclasses.replace(config.executor_config,
@@ -371,13 +386,14 @@ def _execute_panda(requests, scenes, positions, budget, failed, steps, failure, 
         [scenes[i] for i in rows], [positions[i] for i in rows], [r.obj for r in requests],
         [r.points for r in requests], [r.mask for r in requests], [r.cost for r in requests],
         exec_config, references=[r.centroid for r in requests])
-    for r, out in zip(requests, outs):
-        _apply_execution(r.problem, r.obj, out, scenes[r.problem].problem, positions, budget,
-                         failed, steps, failure, traces[r.problem])
+    return [_apply_execution(r.problem, r.obj, out, scenes[r.problem].problem, positions,
+                             budget, failed, steps, failure, traces[r.problem])
+            for r, out in zip(requests, outs)]
 
 
 def _apply_execution(i, obj, out, problem, positions, budget, failed, steps, failure, trace):
-    """Problem i's state and counters after the Panda's execution `out` of object `obj`."""
+    """Problem i's state and counters after the Panda's execution `out` of object `obj`;
+    returns whether it moved anything."""
     # The loop's state is positions with the problem's yaws (objects upright, as the
     # teleport protocol keeps them): objects left on the table top (e.g. a dropped one,
     # maybe tipped) stand upright on it at the xy where they ended.
@@ -397,3 +413,4 @@ def _apply_execution(i, obj, out, problem, positions, budget, failed, steps, fai
         trace.positions.append(positions[i].copy())
         trace.moved.append(obj)
     trace.events.append("moved" if out.ok else f"failed:{out.reason_name}")
+    return bool(out.ok or changed)

@@ -1,7 +1,8 @@
 """Batched planner functions for the closed loop, one per planner name.
 
-Each learned or model-free planner becomes `fn(current, target, keys, horizons) ->
-PlanResult` over a leading problem axis, built on `nerp_jax.plan_batch` /
+Each learned or model-free planner becomes `fn(current, target, keys, horizons, avoid)
+-> PlanResult` over a leading problem axis (avoid: bool[M, N] objects the action must not
+move, or None), built on `nerp_jax.plan_batch` /
 `nerp_jax.baselines.plan_baseline_batch` with the configuration that the name stands for.
 """
 
@@ -48,11 +49,12 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
     def build(search: PlanConfig):
         if name in ABLATIONS:
             config = planner_config(name, search)
-            return lambda cur, tgt, keys, hor: plan_batch(params, cur, tgt, keys, config, hor)
+            return lambda cur, tgt, keys, hor, avoid=None: plan_batch(
+                params, cur, tgt, keys, config, hor, avoid)
         if name in ("heuristic", "random"):
             config = BaselineConfig(search=search)
-            return lambda cur, tgt, keys, hor: plan_baseline_batch(
-                name, params, cur, tgt, keys, config, hor)
+            return lambda cur, tgt, keys, hor, avoid=None: plan_baseline_batch(
+                name, params, cur, tgt, keys, config, hor, avoid)
         raise ValueError(f"unknown planner {name!r}")
 
     fn = build(base)
@@ -65,18 +67,18 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
 def with_pair_retry(fn, wider_fn):
     """`fn` whose rows that found no collision-free first move take `wider_fn`'s result.
 
-    Both are batched planners (current, target, keys, horizons) -> PlanResult. Under a
+    Both are batched planners (current, target, keys, horizons, avoid) -> PlanResult. Under a
     pair budget, near pairs beyond it count as colliding; where every object's goal is
     taken, the top-ranked candidates (goal moves) spend the budget and the storage moves
     go unchecked. `wider_fn` (a larger budget) runs only on calls with such a row, on the
     same inputs and keys; the other rows keep `fn`'s result, so they do not change.
     """
-    def retry(current, target, keys, horizons):
-        result = fn(current, target, keys, horizons)
+    def retry(current, target, keys, horizons, avoid=None):
+        result = fn(current, target, keys, horizons, avoid)
         stuck = np.asarray(result.no_free_candidate)
         if not stuck.any():
             return result
-        again = wider_fn(current, target, keys, horizons)
+        again = wider_fn(current, target, keys, horizons, avoid)
         return jax.tree.map(lambda a, b: np.where(
             stuck.reshape(stuck.shape + (1,) * (np.ndim(a) - 1)), b, a), result, again)
 

@@ -47,8 +47,9 @@ def _networks(model_config):
     }
 
 
-def _step(nets, params, config: PlanConfig, centroids, points, target_c, mask, key):
-    """One imagined step; returns (object, deltas [B,3], free [B], choice)."""
+def _step(nets, params, config: PlanConfig, centroids, points, target_c, mask, pickable, key):
+    """One imagined step (objects chosen from `pickable`); returns (object, deltas [B,3],
+    free [B], choice)."""
     num_cand = config.num_candidates
     k_select, k_dropout, k_pick = jax.random.split(key, 3)
     nodes = np.concatenate([centroids, target_c], axis=-1).astype(np.float32)
@@ -57,9 +58,10 @@ def _step(nets, params, config: PlanConfig, centroids, points, target_c, mask, k
         weights = np.asarray(jax.nn.log_sigmoid(nets["select"](params["core"], z)))
     else:
         dist = np.where(mask, np.linalg.norm(centroids - target_c, axis=-1), 0.0)
-        away = mask & (dist > config.goal_tolerance)
-        weights = np.where(away if away.any() else mask, 0.0, -np.inf)
-    obj = int(jax.random.categorical(k_select, jnp.asarray(np.where(mask, weights, -np.inf))))
+        away = pickable & (dist > config.goal_tolerance)
+        weights = np.where(away if away.any() else pickable, 0.0, -np.inf)
+    obj = int(jax.random.categorical(k_select,
+                                     jnp.asarray(np.where(pickable, weights, -np.inf))))
     z_obj = jnp.broadcast_to(z[obj], (num_cand, z.shape[-1]))
     deltas = np.array(nets["propose"](params["core"], z_obj, k_dropout,
                                       stochastic=config.use_dropout))
@@ -83,7 +85,8 @@ def _step(nets, params, config: PlanConfig, centroids, points, target_c, mask, k
 
 
 def reference_plan(params, current: Observation, target: Observation, key,
-                   config: PlanConfig = PlanConfig(), horizon: int | None = None) -> PlanResult:
+                   config: PlanConfig = PlanConfig(), horizon: int | None = None,
+                   avoid=None) -> PlanResult:
     """Algorithm 1 with Python loops (dense collision checks); same contract as `plan`.
 
     Inputs must be valid already (no host checks here). Returns a PlanResult of numpy
@@ -98,6 +101,8 @@ def reference_plan(params, current: Observation, target: Observation, key,
         perm = np.arange(num_slots, dtype=np.int32)
     nodes = np.asarray(nets["nodes"](current, target))
     mask = np.asarray(current.mask & target.mask)
+    allowed = mask if avoid is None else mask & ~np.asarray(avoid)
+    first_pickable = allowed if allowed.any() else mask
     points0 = np.asarray(current.points, np.float32)
     cent0, target_c = nodes[:, :3].copy(), nodes[:, 3:]
     count = int(mask.sum())
@@ -118,7 +123,8 @@ def reference_plan(params, current: Observation, target: Observation, key,
             if not (distances(cent) > tol)[mask].any():
                 break
             obj, deltas, free, choice = _step(nets, params, config, cent, points, target_c,
-                                              mask, jax.random.fold_in(keys[r], t))
+                                              mask, first_pickable if t == 0 else mask,
+                                              jax.random.fold_in(keys[r], t))
             if t == 0:
                 first = (obj, deltas, free, choice)
             if free.any():

@@ -72,6 +72,9 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
                         "Panda (envs.executor)")
     p.add_argument("--executor-backend", choices=BACKENDS, default="c",
                    help="Panda executor physics: c (C MuJoCo, CPU) or mjx")
+    p.add_argument("--replan-failed-objects", action="store_true",
+                   help="Panda: let the next plan choose an object whose execution moved "
+                        "nothing (default: it is avoided until the scene changes)")
     p.add_argument("--mjx-fast-compile", action="store_true",
                    help="MJX executor: low XLA optimisation (compiles faster, steps slower)")
     p.add_argument("--compile-cache", default=None, metavar="DIR",
@@ -111,6 +114,7 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
                 LoopConfig(), plan_batch=a.plan_batch, horizon_mode=a.horizon,
                 camera=CameraConfig(width=width, height=height),
                 executor=a.executor, placement_fallbacks=a.placement_fallbacks,
+                avoid_failed_objects=not a.replan_failed_objects,
                 executor_config=ExecutorConfig(backend=a.executor_backend,
                                                fast_compile=a.mjx_fast_compile)))
     except ValueError as err:

@@ -128,13 +128,14 @@ def heuristic_step(config: BaselineConfig, collision_params, bounds, problem: Pl
 
 
 def baseline_core(params, current: Observation, target: Observation, key: jax.Array,
-                  horizon: jax.Array, config: BaselineConfig, kind: str) -> PlanResult:
+                  horizon: jax.Array, avoid: jax.Array, config: BaselineConfig, kind: str
+                  ) -> PlanResult:
     """Jit side of the baselines for one validated problem (no host checks)."""
     search = config.search
     if kind == "heuristic":  # greedy: one rollout of one step
         search = replace(search, n_rollouts=1)
         horizon = jnp.int32(1)
-    problem, state0, perm = prepare(current, target, search)
+    problem, state0, perm = prepare(current, target, search, avoid)
     bounds = storage_bounds(config, problem, state0)
     step = functools.partial(heuristic_step, replace(config, search=search),
                              params["collision"], bounds)
@@ -145,9 +146,10 @@ _baseline_jit = jax.jit(baseline_core, static_argnames=("config", "kind"))
 
 
 @functools.partial(jax.jit, static_argnames=("config", "kind"))
-def _baseline_batch_jit(params, current, target, keys, horizons, config, kind):
+def _baseline_batch_jit(params, current, target, keys, horizons, avoid, config, kind):
     core = functools.partial(baseline_core, config=config, kind=kind)
-    return jax.vmap(core, in_axes=(None, 0, 0, 0, 0))(params, current, target, keys, horizons)
+    return jax.vmap(core, in_axes=(None, 0, 0, 0, 0, 0))(params, current, target, keys,
+                                                        horizons, avoid)
 
 
 def _check(kind, params, current, target, config, batched):
@@ -163,7 +165,7 @@ def _check(kind, params, current, target, config, batched):
 
 def plan_baseline(kind: str, params, current: Observation, target: Observation,
                   key: jax.Array, config: BaselineConfig = BaselineConfig(),
-                  horizon: int | None = None) -> PlanResult:
+                  horizon: int | None = None, avoid=None) -> PlanResult:
     """Next action of a model-free baseline for one scene.
 
     Args:
@@ -173,7 +175,8 @@ def plan_baseline(kind: str, params, current: Observation, target: Observation,
       current, target: Observations, points f32[N,P,3] (m); aligned inside unless
         config.search.align_objects is off.
       key: PRNG key. config: static BaselineConfig. horizon: steps (random only; None:
-        the search config's rule).
+        the search config's rule). avoid: None or bool[N], objects the action must not
+        select (as `nerp_jax.plan`; the heuristic may still move one as a blocker).
 
     Returns:
       PlanResult as from `nerp_jax.plan`. Raises ValueError on bad input.
@@ -182,21 +185,24 @@ def plan_baseline(kind: str, params, current: Observation, target: Observation,
     key = validate.check_key(key)
     steps = scan_length(config.search.horizon_mode, current.num_slots)
     horizon = jnp.int32(validate.check_horizon(horizon, steps))
-    return call_checked(_baseline_jit, params, current, target, key, horizon,
+    avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots))
+    return call_checked(_baseline_jit, params, current, target, key, horizon, avoid,
                         config=config, kind=kind)
 
 
 def plan_baseline_batch(kind: str, params, current: Observation, target: Observation,
                         keys: jax.Array, config: BaselineConfig = BaselineConfig(),
-                        horizon=None) -> PlanResult:
-    """`plan_baseline` for M problems (points f32[M,N,P,3]) with M keys; vmapped core."""
+                        horizon=None, avoid=None) -> PlanResult:
+    """`plan_baseline` for M problems (points f32[M,N,P,3]) with M keys (avoid: None or
+    bool[M, N]); vmapped core."""
     current, target = _check(kind, params, current, target, config, batched=True)
     num = current.points.shape[0]
     keys = validate.check_key(keys, batch_size=num)
     horizons = validate.check_horizons(
         horizon, num, scan_length(config.search.horizon_mode, current.num_slots))
+    avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots, batch_size=num))
     return call_checked(_baseline_batch_jit, params, current, target, keys,
-                        jnp.asarray(horizons, jnp.int32), config=config, kind=kind)
+                        jnp.asarray(horizons, jnp.int32), avoid, config=config, kind=kind)
 
 
 def heuristic_plan(params, current, target, key, config: BaselineConfig = BaselineConfig()):

@@ -164,6 +164,7 @@ class PlanProblem:
     target_centroids: jax.Array  # f32[N,3]
     mask: jax.Array  # bool[N] valid objects
     radius: jax.Array  # f32[N] bounding-sphere radius of each object about its centroid
+    pickable: jax.Array  # bool[N] objects the imagined step may select (see `prepare`)
 
 
 @struct.dataclass
@@ -192,8 +193,13 @@ class StepOutcome:
 StepFn = Callable[[PlanProblem, SceneState, jax.Array], StepOutcome]
 
 
-def prepare(current: Observation, target: Observation, config) -> tuple:
-    """Aligns and packs one problem: returns (PlanProblem, SceneState, perm int32[N])."""
+def prepare(current: Observation, target: Observation, config, avoid=None) -> tuple:
+    """Aligns and packs one problem: returns (PlanProblem, SceneState, perm int32[N]).
+
+    avoid: bool[N] (slots of current) objects the first action must not move, e.g. ones
+    the robot just failed to pick; `pickable` excludes them unless that leaves no valid
+    object. `rollout_search` applies it to the first imagined step only.
+    """
     num_slots = current.num_slots
     if config.align_objects:
         perm = align(current, target).astype(jnp.int32)
@@ -204,11 +210,13 @@ def prepare(current: Observation, target: Observation, config) -> tuple:
     mask = current.mask & target.mask
     centroids = nodes[:, :3]
     spread = jnp.linalg.norm(current.points - centroids[:, None, :], axis=-1).max(-1)
+    allowed = mask if avoid is None else mask & ~avoid
     problem = PlanProblem(
         target_points=jnp.where(mask[:, None, None], target.points, 0.0),
         target_centroids=nodes[:, 3:],
         mask=mask,
         radius=jnp.where(mask, spread, 0.0),
+        pickable=jnp.where(allowed.any(), allowed, mask),
     )
     return problem, SceneState(points=current.points, centroids=centroids), perm
 
@@ -230,9 +238,10 @@ def away_from_goal(state: SceneState, problem: PlanProblem, tolerance: float) ->
 
 
 def uniform_object_logits(state: SceneState, problem: PlanProblem, tolerance: float):
-    """f32[N] log-weights uniform over objects away from goal (all valid ones if none is)."""
-    away = away_from_goal(state, problem, tolerance)
-    pick = jnp.where(away.any(), away, problem.mask)
+    """f32[N] log-weights uniform over the pickable objects away from goal (all pickable
+    ones if none is)."""
+    away = away_from_goal(state, problem, tolerance) & problem.pickable
+    pick = jnp.where(away.any(), away, problem.pickable)
     return jnp.where(pick, 0.0, -jnp.inf)
 
 
@@ -362,8 +371,10 @@ def rollout_search(step_fn: StepFn, config, problem: PlanProblem, state0: SceneS
     def body(states, t):
         finished = ~jax.vmap(lambda s: away_from_goal(s, problem, tol).any())(states)
         active = (t < horizon) & ~finished
+        # `problem.pickable` restricts the first step only; later steps may pick any object.
+        step_problem = problem.replace(pickable=jnp.where(t == 0, problem.pickable, problem.mask))
         run = lambda s: jax.vmap(  # noqa: E731
-            lambda si, ki: step_fn(problem, si, jax.random.fold_in(ki, t)))(s, keys)
+            lambda si, ki: step_fn(step_problem, si, jax.random.fold_in(ki, t)))(s, keys)
         outs = jax.lax.cond(active.any(), run, lambda s: _no_outcome(num_rollouts, num_cand),
                             states)
         moves = active & outs.free.any(-1)
@@ -425,7 +436,7 @@ def _nerp_step(config: PlanConfig, params, problem: PlanProblem, state: SceneSta
         weights = jax.nn.log_sigmoid(core.apply(params["core"], z, method=NeRPCore.select_logits))
     else:
         weights = uniform_object_logits(state, problem, config.goal_tolerance)
-    obj = jax.random.categorical(k_select, jnp.where(problem.mask, weights, -jnp.inf))
+    obj = jax.random.categorical(k_select, jnp.where(problem.pickable, weights, -jnp.inf))
     z_obj = jnp.broadcast_to(z[obj], (config.num_candidates, z.shape[-1]))
     if config.use_dropout:
         deltas = core.apply(params["core"], z_obj, False, method=NeRPCore.propose,
@@ -446,9 +457,9 @@ def _nerp_step(config: PlanConfig, params, problem: PlanProblem, state: SceneSta
 
 
 def plan_core(params, current: Observation, target: Observation, key: jax.Array,
-              horizon: jax.Array, config: PlanConfig) -> PlanResult:
+              horizon: jax.Array, avoid: jax.Array, config: PlanConfig) -> PlanResult:
     """The jit side of `plan` for one validated problem (no host checks)."""
-    problem, state0, perm = prepare(current, target, config)
+    problem, state0, perm = prepare(current, target, config, avoid)
     step = functools.partial(_nerp_step, config, params)
     return rollout_search(step, config, problem, state0, key, horizon, perm)
 
@@ -457,9 +468,10 @@ _plan_jit = jax.jit(plan_core, static_argnames=("config",))
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
-def _plan_batch_jit(params, current, target, keys, horizons, config):
+def _plan_batch_jit(params, current, target, keys, horizons, avoid, config):
     core = functools.partial(plan_core, config=config)
-    return jax.vmap(core, in_axes=(None, 0, 0, 0, 0))(params, current, target, keys, horizons)
+    return jax.vmap(core, in_axes=(None, 0, 0, 0, 0, 0))(params, current, target, keys,
+                                                        horizons, avoid)
 
 
 def call_checked(fn, *args, **kwargs):
@@ -471,7 +483,8 @@ def call_checked(fn, *args, **kwargs):
 
 
 def plan(params, current: Observation, target: Observation, key: jax.Array,
-         config: PlanConfig = PlanConfig(), horizon: int | None = None) -> PlanResult:
+         config: PlanConfig = PlanConfig(), horizon: int | None = None, avoid=None
+         ) -> PlanResult:
     """Plans the next pick-and-place action for one scene (NeRP, Algorithm 1).
 
     Args:
@@ -481,6 +494,9 @@ def plan(params, current: Observation, target: Observation, key: jax.Array,
       key: PRNG key; the same key gives the same plan.
       config: static PlanConfig (each distinct config compiles once).
       horizon: remaining planning budget in steps (None: 2K or K+1 per config).
+      avoid: None or bool[N], slots of `current` the returned action must not move (e.g.
+        objects the robot just failed to pick); ignored if it covers every valid object.
+        Later imagined steps may still move them.
 
     Returns:
       PlanResult; `object` indexes `current`. Raises ValueError on bad input.
@@ -493,17 +509,19 @@ def plan(params, current: Observation, target: Observation, key: jax.Array,
     key = validate.check_key(key)
     steps = scan_length(config.horizon_mode, current.num_slots)
     horizon = jnp.int32(validate.check_horizon(horizon, steps))
-    return call_checked(_plan_jit, params, current, target, key, horizon, config=config)
+    avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots))
+    return call_checked(_plan_jit, params, current, target, key, horizon, avoid, config=config)
 
 
 def plan_batch(params, current: Observation, target: Observation, keys: jax.Array,
-               config: PlanConfig = PlanConfig(), horizon=None) -> PlanResult:
+               config: PlanConfig = PlanConfig(), horizon=None, avoid=None) -> PlanResult:
     """`plan` for M problems at once (jax.vmap of the jitted core).
 
     Args:
       current, target: Observations with a leading problem axis (points f32[M,N,P,3]).
       keys: M PRNG keys (problem m uses keys[m], so results equal M `plan` calls).
       horizon: None, one int for all problems, or M ints.
+      avoid: None or bool[M, N], per problem as `plan` takes it.
 
     Returns:
       PlanResult with a leading axis M on every field.
@@ -517,5 +535,6 @@ def plan_batch(params, current: Observation, target: Observation, keys: jax.Arra
     keys = validate.check_key(keys, batch_size=num)
     horizons = validate.check_horizons(horizon, num,
                                        scan_length(config.horizon_mode, current.num_slots))
+    avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots, batch_size=num))
     return call_checked(_plan_batch_jit, params, current, target, keys,
-                        jnp.asarray(horizons, jnp.int32), config=config)
+                        jnp.asarray(horizons, jnp.int32), avoid, config=config)

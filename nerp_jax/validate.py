@@ -210,3 +210,16 @@ def check_horizons(horizon, batch_size: int, max_horizon: int) -> list[int]:
             f"dtype {values.dtype}"
         )
     return [check_horizon(int(v), max_horizon) for v in values]
+
+
+def check_avoid(avoid, num_slots: int, batch_size: int | None = None) -> np.ndarray:
+    """Objects the first action must not move: None (none) or bool[N] (bool[M, N] for a
+    batch of M problems), slots of the current observation. Returns the bool array."""
+    want = (num_slots,) if batch_size is None else (batch_size, num_slots)
+    if avoid is None:
+        return np.zeros(want, bool)
+    values = _as_numpy("avoid", avoid)
+    if values.shape != want or values.dtype != np.bool_:
+        raise ValueError(f"avoid must be None or bool{list(want)} (slots of current), got "
+                         f"dtype {values.dtype} shape {values.shape}")
+    return values

@@ -90,6 +90,65 @@ def _fake_plan(obj, delta, points, mask, cost):
         done=np.array([False]), no_free_candidate=np.array([False]))
 
 
+def _plan_results(objects, n, done=False, k=4):
+    """A batched PlanResult that moves objects[m] (row m) by zero, or says done."""
+    from nerp_jax.planner import PlanResult
+
+    batch = len(objects)
+    return PlanResult(
+        object=np.asarray(objects, np.int32), delta=np.zeros((batch, 3), np.float32),
+        placement_points=np.zeros((batch, k, 3), np.float32),
+        placement_mask=np.zeros((batch, k), bool), cost_map=np.full((batch, k), np.inf, np.float32),
+        predicted_error=np.zeros(batch, np.float32), no_free_candidate=np.zeros(batch, bool),
+        done=np.full(batch, done), target_order=np.tile(np.arange(n, dtype=np.int32), (batch, 1)),
+        rollout_errors=np.zeros((batch, 1), np.float32))
+
+
+@pytest.mark.parametrize("avoid_failed", [True, False])
+def test_object_whose_execution_moved_nothing_is_avoided_until_the_scene_changes(
+        monkeypatch, avoid_failed):
+    """Panda executions that move nothing put the object in the next plan's `avoid`; one
+    that moves an object clears it (unless `avoid_failed_objects` is off)."""
+    from envs import executor as panda_executor
+    from envs.problems import generate_problem
+
+    problem = generate_problem(3, 2, "test")
+    seen, pending = [], [0, 1]  # avoid masks the planner got; objects not at their goal
+    blocked_left = [2]  # object 0's path is blocked twice, then it is placed
+
+    def first_allowed(current, target, keys, horizons, avoid):
+        seen.append(np.asarray(avoid)[0].tolist())
+        allowed = [o for o in pending if not avoid[0, o]] or pending
+        return _plan_results([allowed[0]], 2)
+
+    def fake_execute_many(scenes, positions, objs, *args, **kwargs):
+        pos = np.array(positions[0], np.float64)
+        obj = objs[0]
+        if obj == 0 and blocked_left[0]:
+            blocked_left[0] -= 1
+            reason = panda_executor.PATH_BLOCKED
+        else:
+            pos[obj] = problem.goal_pos[obj]
+            pending.remove(obj)
+            reason = panda_executor.OK
+        return [panda_executor.ExecResult(pos, reason, 0, problem.goal_pos[obj], 0.0, 0, 0.0)]
+
+    monkeypatch.setattr(closed_loop.panda_executor, "execute_many", fake_execute_many)
+    config = closed_loop.LoopConfig(plan_batch=1, executor="panda",
+                                    avoid_failed_objects=avoid_failed)
+    episodes, traces = closed_loop.run_learned("nerp", first_allowed, 0, [problem], config,
+                                               jax.random.key(0), max_objects=2)
+    if avoid_failed:
+        assert seen == [[False, False], [True, False], [False, False], [True, False]]
+        assert traces[0].events == ["failed:path_blocked", "moved", "failed:path_blocked",
+                                    "moved"]
+        assert traces[0].moved == [1, 0]
+    else:  # the same blocked object is planned again until it goes
+        assert seen == [[False, False]] * 4
+        assert traces[0].moved == [0, 1]
+    assert episodes[0].failure is None and episodes[0].steps == 2
+
+
 def test_panda_executor_moves_or_keeps_the_budget():
     from types import SimpleNamespace
 
@@ -194,6 +253,10 @@ def test_rollout_executor_flag():
     assert default.loop.placement_fallbacks == 4 and default.pair_budget is None
     assert default.compile_cache is None
     assert parse_args(["--compile-cache", "xla"]).compile_cache == "xla"
+    assert default.loop.avoid_failed_objects
+    assert not parse_args(["--replan-failed-objects"]).loop.avoid_failed_objects
+    with pytest.raises(ValueError, match="avoid_failed_objects must be a bool"):
+        closed_loop.LoopConfig(avoid_failed_objects="yes")
 
 
 def test_rollout_first_seed_picks_the_seed_range():
@@ -265,20 +328,12 @@ def test_planner_stopping_off_target_is_its_own_failure_cause():
     start = problem.goal_pos.copy()
     start[0, 0] += 0.008
     near = dataclasses.replace(problem, start_pos=start)
-    batch, n, k = 2, 2, 4
+    batch, n = 2, 2
     calls = []
 
-    def says_done(current, target, keys, horizons):
+    def says_done(current, target, keys, horizons, avoid):
         calls.append(1)
-        return PlanResult(
-            object=np.full(batch, -1, np.int32), delta=np.zeros((batch, 3), np.float32),
-            placement_points=np.zeros((batch, k, 3), np.float32),
-            placement_mask=np.zeros((batch, k), bool),
-            cost_map=np.full((batch, k), np.inf, np.float32),
-            predicted_error=np.zeros(batch, np.float32), no_free_candidate=np.zeros(batch, bool),
-            done=np.ones(batch, bool), target_order=np.tile(np.arange(n, dtype=np.int32),
-                                                            (batch, 1)),
-            rollout_errors=np.zeros((batch, 1), np.float32))
+        return _plan_results(np.full(batch, -1), n, done=True)
 
     episodes, traces = closed_loop.run_learned(
         "nerp", says_done, 0, [near], closed_loop.LoopConfig(plan_batch=batch),

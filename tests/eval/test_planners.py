@@ -22,10 +22,10 @@ def _result(batch: int, stuck, fill: float) -> PlanResult:
 def test_only_stuck_rows_take_the_wider_plan():
     calls = []
 
-    def narrow(current, target, keys, horizons):
+    def narrow(current, target, keys, horizons, avoid):
         return _result(3, current, 1.0)
 
-    def wider(current, target, keys, horizons):
+    def wider(current, target, keys, horizons, avoid):
         calls.append(keys)
         return _result(3, [False, False, False], 2.0)
 

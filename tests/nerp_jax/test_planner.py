@@ -95,6 +95,42 @@ def test_matches_python_loop_reference(params, name):
                          reference_plan(params, current, target, key, config))
 
 
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("name", list(ABLATIONS))
+def test_avoid_keeps_the_first_action_off_those_objects(params, name):
+    """The returned action never moves an avoided object (the loop reference agrees);
+    avoiding every valid object is the same as avoiding none."""
+    config = dataclasses.replace(BASE, **ABLATIONS[name])
+    current, target, _ = make_scene(1, shuffle=True, at_goal=(1,))
+    mask = np.asarray(current.mask)
+    for seed in range(3):
+        key = jax.random.key(seed)
+        free = plan(params, current, target, key, config)
+        avoid = np.zeros(N, bool)
+        avoid[int(free.object)] = True
+        got = plan(params, current, target, key, config, avoid=avoid)
+        assert mask[int(got.object)] and int(got.object) != int(free.object)
+        assert_same_plan(got, reference_plan(params, current, target, key, config,
+                                             avoid=avoid))
+        assert_same_plan(plan(params, current, target, key, config, avoid=mask.copy()),
+                         jax.tree.map(np.asarray, free))
+
+
+def test_batch_avoid_is_per_problem(params):
+    scenes = [make_scene(s, count=3) for s in (2, 3)]
+    stack = lambda i: jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[s[i] for s in scenes])
+    keys = jax.random.split(jax.random.key(5), len(scenes))
+    avoid = np.array([[True, False, False, False], [False, True, True, False]])
+    batch = plan_batch(params, stack(0), stack(1), keys, BASE, avoid=avoid)
+    for m, (cur, tgt, _) in enumerate(scenes):
+        one = plan(params, cur, tgt, keys[m], BASE, avoid=avoid[m])
+        assert not avoid[m, int(one.object)]
+        for x, y in zip(jax.tree_util.tree_leaves(batch), jax.tree_util.tree_leaves(one)):
+            np.testing.assert_allclose(np.asarray(x)[m], np.asarray(y), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match=r"avoid must be None or bool\[2, 4\]"):
+        plan_batch(params, stack(0), stack(1), keys, BASE, avoid=avoid[0])
+
+
 def check_invariants(result, current, config):
     obj = int(result.object)
     mask = np.asarray(current.mask)
@@ -201,6 +237,9 @@ def test_plan_rejects_bad_arguments(params, scene):
         plan({"core": params["core"]}, current, target, key, BASE)
     with pytest.raises(ValueError, match="PRNG key"):
         plan(params, current, target, 3, BASE)
+    for bad in (np.zeros(N - 1, bool), np.zeros(N, int), [[False] * N]):
+        with pytest.raises(ValueError, match=r"avoid must be None or bool\[4\]"):
+            plan(params, current, target, key, BASE, avoid=bad)
     with pytest.raises(ValueError, match="do not match config.model"):
         plan(params, current, target, key,
              dataclasses.replace(BASE, model=dataclasses.replace(TINY, hidden=16)))
