@@ -409,8 +409,9 @@ def _apply_execution(i, obj, out, problem, positions, budget, failed, steps, fai
     else:
         failed[i] += 1
         failure[i] = "physics_invalid_placement"
-    if out.ok or changed:
+    moved = bool(out.ok or changed)
+    if moved:
         trace.positions.append(positions[i].copy())
         trace.moved.append(obj)
     trace.events.append("moved" if out.ok else f"failed:{out.reason_name}")
-    return bool(out.ok or changed)
+    return moved
