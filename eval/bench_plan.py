@@ -23,7 +23,8 @@ import numpy as np
 from eval.reference_plan import reference_plan
 from nerp_jax import planner
 from nerp_jax.models import ModelConfig, init_params
-from nerp_jax.planner import PlanConfig, plan, scan_length
+from nerp_jax.horizon import horizon_steps
+from nerp_jax.planner import PlanConfig, plan
 from nerp_jax.types import make_observation
 
 
@@ -65,7 +66,7 @@ def bench_one(params, config: PlanConfig, num_objects: int, points: int, repeats
     jax.block_until_ready(run())
     latency = _time(run, repeats)
     row = {"objects": num_objects, "compile_s": compile_s, "plan_s": latency,
-           "steps": scan_length(config.horizon_mode, num_objects)}
+           "steps": horizon_steps(config.horizon_mode, num_objects)}
     if with_reference:
         dense = dataclasses.replace(config, pair_budget=None)
         reference_plan(params, current, target, key, dense)  # compiles its networks

@@ -19,7 +19,8 @@ import numpy as np
 from nerp_jax.alignment import align
 from nerp_jax.graph import node_features
 from nerp_jax.models import CollisionNet, NeRPCore
-from nerp_jax.planner import PlanConfig, PlanResult, scan_length
+from nerp_jax.horizon import horizon_steps
+from nerp_jax.planner import PlanConfig, PlanResult
 from nerp_jax.types import Observation
 
 
@@ -106,9 +107,8 @@ def reference_plan(params, current: Observation, target: Observation, key,
     points0 = np.asarray(current.points, np.float32)
     cent0, target_c = nodes[:, :3].copy(), nodes[:, 3:]
     count = int(mask.sum())
-    rule = 2 * count if config.horizon_mode == "2K" else count + 1
-    horizon = rule if not horizon else horizon
-    steps = scan_length(config.horizon_mode, num_slots)
+    horizon = horizon or horizon_steps(config.horizon_mode, count)
+    steps = horizon_steps(config.horizon_mode, num_slots)
     tol = config.goal_tolerance
 
     def distances(cent):

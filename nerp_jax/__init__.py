@@ -9,12 +9,12 @@ from nerp_jax.baselines import (BaselineConfig, heuristic_plan, plan_baseline,
                                 plan_baseline_batch, random_plan)
 from nerp_jax.graph import node_features, scene_graph
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore, init_params
-from nerp_jax.planner import PlanConfig, PlanResult, plan, plan_batch
+from nerp_jax.planner import PlanConfig, PlanResult, check_inputs, plan, plan_batch
 from nerp_jax.types import Observation, make_observation
 
 __all__ = [
     "BaselineConfig", "CollisionNet", "ModelConfig", "NeRPCore", "Observation", "PlanConfig",
-    "PlanResult", "align", "heuristic_plan", "init_params", "make_observation", "node_features",
+    "PlanResult", "align", "check_inputs", "heuristic_plan", "init_params", "make_observation", "node_features",
     "object_features", "plan", "plan_baseline", "plan_baseline_batch", "plan_batch",
     "random_plan", "scene_graph",
 ]

@@ -26,21 +26,11 @@ import jax
 import jax.numpy as jnp
 
 from nerp_jax import validate
-from nerp_jax.planner import (
-    PlanConfig,
-    PlanProblem,
-    PlanResult,
-    SceneState,
-    StepOutcome,
-    call_checked,
-    candidate_collisions,
-    collides_with_others,
-    other_slots,
-    prepare,
-    rollout_search,
-    scan_length,
-    uniform_object_logits,
-)
+from nerp_jax.collision_check import candidate_collisions, collides_with_others
+from nerp_jax.horizon import horizon_steps
+from nerp_jax.planner import PlanConfig, call_checked
+from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, other_slots,
+                             prepare, rollout_search, uniform_object_logits)
 from nerp_jax.types import Observation
 
 BASELINES = ("heuristic", "random")
@@ -183,7 +173,7 @@ def plan_baseline(kind: str, params, current: Observation, target: Observation,
     """
     current, target = _check(kind, params, current, target, config, batched=False)
     key = validate.check_key(key)
-    steps = scan_length(config.search.horizon_mode, current.num_slots)
+    steps = horizon_steps(config.search.horizon_mode, current.num_slots)
     horizon = jnp.int32(validate.check_horizon(horizon, steps))
     avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots))
     return call_checked(_baseline_jit, params, current, target, key, horizon, avoid,
@@ -199,7 +189,7 @@ def plan_baseline_batch(kind: str, params, current: Observation, target: Observa
     num = current.points.shape[0]
     keys = validate.check_key(keys, batch_size=num)
     horizons = validate.check_horizons(
-        horizon, num, scan_length(config.search.horizon_mode, current.num_slots))
+        horizon, num, horizon_steps(config.search.horizon_mode, current.num_slots))
     avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots, batch_size=num))
     return call_checked(_baseline_batch_jit, params, current, target, keys,
                         jnp.asarray(horizons, jnp.int32), avoid, config=config, kind=kind)

@@ -10,7 +10,7 @@ import optax
 import pytest
 
 from eval.reference_plan import reference_plan
-from nerp_jax import planner
+from nerp_jax import collision_check, nerp_step, planner, search
 from nerp_jax.models import ModelConfig, NeRPCore, init_params
 from nerp_jax.planner import PlanConfig, plan, plan_batch
 from nerp_jax.types import make_observation
@@ -252,13 +252,13 @@ def test_plan_rejects_bad_arguments(params, scene):
 @functools.lru_cache(maxsize=None)
 def _step_fn(config):
     def run(params, problem, state, keys):
-        step = functools.partial(planner._nerp_step, config, params)
+        step = functools.partial(nerp_step.nerp_step, config, params)
         return jax.vmap(lambda k: step(problem, state, k))(keys)
     return jax.jit(run)
 
 
 def _step_samples(params, config, current, target, count=128):
-    problem, state, _ = planner.prepare(current, target, config)
+    problem, state, _ = search.prepare(current, target, config)
     keys = jax.random.split(jax.random.key(11), count)
     return problem, state, _step_fn(config)(params, problem, state, keys)
 
@@ -320,7 +320,7 @@ def test_sphere_culling_against_dense(params, scene):
     rad = jnp.linalg.norm(pts - cen[:, None], axis=-1).max(-1)
     deltas = jnp.array([[0.0, 0.0, 0.0], [0.12, 0.0, 0.0], [0.0, 0.5, 0.0], [0.06, 0.0, 0.0]])
     args = (pts[0], cen[0], rad[0], deltas, pts[1:], cen[1:], rad[1:], jnp.array([True, True]))
-    check = jax.jit(planner.candidate_collisions, static_argnums=0)
+    check = jax.jit(collision_check.candidate_collisions, static_argnums=0)
     _, dense = check(BASE, params["collision"], *args)
     gap = (np.linalg.norm(np.asarray(cen[0] + deltas)[:, None] - np.asarray(cen[1:]), axis=-1)
            - np.asarray(rad[0]) - np.asarray(rad[1:]) - BASE.sphere_margin)
@@ -349,7 +349,7 @@ def test_sphere_culling_against_dense(params, scene):
                                np.asarray(dense)[top][near[top]], rtol=1e-5)
     rest = near.copy(); rest[top] = False
     assert np.all(np.asarray(ranked)[rest] == 1.0)
-    logits = jax.jit(planner.collision_logits, static_argnums=0)
+    logits = jax.jit(collision_check.collision_logits, static_argnums=0)
     bf16 = logits(dataclasses.replace(BASE, collision_dtype="bfloat16"), params["collision"],
                   pts[:2], pts[1:3])
     f32 = logits(BASE, params["collision"], pts[:2], pts[1:3])

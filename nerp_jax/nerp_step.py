@@ -1,0 +1,59 @@
+"""NeRP's imagined step (Algorithm 1, lines 15-28) and the traced planning core.
+
+One step of one rollout: encode the aligned scene graph (f_Theta), sample an object from
+the selector scores (h_Phi), draw B translations from pi_Omega with dropout on, reject
+the candidates u_xi says collide with any other object, and choose the survivor r_Psi
+values most. `plan_core` runs `search.rollout_search` over that step.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from nerp_jax.collision_check import collides_with_others
+from nerp_jax.models import NeRPCore
+from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, prepare,
+                             rollout_search, uniform_object_logits)
+from nerp_jax.types import Observation
+
+
+def nerp_step(config, params, problem: PlanProblem, state: SceneState,
+              key: jax.Array) -> StepOutcome:
+    """One imagined NeRP step (Algorithm 1, lines 15-28) for one rollout."""
+    core = NeRPCore(config.model)
+    k_select, k_dropout, k_pick = jax.random.split(key, 3)
+    nodes = jnp.concatenate([state.centroids, problem.target_centroids], axis=-1)
+    z = core.apply(params["core"], nodes, problem.mask, method=NeRPCore.encode)
+    if config.use_selector:
+        weights = jax.nn.log_sigmoid(core.apply(params["core"], z, method=NeRPCore.select_logits))
+    else:
+        weights = uniform_object_logits(state, problem, config.goal_tolerance)
+    obj = jax.random.categorical(k_select, jnp.where(problem.pickable, weights, -jnp.inf))
+    z_obj = jnp.broadcast_to(z[obj], (config.num_candidates, z.shape[-1]))
+    if config.use_dropout:
+        deltas = core.apply(params["core"], z_obj, False, method=NeRPCore.propose,
+                            rngs={"dropout": k_dropout})
+    else:
+        deltas = core.apply(params["core"], z_obj, True, method=NeRPCore.propose)
+    if config.planar_deltas:
+        deltas = deltas.at[:, 2].set(0.0)
+    if config.use_goal_net:
+        value = core.apply(params["core"], z_obj, deltas, method=NeRPCore.goal_logits)
+    else:
+        value = jax.random.gumbel(k_pick, (config.num_candidates,))
+    free = ~collides_with_others(config, params["collision"], problem, state, obj, deltas,
+                                 priority=value)
+    choice = jnp.argmax(jnp.where(free, value, -jnp.inf))
+    return StepOutcome(object=obj.astype(jnp.int32), deltas=deltas, free=free,
+                       choice=choice.astype(jnp.int32))
+
+
+def plan_core(params, current: Observation, target: Observation, key: jax.Array,
+              horizon: jax.Array, avoid: jax.Array, config) -> PlanResult:
+    """NeRP's plan for one problem, traceable (no input checks: see `planner.plan`)."""
+    problem, state0, perm = prepare(current, target, config, avoid)
+    step = functools.partial(nerp_step, config, params)
+    return rollout_search(step, config, problem, state0, key, horizon, perm)

@@ -1,0 +1,229 @@
+"""Algorithm 1's rollout search, shared by NeRP and the model-free baselines.
+
+`rollout_search` imagines `n_rollouts` stochastic rollouts of a step function to the
+horizon and returns the first action of the rollout with the least error. A step function
+(`StepFn`) decides one imagined move of one rollout; NeRP's is `nerp_step.nerp_step`, the
+baselines' are in `baselines`.
+
+Shapes are static: the horizon is a `lax.scan` over the largest horizon the N slots allow
+(`horizon.horizon_steps`), steps beyond the problem's own horizon are masked (and skipped
+by a `lax.cond` when no rollout is active); the rollouts are vmapped inside each scan step.
+
+Decisions where the paper is silent:
+- A rollout's error is the least error over its active steps (ties: the one reached
+  first); a rollout whose first step has no collision-free candidate is never chosen.
+- An imagined step with no collision-free candidate leaves the scene unchanged; once every
+  object is within `goal_tolerance` of its target the rollout stops moving.
+- `goal_snap_radius`: when the chosen first move lands within that distance of the
+  object's target centroid, the returned delta is exactly the move to the target centroid.
+- Placements X_B are the centroids of the moved cloud for the collision-free candidates
+  of the chosen first step within `placement_radius` of p_best, sorted by cost (slot 0 is
+  p_best with cost 0), padded to K with `placement_mask` False and cost inf.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from nerp_jax.alignment import align
+from nerp_jax.graph import node_features
+from nerp_jax.horizon import horizon_steps
+from nerp_jax.types import Observation
+
+
+
+@struct.dataclass
+class PlanResult:
+    """One planned action. Batched results carry a leading problem axis on every field."""
+
+    object: jax.Array  # int32[]: slot of `current` to move; -1 when done
+    delta: jax.Array  # f32[3]: translation to apply to it (m); zeros if done/no candidate
+    placement_points: jax.Array  # f32[K,3]: candidate placements (moved centroids, m)
+    placement_mask: jax.Array  # bool[K]: which placement slots are real
+    cost_map: jax.Array  # f32[K]: distance of each placement to p_best (m); inf on padding
+    predicted_error: jax.Array  # f32[]: least imagined error of the chosen rollout (m)
+    no_free_candidate: jax.Array  # bool[]: no rollout found a collision-free first move
+    done: jax.Array  # bool[]: every object already within goal_tolerance of its target
+    target_order: jax.Array  # int32[N]: perm with target.permute(perm) aligned to current
+    rollout_errors: jax.Array  # f32[R]: score of each rollout (inf: invalid first step)
+
+
+@struct.dataclass
+class PlanProblem:
+    """Constant arrays of one aligned problem (jit side)."""
+
+    target_points: jax.Array  # f32[N,P,3] target clouds, aligned to current
+    target_centroids: jax.Array  # f32[N,3]
+    mask: jax.Array  # bool[N] valid objects
+    radius: jax.Array  # f32[N] bounding-sphere radius of each object about its centroid
+    pickable: jax.Array  # bool[N] objects the imagined step may select (see `prepare`)
+
+
+@struct.dataclass
+class SceneState:
+    """One imagined scene: the clouds and graph-vertex positions of the N slots."""
+
+    points: jax.Array  # f32[N,P,3]
+    centroids: jax.Array  # f32[N,3]
+
+    def move(self, obj: jax.Array, delta: jax.Array) -> "SceneState":
+        """Translates object `obj` (int32[]) by `delta` (f32[3], m)."""
+        shift = jnp.where((jnp.arange(self.centroids.shape[0]) == obj)[:, None], delta, 0.0)
+        return SceneState(points=self.points + shift[:, None, :], centroids=self.centroids + shift)
+
+
+@struct.dataclass
+class StepOutcome:
+    """What one imagined step decided."""
+
+    object: jax.Array  # int32[] moved object
+    deltas: jax.Array  # f32[B,3] candidate translations
+    free: jax.Array  # bool[B] collision-free candidates
+    choice: jax.Array  # int32[] index of the chosen candidate (meaningful if any free)
+
+
+StepFn = Callable[[PlanProblem, SceneState, jax.Array], StepOutcome]
+
+
+def prepare(current: Observation, target: Observation, config, avoid=None) -> tuple:
+    """Aligns and packs one problem: returns (PlanProblem, SceneState, perm int32[N]).
+
+    avoid: bool[N] (slots of current) objects the first action must not move, e.g. ones
+    the robot just failed to pick; `pickable` excludes them unless that leaves no valid
+    object. `rollout_search` applies it to the first imagined step only.
+    """
+    num_slots = current.num_slots
+    if config.align_objects:
+        perm = align(current, target).astype(jnp.int32)
+        target = target.permute(perm)
+    else:
+        perm = jnp.arange(num_slots, dtype=jnp.int32)
+    nodes = node_features(current, target)
+    mask = current.mask & target.mask
+    centroids = nodes[:, :3]
+    spread = jnp.linalg.norm(current.points - centroids[:, None, :], axis=-1).max(-1)
+    allowed = mask if avoid is None else mask & ~avoid
+    problem = PlanProblem(
+        target_points=jnp.where(mask[:, None, None], target.points, 0.0),
+        target_centroids=nodes[:, 3:],
+        mask=mask,
+        radius=jnp.where(mask, spread, 0.0),
+        pickable=jnp.where(allowed.any(), allowed, mask),
+    )
+    return problem, SceneState(points=current.points, centroids=centroids), perm
+
+
+def goal_distances(state: SceneState, problem: PlanProblem) -> jax.Array:
+    """f32[N] ||V_now_k - V_target_k|| (m); 0 for padding."""
+    dist = jnp.linalg.norm(state.centroids - problem.target_centroids, axis=-1)
+    return jnp.where(problem.mask, dist, 0.0)
+
+
+def scene_error(state: SceneState, problem: PlanProblem) -> jax.Array:
+    """f32[] e = sum_k ||V_now_k - V_target_k|| over valid objects (m)."""
+    return goal_distances(state, problem).sum()
+
+
+def away_from_goal(state: SceneState, problem: PlanProblem, tolerance: float) -> jax.Array:
+    """bool[N] valid objects farther than `tolerance` (m) from their targets."""
+    return problem.mask & (goal_distances(state, problem) > tolerance)
+
+
+def uniform_object_logits(state: SceneState, problem: PlanProblem, tolerance: float):
+    """f32[N] log-weights uniform over the pickable objects away from goal (all pickable
+    ones if none is)."""
+    away = away_from_goal(state, problem, tolerance) & problem.pickable
+    pick = jnp.where(away.any(), away, problem.pickable)
+    return jnp.where(pick, 0.0, -jnp.inf)
+
+
+def other_slots(obj: jax.Array, num_slots: int) -> jax.Array:
+    """int32[N-1] every slot index except `obj`, in increasing order."""
+    idx = jnp.arange(num_slots - 1, dtype=jnp.int32)
+    return idx + (idx >= obj)
+
+
+def _no_outcome(num_rollouts: int, num_cand: int) -> StepOutcome:
+    return StepOutcome(
+        object=jnp.zeros((num_rollouts,), jnp.int32),
+        deltas=jnp.zeros((num_rollouts, num_cand, 3), jnp.float32),
+        free=jnp.zeros((num_rollouts, num_cand), bool),
+        choice=jnp.zeros((num_rollouts,), jnp.int32),
+    )
+
+
+def rollout_search(step_fn: StepFn, config, problem: PlanProblem, state0: SceneState,
+                   key: jax.Array, horizon: jax.Array, perm: jax.Array) -> PlanResult:
+    """Runs n_rollouts imagined rollouts of `step_fn` and returns the best first action.
+
+    `horizon` int32[] is the number of imagined steps (0: the config's rule).
+    """
+    num_slots, num_rollouts = problem.mask.shape[0], config.n_rollouts
+    num_cand = config.num_candidates
+    steps = horizon_steps(config.horizon_mode, num_slots)
+    count = problem.mask.sum().astype(jnp.int32)
+    horizon = jnp.where(horizon > 0, horizon, horizon_steps(config.horizon_mode, count))
+    tol = config.goal_tolerance
+    keys = jax.random.split(key, num_rollouts)
+    states = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (num_rollouts,) + x.shape),
+                                    state0)
+
+    def body(states, t):
+        finished = ~jax.vmap(lambda s: away_from_goal(s, problem, tol).any())(states)
+        active = (t < horizon) & ~finished
+        # `problem.pickable` restricts the first step only; later steps may pick any object.
+        step_problem = problem.replace(pickable=jnp.where(t == 0, problem.pickable, problem.mask))
+        run = lambda s: jax.vmap(  # noqa: E731
+            lambda si, ki: step_fn(step_problem, si, jax.random.fold_in(ki, t)))(s, keys)
+        outs = jax.lax.cond(active.any(), run, lambda s: _no_outcome(num_rollouts, num_cand),
+                            states)
+        moves = active & outs.free.any(-1)
+        chosen = jnp.take_along_axis(outs.deltas, outs.choice[:, None, None], axis=1)[:, 0]
+        new = jax.vmap(SceneState.move)(states, outs.object,
+                                        jnp.where(moves[:, None], chosen, 0.0))
+        errors = jax.vmap(scene_error, in_axes=(0, None))(new, problem)
+        return new, (outs, errors, active)
+
+    _, (outs, errors, active) = jax.lax.scan(body, states, jnp.arange(steps))
+    first = jax.tree_util.tree_map(lambda x: x[0], outs)  # [R, ...] step 0 of every rollout
+    step_errors = jnp.where(active, errors, jnp.inf).T  # [R, T]
+    first_free = first.free.any(-1)
+    score = jnp.where(first_free, step_errors.min(-1), jnp.inf)
+    first_best = jnp.argmin(step_errors, axis=-1)
+    best = jnp.argmin(jnp.where(score == score.min(), first_best, steps + 1))
+
+    error0 = scene_error(state0, problem)
+    done = ~away_from_goal(state0, problem, tol).any()
+    no_free = ~first_free.any() & ~done
+    obj = first.object[best]
+    deltas = first.deltas[best]
+    free = first.free[best] & ~no_free & ~done
+    delta = jnp.where(free.any(), deltas[first.choice[best]], 0.0)
+    if config.goal_snap_radius > 0.0:
+        to_goal = problem.target_centroids[obj] - state0.centroids[obj]
+        if config.planar_deltas:
+            to_goal = to_goal.at[2].set(0.0)
+        near = jnp.linalg.norm(delta - to_goal) <= config.goal_snap_radius
+        delta = jnp.where(free.any() & near, to_goal, delta)
+    centres = state0.centroids[obj] + deltas
+    dist = jnp.linalg.norm(centres - (state0.centroids[obj] + delta), axis=-1)
+    in_ball = free & (dist <= config.placement_radius)
+    cost = jnp.where(in_ball, dist, jnp.inf)
+    order = jnp.argsort(cost)[: config.num_placements or num_cand]
+    keep = in_ball[order]
+    return PlanResult(
+        object=jnp.where(done, -1, obj).astype(jnp.int32),
+        delta=delta,
+        placement_points=jnp.where(keep[:, None], centres[order], 0.0),
+        placement_mask=keep,
+        cost_map=cost[order],
+        predicted_error=jnp.where(done | no_free, error0, score[best]),
+        no_free_candidate=no_free,
+        done=done,
+        target_order=perm,
+        rollout_errors=score,
+    )
