@@ -5,11 +5,12 @@ compiled program serves every scene of a layout: the cache key is the structure 
 shapes of the arguments, not the scene.
 """
 
-import os
 from collections import OrderedDict
 
 import jax
 import numpy as np
+
+from nerp_jax.compile_cache import enable_compilation_cache  # noqa: F401 (re-exported)
 
 # Low XLA optimisation: compiles about 4x faster, steps slower.
 FAST_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0,
@@ -43,21 +44,6 @@ def compiled_program(name: str, fn, args, fast_compile: bool, options=()):
     while len(_PROGRAMS) > MAX_PROGRAMS:
         _PROGRAMS.popitem(last=False)
     return compiled
-
-
-def enable_compilation_cache(directory: str, min_compile_seconds: float = 1.0) -> None:
-    """Turns on JAX's persistent compilation cache in `directory` (created if missing):
-    every later compile of this process (MJX programs, the planner) that took at least
-    `min_compile_seconds` is stored there, and another process with the same directory,
-    program and backend loads it instead of running XLA again (tracing still runs)."""
-    if min_compile_seconds < 0:
-        raise ValueError(f"min_compile_seconds must be >= 0, got {min_compile_seconds}")
-    path = os.path.abspath(os.path.expanduser(directory))
-    if os.path.exists(path) and not os.path.isdir(path):
-        raise ValueError(f"compilation cache {directory!r} exists and is not a directory")
-    os.makedirs(path, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_seconds))
 
 
 def cached_programs() -> int:

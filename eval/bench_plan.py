@@ -60,7 +60,7 @@ def bench_one(params, config: PlanConfig, num_objects: int, points: int, repeats
     avoid = jnp.zeros(num_objects, bool)
     start = time.perf_counter()
     compiled = planner._plan_jit.lower(params, current, target, key, horizon, avoid,
-                                       config=config).compile()
+                                       config=config, checked=False).compile()
     compile_s = time.perf_counter() - start
     run = lambda: compiled(params, current, target, key, horizon, avoid)  # noqa: E731
     jax.block_until_ready(run())

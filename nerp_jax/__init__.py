@@ -1,8 +1,11 @@
 """NeRP-JAX: neural rearrangement planning for unknown objects (the robot-side library).
 
 Segmented per-object clouds in (`Observation`), a pick-and-place action out (`plan`).
-This package never imports mujoco: it runs on real camera data.
+This package never imports mujoco: it runs on real camera data. Importing it turns on
+JAX's persistent compilation cache in the user's cache directory (`nerp_jax.compile_cache`).
 """
+
+from nerp_jax.compile_cache import enable_default_cache
 
 from nerp_jax.alignment import align, object_features
 from nerp_jax.baselines import (BaselineConfig, heuristic_plan, plan_baseline,
@@ -11,6 +14,8 @@ from nerp_jax.graph import node_features, scene_graph
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore, init_params
 from nerp_jax.planner import PlanConfig, PlanResult, check_inputs, plan, plan_batch
 from nerp_jax.types import Observation, make_observation
+
+COMPILE_CACHE_DIR = enable_default_cache()
 
 __all__ = [
     "BaselineConfig", "CollisionNet", "ModelConfig", "NeRPCore", "Observation", "PlanConfig",

@@ -140,18 +140,25 @@ def device_checks(params, current, target, horizon, config):
     return validate.clean_padding(current), validate.clean_padding(target)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def _plan_jit(params, current, target, key, horizon, avoid, config):
-    current, target = device_checks(params, current, target, horizon, config)
+def _plan_one(params, current, target, key, horizon, avoid, config, checked):
+    if checked:
+        current, target = device_checks(params, current, target, horizon, config)
     return plan_core(params, current, target, key, horizon, avoid, config)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def _plan_batch_jit(params, current, target, keys, horizons, avoid, config):
-    current, target = device_checks(params, current, target, horizons, config)
+def _plan_many(params, current, target, keys, horizons, avoid, config, checked):
+    if checked:
+        current, target = device_checks(params, current, target, horizons, config)
     core = functools.partial(plan_core, config=config)
     return jax.vmap(core, in_axes=(None, 0, 0, 0, 0, 0))(params, current, target, keys,
                                                         horizons, avoid)
+
+
+# Eager calls check on the host and run the unchecked programs, which JAX's persistent
+# compilation cache can store; a program holding the device checks' host callback is
+# never stored, so only calls from inside a user's trace carry it.
+_plan_jit = jax.jit(_plan_one, static_argnames=("config", "checked"))
+_plan_batch_jit = jax.jit(_plan_many, static_argnames=("config", "checked"))
 
 
 def call_checked(fn, *args, **kwargs):
@@ -205,9 +212,13 @@ def _traced_inputs(params, current, target, key, config, horizon, avoid, batched
 
 
 def _inputs(params, current, target, key, config, horizon, avoid, batched):
+    """(current, target, key, horizon, avoid, traced): checked as `check_inputs` does
+    eagerly, or statically when any input is a tracer (the rest is checked on device)."""
     if validate.is_traced(params, current, target, key, horizon, avoid):
-        return _traced_inputs(params, current, target, key, config, horizon, avoid, batched)
-    return check_inputs(params, current, target, key, config, horizon, avoid, batched)
+        return _traced_inputs(params, current, target, key, config, horizon, avoid,
+                              batched) + (True,)
+    return check_inputs(params, current, target, key, config, horizon, avoid, batched) + (
+        False,)
 
 
 def plan(params, current: Observation, target: Observation, key: jax.Array,
@@ -230,9 +241,10 @@ def plan(params, current: Observation, target: Observation, key: jax.Array,
       PlanResult; `object` indexes `current`. Raises ValueError on bad input (under a
       user's jit, a value error arrives as jax.errors.JaxRuntimeError with its message).
     """
-    current, target, key, horizon, avoid = _inputs(params, current, target, key, config,
-                                                   horizon, avoid, batched=False)
-    return call_checked(_plan_jit, params, current, target, key, horizon, avoid, config=config)
+    current, target, key, horizon, avoid, traced = _inputs(
+        params, current, target, key, config, horizon, avoid, batched=False)
+    return call_checked(_plan_jit, params, current, target, key, horizon, avoid,
+                        config=config, checked=traced)
 
 
 def plan_batch(params, current: Observation, target: Observation, keys: jax.Array,
@@ -248,7 +260,7 @@ def plan_batch(params, current: Observation, target: Observation, keys: jax.Arra
     Returns:
       PlanResult with a leading axis M on every field.
     """
-    current, target, keys, horizons, avoid = _inputs(params, current, target, keys, config,
-                                                     horizon, avoid, batched=True)
+    current, target, keys, horizons, avoid, traced = _inputs(
+        params, current, target, keys, config, horizon, avoid, batched=True)
     return call_checked(_plan_batch_jit, params, current, target, keys, horizons, avoid,
-                        config=config)
+                        config=config, checked=traced)

@@ -1,7 +1,8 @@
 """Property tests: malformed input to plan, align and object_features.
 
 Every malformed case must give a ValueError whose message names the problem, before any
-jitted code runs; every valid but unusual case (duplicated objects, objects far off the
+jitted code runs (under a user's jit: at trace time, or from the device check with the
+same message); every valid but unusual case (duplicated objects, objects far off the
 table, garbage in padding slots, a scene already at its goal, ...) must give a valid
 action: no NaN anywhere, a finite delta, and the documented "no action" fields
 (`done`: object -1 and a zero delta; `no_free_candidate`: a zero delta).
@@ -170,6 +171,23 @@ def test_malformed_plan_input_is_a_named_value_error(kind, data, seed):
     TRIED[f"plan/{kind}"] += 1
     with pytest.raises(ValueError, match=message):
         plan(tiny_params(), current, target, jax.random.key(seed), BASE)
+
+
+_USER_STEP = jax.jit(lambda params, current, target, key: plan(params, current, target, key,
+                                                                 BASE))
+
+
+@pytest.mark.parametrize("kind", MALFORMED)
+@settings(PROPERTY, max_examples=2)
+@given(data=st.data(), seed=st.integers(0, 10_000))
+def test_malformed_input_under_a_user_jit_gives_the_same_error(kind, data, seed):
+    """Static defects raise the ValueError at trace time; value defects raise on device,
+    reaching the caller as JaxRuntimeError with the same message."""
+    cur, tgt = _arrays(seed)
+    current, target, message = _malformed(data, kind, cur, tgt)
+    TRIED[f"jit/{kind}"] += 1
+    with pytest.raises((ValueError, jax.errors.JaxRuntimeError), match=message):
+        jax.block_until_ready(_USER_STEP(tiny_params(), current, target, jax.random.key(seed)))
 
 
 def _stack(bad, good):
