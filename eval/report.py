@@ -35,9 +35,10 @@ from eval.metrics import FAILURE_CAUSES, SUCCESS_TOLERANCES_M
 
 RESULTS_DIR = Path("docs") / "results"  # results files, relative to the repository root
 DOC_PATTERNS = ("README.md", "docs/*.md")  # Markdown files that may hold generated blocks
-BLOCK = re.compile(r"(<!-- results:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /results:(?P=name) -->)",
-                   re.S)
-OPENING = re.compile(r"<!-- results:([\w-]+) -->")
+# A marker is a line of its own; the same text inside a sentence is not one.
+BLOCK = re.compile(r"^(<!-- results:(?P<name>[\w-]+) -->\n)(?P<body>.*?)^(<!-- /results:(?P=name) -->)$",
+                   re.S | re.M)
+OPENING = re.compile(r"^<!-- results:([\w-]+) -->$", re.M)
 SUCCESS_KEYS = tuple(f"success_rate_{round(t * 1000)}mm" for t in SUCCESS_TOLERANCES_M)
 PAIR_KEYS = (*SUCCESS_KEYS, "steps", "final_error_m", "steps_over_optimal", "optimal_length")
 NOT_RECORDED = "not recorded"
@@ -188,7 +189,7 @@ def format_rate(pair, episodes: int, with_std: bool) -> str:
         return "-"
     digits = percent_digits(episodes)
     text = _trim(mean, digits)
-    if with_std and std is not None:
+    if with_std and std:  # a spread of 0 (every seed the same) or unknown is not shown
         text += f" +- {_trim(std, max(digits, 1))}"
     return text + " %"
 
@@ -249,7 +250,7 @@ def _paper_cell(files: Mapping[str, ResultFile], row: Row) -> str:
     if not row.paper:
         return ""
     m = _setting(files, "paper", row.paper)
-    return f"{_trim(m[SUCCESS_KEYS[0]][0], 2)} %, {_mean(m, 'steps')}"
+    return f"{m[SUCCESS_KEYS[0]][0]:.2f} %, {_mean(m, 'steps')}"
 
 
 def _problems(m: Mapping) -> str:
@@ -273,7 +274,7 @@ def _per_seed(m: Mapping, f: ResultFile) -> str:
 
 
 def _seconds(key: str):
-    return lambda m, f: "-" if m.get(key) is None else f"{m[key]:.2g}"
+    return lambda m, f: "-" if m.get(key) is None else f"{m[key]:.3g}"
 
 
 EVAL_COLUMNS = {  # column name -> (header, cell(metrics, results file))
