@@ -36,8 +36,8 @@ from eval.metrics import FAILURE_CAUSES, SUCCESS_TOLERANCES_M
 RESULTS_DIR = Path("docs") / "results"  # results files, relative to the repository root
 DOC_PATTERNS = ("README.md", "docs/*.md")  # Markdown files that may hold generated blocks
 # A marker is a line of its own; the same text inside a sentence is not one.
-BLOCK = re.compile(r"^(<!-- results:(?P<name>[\w-]+) -->\n)(?P<body>.*?)^(<!-- /results:(?P=name) -->)$",
-                   re.S | re.M)
+BLOCK = re.compile(r"^(<!-- results:(?P<name>[\w-]+) -->\n)(?P<body>.*?)"
+                   r"^(<!-- /results:(?P=name) -->)$", re.S | re.M)
 OPENING = re.compile(r"^<!-- results:([\w-]+) -->$", re.M)
 SUCCESS_KEYS = tuple(f"success_rate_{round(t * 1000)}mm" for t in SUCCESS_TOLERANCES_M)
 PAIR_KEYS = (*SUCCESS_KEYS, "steps", "final_error_m", "steps_over_optimal", "optimal_length")

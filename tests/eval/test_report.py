@@ -55,7 +55,8 @@ def test_a_changed_number_changes_the_table(tmp_path):
     assert "docs/results.md: results:headline" in stale
     assert "42 +- 0.09 %" not in (root / "README.md").read_text()  # check writes nothing
     assert report.regenerate(root) == stale
-    assert "| NeRP (`gpu` preset) | 5 | 3 x 500 | 42 +- 0.09 % |" in (root / "README.md").read_text()
+    row = "| NeRP (`gpu` preset) | 5 | 3 x 500 | 42 +- 0.09 % |"
+    assert row in (root / "README.md").read_text()
     assert report.regenerate(root, check=True) == []
     assert report.main(["--root", str(root), "--check"]) == 0
 
