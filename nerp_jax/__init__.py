@@ -19,7 +19,7 @@ COMPILE_CACHE_DIR = enable_default_cache()
 
 __all__ = [
     "BaselineConfig", "CollisionNet", "ModelConfig", "NeRPCore", "Observation", "PlanConfig",
-    "PlanResult", "align", "check_inputs", "heuristic_plan", "init_params", "make_observation", "node_features",
-    "object_features", "plan", "plan_baseline", "plan_baseline_batch", "plan_batch",
+    "PlanResult", "align", "check_inputs", "heuristic_plan", "init_params", "make_observation",
+    "node_features", "object_features", "plan", "plan_baseline", "plan_baseline_batch", "plan_batch",
     "random_plan", "scene_graph",
 ]

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 from nerp_jax.collision_check import collides_with_others
 from nerp_jax.models import NeRPCore
 from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, prepare,
-                             rollout_search, uniform_object_logits)
+                             rollout_search, rollout_search_batch, uniform_object_logits)
 from nerp_jax.types import Observation
 
 
@@ -57,3 +57,13 @@ def plan_core(params, current: Observation, target: Observation, key: jax.Array,
     problem, state0, perm = prepare(current, target, config, avoid)
     step = functools.partial(nerp_step, config, params)
     return rollout_search(step, config, problem, state0, key, horizon, perm)
+
+
+def plan_core_batch(params, current: Observation, target: Observation, keys: jax.Array,
+                    horizons: jax.Array, avoid: jax.Array, config) -> PlanResult:
+    """`plan_core` for M problems (leading axis M) in lockstep; row m equals `plan_core`
+    on problem m with keys[m] (see `search.rollout_search_batch`)."""
+    prep = functools.partial(prepare, config=config)
+    problems, states0, perms = jax.vmap(prep)(current, target, avoid=avoid)
+    step = functools.partial(nerp_step, config, params)
+    return rollout_search_batch(step, config, problems, states0, keys, horizons, perms)

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 from nerp_jax import validate
 from nerp_jax.horizon import HORIZON_MODES, horizon_steps
 from nerp_jax.models import ModelConfig
-from nerp_jax.nerp_step import plan_core
+from nerp_jax.nerp_step import plan_core, plan_core_batch
 from nerp_jax.search import PlanResult
 from nerp_jax.types import Observation
 
@@ -71,7 +71,7 @@ class PlanConfig:
     collision_dtype: str = "float32"  # u_xi layers' compute dtype: "float32" or "bfloat16" (geometry stays float32)
     collision_precision: str = "default"  # u_xi matmul precision: default/tensorfloat32/float32
     collision_points: int | None = None  # u_xi points per object at plan time (None: model's)
-    goal_snap_radius: float = 0.02  # m; a best placement this close to the target centroid becomes it (0: off, the paper)
+    goal_snap_radius: float = 0.02  # m; a first move this close to the target centroid snaps onto it (0: paper)
 
     def __post_init__(self):
         positive = ("n_rollouts", "num_candidates", "max_objects")
@@ -149,9 +149,7 @@ def _plan_one(params, current, target, key, horizon, avoid, config, checked):
 def _plan_many(params, current, target, keys, horizons, avoid, config, checked):
     if checked:
         current, target = device_checks(params, current, target, horizons, config)
-    core = functools.partial(plan_core, config=config)
-    return jax.vmap(core, in_axes=(None, 0, 0, 0, 0, 0))(params, current, target, keys,
-                                                        horizons, avoid)
+    return plan_core_batch(params, current, target, keys, horizons, avoid, config)
 
 
 # Eager calls check on the host and run the unchecked programs, which JAX's persistent
@@ -174,6 +172,15 @@ def _check_config(config) -> None:
         raise ValueError(f"config must be a PlanConfig, got {type(config).__name__}")
 
 
+def _check_points_for_collision_net(current: Observation, config: PlanConfig) -> None:
+    """u_xi samples this many points of each cloud: P must not be smaller (static)."""
+    needed = config.collision_points or config.model.collision_points
+    if current.num_points < needed:
+        raise ValueError(
+            f"observations have P = {current.num_points} points per object, fewer than the "
+            f"{needed} that u_xi samples (PlanConfig.collision_points or the model's)")
+
+
 def check_inputs(params, current: Observation, target: Observation, key: jax.Array,
                  config: "PlanConfig", horizon=None, avoid=None, batched: bool = False):
     """Every check of `plan` (or `plan_batch` with batched=True) on the host.
@@ -187,6 +194,7 @@ def check_inputs(params, current: Observation, target: Observation, key: jax.Arr
     current, target = validate.check_observation_pair(
         current, target, config.max_objects, aligned=not config.align_objects,
         batched=batched)
+    _check_points_for_collision_net(current, config)
     num = current.points.shape[0] if batched else None
     key = validate.check_key(key, batch_size=num)
     steps = horizon_steps(config.horizon_mode, current.num_slots)
@@ -204,6 +212,7 @@ def _traced_inputs(params, current, target, key, config, horizon, avoid, batched
     validate.check_params_static(params)
     current, target = validate.check_pair_static(current, target, config.max_objects,
                                                  batched=batched, traced=True)
+    _check_points_for_collision_net(current, config)
     num = current.points.shape[0] if batched else None
     key = validate.check_key(key, batch_size=num)
     horizon = validate.traced_horizon(horizon, () if num is None else (num,))

@@ -23,6 +23,7 @@ Decisions where the paper is silent:
 
 from __future__ import annotations
 
+import functools
 from typing import Callable
 
 import jax
@@ -147,50 +148,70 @@ def other_slots(obj: jax.Array, num_slots: int) -> jax.Array:
     return idx + (idx >= obj)
 
 
-def _no_outcome(num_rollouts: int, num_cand: int) -> StepOutcome:
+def _no_outcome(lead: tuple[int, ...], num_cand: int) -> StepOutcome:
     return StepOutcome(
-        object=jnp.zeros((num_rollouts,), jnp.int32),
-        deltas=jnp.zeros((num_rollouts, num_cand, 3), jnp.float32),
-        free=jnp.zeros((num_rollouts, num_cand), bool),
-        choice=jnp.zeros((num_rollouts,), jnp.int32),
+        object=jnp.zeros(lead, jnp.int32),
+        deltas=jnp.zeros(lead + (num_cand, 3), jnp.float32),
+        free=jnp.zeros(lead + (num_cand,), bool),
+        choice=jnp.zeros(lead, jnp.int32),
     )
 
 
-def rollout_search(step_fn: StepFn, config, problem: PlanProblem, state0: SceneState,
-                   key: jax.Array, horizon: jax.Array, perm: jax.Array) -> PlanResult:
-    """Runs n_rollouts imagined rollouts of `step_fn` and returns the best first action.
+def _imagine(step_fn: StepFn, config, problems: PlanProblem, states0: SceneState,
+             keys: jax.Array, horizons: jax.Array):
+    """The imagined rollouts of M problems in lockstep.
 
-    `horizon` int32[] is the number of imagined steps (0: the config's rule).
+    problems, states0: leading axis M; keys: M keys; horizons int32[M] (0: the rule).
+    Returns (first StepOutcome [M, R, ...], step errors f32[M, R, T], active bool[M, R, T]).
+    Each step runs the rollouts of all M problems at once (vmapped), and a step in which
+    no rollout of any problem is active is skipped (`lax.cond`).
     """
-    num_slots, num_rollouts = problem.mask.shape[0], config.n_rollouts
-    num_cand = config.num_candidates
+    num_slots, num_rollouts = problems.mask.shape[-1], config.n_rollouts
+    num_problems = problems.mask.shape[0]
     steps = horizon_steps(config.horizon_mode, num_slots)
-    count = problem.mask.sum().astype(jnp.int32)
-    horizon = jnp.where(horizon > 0, horizon, horizon_steps(config.horizon_mode, count))
+    counts = problems.mask.sum(-1).astype(jnp.int32)
+    horizons = jnp.where(horizons > 0, horizons, horizon_steps(config.horizon_mode, counts))
     tol = config.goal_tolerance
-    keys = jax.random.split(key, num_rollouts)
-    states = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (num_rollouts,) + x.shape),
-                                    state0)
+    keys = jax.vmap(lambda k: jax.random.split(k, num_rollouts))(keys)  # [M, R]
+    states = jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(x[:, None], (num_problems, num_rollouts) + x.shape[1:]),
+        states0)
+    per_rollout = lambda fn: jax.vmap(jax.vmap(fn, in_axes=(0, None)))  # noqa: E731
 
     def body(states, t):
-        finished = ~jax.vmap(lambda s: away_from_goal(s, problem, tol).any())(states)
-        active = (t < horizon) & ~finished
-        # `problem.pickable` restricts the first step only; later steps may pick any object.
-        step_problem = problem.replace(pickable=jnp.where(t == 0, problem.pickable, problem.mask))
-        run = lambda s: jax.vmap(  # noqa: E731
-            lambda si, ki: step_fn(step_problem, si, jax.random.fold_in(ki, t)))(s, keys)
-        outs = jax.lax.cond(active.any(), run, lambda s: _no_outcome(num_rollouts, num_cand),
-                            states)
+        finished = per_rollout(lambda s, p: ~away_from_goal(s, p, tol).any())(states, problems)
+        active = (t < horizons[:, None]) & ~finished  # [M, R]
+        # `pickable` restricts the first step only; later steps may pick any object.
+        step_problems = problems.replace(
+            pickable=jnp.where(t == 0, problems.pickable, problems.mask))
+
+        def run(s):
+            one = lambda p, sp, kp: jax.vmap(  # noqa: E731
+                lambda si, ki: step_fn(p, si, jax.random.fold_in(ki, t)))(sp, kp)
+            return jax.vmap(one)(step_problems, s, keys)
+
+        outs = jax.lax.cond(active.any(), run,
+                            lambda s: _no_outcome((num_problems, num_rollouts),
+                                                  config.num_candidates), states)
         moves = active & outs.free.any(-1)
-        chosen = jnp.take_along_axis(outs.deltas, outs.choice[:, None, None], axis=1)[:, 0]
-        new = jax.vmap(SceneState.move)(states, outs.object,
-                                        jnp.where(moves[:, None], chosen, 0.0))
-        errors = jax.vmap(scene_error, in_axes=(0, None))(new, problem)
+        chosen = jnp.take_along_axis(outs.deltas, outs.choice[..., None, None], axis=-2)
+        chosen = jnp.where(moves[..., None], chosen[..., 0, :], 0.0)
+        new = jax.vmap(jax.vmap(SceneState.move))(states, outs.object, chosen)
+        errors = per_rollout(scene_error)(new, problems)
         return new, (outs, errors, active)
 
     _, (outs, errors, active) = jax.lax.scan(body, states, jnp.arange(steps))
-    first = jax.tree_util.tree_map(lambda x: x[0], outs)  # [R, ...] step 0 of every rollout
-    step_errors = jnp.where(active, errors, jnp.inf).T  # [R, T]
+    first = jax.tree_util.tree_map(lambda x: x[0], outs)  # step 0 of every rollout
+    return first, jnp.moveaxis(errors, 0, -1), jnp.moveaxis(active, 0, -1)
+
+
+def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepOutcome,
+                  step_errors: jax.Array, active: jax.Array, perm: jax.Array) -> PlanResult:
+    """The first action of one problem's best rollout (first [R, ...], errors [R, T])."""
+    steps = step_errors.shape[-1]
+    tol = config.goal_tolerance
+    num_cand = config.num_candidates
+    step_errors = jnp.where(active, step_errors, jnp.inf)  # [R, T]
     first_free = first.free.any(-1)
     score = jnp.where(first_free, step_errors.min(-1), jnp.inf)
     first_best = jnp.argmin(step_errors, axis=-1)
@@ -227,3 +248,30 @@ def rollout_search(step_fn: StepFn, config, problem: PlanProblem, state0: SceneS
         target_order=perm,
         rollout_errors=score,
     )
+
+
+def rollout_search_batch(step_fn: StepFn, config, problems: PlanProblem,
+                         states0: SceneState, keys: jax.Array, horizons: jax.Array,
+                         perms: jax.Array) -> PlanResult:
+    """`rollout_search` for M problems (leading axis M on every argument) in lockstep.
+
+    Problem m's result equals `rollout_search` on it alone with keys[m]; the imagined
+    steps of all problems run together, and a step is skipped only when no rollout of any
+    problem is active (a vmap of `rollout_search` could skip none: under vmap its
+    `lax.cond` becomes a select).
+    """
+    first, errors, active = _imagine(step_fn, config, problems, states0, keys, horizons)
+    pick = functools.partial(_first_action, config)
+    return jax.vmap(pick)(problems, states0, first, errors, active, perms)
+
+
+def rollout_search(step_fn: StepFn, config, problem: PlanProblem, state0: SceneState,
+                   key: jax.Array, horizon: jax.Array, perm: jax.Array) -> PlanResult:
+    """Runs n_rollouts imagined rollouts of `step_fn` and returns the best first action.
+
+    `horizon` int32[] is the number of imagined steps (0: the config's rule).
+    """
+    batch = lambda tree: jax.tree_util.tree_map(lambda x: x[None], tree)  # noqa: E731
+    result = rollout_search_batch(step_fn, config, batch(problem), batch(state0), key[None],
+                                  horizon[None], perm[None])
+    return jax.tree_util.tree_map(lambda x: x[0], result)

@@ -70,6 +70,9 @@ def _static_observation(name: str, obs, batch_ndim: int, traced: bool) -> Observ
         raise ValueError(f"{name}.mask must be bool, got dtype {mask.dtype}")
     if points.shape[-2] < 1:
         raise ValueError(f"{name} has P = 0 points per object")
+    if points.shape[-2] == 1:
+        raise ValueError(f"{name} has P = 1 point per object: every object is empty (all its "
+                         "points coincide)")
     return Observation(points=points, colors=colors, mask=mask)
 
 

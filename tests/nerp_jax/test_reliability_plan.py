@@ -124,7 +124,7 @@ def _malformed(data, kind, cur, tgt):
     elif kind == "single_point":
         cur[:2] = [cur[0][:, :1], cur[1][:, :1]]
         tgt[:2] = [tgt[0][:, :1], tgt[1][:, :1]]
-        side, message = "current", r"current object at index \[0\] is empty"
+        side, message = "current", r"current has P = 1 point per object: every object is empty"
     elif kind == "count_mismatch":
         arrays[2] = mask.copy()
         arrays[2][k] = False
