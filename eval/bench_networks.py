@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nerp_jax.alignment import align
+from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore, init_params
 from nerp_jax.types import Observation
 
@@ -97,7 +98,8 @@ def main(argv=None) -> None:
     target = random_scene(jax.random.fold_in(key, 2), args.objects, p)
     nodes = jnp.concatenate([current.centroids(), target.centroids()], axis=-1)
     mask = current.mask
-    z = core.apply(params["core"], nodes, mask, method=NeRPCore.encode)
+    z = core.apply(params["core"], scene_graph_from_nodes(nodes, mask),
+                   method=NeRPCore.encode).nodes["embedding"]
     z_rep = jnp.broadcast_to(z[0], (args.candidates, config.hidden))
     deltas = 0.1 * jax.random.normal(jax.random.fold_in(key, 3), (args.candidates, 3))
     dropout_key = jax.random.fold_in(key, 4)
@@ -106,7 +108,7 @@ def main(argv=None) -> None:
         ("alignment (N=%d)" % args.objects, lambda c, t: align(c, t), (current, target),
          reps, None),
         ("f_Theta encode (N=%d)" % args.objects,
-         lambda pr, x, m: core.apply(pr, x, m, method=NeRPCore.encode),
+         lambda pr, x, m: core.apply(pr, scene_graph_from_nodes(x, m), method=NeRPCore.encode),
          (params["core"], nodes, mask), reps, None),
         ("h_Phi select (N=%d)" % args.objects,
          lambda pr, zz: core.apply(pr, zz, method=NeRPCore.select_logits),
@@ -119,7 +121,8 @@ def main(argv=None) -> None:
          lambda pr, zz, d: core.apply(pr, zz, d, method=NeRPCore.goal_logits),
          (params["core"], z_rep, deltas), reps, None),
         ("core all heads (N=%d)" % args.objects,
-         lambda pr, x, m: core.apply(pr, x, m), (params["core"], nodes, mask), reps, None),
+         lambda pr, x, m: core.apply(pr, scene_graph_from_nodes(x, m)),
+         (params["core"], nodes, mask), reps, None),
     ]
     for pairs in pair_counts:
         a, b = collision_batch(jax.random.fold_in(key, 10 + pairs), pairs, p)

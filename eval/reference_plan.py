@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nerp_jax.alignment import align
-from nerp_jax.graph import node_features
+from nerp_jax.graph import node_features, scene_graph_from_nodes
 from nerp_jax.models import CollisionNet, NeRPCore
 from nerp_jax.horizon import horizon_steps
 from nerp_jax.planner import PlanConfig, PlanResult
@@ -38,7 +38,8 @@ def _networks(model_config):
         return jax.vmap(lambda x, y: collision.apply(params, x, y))(a, b)
 
     return {
-        "encode": jax.jit(lambda p, n, m: core.apply(p, n, m, method=NeRPCore.encode)),
+        "encode": jax.jit(lambda p, n, m: core.apply(
+            p, scene_graph_from_nodes(n, m), method=NeRPCore.encode).nodes["embedding"]),
         "select": jax.jit(lambda p, z: core.apply(p, z, method=NeRPCore.select_logits)),
         "propose": jax.jit(propose, static_argnames=("stochastic",)),
         "goal": jax.jit(lambda p, z, d: core.apply(p, z, d, method=NeRPCore.goal_logits)),

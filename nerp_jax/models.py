@@ -1,10 +1,13 @@
 """NeRP's networks as pure Flax modules: f_Theta, h_Phi, pi_Omega, r_Psi and u_xi.
 
 `NeRPCore` holds the graph encoder and the three heads; each is a method usable through
-`NeRPCore(config).apply(variables, ..., method=...)`. Heads return logits: the paper's
-sigmoids are `jax.nn.sigmoid(logits)` at the caller. `CollisionNet` is the PointNet++
-collision checker, trained separately. Every module works on one scene / one pair;
-batch with jax.vmap.
+`NeRPCore(config).apply(variables, ..., method=...)`. The encoder takes the scene graph
+(`nerp_jax.graph.SceneGraph`) and returns its object level as a `jraph.GraphsTuple`
+whose nodes carry the embeddings z; the heads are node functions on those embeddings
+(any leading axes), so a caller can score every node or B candidates of one node. Heads
+return logits: the paper's sigmoids are `jax.nn.sigmoid(logits)` at the caller.
+`CollisionNet` is the PointNet++ collision checker, trained separately. Every module
+works on one scene / one pair; batch with jax.vmap.
 """
 
 from __future__ import annotations
@@ -15,8 +18,9 @@ from typing import Any, Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import jraph
 
-from nerp_jax.graph import NODE_FEATURE_DIM
+from nerp_jax.graph import NODE_FEATURE_DIM, SceneGraph, scene_graph_from_nodes
 from nerp_jax.kgnn import KGNNEncoder
 from nerp_jax.pointnet import GlobalSetAbstraction, SetAbstraction, farthest_point_sampling
 
@@ -111,20 +115,17 @@ class NeRPCore(nn.Module):
         # the selector's structure on [z, delta]
         self.goal = MLPHead(widths=(h, h // 2, 1))
 
-    def encode(self, nodes: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
-        """f_Theta. nodes f32[N,6] ([centroid now, at target], m), mask bool[N] -> z f32[N,hidden].
+    def encode(self, graph: SceneGraph) -> jraph.GraphsTuple:
+        """f_Theta on a SceneGraph of N slots (see `scene_graph_from_nodes`).
 
+        Returns graph.objects with nodes {"features", "mask", "embedding": z f32[N,hidden]}.
         Padding slots give z = 0 and never change valid slots' z. Equivariant under any
         reordering of the slots.
         """
-        nodes, mask = jnp.asarray(nodes), jnp.asarray(mask)
-        if nodes.ndim != 2 or nodes.shape[-1] != NODE_FEATURE_DIM:
-            raise ValueError(f"nodes must have shape [N, {NODE_FEATURE_DIM}], got {nodes.shape}")
-        if mask.shape != nodes.shape[:1]:
-            raise ValueError(f"mask must have shape [{nodes.shape[0]}], got {mask.shape}")
-        if mask.dtype != jnp.bool_:
-            raise ValueError(f"mask must be bool, got {mask.dtype}")
-        return self.encoder(nodes.astype(jnp.float32), mask)
+        if not isinstance(graph, SceneGraph):
+            raise ValueError(f"graph must be a SceneGraph, got {type(graph).__name__}")
+        z = self.encoder(graph)
+        return graph.objects._replace(nodes={**graph.objects.nodes, "embedding": z})
 
     def select_logits(self, z: jnp.ndarray) -> jnp.ndarray:
         """h_Phi before its sigmoid. z f32[..., hidden] -> f32[...].
@@ -163,20 +164,22 @@ class NeRPCore(nn.Module):
         delta = jnp.broadcast_to(delta, lead + (3,)).astype(z.dtype)
         return self.goal(jnp.concatenate([z, delta], axis=-1))[..., 0]
 
-    def __call__(self, nodes: jnp.ndarray, mask: jnp.ndarray, deterministic: bool = True):
+    def __call__(self, graph: SceneGraph, deterministic: bool = True) -> jraph.GraphsTuple:
         """Runs all four networks on one graph (used by init).
 
-        Returns dict: z f32[N,hidden], select_logits f32[N], delta f32[N,3] (each slot's
-        proposal), goal_logits f32[N] (each slot's goal score for its own proposal).
+        Returns the encoded object graph (see `encode`) whose nodes also hold
+        select_logits f32[N], delta f32[N,3] (each slot's proposal) and goal_logits f32[N]
+        (each slot's goal score for its own proposal).
         """
-        z = self.encode(nodes, mask)
+        encoded = self.encode(graph)
+        z = encoded.nodes["embedding"]
         delta = self.propose(z, deterministic=deterministic)
-        return {
-            "z": z,
+        return encoded._replace(nodes={
+            **encoded.nodes,
             "select_logits": self.select_logits(z),
             "delta": delta,
             "goal_logits": self.goal_logits(z, delta),
-        }
+        })
 
 
 def normalize_pair_cloud(points: jnp.ndarray) -> jnp.ndarray:
@@ -215,11 +218,14 @@ class CollisionNet(nn.Module):
     -> FC 512-256-128-1 (logit). All MLP layers are Dense + ReLU (no batch norm, so the
     module stays a pure function of one pair). `dtype` is the layers' compute dtype
     (e.g. bfloat16 on a GPU); subsampling, normalisation, sampling and grouping stay in
-    float32, and the logit is float32.
+    float32, and the logit is float32. `aggregation` picks how each set abstraction
+    max-pools its ball-query graph ("dense" or "segment", equal results: see
+    `nerp_jax.pointnet.neighbourhood_max`).
     """
 
     config: ModelConfig  # network sizes
     dtype: Any = jnp.float32  # compute dtype of every Dense layer (parameters stay float32)
+    aggregation: str = "dense"  # ball max pooling of SA1/SA2
 
     @nn.compact
     def __call__(self, points_a: jnp.ndarray, points_b: jnp.ndarray, key=None) -> jnp.ndarray:
@@ -247,10 +253,12 @@ class CollisionNet(nn.Module):
             [jnp.zeros((c.collision_points, 1)), jnp.ones((c.collision_points, 1))], axis=0
         )
         pos, feats = SetAbstraction(
-            c.sa1_ratio, c.sa1_radius, c.ball_query_k, c.sa1_widths, self.dtype, name="sa1"
+            c.sa1_ratio, c.sa1_radius, c.ball_query_k, c.sa1_widths, self.dtype,
+            self.aggregation, name="sa1"
         )(pos, labels)
         pos, feats = SetAbstraction(
-            c.sa2_ratio, c.sa2_radius, c.ball_query_k, c.sa2_widths, self.dtype, name="sa2"
+            c.sa2_ratio, c.sa2_radius, c.ball_query_k, c.sa2_widths, self.dtype,
+            self.aggregation, name="sa2"
         )(pos, feats)
         pooled = GlobalSetAbstraction(c.global_widths, self.dtype, name="global_sa")(pos, feats)
         head = MLPHead(widths=tuple(c.collision_fc_widths) + (1,), dtype=self.dtype, name="fc")
@@ -269,9 +277,8 @@ def init_params(key: jax.Array, config: ModelConfig = ModelConfig()) -> dict:
     key_core, key_collision = jax.random.split(key)
     n = config.max_objects
     p = max(POINTS_PER_OBJECT, config.collision_points)
-    core = jax.jit(NeRPCore(config).init)(
-        key_core, jnp.zeros((n, NODE_FEATURE_DIM)), jnp.ones((n,), bool)
-    )
+    graph = scene_graph_from_nodes(jnp.zeros((n, NODE_FEATURE_DIM)), jnp.ones((n,), bool))
+    core = jax.jit(NeRPCore(config).init)(key_core, graph)
     cloud = jnp.zeros((p, 3))
     collision = jax.jit(CollisionNet(config).init)(key_collision, cloud, cloud + 1.0)
     return {"core": core, "collision": collision}

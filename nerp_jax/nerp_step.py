@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from nerp_jax.collision_check import collides_with_others
+from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import NeRPCore
 from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, prepare,
                              rollout_search, uniform_object_logits)
@@ -25,8 +26,9 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
     """One imagined NeRP step (Algorithm 1, lines 15-28) for one rollout."""
     core = NeRPCore(config.model)
     k_select, k_dropout, k_pick = jax.random.split(key, 3)
-    nodes = jnp.concatenate([state.centroids, problem.target_centroids], axis=-1)
-    z = core.apply(params["core"], nodes, problem.mask, method=NeRPCore.encode)
+    graph = scene_graph_from_nodes(
+        jnp.concatenate([state.centroids, problem.target_centroids], axis=-1), problem.mask)
+    z = core.apply(params["core"], graph, method=NeRPCore.encode).nodes["embedding"]
     if config.use_selector:
         weights = jax.nn.log_sigmoid(core.apply(params["core"], z, method=NeRPCore.select_logits))
     else:

@@ -2,17 +2,23 @@
 
 All functions work on one cloud (no batch axis) and vmap outside. Sampling runs as a
 `lax.fori_loop` over the samples and ball query as vectorised distances, a cumulative
-count and one scatter;
-there is no Python loop over points.
+count and one scatter; there is no Python loop over points. Set abstraction is message
+passing over the ball-query graph (`ball_query_graph`): each centre receives from the
+points in its ball and max-pools the messages.
 """
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import jraph
+
+from nerp_jax.graph import empty_max_to_zero, masked_messages, max_message_passing
+
+AGGREGATIONS = ("dense", "segment")  # see `neighbourhood_max`
 
 
 def _check_cloud(points: jnp.ndarray, name: str) -> None:
@@ -90,6 +96,53 @@ def ball_query(
     return idx, valid
 
 
+def ball_query_graph(
+    points: jnp.ndarray, centroids: jnp.ndarray, radius: float, max_neighbours: int
+) -> jraph.GraphsTuple:
+    """The ball-query groups of `ball_query` as a bipartite jraph graph.
+
+    Nodes are the M points followed by the S centroids, nodes = {"position": f32[M+S,3]}.
+    Edge s*K + r goes from the r-th neighbour slot of centroid s (sender, a point index)
+    to that centroid (receiver M + s): receiver-major, exactly K edges per centroid, so
+    the graph has a fixed in-degree. Unfilled slots are masked, edges = {"mask": bool[S*K]}.
+    """
+    idx, valid = ball_query(points, centroids, radius, max_neighbours)
+    m, (s, k) = points.shape[0], idx.shape
+    return jraph.GraphsTuple(
+        nodes={"position": jnp.concatenate([points, centroids], axis=0)},
+        edges={"mask": valid.reshape(-1)},
+        senders=idx.reshape(-1),
+        receivers=jnp.repeat(jnp.arange(m, m + s, dtype=jnp.int32), k),
+        n_node=jnp.array([m + s], jnp.int32),
+        n_edge=jnp.array([s * k], jnp.int32),
+        globals=None,
+    )
+
+
+def neighbourhood_max(graph: jraph.GraphsTuple, node_values: jnp.ndarray, edge_fn: Callable,
+                      num_centroids: int, aggregation: str = "dense") -> jnp.ndarray:
+    """Max over each centroid's ball of edge_fn(neighbour values, centroid values).
+
+    Args:
+      graph: a `ball_query_graph` with its S = num_centroids centroids last.
+      node_values: f[M+S, D] per node.
+      edge_fn: (f[E, D], f[E, D]) -> f[E, D'], the message of one (neighbour, centroid) edge.
+      aggregation: "segment": `jraph.GraphNetwork` with `jraph.segment_max` over the
+        receivers (any graph); "dense": the same messages reshaped to [S, K, D'] and
+        maxed over K, which relies on the ball-query graph's receiver-major fixed degree.
+
+    Returns:
+      f[S, D'], 0 for a centroid with an empty ball.
+    """
+    if aggregation == "segment":
+        return max_message_passing(graph, node_values, edge_fn)[-num_centroids:]
+    if aggregation == "dense":
+        messages = masked_messages(graph, node_values, edge_fn)
+        grouped = messages.reshape((num_centroids, -1) + messages.shape[1:])
+        return empty_max_to_zero(grouped.max(axis=1))
+    raise ValueError(f"aggregation must be one of {AGGREGATIONS}, got {aggregation!r}")
+
+
 class PointMLP(nn.Module):
     """Shared per-point MLP: Dense -> ReLU for every width."""
 
@@ -107,10 +160,12 @@ class PointMLP(nn.Module):
 class SetAbstraction(nn.Module):
     """PointNet++ SA(ratio, radius, MLP): FPS centroids, ball groups, MLP, max pool.
 
-    The MLP input for neighbour j of centroid c is [features_j, pos_j - pos_c], as in
-    PointNet++ (and PyG's PointNetConv). Its first (linear) layer is evaluated once per
-    point and once per centroid, features_j W_f + b + pos_j W_p - pos_c W_p, which is the
-    same map at a fraction of the cost of applying it to every (centroid, neighbour).
+    Message passing over the `ball_query_graph`: the message of neighbour j to centroid c
+    is MLP([features_j, pos_j - pos_c]), as in PointNet++ (and PyG's PointNetConv), and c
+    keeps the max. The MLP's first (linear) layer is evaluated once per node,
+    features_j W_f + b + pos_j W_p for points and pos_c W_p for centroids, so an edge
+    only subtracts the two: the same map at a fraction of the cost of applying it to
+    every (centroid, neighbour).
     """
 
     ratio: float  # fraction of the input points kept as centroids
@@ -118,24 +173,24 @@ class SetAbstraction(nn.Module):
     max_neighbours: int  # K, ball query group size
     widths: Sequence[int]  # MLP widths after the input layer
     dtype: Any = jnp.float32  # compute dtype of the MLP; sampling and grouping use pos's
+    aggregation: str = "dense"  # max over each ball: "dense" or "segment" (`neighbourhood_max`)
 
     @nn.compact
     def __call__(self, pos: jnp.ndarray, features: jnp.ndarray):
         """pos f32[M,3], features f[M,C] -> (pos f32[S,3], features dtype[S,widths[-1]])."""
         pos, features = jnp.asarray(pos), jnp.asarray(features)
         num_centroids = max(1, int(round(self.ratio * pos.shape[0])))
-        centre_idx = farthest_point_sampling(pos, num_centroids)
-        centres = pos[centre_idx]
-        idx, valid = ball_query(pos, centres, self.radius, self.max_neighbours)
+        centres = pos[farthest_point_sampling(pos, num_centroids)]
+        graph = ball_query_graph(pos, centres, self.radius, self.max_neighbours)
         first_width = self.widths[0]
         offset_layer = nn.Dense(first_width, use_bias=False, dtype=self.dtype, name="input_offset")
         per_point = (nn.Dense(first_width, dtype=self.dtype, name="input_features")(features)
                      + offset_layer(pos))
-        per_centre = offset_layer(centres)
-        hidden = nn.relu(per_point[idx] - per_centre[:, None, :])
-        encoded = PointMLP(tuple(self.widths[1:]), self.dtype, name="mlp")(hidden)
-        pooled = jnp.max(jnp.where(valid[..., None], encoded, -jnp.inf), axis=1)
-        pooled = jnp.where(valid.any(axis=1, keepdims=True), pooled, 0.0)
+        node_values = jnp.concatenate([per_point, offset_layer(centres)], axis=0)
+        mlp = PointMLP(tuple(self.widths[1:]), self.dtype, name="mlp")
+        pooled = neighbourhood_max(
+            graph, node_values, lambda neighbour, centre: mlp(nn.relu(neighbour - centre)),
+            num_centroids, self.aggregation)
         return centres, pooled
 
 

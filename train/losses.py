@@ -25,6 +25,7 @@ import numpy as np
 import optax
 from scipy.stats import rankdata
 
+from nerp_jax.graph import scene_graph_from_nodes
 from train.config import LossConfig
 
 DEMO_KEYS = ("nodes", "mask", "selected", "select_options", "delta", "goal_reached")
@@ -70,7 +71,8 @@ def core_terms(model, params, batch: Mapping[str, jnp.ndarray], key: jax.Array,
     num_slots = mask.shape[-1]
     dropout_key, perturb_key = jax.random.split(key)
 
-    z = jax.vmap(lambda n, m: model.apply(params, n, m, method="encode"))(nodes, mask)
+    z = jax.vmap(lambda n, m: model.apply(params, scene_graph_from_nodes(n, m),
+                                          method="encode").nodes["embedding"])(nodes, mask)
     maskf = mask.astype(jnp.float32)
     select_logits = model.apply(params, z, method="select_logits")  # [B,N]
     is_moved = jax.nn.one_hot(selected, num_slots)

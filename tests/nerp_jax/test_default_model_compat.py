@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from nerp_jax.checkpoint import load_model
+from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import CollisionNet, NeRPCore, init_params
 
 FIXTURE = Path(__file__).with_name("default_model_outputs.npz")
@@ -40,7 +41,9 @@ def test_core_outputs_unchanged(shipped):
     params, config, recorded = shipped
     core = NeRPCore(config)
     nodes, mask = recorded["nodes"], recorded["mask"]
-    z = core.apply(params["core"], nodes, mask, method=NeRPCore.encode)
+    encoded = core.apply(params["core"], scene_graph_from_nodes(nodes, mask),
+                         method=NeRPCore.encode)
+    z = encoded.nodes["embedding"]
     select = core.apply(params["core"], z, method=NeRPCore.select_logits)
     delta = core.apply(params["core"], z, True, method=NeRPCore.propose)
     goal = core.apply(params["core"], z, delta, method=NeRPCore.goal_logits)
@@ -50,9 +53,10 @@ def test_core_outputs_unchanged(shipped):
                                    err_msg=name)
 
 
-def test_collision_outputs_unchanged(shipped):
+@pytest.mark.parametrize("aggregation", ["dense", "segment"])
+def test_collision_outputs_unchanged(shipped, aggregation):
     params, config, recorded = shipped
-    net = CollisionNet(config)
+    net = CollisionNet(config, aggregation=aggregation)
     logits = jax.jit(jax.vmap(lambda a, b: net.apply(params["collision"], a, b)))(
         recorded["points_a"], recorded["points_b"])
     np.testing.assert_allclose(np.asarray(logits), recorded["collision_logits"],

@@ -1,11 +1,14 @@
-"""Tests of the aligned scene graph (node features, fully connected jraph graph)."""
+"""Tests of the aligned scene graph (node features, jraph graphs of the k-set levels)."""
+
+import itertools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nerp_jax.graph import fully_connected_edges, node_features, scene_graph
+from nerp_jax.graph import (fully_connected_edges, max_message_passing, node_features,
+                            scene_graph, scene_graph_from_nodes)
 from nerp_jax.types import TOP_BAND_M, cloud_centroids, make_observation
 
 
@@ -63,7 +66,7 @@ def test_node_features_are_centroids_and_padding_zero():
 def test_scene_graph_masks_and_vmap():
     mask = np.array([True, True, False, True])
     cur_obs, tgt_obs, _, _ = _observations(1, mask=mask)
-    graph = jax.jit(scene_graph)(cur_obs, tgt_obs)
+    graph = jax.jit(scene_graph)(cur_obs, tgt_obs).objects
     assert graph.nodes["features"].shape == (4, 6)
     assert graph.senders.shape == graph.receivers.shape == (12,)
     assert int(graph.n_node[0]) == 4 and int(graph.n_edge[0]) == 12
@@ -88,3 +91,44 @@ def test_graph_rejects_bad_input():
         scene_graph(cur_obs, tgt_obs.replace(points=jnp.zeros((4, 8, 2))))
     with pytest.raises(ValueError, match="Observation"):
         node_features(np.zeros((4, 8, 3)), tgt_obs)
+
+
+def test_kset_levels_brute_force():
+    n = 5
+    mask = np.array([True, False, True, True, True])
+    features = np.random.default_rng(4).normal(size=(n, 6)).astype(np.float32)
+    graph = jax.jit(scene_graph_from_nodes)(features, mask)
+    for level, k in ((graph.pairs, 2), (graph.triples, 3)):
+        sets = list(itertools.combinations(range(n), k))
+        members = np.asarray(level.nodes["members"])
+        assert [tuple(m) for m in members] == sets
+        np.testing.assert_array_equal(np.asarray(level.nodes["mask"]),
+                                      [all(mask[list(s)]) for s in sets])
+        s, r = np.asarray(level.senders), np.asarray(level.receivers)
+        want = sorted((a, b) for b in range(len(sets)) for a in range(len(sets))
+                      if a != b and len(set(sets[a]) & set(sets[b])) == k - 1)
+        assert sorted(zip(s.tolist(), r.tolist())) == want
+        assert np.all(np.diff(r) >= 0)  # grouped by receiver
+        valid = np.asarray(level.nodes["mask"])
+        np.testing.assert_array_equal(np.asarray(level.edges["mask"]), valid[s] & valid[r])
+        assert int(level.n_node[0]) == len(sets) and int(level.n_edge[0]) == len(s)
+    pair_id = {p: i for i, p in enumerate(itertools.combinations(range(n), 2))}
+    subsets = np.asarray(graph.triples.nodes["subsets"])
+    for t, row in zip(itertools.combinations(range(n), 3), subsets):
+        assert sorted(row.tolist()) == sorted(pair_id[q] for q in itertools.combinations(t, 2))
+    np.testing.assert_array_equal(np.asarray(graph.objects.nodes["features"])[~mask], 0.0)
+    assert graph.num_slots == n
+
+
+def test_max_message_passing_brute_force():
+    senders, receivers = fully_connected_edges(4)
+    valid = np.array([True, True, False, True])
+    graph = scene_graph_from_nodes(np.zeros((4, 6), np.float32), valid).objects
+    values = np.random.default_rng(5).normal(size=(4, 3)).astype(np.float32)
+    pooled = np.asarray(jax.jit(max_message_passing)(graph, values))
+    for r in range(4):
+        incoming = [values[s] for s in range(4) if s != r and valid[s] and valid[r]]
+        np.testing.assert_allclose(pooled[r], np.max(incoming, 0) if incoming else 0.0)
+    # a single slot has no edges at all
+    lone = scene_graph_from_nodes(np.zeros((1, 6), np.float32), np.ones(1, bool)).objects
+    np.testing.assert_array_equal(np.asarray(max_message_passing(lone, values[:1])), 0.0)

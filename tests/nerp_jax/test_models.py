@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore, init_params, normalize_pair_cloud
 from tests.jaxprs import dot_generals
 
@@ -42,7 +43,8 @@ def all_params():
 def core(all_params):
     model = NeRPCore(SMALL)
     params = all_params
-    encode = jax.jit(lambda p, nodes, mask: model.apply(p, nodes, mask, method=model.encode))
+    encode = jax.jit(lambda p, nodes, mask: model.apply(
+        p, scene_graph_from_nodes(nodes, mask), method=model.encode).nodes["embedding"])
     return model, params, encode
 
 
@@ -50,7 +52,12 @@ def test_shapes_ranges_and_padding_zero(core):
     model, params, encode = core
     nodes = random_nodes(1)
     mask = jnp.array([True, True, False, True, True])
-    out = jax.jit(lambda p, x, m: model.apply(p, x, m))(params["core"], nodes, mask)
+    out = jax.jit(lambda p, x, m: model.apply(p, scene_graph_from_nodes(x, m)))(
+        params["core"], nodes, mask).nodes
+    out["z"] = out.pop("embedding")
+    np.testing.assert_array_equal(np.asarray(out.pop("mask")), np.asarray(mask))
+    np.testing.assert_array_equal(np.asarray(out.pop("features")),
+                                  np.where(np.asarray(mask)[:, None], np.asarray(nodes), 0.0))
     assert out["z"].shape == (N, SMALL.hidden)
     assert out["select_logits"].shape == (N,)
     assert out["delta"].shape == (N, 3)
@@ -184,7 +191,7 @@ def test_gradients_finite_with_padding(core):
     mask = jnp.array([True, False, True, False, False])
 
     def loss(p):
-        out = model.apply(p, nodes, mask)
+        out = model.apply(p, scene_graph_from_nodes(nodes, mask)).nodes
         return jnp.sum(out["select_logits"] ** 2) + jnp.sum(out["delta"] ** 2)
 
     grads = jax.jit(jax.grad(loss))(params["core"])
@@ -240,11 +247,13 @@ def test_core_rejects_bad_input(core):
     model, params, _ = core
     p = params["core"]
     with pytest.raises(ValueError, match="nodes"):
-        model.apply(p, jnp.zeros((N, 5)), jnp.ones(N, bool), method=model.encode)
+        scene_graph_from_nodes(jnp.zeros((N, 5)), jnp.ones(N, bool))
     with pytest.raises(ValueError, match="mask"):
-        model.apply(p, jnp.zeros((N, 6)), jnp.ones(N), method=model.encode)
+        scene_graph_from_nodes(jnp.zeros((N, 6)), jnp.ones(N))
     with pytest.raises(ValueError, match="mask"):
-        model.apply(p, jnp.zeros((N, 6)), jnp.ones(N + 1, bool), method=model.encode)
+        scene_graph_from_nodes(jnp.zeros((N, 6)), jnp.ones(N + 1, bool))
+    with pytest.raises(ValueError, match="SceneGraph"):
+        model.apply(p, jnp.zeros((N, 6)), method=model.encode)
     with pytest.raises(ValueError, match="z"):
         model.apply(p, jnp.zeros((N, 7)), method=model.select_logits)
     with pytest.raises(ValueError, match="delta"):

@@ -11,6 +11,7 @@ import pytest
 
 from eval.reference_plan import reference_plan
 from nerp_jax import collision_check, nerp_step, planner, search
+from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import ModelConfig, NeRPCore, init_params
 from nerp_jax.planner import PlanConfig, plan, plan_batch
 from nerp_jax.types import make_observation
@@ -268,7 +269,8 @@ def _scores(params, problem, state, objects, deltas):
     """Selector probabilities rho f32[N] and r_Psi logits f32[S,B] of sampled steps."""
     core = NeRPCore(TINY)
     nodes = jnp.concatenate([state.centroids, problem.target_centroids], -1)
-    z = core.apply(params["core"], nodes, problem.mask, method=NeRPCore.encode)
+    z = core.apply(params["core"], scene_graph_from_nodes(nodes, problem.mask),
+                   method=NeRPCore.encode).nodes["embedding"]
     rho = jax.nn.sigmoid(core.apply(params["core"], z, method=NeRPCore.select_logits))
     value = core.apply(params["core"], z[objects][:, None, :], deltas, method=NeRPCore.goal_logits)
     return rho, value
@@ -368,7 +370,8 @@ def _trained_core(params):
 
     def loss(p, nodes, want, key):
         def one(n, w, k):
-            z = core.apply(p, n, jnp.ones(N, bool), method=NeRPCore.encode)
+            z = core.apply(p, scene_graph_from_nodes(n, jnp.ones(N, bool)),
+                           method=NeRPCore.encode).nodes["embedding"]
             d = core.apply(p, z, False, method=NeRPCore.propose, rngs={"dropout": k})
             return jnp.mean(jnp.sum((d - w) ** 2, -1))
         return jnp.mean(jax.vmap(one)(nodes, want, jax.random.split(key, nodes.shape[0])))

@@ -9,6 +9,7 @@ from nerp_jax.pointnet import (
     GlobalSetAbstraction,
     SetAbstraction,
     ball_query,
+    ball_query_graph,
     farthest_point_sampling,
 )
 
@@ -124,3 +125,33 @@ def test_set_abstraction_matches_numpy():
     out = gsa.apply(gparams, pos, feats)
     expected = _numpy_mlp(gparams["params"]["mlp"], np.concatenate([feats, pos], 1)).max(0)
     np.testing.assert_allclose(np.asarray(out), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_ball_query_graph_is_the_groups():
+    rng = np.random.default_rng(8)
+    pts = jnp.asarray(rng.uniform(-1, 1, (20, 3)), jnp.float32)
+    centres = pts[:6]
+    idx, valid = ball_query(pts, centres, 0.6, 4)
+    graph = ball_query_graph(pts, centres, 0.6, 4)
+    np.testing.assert_array_equal(np.asarray(graph.senders), np.asarray(idx).reshape(-1))
+    np.testing.assert_array_equal(np.asarray(graph.receivers), np.repeat(np.arange(20, 26), 4))
+    np.testing.assert_array_equal(np.asarray(graph.edges["mask"]), np.asarray(valid).reshape(-1))
+    np.testing.assert_array_equal(np.asarray(graph.nodes["position"]),
+                                  np.concatenate([pts, centres]))
+
+
+@pytest.mark.parametrize("radius", [0.05, 0.5, 3.0])  # balls of one point, some, all full
+def test_dense_and_segment_aggregation_equal(radius):
+    rng = np.random.default_rng(9)
+    pos = jnp.asarray(rng.uniform(-1, 1, (32, 3)), jnp.float32)
+    feats = jnp.asarray(rng.normal(size=(32, 4)), jnp.float32)
+    layers = {agg: SetAbstraction(0.5, radius, 6, (8, 5), aggregation=agg)
+              for agg in ("dense", "segment")}
+    params = layers["dense"].init(jax.random.PRNGKey(2), pos, feats)
+    params = jax.tree.map(lambda x: x - 0.1, params)  # negative biases: some all-zero balls
+    out = {agg: jax.jit(layer.apply)(params, pos, feats) for agg, layer in layers.items()}
+    np.testing.assert_array_equal(np.asarray(out["dense"][0]), np.asarray(out["segment"][0]))
+    np.testing.assert_allclose(np.asarray(out["dense"][1]), np.asarray(out["segment"][1]),
+                               rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="aggregation"):
+        SetAbstraction(0.5, radius, 6, (8, 5), aggregation="mean").apply(params, pos, feats)

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import NeRPCore
 from train import losses, synthetic
 from train.config import LossConfig
@@ -110,7 +111,8 @@ def test_core_terms_match_per_sample_reference(batch, params, terms_fn):
     for b in range(len(batch["selected"])):  # reference: one scene at a time, numpy losses
         mask, moved = batch["mask"][b], batch["selected"][b]
         options = batch["select_options"][b]
-        z = np.asarray(apply(params, batch["nodes"][b], mask, method="encode"))
+        graph = scene_graph_from_nodes(batch["nodes"][b], mask)
+        z = np.asarray(apply(params, graph, method="encode").nodes["embedding"])
         logits = np.asarray(apply(params, z, method="select_logits"))
         select_sum += np.sum(_bce(logits, options)[mask])
         valid += mask.sum()
