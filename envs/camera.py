@@ -37,8 +37,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
+from envs.mjx_import import mjx
 from envs.precision import float32_matmuls
 from envs.scene import ROBOT_GEOM_GROUP, Scene
 from nerp_jax.types import Observation

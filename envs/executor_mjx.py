@@ -24,7 +24,7 @@ from envs.precision import float32_matmuls
 def _rollout(arm: tuple, site: int):
     """f(models [B stacked], scene_index int[B], qpos f[B,nq], ctrl f[B,T,nu], body int[B],
     other bool[B,ngeom]) -> (qpos f[B,nq], obj_pos f[B,T,3], tcp f[B,T,3], depth f[B,T])."""
-    from mujoco import mjx
+    from envs.mjx_import import mjx
 
     arm = np.asarray(arm)
 

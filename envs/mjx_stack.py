@@ -30,7 +30,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+from envs.mjx_import import mjx
 
 
 class ConvexShape(NamedTuple):

@@ -47,6 +47,8 @@ class _HighestDotNumpy:
 
 
 def _full_precision_mjx_collisions() -> None:
+    from envs.mjx_import import mjx  # noqa: F401  (loads mujoco.mjx quietly first)
+
     try:
         from mujoco.mjx._src import collision_convex
     except ImportError:  # another MJX layout: nothing to patch

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
 from envs.batching import padded_rows
+from envs.mjx_import import mjx
 from envs.mjx_programs import compiled_program, contact
 from envs.precision import float32_matmuls
 
