@@ -1,19 +1,18 @@
 """Training configuration: frozen dataclasses, JSON round trips and CLI flags.
 
-Every field of every config is a command-line flag named `--<section>.<field>` (for
-example `--core.epochs 5`, `--model.hidden 32`); the one-line comment beside each field
-is its `--help` text. Booleans take `true`/`false`, tuples take comma-separated values.
+Every field of every config is a command-line flag named `--<section>.<field-name>` (for
+example `--core.epochs 5`, `--model.hidden 32`, `--data.data-dir DIR`; see `envs.cli`);
+the one-line comment beside each field is its `--help` text. Booleans are `--progress` /
+`--no-progress`, tuples take space-separated values (`--tasks` also comma-separated).
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import inspect
 import json
-import re
 from typing import Any, Mapping, Sequence
 
+from envs import cli
 from nerp_jax.models import ModelConfig
 
 
@@ -84,7 +83,7 @@ class TrainConfig:
     run_dir: str = "runs/default"  # checkpoints, config.json, metrics.jsonl, curves.png go here
     seed: int = 0  # seed of initialisation, data order, dropout and perturbations
     progress: bool = True  # show a progress bar
-    tasks: tuple[str, ...] = ("core", "collision")  # which tasks to train, in this order
+    tasks: cli.Names = ("core", "collision")  # which tasks to train, in this order
     export_dtype: str = "bfloat16"  # dtype of the exported model's stored arrays (float32 or bfloat16)
     init_model: str = ""  # exported model whose nets stand in for tasks never trained in run_dir ("": random init)
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)  # network sizes
@@ -95,6 +94,9 @@ class TrainConfig:
     collision: LoopConfig = dataclasses.field(
         default_factory=lambda: LoopConfig(epochs=10, batch_size=64, eval_batch_size=128)
     )  # u_xi
+
+    def __post_init__(self):
+        validate(self)
 
 
 TASKS = ("core", "collision")
@@ -218,82 +220,9 @@ def load_json(path, cls: type = TrainConfig) -> Any:
 
 # ----------------------------------------------------------------------------- CLI
 
-_COMMENT = re.compile(r"^\s*(\w+)\s*:[^#]*#\s*(.+?)\s*$")
 
-
-def field_comments(cls: type) -> dict[str, str]:
-    """The trailing one-line comment of each field in `cls`'s source (its help text)."""
-    try:
-        source = inspect.getsource(cls)
-    except (OSError, TypeError):
-        return {}
-    comments = {}
-    for line in source.splitlines():
-        match = _COMMENT.match(line)
-        if match:
-            comments.setdefault(match.group(1), match.group(2))
-    return comments
-
-
-def _parse_bool(text: str) -> bool:
-    lowered = text.strip().lower()
-    if lowered in ("1", "true", "yes", "on"):
-        return True
-    if lowered in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
-
-
-def _parser_for(default: Any):
-    if isinstance(default, bool):
-        return _parse_bool
-    if isinstance(default, tuple):
-        item = type(default[0]) if default else str
-        item = _parse_bool if item is bool else item
-        return lambda text: tuple(item(v) for v in text.split(",") if v.strip())
-    return type(default)
-
-
-def add_flags(parser: argparse.ArgumentParser, config: Any, prefix: str = "") -> None:
-    """Adds one `--prefix.field` flag per leaf field of `config`, defaulting to its value."""
-    comments = field_comments(type(config))
-    group = parser.add_argument_group(prefix.rstrip(".") or type(config).__name__)
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        if dataclasses.is_dataclass(value):
-            add_flags(parser, value, f"{prefix}{f.name}.")
-            continue
-        shown = ",".join(map(str, value)) if isinstance(value, tuple) else value
-        group.add_argument(
-            f"--{prefix}{f.name}", dest=f"{prefix}{f.name}", type=_parser_for(value),
-            default=value, metavar=type(value).__name__.upper(),
-            help=f"{comments.get(f.name, '')} (default: {shown})",
-        )
-
-
-def _rebuild(config: Any, flat: Mapping[str, Any], prefix: str = "") -> Any:
-    updates = {}
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        if dataclasses.is_dataclass(value):
-            updates[f.name] = _rebuild(value, flat, f"{prefix}{f.name}.")
-        else:
-            updates[f.name] = flat[prefix + f.name]
-    return dataclasses.replace(config, **updates)
-
-
-def make_parser(defaults: TrainConfig = TrainConfig()) -> argparse.ArgumentParser:
-    """argparse parser with one flag per field of `defaults`."""
-    parser = argparse.ArgumentParser(
-        prog="python -m train.main",
-        description="Train NeRP (f_Theta, h_Phi, pi_Omega, r_Psi jointly; u_xi separately).",
-    )
-    add_flags(parser, defaults)
-    return parser
-
-
-def parse_args(argv: Sequence[str] | None = None,
-               defaults: TrainConfig = TrainConfig()) -> TrainConfig:
-    """TrainConfig from command-line flags (validated)."""
-    args = make_parser(defaults).parse_args(argv)
-    return validate(_rebuild(defaults, vars(args)))
+def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
+    """TrainConfig from command-line flags (`envs.cli`: `--section.field-name VALUE`);
+    exits with status 2 on unknown, malformed or invalid (`validate`) flags."""
+    return cli.parse(TrainConfig, argv, prog="python -m train.main", description=(
+        "Train NeRP (f_Theta, h_Phi, pi_Omega, r_Psi jointly; u_xi separately)."))

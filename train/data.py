@@ -1,12 +1,13 @@
 """Training datasets: on-disk format, resumable sharded generation, loading, entry point.
 
-Usage (`python -m train.data --help` lists every flag):
+Usage (`python -m train.data demos --help` lists every flag of a subcommand; the jobs
+are `train.data_jobs`):
 
-    python -m train.data --kind demos --num-problems 7000 --objects 5 --out data/demos_train
-    python -m train.data --kind demos --split test --num-problems 500 --out data/demos_test
-    python -m train.data --kind collision --num-pairs 200000 --out data/collision_train
-    python -m train.data --kind collision --split test --num-pairs 10000 --out data/collision_test
-    python -m train.data --kind problem_pairs --split test --num-problems 400 --objects 8 \
+    python -m train.data demos --num-problems 7000 --objects 5 --out data/demos_train
+    python -m train.data demos --split test --num-problems 500 --out data/demos_test
+    python -m train.data collision --num-pairs 200000 --out data/collision_train
+    python -m train.data collision --split test --num-pairs 10000 --out data/collision_test
+    python -m train.data problem_pairs --split test --num-problems 400 --objects 8 \
         --min-objects 4 --out data/problem_pairs_test
 
 Generation is seeded (item i from seed + i), shows a tqdm progress bar, and resumes: run
@@ -69,18 +70,17 @@ distance between the two convex meshes, m, negative when penetrating), plus
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import json
 import os
-from typing import Callable
+from typing import Annotated, Callable
 
 import jax
 import numpy as np
 from tqdm import tqdm
 
-from envs import camera, expert, plan_length, problems, scene as scene_lib
+from envs import camera, cli, expert, plan_length, problems, scene as scene_lib
 from envs.camera import CameraConfig
 from envs.expert import ExpertConfig
 from envs.problems import ProblemConfig
@@ -270,7 +270,7 @@ class DemoConfig:
 
     seed: int = 0  # problem i is generate_problem(seed + i, ...)
     split: str = "train"  # "train" or "test" objects and seed stream
-    num_objects: int = 5  # objects per problem, or the most of them with min_objects (paper: 5)
+    num_objects: Annotated[int, cli.flag("--objects")] = 5  # objects per problem, or the most of them with min_objects (paper: 5)
     min_objects: int = 0  # fewest objects per problem (0: num_objects): counts cycle from it
     max_objects: int = 0  # padded slots N of the stored arrays (0: num_objects)
     points_store: int = 64  # points kept per object cloud on disk (of the camera's P)
@@ -402,62 +402,10 @@ def generate_demos(out_dir: str, config: DemoConfig, num_problems: int,
 
 
 def main(argv=None) -> dict:
-    """Command line entry point (`python -m train.data --help`)."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--kind", choices=("demos", "collision", "problem_pairs"),
-                        default="demos",
-                        help="dataset to generate (problem_pairs: u_xi's queries in "
-                             "problems, for validation; see train.problem_pairs)")
-    parser.add_argument("--out", required=True, help="output directory (resumed if present)")
-    parser.add_argument("--num-problems", type=int, default=7000,
-                        help="demos: problems to solve (paper: 7000); problem_pairs: "
-                             "problems whose pairs are drawn")
-    parser.add_argument("--num-pairs", type=int, default=200000, help="collision: pairs")
-    parser.add_argument("--objects", type=int, default=5,
-                        help="demos, problem_pairs: objects per problem (the most, with "
-                             "--min-objects)")
-    parser.add_argument("--min-objects", type=int, default=0,
-                        help="demos: fewest objects; problem i has min + i mod (range) objects "
-                             "(0: every problem has --objects)")
-    parser.add_argument("--max-objects", type=int, default=0,
-                        help="demos: padded slots N (0: --objects)")
-    parser.add_argument("--points-store", type=int, default=64,
-                        help="demos: points stored per cloud")
-    parser.add_argument("--split", choices=("train", "test"), default="train",
-                        help="object families and seed stream")
-    parser.add_argument("--seed", type=int, default=0, help="item i uses seed + i")
-    parser.add_argument("--backend", choices=("c", "mjx"), default="c",
-                        help="settle physics: C MuJoCo (CPU) or batched MJX (GPU)")
-    parser.add_argument("--observer", choices=("c", "mjx"), default="c",
-                        help="demos camera: C MuJoCo ray casts or envs.camera (MJX)")
-    parser.add_argument("--per-shard", type=int, default=0,
-                        help="items per shard (0: 100 problems or 5000 pairs)")
-    parser.add_argument("--workers", type=int, default=1,
-                        help="processes generating shards in parallel")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    args = parser.parse_args(argv)
-    if args.kind == "demos":
-        config = DemoConfig(seed=args.seed, split=args.split, num_objects=args.objects,
-                            min_objects=args.min_objects, max_objects=args.max_objects,
-                            points_store=args.points_store, backend=args.backend,
-                            observer=args.observer)
-        meta = generate_demos(args.out, config, args.num_problems, args.per_shard or 100,
-                              progress=not args.quiet, workers=args.workers)
-    elif args.kind == "problem_pairs":
-        from train.problem_pairs import ProblemPairsConfig, generate_problem_pairs
+    """Command line entry point (`python -m train.data SUBCOMMAND --help`)."""
+    from train import data_jobs
 
-        config = ProblemPairsConfig(seed=args.seed, split=args.split,
-                                    num_objects=args.objects,
-                                    min_objects=args.min_objects or args.objects)
-        meta = generate_problem_pairs(args.out, config, args.num_problems,
-                                      args.per_shard or 50, progress=not args.quiet,
-                                      workers=args.workers)
-    else:
-        from train.collision_data import CollisionDataConfig, generate_collision
-
-        config = CollisionDataConfig(seed=args.seed, split=args.split)
-        meta = generate_collision(args.out, config, args.num_pairs, args.per_shard or 5000,
-                                  progress=not args.quiet, workers=args.workers)
+    meta = data_jobs.run(data_jobs.parse_args(argv))
     print(json.dumps({k: meta[k] for k in ("kind", "split", "num_items", "num_samples")}
                      | {"summary": meta.get("summary")}, indent=2))
     return meta

@@ -132,7 +132,7 @@ def _check_run_config(run_dir: Path, config: TrainConfig) -> None:
         diffs = config_lib.differences(stored, config, ignore=config_lib.RESUMABLE_FIELDS)
         if diffs:
             raise ValueError(f"{run_dir} holds a run with another config (stored != given): "
-                             f"{'; '.join(diffs)}; use a new --run_dir")
+                             f"{'; '.join(diffs)}; use a new --run-dir")
     if jax.process_index() == 0:
         config_lib.save_json(path, config)
 

@@ -25,10 +25,11 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import Annotated
 
 import numpy as np
 
-from envs import camera, problems, scene as scene_lib
+from envs import camera, cli, problems, scene as scene_lib
 from envs.camera import CameraConfig
 from envs.problems import ProblemConfig
 from train import collision_data, data as data_lib
@@ -42,7 +43,7 @@ class ProblemPairsConfig:
 
     seed: int = 0  # problem i is envs.problems.generate_problem(seed + i, ...)
     split: str = "test"  # object families and seed stream (test: the validation split)
-    num_objects: int = 8  # most objects per problem
+    num_objects: Annotated[int, cli.flag("--objects")] = 8  # most objects per problem
     min_objects: int = 4  # fewest objects; problem i has min + i mod (range) objects
     near_goal: int = 4  # perturbed goal deltas per object
     near_goal_std: float = 0.03  # xy std of those perturbations (m)

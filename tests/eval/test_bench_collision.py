@@ -32,8 +32,8 @@ def test_band_accuracy_matches_a_loop():
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("pairs") / "problem_pairs"
-    data_lib.main(["--kind", "problem_pairs", "--out", str(out), "--num-problems", "2",
-                   "--objects", "3", "--split", "test", "--quiet"])
+    data_lib.main(["problem_pairs", "--out", str(out), "--num-problems", "2",
+                   "--objects", "3", "--min-objects", "3", "--no-progress"])
     return str(out)
 
 

@@ -11,19 +11,19 @@ import numpy as np
 import pytest
 
 from nerp_jax import checkpoint
+from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
 from train import config as config_lib
 from train import main, synthetic
 from train.config import TrainConfig
 
 
-def test_help_lists_every_flag_with_its_comment(capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main.main(["--help"])
-    assert exit_info.value.code == 0
-    text = " ".join(capsys.readouterr().out.split())
+def test_no_flags_give_the_dataclass_defaults():
+    assert config_lib.parse_args([]) == TrainConfig()
+
+
+def test_help_lists_every_flag_with_its_comment(capsys, monkeypatch):
+    text = assert_help_lists_every_field(main.main, TrainConfig(), capsys, monkeypatch)
     assert text.startswith("usage: python -m train.main")
-    for flag in config_lib.flatten(TrainConfig()):
-        assert f"--{flag} " in text, flag
     assert "passes over the training split (default: 50)" in text
     assert "Adagrad's initial squared-gradient sum (default: 0.0)" in text
     assert "width of z and of the heads' first layer" in text  # ModelConfig's own comment
@@ -31,25 +31,25 @@ def test_help_lists_every_flag_with_its_comment(capsys):
 
 def test_flags_override_nested_fields():
     config = config_lib.parse_args(["--core.epochs", "3", "--model.hidden", "64",
-                                    "--progress", "false", "--tasks", "core",
-                                    "--model.sa1_widths", "8,16", "--loss.goal_tolerance",
-                                    "0.004"])
+                                    "--no-progress", "--tasks", "core",
+                                    "--model.sa1-widths", "8", "16", "--loss.goal_tolerance",
+                                    "0.004", "--data.data-dir", "d"])
     assert config.core.epochs == 3 and config.collision.epochs == TrainConfig().collision.epochs
     assert config.model.hidden == 64 and config.model.sa1_widths == (8, 16)
     assert config.progress is False and config.tasks == ("core",)
-    assert config.loss.goal_tolerance == 0.004
+    assert config.loss.goal_tolerance == 0.004 and config.data.data_dir == "d"
+    assert config_lib.parse_args(["--tasks", "collision,core"]).tasks == ("collision", "core")
     assert config_lib.from_dict(TrainConfig, config_lib.to_dict(config)) == config
 
 
-def test_bad_flags_are_rejected():
-    with pytest.raises(ValueError, match="core.batch_size must be >= 1"):
-        config_lib.parse_args(["--core.batch_size", "0"])
-    with pytest.raises(ValueError, match="perturb_min"):
-        config_lib.parse_args(["--loss.perturb_min", "0.001"])
-    with pytest.raises(ValueError, match="tasks"):
-        config_lib.parse_args(["--tasks", "core,planner"])
-    with pytest.raises(SystemExit):
-        config_lib.parse_args(["--progress", "maybe"])
+def test_bad_flags_are_rejected(capsys):
+    parse = config_lib.parse_args
+    assert_exits_with_error(parse, ["--core.batch_size", "0"], capsys,
+                            "core.batch_size must be >= 1")
+    assert_exits_with_error(parse, ["--loss.perturb-min", "0.001"], capsys, "perturb_min")
+    assert_exits_with_error(parse, ["--tasks", "core,planner"], capsys, "tasks")
+    assert_exits_with_error(parse, ["--core.epochs", "many"], capsys, "--core.epochs")
+    assert_exits_with_error(parse, ["--epochs", "3"], capsys, "--epochs")
     with pytest.raises(ValueError, match="no fields"):
         config_lib.from_dict(TrainConfig, {"epochs": 3})
 

@@ -88,8 +88,9 @@ def test_seeded_and_splits_differ(items):
 
 def test_cli_writes_a_collision_dataset(tmp_path):
     out = tmp_path / "pairs"
-    meta = data_lib.main(["--kind", "problem_pairs", "--out", str(out), "--num-problems", "2",
-                          "--objects", "3", "--split", "test", "--per-shard", "1", "--quiet"])
+    meta = data_lib.main(["problem_pairs", "--out", str(out), "--num-problems", "2",
+                          "--objects", "3", "--min-objects", "3", "--per-shard", "1",
+                          "--no-progress"])
     assert meta["kind"] == "collision" and meta["num_shards"] == 2
     arrays = data_lib.load_collision(str(out))
     assert len(arrays["collides"]) == meta["num_samples"] == meta["summary"]["num_pairs"]

@@ -1,0 +1,43 @@
+"""`python -m train.data`: one subcommand per dataset kind, defaults from the job dataclasses."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
+from train import data as data_lib
+from train import data_jobs
+from train.data_jobs import CollisionJob, DemosJob, ProblemPairsJob
+
+JOBS = {"demos": DemosJob, "collision": CollisionJob, "problem_pairs": ProblemPairsJob}
+
+
+@pytest.mark.parametrize("name", sorted(JOBS))
+def test_no_flags_give_the_dataclass_defaults(name):
+    assert data_jobs.parse_args([name, "--out", "d"]) == JOBS[name](out="d")
+
+
+@pytest.mark.parametrize("name", sorted(JOBS))
+def test_help_lists_every_field(name, capsys, monkeypatch):
+    job = JOBS[name](out="d")
+    text = assert_help_lists_every_field(
+        lambda argv: data_lib.main(argv), job.config, capsys, monkeypatch, argv=[name])
+    for flag in ("--out", "--workers", "--no-progress", "--per-shard"):
+        assert flag in text
+
+
+def test_flags_reach_the_generator_config():
+    job = data_jobs.parse_args(["demos", "--out", "d", "--objects", "3", "--split", "test",
+                                "--settle.max-steps", "50", "--no-progress"])
+    assert job.config.num_objects == 3 and job.config.split == "test"
+    assert job.config.settle.max_steps == 50 and not job.progress
+
+
+def test_bad_flags_are_rejected(capsys):
+    assert_exits_with_error(data_jobs.parse_args, ["demos", "--out", "d", "--kind", "demos"],
+                            capsys, "--kind")
+    assert_exits_with_error(data_jobs.parse_args, ["demos"], capsys, "--out")
+    assert_exits_with_error(data_jobs.parse_args, ["pictures", "--out", "d"], capsys,
+                            "pictures")
+    assert_exits_with_error(data_jobs.parse_args, ["demos", "--out", "d", "--objects", "x"],
+                            capsys, "--objects")
