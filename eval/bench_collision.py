@@ -13,7 +13,7 @@ band of exact signed distance. Datasets are the synthetic contact pairs of
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from envs import cli
 from eval.metrics import text_table
 from nerp_jax.checkpoint import load_model
 from nerp_jax.planner import PlanConfig, collision_logits
@@ -106,41 +107,55 @@ def format_tables(results: dict) -> str:
                         "accuracy (pairs) by exact signed distance, mm (negative: overlap)"))
 
 
-def main(argv=None) -> dict:
-    """Command line entry point (`python -m eval.bench_collision --help`)."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--data", nargs="+", required=True, help="collision dataset dirs")
-    parser.add_argument("--checkpoint", default=None,
-                        help="exported model directory (default: the shipped model)")
-    parser.add_argument("--presets", default="paper,gpu",
-                        help=f"comma-separated planner presets, of {', '.join(PRESETS)}")
-    parser.add_argument("--batch-size", type=int, default=1024, help="pairs per u_xi call")
-    parser.add_argument("--out", default=None, help="write the metrics here (JSON)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    args = parser.parse_args(argv)
-    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
-    unknown = sorted(set(presets) - set(PRESETS))
-    if unknown or not presets:
-        parser.error(f"--presets must name some of {', '.join(PRESETS)}, got {args.presets!r}")
-    if args.batch_size < 1:
-        parser.error(f"--batch-size must be positive, got {args.batch_size}")
-    params, model_config = load_model(args.checkpoint)
+@dataclasses.dataclass(frozen=True)
+class CollisionBench:
+    """Accuracy of the collision net u_xi on collision datasets, as the planner runs it."""
+
+    data: tuple[str, ...]  # collision dataset directories (train.data collision or problem_pairs)
+    checkpoint: str | None = None  # exported model directory (None: the shipped model)
+    presets: cli.Names = ("paper", "gpu")  # planner presets u_xi runs as (of PRESETS)
+    batch_size: int = 1024  # pairs per u_xi call
+    out: str | None = None  # write the metrics here as JSON (None: print only)
+    progress: bool = True  # show a progress bar
+
+    def __post_init__(self):
+        unknown = sorted(set(self.presets) - set(PRESETS))
+        if unknown or not self.presets:
+            raise ValueError(f"presets must name some of {', '.join(PRESETS)}, got "
+                             f"{self.presets!r}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be positive, got {self.batch_size}")
+
+
+def run(bench: CollisionBench) -> dict:
+    """Metrics per (dataset, preset); prints the tables and writes `bench.out`."""
+    params, model_config = load_model(bench.checkpoint)
     results = {}
-    for directory in args.data:
+    for directory in bench.data:
         data = data_lib.load_collision(directory)
         check_collisions(data)
         if "distance" not in data:
             raise ValueError(f"{directory!r} has no signed distances (the 'distance' array)")
-        for name in presets:
+        for name in bench.presets:
             config = getattr(PlanConfig, name)(model=model_config)
             results[(directory, name)] = evaluate(
-                config, params["collision"], data, args.batch_size, not args.quiet)
+                config, params["collision"], data, bench.batch_size, bench.progress)
     print(format_tables(results))
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(
+    if bench.out:
+        Path(bench.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(bench.out).write_text(json.dumps(
             [{"dataset": d, "preset": p, **m} for (d, p), m in results.items()], indent=2))
     return results
+
+
+def parse_args(argv=None) -> CollisionBench:
+    """The CollisionBench of a `python -m eval.bench_collision` command line."""
+    return cli.parse(CollisionBench, argv, prog="python -m eval.bench_collision")
+
+
+def main(argv=None) -> dict:
+    """Command line entry point (`python -m eval.bench_collision --help`)."""
+    return run(parse_args(argv))
 
 
 if __name__ == "__main__":

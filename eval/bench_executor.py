@@ -1,6 +1,6 @@
 """Panda executor accuracy and cost on the expert's moves of unseen test problems.
 
-    python -m eval.bench_executor [--problems 100] [--objects 5] [--backend c|mjx]
+    python -m eval.bench_executor [--problems 100] [--objects 5] [--executor-config.backend c|mjx]
 
 For each test-split problem of evaluation seed `--seed` (eval.closed_loop.make_problems),
 the model-based expert solves it with the teleport-and-settle protocol; every one of its
@@ -15,14 +15,13 @@ action are each batch's wall time over its moves, the first batch's compile incl
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import time
 
 import numpy as np
 
-from envs import executor, expert, scene as scene_lib, settle
+from envs import cli, executor, expert, scene as scene_lib, settle
 from eval.closed_loop import make_problems
 
 
@@ -103,28 +102,40 @@ def format_table(stats: dict, title: str) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(prog="python -m eval.bench_executor",
-                                description=__doc__.split("\n")[0])
-    p.add_argument("--problems", type=int, default=100, help="test problems")
-    p.add_argument("--objects", type=int, default=5, help="objects per problem")
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed of the problem set")
-    p.add_argument("--backend", choices=executor.BACKENDS, default="c")
-    p.add_argument("--batch", type=int, default=64, help="moves per executor call")
-    p.add_argument("--fast-compile", action="store_true",
-                   help="MJX: low XLA optimisation (compiles faster, steps slower)")
-    p.add_argument("--json", default=None, help="also write the statistics to this file")
-    p.add_argument("--quiet", action="store_true")
-    a = p.parse_args(argv)
-    config = dataclasses.replace(executor.ExecutorConfig(), backend=a.backend,
-                                 fast_compile=a.fast_compile, min_rows=a.batch)
-    stats = run(a.problems, a.objects, a.seed, config, progress=not a.quiet, batch=a.batch)
-    print(format_table(stats, f"Panda executor, {a.problems} test problems x {a.objects} "
-                              f"objects, backend {a.backend}"))
-    if a.json:
-        with open(a.json, "w") as f:
+@dataclasses.dataclass(frozen=True)
+class ExecutorBench:
+    """Panda executor accuracy and cost on the expert's moves of unseen test problems."""
+
+    problems: int = 100  # test problems
+    objects: int = 5  # objects per problem
+    seed: int = 0  # evaluation seed of the problem set
+    batch: int = 64  # moves per executor call (and the executor's min_rows)
+    executor_config: executor.ExecutorConfig = executor.ExecutorConfig()  # the executor (backend: c or mjx)
+    json: str | None = None  # also write the statistics to this file (None: print only)
+    progress: bool = True  # show a progress bar
+
+
+def run_bench(bench: ExecutorBench) -> dict:
+    """Statistics of `bench` (see `run`); prints the table and writes `bench.json`."""
+    config = dataclasses.replace(bench.executor_config, min_rows=bench.batch)
+    stats = run(bench.problems, bench.objects, bench.seed, config, progress=bench.progress,
+                batch=bench.batch)
+    print(format_table(stats, f"Panda executor, {bench.problems} test problems x "
+                              f"{bench.objects} objects, backend {config.backend}"))
+    if bench.json:
+        with open(bench.json, "w") as f:
             json.dump(stats, f, indent=2)
     return stats
+
+
+def parse_args(argv=None) -> ExecutorBench:
+    """The ExecutorBench of a `python -m eval.bench_executor` command line."""
+    return cli.parse(ExecutorBench, argv, prog="python -m eval.bench_executor")
+
+
+def main(argv=None) -> dict:
+    """Command line entry point (`python -m eval.bench_executor --help`)."""
+    return run_bench(parse_args(argv))
 
 
 if __name__ == "__main__":

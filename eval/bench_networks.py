@@ -13,7 +13,7 @@ warm-up call.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import statistics
 import time
 
@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs import cli
 from nerp_jax.alignment import align
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore, init_params
 from nerp_jax.types import Observation
@@ -66,25 +67,31 @@ def collision_batch(key, pairs: int, p: int) -> tuple[jnp.ndarray, jnp.ndarray]:
     return a, b
 
 
-def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="few repetitions (for CPU)")
-    parser.add_argument("--objects", type=int, default=12, help="N object slots")
-    parser.add_argument("--candidates", type=int, default=64, help="B proposals per object")
-    parser.add_argument("--pairs", default="1,1000,10000", help="collision batch sizes")
-    parser.add_argument("--chunk", type=int, default=None,
-                        help="pairs per lax.map chunk (default 32 on CPU, 2048 otherwise)")
-    parser.add_argument("--reps", type=int, default=None, help="timed calls per row")
-    args = parser.parse_args(argv)
-    if args.chunk is None:
-        # Large vmapped chunks are memory bound on CPU (measured: 512 pairs per chunk ran
-        # 4x slower per pair than 1); accelerators want wide batches.
-        args.chunk = 32 if jax.default_backend() == "cpu" else 2048
-    if args.objects < 1 or args.candidates < 1 or args.chunk < 1:
-        raise ValueError("--objects, --candidates and --chunk must be positive")
-    pair_counts = [int(x) for x in args.pairs.split(",") if x]
-    if not pair_counts or min(pair_counts) < 1:
-        raise ValueError(f"--pairs must list positive integers, got {args.pairs!r}")
+@dataclasses.dataclass(frozen=True)
+class NetworksBench:
+    """Forward time and FLOPs of NeRP's networks on whatever device jax has."""
+
+    quick: bool = False  # few repetitions (for CPU)
+    objects: int = 12  # N object slots
+    candidates: int = 64  # B proposals per object
+    pairs: cli.Ints = (1, 1000, 10000)  # collision batch sizes
+    chunk: int | None = None  # pairs per lax.map chunk (None: 32 on CPU, 2048 otherwise)
+    reps: int | None = None  # timed calls per row (None: 2 with quick, else 20)
+
+    def __post_init__(self):
+        if self.objects < 1 or self.candidates < 1 or (self.chunk is not None
+                                                       and self.chunk < 1):
+            raise ValueError("objects, candidates and chunk must be positive")
+        if not self.pairs or min(self.pairs) < 1:
+            raise ValueError(f"pairs must list positive integers, got {self.pairs!r}")
+
+
+def run(args: NetworksBench) -> None:
+    """Prints one row per network: compile s, median ms, GFLOP per call, GFLOP/s."""
+    # Large vmapped chunks are memory bound on CPU (measured: 512 pairs per chunk ran
+    # 4x slower per pair than 1); accelerators want wide batches.
+    chunk_size = args.chunk or (32 if jax.default_backend() == "cpu" else 2048)
+    pair_counts = list(args.pairs)
     reps = args.reps if args.reps is not None else (2 if args.quick else 20)
     collision_reps = 1 if args.quick else 5
 
@@ -123,7 +130,7 @@ def main(argv=None) -> None:
     ]
     for pairs in pair_counts:
         a, b = collision_batch(jax.random.fold_in(key, 10 + pairs), pairs, p)
-        chunk = min(args.chunk, pairs)
+        chunk = min(chunk_size, pairs)
 
         def batched(pr, xa, xb, chunk=chunk):
             one = lambda ab: collision.apply(pr, ab[0], ab[1])
@@ -135,7 +142,7 @@ def main(argv=None) -> None:
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind}  jax {jax.__version__}  "
           f"hidden={config.hidden} collision_points={config.collision_points} "
-          f"ball_query_k={config.ball_query_k} chunk={args.chunk}")
+          f"ball_query_k={config.ball_query_k} chunk={chunk_size}")
     print(f"{'network':<34} {'compile s':>9} {'median ms':>11} {'GFLOP/call':>11} "
           f"{'GFLOP/s':>9}")
     # XLA's cost analysis counts a loop body once, so a lax.map row's FLOPs are taken as
@@ -152,6 +159,11 @@ def main(argv=None) -> None:
               f"{rate:>9.1f}", flush=True)
     count = lambda tree: sum(int(np.prod(x.shape)) for x in jax.tree.leaves(tree))
     print(f"parameters: core {count(params['core'])}, collision {count(params['collision'])}")
+
+
+def main(argv=None) -> None:
+    """Command line entry point (`python -m eval.bench_networks --help`)."""
+    run(cli.parse(NetworksBench, argv, prog="python -m eval.bench_networks"))
 
 
 if __name__ == "__main__":

@@ -11,11 +11,12 @@ per observation. Both columns give the same observation (tests/envs/test_camera.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import time
 
 import numpy as np
 
+from envs import cli
 from envs.camera import CameraConfig, observe_c
 from envs.problems import generate_problem
 from envs.scene import build_scene
@@ -32,14 +33,19 @@ def time_observations(scenes, config: CameraConfig, cast_all_rays: bool) -> floa
     return (time.perf_counter() - start) / len(scenes)
 
 
-def main(argv=None) -> list[dict]:
+@dataclasses.dataclass(frozen=True)
+class ObserveBench:
+    """Time of one overhead-camera observation in C MuJoCo, culled rays vs all rays."""
+
+    scenes: int = 40  # problems observed per row
+
+    def __post_init__(self):
+        if self.scenes < 1:
+            raise ValueError(f"scenes must be >= 1, got {self.scenes}")
+
+
+def run(a: ObserveBench) -> list[dict]:
     """Prints the table; returns its rows."""
-    p = argparse.ArgumentParser(prog="python -m eval.bench_observe",
-                                description=__doc__.split("\n")[0])
-    p.add_argument("--scenes", type=int, default=40, help="problems observed per row")
-    a = p.parse_args(argv)
-    if a.scenes < 1:
-        p.error("--scenes must be >= 1")
     rows = []
     print(f"{'camera':>9} | {'objects':>7} | {'all rays ms':>11} | {'culled ms':>9} | speed-up")
     for n in (5, 8):
@@ -54,6 +60,11 @@ def main(argv=None) -> list[dict]:
             print(f"{width:>5}x{height:<3} | {n:>7} | {full * 1e3:>11.2f} | "
                   f"{culled * 1e3:>9.2f} | {full / culled:.1f}x")
     return rows
+
+
+def main(argv=None) -> list[dict]:
+    """Command line entry point (`python -m eval.bench_observe --help`)."""
+    return run(cli.parse(ObserveBench, argv, prog="python -m eval.bench_observe"))
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@ starts so every goal is blocked); params are untrained, which does not change th
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import time
 
@@ -20,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs import cli
 from eval.reference_plan import reference_plan
 from nerp_jax import planner
 from nerp_jax.models import ModelConfig, init_params
@@ -87,17 +87,25 @@ def agreement(params, config: PlanConfig, variant: PlanConfig, num_objects: int,
     return same / trials
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="CPU-sized config, few repeats")
-    parser.add_argument("--preset", choices=("gpu", "paper", "cpu"), default=None,
-                        help="PlanConfig preset (default: gpu, or cpu with --quick)")
-    parser.add_argument("--objects", type=int, nargs="+", default=[3, 5, 8, 12])
-    parser.add_argument("--points", type=int, default=256, help="points per object P")
-    parser.add_argument("--repeats", type=int, default=None)
-    parser.add_argument("--no-reference", action="store_true")
-    parser.add_argument("--agreement-trials", type=int, default=None)
-    args = parser.parse_args(argv)
+@dataclasses.dataclass(frozen=True)
+class PlanBench:
+    """Benchmark of nerp_jax.plan beside the Python-loop reference, and decision agreement."""
+
+    quick: bool = False  # CPU-sized config (the cpu preset), few repeats
+    preset: str | None = None  # PlanConfig preset: gpu, paper or cpu (None: gpu, or cpu with quick)
+    objects: tuple[int, ...] = (3, 5, 8, 12)  # object counts, one row each
+    points: int = 256  # points per object P
+    repeats: int | None = None  # timed plan calls per row (None: 3 with quick, else 10)
+    reference: bool = True  # also time the Python-loop reference (eval.reference_plan)
+    agreement_trials: int | None = None  # keys per agreement row (None: 2 with quick, else 10)
+
+    def __post_init__(self):
+        if self.preset not in (None, "gpu", "paper", "cpu"):
+            raise ValueError(f"preset must be gpu, paper or cpu, got {self.preset!r}")
+
+
+def run(args: PlanBench) -> None:
+    """Prints the latency rows and the agreement lines."""
     model = ModelConfig()
     preset = args.preset or ("cpu" if args.quick else "gpu")
     config = getattr(PlanConfig, preset)(model=model)
@@ -112,7 +120,7 @@ def main(argv=None):
     print(f"{'objects':>7} {'steps':>5} {'compile s':>9} {'plan ms':>9} {'reference s':>11} "
           f"{'speedup':>8}")
     for n in args.objects:
-        row = bench_one(params, config, n, args.points, repeats, not args.no_reference)
+        row = bench_one(params, config, n, args.points, repeats, args.reference)
         ref = row.get("reference_s")
         print(f"{n:>7} {row['steps']:>5} {row['compile_s']:>9.1f} {1e3 * row['plan_s']:>9.1f} "
               + (f"{ref:>11.2f} {ref / row['plan_s']:>7.1f}x" if ref else f"{'-':>11} {'-':>8}"),
@@ -129,6 +137,11 @@ def main(argv=None):
         ):
             frac = agreement(params, dense, variant, n, args.points, trials)
             print(f"same decision, {name}, {n} objects: {frac:.2f} of {trials} keys")
+
+
+def main(argv=None):
+    """Command line entry point (`python -m eval.bench_plan --help`)."""
+    run(cli.parse(PlanBench, argv, prog="python -m eval.bench_plan"))
 
 
 if __name__ == "__main__":

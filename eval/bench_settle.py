@@ -11,12 +11,13 @@ reuses the compiled MJX program (envs.mjx_stack). "why invalid" counts the reaso
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import time
 
 import jax
 import numpy as np
 
+from envs import cli
 from envs.problems import generate_problem
 from envs.scene import build_scene
 from envs.settle import REASON_NAMES, SettleConfig, settle_placements
@@ -56,18 +57,26 @@ def bench(scenes, backend: str, batch: int, steps: int, seed: int, fast_compile:
             "why": " ".join(f"{k}:{v}" for k, v in why.items()) or "-"}
 
 
-def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--objects", type=int, default=8, help="objects per scene")
-    parser.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024])
-    parser.add_argument("--steps", type=int, default=200, help="physics steps per candidate")
-    parser.add_argument("--backends", nargs="+", default=["mjx", "c"], choices=["mjx", "c"])
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--fast-compile", action="store_true",
-                        help="MJX: low XLA optimisation (faster compile, slower steps)")
-    args = parser.parse_args(argv)
-    if args.steps < 1 or min(args.batches) < 1 or args.objects < 1:
-        raise ValueError("--steps, --batches and --objects must be >= 1")
+@dataclasses.dataclass(frozen=True)
+class SettleBench:
+    """Settle throughput: placements verified per second, MJX vs C MuJoCo backends."""
+
+    objects: int = 8  # objects per scene
+    batches: tuple[int, ...] = (1, 64, 1024)  # candidates per settle call, one row each
+    steps: int = 200  # physics steps per candidate
+    backends: tuple[str, ...] = ("mjx", "c")  # settle backends timed ("mjx", "c")
+    seed: int = 0  # problem seed of the two scenes (seed, seed + 1) and of the candidates
+    fast_compile: bool = False  # MJX: low XLA optimisation (faster compile, slower steps)
+
+    def __post_init__(self):
+        if self.steps < 1 or not self.batches or min(self.batches) < 1 or self.objects < 1:
+            raise ValueError("steps, batches and objects must be >= 1")
+        if not self.backends or set(self.backends) - {"mjx", "c"}:
+            raise ValueError(f"backends must be some of mjx, c, got {self.backends!r}")
+
+
+def run(args: SettleBench) -> None:
+    """Prints one row per (backend, batch)."""
     scenes = [build_scene(generate_problem(args.seed + k, args.objects)) for k in range(2)]
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), "
           f"{args.objects} objects, {args.steps} steps of {scenes[0].mj_model.opt.timestep} s")
@@ -79,6 +88,11 @@ def main(argv=None) -> None:
             print(f"{backend:>7} {batch:>6} {r['compile_s']:>10.1f} {r['run_s']:>8.2f} "
                   f"{r['next_scene_s']:>13.2f} {r['per_s']:>13.1f} {r['valid']:>6.2f}  "
                   f"{r['why']}", flush=True)
+
+
+def main(argv=None) -> None:
+    """Command line entry point (`python -m eval.bench_settle --help`)."""
+    run(cli.parse(SettleBench, argv, prog="python -m eval.bench_settle"))
 
 
 if __name__ == "__main__":

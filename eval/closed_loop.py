@@ -26,8 +26,10 @@ expert always teleports (it is the ground truth the executor is measured against
 eval.bench_executor).
 
 Problems are batched: all episodes of one seed run in lockstep and every plan call plans
-`plan_batch` problems at once (`jax.vmap` of the jitted planner); observations and the
-teleport settles run per problem in C MuJoCo. The Panda executions of one plan call run
+up to `plan_batch` problems at once (`jax.vmap` of the jitted planner), padded only to the
+next power of two; each problem draws its own planner keys and depth noise, so its
+episode is the same whatever the batch. Observations and the teleport settles run per
+problem in C MuJoCo. The Panda executions of one plan call run
 together (envs.executor.execute_many: with the MJX backend, one vmapped rollout over the
 problems' scenes, which share one compiled program, envs.mjx_stack).
 """
@@ -36,14 +38,16 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import time
 from concurrent.futures import ThreadPoolExecutor
-from typing import Callable, NamedTuple, Sequence
+from typing import Annotated, Callable, NamedTuple, Sequence
 
 import jax
 import numpy as np
+import tyro
 
-from envs import camera, expert, plan_length, problems, scene as scene_lib, settle
+from envs import camera, cli, expert, plan_length, problems, scene as scene_lib, settle
 from envs import executor as panda_executor
 from eval.metrics import Episode, displacement_stats
 
@@ -67,20 +71,36 @@ PAPER_NAMES = {
 }
 
 
+def _resolution(text: str) -> camera.CameraConfig:
+    """'WxH' (pixels, both >= 2) -> the default CameraConfig at that resolution."""
+    match = re.fullmatch(r"(\d+)[xX](\d+)", text.strip())
+    if not match or min(int(match[1]), int(match[2])) < 2:
+        raise ValueError(f"the camera must be WIDTHxHEIGHT in pixels, both >= 2 (e.g. "
+                         f"256x192), got {text!r}")
+    return camera.CameraConfig(width=int(match[1]), height=int(match[2]))
+
+
+# On the command line the loop's camera is its resolution, `--camera 256x192`.
+Resolution = Annotated[camera.CameraConfig, tyro.constructors.PrimitiveConstructorSpec(
+    nargs=1, metavar="WxH", instance_from_str=lambda args: _resolution(args[0]),
+    is_instance=lambda value: isinstance(value, camera.CameraConfig),
+    str_from_instance=lambda value: [f"{value.width}x{value.height}"])]
+
+
 @dataclasses.dataclass(frozen=True)
 class LoopConfig:
     """Closed-loop protocol settings."""
 
     success_tolerance: float = 0.005  # m, every object this close to its target (paper)
-    horizon_mode: str = "2K"  # planning budget: "2K" (simulation) or "K+1"
+    horizon_mode: Annotated[str, cli.flag("--horizon")] = "2K"  # planning budget: "2K" (simulation) or "K+1"
     max_failed_executions: int | None = None  # rejected placements tolerated (None: K)
-    plan_batch: int = 16  # problems planned per jitted call
-    camera: camera.CameraConfig = camera.CameraConfig()  # overhead camera model
+    plan_batch: Annotated[int, cli.flag("--plan-batch")] = 16  # most problems planned per jitted call (padded to a power of two)
+    camera: Annotated[Resolution, cli.flag("--camera")] = camera.CameraConfig()  # overhead camera model (128x96: the training data's; finer locates objects better)
     settle: settle.SettleConfig = dataclasses.field(
         default_factory=lambda: settle.SettleConfig(backend="c"))  # physics check
-    executor: str = "teleport"  # "teleport" (paper protocol) or "panda" (envs.executor)
+    executor: Annotated[str, cli.flag("--executor")] = "teleport"  # "teleport" (paper protocol) or "panda" (envs.executor)
     executor_config: panda_executor.ExecutorConfig = panda_executor.ExecutorConfig()  # its settings
-    placement_fallbacks: int = 0  # teleport: placement points tried, in cost order, when the physics rejects the planned delta (0: paper)
+    placement_fallbacks: Annotated[int, cli.flag("--placement-fallbacks")] = 4  # teleport: placement points tried, in cost order, when the physics rejects the planned delta (0: paper)
     avoid_failed_objects: bool = True  # Panda: an object whose execution moved nothing is not chosen again until the scene changes
     settle_threads: int | None = None  # threads settling one plan call's placements (None: one per CPU core, at most plan_batch)
 
@@ -146,10 +166,12 @@ def _finish(planner, seed, index, problem, positions, steps, plan_time, failure,
 
 
 def run_expert(planner_name: str, seed: int, problem_list: Sequence[problems.Problem],
-               config: LoopConfig, progress=None) -> tuple[list[Episode], list[Trace]]:
-    """The model-based expert (ground truth, exact collisions) on each problem."""
+               config: LoopConfig, progress=None, first_problem: int = 0
+               ) -> tuple[list[Episode], list[Trace]]:
+    """The model-based expert (ground truth, exact collisions) on each problem (problem i's
+    episode has id `first_problem + i`)."""
     episodes, traces = [], []
-    for index, problem in enumerate(problem_list):
+    for index, problem in enumerate(problem_list, start=first_problem):
         scene = scene_lib.build_scene(problem)
         verify = expert.settle_verifier(scene, config.settle)
         start = time.perf_counter()
@@ -175,31 +197,44 @@ BatchPlanner = Callable
 
 def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
                 problem_list: Sequence[problems.Problem], config: LoopConfig,
-                key: jax.Array, max_objects: int, progress=None
+                key: jax.Array, max_objects: int, progress=None, first_problem: int = 0
                 ) -> tuple[list[Episode], list[Trace]]:
     """Closed loop of a model-free planner (NeRP, ablations, classical baselines).
 
-    All problems of `problem_list` run in lockstep; `plan_fn` plans a padded batch of
-    `config.plan_batch` problems per call (padding repeats the last active problem and its
-    result is ignored), so the planner compiles once. The teleport settles of one plan
-    call run on `config.settle_threads` threads (each problem has its own scene and
-    physics data, so the episodes do not depend on the thread count).
+    All problems of `problem_list` run in lockstep; each `plan_fn` call plans up to
+    `config.plan_batch` live problems, padded to `plan_rows` (the next power of two, so the
+    planner compiles at most log2(plan_batch) + 1 shapes; padding repeats the last live
+    problem and its result is ignored). Problem i (id `first_problem + i`, n objects) plans
+    its t-th call with key fold_in(fold_in(fold_in(key, n), id), t) and observes with
+    depth noise from its own generator seeded by (seed, id), so an episode does not
+    depend on the batch size, the padding or the other problems. The teleport settles of
+    one plan call run on `config.settle_threads` threads (each problem has its own scene
+    and physics data, so the episodes do not depend on the thread count either).
     """
     threads = config.settle_threads or max(1, min(config.plan_batch, os.cpu_count() or 1))
     with ThreadPoolExecutor(threads) as pool:
         return _run_learned(planner_name, plan_fn, seed, problem_list, config, key,
-                            max_objects, progress, pool)
+                            max_objects, progress, pool, first_problem)
+
+
+def plan_rows(live: int, plan_batch: int) -> int:
+    """Rows of a plan call with `live` problems to plan: the next power of two, at most
+    `plan_batch` (live <= plan_batch)."""
+    return min(plan_batch, 1 << max(live - 1, 0).bit_length())
 
 
 def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_objects,
-                 progress, pool):
+                 progress, pool, first_problem):
     """`run_learned` with a thread pool for the settles."""
     count = len(problem_list)
+    ids = [first_problem + i for i in range(count)]
     scenes = [scene_lib.build_scene(p) for p in problem_list]
-    rng = np.random.default_rng([seed, 0xE7A1])
-    observe = lambda s, pos: camera.observe_c(  # noqa: E731
-        s, pos, rng, config.camera, max_objects)
-    targets = [observe(s, p.goal_pos) for s, p in zip(scenes, problem_list)]
+    rngs = [np.random.default_rng([seed, 0xE7A1, i]) for i in ids]
+    problem_keys = [jax.random.fold_in(jax.random.fold_in(key, p.num_objects), i)
+                    for p, i in zip(problem_list, ids)]
+    observe = lambda i, pos: camera.observe_c(  # noqa: E731
+        scenes[i], pos, rngs[i], config.camera, max_objects)
+    targets = [observe(i, p.goal_pos) for i, p in enumerate(problem_list)]
     positions = [np.array(p.start_pos, np.float64) for p in problem_list]
     budget = [_horizon(config.horizon_mode, p.num_objects) for p in problem_list]
     failed = [0] * count
@@ -209,7 +244,7 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
     active = [True] * count
     traces = [Trace([pos.copy()], [], []) for pos in positions]
     avoid = np.zeros((count, max_objects), bool)  # objects the next plan must not choose
-    call = 0
+    plan_calls = [0] * count  # plan calls made for each problem
 
     def solved(i):
         return displacement_stats(positions[i], problem_list[i].goal_pos)[0] \
@@ -220,8 +255,7 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
             active[i] = False
     while any(active):
         idx = [i for i in range(count) if active[i]][: config.plan_batch]
-        padded = idx + [idx[-1]] * (config.plan_batch - len(idx))
-        current = [observe(scenes[i], positions[i]) for i in padded]
+        current = [observe(i, positions[i]) for i in idx]
         # The planner needs every object in view (as many as in the target); an episode
         # whose object left the view (e.g. knocked off the table) ends here.
         keep = [k for k, i in enumerate(idx)
@@ -236,19 +270,21 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
             if not keep:
                 continue
             idx, current = [idx[k] for k in keep], [current[k] for k in keep]
-            padded = idx + [idx[-1]] * (config.plan_batch - len(idx))
-            current += [current[-1]] * (config.plan_batch - len(idx))
-        batch_cur = jax.tree.map(lambda *xs: np.stack(xs), *current)
+        rows = plan_rows(len(idx), config.plan_batch)
+        padded = idx + [idx[-1]] * (rows - len(idx))
+        batch_cur = jax.tree.map(lambda *xs: np.stack(xs),
+                                 *current, *[current[-1]] * (rows - len(idx)))
         batch_tgt = jax.tree.map(lambda *xs: np.stack(xs), *[targets[i] for i in padded])
-        keys = jax.random.split(jax.random.fold_in(key, call), config.plan_batch)
+        keys = jax.numpy.stack([jax.random.fold_in(problem_keys[i], plan_calls[i])
+                                for i in padded])
         horizons = np.array([budget[i] for i in padded], np.int32)
         start = time.perf_counter()
         result = jax.block_until_ready(plan_fn(batch_cur, batch_tgt, keys, horizons,
                                                avoid[padded]))
         elapsed = (time.perf_counter() - start) / len(idx)
         result = jax.tree.map(np.asarray, result)
-        call += 1
         for i in idx:
+            plan_calls[i] += 1
             plan_time[i] += elapsed
         # Each problem's action touches only its own entries of the per-problem lists.
         outcomes = pool.map(lambda slot: _execute(
@@ -259,7 +295,7 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
         requests = [r for r in outcomes if r is not None]
         if requests:
             moved = _execute_panda(requests, scenes, positions, budget, failed, steps, failure,
-                                   traces, config)
+                                   traces, config, rows)
             for r, changed in zip(requests, moved):
                 if changed:
                     avoid[r.problem] = False
@@ -275,7 +311,7 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
             if not np.array_equal(result.target_order[slot][: problem_list[i].num_objects],
                                   np.arange(problem_list[i].num_objects)):
                 failure[i] = "wrong_object_matching"
-    episodes = [_finish(planner_name, seed, i, problem_list[i], positions[i], steps[i],
+    episodes = [_finish(planner_name, seed, ids[i], problem_list[i], positions[i], steps[i],
                         plan_time[i], failure[i], config.success_tolerance, traces[i].events)
                 for i in range(count)]
     return episodes, traces
@@ -372,18 +408,19 @@ class PandaRequest(NamedTuple):
 
 
 def _execute_panda(requests, scenes, positions, budget, failed, steps, failure, traces,
-                   config):
+                   config, plan_rows: int = 1):
     """The Panda executes the planned actions `requests` (PandaRequest) of several problems
     in one call (envs.executor.execute_many: one MJX rollout for all): the delta first, then
-    the placement points (`_placements`). Returns, per request, whether the execution
-    moved anything (a success, or a failure that left an object elsewhere)."""
-    rows = [r.problem for r in requests]
-    # one rollout shape for every plan call (MJX compiles once per shape)
+    the placement points (`_placements`). `plan_rows` is the plan call's padded batch size.
+    Returns, per request, whether the execution moved anything (a success, or a failure
+    that left an object elsewhere)."""
+    problems_of = [r.problem for r in requests]
+    # the plan call's rollout shape (MJX compiles once per shape: few, as for the planner)
     exec_config = dataclasses.replace(config.executor_config,
-                                      min_rows=max(config.executor_config.min_rows,
-                                                   config.plan_batch))
+                                      min_rows=max(config.executor_config.min_rows, plan_rows))
     outs = panda_executor.execute_many(
-        [scenes[i] for i in rows], [positions[i] for i in rows], [r.obj for r in requests],
+        [scenes[i] for i in problems_of], [positions[i] for i in problems_of],
+        [r.obj for r in requests],
         [r.points for r in requests], [r.mask for r in requests], [r.cost for r in requests],
         exec_config, references=[r.centroid for r in requests])
     return [_apply_execution(r.problem, r.obj, out, scenes[r.problem].problem, positions,

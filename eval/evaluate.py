@@ -14,13 +14,16 @@ import dataclasses
 import json
 import os
 from pathlib import Path
+from typing import Annotated, Sequence
 
 import jax
 import numpy as np
 from tqdm import tqdm
 
+from envs import cli
 from envs.mjx_programs import enable_compilation_cache
 from envs.objects import SPLITS
+from envs.problems import Problem
 from eval import closed_loop, metrics, planners
 from nerp_jax.planner import PlanConfig
 
@@ -32,21 +35,21 @@ PLAN_PRESETS = ("cpu", "gpu", "paper")  # PlanConfig class methods
 class EvalConfig:
     """One evaluation run."""
 
-    object_counts: tuple[int, ...] = (8,)  # objects per problem; several = Table II sweep
-    planners: tuple[str, ...] = ("nerp", "expert", "heuristic", "random")  # who is evaluated
+    object_counts: Annotated[tuple[int, ...], cli.flag("--objects")] = (8,)  # objects per problem (2..12); several = Table II sweep
+    planners: cli.Names = ("nerp", "expert", "heuristic", "random")  # who is evaluated (eval.closed_loop.PLANNERS)
     problems: int = 500  # problems per seed and setting (paper: 500)
     seeds: tuple[int, ...] = (0, 1, 2)  # evaluation seeds; each fixes its problem set
-    first_problem: int = 0  # run problems first_problem.. of each seed's set (a multiple of chunk)
+    first_problem: int = 0  # run problems first_problem.. of each seed's set (their episodes equal those of one whole run)
     split: str = "test"  # object split of the problems: "test" (unseen) or "train" (tuning)
     checkpoint: str | None = None  # exported model directory (None: the shipped model)
     plan: str = "cpu"  # PlanConfig preset: "cpu", "gpu" (10 x 64, trimmed u_xi) or "paper" (dense)
     n_rollouts: int | None = None  # override the preset's rollouts per plan call
     num_candidates: int | None = None  # override the preset's B (delta candidates)
     pair_budget: int | None = None  # override the preset's u_xi pairs per rollout step
-    retry_pair_factor: int = 8  # a plan with no collision-free first move is redone with this many times the pair budget (0: off)
-    goal_tolerance: float = 0.004  # m, observed-centroid distance at which planners stop moving an object
-    goal_snap_radius: float = 0.02  # m, NeRP placements this close to the target snap onto it (0: paper)
-    out_dir: str = "results/eval"  # where episodes, summary, tables and strips go
+    retry_pair_factor: Annotated[int, cli.flag("--retry-pairs")] = 8  # a plan with no collision-free first move is redone with this many times the pair budget (0: off)
+    goal_tolerance: float = PlanConfig.goal_tolerance  # m, observed-centroid distance at which planners stop moving an object
+    goal_snap_radius: Annotated[float, cli.flag("--goal-snap")] = PlanConfig.goal_snap_radius  # m, NeRP placements this close to the target snap onto it (0: paper)
+    out_dir: Annotated[str | None, cli.flag("--out")] = None  # where episodes, summary, tables and strips go (None: results/eval, with _panda for the Panda executor and _train for the train split)
     strips: int = 2  # plan strips drawn per planner (first episodes of seed 0)
     chunk: int = 64  # problems run in lockstep and appended to episodes.jsonl together
     loop: closed_loop.LoopConfig = closed_loop.LoopConfig()  # closed-loop protocol
@@ -64,15 +67,20 @@ class EvalConfig:
             raise ValueError(f"chunk must be >= 1, got {self.chunk}")
         if self.problems < 1 or not self.seeds:
             raise ValueError("need at least one problem and one seed")
-        if self.first_problem < 0 or self.first_problem % self.chunk:
-            raise ValueError(f"first_problem must be a multiple of chunk ({self.chunk}) and >= 0, "
-                             f"got {self.first_problem}: other chunk boundaries would draw "
-                             "other planner keys than one whole run")
+        if self.first_problem < 0:
+            raise ValueError(f"first_problem must be >= 0, got {self.first_problem}")
         if self.split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
         planners.check_retry_pair_factor(self.retry_pair_factor)
         if self.plan not in PLAN_PRESETS:
             raise ValueError(f"plan must be one of {PLAN_PRESETS}, got {self.plan!r}")
+
+    def output_dir(self) -> str:
+        """`out_dir`, or where an evaluation of these settings goes by default."""
+        if self.out_dir is not None:
+            return self.out_dir
+        return ("results/eval" + ("_panda" if self.loop.executor == "panda" else "")
+                + ("_train" if self.split == "train" else ""))
 
 
 def _load_params(config: EvalConfig):
@@ -81,13 +89,60 @@ def _load_params(config: EvalConfig):
     return load_model(config.checkpoint)
 
 
-def _base_plan_config(config: EvalConfig, model_config, num_objects: int) -> PlanConfig:
+def plan_config(config: EvalConfig, model_config, num_objects: int) -> PlanConfig:
+    """The PlanConfig that `config`'s planners start from for problems of up to
+    `num_objects` objects: its preset with its overrides, horizon and goal settings."""
     make = getattr(PlanConfig, config.plan)  # a preset: cpu, gpu or paper
     overrides = {k: getattr(config, k) for k in ("n_rollouts", "num_candidates", "pair_budget")
                  if getattr(config, k) is not None}
     return make(model=model_config, max_objects=max(12, num_objects),
                 horizon_mode=config.loop.horizon_mode, goal_tolerance=config.goal_tolerance,
                 goal_snap_radius=config.goal_snap_radius, **overrides)
+
+
+def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
+                    config: EvalConfig = EvalConfig(), seed: int = 0,
+                    key: jax.Array | None = None, *, first_problem: int = 0, model=None,
+                    progress=None) -> tuple[list[metrics.Episode], list[closed_loop.Trace]]:
+    """Runs `planner` in the closed loop on problems you made (e.g. with
+    `envs.problems.generate_problem(seed, n, shapes=[envs.objects.load_mesh_shape(path),
+    ...])`), with the settings `python -m eval.rollout` runs with (`config`: its plan
+    preset and overrides, goal tolerance and snap radius, pair retry, `config.loop`).
+
+    Args:
+      problem_list: the problems (any object counts; observations pad to the largest).
+      planner: a name of `eval.closed_loop.PLANNERS` ("nerp", its ablations, "expert",
+        "heuristic", "random").
+      config: the evaluation settings; its problem set fields (object_counts, seeds, ...)
+        are not used.
+      seed: recorded in the episodes; seeds the observations' depth noise.
+      key: the planners' key (None: jax.random.key(seed)). Problem i (id first_problem + i,
+        n objects) plans its t-th call with fold_in(fold_in(fold_in(key, n), id), t), so
+        its episode does not depend on `config.loop.plan_batch` or the other problems;
+        eval.rollout's problem i of seed s is run_closed_loop on
+        eval.closed_loop.make_problems(s, ...) with seed s and first_problem its offset.
+      first_problem: the id of the first problem.
+      model: (params, ModelConfig) as nerp_jax.checkpoint.load_model returns them (None:
+        load `config.checkpoint`; the expert needs none).
+      progress: a tqdm bar updated once per finished episode (None: none).
+
+    Returns:
+      (episodes, traces), one of each per problem, in order: eval.metrics.Episode
+      (success, steps, errors in m, failure cause) and eval.closed_loop.Trace.
+    """
+    if not problem_list:
+        return [], []
+    if planner == "expert":
+        return closed_loop.run_expert(planner, seed, problem_list, config.loop, progress,
+                                      first_problem)
+    params, model_config = _load_params(config) if model is None else model
+    max_objects = max(p.num_objects for p in problem_list)
+    fn = planners.make_batch_planner(planner, params,
+                                     plan_config(config, model_config, max_objects),
+                                     config.retry_pair_factor)
+    return closed_loop.run_learned(planner, fn, seed, problem_list, config.loop,
+                                   jax.random.key(seed) if key is None else key, max_objects,
+                                   progress, first_problem)
 
 
 def _append_lines(path: Path, records: list[dict]) -> None:
@@ -169,7 +224,7 @@ def _draw_strip(path, problem, trace: closed_loop.Trace, title: str):
 
 def evaluate(config: EvalConfig) -> dict:
     """Runs every (planner, object count, seed) setting; returns the summary dict."""
-    out = Path(config.out_dir)
+    out = Path(config.output_dir())
     out.mkdir(parents=True, exist_ok=True)
     if config.compile_cache is not None:
         enable_compilation_cache(config.compile_cache)
@@ -189,10 +244,7 @@ def evaluate(config: EvalConfig) -> dict:
         * config.problems
     bar = tqdm(total=total, desc="episodes", disable=not config.progress)
     for n in config.object_counts:
-        base = _base_plan_config(config, model_config, n) if needs_model else None
         for name in config.planners:
-            fn = (planners.make_batch_planner(name, params, base, config.retry_pair_factor)
-                  if name != "expert" else None)
             for seed in config.seeds:
                 done = groups.setdefault((name, n, seed), [])
                 bar.update(min(len(done), config.problems))
@@ -200,17 +252,10 @@ def evaluate(config: EvalConfig) -> dict:
                     count = min(config.chunk, end - first)
                     problem_list = closed_loop.make_problems(seed, count, n, first,
                                                              config.split)
-                    if name == "expert":
-                        episodes, traces = closed_loop.run_expert(name, seed, problem_list,
-                                                                  config.loop, bar)
-                    else:
-                        key = jax.random.fold_in(jax.random.key(seed), n)
-                        episodes, traces = closed_loop.run_learned(
-                            name, fn, seed, problem_list, config.loop,
-                            jax.random.fold_in(key, first), n, bar)
-                    episodes = [dataclasses.replace(e, problem_id=e.problem_id + first,
-                                                    device=device)
-                                for e in episodes]
+                    episodes, traces = run_closed_loop(
+                        problem_list, name, config, seed, first_problem=first,
+                        model=(params, model_config), progress=bar)
+                    episodes = [dataclasses.replace(e, device=device) for e in episodes]
                     # Traces first: a kill between the two writes reruns the chunk, and
                     # the reader of traces.jsonl keeps the last line of each episode.
                     _append_lines(out / "traces.jsonl", [trace_record(e, t) for e, t in

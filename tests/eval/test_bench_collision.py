@@ -51,7 +51,7 @@ def test_batched_padded_logits_equal_one_call(dataset):
 def test_main_prints_and_writes_the_metrics(dataset, tmp_path, capsys):
     out = tmp_path / "u_xi.json"
     results = bc.main(["--data", dataset, "--presets", "cpu", "--batch-size", "16",
-                       "--out", str(out), "--quiet"])
+                       "--out", str(out), "--no-progress"])
     printed = capsys.readouterr().out
     assert "u_xi at probability 0.5" in printed and "signed distance" in printed
     (row,) = json.loads(out.read_text())

@@ -244,28 +244,28 @@ def test_rollout_executor_flag():
     from eval.rollout import parse_args
 
     config = parse_args(["--executor", "panda", "--objects", "3"])
-    assert config.loop.executor == "panda" and config.out_dir == "results/eval_panda"
+    assert config.loop.executor == "panda" and config.output_dir() == "results/eval_panda"
     assert config.loop.executor_config.backend == "c"
     default = parse_args([])
-    assert default.loop.executor == "teleport" and default.out_dir == "results/eval"
+    assert default.loop.executor == "teleport" and default.output_dir() == "results/eval"
     with pytest.raises(ValueError, match="executor"):
         closed_loop.LoopConfig(executor="robot")
     assert default.loop.placement_fallbacks == 4 and default.pair_budget is None
     assert default.compile_cache is None
     assert parse_args(["--compile-cache", "xla"]).compile_cache == "xla"
     assert default.loop.avoid_failed_objects
-    assert not parse_args(["--replan-failed-objects"]).loop.avoid_failed_objects
+    assert not parse_args(["--loop.no-avoid-failed-objects"]).loop.avoid_failed_objects
     with pytest.raises(ValueError, match="avoid_failed_objects must be a bool"):
         closed_loop.LoopConfig(avoid_failed_objects="yes")
 
 
-def test_rollout_first_seed_picks_the_seed_range():
+def test_rollout_seeds_flag_lists_the_seeds():
     from eval.rollout import parse_args
 
     assert parse_args([]).seeds == (0, 1, 2)
-    assert parse_args(["--seeds", "2", "--first-seed", "3"]).seeds == (3, 4)
+    assert parse_args(["--seeds", "3", "4"]).seeds == (3, 4)
     with pytest.raises(SystemExit):
-        parse_args(["--first-seed", "-1"])
+        parse_args(["--seeds"])
 
 
 def test_split_flag_picks_the_object_split_of_the_problems():
@@ -287,15 +287,15 @@ def test_split_flag_picks_the_object_split_of_the_problems():
 
 
 def test_plan_overrides_reach_the_plan_config():
-    from eval.evaluate import _base_plan_config
+    from eval.evaluate import plan_config
     from eval.rollout import parse_args
     from nerp_jax.models import ModelConfig
 
     config = parse_args(["--pair-budget", "32", "--placement-fallbacks", "0"])
     assert config.loop.placement_fallbacks == 0
-    plan = _base_plan_config(config, ModelConfig(), 8)
+    plan = plan_config(config, ModelConfig(), 8)
     assert plan.pair_budget == 32 and plan.num_candidates == 16  # the cpu preset otherwise
-    assert _base_plan_config(parse_args([]), ModelConfig(), 8).pair_budget == 16
+    assert plan_config(parse_args([]), ModelConfig(), 8).pair_budget == 16
     assert parse_args([]).retry_pair_factor == 8
     assert parse_args(["--retry-pairs", "0"]).retry_pair_factor == 0
 

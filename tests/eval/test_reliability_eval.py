@@ -150,8 +150,8 @@ def test_interrupted_run_keeps_a_valid_file_and_continues(expert_reference, tmp_
 def test_sigkilled_run_continues_where_it_stopped(expert_reference, tmp_path):
     """`python -m eval.rollout` killed with SIGKILL after its first appended episode."""
     out = tmp_path / "killed"
-    argv = ["--planners", "expert", "--objects", "3", "--problems", "3", "--seeds", "1",
-            "--chunk", "1", "--plan-batch", "2", "--strips", "0", "--quiet", "--out", str(out)]
+    argv = ["--planners", "expert", "--objects", "3", "--problems", "3", "--seeds", "0",
+            "--chunk", "1", "--plan-batch", "2", "--strips", "0", "--no-progress", "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "eval.rollout", *argv], cwd=REPO,
                             env=dict(os.environ, PYTHONPATH=str(REPO)),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -191,8 +191,7 @@ def test_run_killed_mid_line_continues_without_losing_an_episode(expert_referenc
 @pytest.mark.timeout(600)
 def test_problem_shards_concatenate_to_the_whole_run(tiny_model, tmp_path):
     """Problems 0 and 1 run as two shards (`first_problem`) in their own directories give
-    the episodes of one run over both, planner keys included; a shard that does not start
-    on a chunk boundary is refused."""
+    the episodes of one run over both, planner keys included, whatever the chunk."""
     whole = tmp_path / "whole"
     evaluate(_config(whole, ("nerp",), problems=2, chunk=1, checkpoint=tiny_model))
     shards = []
@@ -203,8 +202,10 @@ def test_problem_shards_concatenate_to_the_whole_run(tiny_model, tmp_path):
         shards += _read_episodes(out / "episodes.jsonl")
     assert [e["problem_id"] for e in shards] == [0, 1]
     assert _comparable(shards) == _comparable(_read_episodes(whole / "episodes.jsonl"))
-    with pytest.raises(ValueError, match="multiple of chunk"):
-        _config(tmp_path, ("nerp",), problems=2, chunk=2, first_problem=1)
+    offset = tmp_path / "offset"  # a shard that starts inside a chunk of the whole run
+    evaluate(_config(offset, ("nerp",), problems=1, chunk=2, first_problem=1,
+                     checkpoint=tiny_model))
+    assert _comparable(_read_episodes(offset / "episodes.jsonl")) == _comparable(shards[1:])
 
 
 @pytest.mark.timeout(600)
@@ -234,8 +235,8 @@ def test_episodes_of_another_split_are_not_resumed(expert_reference, tmp_path):
     (tmp_path / "episodes.jsonl").write_text(json.dumps(expert_reference[0]) + "\n")
     with pytest.raises(ValueError, match="'train' split"):
         evaluate(_config(tmp_path, ("expert",), problems=1, chunk=1, split="train"))
-    assert parse_args(["--split", "train"]).out_dir == "results/eval_train"
-    assert parse_args(["--split", "train", "--executor", "panda"]).out_dir == \
+    assert parse_args(["--split", "train"]).output_dir() == "results/eval_train"
+    assert parse_args(["--split", "train", "--executor", "panda"]).output_dir() == \
         "results/eval_panda_train"
 
 
