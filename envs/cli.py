@@ -47,7 +47,10 @@ def parse(config_type: type[T], argv: Sequence[str] | None, prog: str,
     argv: the flags (None: sys.argv[1:]). Exits with status 2 on unknown or malformed
     flags and on values that `config_type` rejects with a ValueError.
     """
-    return tyro.cli(config_type, args=argv, prog=prog, description=description)
+    try:
+        return tyro.cli(config_type, args=argv, prog=prog, description=description)
+    except ValueError as err:  # from a nested dataclass's checks (tyro reports the outer's)
+        fail(prog, str(err))
 
 
 def fail(prog: str, message: str):
