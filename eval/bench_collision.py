@@ -8,7 +8,7 @@ object and the layers' dtype u_xi plans with) it prints accuracy, precision and 
 probability 0.5, the accuracy within 5 mm of contact and farther, and the accuracy per
 band of exact signed distance. Datasets are the synthetic contact pairs of
 `train.collision_data` or the planner's queries of `train.problem_pairs`
-(`python -m train.data --kind problem_pairs`).
+(`python -m train.data problem_pairs`).
 """
 
 from __future__ import annotations

@@ -34,10 +34,10 @@ TINY_FLAGS = ["--model.hidden", "32", "--model.max_objects", "4",
               "--model.sa1_widths", "16", "--model.sa2_widths", "16",
               "--model.global_widths", "32", "--model.collision_fc_widths", "16",
               "--model.ball_query_k", "8"]
-CORE_FLAGS = ["--tasks", "core", "--seed", "0", "--progress", "false",
+CORE_FLAGS = ["--tasks", "core", "--seed", "0", "--no-progress",
               "--core.epochs", "3", "--core.batch_size", "16", "--core.log_every", "3",
               "--core.checkpoint_every", "6", "--core.eval_batch_size", "32",
-              "--optim.learning_rate", "0.03", "--data.generate_if_missing", "false"]
+              "--optim.learning_rate", "0.03", "--data.no-generate-if-missing"]
 KILL_AT = 14  # steps; epochs are 10 steps, checkpoints every 6 and at epoch ends
 
 # `python -m train.main` (main.main is what its __main__ block runs) with a hook that
@@ -125,8 +125,8 @@ def _state_template():
 
 
 # ----------------------------------------------------------------- dataset generation
-DATA_FLAGS = ["--kind", "collision", "--num-pairs", "300", "--per-shard", "25", "--seed", "3",
-              "--split", "test", "--quiet"]
+DATA_FLAGS = ["collision", "--num-pairs", "300", "--per-shard", "25", "--seed", "3",
+              "--split", "test", "--no-progress"]
 
 # `python -m train.data` whose write of shard argv[1] (0-based) leaves half a file under
 # the temporary name and is SIGKILLed.
