@@ -33,8 +33,8 @@ def test_band_accuracy_matches_a_loop():
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("pairs") / "problem_pairs"
-    data_lib.main(["--kind", "problem_pairs", "--out", str(out), "--num-problems", "2",
-                   "--objects", "3", "--split", "test", "--quiet"])
+    data_lib.main(["problem_pairs", "--out", str(out), "--num-problems", "2",
+                   "--objects", "3", "--min-objects", "3", "--no-progress"])
     return str(out)
 
 
@@ -52,7 +52,7 @@ def test_batched_padded_logits_equal_one_call(dataset):
 def test_main_prints_and_writes_the_metrics(dataset, tmp_path, capsys):
     out = tmp_path / "u_xi.json"
     results = bc.main(["--data", dataset, "--presets", "cpu", "--batch-size", "16",
-                       "--out", str(out), "--quiet"])
+                       "--out", str(out), "--no-progress"])
     printed = capsys.readouterr().out
     assert "u_xi at probability 0.5" in printed and "signed distance" in printed
     (row,) = json.loads(out.read_text())
