@@ -12,12 +12,14 @@ plan alone). Scenes are `eval.bench_plan.synthetic_scene`.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import os
 import subprocess
 import sys
 import tempfile
+
+from envs import cli
 
 _CHILD = """
 import json, sys, time
@@ -49,11 +51,22 @@ def first_call(preset: str, num_objects: int, cache_dir: str) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def main(argv=None) -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--preset", choices=("cpu", "gpu", "paper"), default="cpu")
-    parser.add_argument("--objects", type=int, nargs="+", default=[8])
-    args = parser.parse_args(argv)
+@dataclasses.dataclass(frozen=True)
+class FirstCallBench:
+    """The first nerp_jax.plan call of fresh processes, cold and warm compilation cache."""
+
+    preset: str = "cpu"  # PlanConfig preset: cpu, gpu or paper
+    objects: tuple[int, ...] = (8,)  # object counts, one pair of processes each
+
+    def __post_init__(self):
+        if self.preset not in ("cpu", "gpu", "paper"):
+            raise ValueError(f"preset must be cpu, gpu or paper, got {self.preset!r}")
+        if any(n < 1 for n in self.objects):
+            raise ValueError(f"objects must be positive, got {self.objects}")
+
+
+def run(args: FirstCallBench) -> list[dict]:
+    """Prints one row per object count and cache state; returns the rows (s)."""
     print(f"{'objects':>7} {'cache':>5} {'import+load s':>13} {'first plan s':>12} "
           f"{'second plan s':>13}")
     rows = []
@@ -65,6 +78,11 @@ def main(argv=None) -> list[dict]:
                 print(f"{n:>7} {state:>5} {row['import_load_s']:>13.1f} "
                       f"{row['first_plan_s']:>12.1f} {row['second_plan_s']:>13.2f}", flush=True)
     return rows
+
+
+def main(argv=None) -> list[dict]:
+    """Command line entry point (`python -m eval.bench_first_call --help`)."""
+    return run(cli.parse(FirstCallBench, argv, prog="python -m eval.bench_first_call"))
 
 
 if __name__ == "__main__":

@@ -75,6 +75,34 @@ def bench_one(params, config: PlanConfig, num_objects: int, points: int, repeats
     return row
 
 
+def bench_batch(params, config: PlanConfig, num_objects: int, points: int, batch: int,
+                repeats: int) -> dict:
+    """Per-problem latency (s) of M = `batch` problems planned three ways: `plan` one at a
+    time, `jax.vmap(plan)` (every problem runs all steps: its lax.cond is a select) and
+    `plan_batch` (lockstep: a step is skipped once no problem has an active rollout).
+
+    Every problem gets horizon N of the 2N steps the N slots allow, as a replan halfway
+    through an episode does."""
+    scenes = [synthetic_scene(num_objects, points, seed=m) for m in range(batch)]
+    stack = lambda obs: jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *obs)  # noqa: E731
+    current, target = stack([c for c, _ in scenes]), stack([t for _, t in scenes])
+    keys = jax.random.split(jax.random.key(0), batch)
+    horizon = num_objects
+    vmapped = jax.jit(jax.vmap(lambda c, t, k: plan(params, c, t, k, config, horizon=horizon)))
+    runs = {
+        "single": lambda: [plan(params, c, t, keys[m], config, horizon=horizon)
+                           for m, (c, t) in enumerate(scenes)],
+        "vmap": lambda: vmapped(current, target, keys),
+        "lockstep": lambda: planner.plan_batch(params, current, target, keys, config,
+                                               horizon=horizon),
+    }
+    row = {"objects": num_objects, "batch": batch, "horizon": horizon}
+    for name, fn in runs.items():
+        jax.block_until_ready(fn())  # compile
+        row[f"{name}_s"] = _time(fn, repeats) / batch
+    return row
+
+
 def agreement(params, config: PlanConfig, variant: PlanConfig, num_objects: int, points: int,
               trials: int) -> float:
     """Fraction of keys for which `variant` picks the same object and delta as `config`."""
@@ -99,10 +127,13 @@ class PlanBench:
     repeats: int | None = None  # timed plan calls per row (None: 3 with quick, else 10)
     reference: bool = True  # also time the Python-loop reference (eval.reference_plan)
     agreement_trials: int | None = None  # keys per agreement row (None: 2 with quick, else 10)
+    batch: int = 8  # problems per batched-planning row, at the largest object count (0: none)
 
     def __post_init__(self):
         if self.preset not in (None, "gpu", "paper", "cpu"):
             raise ValueError(f"preset must be gpu, paper or cpu, got {self.preset!r}")
+        if self.batch < 0:
+            raise ValueError(f"batch must be >= 0, got {self.batch}")
 
 
 def run(args: PlanBench) -> None:
@@ -114,6 +145,7 @@ def run(args: PlanBench) -> None:
     trials = args.agreement_trials if args.agreement_trials is not None else (
         2 if args.quick else 10)
     params = init_params(jax.random.key(0), model)
+    jax.config.update("jax_enable_compilation_cache", False)  # time real compiles
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax "
           f"{jax.__version__}")
     print(f"config: {preset} preset, n_rollouts={config.n_rollouts} B={config.num_candidates} "
@@ -126,6 +158,12 @@ def run(args: PlanBench) -> None:
         print(f"{n:>7} {row['steps']:>5} {row['compile_s']:>9.1f} {1e3 * row['plan_s']:>9.1f} "
               + (f"{ref:>11.2f} {ref / row['plan_s']:>7.1f}x" if ref else f"{'-':>11} {'-':>8}"),
               flush=True)
+    if args.batch:
+        row = bench_batch(params, config, max(args.objects), args.points, args.batch, repeats)
+        print(f"batched planning, {row['objects']} objects, M={row['batch']}, horizon "
+              f"{row['horizon']} of {2 * row['objects']}: ms per problem: one plan at a time "
+              f"{1e3 * row['single_s']:.1f}, jax.vmap(plan) {1e3 * row['vmap_s']:.1f}, "
+              f"plan_batch {1e3 * row['lockstep_s']:.1f}", flush=True)
     if trials:
         n = 8 if 8 in args.objects else args.objects[0]
         dense = dataclasses.replace(config, pair_budget=None, collision_dtype="float32",

@@ -50,6 +50,7 @@ import tyro
 from envs import camera, cli, expert, plan_length, problems, scene as scene_lib, settle
 from envs import executor as panda_executor
 from eval.metrics import Episode, displacement_stats
+from nerp_jax.horizon import check_horizon_mode, horizon_steps, steps_per_object
 
 # Problem seeds of evaluation seed s are EVAL_SEED_BASE + s * SEED_STRIDE + i: far from the
 # training data's seed stream, and the test split's object families are unseen in training.
@@ -105,6 +106,7 @@ class LoopConfig:
     settle_threads: int | None = None  # threads settling one plan call's placements (None: one per CPU core, at most plan_batch)
 
     def __post_init__(self):
+        check_horizon_mode(self.horizon_mode)
         if self.executor not in EXECUTORS:
             raise ValueError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
         if self.settle_threads is not None and (
@@ -142,12 +144,6 @@ def make_problems(seed: int, count: int, num_objects: int, first: int = 0,
             for i in range(first, first + count)]
 
 
-def _horizon(mode: str, n: int) -> int:
-    if mode not in ("2K", "K+1"):
-        raise ValueError(f"horizon_mode must be '2K' or 'K+1', got {mode!r}")
-    return 2 * n if mode == "2K" else n + 1
-
-
 def _finish(planner, seed, index, problem, positions, steps, plan_time, failure,
             tolerance, events=()) -> Episode:
     max_d, total = displacement_stats(positions, problem.goal_pos)
@@ -177,7 +173,7 @@ def run_expert(planner_name: str, seed: int, problem_list: Sequence[problems.Pro
         start = time.perf_counter()
         result = expert.solve(problem, verify, expert.ExpertConfig(
             goal_tolerance=config.success_tolerance,
-            max_steps_per_object=2 if config.horizon_mode == "2K" else 1))
+            max_steps_per_object=steps_per_object(config.horizon_mode)))
         elapsed = time.perf_counter() - start
         failure = None if result.success else (
             "physics_invalid_placement" if result.failed_attempts else "budget_spent")
@@ -186,7 +182,7 @@ def run_expert(planner_name: str, seed: int, problem_list: Sequence[problems.Pro
         traces.append(Trace(list(result.positions), list(result.moved.tolist()),
                             ["moved"] * result.num_steps))
         if progress is not None:
-            progress.update(1)
+            progress.update(horizon_steps(config.horizon_mode, problem.num_objects))
     return episodes, traces
 
 
@@ -236,7 +232,7 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
         scenes[i], pos, rngs[i], config.camera, max_objects)
     targets = [observe(i, p.goal_pos) for i, p in enumerate(problem_list)]
     positions = [np.array(p.start_pos, np.float64) for p in problem_list]
-    budget = [_horizon(config.horizon_mode, p.num_objects) for p in problem_list]
+    budget = [horizon_steps(config.horizon_mode, p.num_objects) for p in problem_list]
     failed = [0] * count
     steps = [0] * count
     plan_time = [0.0] * count
@@ -245,6 +241,15 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
     traces = [Trace([pos.copy()], [], []) for pos in positions]
     avoid = np.zeros((count, max_objects), bool)  # objects the next plan must not choose
     plan_calls = [0] * count  # plan calls made for each problem
+    counted = [0] * count  # progress steps counted for each problem (at most its budget)
+    allotted = list(budget)
+
+    def advance(i, steps_done):
+        """Moves the progress bar by problem i's steps, within its initial step budget."""
+        add = min(steps_done, allotted[i] - counted[i])
+        if progress is not None and add > 0:
+            progress.update(add)
+            counted[i] += add
 
     def solved(i):
         return displacement_stats(positions[i], problem_list[i].goal_pos)[0] \
@@ -253,6 +258,7 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
     for i in range(count):
         if solved(i):
             active[i] = False
+            advance(i, allotted[i])
     while any(active):
         idx = [i for i in range(count) if active[i]][: config.plan_batch]
         current = [observe(i, positions[i]) for i in idx]
@@ -265,8 +271,7 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
                 active[idx[k]] = False
                 failure[idx[k]] = "object_lost"
                 traces[idx[k]].events.append("object_lost")
-                if progress is not None:
-                    progress.update(1)
+                advance(idx[k], allotted[idx[k]])
             if not keep:
                 continue
             idx, current = [idx[k] for k in keep], [current[k] for k in keep]
@@ -286,6 +291,7 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
         for i in idx:
             plan_calls[i] += 1
             plan_time[i] += elapsed
+            advance(i, 1)
         # Each problem's action touches only its own entries of the per-problem lists.
         outcomes = pool.map(lambda slot: _execute(
             idx[slot], slot, result, problem_list[idx[slot]], scenes[idx[slot]], positions,
@@ -306,8 +312,7 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
                           else config.max_failed_executions)
             if solved(i) or budget[i] <= 0 or failed[i] > max_failed or result.done[slot]:
                 active[i] = False
-                if progress is not None:
-                    progress.update(1)
+                advance(i, allotted[i])
             if not np.array_equal(result.target_order[slot][: problem_list[i].num_objects],
                                   np.arange(problem_list[i].num_objects)):
                 failure[i] = "wrong_object_matching"

@@ -25,6 +25,7 @@ from envs.mjx_programs import enable_compilation_cache
 from envs.objects import SPLITS
 from envs.problems import Problem
 from eval import closed_loop, metrics, planners
+from nerp_jax.horizon import horizon_steps
 from nerp_jax.planner import PlanConfig
 
 
@@ -124,7 +125,8 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
       first_problem: the id of the first problem.
       model: (params, ModelConfig) as nerp_jax.checkpoint.load_model returns them (None:
         load `config.checkpoint`; the expert needs none).
-      progress: a tqdm bar updated once per finished episode (None: none).
+      progress: a tqdm bar in plan steps: it moves at every plan call, and a finished
+        episode adds what its step budget (2K or K+1) had left (None: none).
 
     Returns:
       (episodes, traces), one of each per problem, in order: eval.metrics.Episode
@@ -240,14 +242,16 @@ def evaluate(config: EvalConfig) -> dict:
               for k, v in done_settings.items()}
     needs_model = any(p != "expert" for p in config.planners)
     params, model_config = _load_params(config) if needs_model else (None, None)
-    total = len(config.planners) * len(config.object_counts) * len(config.seeds) \
-        * config.problems
-    bar = tqdm(total=total, desc="episodes", disable=not config.progress)
+    # The bar counts plan steps: an episode of n objects is worth its step budget (2n or
+    # n+1); each plan call moves it, and a finished episode adds what its budget had left.
+    budget = {n: horizon_steps(config.loop.horizon_mode, n) for n in config.object_counts}
+    total = len(config.planners) * len(config.seeds) * config.problems * sum(budget.values())
+    bar = tqdm(total=total, desc="plan steps", disable=not config.progress)
     for n in config.object_counts:
         for name in config.planners:
             for seed in config.seeds:
                 done = groups.setdefault((name, n, seed), [])
-                bar.update(min(len(done), config.problems))
+                bar.update(min(len(done), config.problems) * budget[n])
                 for first in range(first_problem + len(done), end, config.chunk):
                     count = min(config.chunk, end - first)
                     problem_list = closed_loop.make_problems(seed, count, n, first,

@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 
 from envs import cli
-from eval import bench_collision, bench_executor, bench_networks, bench_observe, bench_plan
-from eval import bench_settle, rollout
+from eval import bench_collision, bench_executor, bench_first_call, bench_networks
+from eval import bench_observe, bench_plan, bench_settle, rollout
 from eval.evaluate import EvalConfig
 from tests.cli_checks import (assert_exits_with_error, assert_help_lists_every_field,
                               leaf_flags)
@@ -18,6 +18,8 @@ BENCHES = {
     "bench_collision": (bench_collision.parse_args, bench_collision.CollisionBench,
                         {"data": ("d",)}),
     "bench_executor": (bench_executor.parse_args, bench_executor.ExecutorBench, {}),
+    "bench_first_call": (lambda argv: cli.parse(bench_first_call.FirstCallBench, argv, "f"),
+                         bench_first_call.FirstCallBench, {}),
     "bench_networks": (lambda argv: cli.parse(bench_networks.NetworksBench, argv, "n"),
                        bench_networks.NetworksBench, {}),
     "bench_observe": (lambda argv: cli.parse(bench_observe.ObserveBench, argv, "o"),
@@ -45,7 +47,7 @@ def test_bench_defaults_help_and_unknown_flags(name, capsys, monkeypatch):
 
 
 def test_bench_mains_reject_unknown_flags(capsys):
-    for module in (bench_networks, bench_observe, bench_plan, bench_settle):
+    for module in (bench_first_call, bench_networks, bench_observe, bench_plan, bench_settle):
         assert_exits_with_error(module.main, ["--bogus"], capsys, "--bogus")
 
 

@@ -33,6 +33,16 @@ def own_problems(tmp_path_factory):
     return [generate_problem(seed, 2, "test", shapes=shapes) for seed in (11, 12, 13)]
 
 
+class _CountingBar:
+    """Stands in for a tqdm bar: records every update."""
+
+    def __init__(self):
+        self.updates = []
+
+    def update(self, n):
+        self.updates.append(n)
+
+
 def _comparable(episodes):
     return [dataclasses.replace(e, plan_time_s=0.0) for e in episodes]
 
@@ -46,12 +56,16 @@ def test_plan_rows_are_the_next_power_of_two_up_to_the_batch():
 def test_episodes_do_not_depend_on_the_plan_batch(tiny_model, own_problems):
     """The same problems with plan batch 1 (one problem per call) and 4 (all three in one
     call, padded to 4): the same episodes and traces."""
-    runs = {}
+    runs, bars = {}, {}
     for batch in (1, 4):
         config = EvalConfig(n_rollouts=2, num_candidates=4,
                             loop=closed_loop.LoopConfig(plan_batch=batch))
-        runs[batch] = run_closed_loop(own_problems, "nerp", config, seed=5, model=tiny_model)
+        bars[batch] = _CountingBar()
+        runs[batch] = run_closed_loop(own_problems, "nerp", config, seed=5, model=tiny_model,
+                                      progress=bars[batch])
     (episodes, traces), (batched, batched_traces) = runs[1], runs[4]
+    for bar in bars.values():  # in plan steps: each episode is worth its 2K budget
+        assert sum(bar.updates) == 3 * 4 and len(bar.updates) > 3
     assert [e.problem_id for e in episodes] == [0, 1, 2]
     assert sum(len(t.events) for t in traces) > 3  # planned more than once per problem
     assert _comparable(episodes) == _comparable(batched)
@@ -60,7 +74,10 @@ def test_episodes_do_not_depend_on_the_plan_batch(tiny_model, own_problems):
 
 
 def test_expert_and_first_problem_ids(own_problems):
-    episodes, traces = run_closed_loop(own_problems[:1], "expert", first_problem=7)
+    bar = _CountingBar()
+    episodes, traces = run_closed_loop(own_problems[:1], "expert", first_problem=7,
+                                       progress=bar)
+    assert bar.updates == [4]
     assert episodes[0].problem_id == 7 and episodes[0].planner == "expert"
     assert len(traces[0].moved) == episodes[0].steps
     assert run_closed_loop([], "nerp") == ([], [])
