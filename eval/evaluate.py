@@ -55,7 +55,7 @@ class EvalConfig:
     chunk: int = 64  # problems run in lockstep and appended to episodes.jsonl together
     loop: closed_loop.LoopConfig = closed_loop.LoopConfig()  # closed-loop protocol
     progress: bool = True  # show a progress bar
-    compile_cache: str | None = None  # directory of JAX's persistent compilation cache (None: off)
+    compile_cache: str | None = None  # directory of JAX's persistent compilation cache (None: nerp_jax's default, see nerp_jax.compile_cache)
 
     def __post_init__(self):
         unknown = [p for p in self.planners if p not in closed_loop.PLANNERS]

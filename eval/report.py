@@ -412,7 +412,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "panda": EvalTable(
         rows=(Row("Panda, avoiding an object whose execution moved nothing (default)",
                   "nerp_panda_c_100_256x192_avoid", "nerp/5"),
-              Row("Panda, `--replan-failed-objects`", "nerp_panda_c_100_256x192_replan",
+              Row("Panda, `--loop.no-avoid-failed-objects`", "nerp_panda_c_100_256x192_replan",
                   "nerp/5")),
         columns=("success", "success_10mm", "success_20mm", "steps", "optimal",
                  "s_per_episode"),

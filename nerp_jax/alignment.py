@@ -12,7 +12,8 @@ Input checks: shapes and dtypes always (ValueError). Called with concrete arrays
 under jit or vmap), `align` and `object_features` also reject NaN/inf points or colours
 of a valid object and points beyond `validate.MAX_COORDINATE` m, which would otherwise
 give NaN features and an arbitrary matching; under tracing those values are not checked
-(`plan` validates them on the host before its jitted code).
+(`plan` checks them before planning: on the host when called eagerly, on the device
+under a user's trace).
 """
 
 from __future__ import annotations

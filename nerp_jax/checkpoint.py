@@ -1,6 +1,7 @@
-"""Checkpoints of NeRP: training checkpoints (orbax) and exported models.
+"""Exported NeRP models: `save_model` and `load_model` (orbax), and the checks they share
+with the training checkpointer (`train.checkpoint.TrainCheckpointer`).
 
-A training task directory holds:
+A training task directory (train.checkpoint) holds:
   model_config.json   the `ModelConfig` its parameters belong to;
   latest/<step>/      periodic checkpoints (orbax `CheckpointManager`): item "state"
                       (any pytree: step, params, optimiser state) and "model_config";
@@ -89,13 +90,13 @@ def check_model_config(stored: ModelConfig, expected: ModelConfig, where: str) -
         )
 
 
-def _write_json_atomic(path: Path, values: Mapping) -> None:
+def write_json_atomic(path: Path, values: Mapping) -> None:
     tmp = path.with_name(f"{path.name}.tmp-{uuid.uuid4().hex}")
     tmp.write_text(json.dumps(values, indent=2, sort_keys=True) + "\n")
     os.replace(tmp, path)
 
 
-def _read_model_config(path: Path) -> ModelConfig:
+def read_model_config(path: Path) -> ModelConfig:
     try:
         values = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -111,7 +112,7 @@ def _read_model_config(path: Path) -> ModelConfig:
         raise ValueError(f"model config {path} is invalid: {type(err).__name__}: {err}") from err
 
 
-def _file_digests(directory: Path, skip: str) -> dict[str, str]:
+def file_digests(directory: Path, skip: str) -> dict[str, str]:
     """{path relative to directory: SHA-256 hex} of every file below `directory` but `skip`."""
     digests = {}
     for path in sorted(directory.rglob("*")):
@@ -121,7 +122,7 @@ def _file_digests(directory: Path, skip: str) -> dict[str, str]:
     return digests
 
 
-def _check_digests(directory: Path, recorded: Any, where: Path) -> None:
+def check_digests(directory: Path, recorded: Any, where: Path) -> None:
     """Raises ValueError naming the first file under `directory` that differs from `recorded`."""
     if not isinstance(recorded, dict):
         raise ValueError(f"{where}: sha256 must map file names to digests")
@@ -136,170 +137,15 @@ def _check_digests(directory: Path, recorded: Any, where: Path) -> None:
                              f"match the SHA-256 recorded in {where.name})")
 
 
-STEP_DIGESTS_FILE = "digests.json"
-
-
-def _write_step_digests(step_dir: Path) -> None:
-    _write_json_atomic(step_dir / STEP_DIGESTS_FILE,
-                       {"sha256": _file_digests(step_dir, skip=STEP_DIGESTS_FILE)})
-
-
-def _check_step_digests(step_dir: Path) -> None:
-    path = step_dir / STEP_DIGESTS_FILE
-    if not path.is_file():
-        return
-    try:
-        recorded = json.loads(path.read_text())["sha256"]
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, TypeError, KeyError) as err:
-        raise ValueError(f"cannot restore checkpoint {step_dir}: it is corrupt, truncated "
-                         f"or incomplete (cannot read {path}: {err})") from err
-    _check_digests(step_dir, recorded, path)
-
-
-def _abstract(tree: Any) -> Any:
+def abstract_tree(tree: Any) -> Any:
     return jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, tree)
 
 
-def _unreadable(where: Path, err: Exception) -> ValueError:
+def unreadable_error(where: Path, err: Exception) -> ValueError:
     return ValueError(
         f"cannot restore checkpoint {where}: it is corrupt, truncated, or holds arrays "
         f"of other shapes than expected ({type(err).__name__}: {str(err)[:300]})"
     )
-
-
-# ----------------------------------------------------------------------------- training
-
-
-def _remove_unfinished_saves(directory: Path) -> None:
-    """Deletes the temporary step directories a killed save left behind.
-
-    orbax's own `cleanup_tmp_directories` did not always remove them when the manager was
-    opened (seen inside a long test session), so they are removed here explicitly.
-    """
-    if directory.is_dir():
-        for entry in directory.iterdir():
-            if entry.is_dir() and ".orbax-checkpoint-tmp" in entry.name:
-                shutil.rmtree(entry, ignore_errors=True)
-
-
-class TrainCheckpointer:
-    """Periodic and best-by-validation checkpoints of one training task.
-
-    Args:
-      directory: the task directory (created if missing).
-      model_config: config of the parameters; if the directory already holds another
-        one, construction raises ValueError.
-      max_to_keep: periodic checkpoints kept (the best is kept separately).
-    """
-
-    def __init__(self, directory, model_config: ModelConfig, max_to_keep: int = 2):
-        if max_to_keep < 1:
-            raise ValueError(f"max_to_keep must be >= 1, got {max_to_keep}")
-        self.directory = Path(directory).resolve()
-        self.model_config = model_config
-        self.directory.mkdir(parents=True, exist_ok=True)
-        config_path = self.directory / MODEL_CONFIG_FILE
-        if config_path.exists():
-            check_model_config(_read_model_config(config_path), model_config, str(self.directory))
-        else:
-            _write_json_atomic(config_path, model_config_to_dict(model_config))
-
-        def manager(name: str, keep: int) -> ocp.CheckpointManager:
-            _remove_unfinished_saves(self.directory / name)
-            options = ocp.CheckpointManagerOptions(
-                max_to_keep=keep, create=True, cleanup_tmp_directories=True,
-                enable_async_checkpointing=False)
-            return ocp.CheckpointManager(self.directory / name, options=options)
-
-        self._latest = manager("latest", max_to_keep)
-        self._best = manager("best", 1)
-
-    def latest_step(self) -> int | None:
-        """Step of the newest complete periodic checkpoint, or None."""
-        return self._latest.latest_step()
-
-    def save(self, step: int, state: Any) -> None:
-        """Saves `state` (a pytree) as the periodic checkpoint of `step`."""
-        self._latest.save(int(step), args=ocp.args.Composite(
-            state=ocp.args.StandardSave(state),
-            model_config=ocp.args.JsonSave(model_config_to_dict(self.model_config))),
-            force=True)
-        self._latest.wait_until_finished()
-        if jax.process_index() == 0:
-            _write_step_digests(Path(self._latest.directory) / str(int(step)))
-
-    def _restore(self, manager: ocp.CheckpointManager, step: int, **items) -> Any:
-        where = Path(manager.directory) / str(step)
-        _check_step_digests(where)
-        try:
-            stored = manager.restore(step, args=ocp.args.Composite(
-                model_config=ocp.args.JsonRestore()))
-            stored_config = model_config_from_dict(stored.model_config)
-        except ValueError as err:
-            if "model config" in str(err):
-                raise
-            raise _unreadable(where, err) from err
-        except Exception as err:  # orbax/tensorstore raise many kinds
-            raise _unreadable(where, err) from err
-        check_model_config(stored_config, self.model_config, str(where))
-        try:
-            return manager.restore(step, args=ocp.args.Composite(**items))
-        except Exception as err:
-            raise _unreadable(where, err) from err
-
-    def restore(self, template: Any, step: int | None = None) -> Any:
-        """The periodic checkpoint `step` (default: latest) shaped and placed like `template`.
-
-        Raises ValueError when there is none, on config mismatch or unreadable data.
-        """
-        step = self.latest_step() if step is None else step
-        if step is None or step not in self._latest.all_steps():
-            raise ValueError(f"no checkpoint {step} in {self.directory / 'latest'}")
-        restored = self._restore(self._latest, step,
-                                 state=ocp.args.StandardRestore(_abstract(template)))
-        return restored.state
-
-    def best(self) -> tuple[int, dict] | None:
-        """(step, metrics) of the best checkpoint so far, or None."""
-        step = self._best.latest_step()
-        if step is None:
-            return None
-        try:
-            metrics = self._best.restore(step, args=ocp.args.Composite(
-                metrics=ocp.args.JsonRestore())).metrics
-        except Exception as err:
-            raise _unreadable(Path(self._best.directory) / str(step), err) from err
-        return step, metrics
-
-    def save_best(self, step: int, params: Any, metrics: Mapping[str, Any]) -> None:
-        """Replaces the best checkpoint with `params` of `step` and its `metrics`."""
-        if int(step) in self._best.all_steps():
-            self._best.delete(int(step))  # a resumed run re-saving the same epoch
-        self._best.save(int(step), args=ocp.args.Composite(
-            params=ocp.args.StandardSave(params),
-            metrics=ocp.args.JsonSave(dict(metrics)),
-            model_config=ocp.args.JsonSave(model_config_to_dict(self.model_config))),
-            force=True)
-        self._best.wait_until_finished()
-        if jax.process_index() == 0:
-            _write_step_digests(Path(self._best.directory) / str(int(step)))
-
-    def restore_best(self, template: Any) -> Any:
-        """Parameters of the best checkpoint, shaped and placed like `template`."""
-        found = self.best()
-        if found is None:
-            raise ValueError(f"no best checkpoint in {self.directory / 'best'}")
-        restored = self._restore(self._best, found[0],
-                                 params=ocp.args.StandardRestore(_abstract(template)))
-        return restored.params
-
-    def close(self) -> None:
-        """Waits for pending writes and releases the managers."""
-        self._latest.close()
-        self._best.close()
-
-
-# ----------------------------------------------------------------------------- exported model
 
 
 def save_model(directory, params: Mapping[str, Any], config: ModelConfig,
@@ -310,7 +156,7 @@ def save_model(directory, params: Mapping[str, Any], config: ModelConfig,
     `storage_dtype="bfloat16"` halves the files (the paper-sized model is about 25 MB in
     float32); `load_model` casts the stored arrays back to float32.
     """
-    expected = _abstract(jax.eval_shape(lambda: init_params(jax.random.key(0), config)))
+    expected = abstract_tree(jax.eval_shape(lambda: init_params(jax.random.key(0), config)))
     if jax.tree_util.tree_structure(expected) != jax.tree_util.tree_structure(params):
         raise ValueError("params do not have the structure init_params(config) gives")
     if storage_dtype not in STORAGE_DTYPES:
@@ -327,9 +173,9 @@ def save_model(directory, params: Mapping[str, Any], config: ModelConfig,
     checkpointer.close()
     # orbax's completion marker names the absolute staging path; a portable model drops it
     (staging / "params" / "commit_success.txt").unlink(missing_ok=True)
-    _write_json_atomic(staging / MODEL_CONFIG_FILE, model_config_to_dict(config))
-    _write_json_atomic(staging / EXPORT_FILE, {
-        "storage_dtype": storage_dtype, "sha256": _file_digests(staging, skip=EXPORT_FILE)})
+    write_json_atomic(staging / MODEL_CONFIG_FILE, model_config_to_dict(config))
+    write_json_atomic(staging / EXPORT_FILE, {
+        "storage_dtype": storage_dtype, "sha256": file_digests(staging, skip=EXPORT_FILE)})
     old = directory.with_name(f"{directory.name}.old-{tag}")
     if directory.exists():
         os.replace(directory, old)
@@ -362,12 +208,12 @@ def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict,
             raise TypeError(f"{EXPORT_FILE} must hold a JSON object")
         storage_dtype = export["storage_dtype"]
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, TypeError, KeyError) as err:
-        raise _unreadable(directory, err) from err
+        raise unreadable_error(directory, err) from err
     if not isinstance(storage_dtype, str) or storage_dtype not in STORAGE_DTYPES:
         raise ValueError(f"{export_path}: unknown storage_dtype {storage_dtype!r}")
     if "sha256" in export:
-        _check_digests(directory, export["sha256"], export_path)
-    stored = _read_model_config(config_path)
+        check_digests(directory, export["sha256"], export_path)
+    stored = read_model_config(config_path)
     if config is not None:
         check_model_config(stored, config, str(directory))
     template = jax.eval_shape(lambda: init_params(jax.random.key(0), stored))
@@ -378,7 +224,7 @@ def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict,
     try:
         params = checkpointer.restore(directory / "params", abstract)
     except Exception as err:
-        raise _unreadable(directory, err) from err
+        raise unreadable_error(directory, err) from err
     finally:
         checkpointer.close()
     params = jax.tree_util.tree_map(lambda x, t: jax.numpy.asarray(x, t.dtype), params, template)

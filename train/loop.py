@@ -30,7 +30,7 @@ import optax
 from flax import struct
 from tqdm import tqdm
 
-from nerp_jax.checkpoint import TrainCheckpointer
+from train.checkpoint import TrainCheckpointer
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore
 from train import losses, sharding
 from train.config import LoopConfig, LossConfig, OptimConfig

@@ -21,7 +21,8 @@ from typing import Sequence
 import jax
 import numpy as np
 
-from nerp_jax.checkpoint import TrainCheckpointer, load_model, save_model
+from nerp_jax.checkpoint import load_model, save_model
+from train.checkpoint import TrainCheckpointer
 from nerp_jax.models import ModelConfig, init_params
 from train import config as config_lib
 from train import losses, sharding

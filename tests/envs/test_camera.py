@@ -113,6 +113,7 @@ def test_keys_jit_vmap(scene, clean):
     np.testing.assert_allclose(c.points, a.points, atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_robot_noise_and_dropout(scene):
     """One compile covers the visible arm (exact kinematics path) and every noise model."""

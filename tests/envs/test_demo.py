@@ -9,6 +9,7 @@ from envs import demo
 from envs.problems import generate_problem
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_demo_runs_and_classifies(tmp_path, capsys):
     out = tmp_path / "demo.png"

@@ -161,9 +161,7 @@ def test_rejects_bad_input(scene, spots):
     assert plan.reason == executor.OK
 
 
-needs_mjx = pytest.mark.skipif(
-    os.environ.get("NERP_MJX_TESTS") != "1",
-    reason="MJX compile of mesh scenes is slow on CPU; set NERP_MJX_TESTS=1")
+needs_mjx = pytest.mark.mjx  # MJX compiles of mesh scenes: minutes on a CPU
 
 
 @needs_mjx

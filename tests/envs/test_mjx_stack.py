@@ -91,6 +91,7 @@ def _drop(m):
     return d.qpos.reshape(2, 7)[:, :3]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_stacked_scenes_step_like_c_mujoco():
     models = [_tabletop(s) for s in (1, 2)]

@@ -86,6 +86,7 @@ def test_camera_uses_full_precision(scene):
     _assert_all_highest(_dot_precisions(jax.make_jaxpr(observe)(qpos, jax.random.key(0))))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("stacked", [False, True])
 def test_mjx_rollouts_lower_with_full_precision(scene, stacked):

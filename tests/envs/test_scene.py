@@ -173,6 +173,7 @@ def _deepest_per_object(model, qpos) -> dict:
     return out
 
 
+@pytest.mark.slow
 def test_table_plane_gives_exact_contacts_where_mjx_misjudges_the_table_box():
     # On the table box, MJX's box-mesh separating-axis test gives objects of problem 1 that
     # just touch the top contacts centimetres deep (here a capsule: 3.7 cm; C: none); which

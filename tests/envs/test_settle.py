@@ -39,10 +39,8 @@ def c_result(scene, candidates):
 
 
 # Compiling MJX's convex-mesh collisions takes minutes on a 2-core CPU, beyond this file's
-# time budget; the agreement test runs where NERP_MJX_TESTS=1 (e.g. on the GPU machine).
-needs_mjx = pytest.mark.skipif(
-    os.environ.get("NERP_MJX_TESTS") != "1", reason="MJX settle compile is slow; set NERP_MJX_TESTS=1"
-)
+# time budget; the agreement test is in the mjx tier (`pytest -m gpu` on the GPU machine).
+needs_mjx = pytest.mark.mjx  # MJX compiles of mesh scenes: minutes on a CPU
 
 
 @pytest.fixture(scope="module")

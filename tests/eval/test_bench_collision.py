@@ -38,6 +38,7 @@ def dataset(tmp_path_factory):
     return str(out)
 
 
+@pytest.mark.slow
 def test_batched_padded_logits_equal_one_call(dataset):
     params, model_config = load_model()
     data = data_lib.load_collision(dataset)

@@ -11,7 +11,7 @@ from eval import closed_loop
 from eval.evaluate import EvalConfig, evaluate
 from eval.metrics import FAILURE_CAUSES
 from nerp_jax import checkpoint
-from train import synthetic
+from tests.train import synthetic
 
 
 @pytest.fixture(scope="module")
@@ -21,6 +21,7 @@ def tiny_model(tmp_path_factory):
     return str(path)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_every_planner_runs_the_loop_and_writes_results(tiny_model, tmp_path):
     config = EvalConfig(object_counts=(3,), planners=closed_loop.PLANNERS, problems=2,

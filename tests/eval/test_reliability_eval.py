@@ -27,7 +27,7 @@ from eval import closed_loop, evaluate as evaluate_lib
 from eval.evaluate import EvalConfig, evaluate
 from eval.metrics import FAILURE_CAUSES
 from nerp_jax import checkpoint
-from train import synthetic
+from tests.train import synthetic
 
 REPO = Path(__file__).resolve().parents[2]
 NAN, FELL = settle.REASON_NAMES.index("nan"), settle.REASON_NAMES.index("fell_off_table")
@@ -208,6 +208,7 @@ def test_problem_shards_concatenate_to_the_whole_run(tiny_model, tmp_path):
     assert _comparable(_read_episodes(offset / "episodes.jsonl")) == _comparable(shards[1:])
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_settle_threads_do_not_change_the_episodes(tiny_model, tmp_path):
     """One plan call's settles on 1 or 3 threads: the same episodes and traces."""

@@ -12,7 +12,7 @@ from envs.problems import generate_problem
 from eval import EvalConfig, closed_loop, run_closed_loop
 from eval.closed_loop import plan_rows
 from nerp_jax import checkpoint
-from train import synthetic
+from tests.train import synthetic
 
 
 @pytest.fixture(scope="module")
@@ -83,6 +83,7 @@ def test_expert_and_first_problem_ids(own_problems):
     assert run_closed_loop([], "nerp") == ([], [])
 
 
+@pytest.mark.slow
 def test_a_saved_model_is_loaded_from_the_config(tiny_model, own_problems, tmp_path):
     checkpoint.save_model(tmp_path / "tiny", *tiny_model)
     config = EvalConfig(checkpoint=str(tmp_path / "tiny"), n_rollouts=2, num_candidates=4)

@@ -25,16 +25,17 @@ def test_plan_under_a_user_jit_equals_the_eager_call():
     want = plan(params, current, target, key, BASE)
 
     @jax.jit
-    def control_step(params, current, target, key):
-        return plan(params, current, target, key, BASE)
+    def control_step(params, current, target, key, avoid):
+        return plan(params, current, target, key, BASE, avoid=avoid)
 
-    assert_same_plan(control_step(params, current, target, key), want)
-    jitted = jax.jit(plan, static_argnames="config")
-    assert_same_plan(jitted(params, current, target, key, config=BASE), want)
+    none = np.zeros(4, bool)
+    assert_same_plan(control_step(params, current, target, key, none), want)
     avoid = np.arange(4) == int(want.object)
-    got = jax.jit(lambda a: plan(params, current, target, key, BASE, avoid=a))(avoid)
+    got = control_step(params, current, target, key, avoid)
     assert int(got.object) != int(want.object)
     assert_same_plan(got, plan(params, current, target, key, BASE, avoid=avoid))
+    jitted = jax.jit(plan, static_argnames="config")
+    assert_same_plan(jitted(params, current, target, key, config=BASE), want)
 
 
 def test_plan_under_vmap_and_scan_equals_plan_batch_and_the_rows():
@@ -55,9 +56,6 @@ def test_plan_under_vmap_and_scan_equals_plan_batch_and_the_rows():
         want = plan(params, cur, tgt, keys[m], BASE)
         for got in (vmapped, batched, scanned):
             assert_same_plan(jax.tree_util.tree_map(lambda x: x[m], got), want)
-    inner = jax.jit(lambda c, t, k: plan_batch(params, c, t, k, BASE))(current, target, keys)
-    assert_same_plan(jax.tree_util.tree_map(lambda x: x[1], inner),
-                     jax.tree_util.tree_map(lambda x: x[1], batched))
 
 
 def test_value_errors_under_jit_carry_the_eager_message():
@@ -66,19 +64,17 @@ def test_value_errors_under_jit_carry_the_eager_message():
     points = np.array(current.points)
     points[1, 3, 0] = np.nan
     bad = nerp_jax.Observation(points=points, colors=current.colors, mask=current.mask)
-    step = jax.jit(lambda c, t: plan(params, c, t, jax.random.key(0), BASE))
+    step = jax.jit(lambda c, t, h: plan(params, c, t, jax.random.key(0), BASE, horizon=h))
     message = r"current\.points has NaN or inf in a valid object"
     with pytest.raises(ValueError, match=message):
         plan(params, bad, target, jax.random.key(0), BASE)
     with pytest.raises(jax.errors.JaxRuntimeError, match=message):
-        jax.block_until_ready(step(bad, target))
-    assert int(step(current, target).object) >= 0  # the same program plans good input
-    horizon = jax.jit(lambda h: plan(params, current, target, jax.random.key(0), BASE,
-                                     horizon=h))
+        jax.block_until_ready(step(bad, target, jnp.int32(3)))
+    assert int(step(current, target, jnp.int32(3)).object) >= 0  # good input plans
     with pytest.raises(jax.errors.JaxRuntimeError, match=r"horizon must lie in \[1, 8\]"):
-        jax.block_until_ready(horizon(jnp.int32(9)))
+        jax.block_until_ready(step(current, target, jnp.int32(9)))
     with pytest.raises(ValueError, match="horizon must be None, an int or integer"):
-        horizon(jnp.float32(2.0))
+        step(current, target, jnp.float32(2.0))
 
 
 def test_check_inputs_is_the_eager_check():

@@ -16,8 +16,9 @@ import optax
 import pytest
 
 from nerp_jax import checkpoint
+from train import checkpoint as train_checkpoint
 from nerp_jax.models import ModelConfig
-from train import synthetic
+from tests.train import synthetic
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = synthetic.TINY_MODEL
@@ -36,7 +37,7 @@ def _assert_trees_equal(a, b):
 
 
 def test_periodic_checkpoints_round_trip_and_prune(tmp_path):
-    ckpt = checkpoint.TrainCheckpointer(tmp_path / "task", CONFIG, max_to_keep=2)
+    ckpt = train_checkpoint.TrainCheckpointer(tmp_path / "task", CONFIG, max_to_keep=2)
     assert ckpt.latest_step() is None
     for step in (1, 2, 3):
         ckpt.save(step, _state(float(step)))
@@ -48,12 +49,12 @@ def test_periodic_checkpoints_round_trip_and_prune(tmp_path):
     with pytest.raises(ValueError, match="no checkpoint 1"):
         ckpt.restore(_state(0.0), step=1)
     ckpt.close()
-    reopened = checkpoint.TrainCheckpointer(tmp_path / "task", CONFIG)
+    reopened = train_checkpoint.TrainCheckpointer(tmp_path / "task", CONFIG)
     _assert_trees_equal(reopened.restore(_state(0.0)), _state(3.0))
 
 
 def test_best_checkpoint_keeps_params_and_metrics(tmp_path):
-    ckpt = checkpoint.TrainCheckpointer(tmp_path, CONFIG)
+    ckpt = train_checkpoint.TrainCheckpointer(tmp_path, CONFIG)
     assert ckpt.best() is None
     ckpt.save_best(4, _state(4.0)["params"], {"val_loss": 0.5, "goal_auc": None})
     ckpt.save_best(8, _state(8.0)["params"], {"val_loss": 0.25, "goal_auc": 0.9})
@@ -63,19 +64,19 @@ def test_best_checkpoint_keeps_params_and_metrics(tmp_path):
 
 
 def test_model_config_mismatch_is_a_clear_error(tmp_path):
-    ckpt = checkpoint.TrainCheckpointer(tmp_path, CONFIG)
+    ckpt = train_checkpoint.TrainCheckpointer(tmp_path, CONFIG)
     ckpt.save(1, _state(1.0))
     other = dataclasses.replace(CONFIG, hidden=64, dropout_rate=0.25)
     with pytest.raises(ValueError, match=r"hidden: 32 != 64.*dropout_rate: 0.5 != 0.25"):
-        checkpoint.TrainCheckpointer(tmp_path, other)
+        train_checkpoint.TrainCheckpointer(tmp_path, other)
     # the per-step copy is checked too, even when the directory's file is gone
     os.remove(tmp_path / checkpoint.MODEL_CONFIG_FILE)
     with pytest.raises(ValueError, match="does not match.*hidden: 32 != 64"):
-        checkpoint.TrainCheckpointer(tmp_path, other).restore(_state(0.0))
+        train_checkpoint.TrainCheckpointer(tmp_path, other).restore(_state(0.0))
 
 
 def test_truncated_checkpoint_is_a_clear_error(tmp_path):
-    ckpt = checkpoint.TrainCheckpointer(tmp_path, CONFIG)
+    ckpt = train_checkpoint.TrainCheckpointer(tmp_path, CONFIG)
     ckpt.save(1, _state(1.0))
     step_dir = tmp_path / "latest" / "1" / "state"
     data_files = [p for p in step_dir.rglob("*") if p.is_file() and p.parent.name == "d"]
@@ -97,9 +98,10 @@ KILLED_SAVE = textwrap.dedent("""
     import jax.numpy as jnp
     from orbax.checkpoint._src.path import async_path
     from nerp_jax import checkpoint
+    from train import checkpoint as train_checkpoint
     from nerp_jax.models import ModelConfig
 
-    ckpt = checkpoint.TrainCheckpointer(sys.argv[1], ModelConfig())
+    ckpt = train_checkpoint.TrainCheckpointer(sys.argv[1], ModelConfig())
     ckpt.save(1, {"w": jnp.ones(3)})
     rename = async_path.rename
 
@@ -121,7 +123,7 @@ def test_save_killed_before_commit_leaves_latest_intact(tmp_path):
     assert proc.returncode == -9, proc.stderr[-2000:]
     entries = sorted(p.name for p in (tmp_path / "latest").iterdir())
     assert any("tmp" in name for name in entries), entries  # the killed save's leftovers
-    ckpt = checkpoint.TrainCheckpointer(tmp_path, ModelConfig())
+    ckpt = train_checkpoint.TrainCheckpointer(tmp_path, ModelConfig())
     assert ckpt.latest_step() == 1
     np.testing.assert_array_equal(ckpt.restore({"w": jnp.zeros(3)})["w"], np.ones(3))
     assert not [p for p in (tmp_path / "latest").iterdir() if "tmp" in p.name]

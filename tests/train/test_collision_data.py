@@ -127,6 +127,7 @@ def test_config_validation():
         cd.CollisionDataConfig(collide_fraction=1.5)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_parallel_workers_write_the_same_dataset(tmp_path):
     config = cd.CollisionDataConfig(seed=2, num_points=8)

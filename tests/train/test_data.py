@@ -178,6 +178,7 @@ def test_demo_resume_equals_uninterrupted(demo_dir, tmp_path, monkeypatch):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_mjx_observer_agrees_with_c(demo_dir):
     config = dataclasses.replace(DEMO_CONFIG, observer="mjx")

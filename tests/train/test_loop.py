@@ -16,8 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nerp_jax import checkpoint
-from train import loop, main, synthetic
+from train import checkpoint as train_checkpoint
+from train import loop, main
+from tests.train import synthetic
 from train.config import LossConfig, OptimConfig
 
 REPO = Path(__file__).resolve().parents[2]
@@ -89,6 +90,7 @@ def test_map_batches_does_not_depend_on_batch_size():
         np.testing.assert_allclose(out["s"], expected)
 
 
+@pytest.mark.slow
 def test_tiny_training_lowers_the_loss_and_logs(uninterrupted, workdir):
     directory = workdir / "uninterrupted"
     train, val = _records(directory, "train"), _records(directory, "val")
@@ -147,6 +149,7 @@ def _fit_linear(directory, core_data):
                     seed=CONFIG.seed, directory=directory, model_config=CONFIG.model)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_sigkilled_run_resumes_to_the_uninterrupted_params(workdir, core_data):
     directory = workdir / "killed"
@@ -162,7 +165,7 @@ def test_sigkilled_run_resumes_to_the_uninterrupted_params(workdir, core_data):
     assert proc.returncode == -9, stderr[-3000:]
     killed_steps = [r["step"] for r in _records(directory, "train")]
     assert killed_steps[-1] == KILL_AT  # steps 7..9 ran but were never checkpointed
-    assert checkpoint.TrainCheckpointer(directory, CONFIG.model).latest_step() == 6
+    assert train_checkpoint.TrainCheckpointer(directory, CONFIG.model).latest_step() == 6
     resumed = _fit_linear(directory, core_data)
     assert int(resumed.state.step) == int(uninterrupted.state.step) == 6 * 10
     for a, b in zip(jax.tree_util.tree_leaves(resumed.state),
@@ -178,6 +181,7 @@ def test_sigkilled_run_resumes_to_the_uninterrupted_params(workdir, core_data):
     assert train_b[-1]["loss"] < train_b[0]["loss"]  # it did learn something
 
 
+@pytest.mark.slow
 def test_collision_net_training_lowers_its_loss(workdir):
     data = main.load_task_data("collision", dataclasses.replace(CONFIG.data,
                                                                 data_dir=str(workdir / "data")))

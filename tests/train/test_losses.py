@@ -12,7 +12,8 @@ import pytest
 
 from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import NeRPCore
-from train import losses, synthetic
+from train import losses
+from tests.train import synthetic
 from train.config import LossConfig
 
 CONFIG = LossConfig(num_perturbed=3)

@@ -11,9 +11,11 @@ import numpy as np
 import pytest
 
 from nerp_jax import checkpoint
+from train import checkpoint as train_checkpoint
 from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
 from train import config as config_lib
-from train import main, synthetic
+from train import main
+from tests.train import synthetic
 from train.config import TrainConfig
 
 
@@ -62,6 +64,7 @@ def finished_run(tmp_path_factory):
     return config, main.run(config)
 
 
+@pytest.mark.slow
 def test_run_trains_both_tasks_and_exports_the_best(finished_run):
     config, summary = finished_run
     run_dir = Path(config.run_dir)
@@ -78,7 +81,7 @@ def test_run_trains_both_tasks_and_exports_the_best(finished_run):
         "selection_accuracy", "delta_l2_goal", "goal_auc"}
     params, model_config = checkpoint.load_model(run_dir / main.MODEL_DIR, config.model)
     assert model_config == config.model
-    best = checkpoint.TrainCheckpointer(run_dir / "core", config.model).restore_best(
+    best = train_checkpoint.TrainCheckpointer(run_dir / "core", config.model).restore_best(
         params["core"])
     assert config.export_dtype == "bfloat16"  # the export is the best params, rounded
     for a, b in zip(jax.tree_util.tree_leaves(params["core"]), jax.tree_util.tree_leaves(best)):
@@ -102,6 +105,7 @@ def test_rerun_resumes_and_changed_config_is_refused(finished_run):
                                      data=dataclasses.replace(config.data, data_dir="missing")))
 
 
+@pytest.mark.slow
 def test_collision_is_also_validated_on_planner_queries(finished_run, tmp_path):
     config, _ = finished_run
     data = dataclasses.replace(config.data, generate_if_missing=True, collision_query_problems=2,
@@ -123,6 +127,7 @@ def test_collision_is_also_validated_on_planner_queries(finished_run, tmp_path):
             data, collision_query_problems=-1)))
 
 
+@pytest.mark.slow
 def test_init_model_stands_in_for_an_untrained_task(finished_run, tmp_path):
     config, _ = finished_run
     shipped = str(Path(config.run_dir) / main.MODEL_DIR)

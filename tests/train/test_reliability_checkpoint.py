@@ -27,7 +27,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from nerp_jax import checkpoint
-from train import synthetic
+from train import checkpoint as train_checkpoint
+from tests.train import synthetic
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = synthetic.TINY_MODEL
@@ -131,9 +132,9 @@ def test_model_from_another_config_is_refused(exported, tmp_path):
             checkpoint.load_model(copy)
     # a training directory of another config
     task = tmp_path / "task"
-    checkpoint.TrainCheckpointer(task, CONFIG).save(1, {"w": jnp.ones(2)})
+    train_checkpoint.TrainCheckpointer(task, CONFIG).save(1, {"w": jnp.ones(2)})
     with pytest.raises(ValueError, match="hidden: 32 != 64"):
-        checkpoint.TrainCheckpointer(task, other)
+        train_checkpoint.TrainCheckpointer(task, other)
 
 
 @pytest.mark.parametrize("text", ["", "[1, 2]", '{"hidden": "wide"}', '{"sa1_widths": 3}',
@@ -150,7 +151,7 @@ def test_malformed_model_config_is_a_named_error(exported, tmp_path, text):
     task.mkdir()
     (task / checkpoint.MODEL_CONFIG_FILE).write_bytes(text.encode("latin-1"))
     with pytest.raises(ValueError, match="model config"):
-        checkpoint.TrainCheckpointer(task, CONFIG)
+        train_checkpoint.TrainCheckpointer(task, CONFIG)
 
 
 @pytest.mark.parametrize("text", ["[]", "{}", '{"storage_dtype": 16}', "not json",
@@ -173,7 +174,7 @@ def test_damaged_training_checkpoint_is_an_error_or_restores_exactly(tmp_path_fa
     root = tmp_path_factory.mktemp("train_ckpt")
     state = {"step": jnp.int32(3), "params": {"w": jnp.arange(12.0).reshape(3, 4)},
              "opt": {"acc": jnp.full((3, 4), 0.5)}}
-    ckpt = checkpoint.TrainCheckpointer(root, CONFIG)
+    ckpt = train_checkpoint.TrainCheckpointer(root, CONFIG)
     ckpt.save(3, state)
     ckpt.close()
     # chunk files have random names: order them by folder and size, draw an index
@@ -185,7 +186,7 @@ def test_damaged_training_checkpoint_is_an_error_or_restores_exactly(tmp_path_fa
     TRIED[f"train/{how}"] += 1
     template = jax.tree_util.tree_map(jnp.zeros_like, state)
     try:
-        reopened = checkpoint.TrainCheckpointer(root, CONFIG)
+        reopened = train_checkpoint.TrainCheckpointer(root, CONFIG)
         step = reopened.latest_step()
         restored = reopened.restore(template) if step is not None else None
     except ValueError as err:
@@ -201,7 +202,7 @@ def test_damaged_training_checkpoint_is_an_error_or_restores_exactly(tmp_path_fa
 
 def test_flipped_byte_in_a_training_checkpoint_is_detected(tmp_path):
     state = {"w": jnp.arange(4096.0)}
-    ckpt = checkpoint.TrainCheckpointer(tmp_path, CONFIG)
+    ckpt = train_checkpoint.TrainCheckpointer(tmp_path, CONFIG)
     ckpt.save(1, state)
     ckpt.save_best(1, state, {"val_loss": 1.0})
     for kind in ("latest", "best"):
@@ -221,9 +222,10 @@ SAVE_FOREVER = textwrap.dedent("""
     import sys
     import jax.numpy as jnp
     from nerp_jax import checkpoint
-    from train import synthetic
+    from train import checkpoint as train_checkpoint
+    from tests.train import synthetic
 
-    ckpt = checkpoint.TrainCheckpointer(sys.argv[1], synthetic.TINY_MODEL, max_to_keep=2)
+    ckpt = train_checkpoint.TrainCheckpointer(sys.argv[1], synthetic.TINY_MODEL, max_to_keep=2)
     step = (ckpt.latest_step() or 0) + 1
     while True:
         ckpt.save(step, {"step": jnp.int32(step), "w": jnp.full((64, 64), float(step))})
@@ -236,8 +238,9 @@ EXPORT_FOREVER = textwrap.dedent("""
     import jax
     import numpy as np
     from nerp_jax import checkpoint
+    from train import checkpoint as train_checkpoint
     from nerp_jax.models import init_params
-    from train import synthetic
+    from tests.train import synthetic
 
     # the tiny model's structure without running its initialisation (no compile)
     shapes = jax.eval_shape(lambda: init_params(jax.random.key(0), synthetic.TINY_MODEL))
@@ -273,6 +276,7 @@ def _run_and_kill(script: str, directory: Path, after_lines: int, delay: float) 
     return last
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_training_saves_killed_at_random_moments_keep_a_valid_latest(tmp_path):
     """Kill the saving process at several moments inside a save; every reopen finds a
@@ -286,7 +290,7 @@ def test_training_saves_killed_at_random_moments_keep_a_valid_latest(tmp_path):
         reported = max(reported, last)
         if [p for p in (tmp_path / "latest").iterdir() if "tmp" in p.name]:
             TRIED["train/killed inside a save"] += 1  # its unfinished step is left behind
-        ckpt = checkpoint.TrainCheckpointer(tmp_path, CONFIG)
+        ckpt = train_checkpoint.TrainCheckpointer(tmp_path, CONFIG)
         step = ckpt.latest_step()
         assert step is not None and step >= reported
         restored = ckpt.restore({"step": jnp.int32(0), "w": jnp.zeros((64, 64))})
@@ -297,6 +301,7 @@ def test_training_saves_killed_at_random_moments_keep_a_valid_latest(tmp_path):
         TRIED["train/killed save"] += 1
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_export_killed_at_random_moments_keeps_a_loadable_model(tmp_path):
     """An export killed mid-write leaves the previous complete model in place."""

@@ -24,8 +24,10 @@ import numpy as np
 import pytest
 
 from nerp_jax import checkpoint
+from train import checkpoint as train_checkpoint
 from train import data as data_lib
-from train import loop, main, synthetic
+from train import loop, main
+from tests.train import synthetic
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = dict(os.environ, PYTHONPATH=str(REPO))
@@ -69,6 +71,7 @@ def _records(path: Path, kind: str) -> list[dict]:
     return [r for r in map(json.loads, path.read_text().splitlines()) if r["kind"] == kind]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(420)
 def test_sigkilled_training_resumes_to_the_uninterrupted_params(tmp_path):
     """The killed run is a separate process; the uninterrupted run and the rerun of the
@@ -89,7 +92,7 @@ def test_sigkilled_training_resumes_to_the_uninterrupted_params(tmp_path):
     assert victim.returncode == -signal.SIGKILL, stderr[-3000:]
     # killed mid-run: steps after the last checkpoint ran and were lost, nothing exported
     logged = [r["step"] for r in _records(killed / "core" / loop.METRICS_FILE, "train")]
-    latest = checkpoint.TrainCheckpointer(killed / "core", synthetic.TINY_MODEL).latest_step()
+    latest = train_checkpoint.TrainCheckpointer(killed / "core", synthetic.TINY_MODEL).latest_step()
     assert logged[-1] >= KILL_AT > latest > 0
     assert not (killed / "model").exists()
     main.main(_train_cmd(killed, data_dir))  # rerun the same command
@@ -100,8 +103,8 @@ def test_sigkilled_training_resumes_to_the_uninterrupted_params(tmp_path):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
     # the final training state (params and optimiser) and the log match too
     template = _state_template()
-    state_a = checkpoint.TrainCheckpointer(killed / "core", synthetic.TINY_MODEL).restore(template)
-    state_b = checkpoint.TrainCheckpointer(straight / "core", synthetic.TINY_MODEL).restore(template)
+    state_a = train_checkpoint.TrainCheckpointer(killed / "core", synthetic.TINY_MODEL).restore(template)
+    state_b = train_checkpoint.TrainCheckpointer(straight / "core", synthetic.TINY_MODEL).restore(template)
     assert int(state_a.step) == int(state_b.step) == 30
     for x, y in zip(jax.tree_util.tree_leaves(state_a), jax.tree_util.tree_leaves(state_b)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
@@ -160,6 +163,7 @@ def dataset_hash(path: Path) -> str:
     return digest.hexdigest()
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_sigkilled_dataset_generation_resumes_to_the_same_dataset(tmp_path):
     straight, killed, timed = tmp_path / "straight", tmp_path / "killed", tmp_path / "timed"

@@ -14,7 +14,9 @@ import jax
 import numpy as np
 import pytest
 
-from train import loop, main, sharding, synthetic
+from train import loop, main, sharding
+
+from tests.train import synthetic
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = synthetic.tiny_train_config("unused", "unused")
@@ -52,6 +54,7 @@ TWO_DEVICES = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_one_and_two_devices_agree(tmp_path):
     synthetic.write_tiny_datasets(str(tmp_path / "data"))
