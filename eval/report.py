@@ -17,7 +17,8 @@ A results file is one JSON object of one of three kinds:
   bench_collision {"results": [...]}, the records `eval.bench_collision --out` writes;
   table           {"columns": [...], "rows": [[...], ...]}: a benchmark table as printed.
 Every kind may carry `measured_on` (YYYY-MM-DD), `device`, `command`, `commit` and
-`source` (where transcribed numbers came from; absent for a run's own output).
+`source` (where transcribed numbers came from, or "measured ..." for numbers a run printed;
+absent for a run's own output).
 """
 
 from __future__ import annotations
@@ -218,7 +219,8 @@ def sources_line(files: Sequence[ResultFile]) -> str:
     parts = []
     for f in files:
         note = f"`{RESULTS_DIR.as_posix()}/{f.name}.json` ({f.measured_on}, {f.device}"
-        parts.append(note + ("; transcribed)" if f.source else ")"))
+        transcribed = bool(f.source) and not f.source.startswith("measured")
+        parts.append(note + ("; transcribed)" if transcribed else ")"))
     return "Source: " + "; ".join(parts) + "."
 
 
@@ -440,6 +442,10 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "u-xi-bands": CopyTable("u_xi_bands_cpu"),
     "training": CopyTable("training_validation"),
     "bench-plan": CopyTable("bench_plan_h100"),
+    "bench-plan-cpu": CopyTable("bench_plan_cpu"),
+    "bench-plan-batch-cpu": CopyTable("bench_plan_batch_cpu"),
+    "first-call-cpu": CopyTable("first_call_cpu"),
+    "quick-start-cpu": CopyTable("quick_start_cpu"),
     "bench-settle": CopyTable("bench_settle"),
     "bench-observe": CopyTable("bench_observe_cpu"),
 }
