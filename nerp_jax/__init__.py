@@ -10,7 +10,7 @@ from nerp_jax.compile_cache import enable_default_cache
 from nerp_jax.alignment import align, object_features
 from nerp_jax.baselines import (BaselineConfig, heuristic_plan, plan_baseline,
                                 plan_baseline_batch, random_plan)
-from nerp_jax.graph import node_features, scene_graph
+from nerp_jax.graph import SceneGraph, node_features, scene_graph, scene_graph_from_nodes
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore, init_params
 from nerp_jax.planner import PlanConfig, PlanResult, check_inputs, plan, plan_batch
 from nerp_jax.types import Observation, make_observation
@@ -18,8 +18,9 @@ from nerp_jax.types import Observation, make_observation
 COMPILE_CACHE_DIR = enable_default_cache()
 
 __all__ = [
-    "BaselineConfig", "CollisionNet", "ModelConfig", "NeRPCore", "Observation", "PlanConfig",
-    "PlanResult", "align", "check_inputs", "heuristic_plan", "init_params", "make_observation",
-    "node_features", "object_features", "plan", "plan_baseline", "plan_baseline_batch", "plan_batch",
-    "random_plan", "scene_graph",
+    "BaselineConfig", "CollisionNet", "ModelConfig", "NeRPCore", "Observation",
+    "PlanConfig", "PlanResult", "SceneGraph", "align", "check_inputs", "heuristic_plan",
+    "init_params", "make_observation", "node_features", "object_features", "plan",
+    "plan_baseline", "plan_baseline_batch", "plan_batch", "random_plan", "scene_graph",
+    "scene_graph_from_nodes",
 ]
