@@ -29,7 +29,6 @@ Decisions where the paper is silent:
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 
 import flax
@@ -258,7 +257,7 @@ def plan(params, current: Observation, target: Observation, key: jax.Array,
 
 def plan_batch(params, current: Observation, target: Observation, keys: jax.Array,
                config: PlanConfig = PlanConfig(), horizon=None, avoid=None) -> PlanResult:
-    """`plan` for M problems at once (jax.vmap of the jitted core). Jitted.
+    """`plan` for M problems at once, their imagined steps in lockstep. Jitted.
 
     Args:
       current, target: Observations with a leading problem axis (points f32[M,N,P,3]).

@@ -108,7 +108,9 @@ def diagnose(current: Observation, target: Observation, aligned: bool, xp=jnp) -
     Leading batch axes are allowed. Returns a dict of arrays: per side, bool[] flags
     `<side>_nonfinite_points`, `_nonfinite_colors`, `_color_range`, `_far`, `_no_objects`
     and the bool[..., N] map `<side>_empty`; the object counts int[...] of both sides;
-    and bool[] `mask_mismatch` (aligned inputs only). `first_error` turns it into a message.
+    bool[] `count_mismatch`, and bool[] `mask_mismatch` (aligned inputs only). Every bool
+    entry is a check that failed where it is True (callers may add more, e.g.
+    `params_nonfinite`); `first_error` turns the first into a message.
     """
     out = {}
     for side, obs in zip(SIDES, (current, target)):
@@ -122,6 +124,7 @@ def diagnose(current: Observation, target: Observation, aligned: bool, xp=jnp) -
         out[f"{side}_no_objects"] = xp.any(out[f"{side}_count"] == 0)
         extent = xp.ptp(xp.where(valid, obs.points, 0.0), axis=-2).max(-1)  # [..., N]
         out[f"{side}_empty"] = obs.mask & (extent < MIN_OBJECT_EXTENT)
+    out["count_mismatch"] = xp.any(out["current_count"] != out["target_count"])
     out["mask_mismatch"] = xp.any(current.mask != target.mask) if aligned else xp.bool_(False)
     return out
 
@@ -145,7 +148,7 @@ def first_error(diag: dict) -> str | None:
             slot = np.argwhere(diag[f"{side}_empty"])[0].tolist()
             return (f"{side} object at index {slot} is empty (all its points coincide, e.g. "
                     "a single point)")
-    if np.any(diag["current_count"] != diag["target_count"]):
+    if diag["count_mismatch"]:
         return (f"current and target have different object counts: "
                 f"{np.atleast_1d(diag['current_count']).tolist()} vs "
                 f"{np.atleast_1d(diag['target_count']).tolist()}")
@@ -171,11 +174,7 @@ def raise_on_device(diag: dict) -> None:
     call with these few small arrays). The error reaches the caller as a
     `jax.errors.JaxRuntimeError` holding the ValueError's message.
     """
-    flags = [jnp.any(v) for k, v in diag.items() if k.endswith(
-        ("_nonfinite_points", "_nonfinite_colors", "_color_range", "_far", "_no_objects",
-         "_empty", "_mismatch", "params_nonfinite", "horizon_range"))]
-    flags.append(jnp.any(diag["current_count"] != diag["target_count"]))
-    bad = jnp.any(jnp.stack(flags))
+    bad = jnp.any(jnp.stack([jnp.any(v) for v in diag.values() if v.dtype == jnp.bool_]))
     jax.lax.cond(bad, lambda d: jax.debug.callback(_raise_first_error, d), lambda d: None,
                  diag)
 
@@ -265,16 +264,12 @@ def params_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack(flags)) if flags else jnp.bool_(True)
 
 
-def _check_horizon_type(horizon) -> None:
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
-        raise ValueError(f"horizon must be an int or None, got {type(horizon).__name__}")
-
-
 def check_horizon(horizon, max_horizon: int) -> int:
     """Returns horizon as int in [1, max_horizon], or 0 for None (use the config's rule)."""
     if horizon is None:
         return 0
-    _check_horizon_type(horizon)
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
+        raise ValueError(f"horizon must be an int or None, got {type(horizon).__name__}")
     if not 1 <= int(horizon) <= max_horizon:
         raise ValueError(f"horizon must lie in [1, {max_horizon}], got {horizon}")
     return int(horizon)
