@@ -10,7 +10,6 @@ from collections import OrderedDict
 import jax
 import numpy as np
 
-from nerp_jax.compile_cache import enable_compilation_cache  # noqa: F401 (re-exported)
 
 # Low XLA optimisation: compiles about 4x faster, steps slower.
 FAST_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0,

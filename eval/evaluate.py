@@ -21,7 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from envs import cli
-from envs.mjx_programs import enable_compilation_cache
+from nerp_jax.compile_cache import enable_compilation_cache
 from envs.objects import SPLITS
 from envs.problems import Problem
 from eval import closed_loop, metrics, planners

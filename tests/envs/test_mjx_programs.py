@@ -11,6 +11,7 @@ import pytest
 
 from envs import mjx_programs
 from envs.mjx_programs import cached_programs, compiled_program, signature
+from nerp_jax import compile_cache
 
 
 def test_programs_are_shared_by_argument_signature():
@@ -44,7 +45,8 @@ def test_cache_drops_least_recently_used(monkeypatch):
 
 _CACHE_PROBE = """
 import sys, jax, jax.numpy as jnp
-from envs.mjx_programs import compiled_program, enable_compilation_cache
+from envs.mjx_programs import compiled_program
+from nerp_jax.compile_cache import enable_compilation_cache
 events = []
 jax.monitoring.register_event_listener(lambda name, **kw: events.append(name))
 enable_compilation_cache(sys.argv[1], min_compile_seconds=0.0)
@@ -71,6 +73,6 @@ def test_persistent_cache_serves_a_second_process(tmp_path):
 def test_cache_directory_must_be_a_directory(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(ValueError, match="not a directory"):
-        mjx_programs.enable_compilation_cache(str(tmp_path / "file"))
+        compile_cache.enable_compilation_cache(str(tmp_path / "file"))
     with pytest.raises(ValueError, match="min_compile_seconds"):
-        mjx_programs.enable_compilation_cache(str(tmp_path / "d"), min_compile_seconds=-1)
+        compile_cache.enable_compilation_cache(str(tmp_path / "d"), min_compile_seconds=-1)
