@@ -7,7 +7,7 @@ For every dataset and planner preset (`nerp_jax.PlanConfig.paper/gpu/cpu`: the p
 object and the layers' dtype u_xi plans with) it prints accuracy, precision and recall at
 probability 0.5, the accuracy within 5 mm of contact and farther, and the accuracy per
 band of exact signed distance. Datasets are the synthetic contact pairs of
-`train.collision_data` or the planner's queries of `train.problem_pairs`
+`train.data.collision` or the planner's queries of `train.data.problem_pairs`
 (`python -m train.data problem_pairs`).
 """
 

@@ -2,14 +2,14 @@
 
     python -m eval.bench_executor [--problems 100] [--objects 5] [--executor-config.backend c|mjx]
 
-For each test-split problem of evaluation seed `--seed` (eval.closed_loop.make_problems),
+For each test-split problem of evaluation seed `--seed` (envs.world.suites.make_problems),
 the model-based expert solves it with the teleport-and-settle protocol; every one of its
 moves (state before, moved object, settled placement) is then executed by the simulated
 Panda from that same state (moves are independent: an executor failure does not change
 the next move's start). Reported: executed actions ending within 1 cm (and 5 mm) of the
 planned placement, failures by reason, placement error, seconds per action. The "c"
 backend runs the moves one by one; "mjx" runs `--batch` moves (of several problems, one
-compiled program for all, envs.mjx_stack) in one vmapped rollout (GPU). Seconds per
+compiled program for all, envs.physics.mjx_stack) in one vmapped rollout (GPU). Seconds per
 action are each batch's wall time over its moves, the first batch's compile included.
 """
 
@@ -21,8 +21,12 @@ import time
 
 import numpy as np
 
-from envs import cli, executor, expert, scene as scene_lib, settle
-from eval.closed_loop import make_problems
+from envs import cli
+from envs.robot import executor
+from envs.expert import solver as expert
+from envs.world import scene as scene_lib
+from envs.physics import settle
+from envs.world.suites import make_problems
 
 
 def expert_moves(problem, scene) -> list[tuple[np.ndarray, int, np.ndarray]]:

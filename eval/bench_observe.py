@@ -1,4 +1,4 @@
-"""Time of one overhead-camera observation in C MuJoCo (`envs.camera.observe_c`), casting
+"""Time of one overhead-camera observation in C MuJoCo (`envs.world.camera.observe_c`), casting
 only the pixels near objects (the default) against casting every pixel's ray.
 
     python -m eval.bench_observe                 # 128x96 and 256x192, 5 and 8 objects
@@ -6,7 +6,7 @@ only the pixels near objects (the default) against casting every pixel's ray.
 
 Each row observes the start arrangement of `--scenes` unseen problems in turn (as the
 closed loop does, one scene after another), after one untimed pass; the time is the mean
-per observation. Both columns give the same observation (tests/envs/test_camera.py).
+per observation. Both columns give the same observation (tests/envs/world/test_camera.py).
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ import time
 import numpy as np
 
 from envs import cli
-from envs.camera import CameraConfig, observe_c
-from envs.problems import generate_problem
-from envs.scene import build_scene
+from envs.world.camera import CameraConfig, observe_c
+from envs.world.problems import generate_problem
+from envs.world.scene import build_scene
 
 
 def time_observations(scenes, config: CameraConfig, cast_all_rays: bool) -> float:

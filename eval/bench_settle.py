@@ -6,7 +6,7 @@ Each candidate moves one object of an n-object problem to a random table spot; e
 candidate is simulated for exactly `--steps` steps (no early exit, so batches are
 comparable), plus the reachability IK. Compile time is the first call's extra cost;
 "next scene" times the same batch for another problem with the same object count, which
-reuses the compiled MJX program (envs.mjx_stack). "why invalid" counts the reasons.
+reuses the compiled MJX program (envs.physics.mjx_stack). "why invalid" counts the reasons.
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ import jax
 import numpy as np
 
 from envs import cli
-from envs.problems import generate_problem
-from envs.scene import build_scene
-from envs.settle import REASON_NAMES, SettleConfig, settle_placements
+from envs.world.problems import generate_problem
+from envs.world.scene import build_scene
+from envs.physics.settle import REASON_NAMES, SettleConfig, settle_placements
 
 
 def random_candidates(problem, batch: int, rng: np.random.Generator) -> np.ndarray:

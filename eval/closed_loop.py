@@ -13,7 +13,7 @@ where it was and, as the paper does for failed executions, h is not decremented,
 collision-free candidate costs one step of budget.
 
 With `LoopConfig.executor="panda"` the planned action is executed by the simulated Panda
-instead (envs.executor: top-down grasp from the object's geometry, the lowest-cost
+instead (envs.robot.executor: top-down grasp from the object's geometry, the lowest-cost
 reachable placement among the planner's delta and its placement points, finger-contact
 hold, release and settle). An execution that fails (unreachable, too wide, grasp slipped,
 dropped early, arm collided, NaN) counts like a rejected placement: h is not decremented
@@ -30,8 +30,8 @@ up to `plan_batch` problems at once (`jax.vmap` of the jitted planner), padded o
 next power of two; each problem draws its own planner keys and depth noise, so its
 episode is the same whatever the batch. Observations and the teleport settles run per
 problem in C MuJoCo. The Panda executions of one plan call run
-together (envs.executor.execute_many: with the MJX backend, one vmapped rollout over the
-problems' scenes, which share one compiled program, envs.mjx_stack).
+together (envs.robot.executor.execute_many: with the MJX backend, one vmapped rollout over the
+problems' scenes, which share one compiled program, envs.physics.mjx_stack).
 """
 
 from __future__ import annotations
@@ -47,15 +47,13 @@ import jax
 import numpy as np
 import tyro
 
-from envs import camera, cli, expert, plan_length, problems, scene as scene_lib, settle
-from envs import executor as panda_executor
+from envs.world import camera, problems, scene as scene_lib
+from envs import cli
+from envs.expert import solver as expert, plan_length
+from envs.physics import settle
+from envs.robot import executor as panda_executor
 from eval.metrics import Episode, displacement_stats
 from nerp_jax.horizon import check_horizon_mode, horizon_steps, steps_per_object
-
-# Problem seeds of evaluation seed s are EVAL_SEED_BASE + s * SEED_STRIDE + i: far from the
-# training data's seed stream, and the test split's object families are unseen in training.
-EVAL_SEED_BASE = 10_000_000
-SEED_STRIDE = 100_000
 
 EXECUTORS = ("teleport", "panda")
 LEARNED_PLANNERS = ("nerp", "nerp_no_dropout", "nerp_no_selector", "nerp_no_goal_net")
@@ -99,7 +97,7 @@ class LoopConfig:
     camera: Annotated[Resolution, cli.flag("--camera")] = camera.CameraConfig()  # overhead camera model (128x96: the training data's; finer locates objects better)
     settle: settle.SettleConfig = dataclasses.field(
         default_factory=lambda: settle.SettleConfig(backend="c"))  # physics check
-    executor: Annotated[str, cli.flag("--executor")] = "teleport"  # "teleport" (paper protocol) or "panda" (envs.executor)
+    executor: Annotated[str, cli.flag("--executor")] = "teleport"  # "teleport" (paper protocol) or "panda" (envs.robot.executor)
     executor_config: panda_executor.ExecutorConfig = panda_executor.ExecutorConfig()  # its settings
     placement_fallbacks: Annotated[int, cli.flag("--placement-fallbacks")] = 4  # teleport: placement points tried, in cost order, when the physics rejects the planned delta (0: paper)
     avoid_failed_objects: bool = True  # Panda: an object whose execution moved nothing is not chosen again until the scene changes
@@ -128,20 +126,6 @@ class Trace:
     positions: list  # f64[n,3] true positions before each executed step and at the end
     moved: list  # int object moved at each executed step
     events: list  # one string per plan call: "moved", "rejected:<reason>", "no_candidate"
-
-
-def problem_seed(seed: int, index: int) -> int:
-    """Seed of test problem `index` of evaluation seed `seed`."""
-    return EVAL_SEED_BASE + seed * SEED_STRIDE + index
-
-
-def make_problems(seed: int, count: int, num_objects: int, first: int = 0,
-                  split: str = "test") -> list[problems.Problem]:
-    """Problems first .. first + count - 1 of one evaluation seed, of `split`'s objects
-    ("test": unseen objects, the evaluation; "train": the training objects in problems
-    the demonstrations never had, for tuning planner settings without the test set)."""
-    return [problems.generate_problem(problem_seed(seed, i), num_objects, split)
-            for i in range(first, first + count)]
 
 
 def _finish(planner, seed, index, problem, positions, steps, plan_time, failure,
@@ -415,7 +399,7 @@ class PandaRequest(NamedTuple):
 def _execute_panda(requests, scenes, positions, budget, failed, steps, failure, traces,
                    config, plan_rows: int = 1):
     """The Panda executes the planned actions `requests` (PandaRequest) of several problems
-    in one call (envs.executor.execute_many: one MJX rollout for all): the delta first, then
+    in one call (envs.robot.executor.execute_many: one MJX rollout for all): the delta first, then
     the placement points (`_placements`). `plan_rows` is the plan call's padded batch size.
     Returns, per request, whether the execution moved anything (a success, or a failure
     that left an object elsewhere)."""

@@ -22,8 +22,9 @@ from tqdm import tqdm
 
 from envs import cli
 from nerp_jax.compile_cache import enable_compilation_cache
-from envs.objects import SPLITS
-from envs.problems import Problem
+from envs.world.objects import SPLITS
+from envs.world.problems import Problem
+from envs.world import suites
 from eval import closed_loop, metrics, planners
 from nerp_jax.horizon import horizon_steps
 from nerp_jax.planner import PlanConfig
@@ -106,7 +107,7 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
                     key: jax.Array | None = None, *, first_problem: int = 0, model=None,
                     progress=None) -> tuple[list[metrics.Episode], list[closed_loop.Trace]]:
     """Runs `planner` in the closed loop on problems you made (e.g. with
-    `envs.problems.generate_problem(seed, n, shapes=[envs.objects.load_mesh_shape(path),
+    `envs.world.problems.generate_problem(seed, n, shapes=[envs.world.objects.load_mesh_shape(path),
     ...])`), with the settings `python -m eval.rollout` runs with (`config`: its plan
     preset and overrides, goal tolerance and snap radius, pair retry, `config.loop`).
 
@@ -121,7 +122,7 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
         n objects) plans its t-th call with fold_in(fold_in(fold_in(key, n), id), t), so
         its episode does not depend on `config.loop.plan_batch` or the other problems;
         eval.rollout's problem i of seed s is run_closed_loop on
-        eval.closed_loop.make_problems(s, ...) with seed s and first_problem its offset.
+        envs.world.suites.make_problems(s, ...) with seed s and first_problem its offset.
       first_problem: the id of the first problem.
       model: (params, ModelConfig) as nerp_jax.checkpoint.load_model returns them (None:
         load `config.checkpoint`; the expert needs none).
@@ -212,7 +213,7 @@ def _json_lines(path):
 
 
 def _draw_strip(path, problem, trace: closed_loop.Trace, title: str):
-    from envs import render
+    from envs.world import render
 
     panels = [dict(problem=problem, positions=problem.start_pos, title="current"),
               dict(problem=problem, positions=problem.goal_pos, title="target")]
@@ -254,7 +255,7 @@ def evaluate(config: EvalConfig) -> dict:
                 bar.update(min(len(done), config.problems) * budget[n])
                 for first in range(first_problem + len(done), end, config.chunk):
                     count = min(config.chunk, end - first)
-                    problem_list = closed_loop.make_problems(seed, count, n, first,
+                    problem_list = suites.make_problems(seed, count, n, first,
                                                              config.split)
                     episodes, traces = run_closed_loop(
                         problem_list, name, config, seed, first_problem=first,

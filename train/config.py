@@ -28,7 +28,7 @@ class DataConfig:
     min_objects: int = 0  # fewest objects per generated problem (0: all have num_objects)
     collision_train_pairs: int = 200000  # object pairs in the generated collision train split
     collision_test_pairs: int = 10000  # object pairs in the generated collision test split
-    collision_query_problems: int = 100  # test problems whose planner-query pairs (train.problem_pairs) also validate u_xi (0: none)
+    collision_query_problems: int = 100  # test problems whose planner-query pairs (train.data.problem_pairs) also validate u_xi (0: none)
     data_seed: int = 0  # seed of dataset generation (the test split has its own seed stream)
     backend: str = "c"  # physics of demonstration generation: "c" (C MuJoCo) or "mjx" (GPU)
     workers: int = 1  # processes generating dataset shards in parallel

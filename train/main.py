@@ -64,14 +64,14 @@ def ensure_dataset(task: str, split: str, data: DataConfig, progress: bool) -> P
         data_lib.generate_demos(str(path), demo_config, count, progress=progress,
                                 workers=data.workers)
     elif split == "queries":
-        from train.problem_pairs import ProblemPairsConfig, generate_problem_pairs
+        from train.data.problem_pairs import ProblemPairsConfig, generate_problem_pairs
 
         pairs_config = ProblemPairsConfig(seed=data.data_seed, num_objects=data.num_objects,
                                           min_objects=data.min_objects or data.num_objects)
         generate_problem_pairs(str(path), pairs_config, data.collision_query_problems,
                                progress=progress, workers=data.workers)
     else:
-        from train.collision_data import CollisionDataConfig, generate_collision
+        from train.data.collision import CollisionDataConfig, generate_collision
 
         count = data.collision_train_pairs if split == "train" else data.collision_test_pairs
         generate_collision(str(path), CollisionDataConfig(seed=data.data_seed, split=split),
@@ -113,7 +113,7 @@ def _collision_arrays(path: Path, with_distance: bool) -> dict:
 
 def load_query_pairs(data: DataConfig, progress: bool = False) -> dict | None:
     """u_xi's second validation set: the planner's queries in `collision_query_problems`
-    test problems (`train.problem_pairs`), or None when that is 0."""
+    test problems (`train.data.problem_pairs`), or None when that is 0."""
     if data.collision_query_problems == 0:
         return None
     return _collision_arrays(ensure_dataset("collision", "queries", data, progress),

@@ -11,6 +11,7 @@ from nerp_jax.checkpoint import load_model
 from nerp_jax.collision_check import collision_logits
 from nerp_jax.planner import PlanConfig
 from train import data as data_lib
+from train.data import jobs as data_jobs
 
 
 def test_band_accuracy_matches_a_loop():
@@ -33,7 +34,7 @@ def test_band_accuracy_matches_a_loop():
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("pairs") / "problem_pairs"
-    data_lib.main(["problem_pairs", "--out", str(out), "--num-problems", "2",
+    data_jobs.main(["problem_pairs", "--out", str(out), "--num-problems", "2",
                    "--objects", "3", "--min-objects", "3", "--no-progress"])
     return str(out)
 

@@ -12,6 +12,7 @@ from eval.evaluate import EvalConfig, evaluate
 from eval.metrics import FAILURE_CAUSES
 from nerp_jax import checkpoint
 from tests.train import synthetic
+from envs.world import suites
 
 
 @pytest.fixture(scope="module")
@@ -110,8 +111,8 @@ def test_object_whose_execution_moved_nothing_is_avoided_until_the_scene_changes
         monkeypatch, avoid_failed):
     """Panda executions that move nothing put the object in the next plan's `avoid`; one
     that moves an object clears it (unless `avoid_failed_objects` is off)."""
-    from envs import executor as panda_executor
-    from envs.problems import generate_problem
+    from envs.robot import executor as panda_executor
+    from envs.world.problems import generate_problem
 
     problem = generate_problem(3, 2, "test")
     seen, pending = [], [0, 1]  # avoid masks the planner got; objects not at their goal
@@ -153,8 +154,8 @@ def test_object_whose_execution_moved_nothing_is_avoided_until_the_scene_changes
 def test_panda_executor_moves_or_keeps_the_budget():
     from types import SimpleNamespace
 
-    from envs.problems import generate_problem
-    from envs.scene import build_scene
+    from envs.world.problems import generate_problem
+    from envs.world.scene import build_scene
 
     problem = generate_problem(3, 2)
     scene = build_scene(problem)
@@ -191,8 +192,8 @@ def test_panda_executor_moves_or_keeps_the_budget():
 def test_teleport_falls_back_to_the_placement_points():
     from types import SimpleNamespace
 
-    from envs.problems import generate_problem
-    from envs.scene import build_scene
+    from envs.world.problems import generate_problem
+    from envs.world.scene import build_scene
 
     problem = generate_problem(3, 2)
     scene = build_scene(problem)
@@ -270,7 +271,7 @@ def test_rollout_seeds_flag_lists_the_seeds():
 
 
 def test_split_flag_picks_the_object_split_of_the_problems():
-    from envs.problems import generate_problem
+    from envs.world.problems import generate_problem
     from eval.rollout import parse_args
 
     assert parse_args([]).split == "test"
@@ -279,8 +280,8 @@ def test_split_flag_picks_the_object_split_of_the_problems():
         parse_args(["--split", "val"])
     names = {}
     for split in ("train", "test"):
-        problem = closed_loop.make_problems(1, 2, 3, first=1, split=split)[0]
-        reference = generate_problem(closed_loop.problem_seed(1, 1), 3, split)
+        problem = suites.make_problems(1, 2, 3, first=1, split=split)[0]
+        reference = generate_problem(suites.problem_seed(1, 1), 3, split)
         np.testing.assert_array_equal(problem.start_pos, reference.start_pos)
         names[split] = [s.name for s in problem.shapes]
         assert names[split] == [s.name for s in reference.shapes]
@@ -302,7 +303,7 @@ def test_plan_overrides_reach_the_plan_config():
 
 
 def test_object_out_of_view_ends_the_episode():
-    from envs.problems import generate_problem
+    from envs.world.problems import generate_problem
 
     problem = generate_problem(3, 2, "test")
     start = problem.start_pos.copy()
@@ -322,7 +323,7 @@ def test_object_out_of_view_ends_the_episode():
 def test_planner_stopping_off_target_is_its_own_failure_cause():
     """A planner that declares the problem done while an object is truly 8 mm off its target
     fails as `stopped_off_target`, not as a spent budget."""
-    from envs.problems import generate_problem
+    from envs.world.problems import generate_problem
     from nerp_jax.planner import PlanResult
 
     problem = generate_problem(3, 2, "test")

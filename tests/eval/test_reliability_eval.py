@@ -1,7 +1,7 @@
 """Evaluation reliability: physics blow-ups are failed episodes and the run goes on; an
 interrupted run leaves a valid partial episodes.jsonl and continues where it stopped.
 
-Blow-ups are injected by wrapping the physics settle (`envs.settle.settle_placements`):
+Blow-ups are injected by wrapping the physics settle (`envs.physics.settle.settle_placements`):
 chosen problems get a NaN state or objects off the table on every placement. The NeRP
 runs use the tiny model and the settings of tests/eval/test_closed_loop.py, so their
 planner compiles once per test process.
@@ -22,7 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs import settle
+from envs.physics import settle
+from envs.world import suites
 from eval import closed_loop, evaluate as evaluate_lib
 from eval.evaluate import EvalConfig, evaluate
 from eval.metrics import FAILURE_CAUSES
@@ -73,7 +74,7 @@ def blow_ups(monkeypatch):
                        if f.name not in ("positions", "valid", "reason")})
         return out
 
-    for index, problem in enumerate(closed_loop.make_problems(0, 2, 3)):
+    for index, problem in enumerate(suites.make_problems(0, 2, 3)):
         starts[index] = np.asarray(problem.start_pos)
     monkeypatch.setattr(settle, "settle_placements", broken)
     return starts
@@ -254,7 +255,7 @@ def test_traces_file_replays_each_episode(tmp_path):
     for e in episodes:
         t = traces[(e["planner"], e["num_objects"], e["seed"], e["problem_id"])]
         assert len(t["moved"]) == e["steps"] and len(t["positions"]) == e["steps"] + 1
-        problem = closed_loop.make_problems(0, 1, 3, first=e["problem_id"])[0]
+        problem = suites.make_problems(0, 1, 3, first=e["problem_id"])[0]
         np.testing.assert_allclose(t["positions"][0], problem.start_pos, atol=1e-4)
         final = np.linalg.norm(np.asarray(t["positions"][-1]) - problem.goal_pos, axis=1)
         assert final.max() == pytest.approx(e["max_displacement_m"], abs=2e-4)

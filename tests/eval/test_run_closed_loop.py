@@ -7,8 +7,8 @@ import dataclasses
 import pytest
 import trimesh
 
-from envs.objects import load_mesh_shape
-from envs.problems import generate_problem
+from envs.world.objects import load_mesh_shape
+from envs.world.problems import generate_problem
 from eval import EvalConfig, closed_loop, run_closed_loop
 from eval.closed_loop import plan_rows
 from nerp_jax import checkpoint

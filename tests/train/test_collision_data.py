@@ -5,8 +5,8 @@ import pytest
 import trimesh
 from scipy.optimize import linprog
 
-from envs.objects import ObjectShape
-from train import collision_data as cd
+from envs.world.objects import ObjectShape
+from train.data import collision as cd
 from train import data as data_lib
 
 

@@ -5,9 +5,8 @@ from __future__ import annotations
 import pytest
 
 from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
-from train import data as data_lib
-from train import data_jobs
-from train.data_jobs import CollisionJob, DemosJob, ProblemPairsJob
+from train.data import jobs as data_jobs
+from train.data.jobs import CollisionJob, DemosJob, ProblemPairsJob
 
 JOBS = {"demos": DemosJob, "collision": CollisionJob, "problem_pairs": ProblemPairsJob}
 
@@ -21,7 +20,7 @@ def test_no_flags_give_the_dataclass_defaults(name):
 def test_help_lists_every_field(name, capsys, monkeypatch):
     job = JOBS[name](out="d")
     text = assert_help_lists_every_field(
-        lambda argv: data_lib.main(argv), job.config, capsys, monkeypatch, argv=[name])
+        lambda argv: data_jobs.main(argv), job.config, capsys, monkeypatch, argv=[name])
     for flag in ("--out", "--workers", "--no-progress", "--per-shard"):
         assert flag in text
 

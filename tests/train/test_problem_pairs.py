@@ -5,12 +5,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from envs import problems
-from envs.camera import CameraConfig
+from envs.world import problems
+from envs.world.camera import CameraConfig
 from tests.train.test_collision_data import hulls_intersect_lp
-from train import collision_data as cd
+from train.data import collision as cd
 from train import data as data_lib
-from train import problem_pairs as pp
+from train.data import jobs as data_jobs
+from train.data import problem_pairs as pp
 
 SMALL = pp.ProblemPairsConfig(seed=5, num_objects=4, min_objects=3,
                               camera=CameraConfig(width=96, height=72, num_points=32))
@@ -88,7 +89,7 @@ def test_seeded_and_splits_differ(items):
 
 def test_cli_writes_a_collision_dataset(tmp_path):
     out = tmp_path / "pairs"
-    meta = data_lib.main(["problem_pairs", "--out", str(out), "--num-problems", "2",
+    meta = data_jobs.main(["problem_pairs", "--out", str(out), "--num-problems", "2",
                           "--objects", "3", "--min-objects", "3", "--per-shard", "1",
                           "--no-progress"])
     assert meta["kind"] == "collision" and meta["num_shards"] == 2

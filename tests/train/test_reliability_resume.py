@@ -148,7 +148,8 @@ KILLED_DATA = textwrap.dedent("""
         return write_shard(path, arrays)
 
     data.write_shard = write_then_die
-    data.main(sys.argv[2:])
+    from train.data import jobs
+    jobs.main(sys.argv[2:])
 """)
 
 

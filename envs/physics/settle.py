@@ -1,0 +1,509 @@
+"""Batched settling and validity checks of candidate placements (MJX or C MuJoCo).
+
+`settle_placements(scene, positions)` takes B candidate arrangements of one Scene (all n
+objects at given bottom-centre positions, typically one of them moved), simulates each
+with the Panda held at home by its actuators until every object is at rest or a step
+limit, and says for each candidate whether it is valid and, if not, why.
+`settle_scenes(scenes, positions)` does the same for candidates of S scenes at once.
+
+Checks, in priority order (the first that applies is the reason):
+  NAN               the state became non-finite (positions fall back to the placement).
+  INTERPENETRATION  a contact involving an object penetrates deeper than
+                    `penetration_tol` in the placed (unsimulated) state, or an object
+                    that stayed on the table got pushed farther than `max_displacement`.
+  FELL_OFF_TABLE    an object's bottom centre ended below the table top or outside it.
+  TIPPED_OVER       an object on the table ended tilted more than `max_tilt_deg` from
+                    upright (the caller's state, positions with fixed yaws, cannot hold it).
+  STILL_MOVING      an object still moves faster than the rest thresholds at the end.
+  UNREACHABLE       the Panda cannot reach top-down above the moved object at its
+                    current position or at its placement (grasp and pre-grasp poses).
+
+Time stepping: chunks of `check_every` steps are scanned; after each chunk (and after
+`min_steps`), the loop ends early once every candidate of the batch is at rest, else it
+stops at `max_steps`. The MJX backend (envs.physics.settle_mjx) runs vmapped chunks inside a
+lax.while_loop, with the scene's canonical model (envs.physics.mjx_stack) as an argument: every
+scene with the same object count shares one compiled program per batch bucket, and
+`settle_scenes` stacks the scenes' models to settle all their candidates in one call. The
+C backend runs the same schedule per candidate with `mujoco.mj_step` (far faster than
+MJX on a CPU for small batches). Both use the same model and agree closely.
+
+Broadphase of the held arm: the settle model is a copy of the scene's model in which
+Panda geoms that, at home, are farther than `arm_cull_margin` from the table's object
+volume (or from the largest table ProblemConfig draws, so that generated scenes
+share one layout) do not collide. The arm is held at home, so those geoms never meet an object;
+this removes most arm-object pairs, which MJX (no dynamic broadphase) would otherwise
+evaluate every step. The table box is a plane at its top in the settle model
+(`envs.world.scene.table_top_as_plane`: MJX misjudges mesh contacts with the box), so an object
+pushed past the table's edge stays at table height and is flagged by its bottom centre
+being outside the table top. The floor plane is culled.
+
+Cost on a 2-core CPU: the C backend settles a few dozen candidates per second; compiling
+the MJX program for a mesh scene takes minutes there (convex-mesh collision code), so
+MJX is the backend for the GPU machine and for large batches.
+"""
+
+from __future__ import annotations
+
+import copy
+import weakref
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+from envs.robot import kinematics
+from envs.world import panda
+from envs.physics.batching import bucket_size
+from envs.physics.mjx_stack import cached_canonical_model, stack_models
+from envs.physics.precision import float32_matmuls
+from envs.world.problems import ProblemConfig
+from envs.world.scene import object_qpos, table_top_as_plane
+from envs.physics.settle_mjx import SettleLayout, chunks as _chunks, mjx_settle
+from envs.physics.settle_mjx import velocity_index as _velocity_index
+
+OK, INTERPENETRATION, FELL_OFF_TABLE, STILL_MOVING, UNREACHABLE, NAN, TIPPED_OVER = range(7)
+REASON_NAMES = ("ok", "interpenetration", "fell_off_table", "still_moving", "unreachable", "nan",
+                "tipped_over")
+BACKENDS = ("mjx", "c")
+
+
+@dataclass(frozen=True)
+class SettleConfig:
+    max_steps: int = 400  # physics step limit (steps of the model's timestep)
+    min_steps: int = 50  # steps before the first rest check
+    check_every: int = 25  # steps per chunk between rest checks
+    rest_lin_vel: float = 0.01  # an object is at rest below this speed (m/s)
+    rest_ang_vel: float = 0.2  # ... and below this angular speed (rad/s)
+    penetration_tol: float = 0.004  # allowed initial contact penetration (m)
+    max_displacement: float = 0.02  # larger xy push of an on-table object: interpenetration (m)
+    fall_tol: float = 0.01  # bottom centre this far below the table top counts as fallen (m)
+    max_tilt_deg: float = 20.0  # an object tilted farther from upright has tipped over (deg)
+    check_reachability: bool = True  # run the top-down IK checks
+    grasp_depth: float = 0.02  # TCP this far below the object's top, capped at half its height (m)
+    approach_height: float = 0.10  # pre-grasp TCP height above the grasp point (m)
+    arm_cull_margin: float = 0.05  # arm geoms farther than this from the object volume never collide (m)
+    backend: str = "mjx"  # "mjx" (jitted, vmapped) or "c" (C MuJoCo per candidate)
+    fast_compile: bool = False  # MJX: low XLA optimisation, ~4x faster compile, slower steps
+
+
+@struct.dataclass
+class SettleResult:
+    """Outcome of settling B candidates of one scene with n objects.
+
+    Attributes:
+      positions: f32[B, n, 3] settled bottom-centre positions (m, world).
+      valid: bool[B] the candidate passed every check.
+      reason: int32[B] index into REASON_NAMES (OK when valid).
+      moved: int32[B] the moved object per candidate (-1 if none).
+      steps: int32[] physics steps simulated.
+      penetration: f32[B] deepest initial contact penetration (m, >= 0).
+    """
+
+    positions: jnp.ndarray
+    valid: jnp.ndarray
+    reason: jnp.ndarray
+    moved: jnp.ndarray
+    steps: jnp.ndarray
+    penetration: jnp.ndarray
+
+    def reason_names(self) -> list[str]:
+        """Human-readable reason per candidate."""
+        return [REASON_NAMES[int(r)] for r in np.asarray(self.reason)]
+
+
+@dataclass(frozen=True)
+class _Engine:
+    """Per-Scene state built once: settle model, MJX model, ids and the arm's base."""
+
+    model: mujoco.MjModel  # settle model (copy of the scene's, far arm geoms culled)
+    layout: SettleLayout  # the addresses the MJX program closes over
+    qpos_adr: np.ndarray  # int[n] object free-joint qpos starts
+    dof_adr: np.ndarray  # int[n] object dof starts
+    obj_geom_mask: np.ndarray  # bool[ngeom] geoms that belong to objects
+    ctrl: np.ndarray  # f64[nu] actuator targets holding the Panda at home
+    base_pos: np.ndarray  # f64[3] Panda base position (world)
+    base_rot: np.ndarray  # f64[3,3] Panda base orientation (world)
+    heights: np.ndarray  # f64[n] object heights (m)
+    table_height: float  # z of the table top (m)
+    culled_arm_geoms: int  # arm geoms removed from collision
+
+
+_ENGINES: dict[tuple[int, float], _Engine] = {}
+MAX_OBJECT_HEIGHT = 0.10  # the tallest generated object (m), for the culling volume
+
+
+def _object_volume(problem, heights) -> tuple[np.ndarray, np.ndarray]:
+    """Corners (lo, hi) of a box holding every object of `problem`: the table top up to
+    twice the tallest object, or the largest table ProblemConfig draws if that is larger
+    (so that every generated scene culls the same arm geoms and shares one MJX program)."""
+    cfg = ProblemConfig()
+    centre, half = np.asarray(problem.table_center), np.asarray(problem.table_half_extents)
+    lo = np.array([*(centre - half), problem.table_height])
+    hi = np.array([*(centre + half), problem.table_height + 2.0 * heights.max()])
+    widest = 0.5 * cfg.table_width_range[1]
+    lo_max = np.array([cfg.table_near_edge_x, -widest, cfg.table_height])
+    hi_max = np.array([cfg.table_near_edge_x + cfg.table_depth_range[1], widest,
+                       cfg.table_height + 2.0 * MAX_OBJECT_HEIGHT])
+    return np.minimum(lo, lo_max), np.maximum(hi, hi_max)
+
+
+def _build_engine(scene, cull_margin: float) -> _Engine:
+    model = scene.mj_model
+    settle_model = copy.deepcopy(model)
+    table_top_as_plane(settle_model, scene.table_geom_id)
+    problem = scene.problem
+    heights = np.array([shape.height for shape in problem.shapes], dtype=np.float64)
+    base_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, panda.BODY_NAMES[0])
+    if base_id < 0:
+        raise ValueError("scene model has no Panda (body 'panda_link0')")
+    data = mujoco.MjData(settle_model)
+    data.qpos[:] = scene.home_qpos
+    mujoco.mj_forward(settle_model, data)
+
+    # Cull arm geoms whose bounding sphere at home stays clear of the object volume.
+    panda_bodies = {
+        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name in panda.BODY_NAMES
+    }
+    lo, hi = _object_volume(problem, heights)
+    culled = 0
+    for g in range(settle_model.ngeom):
+        if settle_model.geom_bodyid[g] not in panda_bodies:
+            continue
+        p, radius = data.geom_xpos[g], settle_model.geom_rbound[g]
+        gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo - p, p - hi))) - radius
+        if gap > cull_margin:
+            settle_model.geom_contype[g] = 0
+            settle_model.geom_conaffinity[g] = 0
+            culled += 1
+
+    # The floor only catches objects that already fell off the table (flagged by height).
+    floor = getattr(scene, "floor_geom_id", -1)
+    if floor is not None and floor >= 0:
+        settle_model.geom_contype[floor] = 0
+        settle_model.geom_conaffinity[floor] = 0
+
+    ctrl = np.zeros(settle_model.nu)
+    for i, name in enumerate(panda.ACTUATOR_NAMES):
+        act = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
+        if act < 0:
+            raise ValueError(f"scene model lacks actuator {name!r}")
+        ctrl[act] = scene.home_qpos[scene.panda_qpos_adr[i]]
+    obj_geom_mask = np.zeros(settle_model.ngeom, bool)
+    obj_geom_mask[np.asarray(scene.obj_geom_ids)] = True
+    layout = SettleLayout(
+        qpos_adr=tuple(int(a) for a in scene.obj_qpos_adr),
+        dof_adr=tuple(int(a) for a in scene.obj_dof_adr),
+        obj_geoms=tuple(int(g) for g in scene.obj_geom_ids), ngeom=int(settle_model.ngeom),
+        ctrl=tuple(float(c) for c in ctrl))
+    return _Engine(
+        model=settle_model,
+        layout=layout,
+        qpos_adr=np.asarray(scene.obj_qpos_adr),
+        dof_adr=np.asarray(scene.obj_dof_adr),
+        obj_geom_mask=obj_geom_mask,
+        ctrl=ctrl,
+        base_pos=data.xpos[base_id].copy(),
+        base_rot=data.xmat[base_id].reshape(3, 3).copy(),
+        heights=heights,
+        table_height=float(problem.table_height),
+        culled_arm_geoms=culled,
+    )
+
+
+def _engine(scene, config: SettleConfig) -> _Engine:
+    """The cached engine of `scene` (built on first use, dropped with the scene)."""
+    key = (id(scene), float(config.arm_cull_margin))
+    engine = _ENGINES.get(key)
+    if engine is None:
+        engine = _build_engine(scene, config.arm_cull_margin)
+        _ENGINES[key] = engine
+        weakref.finalize(scene, _ENGINES.pop, key, None)
+    return engine
+
+
+def _at_rest(qvel, lin_idx, ang_idx, config: SettleConfig, ignore=None) -> bool:
+    """Every object (except those flagged in `ignore` bool[n]) below the rest thresholds."""
+    lin = np.linalg.norm(qvel[lin_idx], axis=-1)
+    ang = np.linalg.norm(qvel[ang_idx], axis=-1)
+    still = (lin < config.rest_lin_vel) & (ang < config.rest_ang_vel)
+    return bool(np.all(still | (False if ignore is None else ignore)))
+
+
+def _run_c(engine: _Engine, config: SettleConfig, qpos: np.ndarray):
+    """C MuJoCo: the same chunked schedule, per candidate (early exit per candidate)."""
+    lin_idx, ang_idx = _velocity_index(engine.dof_adr)
+    min_chunks, max_chunks = _chunks(config)
+    model, data = engine.model, mujoco.MjData(engine.model)
+    out_qpos, out_qvel = np.empty_like(qpos), np.empty((len(qpos), model.nv))
+    depth = np.zeros(len(qpos))
+    most_chunks = 0
+    for b in range(len(qpos)):
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = qpos[b]
+        data.ctrl[:] = engine.ctrl
+        mujoco.mj_forward(model, data)
+        if data.ncon:
+            geoms = data.contact.geom[: data.ncon]
+            involved = engine.obj_geom_mask[geoms[:, 0]] | engine.obj_geom_mask[geoms[:, 1]]
+            if involved.any():
+                depth[b] = max(0.0, float(-data.contact.dist[: data.ncon][involved].min()))
+        chunks = 0
+        while chunks < max_chunks:
+            mujoco.mj_step(model, data, nstep=config.check_every)
+            chunks += 1
+            if chunks < min_chunks:
+                continue
+            if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+                break
+            fallen = data.qpos[engine.qpos_adr + 2] < engine.table_height - config.fall_tol
+            if _at_rest(data.qvel, lin_idx, ang_idx, config, ignore=fallen):
+                break
+        most_chunks = max(most_chunks, chunks)
+        out_qpos[b], out_qvel[b] = data.qpos, data.qvel
+    return out_qpos, out_qvel, depth, most_chunks * config.check_every
+
+
+@jax.jit
+@float32_matmuls
+def _reach_grasps(pos, height, yaw, base_pos, base_rot, grasp_depth, approach_height):
+    """bool[M]: top-down grasp and pre-grasp above each object are reachable.
+
+    pos f[M,3] bottom-centre (world, m), height f[M] (m), yaw f[M] (world, rad).
+    """
+    grasp_z = height - jnp.minimum(grasp_depth, 0.5 * height)
+    up = jnp.array([0.0, 0.0, 1.0], jnp.float32)
+    grasp = pos + grasp_z[:, None] * up
+    targets = jnp.stack([grasp, grasp + approach_height * up], axis=1)  # [M, 2, 3]
+    local = (targets - base_pos) @ base_rot  # world -> base frame, row vectors
+    local_yaw = yaw - jnp.arctan2(base_rot[1, 0], base_rot[0, 0])
+    ok = jax.vmap(
+        lambda t, y: jax.vmap(lambda p: kinematics.reachable_top_down(p, y))(t)
+    )(local, local_yaw)
+    return jnp.all(ok, axis=1)
+
+
+def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
+    """f64[..., 3, 3] rotation matrices from unit quaternions f[..., 4] (w x y z)."""
+    w, x, y, z = np.moveaxis(quat / np.linalg.norm(quat, axis=-1, keepdims=True), -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def _validate(scene, positions, moved, current, config: SettleConfig):
+    n = scene.num_objects
+    positions = np.asarray(positions, dtype=np.float64)
+    if positions.ndim != 3 or positions.shape[1:] != (n, 3) or positions.shape[0] < 1:
+        raise ValueError(f"positions must have shape (B >= 1, {n}, 3), got {positions.shape}")
+    if not np.all(np.isfinite(positions)):
+        raise ValueError("positions contain NaN or inf")
+    current = np.asarray(scene.problem.start_pos if current is None else current, np.float64)
+    if current.shape != (n, 3) or not np.all(np.isfinite(current)):
+        raise ValueError(f"current_positions must be finite with shape ({n}, 3), got {current.shape}")
+    if moved is None:
+        changed = np.abs(positions - current[None]).max(axis=-1) > 1e-6  # [B, n]
+        if np.any(changed.sum(axis=1) > 1):
+            raise ValueError(
+                "several objects differ from current_positions in one candidate; pass moved="
+            )
+        moved = np.where(changed.any(axis=1), changed.argmax(axis=1), -1)
+    moved = np.asarray(moved)
+    if moved.shape != (len(positions),) or not np.issubdtype(moved.dtype, np.integer):
+        raise ValueError(f"moved must be int[{len(positions)}], got {moved.dtype}{moved.shape}")
+    if np.any((moved < -1) | (moved >= n)):
+        raise ValueError(f"moved entries must lie in [-1, {n}), got {moved}")
+    if config.backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {config.backend!r}")
+    if config.check_every < 1 or config.max_steps < 1 or config.min_steps < 0:
+        raise ValueError("check_every and max_steps must be >= 1, min_steps >= 0")
+    for name in ("rest_lin_vel", "rest_ang_vel", "penetration_tol", "max_displacement"):
+        if not getattr(config, name) > 0:
+            raise ValueError(f"SettleConfig.{name} must be > 0")
+    if not 0.0 < config.max_tilt_deg <= 180.0:
+        raise ValueError(f"SettleConfig.max_tilt_deg must lie in (0, 180], got "
+                         f"{config.max_tilt_deg}")
+    return positions, moved.astype(np.int32), current
+
+
+@dataclass(frozen=True)
+class _Batch:
+    """One scene's candidates, ready to simulate and to classify afterwards."""
+
+    engine: _Engine
+    positions: np.ndarray  # f64[B, n, 3] requested bottom centres
+    moved: np.ndarray  # int32[B]
+    current: np.ndarray  # f64[n, 3] arrangement before the move
+    qpos: np.ndarray  # f64[B, nq] start states
+    pos_index: np.ndarray  # int[n, 3] qpos indices of object positions
+    quat_index: np.ndarray  # int[n, 4] ... and quaternions
+    local_offset: np.ndarray  # f64[n, 3] bottom centre in each body frame
+
+
+def _prepare(scene, positions, config: SettleConfig, moved, current_positions) -> _Batch:
+    """Validates one scene's candidates and builds their start states."""
+    positions, moved, current = _validate(scene, positions, moved, current_positions, config)
+    engine = _engine(scene, config)
+    # Candidate qpos: translate each object's free joint by its displacement from current.
+    base_qpos = np.asarray(object_qpos(scene, current), np.float64)
+    qpos = np.repeat(base_qpos[None], len(positions), axis=0)
+    pos_index = engine.qpos_adr[:, None] + np.arange(3)
+    qpos[:, pos_index] += positions - current[None]
+    # Offset of each object frame from its body origin, in the body frame (fixed per object).
+    quat_index = engine.qpos_adr[:, None] + 3 + np.arange(4)
+    body_rot0 = _quat_to_mat(base_qpos[quat_index])  # [n, 3, 3]
+    local_offset = np.einsum("nji,nj->ni", body_rot0, current - base_qpos[pos_index])
+    return _Batch(engine, positions, moved, current, qpos, pos_index, quat_index, local_offset)
+
+
+def _fallen_z(batch: _Batch, config: SettleConfig) -> np.ndarray:
+    return np.full(len(batch.qpos), batch.engine.table_height - config.fall_tol)
+
+
+def _classify(scene, batch: _Batch, q_end, v_end, depth, steps, config: SettleConfig
+              ) -> SettleResult:
+    """Checks the simulated end states of one scene's candidates (module docstring)."""
+    engine, problem, positions, moved = batch.engine, scene.problem, batch.positions, batch.moved
+    finite = np.isfinite(q_end).all(axis=1) & np.isfinite(v_end).all(axis=1)
+    q_end = np.where(finite[:, None], q_end, batch.qpos)
+    v_end = np.where(finite[:, None], v_end, 0.0)
+    rot_end = _quat_to_mat(q_end[:, batch.quat_index])  # [B, n, 3, 3]
+    settled = q_end[:, batch.pos_index] + np.einsum("bnij,nj->bni", rot_end, batch.local_offset)
+
+    centre, half = np.asarray(problem.table_center), np.asarray(problem.table_half_extents)
+    outside = np.any(np.abs(settled[..., :2] - centre) > half, axis=-1)
+    fell = outside | (settled[..., 2] < problem.table_height - config.fall_tol)  # [B, n]
+    shift = np.linalg.norm(settled[..., :2] - positions[..., :2], axis=-1)
+    pushed = shift > config.max_displacement
+    interpenetrating = (depth > config.penetration_tol) | np.any(pushed & ~fell, axis=1)
+    tilt = np.degrees(np.arccos(np.clip(rot_end[..., 2, 2], -1.0, 1.0)))  # [B, n]
+    tipped = np.any((tilt > config.max_tilt_deg) & ~fell, axis=1)
+    lin_idx, ang_idx = _velocity_index(engine.dof_adr)
+    moving = ~np.array([_at_rest(v, lin_idx, ang_idx, config) for v in v_end], dtype=bool)
+
+    reachable = np.ones(len(positions), bool)
+    if config.check_reachability and np.any(moved >= 0):
+        yaw = np.asarray(problem.yaw, np.float64)
+        args = (engine.base_pos, engine.base_rot, config.grasp_depth, config.approach_height)
+        args = tuple(jnp.asarray(a, jnp.float32) for a in args)
+        start_ok = np.asarray(
+            _reach_grasps(jnp.asarray(batch.current, jnp.float32),
+                          jnp.asarray(engine.heights, jnp.float32),
+                          jnp.asarray(yaw, jnp.float32), *args)
+        )
+        obj = np.maximum(moved, 0)
+        rows = np.arange(len(positions))
+        place_ok = np.asarray(
+            _reach_grasps(jnp.asarray(positions[rows, obj], jnp.float32),
+                          jnp.asarray(engine.heights[obj], jnp.float32),
+                          jnp.asarray(yaw[obj], jnp.float32), *args)
+        )
+        reachable = (moved < 0) | (start_ok[obj] & place_ok)
+
+    reason = np.full(len(positions), OK, np.int32)
+    for code, flagged in (
+        (UNREACHABLE, ~reachable),
+        (STILL_MOVING, moving),
+        (TIPPED_OVER, tipped),
+        (FELL_OFF_TABLE, fell.any(axis=1)),
+        (INTERPENETRATION, interpenetrating),
+        (NAN, ~finite),
+    ):  # lowest priority first, so the highest-priority reason wins
+        reason = np.where(flagged, code, reason)
+    return SettleResult(
+        positions=jnp.asarray(np.where(finite[:, None, None], settled, positions), jnp.float32),
+        valid=jnp.asarray(reason == OK),
+        reason=jnp.asarray(reason),
+        moved=jnp.asarray(moved),
+        steps=jnp.asarray(int(steps), jnp.int32),
+        penetration=jnp.asarray(depth, jnp.float32),
+    )
+
+
+def settle_placements(
+    scene,
+    positions,
+    config: SettleConfig = SettleConfig(),
+    moved=None,
+    current_positions=None,
+) -> SettleResult:
+    """Settles B candidate arrangements of `scene` and checks each one.
+
+    Args:
+      scene: an envs.world.scene.Scene (n objects, the Panda, the table).
+      positions: f[B, n, 3] bottom-centre world positions (m) of all n objects per
+        candidate; every object keeps its yaw (pure translations).
+      config: step limits, thresholds and the backend ("mjx" or "c").
+      moved: int[B] the object moved in each candidate (-1: none), used for reachability;
+        inferred as the one object whose position differs from `current_positions`
+        when None (a ValueError if several do).
+      current_positions: f[n, 3] arrangement before the move (defaults to the problem's
+        start); the moved object must be reachable there and at its placement.
+
+    Returns:
+      SettleResult with settled positions, validity and a reason per candidate.
+    """
+    batch = _prepare(scene, positions, config, moved, current_positions)
+    engine = batch.engine
+    if config.backend == "mjx":
+        out = mjx_settle(cached_canonical_model(engine.model), np.zeros(len(batch.qpos), np.int32),
+                         batch.qpos, _fallen_z(batch, config), engine.layout, config,
+                         stacked=False)
+    else:
+        out = _run_c(engine, config, batch.qpos)
+    return _classify(scene, batch, *out, config)
+
+
+def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), moved=None,
+                  current_positions=None) -> list[SettleResult]:
+    """Settles the candidates of S scenes; with the MJX backend, in one program.
+
+    Scenes of one layout (the same object count) run as one vmapped rollout over all
+    their candidates, each row with its own scene's model (envs.physics.mjx_stack).
+
+    Args:
+      scenes: S scenes.
+      positions: S arrays f[B_s, n_s, 3], as `settle_placements` takes them per scene.
+      config: as for `settle_placements` (the batch runs until its last row rests).
+      moved, current_positions: None, or S entries each, as for `settle_placements`.
+    Returns:
+      S SettleResults, in order.
+    Raises:
+      ValueError: argument lengths differ, or (MJX) the scenes' layouts differ.
+    """
+    scenes = list(scenes)
+    count = len(scenes)
+    moved = [None] * count if moved is None else list(moved)
+    current = [None] * count if current_positions is None else list(current_positions)
+    if not count or len(positions) != count or len(moved) != count or len(current) != count:
+        raise ValueError(f"settle_scenes needs S >= 1 scenes and S entries of positions, moved "
+                         f"and current_positions; got {count}, {len(positions)}, {len(moved)}, "
+                         f"{len(current)}")
+    batches = [_prepare(s, p, config, m, c)
+               for s, p, m, c in zip(scenes, positions, moved, current)]
+    if config.backend != "mjx":
+        return [_classify(s, b, *_run_c(b.engine, config, b.qpos), config)
+                for s, b in zip(scenes, batches)]
+    layouts = {b.engine.layout for b in batches}
+    if len(layouts) > 1:
+        raise ValueError("settle_scenes needs scenes of one layout (the same object count) for "
+                         f"the MJX backend; got {len(layouts)} layouts")
+    # The scene axis is padded to a power of two, so varying S compiles few programs.
+    models = stack_models([cached_canonical_model(b.engine.model) for b in batches],
+                          size=bucket_size(len(batches)))
+    scene_index = np.concatenate([np.full(len(b.qpos), s) for s, b in enumerate(batches)])
+    q_end, v_end, depth, steps = mjx_settle(
+        models, scene_index, np.concatenate([b.qpos for b in batches]),
+        np.concatenate([_fallen_z(b, config) for b in batches]), batches[0].engine.layout,
+        config, stacked=True)
+    splits = np.cumsum([len(b.qpos) for b in batches])[:-1]
+    parts = zip(*(np.split(x, splits) for x in (q_end, v_end, depth)))
+    return [_classify(s, b, q, v, d, steps, config)
+            for s, b, (q, v, d) in zip(scenes, batches, parts)]

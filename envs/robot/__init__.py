@@ -1,0 +1,1 @@
+"""The simulated Panda executor: grasps, kinematics, paths, and its C MuJoCo and MJX simulations."""

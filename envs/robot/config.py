@@ -1,0 +1,71 @@
+"""Settings and shared definitions of the Panda executor (envs.robot.executor).
+
+Outcome codes (REASON_NAMES), execution phases (PHASES), physics backends (BACKENDS) and
+ExecutorConfig, the settings every part of the executor reads.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from envs.robot import kinematics
+
+(OK, UNREACHABLE, TOO_WIDE, GRASP_SLIPPED, DROPPED_EARLY, ARM_COLLIDED, NAN,
+ PATH_BLOCKED) = range(8)
+# unreachable: no placement has IK solutions along its path; path_blocked: some do, but
+# each such path fails the static collision check (the arm or the carried object would hit
+# the table or another object).
+REASON_NAMES = ("ok", "unreachable", "too_wide", "grasp_slipped", "dropped_early",
+                "arm_collided", "nan", "path_blocked")
+PHASES = ("approach", "descend", "close", "lift", "transfer", "lower", "release",
+          "retreat", "home", "settle")
+BACKENDS = ("c", "mjx")
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """Executor settings (metres, seconds, radians unless noted)."""
+
+    backend: str = "c"  # "c" (C MuJoCo, one execution at a time) or "mjx" (vmapped, GPU)
+    contact_above_tcp: float = 0.006  # TCP this far below the object's widest height (m)
+    width_band: float = 0.003  # points this close to the widest extent define its height (m)
+    pad_table_clearance: float = 0.004  # finger tips stay this far above the table (m)
+    hand_clearance_below_top: float = 0.036  # TCP no lower than this below the top (the
+    # hand box bottom is 0.0434 m above the TCP)
+    approach_height: float = 0.08  # pre-grasp / retreat TCP height above grasp / place (m)
+    transfer_clearance: float = 0.03  # carried bottom above other objects near the path (m)
+    lift_height: float = 0.05  # least lift above the grasp and the place (m)
+    corridor: float = 0.1  # objects this close to the transfer (plus radii) are cleared (m)
+    place_gap: float = 0.002  # object bottom above the table top when released (m)
+    finger_margin: float = 0.003  # free gap each side of the object when open (m)
+    # Seconds per phase, in PHASES order.
+    phase_seconds: tuple = (1.2, 0.8, 0.6, 0.8, 1.6, 0.9, 0.5, 0.6, 1.2, 0.4)
+    waypoints_per_segment: int = 8  # IK points per Cartesian segment
+    path_clearance: float = 0.004  # the planned arm keeps this far from other objects (m)
+    held_penetration_tol: float = 0.004  # the carried object may overlap others this much
+    # in the plan (m; as envs.physics.settle's penetration_tol)
+    open_extra: float = 0.01  # open fingers this much wider than width/2 + finger_margin (m)
+    max_grasp_axes: int = 4  # closing directions tried per object, narrowest first
+    axis_separation: float = 40.0  # least angle between two tried closing directions (deg)
+    raise_steps: tuple = (0.01, 0.02)  # fallback grasps this much higher (m): the hand box
+    # then clears taller neighbours
+    min_contact: float = 0.02  # vertical pad contact a raised grasp keeps (m)
+    lift_fraction: float = 0.5  # the object must rise this fraction of the lift
+    slip_tol: float = 0.015  # horizontal object-to-TCP offset change: object lost (m)
+    drop_height: float = 0.03  # the object sinking this far in the hand: object lost (m)
+    collision_depth: float = 0.003  # arm penetration into table/others counted a collision (m)
+    disturb_tol: float = 0.01  # another object pushed farther than this: arm_collided (m)
+    finger_friction: float = 1.5  # sliding friction of the (rubber) finger pads
+    finger_torsion: float = 0.02  # torsional friction of the pads (condim 4)
+    finger_solimp: tuple = (0.95, 0.99, 0.001)  # contact impedance of the pads (MuJoCo solimp)
+    finger_solref: tuple = (0.008, 1.0)  # contact time constant, damping ratio of the pads
+    finger_armature: float = 0.1  # rotor inertia of the finger slides (kg)
+    impratio: float = 10.0  # friction-to-normal impedance ratio (less creep in the grip)
+    elliptic_cones: bool = False  # elliptic friction cones in the executor model
+    arm_joint_damping: float = 0.5  # passive arm joint damping left in the model (N m s/rad)
+    ik: kinematics.IKConfig = field(default_factory=lambda: kinematics.IKConfig(iterations=40))
+    # IK of each later path point, warm started from the previous one
+    ik_track: kinematics.IKConfig = field(default_factory=lambda: kinematics.IKConfig(iterations=8))
+    fast_compile: bool = False  # MJX: low XLA optimisation (faster compile, slower steps)
+    min_rows: int = 1  # MJX: pad every rollout to at least this many rows (one compiled shape)
+

@@ -1,0 +1,226 @@
+"""The executor's MuJoCo model and its physics: C MuJoCo rollout and outcome rules.
+
+`_engine` builds, once per scene, a copy of the scene model for the executor (the scene's
+own model, used by settle and the camera, is untouched) and a second copy for static path
+checks. `_run_c` replays one control schedule in C MuJoCo (`mujoco.mj_step`), one execution
+at a time, fast on a CPU; `classify` turns the records of either backend (this one or
+envs.robot.sim_mjx) into an outcome, the first that applies: "nan" (state not finite),
+"grasp_slipped" (after the lift the object did not rise with the hand), "dropped_early" (it
+left the hand before the release: moved `slip_tol` sideways or sank `drop_height` in it),
+"arm_collided" (an arm geom penetrated the table or another object deeper than
+`collision_depth`, or another object was pushed farther than `disturb_tol`), else "ok".
+Final positions are read after the release, the return home and a short settle.
+
+Holding: pure finger contact, no weld and no attachment. The object is held by the
+friction of the two finger pads, squeezed by the finger position actuators (70 N force
+limit). The executor model differs from the scene's in:
+  - finger pads: friction `finger_friction` (rubber), torsional friction (condim 4),
+    stiffer contacts (`finger_solimp`, `finger_solref`), finger slide armature
+    `finger_armature`; and `impratio` for the whole model. With the scene's light fingers
+    and soft contacts the pads chattered (4-5 mm penetration) and objects crept out of
+    the grip: 75 % of 200 expert moves ended within 1 cm, against about 90 % now.
+  - arm: the joints' viscous damping moves into the torque-limited actuators (kv) and the
+    targets get a velocity feed-forward (ctrl = q + lead * dq/dt). With the damping on the
+    joints, outside the torque limits, joint 7 (60 N m s/rad, 12 N m) could not turn
+    faster than 0.2 rad/s, and the arm lagged its targets by a radian.
+"""
+
+from __future__ import annotations
+
+import copy
+import weakref
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from envs.world import panda
+from envs.robot.config import (ARM_COLLIDED, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PHASES,
+                                  ExecutorConfig)
+from envs.world.scene import object_positions, table_top_as_plane
+
+
+@dataclass(frozen=True, eq=False)
+class _Engine:
+    """Per-scene state built once: executor model, ids, and the Panda base."""
+
+    model: mujoco.MjModel  # copy of the scene model with grippy finger pads
+    arm_geoms: np.ndarray  # bool[ngeom] Panda geoms
+    obj_geoms: np.ndarray  # int[n] object geom ids
+    obj_bodies: np.ndarray  # int[n] object body ids
+    table_geom: int  # table-top geom id
+    tcp_site: int  # TCP site id
+    ctrl_index: np.ndarray  # int[9] actuator ids of panda joints 1..7, fingers 1, 2
+    base_pos: np.ndarray  # f64[3] Panda base (world); its frame is world-aligned
+    heights: np.ndarray  # f64[n] object heights (m)
+    home_arm: np.ndarray  # f64[7] home joint angles (rad)
+    steps_per_phase: tuple  # physics steps of each phase
+    lead: np.ndarray  # f64[7] velocity feed-forward of the arm targets (s): ctrl = q + lead * v
+    dt: float  # physics time step (s)
+    check_model: mujoco.MjModel  # copy for static path checks: arm and object geoms have
+    # a collision margin of `path_clearance`
+    check_data: mujoco.MjData  # its scratch data
+    panda_qpos_adr: np.ndarray  # int[9] qpos addresses of the 7 arm joints and 2 fingers
+    obj_qpos_adr: np.ndarray  # int[n] object free-joint qpos starts
+
+
+_ENGINES: dict = {}
+
+
+def _build_engine(scene, config: ExecutorConfig) -> _Engine:
+    model = copy.deepcopy(scene.mj_model)
+    table_top_as_plane(model, scene.table_geom_id)
+    name2id = lambda kind, name: mujoco.mj_name2id(model, kind, name)  # noqa: E731
+    geom_body = model.geom_bodyid
+    finger_bodies = [name2id(mujoco.mjtObj.mjOBJ_BODY, b) for b in panda.BODY_NAMES[9:]]
+    for g in np.flatnonzero(np.isin(geom_body, finger_bodies)):
+        model.geom_friction[g] = [config.finger_friction, config.finger_torsion, 0.0001]
+        model.geom_condim[g] = 4
+        model.geom_solimp[g, :3] = config.finger_solimp
+        model.geom_solref[g] = config.finger_solref
+    model.opt.impratio = config.impratio
+    if config.elliptic_cones:
+        model.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    panda_bodies = [name2id(mujoco.mjtObj.mjOBJ_BODY, b) for b in panda.BODY_NAMES]
+    arm_geoms = np.isin(geom_body, panda_bodies)
+    ctrl_index = np.array([name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in panda.ACTUATOR_NAMES])
+    if np.any(ctrl_index < 0):
+        raise ValueError("scene model lacks a Panda actuator")
+    # The arm's damping moves from the joints into the torque-limited actuators, which get
+    # a velocity reference through the lead term (see the module docstring).
+    dof = np.asarray(scene.panda_dof_adr[:7])
+    damping = model.dof_damping[dof].copy()
+    model.dof_armature[np.asarray(scene.panda_dof_adr[7:])] = config.finger_armature
+    passive = np.minimum(config.arm_joint_damping, damping)
+    model.dof_damping[dof] = passive
+    arm_act = ctrl_index[:7]
+    model.actuator_biasprm[arm_act, 2] = -(damping - passive)
+    lead = damping / model.actuator_gainprm[arm_act, 0]
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    base = name2id(mujoco.mjtObj.mjOBJ_BODY, panda.BODY_NAMES[0])
+    if not np.allclose(data.xmat[base].reshape(3, 3), np.eye(3), atol=1e-9):
+        raise ValueError("the executor expects a world-aligned Panda base")
+    check = copy.deepcopy(model)
+    check.geom_margin[arm_geoms] = config.path_clearance
+    check.geom_margin[np.asarray(scene.obj_geom_ids)] = config.path_clearance
+    dt = model.opt.timestep
+    steps = tuple(max(1, int(round(s / dt))) for s in config.phase_seconds)
+    return _Engine(
+        model=model, arm_geoms=arm_geoms, obj_geoms=np.asarray(scene.obj_geom_ids),
+        obj_bodies=np.asarray(scene.obj_body_ids),
+        table_geom=int(scene.table_geom_id),
+        tcp_site=name2id(mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE), ctrl_index=ctrl_index,
+        base_pos=data.xpos[base].copy(),
+        heights=np.array([s.height for s in scene.problem.shapes]),
+        home_arm=np.asarray(scene.home_qpos[scene.panda_qpos_adr[:7]], np.float64),
+        steps_per_phase=steps, lead=lead, dt=float(dt), check_model=check,
+        check_data=mujoco.MjData(check), panda_qpos_adr=np.asarray(scene.panda_qpos_adr),
+        obj_qpos_adr=np.asarray(scene.obj_qpos_adr))
+
+
+def _engine(scene, config: ExecutorConfig) -> _Engine:
+    key = (id(scene), config.finger_friction, config.finger_torsion, config.phase_seconds,
+           config.arm_joint_damping, config.impratio, config.elliptic_cones,
+           config.finger_solimp, config.finger_solref, config.path_clearance,
+           config.finger_armature)
+    engine = _ENGINES.get(key)
+    if engine is None:
+        engine = _build_engine(scene, config)
+        _ENGINES[key] = engine
+        weakref.finalize(scene, _ENGINES.pop, key, None)
+    return engine
+
+
+def _other_geoms(engine: _Engine, obj: int) -> np.ndarray:
+    """bool[ngeom]: the table and every object geom but `obj`'s."""
+    mask = np.zeros(engine.model.ngeom, bool)
+    mask[engine.table_geom] = True
+    mask[engine.obj_geoms] = True
+    mask[engine.obj_geoms[obj]] = False
+    return mask
+
+
+def _arm_hits(arm, other, geom):
+    """bool[C] contacts between an arm geom and an `other` geom.
+
+    arm, other: bool[ngeom] geom masks; geom: int[C,2] geom pairs of the contacts (NumPy
+    or JAX arrays).
+    """
+    g0, g1 = geom[:, 0], geom[:, 1]
+    return (arm[g0] & other[g1]) | (arm[g1] & other[g0])
+
+
+def _arm_penetration_c(engine: _Engine, data, other_geoms: np.ndarray) -> float:
+    """Deepest penetration (m, >= 0) of an arm geom into the table or another object."""
+    if data.ncon == 0:
+        return 0.0
+    g = data.contact.geom[: data.ncon]
+    hit = _arm_hits(engine.arm_geoms, other_geoms, g)
+    if not hit.any():
+        return 0.0
+    return max(0.0, float(-data.contact.dist[: data.ncon][hit].min()))
+
+
+def _run_c(engine: _Engine, scene, qpos0: np.ndarray, ctrl: np.ndarray, obj: int,
+           on_step=None):
+    """Replays `ctrl` f[T,9] from `qpos0` f[nq] in C MuJoCo.
+
+    `on_step(t, model, data)`, if given, is called after every step (e.g. to render).
+    Returns (qpos f64[nq] at the end, obj_pos f64[T,3], tcp f64[T,3], depth f64[T]).
+    """
+    model = engine.model
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos0
+    full_ctrl = np.zeros(model.nu)
+    other = _other_geoms(engine, obj)
+    body = engine.obj_bodies[obj]
+    steps = len(ctrl)
+    obj_pos, tcp, depth = np.empty((steps, 3)), np.empty((steps, 3)), np.zeros(steps)
+    mujoco.mj_forward(model, data)
+    for t in range(steps):
+        full_ctrl[engine.ctrl_index] = ctrl[t]
+        data.ctrl[:] = full_ctrl
+        mujoco.mj_step(model, data)
+        obj_pos[t] = data.xpos[body]
+        tcp[t] = data.site_xpos[engine.tcp_site]
+        depth[t] = _arm_penetration_c(engine, data, other)
+        if on_step is not None:
+            on_step(t, model, data)
+        if not np.isfinite(data.qpos).all():
+            obj_pos[t:], tcp[t:], depth[t:] = np.nan, np.nan, np.nan
+            break
+    return data.qpos.copy(), obj_pos, tcp, depth
+
+
+def classify(engine: _Engine, positions0, qpos_end, obj: int, obj_pos, tcp, depth,
+             phase_end, config: ExecutorConfig, scene) -> tuple[int, np.ndarray]:
+    """(reason, final positions f64[n,3]) from one execution's records (both backends).
+
+    obj_pos, tcp: f[T,3] moved object's bottom centre and the TCP per step; depth f[T]
+    arm penetration per step; phase_end int[len(PHASES)].
+    """
+    ends = dict(zip(PHASES, phase_end))
+    if not (np.isfinite(qpos_end).all() and np.isfinite(obj_pos).all()
+            and np.isfinite(tcp).all()):
+        return NAN, np.asarray(positions0, np.float64)
+    final = object_positions(scene, qpos_end)
+    i_grasp, i_lift = ends["close"] - 1, ends["lift"] - 1
+    i_lower = ends["lower"] - 1
+    offset0 = obj_pos[i_grasp] - tcp[i_grasp]
+    rise = obj_pos[i_lift, 2] - obj_pos[i_grasp, 2]
+    lift = tcp[i_lift, 2] - tcp[i_grasp, 2]
+    slipped_lift = np.linalg.norm(obj_pos[i_lift] - tcp[i_lift] - offset0) > config.slip_tol
+    if rise < config.lift_fraction * lift or slipped_lift:
+        return GRASP_SLIPPED, final
+    i_transfer = ends["transfer"] - 1
+    carried = obj_pos[i_lift:i_lower + 1] - tcp[i_lift:i_lower + 1] - offset0
+    sank = -carried[: i_transfer + 1 - i_lift, 2]  # the table stops it while lowering
+    if (np.any(np.linalg.norm(carried[:, :2], axis=1) > config.slip_tol)
+            or np.any(sank > config.drop_height)):
+        return DROPPED_EARLY, final
+    others = np.arange(len(final)) != obj
+    pushed = np.linalg.norm(final[others] - np.asarray(positions0)[others], axis=1)
+    if np.max(depth) > config.collision_depth or np.any(pushed > config.disturb_tol):
+        return ARM_COLLIDED, final
+    return OK, final

@@ -1,0 +1,1 @@
+"""The world description: object shapes, problems, the MuJoCo scene, the Panda's model, the camera and pictures."""
