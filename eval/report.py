@@ -448,6 +448,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "quick-start-cpu": CopyTable("quick_start_cpu"),
     "bench-settle": CopyTable("bench_settle"),
     "bench-observe": CopyTable("bench_observe_cpu"),
+    "executor-grip": CopyTable("executor_grip_cpu"),
 }
 
 

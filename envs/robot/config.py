@@ -60,7 +60,7 @@ class ExecutorConfig:
     finger_solimp: tuple = (0.95, 0.99, 0.001)  # contact impedance of the pads (MuJoCo solimp)
     finger_solref: tuple = (0.008, 1.0)  # contact time constant, damping ratio of the pads
     finger_armature: float = 0.1  # rotor inertia of the finger slides (kg)
-    impratio: float = 10.0  # friction-to-normal impedance ratio (less creep in the grip)
+    impratio: float = 30.0  # friction-to-normal impedance ratio: tapered objects creep out of a softer grip
     elliptic_cones: bool = False  # elliptic friction cones in the executor model
     arm_joint_damping: float = 0.5  # passive arm joint damping left in the model (N m s/rad)
     ik: kinematics.IKConfig = field(default_factory=lambda: kinematics.IKConfig(iterations=40))

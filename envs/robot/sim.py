@@ -23,6 +23,12 @@ limit). The executor model differs from the scene's in:
     targets get a velocity feed-forward (ctrl = q + lead * dq/dt). With the damping on the
     joints, outside the torque limits, joint 7 (60 N m s/rad, 12 N m) could not turn
     faster than 0.2 rad/s, and the arm lagged its targets by a radian.
+  - grip creep: with pyramidal friction cones, `impratio` sets how hard friction is
+    against the normal force. At 10, objects with tapered sides (frustums, hulls, the
+    wedge of a sloped face pushing them down between the pads) crept out of the grip in
+    transfer: 10 of 515 executed expert moves were `dropped_early` (80 problems of 5
+    objects). At 30 the grip holds them: 3 drops, and 99.0 % of the executed moves land
+    within 1 cm (96.9 % before); docs/reliability.md has the table.
 """
 
 from __future__ import annotations

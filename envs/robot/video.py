@@ -1,6 +1,6 @@
 """A video of the simulated Panda executing one episode (envs.robot.executor, C MuJoCo backend).
 
-    python -m envs.robot.video episode.mp4 [--seed 0] [--objects 4] [--max-moves 8]
+    python -m envs.robot.video --video episode.mp4 [--seed 0] [--objects 4] [--max-moves 8]
 
 The model-based expert plans the episode (teleport-and-settle protocol, as in
 eval.bench_executor); each of its moves is then executed by the Panda from the state the
