@@ -2,6 +2,13 @@
 settings of `python -m eval.rollout` (`EvalConfig`); `eval.evaluate.evaluate` runs the
 paper's tables."""
 
-from eval.evaluate import EvalConfig, run_closed_loop
+import os
+
+# XLA logs a warning for every program loaded from the persistent compilation cache; the
+# command lines (this package's and train's) hide XLA's warnings unless the caller set a
+# level. This must happen before jax loads.
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+from eval.evaluate import EvalConfig, run_closed_loop  # noqa: E402
 
 __all__ = ["EvalConfig", "run_closed_loop"]
