@@ -37,7 +37,8 @@ PLAN_PRESETS = ("cpu", "gpu", "paper")  # PlanConfig class methods
 class EvalConfig:
     """One evaluation run."""
 
-    object_counts: Annotated[tuple[int, ...], cli.flag("--objects")] = (8,)  # objects per problem (2..12); several = Table II sweep
+    object_counts: Annotated[tuple[int, ...], cli.flag("--objects")] = (8,)  # objects per problem (in the suite's range; paper: 2..12); several = Table II sweep
+    suite: str = "paper"  # problem suite (envs.world.suites.SUITES: paper, small, dense, crowd, lookalike)
     planners: cli.Names = ("nerp", "expert", "heuristic", "random")  # who is evaluated (eval.closed_loop.PLANNERS)
     problems: int = 500  # problems per seed and setting (paper: 500)
     seeds: tuple[int, ...] = (0, 1, 2)  # evaluation seeds; each fixes its problem set
@@ -62,9 +63,11 @@ class EvalConfig:
         unknown = [p for p in self.planners if p not in closed_loop.PLANNERS]
         if unknown:
             raise ValueError(f"unknown planners {unknown}; choose from {closed_loop.PLANNERS}")
-        bad = [n for n in self.object_counts if not 2 <= n <= 12]
+        lo, hi = suites.get_suite(self.suite).object_range
+        bad = [n for n in self.object_counts if not lo <= n <= hi]
         if bad:
-            raise ValueError(f"object counts must be in 2..12, got {bad}")
+            raise ValueError(f"object counts must be in {lo}..{hi} (suite {self.suite!r}), "
+                             f"got {bad}")
         if self.chunk < 1:
             raise ValueError(f"chunk must be >= 1, got {self.chunk}")
         if self.problems < 1 or not self.seeds:
@@ -81,7 +84,8 @@ class EvalConfig:
         """`out_dir`, or where an evaluation of these settings goes by default."""
         if self.out_dir is not None:
             return self.out_dir
-        return ("results/eval" + ("_panda" if self.loop.executor == "panda" else "")
+        return ("results/eval" + ("" if self.suite == "paper" else f"_{self.suite}")
+                + ("_panda" if self.loop.executor == "panda" else "")
                 + ("_train" if self.split == "train" else ""))
 
 
@@ -122,7 +126,8 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
         n objects) plans its t-th call with fold_in(fold_in(fold_in(key, n), id), t), so
         its episode does not depend on `config.loop.plan_batch` or the other problems;
         eval.rollout's problem i of seed s is run_closed_loop on
-        envs.world.suites.make_problems(s, ...) with seed s and first_problem its offset.
+        envs.world.suites.make_problems(suite, s, ...) with seed s and first_problem its
+        offset.
       first_problem: the id of the first problem.
       model: (params, ModelConfig) as nerp_jax.checkpoint.load_model returns them (None:
         load `config.checkpoint`; the expert needs none).
@@ -255,8 +260,8 @@ def evaluate(config: EvalConfig) -> dict:
                 bar.update(min(len(done), config.problems) * budget[n])
                 for first in range(first_problem + len(done), end, config.chunk):
                     count = min(config.chunk, end - first)
-                    problem_list = suites.make_problems(seed, count, n, first,
-                                                             config.split)
+                    problem_list = suites.make_problems(config.suite, seed, count, n, first,
+                                                        config.split)
                     episodes, traces = run_closed_loop(
                         problem_list, name, config, seed, first_problem=first,
                         model=(params, model_config), progress=bar)
@@ -282,6 +287,7 @@ def evaluate(config: EvalConfig) -> dict:
     # devices: where the episodes were planned (shards may have run elsewhere);
     # summary_device: where this summary was written.
     report = {"config": dataclasses.asdict(config), "summary": summary,
+              "suite_version": suites.get_suite(config.suite).version,
               "summary_device": device}
     (out / "summary.json").write_text(json.dumps(_jsonable(report), indent=2))
     text = tables(summary, config)

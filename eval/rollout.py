@@ -6,6 +6,7 @@ Examples:
   python -m eval.rollout --ablations --objects 5       # Table III
   python -m eval.rollout --objects 5 --executor panda  # the simulated Panda executes
   python -m eval.rollout --seeds 3 4 --camera 256x192  # seeds 3 and 4, a finer camera
+  python -m eval.rollout --suite dense --objects 8     # a named suite (envs.world.suites)
 
 Every field of `eval.evaluate.EvalConfig` is a flag (`--help` lists them with their
 defaults; nested settings are `--loop.field-name`, e.g. `--loop.executor-config.backend

@@ -23,7 +23,7 @@ from typing import Sequence
 
 import numpy as np
 
-from envs.world.objects import SPLITS, ObjectShape, sample_shape
+from envs.world.objects import SPLITS, STAND_MARGIN, ObjectShape, sample_shape, standing_margin
 
 SPLIT_TAGS = {"train": 0x7A41, "test": 0x7E57}  # First seed word of each split's stream.
 _FORMAT = "nerp_problem_v1"
@@ -61,6 +61,9 @@ class Problem:
       seed: the seed it was generated from (-1 for hand-made problems).
       split: "train" or "test".
       table_center: f64[2] xy of the table top's centre (m).
+      groups: int64[n] group of each object (None: arange(n), every object its own). Any
+        member of a group may fill a goal of that group (identical look-alike objects);
+        success is judged group-wise (`eval.metrics.displacement_stats`).
     """
 
     table_half_extents: np.ndarray
@@ -72,6 +75,7 @@ class Problem:
     seed: int
     split: str
     table_center: np.ndarray
+    groups: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.shapes)
@@ -90,6 +94,11 @@ class Problem:
             raise ValueError("Problem.table_half_extents must be positive")
         if self.split not in SPLITS:
             raise ValueError(f"Problem.split must be one of {SPLITS}, got {self.split!r}")
+        groups = np.arange(n) if self.groups is None else np.asarray(self.groups)
+        if groups.shape != (n,) or not np.issubdtype(groups.dtype, np.integer):
+            raise ValueError(f"Problem.groups must be integers of shape {(n,)}, got "
+                             f"{groups.dtype} {groups.shape}")
+        arrays["groups"] = groups.astype(np.int64)
         for name, a in arrays.items():
             a.setflags(write=False)
             object.__setattr__(self, name, a)
@@ -101,6 +110,11 @@ class Problem:
     def num_objects(self) -> int:
         """n, the number of objects."""
         return len(self.shapes)
+
+    @property
+    def grouped(self) -> bool:
+        """Whether some objects share a group (look-alikes: goals are filled group-wise)."""
+        return len(np.unique(self.groups)) < self.num_objects
 
 
 def placed_footprint(shape: ObjectShape, pos, yaw: float) -> np.ndarray:
@@ -161,7 +175,7 @@ def footprint_inside_table(table_center, table_half_extents, shape: ObjectShape,
     return bool(np.all(np.abs(poly) <= np.asarray(table_half_extents, float) - margin))
 
 
-def _sample_table(rng, config):
+def sample_table(rng, config):
     depth = rng.uniform(*config.table_depth_range)
     far = config.table_near_edge_x + depth
     max_half_width = np.sqrt(max(config.max_reach**2 - far**2, 0.0))
@@ -183,7 +197,7 @@ def _inflated_area(shapes, clearance: float) -> float:
     return float(total)
 
 
-def _layout_ok(shapes, pos, yaw, center, half, config) -> bool:
+def layout_ok(shapes, pos, yaw, center, half, config) -> bool:
     """All footprints inside the table, far enough from the base and from each other."""
     for i, s in enumerate(shapes):
         if np.linalg.norm(pos[i, :2]) < config.min_reach:
@@ -196,12 +210,19 @@ def _layout_ok(shapes, pos, yaw, center, half, config) -> bool:
     return True
 
 
-def _scatter(rng, shapes, yaw, center, half, config):
-    """Rejection-samples collision-free start positions; None when an object won't fit."""
+def scatter(rng, shapes, yaw, center, half, config, fixed=None):
+    """Rejection-samples collision-free positions f64[n,3] (random sequential scatter);
+    None when an object won't fit. `fixed` f64[k,3] (k < n): the first k objects' given
+    positions, which the others avoid."""
     pos = np.zeros((len(shapes), 3))
     pos[:, 2] = config.table_height
+    first = 0 if fixed is None else len(fixed)
+    if first:
+        pos[:first] = fixed
     radii = np.array([s.footprint_radius for s in shapes])
     for i, s in enumerate(shapes):
+        if i < first:
+            continue
         for _ in range(config.placement_tries):
             pos[i, :2] = center + rng.uniform(-1.0, 1.0, 2) * (half - config.edge_margin)
             if np.linalg.norm(pos[i, :2]) < config.min_reach:
@@ -226,6 +247,21 @@ def _random_derangement(rng, n: int) -> np.ndarray:
             return perm
 
 
+def deranged_goals(rng, shapes, start, yaw, center, half, config, groups=None):
+    """Goals f64[n,3] that permute the start placements so that every object goes where an
+    object of another group stood (groups None: another object), with a valid layout;
+    None after `config.derangement_tries` permutations."""
+    groups = np.arange(len(shapes)) if groups is None else np.asarray(groups)
+    for _ in range(config.derangement_tries):
+        sigma = _random_derangement(rng, len(shapes))
+        if np.any(groups[sigma] == groups):
+            continue
+        goal = start[sigma]
+        if layout_ok(shapes, goal, yaw, center, half, config):
+            return goal
+    return None
+
+
 def _validate_config(config: ProblemConfig):
     for name in ("table_depth_range", "table_width_range"):
         lo, hi = getattr(config, name)
@@ -239,9 +275,45 @@ def _validate_config(config: ProblemConfig):
         raise ValueError("ProblemConfig: the table's far edge is beyond max_reach")
 
 
+def check_problem_args(seed, num_objects, split, shapes=None, require_standing=True):
+    """ValueError naming the problem for a bad seed, object count, split or shape list
+    (with `require_standing`: a shape whose centre of mass is not STAND_MARGIN inside its
+    base, which would fall over or tip at the slightest push)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if isinstance(num_objects, bool) or not isinstance(num_objects, (int, np.integer)) \
+            or num_objects < 2:
+        raise ValueError(f"num_objects must be an integer >= 2, got {num_objects!r}")
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    if shapes is None:
+        return
+    if len(shapes) != num_objects:
+        raise ValueError(f"got {len(shapes)} shapes for num_objects={num_objects}")
+    for k, s in enumerate(shapes):
+        if not isinstance(s, ObjectShape):
+            raise ValueError(f"shapes[{k}] must be an ObjectShape, got {type(s).__name__}")
+        margin = standing_margin(s) if require_standing else np.inf
+        if margin < STAND_MARGIN:
+            raise ValueError(
+                f"shapes[{k}] ({s.name!r}) cannot stand on its base: its centre of mass lies "
+                f"{margin * 1000:.1f} mm inside the base (negative: outside), less than the "
+                f"{STAND_MARGIN * 1000:.0f} mm needed; rest it on a stable face "
+                f"(load_mesh_shape(path, rest_on_stable_face=True)) or pass "
+                f"require_standing=False")
+
+
+def problem_rng(split: str, seed: int, stream: int | None = None) -> np.random.Generator:
+    """The generator of problem `seed` of `split`; `stream` separates other problem
+    families (suites) from the paper's problems, which have none."""
+    words = [SPLIT_TAGS[split], int(seed)] + ([] if stream is None else [int(stream)])
+    return np.random.default_rng(words)
+
+
 def generate_problem(seed: int, num_objects: int, split: str = "train",
                      config: ProblemConfig = ProblemConfig(),
-                     shapes: Sequence[ObjectShape] | None = None) -> Problem:
+                     shapes: Sequence[ObjectShape] | None = None, *,
+                     require_standing: bool = True, stream: int | None = None) -> Problem:
     """Draws a reproducible rearrangement problem.
 
     Args:
@@ -250,39 +322,31 @@ def generate_problem(seed: int, num_objects: int, split: str = "train",
       split: "train" or "test" (object families and the seed stream).
       config: table and placement parameters.
       shapes: optional n user objects (e.g. from `load_mesh_shape`) instead of sampled ones.
+      require_standing: reject user shapes that cannot stand on their base (ValueError).
+      stream: an extra seed word for problem families other than the paper's (None).
     Raises:
       ValueError for bad arguments, or when n objects do not fit after
       `config.max_attempts` full resamples.
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    if isinstance(num_objects, bool) or not isinstance(num_objects, (int, np.integer)) \
-            or num_objects < 2:
-        raise ValueError(f"num_objects must be an integer >= 2, got {num_objects!r}")
-    if split not in SPLITS:
-        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
-    if shapes is not None and len(shapes) != num_objects:
-        raise ValueError(f"got {len(shapes)} shapes for num_objects={num_objects}")
+    check_problem_args(seed, num_objects, split, shapes, require_standing)
     _validate_config(config)
-    rng = np.random.default_rng([SPLIT_TAGS[split], int(seed)])
+    rng = problem_rng(split, seed, stream)
     for _ in range(config.max_attempts):
-        center, half = _sample_table(rng, config)
+        center, half = sample_table(rng, config)
         objs = tuple(shapes) if shapes is not None else tuple(
             sample_shape(rng, split) for _ in range(num_objects))
         yaw = rng.uniform(-np.pi, np.pi, num_objects)
         if _inflated_area(objs, config.clearance) > _MAX_DENSITY * np.prod(
                 2 * (half - config.edge_margin)):
             continue  # Random scattering cannot reach this density: skip the search.
-        start = _scatter(rng, objs, yaw, center, half, config)
+        start = scatter(rng, objs, yaw, center, half, config)
         if start is None:
             continue
-        for _ in range(config.derangement_tries):
-            sigma = _random_derangement(rng, num_objects)
-            goal = start[sigma]
-            if _layout_ok(objs, goal, yaw, center, half, config):
-                return Problem(table_half_extents=half, table_height=config.table_height,
-                               shapes=objs, start_pos=start, goal_pos=goal, yaw=yaw,
-                               seed=int(seed), split=split, table_center=center)
+        goal = deranged_goals(rng, objs, start, yaw, center, half, config)
+        if goal is not None:
+            return Problem(table_half_extents=half, table_height=config.table_height,
+                           shapes=objs, start_pos=start, goal_pos=goal, yaw=yaw,
+                           seed=int(seed), split=split, table_center=center)
     raise ValueError(
         f"could not fit {num_objects} objects (clearance {config.clearance} m) on a table "
         f"within {config.max_attempts} attempts (seed {seed}, split {split!r}); use fewer "
@@ -300,7 +364,7 @@ def save_problem(path, problem: Problem) -> None:
         np.savez(f, header=np.array(json.dumps(header)),
                  table_half_extents=problem.table_half_extents,
                  table_center=problem.table_center, start_pos=problem.start_pos,
-                 goal_pos=problem.goal_pos, yaw=problem.yaw,
+                 goal_pos=problem.goal_pos, yaw=problem.yaw, groups=problem.groups,
                  vertex_counts=np.array([len(s.vertices) for s in problem.shapes]),
                  face_counts=np.array([len(s.faces) for s in problem.shapes]),
                  vertices=np.concatenate([s.vertices for s in problem.shapes]),
@@ -328,6 +392,6 @@ def load_problem(path) -> Problem:
                        table_height=header["table_height"], shapes=shapes,
                        start_pos=data["start_pos"], goal_pos=data["goal_pos"],
                        yaw=data["yaw"], seed=header["seed"], split=header["split"],
-                       table_center=data["table_center"])
+                       table_center=data["table_center"], groups=data.get("groups"))
     except Exception as exc:
         raise ValueError(f"problem file {path!r} is not a valid problem: {exc}") from exc

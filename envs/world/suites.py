@@ -1,12 +1,28 @@
-"""Evaluation problem sets: which problems an evaluation seed holds.
+"""Named, versioned problem suites, and which problems an evaluation seed holds.
 
-Problem `i` of evaluation seed `s` is `generate_problem(problem_seed(s, i), ...)`, so a
-result names its problems by (seed, index) and anyone can rebuild them.
+`SUITES` maps a name to a frozen spec; each spec's docstring states its distribution.
+Problem `i` of evaluation seed `s` in suite `X` is
+`SUITES[X].generate(problem_seed(s, i), n, split)`, so a result names its problems by
+(suite, seed, index) and anyone can rebuild them. The `paper` suite is
+`envs.world.problems.generate_problem` itself (the same seeds and problems as before
+suites existed); every other suite seeds its generator with an extra word of its own
+(`Suite.stream`), so the same seed never gives the same draws in two suites. A suite's
+`version` is raised whenever its distribution changes.
+
+`python -m envs.world.suites --describe` prints each suite's measured footprint coverage.
 """
 
 from __future__ import annotations
 
-from envs.world import problems
+import dataclasses
+import sys
+from typing import ClassVar, Sequence
+
+import numpy as np
+
+from envs.world import packing, problems
+from envs.world.objects import ObjectShape, sample_shape
+from envs.world.problems import Problem, ProblemConfig
 
 # Problem seeds of evaluation seed s are EVAL_SEED_BASE + s * SEED_STRIDE + i: far from the
 # training data's seed stream, and the test split's object families are unseen in training.
@@ -19,10 +35,332 @@ def problem_seed(seed: int, index: int) -> int:
     return EVAL_SEED_BASE + seed * SEED_STRIDE + index
 
 
-def make_problems(seed: int, count: int, num_objects: int, first: int = 0,
-                  split: str = "test") -> list[problems.Problem]:
-    """Problems first .. first + count - 1 of one evaluation seed, of `split`'s objects
-    ("test": unseen objects, the evaluation; "train": the training objects in problems
-    the demonstrations never had, for tuning planner settings without the test set)."""
-    return [problems.generate_problem(problem_seed(seed, i), num_objects, split)
+@dataclasses.dataclass(frozen=True)
+class Suite:
+    """A named, versioned family of problems (the base of the specs in SUITES)."""
+
+    name: ClassVar[str] = ""
+    version: ClassVar[int] = 1
+    stream: ClassVar[int | None] = None  # extra seed word (None: the paper's streams)
+    object_range: ClassVar[tuple[int, int]] = (2, 12)  # fewest and most objects
+    config: ProblemConfig = ProblemConfig()  # table and placement parameters
+
+    def generate(self, seed: int, num_objects: int, split: str = "test") -> Problem:
+        """Problem `seed` of this suite with `num_objects` objects of `split`."""
+        raise NotImplementedError
+
+    def check_objects(self, num_objects: int) -> None:
+        """ValueError naming the suite when `num_objects` is outside its range."""
+        lo, hi = self.object_range
+        if isinstance(num_objects, bool) or not isinstance(num_objects, (int, np.integer)) \
+                or not lo <= num_objects <= hi:
+            raise ValueError(f"suite {self.name!r} has {lo}..{hi} objects per problem, got "
+                             f"{num_objects!r}")
+
+    def objects_of(self, index: int) -> int:
+        """Objects in problem `index` when none are asked for: the range in turn."""
+        lo, hi = self.object_range
+        return lo + index % (hi - lo + 1)
+
+    def _rng(self, seed: int, num_objects: int, split: str) -> np.random.Generator:
+        self.check_objects(num_objects)
+        problems.check_problem_args(seed, num_objects, split)
+        return problems.problem_rng(split, seed, self.stream)
+
+
+@dataclasses.dataclass(frozen=True)
+class PaperSuite(Suite):
+    """The paper's problems: 2-12 unseen objects (test split) scattered at random with
+    2 cm gaps on a 0.40-0.55 x 0.55-0.85 m table; every object goes where another stood
+    (a derangement of the start placements). The footprints cover about 6 % of the
+    usable top at 5 objects and 9 % at 8 (3-16 %)."""
+
+    name: ClassVar[str] = "paper"
+
+    def generate(self, seed, num_objects, split="test"):
+        self.check_objects(num_objects)
+        return problems.generate_problem(seed, num_objects, split, self.config)
+
+
+@dataclasses.dataclass(frozen=True)
+class CrowdSuite(Suite):
+    """Crowds: 10-16 objects on the paper's tables, scattered with 2 cm gaps, goals a
+    derangement of the start placements (the paper's rule). Long horizons and many
+    pairs for the collision checks; the footprints cover about 14 % of the usable top
+    (6-22 %)."""
+
+    name: ClassVar[str] = "crowd"
+    stream: ClassVar[int | None] = 0xC40D
+    object_range: ClassVar[tuple[int, int]] = (10, 16)
+    config: ProblemConfig = ProblemConfig(max_attempts=200, derangement_tries=200)
+
+    def generate(self, seed, num_objects, split="test"):
+        self.check_objects(num_objects)
+        return problems.generate_problem(seed, num_objects, split, self.config,
+                                         stream=self.stream)
+
+
+@dataclasses.dataclass(frozen=True)
+class SmallSuite(Suite):
+    """Small problems: 2-3 objects on the paper's tables. In a `close_fraction` share of
+    problems objects 0 and 1 stand close together (footprint gap drawn uniformly in
+    [clearance, clearance + close_gap]) and swap places, a third object going to a free
+    spot of its own; the other problems are the paper's (a derangement of scattered
+    starts). A swap of two needs a storage move whatever the gap."""
+
+    name: ClassVar[str] = "small"
+    stream: ClassVar[int | None] = 0x5A11
+    object_range: ClassVar[tuple[int, int]] = (2, 3)
+    close_fraction: float = 0.5  # share of problems with a close pair that swaps
+    close_gap: float = 0.03  # the close pair's gap exceeds the clearance by at most this (m)
+
+    def generate(self, seed, num_objects, split="test"):
+        rng = self._rng(seed, num_objects, split)
+        config = self.config
+        close = rng.uniform() < self.close_fraction
+        for _ in range(config.max_attempts):
+            center, half = problems.sample_table(rng, config)
+            shapes = tuple(sample_shape(rng, split) for _ in range(num_objects))
+            yaw = rng.uniform(-np.pi, np.pi, num_objects)
+            if close:
+                start, goal = self._close_swap(rng, shapes, yaw, center, half)
+            else:
+                start = problems.scatter(rng, shapes, yaw, center, half, config)
+                goal = None if start is None else problems.deranged_goals(
+                    rng, shapes, start, yaw, center, half, config)
+            if goal is not None:
+                return Problem(table_half_extents=half, table_height=config.table_height,
+                               shapes=shapes, start_pos=start, goal_pos=goal, yaw=yaw,
+                               seed=int(seed), split=split, table_center=center)
+        raise ValueError(f"suite 'small': no problem for seed {seed} in "
+                         f"{config.max_attempts} attempts")
+
+    def _close_swap(self, rng, shapes, yaw, center, half):
+        """(start, goal) f64[n,3] with objects 0 and 1 close and swapping, or (None, None)."""
+        config = self.config
+        first = problems.scatter(rng, shapes[:1], yaw[:1], center, half, config)
+        if first is None:
+            return None, None
+        gap = rng.uniform(config.clearance, config.clearance + self.close_gap)
+        angle = rng.uniform(-np.pi, np.pi)
+        pos = np.repeat(first, 2, axis=0)
+        pos[1, :2] += _distance_for_gap(shapes[0], shapes[1], yaw[0], yaw[1], angle, gap) \
+            * np.array([np.cos(angle), np.sin(angle)])
+        if not problems.layout_ok(shapes[:2], pos, yaw[:2], center, half, config):
+            return None, None
+        start = problems.scatter(rng, shapes, yaw, center, half, config, fixed=pos)
+        if start is None:
+            return None, None
+        swapped = start[[1, 0]]
+        goal = problems.scatter(rng, shapes, yaw, center, half, config, fixed=swapped)
+        if goal is None or not problems.layout_ok(shapes, goal, yaw, center, half, config):
+            return None, None
+        return start, goal
+
+
+def _distance_for_gap(shape_a: ObjectShape, shape_b: ObjectShape, yaw_a: float,
+                      yaw_b: float, angle: float, gap: float) -> float:
+    """Centre distance (m) along direction `angle` at which the two footprints are `gap`
+    apart (bisection: the gap of two convex sets grows monotonically along a ray from
+    overlap)."""
+    pa = problems.placed_footprint(shape_a, np.zeros(3), yaw_a)
+    direction = np.array([np.cos(angle), np.sin(angle)])
+    lo, hi = 0.0, shape_a.footprint_radius + shape_b.footprint_radius + gap
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        pb = problems.placed_footprint(shape_b, np.r_[mid * direction, 0.0], yaw_b)
+        lo, hi = (mid, hi) if problems.polygon_distance(pa, pb) < gap else (lo, mid)
+    return hi
+
+
+DENSE_CONFIG = ProblemConfig(table_near_edge_x=0.27, clearance=0.01, max_attempts=60)
+
+
+@dataclasses.dataclass(frozen=True)
+class DenseSuite(Suite):
+    """Dense tables: 5-10 unseen objects whose footprints cover a share of the usable top
+    (see `envs.world.packing`) drawn uniformly in `coverage_draw`, inside the stated band
+    `coverage_band` (25-40 %, the densities of the classical buffer-rearrangement
+    benchmarks), so storage spots are scarce. The table is sized from the drawn coverage:
+    its near edge lies `edge_margin` short of `min_reach`, so all of it beyond the margins
+    is within the Panda's reach, and the usable top's width / depth is drawn in
+    `aspect_range`. Starts are packed, largest footprint first, each object at a
+    uniformly drawn lattice point where it fits with `clearance` (1 cm) gaps; goals are
+    packed the same way, independently of the starts, with every goal overlapping another
+    object's start by at least `block_depth` and lying at least `min_shift` from the
+    object's own start, so every goal is blocked."""
+
+    name: ClassVar[str] = "dense"
+    stream: ClassVar[int | None] = 0xDE45
+    object_range: ClassVar[tuple[int, int]] = (5, 10)
+    config: ProblemConfig = DENSE_CONFIG
+    coverage_band: tuple[float, float] = (0.25, 0.40)  # stated coverage band
+    coverage_draw: tuple[float, float] = (0.26, 0.39)  # drawn target coverage
+    aspect_range: tuple[float, float] = (1.0, 2.0)  # usable width / depth
+    lattice_step: float = 0.004  # candidate lattice spacing (m)
+    block_depth: float = 0.005  # a goal overlaps another start at least this deep (m)
+    min_shift: float = 0.02  # a goal lies at least this far from its own start (m)
+    goal_tries: int = 5  # goal packings tried per start packing
+
+    def generate(self, seed, num_objects, split="test"):
+        rng = self._rng(seed, num_objects, split)
+        config = self.config
+        for _ in range(config.max_attempts):
+            shapes = tuple(sample_shape(rng, split) for _ in range(num_objects))
+            yaw = rng.uniform(-np.pi, np.pi, num_objects)
+            table = self._table(rng, shapes)
+            if table is None:
+                continue
+            center, half = table
+            start = self._pack(rng, shapes, yaw, center, half)
+            if start is None:
+                continue
+            for _ in range(self.goal_tries):
+                goal = self._pack(rng, shapes, yaw, center, half, start)
+                if goal is not None:
+                    return Problem(table_half_extents=half, table_height=config.table_height,
+                                   shapes=shapes, start_pos=start, goal_pos=goal, yaw=yaw,
+                                   seed=int(seed), split=split, table_center=center)
+        raise ValueError(f"suite 'dense': no problem for seed {seed} ({num_objects} objects) "
+                         f"in {config.max_attempts} attempts")
+
+    def _table(self, rng, shapes):
+        """(center, half) of a table whose usable top the footprints cover at a drawn
+        share, or None when it would reach beyond `max_reach` or the paper's table volume."""
+        config = self.config
+        area = sum(packing.polygon_area(s.footprint()) for s in shapes)
+        usable = area / rng.uniform(*self.coverage_draw)
+        aspect = rng.uniform(*self.aspect_range)
+        depth = np.sqrt(usable / aspect) + 2 * config.edge_margin
+        width = aspect * np.sqrt(usable / aspect) + 2 * config.edge_margin
+        near = config.table_near_edge_x
+        paper = ProblemConfig()
+        if np.hypot(near + depth, width / 2) > config.max_reach \
+                or near + depth > paper.table_near_edge_x + paper.table_depth_range[1] \
+                or width > paper.table_width_range[1]:
+            return None
+        return np.array([near + depth / 2, 0.0]), np.array([depth / 2, width / 2])
+
+    def _pack(self, rng, shapes, yaw, center, half, start=None):
+        """Packed positions f64[n,3] (largest footprint first), or None when an object
+        finds no lattice point; with `start`, goals blocked by the other objects' starts."""
+        config = self.config
+        order = np.argsort([-packing.polygon_area(s.footprint()) for s in shapes],
+                           kind="stable")
+        pos = np.zeros((len(shapes), 3))
+        pos[:, 2] = config.table_height
+        placed = []
+        starts = None if start is None else [problems.placed_footprint(s, p, y) for s, p, y
+                                             in zip(shapes, start, yaw)]
+        for i in order:
+            cands = packing.lattice(rng, center, half, self.lattice_step)
+            ok = packing.fitting_positions(shapes[i], yaw[i], cands, center, half, config,
+                                           placed, config.clearance)
+            if starts is not None:
+                local = problems.placed_footprint(shapes[i], np.zeros(3), yaw[i])
+                blocked = np.zeros(len(cands), bool)
+                for j, other in enumerate(starts):
+                    if j != i:
+                        blocked[ok] |= ~packing.separated(local, cands[ok], other,
+                                                          -self.block_depth)
+                ok &= blocked
+                ok &= np.linalg.norm(cands - start[i, :2], axis=1) >= self.min_shift
+            choices = np.flatnonzero(ok)
+            if not len(choices):
+                return None
+            pos[i, :2] = cands[rng.choice(choices)]
+            placed.append(problems.placed_footprint(shapes[i], pos[i], yaw[i]))
+        if not problems.layout_ok(shapes, pos, yaw, center, half, config):
+            return None  # the lattice test is conservative: this does not happen
+        return pos
+
+
+SUITES: dict[str, Suite] = {s.name: s for s in (PaperSuite(), SmallSuite(), DenseSuite(),
+                                                CrowdSuite())}
+
+
+def get_suite(name: str) -> Suite:
+    """The suite called `name`; ValueError listing the suites otherwise."""
+    if name not in SUITES:
+        raise ValueError(f"unknown suite {name!r}; choose from {tuple(SUITES)}")
+    return SUITES[name]
+
+
+def make_problems(suite, seed: int, count: int | None = None, num_objects: int | None = None,
+                  first: int = 0, split: str = "test") -> list[Problem]:
+    """Problems first .. first + count - 1 of one evaluation seed of `suite`, of `split`'s
+    objects ("test": unseen objects, the evaluation; "train": the training objects in
+    problems the demonstrations never had, for tuning planner settings without the test
+    set). `num_objects` None: problem i has `Suite.objects_of(i)` objects (the suite's
+    range in turn).
+
+    The paper suite's older call `make_problems(seed, count, num_objects, first=..,
+    split=..)` (an integer first) still works.
+    """
+    if not isinstance(suite, str):  # make_problems(seed, count, num_objects, ...)
+        suite, seed, count, num_objects = "paper", suite, seed, count
+    spec = get_suite(suite)
+    if count is None or count < 0:
+        raise ValueError(f"count must be an integer >= 0, got {count!r}")
+    return [spec.generate(problem_seed(seed, i),
+                          spec.objects_of(i) if num_objects is None else num_objects, split)
             for i in range(first, first + count)]
+
+
+def describe(count: int = 20, seed: int = 0, split: str = "test",
+             names: Sequence[str] | None = None) -> list[dict]:
+    """Measured footprint coverage (footprint area / usable top, `envs.world.packing`) of
+    `count` problems of evaluation seed `seed` per suite: one dict per suite with its
+    name, version, object range and coverage mean, min and max."""
+    rows = []
+    for name in names or tuple(SUITES):
+        spec = get_suite(name)
+        cover = [packing.footprint_coverage(p, spec.config)
+                 for p in make_problems(name, seed, count, split=split)]
+        rows.append({"suite": name, "version": spec.version,
+                     "objects": f"{spec.object_range[0]}-{spec.object_range[1]}",
+                     "problems": count, "coverage_mean": float(np.mean(cover)),
+                     "coverage_min": float(np.min(cover)),
+                     "coverage_max": float(np.max(cover))})
+    return rows
+
+
+def format_description(rows: list[dict]) -> str:
+    """A markdown table of `describe`'s rows (coverage in %)."""
+    lines = ["| suite | version | objects | problems | coverage mean | min | max |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['suite']} | {r['version']} | {r['objects']} | {r['problems']} | "
+                     f"{100 * r['coverage_mean']:.1f} % | {100 * r['coverage_min']:.1f} % | "
+                     f"{100 * r['coverage_max']:.1f} % |")
+    return "\n".join(lines)
+
+
+@dataclasses.dataclass(frozen=True)
+class DescribeArgs:
+    """Problem suites: their measured footprint coverage."""
+
+    describe: bool = False  # print the coverage table of every suite
+    count: int = 20  # problems per suite
+    seed: int = 0  # evaluation seed
+
+    def __post_init__(self):
+        if self.count < 1 or self.seed < 0:
+            raise ValueError(f"need count >= 1 and seed >= 0, got {self.count}, {self.seed}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`python -m envs.world.suites --describe [--count N]`: prints the coverage table."""
+    from envs import cli
+
+    args = cli.parse(DescribeArgs, argv, prog="python -m envs.world.suites")
+    if args.describe:
+        print(format_description(describe(args.count, args.seed)))
+    else:
+        print("suites:", ", ".join(f"{n} (v{s.version})" for n, s in SUITES.items()),
+              "\n--describe prints their coverage")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

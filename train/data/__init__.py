@@ -80,7 +80,7 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from envs.world import camera, problems, scene as scene_lib
+from envs.world import camera, problems, scene as scene_lib, suites
 from envs import cli
 from envs.expert import solver as expert, plan_length
 from envs.world.camera import CameraConfig
@@ -270,8 +270,9 @@ def load_collision(path: str) -> dict[str, np.ndarray]:
 class DemoConfig:
     """How a demonstration dataset is generated."""
 
-    seed: int = 0  # problem i is generate_problem(seed + i, ...)
+    seed: int = 0  # problem i is generate_problem(seed + i, ...) (another suite: its generate(seed + i, ...))
     split: str = "train"  # "train" or "test" objects and seed stream
+    suite: str = "paper"  # problem suite (envs.world.suites.SUITES); `problem` applies to paper only
     num_objects: Annotated[int, cli.flag("--objects")] = 5  # objects per problem, or the most of them with min_objects (paper: 5)
     min_objects: int = 0  # fewest objects per problem (0: num_objects): counts cycle from it
     max_objects: int = 0  # padded slots N of the stored arrays (0: num_objects)
@@ -295,6 +296,9 @@ class DemoConfig:
                              f"got {self.min_objects}, {self.num_objects}")
         if self.points_store < 1:
             raise ValueError(f"points_store must be positive, got {self.points_store}")
+        suite = suites.get_suite(self.suite)
+        for n in {self.num_objects, self.min_objects or self.num_objects}:
+            suite.check_objects(n)
         for name in ("backend", "observer"):
             if getattr(self, name) not in ("c", "mjx"):
                 raise ValueError(f"{name} must be 'c' or 'mjx', got {getattr(self, name)!r}")
@@ -331,8 +335,12 @@ def _observe(scene, positions, key, rng, config: DemoConfig):
 def make_demo_item(config: DemoConfig, index: int) -> dict[str, np.ndarray]:
     """Solves problem `index` with the expert and turns every move into a sample."""
     seed = config.seed + index
-    problem = problems.generate_problem(seed, config.objects_of(index), config.split,
-                                        config.problem)
+    if config.suite == "paper":
+        problem = problems.generate_problem(seed, config.objects_of(index), config.split,
+                                            config.problem)
+    else:
+        problem = suites.get_suite(config.suite).generate(seed, config.objects_of(index),
+                                                          config.split)
     scene = scene_lib.build_scene(problem)
     verify = expert.settle_verifier(scene, dataclasses.replace(config.settle,
                                                                backend=config.backend))

@@ -198,7 +198,8 @@ def test_an_object_that_tips_over_is_flagged():
     hull = objects._hull_shape(points, "leaning_block", "mesh", (1.0, 0.0, 0.0, 1.0))
     assert objects.standing_margin(hull) == pytest.approx(-0.005, abs=1e-6)
     box = objects.sample_shape(np.random.default_rng(0), "test", "box")
-    scene = build_scene(generate_problem(5, 2, "test", shapes=[hull, box]))
+    scene = build_scene(generate_problem(5, 2, "test", shapes=[hull, box],
+                                         require_standing=False))
     start = scene.problem.start_pos
     config = settle.SettleConfig(backend="c")
     out = settle.settle_placements(scene, start[None], config, moved=np.array([-1]),
