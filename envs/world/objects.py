@@ -46,6 +46,9 @@ MAX_MESH_FILE_BYTES = 512 * 2**20  # load_mesh_shape refuses larger files.
 HULL_INPUT_LIMIT = 50_000  # Above this many vertices a mesh is thinned before its hull.
 HULL_GRID_CELLS = 64  # Thinning grid per axis: the hull is kept to within 1/64 of the size.
 MIN_THICKNESS = 1e-4  # A user mesh thinner than this fraction of its size (2 V / A) is flat.
+BASE_TOLERANCE = 1e-4  # Vertices this close above the bottom form the base (m).
+MAX_BASE_VERTICES = 16  # Simplification keeps at most this many base vertices.
+MESH_RGBA = (0.35, 0.55, 0.8, 1.0)  # Colour of a mesh without colours until a problem gives it one.
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +61,8 @@ class ObjectShape:
       vertices: f64[V, 3] convex hull vertices, V <= 32.
       faces: int[F, 3] triangles of the hull, outward winding.
       rgba: colour in [0, 1].
+      has_color: False for a mesh loaded without colours; `generate_problem` gives such
+        shapes distinct colours.
     """
 
     name: str
@@ -65,6 +70,7 @@ class ObjectShape:
     vertices: np.ndarray
     faces: np.ndarray
     rgba: tuple[float, float, float, float]
+    has_color: bool = True
 
     def __post_init__(self):
         v = np.asarray(self.vertices, dtype=np.float64)
@@ -132,11 +138,19 @@ def _convex_hull(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return vertices, faces
 
 
-def _hull_shape(points: np.ndarray, name: str, family: str, rgba) -> ObjectShape:
-    """Convex hull of `points`, recentred to the footprint centroid with bottom at z=0."""
+def _hull_shape(points: np.ndarray, name: str, family: str, rgba,
+                keep_base: bool = False) -> ObjectShape:
+    """Convex hull of `points`, recentred to the footprint centroid with bottom at z=0.
+
+    A hull of more than MAX_VERTICES vertices is simplified by farthest-point sampling;
+    with `keep_base`, the vertices within BASE_TOLERANCE of the bottom are flattened onto
+    it and their footprint polygon is kept first (at most MAX_BASE_VERTICES of its
+    corners), so the simplified object stands on the same base."""
     vertices, faces = _convex_hull(np.asarray(points, dtype=np.float64))
     if len(vertices) > MAX_VERTICES:
-        vertices, faces = _convex_hull(vertices[_farthest_point_subset(vertices, MAX_VERTICES)])
+        keep = (_base_preserving_subset(vertices, MAX_VERTICES) if keep_base
+                else _farthest_point_subset(vertices, MAX_VERTICES))
+        vertices, faces = _convex_hull(vertices[keep])
     vertices = vertices.copy()
     vertices[:, 2] -= vertices[:, 2].min()
     vertices[:, :2] -= _polygon_centroid(vertices[:, :2][ConvexHull(vertices[:, :2]).vertices])
@@ -152,16 +166,52 @@ def _polygon_centroid(poly: np.ndarray) -> np.ndarray:
     return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6.0 * area)
 
 
-def _farthest_point_subset(points: np.ndarray, k: int) -> np.ndarray:
-    """Indices of k points chosen by farthest-point sampling, starting at the extremes."""
-    start = int(np.argmax(np.linalg.norm(points - points.mean(0), axis=1)))
-    chosen = [start]
-    dist = np.linalg.norm(points - points[start], axis=1)
-    for _ in range(k - 1):
+def _farthest_point_subset(points: np.ndarray, k: int, initial=None) -> np.ndarray:
+    """Indices of k points chosen by farthest-point sampling, starting at the extremes
+    (or after the indices `initial`, which are kept)."""
+    if initial is None:
+        start = int(np.argmax(np.linalg.norm(points - points.mean(0), axis=1)))
+        chosen = [start]
+        dist = np.linalg.norm(points - points[start], axis=1)
+    else:
+        chosen = [int(i) for i in initial]
+        dist = np.linalg.norm(points[:, None] - points[chosen][None], axis=-1).min(1)
+    for _ in range(k - len(chosen)):
         nxt = int(np.argmax(dist))
         chosen.append(nxt)
         dist = np.minimum(dist, np.linalg.norm(points - points[nxt], axis=1))
     return np.array(sorted(set(chosen)))
+
+
+def _base_preserving_subset(vertices: np.ndarray, k: int) -> np.ndarray:
+    """Indices of k hull vertices (farthest-point sampling) that keep the base: the
+    corners of the footprint of the vertices within BASE_TOLERANCE of the bottom, which
+    are flattened onto it (in place), at most MAX_BASE_VERTICES of them."""
+    z0 = vertices[:, 2].min()
+    base = np.flatnonzero(vertices[:, 2] <= z0 + BASE_TOLERANCE)
+    try:
+        corners = base[ConvexHull(vertices[base, :2]).vertices]
+    except (QhullError, ValueError):  # fewer than 3 base points or no area: no base
+        return _farthest_point_subset(vertices, k)
+    vertices[base, 2] = z0
+    if len(corners) > MAX_BASE_VERTICES:
+        corners = corners[_farthest_point_subset(vertices[corners, :2], MAX_BASE_VERTICES)]
+    return _farthest_point_subset(vertices, k, initial=corners)
+
+
+def distinct_rgba(count: int) -> list[tuple[float, float, float, float]]:
+    """`count` saturated colours with hues a golden-ratio step apart (far from grey)."""
+    return [colorsys.hsv_to_rgb((0.08 + 0.6180339887 * k) % 1.0, 0.8, 0.9) + (1.0,)
+            for k in range(count)]
+
+
+def with_distinct_colors(shapes) -> tuple[ObjectShape, ...]:
+    """`shapes` with those that have no colour (`has_color` False) given distinct ones."""
+    plain = [k for k, s in enumerate(shapes) if not s.has_color]
+    out = list(shapes)
+    for k, rgba in zip(plain, distinct_rgba(len(plain))):
+        out[k] = dataclasses.replace(out[k], rgba=rgba, has_color=True)
+    return tuple(out)
 
 
 def _random_rgba(rng: np.random.Generator) -> tuple[float, float, float, float]:
@@ -308,13 +358,99 @@ def _thin_for_hull(points: np.ndarray, cells: int = HULL_GRID_CELLS) -> np.ndarr
     return points[keep[first]]
 
 
-def load_mesh_shape(path, size: float = 0.06, rgba=None, name: str | None = None) -> ObjectShape:
+def _mesh_rgba(mesh) -> tuple[float, float, float, float] | None:
+    """Mean colour of a mesh's vertex or face colours, or its material's main colour;
+    None when the file has none."""
+    visual = getattr(mesh, "visual", None)
+    kind = getattr(visual, "kind", None)
+    try:
+        if kind == "vertex":
+            colours = np.asarray(visual.vertex_colors, np.float64)
+        elif kind == "face":
+            colours = np.asarray(visual.face_colors, np.float64)
+        elif kind == "texture" and getattr(visual.material, "main_color", None) is not None:
+            colours = np.asarray(visual.material.main_color, np.float64)[None]
+        else:
+            return None
+    except Exception:  # noqa: BLE001 - a malformed colour table is no colour
+        return None
+    if colours.ndim != 2 or colours.shape[1] < 3 or not np.all(np.isfinite(colours)):
+        return None
+    rgb = np.clip(colours[:, :3].mean(0) / 255.0, 0.0, 1.0)
+    return (*map(float, rgb), 1.0)
+
+
+def _rotation_to_down(normal: np.ndarray) -> np.ndarray:
+    """f64[3,3] rotation taking the unit vector `normal` to (0, 0, -1) (Rodrigues)."""
+    down = np.array([0.0, 0.0, -1.0])
+    axis = np.cross(normal, down)
+    sin, cos = np.linalg.norm(axis), float(normal @ down)
+    if sin < 1e-12:
+        return np.eye(3) if cos > 0 else np.diag([1.0, -1.0, -1.0])
+    k = axis / sin
+    skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + sin * skew + (1 - cos) * skew @ skew
+
+
+def tipping_angles(hull: "trimesh.Trimesh") -> tuple[list[np.ndarray], np.ndarray]:
+    """The faces a convex hull can rest on and how stably: (outward unit normals, one
+    per planar face, tipping angle f64[F] in rad). The tipping angle of a face is
+    atan(margin / height) of the solid's centre of mass (uniform density): how far the
+    resting object must tilt before it falls (negative: it falls at once)."""
+    com = np.asarray(hull.center_mass, np.float64)
+    groups = [list(f) for f in hull.facets]
+    in_facet = np.zeros(len(hull.faces), bool)
+    for g in groups:
+        in_facet[g] = True
+    groups += [[f] for f in np.flatnonzero(~in_facet)]
+    normals, angles = [], []
+    for g in groups:
+        n = np.asarray(hull.face_normals[g[0]], np.float64)
+        pts = np.asarray(hull.vertices[np.unique(hull.faces[g])], np.float64)
+        rot = _rotation_to_down(n)
+        local, c = pts @ rot.T, com @ rot.T
+        height = c[2] - local[:, 2].min()
+        try:
+            face = ConvexHull(local[:, :2])
+        except (QhullError, ValueError):
+            continue
+        margin = -(face.equations[:, :2] @ c[:2] + face.equations[:, 2]).max()
+        normals.append(n)
+        angles.append(np.arctan2(margin, height))
+    return normals, np.array(angles)
+
+
+def _rest_on_stable_face(hull) -> np.ndarray:
+    """Vertices f64[V,3] of a convex hull turned to rest on its most stable face (the
+    largest tipping angle, `tipping_angles`), that face down, and about z so that the
+    smallest rectangle around its footprint is axis-aligned (its bounding box is tight)."""
+    normals, angles = tipping_angles(hull)
+    rot = _rotation_to_down(normals[int(np.argmax(angles))])
+    v = np.asarray(hull.vertices, np.float64) @ rot.T
+    ring = v[ConvexHull(v[:, :2]).vertices, :2]
+    edges = np.roll(ring, -1, axis=0) - ring
+    yaws = np.arctan2(edges[:, 1], edges[:, 0])
+    c, s = np.cos(yaws), np.sin(yaws)
+    u = ring @ np.stack([c, s])  # [K, E] coordinates along each edge direction
+    w = ring @ np.stack([-s, c])
+    area = np.ptp(u, axis=0) * np.ptp(w, axis=0)
+    yaw = -yaws[int(np.argmin(area))]
+    turn = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    return v @ turn.T
+
+
+def load_mesh_shape(path, size: float = 0.06, rgba=None, name: str | None = None,
+                    rest_on_stable_face: bool = False) -> ObjectShape:
     """Turns any mesh file trimesh loads (OBJ, STL, PLY, GLB, ...) into a tabletop object.
 
-    The mesh keeps its orientation (z up); it is replaced by the convex hull of its
-    vertices, simplified to <= 32 vertices by farthest-point sampling of the hull vertices,
-    recentred to the object frame and uniformly scaled so that its largest bounding-box
-    extent is `size`.
+    The mesh keeps its orientation (z up), or with `rest_on_stable_face` is turned to
+    rest on the face of its convex hull it stands on most stably (largest tipping angle,
+    see `tipping_angles`). It is replaced by the convex hull of its vertices, simplified
+    to <= 32 vertices by farthest-point sampling of the hull vertices after keeping its
+    base (the vertices within BASE_TOLERANCE of the bottom, flattened onto it; at most
+    MAX_BASE_VERTICES of them), so that a mesh that stands still stands; recentred to the
+    object frame and uniformly scaled so that its largest bounding-box extent is `size`.
+    Whether it can stand is checked by `generate_problem` (`standing_margin`).
 
     Only the vertices matter: a mesh that is not watertight, has holes, inverted or
     missing faces, or is a bare triangle soup or vertex list gives the hull of its
@@ -325,8 +461,11 @@ def load_mesh_shape(path, size: float = 0.06, rgba=None, name: str | None = None
     Args:
       path: mesh file.
       size: largest extent after scaling (m), in [0.02, 0.15].
-      rgba: colour; a mid grey-blue when None.
+      rgba: colour; None: the mean of the file's vertex or face colours (or its
+        material's), and for a file without colours a placeholder (`has_color` False)
+        that `generate_problem` replaces with a colour distinct from the others'.
       name: shape name; the file's stem when None.
+      rest_on_stable_face: turn the mesh onto its most stable face first.
     Raises:
       ValueError naming the file if it is missing, too large, not a mesh trimesh can
       read (random bytes, text), empty, has NaN/inf vertices or fewer than 4, or has zero
@@ -370,9 +509,10 @@ def load_mesh_shape(path, size: float = 0.06, rgba=None, name: str | None = None
         raise ValueError(f"mesh file {path!r} has zero volume (flat or degenerate: thinner "
                          f"than {MIN_THICKNESS:g} of its size)")
     stem = os.path.splitext(os.path.basename(path))[0]
-    colour = (0.35, 0.55, 0.8, 1.0) if rgba is None else tuple(rgba)
-    shape = _hull_shape(np.asarray(hull.vertices), name or stem, "mesh", colour)
+    colour = _mesh_rgba(loaded) if rgba is None else tuple(rgba)
+    vertices = _rest_on_stable_face(hull) if rest_on_stable_face else np.asarray(hull.vertices)
+    shape = _hull_shape(vertices, name or stem, "mesh", colour or MESH_RGBA, keep_base=True)
     # Farthest-point simplification may shrink the hull slightly: restore the size.
     ext = shape.vertices.max(0) - shape.vertices.min(0)
     return ObjectShape(shape.name, "mesh", shape.vertices * (float(size) / ext.max()),
-                       shape.faces, shape.rgba)
+                       shape.faces, shape.rgba, has_color=colour is not None)

@@ -23,7 +23,8 @@ from typing import Sequence
 
 import numpy as np
 
-from envs.world.objects import SPLITS, STAND_MARGIN, ObjectShape, sample_shape, standing_margin
+from envs.world.objects import (SPLITS, STAND_MARGIN, ObjectShape, sample_shape,
+                                standing_margin, with_distinct_colors)
 
 SPLIT_TAGS = {"train": 0x7A41, "test": 0x7E57}  # First seed word of each split's stream.
 _FORMAT = "nerp_problem_v1"
@@ -321,7 +322,8 @@ def generate_problem(seed: int, num_objects: int, split: str = "train",
       num_objects: n >= 2.
       split: "train" or "test" (object families and the seed stream).
       config: table and placement parameters.
-      shapes: optional n user objects (e.g. from `load_mesh_shape`) instead of sampled ones.
+      shapes: optional n user objects (e.g. from `load_mesh_shape`) instead of sampled ones;
+        those without a colour (`has_color` False) get distinct ones.
       require_standing: reject user shapes that cannot stand on their base (ValueError).
       stream: an extra seed word for problem families other than the paper's (None).
     Raises:
@@ -331,9 +333,10 @@ def generate_problem(seed: int, num_objects: int, split: str = "train",
     check_problem_args(seed, num_objects, split, shapes, require_standing)
     _validate_config(config)
     rng = problem_rng(split, seed, stream)
+    user = None if shapes is None else with_distinct_colors(shapes)
     for _ in range(config.max_attempts):
         center, half = sample_table(rng, config)
-        objs = tuple(shapes) if shapes is not None else tuple(
+        objs = user if user is not None else tuple(
             sample_shape(rng, split) for _ in range(num_objects))
         yaw = rng.uniform(-np.pi, np.pi, num_objects)
         if _inflated_area(objs, config.clearance) > _MAX_DENSITY * np.prod(
