@@ -130,7 +130,8 @@ class Trace:
 
 def _finish(planner, seed, index, problem, positions, steps, plan_time, failure,
             tolerance, events=()) -> Episode:
-    max_d, total = displacement_stats(positions, problem.goal_pos)
+    max_d, total = displacement_stats(positions, problem.goal_pos, problem.groups)
+    strict = displacement_stats(positions, problem.goal_pos)[0] if problem.grouped else None
     reasons = [e.split(":", 1)[1] for e in events if e.startswith(("rejected:", "failed:"))]
     if max_d <= tolerance:
         failure = None
@@ -142,7 +143,7 @@ def _finish(planner, seed, index, problem, positions, steps, plan_time, failure,
                    max_displacement_m=max_d, final_error_m=total,
                    plan_time_s=float(plan_time), failure=failure,
                    rejections={r: reasons.count(r) for r in sorted(set(reasons))},
-                   split=problem.split)
+                   split=problem.split, strict_max_displacement_m=strict)
 
 
 def run_expert(planner_name: str, seed: int, problem_list: Sequence[problems.Problem],
@@ -236,8 +237,8 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
             counted[i] += add
 
     def solved(i):
-        return displacement_stats(positions[i], problem_list[i].goal_pos)[0] \
-            <= config.success_tolerance
+        return displacement_stats(positions[i], problem_list[i].goal_pos,
+                                  problem_list[i].groups)[0] <= config.success_tolerance
 
     for i in range(count):
         if solved(i):
@@ -297,8 +298,9 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
             if solved(i) or budget[i] <= 0 or failed[i] > max_failed or result.done[slot]:
                 active[i] = False
                 advance(i, allotted[i])
-            if not np.array_equal(result.target_order[slot][: problem_list[i].num_objects],
-                                  np.arange(problem_list[i].num_objects)):
+            groups = problem_list[i].groups  # look-alikes may take each other's targets
+            order = np.asarray(result.target_order[slot][: len(groups)])
+            if np.any(order >= len(groups)) or not np.array_equal(groups[order], groups):
                 failure[i] = "wrong_object_matching"
     episodes = [_finish(planner_name, seed, ids[i], problem_list[i], positions[i], steps[i],
                         plan_time[i], failure[i], config.success_tolerance, traces[i].events)

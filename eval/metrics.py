@@ -3,7 +3,11 @@
 Definitions (paper, "Results", plus the extras our evaluation reports):
 - success at tolerance `tol`: every object's true position (simulator ground truth, after
   settling) lies within `tol` metres of its target; the paper's tolerance is 5 mm, we also
-  report 1 cm and 2 cm;
+  report 1 cm and 2 cm. In problems of look-alike groups (`Problem.groups`) any member of
+  a group may fill a goal of that group: success is judged on the assignment of objects
+  to their group's goals with the smallest largest distance, the final error on the one
+  with the least total (`displacement_stats`), and `strict_success_rate_5mm` keeps the
+  object-by-object judgement;
 - planning steps: pick-and-place actions executed in the episode;
 - final error: sum over objects of the L2 distance (m) between true and target position;
 - steps / optimal: planning steps divided by the optimal plan length (n' + MFVS);
@@ -21,6 +25,7 @@ import math
 from typing import Iterable, Sequence
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 SUCCESS_TOLERANCES_M = (0.005, 0.01, 0.02)
 FAILURE_CAUSES = (
@@ -51,20 +56,62 @@ class Episode:
     # physics or executor reason ("nan", "fell_off_table", "grasp_slipped", ...): count
     split: str = "test"  # object split of the problem ("test": unseen objects)
     device: str = ""  # where it was planned, e.g. "gpu: NVIDIA H200" ("": not recorded)
+    strict_max_displacement_m: float | None = None  # look-alike problems: max over objects of |true - own target| (m); None: no groups
 
     def success(self, tol: float = SUCCESS_TOLERANCES_M[0]) -> bool:
-        """Whether every object ended within `tol` metres of its target."""
+        """Whether every object ended within `tol` metres of its target (group-wise in
+        look-alike problems)."""
         return bool(self.max_displacement_m <= tol)
 
+    def strict_success(self, tol: float = SUCCESS_TOLERANCES_M[0]) -> bool:
+        """Whether every object ended within `tol` metres of its own target."""
+        strict = self.max_displacement_m if self.strict_max_displacement_m is None \
+            else self.strict_max_displacement_m
+        return bool(strict <= tol)
 
-def displacement_stats(final_pos, target_pos) -> tuple[float, float]:
-    """(max, sum) over objects of the L2 distance between two f[n,3] arrays (m)."""
-    d = np.linalg.norm(np.asarray(final_pos, float) - np.asarray(target_pos, float), axis=-1)
+
+def displacement_stats(final_pos, target_pos, groups=None) -> tuple[float, float]:
+    """(max, sum) over objects of the L2 distance between two f[n,3] arrays (m).
+
+    groups: int[n] look-alike groups (None: every object its own). Any object may then
+    fill any target of its group: max is the least, over such assignments, of the
+    largest distance (a bottleneck assignment), sum the least total distance (Hungarian).
+    """
+    final_pos, target_pos = np.asarray(final_pos, float), np.asarray(target_pos, float)
+    d = np.linalg.norm(final_pos - target_pos, axis=-1)
     if d.size == 0:
         raise ValueError("displacement_stats needs at least one object")
     if not np.all(np.isfinite(d)):
         return math.inf, math.inf
-    return float(d.max()), float(d.sum())
+    if groups is None or len(np.unique(groups)) == len(d):
+        return float(d.max()), float(d.sum())
+    groups = np.asarray(groups)
+    if groups.shape != d.shape:
+        raise ValueError(f"groups must have shape {d.shape}, got {groups.shape}")
+    pair = np.linalg.norm(final_pos[:, None] - target_pos[None], axis=-1)  # object, target
+    allowed = groups[:, None] == groups[None, :]
+    return _bottleneck(pair, allowed), _least_total(pair, allowed)
+
+
+def _least_total(pair: np.ndarray, allowed: np.ndarray) -> float:
+    """Least total of `pair` f[n,n] over perfect assignments within `allowed`."""
+    cost = np.where(allowed, pair, pair.max() * len(pair) + 1.0)
+    rows, cols = linear_sum_assignment(cost)
+    return float(pair[rows, cols].sum())
+
+
+def _bottleneck(pair: np.ndarray, allowed: np.ndarray) -> float:
+    """Least largest entry of `pair` f[n,n] over perfect assignments within `allowed`:
+    bisection over the allowed entries for the smallest threshold that still leaves a
+    perfect assignment (one of zero cost among the entries above it)."""
+    values = np.unique(pair[allowed])
+    lo, hi = 0, len(values) - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        blocked = (~allowed | (pair > values[mid])).astype(float)
+        rows, cols = linear_sum_assignment(blocked)
+        lo, hi = (lo, mid) if blocked[rows, cols].sum() == 0 else (mid + 1, hi)
+    return float(values[lo])
 
 
 def _mean_std(values: Sequence[float]) -> tuple[float, float]:
@@ -91,6 +138,10 @@ def summarize(episodes: Iterable[Episode]) -> dict:
             100.0 * np.mean([e.success(tol) for e in episodes if e.seed == s]) for s in seeds
         ]
         out[f"success_rate_{_tol_name(tol)}"] = _mean_std(per_seed)
+    if any(e.strict_max_displacement_m is not None for e in episodes):
+        out["strict_success_rate_5mm"] = _mean_std([
+            100.0 * np.mean([e.strict_success() for e in episodes if e.seed == s])
+            for s in seeds])
     solved = [e for e in episodes if e.success()]
     out["steps"] = _mean_std([e.steps for e in solved])
     out["final_error_m"] = _mean_std([e.final_error_m for e in solved])
@@ -122,11 +173,13 @@ def _fmt(ms: tuple[float, float], digits: int) -> str:
 
 
 def format_table(rows: dict[str, dict], title: str = "") -> str:
-    """A text table shaped like the paper's Tables I-III, one row per setting.
+    """A text table shaped like the paper's Tables I-III, one row per setting (with a
+    strict-success column when a row has look-alike groups).
 
     Args:
       rows: setting name (planner, object count or ablation) -> `summarize` output.
     """
+    strict = any("strict_success_rate_5mm" in s for s in rows.values())
     header = (
         "setting",
         "success % (5 mm)",
@@ -136,7 +189,7 @@ def format_table(rows: dict[str, dict], title: str = "") -> str:
         "steps/optimal",
         "final error (m)",
         "s/step",
-    )
+    ) + (("strict % (5 mm)",) if strict else ())
     lines = []
     for name, s in rows.items():
         lines.append(
@@ -149,7 +202,8 @@ def format_table(rows: dict[str, dict], title: str = "") -> str:
                 _fmt(s["steps_over_optimal"], 2),
                 _fmt(s["final_error_m"], 3),
                 f"{s['plan_time_per_step_s']:.3f}",
-            )
+            ) + ((_fmt(s.get("strict_success_rate_5mm", (math.nan, math.nan)), 2),)
+                 if strict else ())
         )
     return text_table(header, lines, title)
 

@@ -8,6 +8,24 @@ current and the target scene (objects keep their yaw, and the descriptor's geome
 is rotation invariant anyway). Pass `feature_fn` to use your own features (e.g. a ResNet
 run on image crops): any function Observation -> f32[N, D].
 
+Look-alikes. Identical objects (the same shape and colour) have descriptors that differ
+only by noise, so a plain Hungarian assignment would pair them with target slots at
+random, and a copy already standing on a copy's goal could be sent elsewhere. With
+`lookalike_tolerance` > 0, `align` treats current objects whose descriptors lie within it
+of each other as interchangeable: the cost of pairing current object i with target k is the
+smallest feature distance of any of i's look-alikes (i included) to k, so all members of
+a group tie exactly, and a small term (LOOKALIKE_TIE_BREAK per metre) of the distance
+between i's centroid and k's breaks the tie: within a group, the matching is free and
+picks the least total travel (a copy on a goal of its group keeps it). Any member may
+fill a goal of its group; success on such problems is judged group-wise
+(`eval.metrics.displacement_stats`). It is off by default (0: the paper's matching,
+strict identities). LOOKALIKE_TOLERANCE (0.1) suits the default descriptors on camera
+clouds: it is below the closest pair of distinct objects measured in the paper's problems
+(0.113 in 75 scenes of 5, 8 and 12 objects) and above most of the noise between copies of
+one object (median 0.03, 95 % below 0.13). Without it, look-alikes are still matched
+within their group (copies of different groups were 0.39 or more apart, copies of one
+group 0.47 or less), by noise within it.
+
 Input checks: shapes and dtypes always (ValueError). Called with concrete arrays (not
 under jit or vmap), `align` and `object_features` also reject NaN/inf points or colours
 of a valid object and points beyond `validate.MAX_COORDINATE` m, which would otherwise
@@ -31,6 +49,8 @@ from nerp_jax.validate import MAX_COORDINATE
 
 COLOR_QUANTILES = (0.25, 0.5, 0.75)  # per-channel RGB quantiles in the descriptor
 GEOMETRY_SCALE_M = 0.1  # geometric terms are in units of this length, so 1 cm = 0.1
+LOOKALIKE_TOLERANCE = 0.1  # default descriptors closer than this: interchangeable objects
+LOOKALIKE_TIE_BREAK = 1e-3  # cost per metre of centroid distance (breaks look-alike ties)
 
 FeatureFn = Callable[[Observation], jnp.ndarray]
 
@@ -133,14 +153,28 @@ def assignment_cost(
     return jnp.where(both, distances, jnp.where(neither, 0.0, mismatch))
 
 
+def lookalike_distances(distances: jnp.ndarray, current_distances: jnp.ndarray,
+                        current_mask: jnp.ndarray, tolerance: float) -> jnp.ndarray:
+    """f32[N,N] distances with look-alikes interchangeable: entry (i, k) is the least
+    `distances[j, k]` over current objects j within `tolerance` of i in
+    `current_distances` f32[N,N] (i itself included), so look-alikes tie exactly."""
+    near = (current_distances < tolerance) & current_mask[:, None] & current_mask[None, :]
+    near = near | jnp.eye(distances.shape[0], dtype=bool)
+    return jnp.min(jnp.where(near[:, :, None], distances[None, :, :], jnp.inf), axis=1)
+
+
 def align(
-    current: Observation, target: Observation, feature_fn: Optional[FeatureFn] = None
+    current: Observation, target: Observation, feature_fn: Optional[FeatureFn] = None,
+    lookalike_tolerance: float = 0.0,
 ) -> jnp.ndarray:
-    """Matches target objects to current objects (L2 feature distance + Hungarian).
+    """Matches target objects to current objects (L2 feature distance + Hungarian), with
+    look-alikes interchangeable (module docstring).
 
     Args:
       current, target: Observations with the same N (and P for the default features).
       feature_fn: Observation -> f32[N, D]; `object_features` when None.
+      lookalike_tolerance: feature distance (in `feature_fn`'s units) below which two
+        current objects are interchangeable; 0: off (strict identities, the paper's).
 
     Returns:
       perm int32[N] such that `target.permute(perm)` slot k is current slot k. Padding
@@ -164,7 +198,16 @@ def align(
         raise ValueError(
             f"feature_fn gave different shapes {cur_feats.shape} and {tgt_feats.shape}"
         )
-    cost = assignment_cost(feature_distances(cur_feats, tgt_feats), current.mask, target.mask)
+    if not lookalike_tolerance >= 0:
+        raise ValueError(f"lookalike_tolerance must be >= 0, got {lookalike_tolerance!r}")
+    distances = feature_distances(cur_feats, tgt_feats)
+    if lookalike_tolerance > 0:
+        distances = lookalike_distances(distances, feature_distances(cur_feats, cur_feats),
+                                        current.mask, lookalike_tolerance)
+        travel = jnp.linalg.norm(current.centroids()[:, None, :2]
+                                 - target.centroids()[None, :, :2], axis=-1)
+        distances = distances + LOOKALIKE_TIE_BREAK * travel
+    cost = assignment_cost(distances, current.mask, target.mask)
     rows, cols = optax.assignment.hungarian_algorithm(cost)
     return jnp.zeros((n,), jnp.int32).at[rows].set(cols.astype(jnp.int32))
 

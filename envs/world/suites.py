@@ -275,8 +275,64 @@ class DenseSuite(Suite):
         return pos
 
 
+@dataclasses.dataclass(frozen=True)
+class LookalikeSuite(Suite):
+    """Look-alikes: 4-8 unseen objects in groups of 2 or 3 copies of one shape and one
+    colour (group sizes drawn uniformly from `group_sizes`, the last cut to fit, so an
+    odd count may leave one object alone; no group holds more than half the objects), on
+    the paper's tables, scattered with 2 cm gaps, each copy at its own yaw. Goals permute
+    the start placements so that every object goes where an object of another group
+    stood. Any member of a group may fill a goal of that group (`Problem.groups`):
+    success is judged group-wise (`eval.metrics.displacement_stats`), and the planner's
+    matching is free within a group (`nerp_jax.alignment`). The paper's real-world "sort
+    into categories" task."""
+
+    name: ClassVar[str] = "lookalike"
+    stream: ClassVar[int | None] = 0x100C
+    object_range: ClassVar[tuple[int, int]] = (4, 8)
+    config: ProblemConfig = ProblemConfig(derangement_tries=200)
+    group_sizes: tuple[int, ...] = (2, 3)  # copies per group
+
+    def generate(self, seed, num_objects, split="test"):
+        rng = self._rng(seed, num_objects, split)
+        config = self.config
+        for _ in range(config.max_attempts):
+            sizes = self._group_sizes(rng, num_objects)
+            groups = np.repeat(np.arange(len(sizes)), sizes)
+            models = [sample_shape(rng, split) for _ in sizes]
+            shapes = tuple(dataclasses.replace(models[g], name=f"{models[g].name}_{k}")
+                           for k, g in enumerate(groups))
+            center, half = problems.sample_table(rng, config)
+            yaw = rng.uniform(-np.pi, np.pi, num_objects)
+            start = problems.scatter(rng, shapes, yaw, center, half, config)
+            if start is None:
+                continue
+            goal = problems.deranged_goals(rng, shapes, start, yaw, center, half, config,
+                                           groups)
+            if goal is not None:
+                return Problem(table_half_extents=half, table_height=config.table_height,
+                               shapes=shapes, start_pos=start, goal_pos=goal, yaw=yaw,
+                               seed=int(seed), split=split, table_center=center,
+                               groups=groups)
+        raise ValueError(f"suite 'lookalike': no problem for seed {seed} in "
+                         f"{config.max_attempts} attempts")
+
+    def _group_sizes(self, rng, n: int) -> list[int]:
+        """Group sizes drawn from `group_sizes` until they reach n (the last one cut to
+        fit, so it may be 1), none larger than n / 2 so that every object can go where
+        another group stood; pairs (and a single object for odd n) if no draw of 20 fits."""
+        for _ in range(20):
+            sizes: list[int] = []
+            while sum(sizes) < n:
+                sizes.append(int(rng.choice(self.group_sizes)))
+            sizes[-1] -= sum(sizes) - n
+            if max(sizes) <= n / 2:
+                return sizes
+        return [2] * (n // 2) + [1] * (n % 2)
+
+
 SUITES: dict[str, Suite] = {s.name: s for s in (PaperSuite(), SmallSuite(), DenseSuite(),
-                                                CrowdSuite())}
+                                                CrowdSuite(), LookalikeSuite())}
 
 
 def get_suite(name: str) -> Suite:
