@@ -9,6 +9,8 @@ uniformly. Tests are exact for overlap and conservative for clearance: a candida
 accepted when, along some footprint normal, the gap to each placed footprint is at
 least the clearance, which implies a Euclidean gap at least that large.
 
+`pack` places a set of objects this way (the dense suite's starts and goals).
+
 Usable top: the part of the table top where a footprint may lie, i.e. the top shrunk by
 `edge_margin` on every side, less the disc of radius `min_reach` around the Panda base
 (object centres stay outside it). Coverage = total footprint area / usable area.
@@ -21,7 +23,7 @@ from typing import Sequence
 import numpy as np
 
 from envs.world.objects import ObjectShape
-from envs.world.problems import Problem, ProblemConfig, placed_footprint
+from envs.world.problems import Problem, ProblemConfig, layout_ok, placed_footprint
 
 AREA_GRID_M = 0.001  # cell size of the grid that measures the usable area (m)
 
@@ -95,3 +97,42 @@ def lattice(rng: np.random.Generator, center, half, step: float) -> np.ndarray:
     hi = np.asarray(center) + np.asarray(half)
     xs, ys = np.arange(lo[0], hi[0], step), np.arange(lo[1], hi[1], step)
     return np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+
+
+def pack(rng: np.random.Generator, shapes: Sequence[ObjectShape], yaw: np.ndarray, center,
+         half, config: ProblemConfig, step: float, blocked_by: np.ndarray | None = None,
+         block_depth: float = 0.0, min_shift: float = 0.0) -> np.ndarray | None:
+    """Packed positions f64[n,3] (bottom-centres, m) of `shapes` at `yaw` f[n], or None
+    when an object finds no place.
+
+    Objects go largest footprint first, each to a uniformly drawn point of a fresh
+    `lattice` of `step` where it fits (`fitting_positions`, `config.clearance` from the
+    objects placed before). With `blocked_by` f[n,3] (the starts, when packing goals),
+    object i's place must also overlap the footprint of some other object j at
+    `blocked_by[j]` by at least `block_depth` along every axis of the separating-axis
+    test, and lie at least `min_shift` from `blocked_by[i]`.
+    """
+    order = np.argsort([-polygon_area(s.footprint()) for s in shapes], kind="stable")
+    pos = np.zeros((len(shapes), 3))
+    pos[:, 2] = config.table_height
+    placed = []
+    blockers = None if blocked_by is None else [
+        placed_footprint(s, p, y) for s, p, y in zip(shapes, blocked_by, yaw)]
+    for i in order:
+        cands = lattice(rng, center, half, step)
+        ok = fitting_positions(shapes[i], yaw[i], cands, center, half, config, placed,
+                               config.clearance)
+        if blockers is not None:
+            local = placed_footprint(shapes[i], np.zeros(3), yaw[i])
+            blocked = np.zeros(len(cands), bool)
+            for j, other in enumerate(blockers):
+                if j != i:
+                    blocked[ok] |= ~separated(local, cands[ok], other, -block_depth)
+            ok &= blocked & (np.linalg.norm(cands - blocked_by[i, :2], axis=1) >= min_shift)
+        choices = np.flatnonzero(ok)
+        if not len(choices):
+            return None
+        pos[i, :2] = cands[rng.choice(choices)]
+        placed.append(placed_footprint(shapes[i], pos[i], yaw[i]))
+    # the lattice test is exact for overlap and conservative for clearance: a safeguard
+    return pos if layout_ok(shapes, pos, yaw, center, half, config) else None

@@ -242,37 +242,9 @@ class DenseSuite(Suite):
         return np.array([near + depth / 2, 0.0]), np.array([depth / 2, width / 2])
 
     def _pack(self, rng, shapes, yaw, center, half, start=None):
-        """Packed positions f64[n,3] (largest footprint first), or None when an object
-        finds no lattice point; with `start`, goals blocked by the other objects' starts."""
-        config = self.config
-        order = np.argsort([-packing.polygon_area(s.footprint()) for s in shapes],
-                           kind="stable")
-        pos = np.zeros((len(shapes), 3))
-        pos[:, 2] = config.table_height
-        placed = []
-        starts = None if start is None else [problems.placed_footprint(s, p, y) for s, p, y
-                                             in zip(shapes, start, yaw)]
-        for i in order:
-            cands = packing.lattice(rng, center, half, self.lattice_step)
-            ok = packing.fitting_positions(shapes[i], yaw[i], cands, center, half, config,
-                                           placed, config.clearance)
-            if starts is not None:
-                local = problems.placed_footprint(shapes[i], np.zeros(3), yaw[i])
-                blocked = np.zeros(len(cands), bool)
-                for j, other in enumerate(starts):
-                    if j != i:
-                        blocked[ok] |= ~packing.separated(local, cands[ok], other,
-                                                          -self.block_depth)
-                ok &= blocked
-                ok &= np.linalg.norm(cands - start[i, :2], axis=1) >= self.min_shift
-            choices = np.flatnonzero(ok)
-            if not len(choices):
-                return None
-            pos[i, :2] = cands[rng.choice(choices)]
-            placed.append(problems.placed_footprint(shapes[i], pos[i], yaw[i]))
-        if not problems.layout_ok(shapes, pos, yaw, center, half, config):
-            return None  # the lattice test is conservative: this does not happen
-        return pos
+        """Packed positions f64[n,3], or None; with `start`, goals (see the docstring)."""
+        return packing.pack(rng, shapes, yaw, center, half, self.config, self.lattice_step,
+                            start, self.block_depth, self.min_shift)
 
 
 @dataclasses.dataclass(frozen=True)
