@@ -1,0 +1,30 @@
+"""`--suite` on eval.rollout and train.data demos: the suite picks the problems and the
+object counts it allows."""
+
+import pytest
+
+from eval import rollout
+from tests.cli_checks import assert_exits_with_error
+from train import data as data_lib
+from train.data import jobs
+
+
+def test_rollout_suite_flag(capsys):
+    config = rollout.parse_args(["--suite", "dense", "--objects", "8"])
+    assert config.suite == "dense" and config.output_dir() == "results/eval_dense"
+    assert rollout.parse_args([]).suite == "paper"
+    assert rollout.parse_args([]).output_dir() == "results/eval"
+    assert rollout.parse_args(["--suite", "crowd", "--objects", "16"]).object_counts == (16,)
+    parse = rollout.parse_args
+    assert_exits_with_error(parse, ["--suite", "small"], capsys, "2..3 (suite 'small')")
+    assert_exits_with_error(parse, ["--suite", "nope"], capsys, "unknown suite 'nope'")
+
+
+def test_demos_suite_flag():
+    job = jobs.parse_args(["demos", "--out", "d", "--suite", "small", "--objects", "3",
+                           "--min-objects", "2"])
+    assert job.config.suite == "small" and job.config.objects_of(1) == 3
+    with pytest.raises(ValueError, match="suite 'dense' has 5..10"):
+        data_lib.DemoConfig(suite="dense", num_objects=12)
+    with pytest.raises(ValueError, match="unknown suite"):
+        data_lib.DemoConfig(suite="nope")
