@@ -1,6 +1,5 @@
 """Problem generator properties and the exact footprint overlap test."""
 
-import time
 
 import numpy as np
 import pytest
@@ -155,15 +154,22 @@ def test_save_load_roundtrip(tmp_path, problems):
         load_problem(bad)
 
 
-def test_impossible_requests_fail_fast():
-    t0 = time.perf_counter()
+def test_impossible_requests_fail_fast(monkeypatch):
+    """Impossible requests end after `max_attempts` resamples; a density the scatter cannot
+    reach skips the search altogether (no scatter is tried)."""
+    from envs.world import problems
+
+    calls = []
+    scatter = problems.scatter
+    monkeypatch.setattr(problems, "scatter", lambda *a, **k: calls.append(1) or scatter(*a, **k))
     with pytest.raises(ValueError, match="could not fit 60 objects"):
-        generate_problem(0, 60)
+        generate_problem(0, 60, config=ProblemConfig(max_attempts=4))
+    assert not calls
     cfg = ProblemConfig(table_depth_range=(0.2, 0.2), table_width_range=(0.3, 0.3),
                         max_attempts=5)
     with pytest.raises(ValueError, match="could not fit 12 objects"):
         generate_problem(0, 12, config=cfg)
-    assert time.perf_counter() - t0 < 10.0
+    assert len(calls) <= 5
 
 
 @pytest.mark.parametrize("kwargs, match", [
