@@ -31,6 +31,7 @@ from nerp_jax.horizon import horizon_steps
 from nerp_jax.planner import PlanConfig, call_checked
 from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, other_slots,
                              prepare, rollout_search, uniform_object_logits)
+from nerp_jax.storage import check_region, storage_bounds
 from nerp_jax.types import Observation
 
 BASELINES = ("heuristic", "random")
@@ -50,27 +51,9 @@ class BaselineConfig:
     def __post_init__(self):
         if not isinstance(self.search, PlanConfig):
             raise ValueError("BaselineConfig.search must be a PlanConfig")
-        if self.storage_region is not None:
-            region = tuple(float(v) for v in self.storage_region)
-            if len(region) != 4 or not (region[0] < region[1] and region[2] < region[3]):
-                raise ValueError(
-                    "BaselineConfig.storage_region must be (x_min, x_max, y_min, y_max) with "
-                    "min < max"
-                )
+        check_region(self.storage_region, "BaselineConfig.storage_region")
         if not self.storage_margin >= 0.0:
             raise ValueError("BaselineConfig.storage_margin must be >= 0")
-
-
-def storage_bounds(config: BaselineConfig, problem: PlanProblem, state: SceneState):
-    """(lo f32[2], hi f32[2]): the xy box storage spots are drawn from (m)."""
-    if config.storage_region is not None:
-        x0, x1, y0, y1 = config.storage_region
-        return jnp.array([x0, y0], jnp.float32), jnp.array([x1, y1], jnp.float32)
-    valid = jnp.concatenate([problem.mask, problem.mask])[:, None, None]
-    xy = jnp.concatenate([state.points, problem.target_points], axis=0)[..., :2]
-    lo = jnp.where(valid, xy, jnp.inf).min(axis=(0, 1)) - config.storage_margin
-    hi = jnp.where(valid, xy, -jnp.inf).max(axis=(0, 1)) + config.storage_margin
-    return lo, hi
 
 
 def heuristic_step(config: BaselineConfig, collision_params, bounds, problem: PlanProblem,
@@ -126,7 +109,7 @@ def baseline_core(params, current: Observation, target: Observation, key: jax.Ar
         search = replace(search, n_rollouts=1)
         horizon = jnp.int32(1)
     problem, state0, perm = prepare(current, target, search, avoid)
-    bounds = storage_bounds(config, problem, state0)
+    bounds = storage_bounds(config.storage_region, config.storage_margin, problem, state0)
     step = functools.partial(heuristic_step, replace(config, search=search),
                              params["collision"], bounds)
     return rollout_search(step, search, problem, state0, key, horizon, perm)

@@ -1,9 +1,10 @@
 """NeRP's imagined step (Algorithm 1, lines 15-28) and the traced planning core.
 
 One step of one rollout: encode the aligned scene graph (f_Theta), sample an object from
-the selector scores (h_Phi), draw B translations from pi_Omega with dropout on, reject
-the candidates u_xi says collide with any other object, and choose the survivor r_Psi
-values most. `plan_core` runs `search.rollout_search` over that step.
+the selector scores (h_Phi), draw B - S translations from pi_Omega with dropout on and S
+moves to free-space storage spots (`storage`; S = 0 is the paper), reject the candidates
+u_xi says collide with any other object, and choose the survivor r_Psi values most.
+`plan_core` runs `search.rollout_search` over that step.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import NeRPCore
 from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, prepare,
                              rollout_search, rollout_search_batch, uniform_object_logits)
+from nerp_jax.storage import storage_deltas
 from nerp_jax.types import Observation
 
 
@@ -34,7 +36,8 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
     else:
         weights = uniform_object_logits(state, problem, config.goal_tolerance)
     obj = jax.random.categorical(k_select, jnp.where(problem.pickable, weights, -jnp.inf))
-    z_obj = jnp.broadcast_to(z[obj], (config.num_candidates, z.shape[-1]))
+    num_proposed = config.num_candidates - config.num_storage
+    z_obj = jnp.broadcast_to(z[obj], (num_proposed, z.shape[-1]))
     if config.use_dropout:
         deltas = core.apply(params["core"], z_obj, False, method=NeRPCore.propose,
                             rngs={"dropout": k_dropout})
@@ -42,6 +45,10 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
         deltas = core.apply(params["core"], z_obj, True, method=NeRPCore.propose)
     if config.planar_deltas:
         deltas = deltas.at[:, 2].set(0.0)
+    if config.num_storage:  # its own stream: with S = 0 the paper's draws are unchanged
+        store = storage_deltas(config, problem, state, obj, jax.random.fold_in(key, 3))
+        deltas = jnp.concatenate([deltas, store], axis=0)
+    z_obj = jnp.broadcast_to(z[obj], (config.num_candidates, z.shape[-1]))
     if config.use_goal_net:
         value = core.apply(params["core"], z_obj, deltas, method=NeRPCore.goal_logits)
     else:

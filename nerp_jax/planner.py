@@ -25,6 +25,12 @@ Decisions where the paper is silent:
   which makes "close to the goal" proposals precise enough for a 5 mm success test.
 - `goal_tolerance` (4 mm): an object whose observed centroid is this close to its target
   is at its goal. `eval.rollout` plans with these same defaults.
+- Storage (`storage_samples`, B // 4 by default; 0 is the paper): that many of the B
+  candidates are moves to free-space spots (`nerp_jax.storage`), so a plan still finds a
+  move when every goal is taken. The table: `storage_region` (x_min, x_max, y_min, y_max)
+  if the robot knows it (static: each table compiles once), else the box spanned by the
+  observed current and target clouds grown by `storage_margin` (0: on the table whenever
+  the table is an axis-aligned rectangle holding every object).
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ from nerp_jax.horizon import HORIZON_MODES, horizon_steps
 from nerp_jax.models import ModelConfig
 from nerp_jax.nerp_step import plan_core, plan_core_batch
 from nerp_jax.search import PlanResult
+from nerp_jax.storage import check_region
 from nerp_jax.types import Observation
 
 COLLISION_DTYPES = ("float32", "bfloat16")
@@ -71,6 +78,10 @@ class PlanConfig:
     collision_precision: str = "default"  # u_xi matmul precision: default/tensorfloat32/float32
     collision_points: int | None = None  # u_xi points per object at plan time (None: model's)
     goal_snap_radius: float = 0.02  # m; a first move this close to the target centroid snaps onto it (0: paper)
+    storage_samples: int | None = None  # S of the B candidates are free-space storage spots (None: B // 4; 0: paper, pi_Omega only)
+    storage_pool: int = 4  # spots drawn per storage candidate; the S clearest of them are kept
+    storage_region: tuple[float, float, float, float] | None = None  # x_min,x_max,y_min,y_max (m) of the table (None: observed extent)
+    storage_margin: float = 0.0  # m, growth of the observed extent when storage_region is None
 
     def __post_init__(self):
         positive = ("n_rollouts", "num_candidates", "max_objects")
@@ -101,6 +112,25 @@ class PlanConfig:
             raise ValueError("PlanConfig.goal_snap_radius must be >= 0")
         if self.collision_points is not None and self.collision_points < 1:
             raise ValueError("PlanConfig.collision_points must be None or >= 1")
+        self._check_storage()
+
+    def _check_storage(self):
+        s = self.storage_samples
+        if s is not None and (int(s) != s or not 0 <= s < self.num_candidates):
+            raise ValueError("PlanConfig.storage_samples must be None or an integer in "
+                             f"[0, num_candidates = {self.num_candidates}), got {s!r}")
+        if int(self.storage_pool) != self.storage_pool or self.storage_pool < 1:
+            raise ValueError("PlanConfig.storage_pool must be a positive integer")
+        check_region(self.storage_region, "PlanConfig.storage_region")
+        if not self.storage_margin >= 0.0:
+            raise ValueError("PlanConfig.storage_margin must be >= 0")
+
+    @property
+    def num_storage(self) -> int:
+        """S, the storage candidates among the B of each imagined step."""
+        if self.storage_samples is None:
+            return self.num_candidates // 4
+        return int(self.storage_samples)
 
     @classmethod
     def paper(cls, **overrides) -> "PlanConfig":

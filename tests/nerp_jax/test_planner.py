@@ -80,9 +80,11 @@ def assert_same_plan(got, want):
     assert bool(got.done) == bool(want.done)
 
 
-# the step-level tests below check each switch; here all of them at once against the loop
-ABLATIONS = {"paper": {}, "ablated": {"use_dropout": False, "use_selector": False,
-                                      "use_goal_net": False, "horizon_mode": "K+1"}}
+# the step-level tests below check each switch; here all of them at once against the loop,
+# which knows the paper's step only (pi_Omega's proposals, u_xi's object-only check)
+PAPER = {"storage_samples": 0}
+ABLATIONS = {"paper": PAPER, "ablated": {**PAPER, "use_dropout": False, "use_selector": False,
+                                         "use_goal_net": False, "horizon_mode": "K+1"}}
 
 
 @pytest.mark.timeout(120)
@@ -286,7 +288,8 @@ def test_selector_sampling_follows_scores(params):
     assert freq[0] > 0  # the at-goal object can be drawn by h_Phi
 
 
-ABLATED = dataclasses.replace(BASE, use_selector=False, use_goal_net=False, use_dropout=False)
+ABLATED = dataclasses.replace(BASE, use_selector=False, use_goal_net=False, use_dropout=False,
+                              storage_samples=0)
 
 
 def test_ablation_switches(params):

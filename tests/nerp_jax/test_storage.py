@@ -1,0 +1,122 @@
+"""Storage proposals: free-space spots inside the region, and the two-box swap through
+`nerp_jax.plan` with the shipped model (the paper's configuration cannot do it)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nerp_jax.checkpoint import load_model
+from nerp_jax.planner import PlanConfig, plan
+from nerp_jax.search import prepare
+from nerp_jax.storage import storage_bounds, storage_deltas
+from nerp_jax.types import make_observation
+
+HALF = np.array([0.02, 0.03, 0.025])  # box half sizes (m)
+TABLE = (0.3, 0.7, -0.3, 0.3)  # x_min, x_max, y_min, y_max (m)
+RED, BLUE = (0.9, 0.1, 0.1), (0.1, 0.1, 0.9)
+
+
+def box_cloud(rng, centre, half=HALF, points=128):
+    """f64[P,3] points on the top and the four sides of an axis-aligned box."""
+    face = rng.integers(0, 5, points)
+    cloud = rng.uniform(-1.0, 1.0, (points, 3))
+    axis = np.where(face < 4, face // 2, 2)
+    cloud[np.arange(points), axis] = np.where((face < 4) & (face % 2 == 0), -1.0, 1.0)
+    return np.asarray(centre) + cloud * half
+
+
+def two_box_swap(gap=0.02, points=128):
+    """(points f64[2,P,3], colors, target Observation, target cloud means f64[2,3]): two
+    boxes `gap` apart along y, each one's target the other's place."""
+    rng = np.random.default_rng(0)
+    places = np.array([[0.5, -0.03 - gap / 2, 0.425], [0.5, 0.03 + gap / 2, 0.425]])
+    clouds = np.stack([box_cloud(rng, c, points=points) for c in places])
+    colors = np.stack([np.full((points, 3), RED), np.full((points, 3), BLUE)])
+    target_points = clouds - places[:, None] + places[::-1, None]
+    return clouds, colors, make_observation(target_points, colors), target_points.mean(1)
+
+
+@functools.lru_cache(maxsize=None)
+def shipped():
+    return load_model()
+
+
+def run_teleport(config, clouds, colors, target, seed):
+    """Plans and teleports (translates the chosen cloud) until done or 2K steps; returns
+    the final clouds and whether any plan had no free candidate."""
+    params, _ = shipped()
+    clouds, stuck = clouds.copy(), False
+    for step in range(2 * len(clouds)):
+        result = plan(params, make_observation(clouds, colors), target,
+                      jax.random.key(100 * seed + step), config)
+        if bool(result.done):
+            break
+        stuck |= bool(result.no_free_candidate)
+        clouds[int(result.object)] += np.asarray(result.delta)
+    return clouds, stuck
+
+
+def test_storage_spots_lie_in_the_region_clear_of_the_others():
+    clouds, colors, target, _ = two_box_swap(gap=0.02, points=64)
+    region = (0.3, 0.7, -0.2, 0.2)
+    config = PlanConfig(num_candidates=16, storage_samples=8, storage_region=region)
+    problem, state, _ = prepare(make_observation(clouds, colors), target, config)
+    moves = np.asarray(storage_deltas(config, problem, state, jnp.int32(0),
+                                      jax.random.key(3)))
+    assert moves.shape == (8, 3) and np.all(moves[:, 2] == 0.0)
+    moved = clouds[0][None, :, :2] + moves[:, None, :2]  # [S,P,2]
+    assert np.all(moved[..., 0] >= region[0] - 1e-6) and np.all(moved[..., 0] <= region[1] + 1e-6)
+    assert np.all(moved[..., 1] >= region[2] - 1e-6) and np.all(moved[..., 1] <= region[3] + 1e-6)
+    # brute force: the moved bounding sphere clears both objects' places (both are goals)
+    centres = clouds.mean(1)[:, :2]
+    radius = np.linalg.norm(clouds - clouds.mean(1, keepdims=True), axis=-1).max(-1)
+    spots = centres[0] + moves[:, :2]
+    gap = np.linalg.norm(spots[:, None] - centres[None], axis=-1) - radius[0] - radius[None]
+    assert gap.min() > 0.0
+
+
+def test_observed_extent_is_the_box_of_all_clouds():
+    clouds, colors, target, _ = two_box_swap(gap=0.06, points=64)
+    config = PlanConfig(num_candidates=16)
+    problem, state, _ = prepare(make_observation(clouds, colors), target, config)
+    lo, hi = storage_bounds(None, 0.01, problem, state)
+    xy = clouds[..., :2].reshape(-1, 2)
+    np.testing.assert_allclose(np.asarray(lo), xy.min(0) - 0.01, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(hi), xy.max(0) + 0.01, atol=1e-6)
+
+
+def test_storage_config_is_checked():
+    assert PlanConfig(num_candidates=64).num_storage == 16
+    assert PlanConfig(num_candidates=64, storage_samples=0).num_storage == 0
+    for bad in ({"storage_samples": 64}, {"storage_samples": -1}, {"storage_pool": 0},
+                {"storage_region": (1.0, 0.0, 0.0, 1.0)}, {"storage_region": (0.0, 1.0)},
+                {"storage_margin": -0.1}):
+        with pytest.raises(ValueError, match="PlanConfig.storage"):
+            PlanConfig(num_candidates=64, **bad)
+
+
+@pytest.mark.timeout(300)
+def test_two_box_swap_succeeds_through_plan():
+    """Both goals taken: a box goes to storage, the other to its goal, then the first."""
+    clouds, colors, target, goals = two_box_swap(gap=0.02)
+    config = PlanConfig.cpu(model=shipped()[1], storage_region=TABLE)
+    for seed in range(2):
+        final, stuck = run_teleport(config, clouds, colors, target, seed)
+        assert not stuck
+        np.testing.assert_array_less(np.linalg.norm(final.mean(1) - goals, axis=-1), 0.005)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_paper_configuration_has_no_free_candidate_in_the_swap():
+    """The ablation (storage_samples=0) reproduces the failure the storage spots fix."""
+    clouds, colors, target, _ = two_box_swap(gap=0.02)
+    config = PlanConfig.cpu(model=shipped()[1], storage_samples=0, storage_region=TABLE)
+    final, stuck = run_teleport(config, clouds, colors, target, seed=0)
+    assert stuck and np.allclose(final, clouds)
