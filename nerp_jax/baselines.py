@@ -97,6 +97,7 @@ def heuristic_step(config: BaselineConfig, collision_params, bounds, problem: Pl
         deltas=jnp.where(blocked, storage, jnp.broadcast_to(to_goal, (num_cand, 3))),
         free=jnp.where(blocked, free, goal_only),
         choice=jnp.where(blocked, pick, 0).astype(jnp.int32),
+        goal_free=jnp.bool_(True),
     )
 
 

@@ -3,7 +3,8 @@
 One step of one rollout: encode the aligned scene graph (f_Theta), sample an object from
 the selector scores (h_Phi), draw B - S translations from pi_Omega with dropout on and S
 moves to free-space storage spots (`storage`; S = 0 is the paper), reject the candidates
-u_xi says collide with any other object, and choose the survivor r_Psi values most.
+u_xi says collide with any other object (and, with the hand check, those where the open
+fingers would not fit: `hand_check`), and choose the survivor r_Psi values most.
 `plan_core` runs `search.rollout_search` over that step.
 """
 
@@ -16,6 +17,7 @@ import jax.numpy as jnp
 
 from nerp_jax.collision_check import collides_with_others
 from nerp_jax.graph import scene_graph_from_nodes
+from nerp_jax.hand_check import grasp_frames, hand_fits, hand_pickable, pick_clear
 from nerp_jax.models import NeRPCore
 from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, prepare,
                              rollout_search, rollout_search_batch, uniform_object_logits)
@@ -28,6 +30,13 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
     """One imagined NeRP step (Algorithm 1, lines 15-28) for one rollout."""
     core = NeRPCore(config.model)
     k_select, k_dropout, k_pick = jax.random.split(key, 3)
+    fingers = config.hand_check == "fingers"
+    if fingers:  # only objects the open fingers can reach, while any can
+        frames = grasp_frames(config, state.points)
+        clear = pick_clear(config, frames, state.points, problem.mask)
+        reachable = problem.pickable & hand_pickable(frames, clear)
+        problem = problem.replace(
+            pickable=jnp.where(reachable.any(), reachable, problem.pickable))
     graph = scene_graph_from_nodes(
         jnp.concatenate([state.centroids, problem.target_centroids], axis=-1), problem.mask)
     z = core.apply(params["core"], graph, method=NeRPCore.encode).nodes["embedding"]
@@ -53,11 +62,19 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
         value = core.apply(params["core"], z_obj, deltas, method=NeRPCore.goal_logits)
     else:
         value = jax.random.gumbel(k_pick, (config.num_candidates,))
-    free = ~collides_with_others(config, params["collision"], problem, state, obj, deltas,
-                                 priority=value)
+    fits, goal_free = True, jnp.bool_(True)
+    if fingers:  # the exact goal move too, which the goal snap may take
+        to_goal = problem.target_centroids[obj] - state.centroids[obj]
+        if config.planar_deltas:
+            to_goal = to_goal.at[2].set(0.0)
+        fits = hand_fits(config, frames, clear, obj, jnp.concatenate([deltas, to_goal[None]]),
+                         state.points, problem.mask)
+        fits, goal_free = fits[:-1], fits[-1]
+    free = fits & ~collides_with_others(config, params["collision"], problem, state, obj,
+                                        deltas, priority=jnp.where(fits, value, -jnp.inf))
     choice = jnp.argmax(jnp.where(free, value, -jnp.inf))
     return StepOutcome(object=obj.astype(jnp.int32), deltas=deltas, free=free,
-                       choice=choice.astype(jnp.int32))
+                       choice=choice.astype(jnp.int32), goal_free=goal_free)
 
 
 def plan_core(params, current: Observation, target: Observation, key: jax.Array,

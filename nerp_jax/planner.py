@@ -31,6 +31,10 @@ Decisions where the paper is silent:
   if the robot knows it (static: each table compiles once), else the box spanned by the
   observed current and target clouds grown by `storage_margin` (0: on the table whenever
   the table is an axis-aligned rectangle holding every object).
+- Hand check (`hand_check`, "fingers" by default; "objects" is the paper's u_xi-only
+  check): a move is feasible only if the executor's open fingers fit beside the object at
+  the pick and at the placement (`nerp_jax.hand_check`), so a neighbour that blocks the
+  fingers at a goal is cleared first.
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ from nerp_jax.types import Observation
 
 COLLISION_DTYPES = ("float32", "bfloat16")
 COLLISION_PRECISIONS = ("default", "tensorfloat32", "float32")
+HAND_CHECKS = ("fingers", "objects")
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,16 @@ class PlanConfig:
     storage_pool: int = 4  # spots drawn per storage candidate; the S clearest of them are kept
     storage_region: tuple[float, float, float, float] | None = None  # x_min,x_max,y_min,y_max (m) of the table (None: observed extent)
     storage_margin: float = 0.0  # m, growth of the observed extent when storage_region is None
+    hand_check: str = "fingers"  # "fingers": u_xi and the open fingers at pick and placement; "objects": u_xi only (the paper)
+    # The finger geometry below matches envs.robot (tests/envs/robot/test_hand_geometry.py):
+    finger_gap: float = 0.013  # m, object side to the open pad's inner face: ExecutorConfig.finger_margin + open_extra
+    finger_thickness: float = 0.012  # m, pad thickness across the fingers: 2 x half y of envs.world.panda's finger box
+    finger_half_width: float = 0.01  # m, pad half width along the hand x: half x of envs.world.panda's finger box
+    finger_reach_below_top: float = 0.044  # m, lowest finger tip below the object's top: ExecutorConfig.hand_clearance_below_top + envs.robot.grasp.PAD_TIP_BELOW_TCP
+    max_grasp_width: float = 0.078  # m, widest object across the fingers: envs.robot.grasp.MAX_GRIPPER_GAP - 2 ExecutorConfig.finger_margin
+    grasp_axes: int = 2  # closing directions considered per object, narrowest first (the executor tries ExecutorConfig.max_grasp_axes)
+    axis_separation: float = 40.0  # deg, least angle between two considered axes: ExecutorConfig.axis_separation
+    grasp_directions: int = 36  # closing directions sampled over [0, 180) deg to find the object's widths
 
     def __post_init__(self):
         positive = ("n_rollouts", "num_candidates", "max_objects")
@@ -113,6 +128,23 @@ class PlanConfig:
         if self.collision_points is not None and self.collision_points < 1:
             raise ValueError("PlanConfig.collision_points must be None or >= 1")
         self._check_storage()
+        self._check_hand()
+
+    def _check_hand(self):
+        if self.hand_check not in HAND_CHECKS:
+            raise ValueError(f"PlanConfig.hand_check must be one of {HAND_CHECKS}, got "
+                             f"{self.hand_check!r}")
+        for name in ("finger_gap", "finger_thickness", "finger_half_width",
+                     "finger_reach_below_top", "max_grasp_width"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"PlanConfig.{name} must be >= 0")
+        for name in ("grasp_axes", "grasp_directions"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f"PlanConfig.{name} must be a positive integer")
+        if self.grasp_directions < 3:
+            raise ValueError("PlanConfig.grasp_directions must be >= 3")
+        if not 0.0 <= self.axis_separation <= 90.0:
+            raise ValueError("PlanConfig.axis_separation must lie in [0, 90] degrees")
 
     def _check_storage(self):
         s = self.storage_samples

@@ -15,7 +15,8 @@ Decisions where the paper is silent:
 - An imagined step with no collision-free candidate leaves the scene unchanged; once every
   object is within `goal_tolerance` of its target the rollout stops moving.
 - `goal_snap_radius`: when the chosen first move lands within that distance of the
-  object's target centroid, the returned delta is exactly the move to the target centroid.
+  object's target centroid, the returned delta is exactly the move to the target centroid,
+  if that move passes the step's checks (`StepOutcome.goal_free`: NeRP's hand check).
 - Placements X_B are the centroids of the moved cloud for the collision-free candidates
   of the chosen first step within `placement_radius` of p_best, sorted by cost (slot 0 is
   p_best with cost 0), padded to K with `placement_mask` False and cost inf.
@@ -85,6 +86,8 @@ class StepOutcome:
     deltas: jax.Array  # f32[B,3] candidate translations
     free: jax.Array  # bool[B] collision-free candidates
     choice: jax.Array  # int32[] index of the chosen candidate (meaningful if any free)
+    goal_free: jax.Array  # bool[] the exact move of `object` to its target passes the step's
+    # checks that the candidates passed (the goal snap may take it); True if not checked
 
 
 StepFn = Callable[[PlanProblem, SceneState, jax.Array], StepOutcome]
@@ -154,6 +157,7 @@ def _no_outcome(lead: tuple[int, ...], num_cand: int) -> StepOutcome:
         deltas=jnp.zeros(lead + (num_cand, 3), jnp.float32),
         free=jnp.zeros(lead + (num_cand,), bool),
         choice=jnp.zeros(lead, jnp.int32),
+        goal_free=jnp.zeros(lead, bool),
     )
 
 
@@ -229,7 +233,7 @@ def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepO
         if config.planar_deltas:
             to_goal = to_goal.at[2].set(0.0)
         near = jnp.linalg.norm(delta - to_goal) <= config.goal_snap_radius
-        delta = jnp.where(free.any() & near, to_goal, delta)
+        delta = jnp.where(free.any() & near & first.goal_free[best], to_goal, delta)
     centres = state0.centroids[obj] + deltas
     dist = jnp.linalg.norm(centres - (state0.centroids[obj] + delta), axis=-1)
     in_ball = free & (dist <= config.placement_radius)

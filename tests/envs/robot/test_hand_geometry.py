@@ -1,0 +1,51 @@
+"""The planner's finger geometry (nerp_jax.PlanConfig, which imports no MuJoCo) agrees
+with the executor's: envs.robot.config.ExecutorConfig, envs.robot.grasp, the Panda's
+finger pads (envs.world.panda)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envs.robot import grasp
+from envs.robot.config import ExecutorConfig
+from envs.world import panda
+from nerp_jax.planner import PlanConfig
+
+PLAN, EXECUTOR = PlanConfig(), ExecutorConfig()
+PAD_HALF = panda._FINGER_BOX[0]  # half sizes of a finger pad box (x, y across, z)
+
+
+def pad_faces(width):
+    """(inner, outer) face of an open pad beyond the object's side (m), from the
+    executor's own finger opening (slide position) and the pad box."""
+    inner = grasp.finger_opening(width, EXECUTOR) + grasp._PAD_INNER_OFFSET - width / 2
+    return inner, inner + 2 * PAD_HALF[1]
+
+
+@pytest.mark.parametrize("width", [0.02, 0.04, 0.05])
+def test_open_pads_span_the_planners_finger_box(width):
+    inner, outer = pad_faces(width)
+    np.testing.assert_allclose(inner, PLAN.finger_gap, atol=1e-9)
+    np.testing.assert_allclose(outer, PLAN.finger_gap + PLAN.finger_thickness, atol=1e-9)
+
+
+def test_pads_of_wide_objects_stay_inside_the_box():
+    """Past 2 (FINGER_RANGE max + pad offset - gap) = 5.8 cm the slide limit opens them less."""
+    for width in np.linspace(0.06, PLAN.max_grasp_width, 5):
+        inner, outer = pad_faces(width)
+        assert 0.0 < inner < PLAN.finger_gap and outer < PLAN.finger_gap + PLAN.finger_thickness
+
+
+def test_pad_width_tip_depth_and_widest_grasp():
+    np.testing.assert_allclose(PLAN.finger_half_width, PAD_HALF[0], atol=1e-9)
+    np.testing.assert_allclose(
+        PLAN.finger_reach_below_top,
+        EXECUTOR.hand_clearance_below_top + grasp.PAD_TIP_BELOW_TCP, atol=1e-9)
+    np.testing.assert_allclose(PLAN.max_grasp_width,
+                               grasp.MAX_GRIPPER_GAP - 2 * EXECUTOR.finger_margin, atol=1e-9)
+
+
+def test_grasp_axes_match_the_executors_choice():
+    assert PLAN.axis_separation == EXECUTOR.axis_separation
+    assert PLAN.grasp_axes <= EXECUTOR.max_grasp_axes  # the executor tries all of them
