@@ -5,6 +5,7 @@ the fidelity-trading options (sphere culling, bfloat16 u_xi) against dense float
     python -m eval.bench_plan            # PlanConfig.gpu() (10 rollouts x 64, trimmed u_xi)
     python -m eval.bench_plan --preset paper   # the same with dense float32 u_xi
     python -m eval.bench_plan --quick    # CPU-sized PlanConfig.cpu(), fewer repeats
+    python -m eval.bench_plan --quick --options --objects 5 8   # latency of each plan option
 
 Scenes are synthetic (box-like clouds of P points on a grid, goals a cyclic shift of the
 starts so every goal is blocked); params are untrained, which does not change the cost.
@@ -128,19 +129,48 @@ class PlanBench:
     reference: bool = True  # also time the Python-loop reference (eval.reference_plan)
     agreement_trials: int | None = None  # keys per agreement row (None: 2 with quick, else 10)
     batch: int = 8  # problems per batched-planning row, at the largest object count (0: none)
+    storage_samples: int | None = None  # PlanConfig.storage_samples (None: the default, B // 4; 0: paper)
+    hand_check: str = PlanConfig.hand_check  # PlanConfig.hand_check: "fingers" or "objects" (paper)
+    options: bool = False  # instead of the rows above: latency with and without storage and the finger check
 
     def __post_init__(self):
         if self.preset not in (None, "gpu", "paper", "cpu"):
             raise ValueError(f"preset must be gpu, paper or cpu, got {self.preset!r}")
         if self.batch < 0:
             raise ValueError(f"batch must be >= 0, got {self.batch}")
+        if self.hand_check not in planner.HAND_CHECKS:
+            raise ValueError(f"hand_check must be one of {planner.HAND_CHECKS}, got "
+                             f"{self.hand_check!r}")
+        if self.storage_samples is not None and self.storage_samples < 0:
+            raise ValueError(f"storage_samples must be None or >= 0, got {self.storage_samples}")
+
+
+OPTION_VARIANTS = {  # name: PlanConfig overrides
+    "paper (no storage, objects)": {"storage_samples": 0, "hand_check": "objects"},
+    "storage": {"storage_samples": None, "hand_check": "objects"},
+    "fingers": {"storage_samples": 0, "hand_check": "fingers"},
+    "storage + fingers (default)": {"storage_samples": None, "hand_check": "fingers"},
+}
+
+
+def run_options(params, config: PlanConfig, args: PlanBench, repeats: int) -> None:
+    """Prints compile time and plan latency of each `OPTION_VARIANTS` entry per object
+    count (the same scenes, keys and preset)."""
+    print(f"{'objects':>7}  {'variant':<28} {'compile s':>9} {'plan ms':>9}")
+    for n in args.objects:
+        for name, overrides in OPTION_VARIANTS.items():
+            variant = dataclasses.replace(config, **overrides)
+            row = bench_one(params, variant, n, args.points, repeats, with_reference=False)
+            print(f"{n:>7}  {name:<28} {row['compile_s']:>9.1f} {1e3 * row['plan_s']:>9.1f}",
+                  flush=True)
 
 
 def run(args: PlanBench) -> None:
     """Prints the latency rows and the agreement lines."""
     model = ModelConfig()
     preset = args.preset or ("cpu" if args.quick else "gpu")
-    config = getattr(PlanConfig, preset)(model=model)
+    config = getattr(PlanConfig, preset)(model=model, storage_samples=args.storage_samples,
+                                         hand_check=args.hand_check)
     repeats = args.repeats or (3 if args.quick else 10)
     trials = args.agreement_trials if args.agreement_trials is not None else (
         2 if args.quick else 10)
@@ -149,7 +179,11 @@ def run(args: PlanBench) -> None:
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax "
           f"{jax.__version__}")
     print(f"config: {preset} preset, n_rollouts={config.n_rollouts} B={config.num_candidates} "
-          f"pair_budget={config.pair_budget} horizon={config.horizon_mode} P={args.points}")
+          f"pair_budget={config.pair_budget} horizon={config.horizon_mode} P={args.points} "
+          f"storage S={config.num_storage} hand_check={config.hand_check}")
+    if args.options:
+        run_options(params, config, args, repeats)
+        return
     print(f"{'objects':>7} {'steps':>5} {'compile s':>9} {'plan ms':>9} {'reference s':>11} "
           f"{'speedup':>8}")
     for n in args.objects:
