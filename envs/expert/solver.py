@@ -3,48 +3,63 @@
 It knows the ground truth (object ids, meshes, poses) and repeats, until every object is
 within `goal_tolerance` of its goal or `max_steps_per_object * n` moves were made:
 
-1. pick, uniformly at random, an object i that is not at its goal;
-2. if i's goal footprint is occupied by other objects (exact convex footprint test,
-   `envs.world.problems.objects_overlap`), pick one occupant j at random and move it to a
-   random feasible storage spot; otherwise move i to its goal.
+1. if some pending object's goal is free (exact convex footprint test,
+   `envs.world.problems.objects_overlap`), move one of them, drawn uniformly, to its goal;
+2. otherwise park an object that occupies a pending goal at a storage (buffer) spot.
 
-With `prefer_free_goals` (the default) step 1 draws among the pending objects whose goal
-is free whenever there is one, so a blocker is parked only when every pending goal is
-occupied: on a dependency graph made of disjoint cycles (the derangement problems of
-`envs.world.problems`) this takes exactly n + #cycles moves, the optimum of `envs.expert.plan_length`
-(e.g. 4 for a three-object cycle). `prefer_free_goals=False` is the paper's literal rule,
-which wastes moves when it picks an object whose goal is blocked while another goal is
-free.
+Which object is parked, and where, is the buffer choice. `buffer_choice="lookahead"`
+(the default) searches over parking moves with the dependency graph in view
+(`envs.expert.buffers`: A* over candidate spots grouped by the goals they block, bounded
+by n' + MFVS, `search_nodes` expansions per decision): a buffer must not block a goal
+that is still needed before the parked object leaves, or must be the cheapest such.
+`buffer_choice="greedy"` is the former rule, kept as an ablation: pick a pending object
+i at random, park a random occupant j of its goal at a random spot, spots clear of every
+pending goal first (`avoid_goals`). On a dependency graph made of disjoint cycles with
+free space (the derangement problems of `envs.world.problems`) both take exactly
+n + #cycles moves, the optimum of `envs.expert.plan_length` (e.g. 4 for a three-object
+cycle); where free space is scarce the greedy rule closes new cycles or runs out of
+spots. With `prefer_free_goals=False` (the paper's literal rule, greedy buffers) step 1
+draws among all pending objects, which wastes moves when it picks an object whose goal is
+blocked while another goal is free.
 
 Storage spots: `num_storage_samples` spots are drawn at once, uniformly over the table
 top, with the occupant's fixed yaw; those whose footprint leaves the table (minus
 `edge_margin`) or comes closer than `storage_clearance` to another object are dropped
-(exact footprint tests, after a vectorised bounding-circle prefilter), as are spots
-outside the Panda's top-down reach (`storage_reach`). With
-`avoid_goals`, spots that would block a pending goal are tried last. The survivors are
-verified in batches of `settle_batch` with the physics settle (`envs.physics.settle`), and the
-first valid one is executed. A goal move is verified the same way, and it must also
-settle within `goal_tolerance` of the goal (an object that slides or tips away from its
-goal is not counted as placed). The executed move
-takes the settled positions of all objects as the new state, so the expert never
-relies on a placement the simulator rejected. Moves the settle rejects (e.g. an object
-the Panda cannot reach top-down) count as failed attempts, not as steps; the object
-picked is then skipped until some move succeeds, and the expert gives up when every
-pending object was skipped or after `max_failed_attempts` failures.
+(exact footprint tests, `envs.expert.geometry`), as are spots outside the Panda's
+top-down reach (`storage_reach`). The spots are verified in batches of `settle_batch`
+(`envs.expert.verifiers`: the physics settle of `envs.physics.settle` in data
+generation), and the first valid one is executed. A goal move is verified the same way,
+and it must also settle within `goal_tolerance` of the goal (an object that slides or
+tips away from its goal is not counted as placed). The executed move takes the settled
+positions of all objects as the new state, so the expert never relies on a placement the
+simulator rejected. Moves the settle rejects (e.g. an object the Panda cannot reach
+top-down) count as failed attempts, not as steps; the object is then skipped until some
+move succeeds, and the expert gives up when every pending object was skipped or after
+`max_failed_attempts` failures.
+
+Lockstep: the expert is a coroutine that yields each batch of candidates it wants
+verified. `solve` answers them with one problem's Verifier; `solve_batch` advances M
+problems together and verifies every problem's request of a round in one BatchVerifier
+call (scenes x candidates). For the same seeds both give the same results (the verifier
+must judge a candidate the same whatever else is in the call, as the C settle does).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+import time
+from typing import Generator, Sequence
 
 import numpy as np
 
-from envs.world.problems import Problem, objects_overlap, placed_footprint
+from envs.expert import buffers
+from envs.expert.geometry import FootprintGeometry
+from envs.expert.verifiers import (BatchVerifier, Verifier, batch_of,  # noqa: F401
+                                   footprint_batch_verifier, footprint_verifier,
+                                   settle_batch_verifier, settle_verifier)
+from envs.world.problems import Problem, objects_overlap
 
-# Verifier: (positions before the move f64[n,3], candidate positions f64[B,n,3], moved
-# object ids int[B]) -> (settled positions f64[B,n,3], valid bool[B]).
-Verifier = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+BUFFER_CHOICES = ("lookahead", "greedy")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +68,7 @@ class ExpertConfig:
 
     goal_tolerance: float = 0.005  # an object is at its goal within this distance (paper: 5 mm)
     max_steps_per_object: int = 2  # step limit = this x n (paper: same limit as NeRP, 2 N)
-    num_storage_samples: int = 256  # storage spots drawn at once per storage move
+    num_storage_samples: int = 1024  # storage spots drawn at once (lookahead: once per problem)
     settle_batch: int = 8  # candidate placements verified per settle call
     max_settle_batches: int = 4  # settle calls per storage move before it counts as failed
     storage_clearance: float = 0.01  # least footprint gap of a storage spot to other objects
@@ -61,21 +76,30 @@ class ExpertConfig:
     edge_margin: float = 0.02  # storage footprints stay this far inside the table edges
     storage_reach: tuple[float, float] = (0.30, 0.78)  # xy distance range of storage spots
     # from the Panda base at the world origin (m): its top-down reach, as in ProblemConfig
-    avoid_goals: bool = True  # try storage spots that block no pending goal first
+    avoid_goals: bool = True  # greedy buffers: try spots that block no pending goal first
     prefer_free_goals: bool = True  # pick among objects whose goal is free first (False: paper)
     max_failed_attempts: int = 8  # rejected moves tolerated before the expert gives up
+    buffer_choice: str = "lookahead"  # "lookahead" (search, envs.expert.buffers) or "greedy"
+    spots_per_group: int = 1  # lookahead: spots tried per group of spots blocking the same goals
+    search_nodes: int = 200  # lookahead: A* expansions per parking decision (1: one step)
+    search_time_budget: float = 20.0  # lookahead: seconds of search per problem; once
+    # spent, decisions look one step ahead (results then depend on the machine; 0: no limit)
 
     def __post_init__(self):
         for name in ("num_storage_samples", "settle_batch", "max_settle_batches",
-                     "max_steps_per_object"):
+                     "max_steps_per_object", "search_nodes", "spots_per_group"):
             if getattr(self, name) < 1:
                 raise ValueError(f"ExpertConfig.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("goal_tolerance", "storage_clearance", "goal_clearance", "edge_margin"):
+        for name in ("goal_tolerance", "storage_clearance", "goal_clearance", "edge_margin",
+                     "search_time_budget"):
             if getattr(self, name) < 0:
                 raise ValueError(f"ExpertConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.storage_reach[0] < self.storage_reach[1]:
             raise ValueError(f"ExpertConfig.storage_reach must be 0 <= lo < hi, got "
                              f"{self.storage_reach}")
+        if self.buffer_choice not in BUFFER_CHOICES:
+            raise ValueError(f"ExpertConfig.buffer_choice must be one of {BUFFER_CHOICES}, "
+                             f"got {self.buffer_choice!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,51 +152,32 @@ def goal_occupants(problem: Problem, positions: np.ndarray, i: int, clearance: f
         positions[j], problem.yaw[j], margin=clearance)], dtype=np.int64)
 
 
-def _blocked(problem: Problem, j: int, spots: np.ndarray, others: list[tuple[int, np.ndarray]],
-             clearance: float) -> np.ndarray:
-    """bool[K]: object j at each spot comes within `clearance` of any (k, pos_k) in others."""
-    shape_j, yaw_j = problem.shapes[j], problem.yaw[j]
-    blocked = np.zeros(len(spots), dtype=bool)
-    for k, pos_k in others:
-        reach = shape_j.footprint_radius + problem.shapes[k].footprint_radius + clearance
-        close = np.flatnonzero(np.linalg.norm(spots[:, :2] - pos_k[:2], axis=1) <= reach)
-        for c in close[~blocked[close]]:  # exact test only where the circles meet
-            blocked[c] = objects_overlap(shape_j, spots[c], yaw_j, problem.shapes[k], pos_k,
-                                         problem.yaw[k], margin=clearance)
-    return blocked
-
-
 def storage_candidates(problem: Problem, positions: np.ndarray, j: int,
-                       rng: np.random.Generator, config: ExpertConfig) -> np.ndarray:
+                       rng: np.random.Generator, config: ExpertConfig,
+                       geometry: FootprintGeometry | None = None) -> np.ndarray:
     """f64[K',3] feasible storage spots for object j, random order, best class first.
 
     Feasible: footprint inside the table shrunk by edge_margin, centre within
     storage_reach of the Panda base, and at least storage_clearance away from every
     other object's current footprint. With
     avoid_goals, spots clear of every other pending object's goal come first.
+    `geometry` (the problem's FootprintGeometry) is built when None.
     """
-    n, half, centre = problem.num_objects, problem.table_half_extents, problem.table_center
-    xy = centre + rng.uniform(-1.0, 1.0, (config.num_storage_samples, 2)) * half
-    spots = np.concatenate([xy, np.full((len(xy), 1), problem.table_height)], axis=1)
-    foot = placed_footprint(problem.shapes[j], np.zeros(3), problem.yaw[j])  # [V,2] at origin
-    limit = half - config.edge_margin
-    inside = np.all(np.abs(xy[:, None, :] + foot[None] - centre) <= limit, axis=(1, 2))
-    reach = np.linalg.norm(xy, axis=1)
-    lo, hi = config.storage_reach
-    spots = spots[inside & (reach >= lo) & (reach <= hi)]
-    others = [(k, positions[k]) for k in range(n) if k != j]
-    spots = spots[~_blocked(problem, j, spots, others, config.storage_clearance)]
+    geometry = FootprintGeometry(problem) if geometry is None else geometry
+    samples = buffers.sample_spots(problem, rng, config.num_storage_samples)
+    spots, _ = buffers.feasible_spots(problem, geometry, positions, j, samples, config)
     if config.avoid_goals and len(spots):
         pending = ~at_goal(problem, positions, config.goal_tolerance)
-        goals = [(k, problem.goal_pos[k]) for k in range(n) if k != j and pending[k]]
-        on_goal = _blocked(problem, j, spots, goals, config.goal_clearance)
+        on_goal = buffers.blocked_goals(problem, geometry, j, spots, pending, config).any(1)
         spots = np.concatenate([spots[~on_goal], spots[on_goal]])
     return spots
 
 
-def _try_placements(positions: np.ndarray, j: int, spots: np.ndarray, verify: Verifier,
-                    config: ExpertConfig, goal=None):
-    """Settles object j at the spots batch by batch; the first valid outcome or None.
+def _try_placements(positions: np.ndarray, j: int, spots: np.ndarray, config: ExpertConfig,
+                    goal=None) -> Generator:
+    """Settles object j at the spots batch by batch; returns the first valid outcome or
+    None. Yields each batch (positions f64[n,3], candidates f64[B,n,3], moved int[B]) and
+    receives its verdict (settled f64[B,n,3], valid bool[B]).
 
     With `goal` f[3], an outcome is valid only if j settled within goal_tolerance of it.
     """
@@ -182,7 +187,8 @@ def _try_placements(positions: np.ndarray, j: int, spots: np.ndarray, verify: Ve
             return None
         batch = np.repeat(positions[None], len(batch_spots), axis=0)
         batch[:, j] = batch_spots
-        settled, valid = verify(positions, batch, np.full(len(batch_spots), j, np.int32))
+        settled, valid = yield positions, batch, np.full(len(batch_spots), j, np.int32)
+        settled, valid = np.asarray(settled, np.float64), np.asarray(valid, bool)
         if goal is not None:
             valid = valid & (np.linalg.norm(settled[:, j] - goal, axis=-1)
                              <= config.goal_tolerance)
@@ -190,43 +196,6 @@ def _try_placements(positions: np.ndarray, j: int, spots: np.ndarray, verify: Ve
         if len(ok):
             return np.asarray(settled[ok[0]], dtype=np.float64)
     return None
-
-
-def footprint_verifier(problem: Problem, clearance: float = 0.0) -> Verifier:
-    """A physics-free Verifier: placements stay where they are put, valid when the moved
-    object's footprint is inside the table and `clearance` (m) away from all others.
-
-    Exact but static (no settling, no reachability): for tests and quick dry runs.
-    """
-    from envs.world.problems import footprint_inside_table
-
-    def verify(current, batch, moved):
-        del current  # static placements: the arrangement before the move does not matter
-        valid = np.zeros(len(batch), dtype=bool)
-        for b, (positions, j) in enumerate(zip(batch, moved)):
-            valid[b] = footprint_inside_table(
-                problem.table_center, problem.table_half_extents, problem.shapes[j],
-                positions[j], problem.yaw[j]) and not any(
-                objects_overlap(problem.shapes[j], positions[j], problem.yaw[j],
-                                problem.shapes[k], positions[k], problem.yaw[k], clearance)
-                for k in range(problem.num_objects) if k != j)
-        return np.asarray(batch, np.float64), valid
-
-    return verify
-
-
-def settle_verifier(scene, settle_config=None) -> Verifier:
-    """A Verifier running `envs.physics.settle.settle_placements` on `scene`."""
-    from envs.physics import settle
-
-    config = settle.SettleConfig() if settle_config is None else settle_config
-
-    def verify(current, batch, moved):
-        result = settle.settle_placements(scene, batch, config, moved=moved,
-                                          current_positions=current)
-        return np.asarray(result.positions, np.float64), np.asarray(result.valid, bool)
-
-    return verify
 
 
 def _equal_choices(n: int, choices: list[int], free: list[int], occupants: dict,
@@ -244,21 +213,31 @@ def _equal_choices(n: int, choices: list[int], free: list[int], occupants: dict,
     return mask
 
 
-def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfig(),
-          seed: int | None = None, positions=None) -> ExpertResult:
-    """Runs the expert on `problem` from `positions` (its start when None).
-
-    Args:
-      verify: checks batches of candidate placements (see `settle_verifier`).
-      seed: seed of the expert's random choices (the problem's seed when None).
-    """
+def _validated_start(problem: Problem, positions) -> np.ndarray:
     n = problem.num_objects
     current = np.array(problem.start_pos if positions is None else positions, np.float64)
     if current.shape != (n, 3) or not np.all(np.isfinite(current)):
         raise ValueError(f"positions must be finite with shape ({n}, 3), got {current.shape}")
-    rng = np.random.default_rng([max(problem.seed, 0) if seed is None else seed, 0xE4])
+    return current
+
+
+def _rng(problem: Problem, seed: int | None) -> np.random.Generator:
+    return np.random.default_rng([max(problem.seed, 0) if seed is None else seed, 0xE4])
+
+
+def expert_steps(problem: Problem, config: ExpertConfig, rng: np.random.Generator,
+                 current: np.ndarray) -> Generator:
+    """The expert as a coroutine: yields every batch it needs verified, (positions before
+    f64[n,3], candidates f64[B,n,3], moved int[B]), receives (settled f64[B,n,3], valid
+    bool[B]) and returns its ExpertResult (see `solve`, `solve_batch`)."""
+    n = problem.num_objects
+    lookahead = config.buffer_choice == "lookahead" and config.prefer_free_goals
+    geometry = FootprintGeometry(problem)
+    samples = buffers.sample_spots(problem, rng, config.num_storage_samples) if lookahead \
+        else None  # the lookahead's candidate spots, fixed for the problem
     trajectory, moved, to_goal, reached, options, failed = [current], [], [], [], [], 0
     rejected: set[int] = set()  # objects whose move failed in the current state
+    search_seconds = 0.0
     while len(moved) < config.max_steps_per_object * n and failed <= config.max_failed_attempts:
         pending = [int(i) for i in np.flatnonzero(~at_goal(problem, current,
                                                            config.goal_tolerance))]
@@ -268,15 +247,29 @@ def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfi
         occupants = {i: goal_occupants(problem, current, i, config.goal_clearance)
                      for i in choices}
         free = [i for i in choices if len(occupants[i]) == 0]
-        i = int(rng.choice(free if config.prefer_free_goals and free else choices))
-        step_options = _equal_choices(n, choices, free, occupants, config.prefer_free_goals)
-        if len(occupants[i]):
-            j, goal = int(rng.choice(occupants[i])), None
-            spots = storage_candidates(problem, current, j, rng, config)
+        if lookahead and not free:
+            start = time.perf_counter()
+            spent = config.search_time_budget and search_seconds >= config.search_time_budget
+            choice = buffers.plan_buffer_move(problem, geometry, current, samples, rng, config,
+                                              exclude=rejected,
+                                              max_nodes=1 if spent else config.search_nodes)
+            search_seconds += time.perf_counter() - start
+            if choice is None:  # no object that blocks a goal has a feasible spot
+                failed += 1
+                break
+            i = j = choice.obj
+            goal, spots, step_options, parked = None, choice.spots, choice.options, True
         else:
-            j, goal = i, problem.goal_pos[i]
-            spots = goal[None]
-        settled = _try_placements(current, j, spots, verify, config, goal)
+            i = int(rng.choice(free if config.prefer_free_goals and free else choices))
+            step_options = _equal_choices(n, choices, free, occupants, config.prefer_free_goals)
+            parked = bool(len(occupants[i]))
+            if parked:
+                j, goal = int(rng.choice(occupants[i])), None
+                spots = storage_candidates(problem, current, j, rng, config, geometry)
+            else:
+                j, goal = i, problem.goal_pos[i]
+                spots = goal[None]
+        settled = yield from _try_placements(current, j, spots, config, goal)
         if settled is None:
             failed += 1
             rejected.add(i)
@@ -285,7 +278,7 @@ def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfi
         current = settled
         trajectory.append(current)
         moved.append(j)
-        to_goal.append(j == i)
+        to_goal.append(not parked)
         options.append(step_options)
         reached.append(bool(np.linalg.norm(current[j] - problem.goal_pos[j])
                             <= config.goal_tolerance))
@@ -295,3 +288,69 @@ def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfi
         options=np.array(options, bool).reshape(len(moved), n),
         success=bool(np.all(at_goal(problem, current, config.goal_tolerance))),
         failed_attempts=failed)
+
+
+def solve(problem: Problem, verify: Verifier, config: ExpertConfig = ExpertConfig(),
+          seed: int | None = None, positions=None) -> ExpertResult:
+    """Runs the expert on `problem` from `positions` (f[n,3], its start when None).
+
+    Args:
+      verify: checks batches of candidate placements (see `settle_verifier`).
+      seed: seed of the expert's random choices (the problem's seed when None).
+    """
+    steps = expert_steps(problem, config, _rng(problem, seed), _validated_start(problem,
+                                                                                 positions))
+    try:
+        request = next(steps)
+        while True:
+            request = steps.send(verify(*request))
+    except StopIteration as done:
+        return done.value
+
+
+def solve_batch(problems: Sequence[Problem], verify_batch: BatchVerifier,
+                config: ExpertConfig = ExpertConfig(), seeds: Sequence[int | None] | None = None,
+                positions: Sequence | None = None, progress=None) -> list[ExpertResult]:
+    """Runs the expert on M problems in lockstep: each round, every unfinished problem's
+    next batch of candidates is verified in ONE `verify_batch` call (scenes x candidates).
+
+    Args:
+      verify_batch: see `settle_batch_verifier`, `footprint_batch_verifier`; it is called
+        with the indices (into `problems`) of the problems asking this round.
+      seeds: M seeds of the expert's random choices (each problem's seed when None).
+      positions: M start arrangements f[n_m,3] (each problem's start when None).
+      progress: an object with `update(k)` (e.g. tqdm), told of each finished problem.
+    Returns:
+      M ExpertResults, equal to `solve(problems[m], ..., seed=seeds[m])` for a verifier
+      that judges each candidate on its own.
+    """
+    count = len(problems)
+    seeds = [None] * count if seeds is None else list(seeds)
+    starts = [None] * count if positions is None else list(positions)
+    if len(seeds) != count or len(starts) != count:
+        raise ValueError(f"solve_batch needs one seed and one start per problem; got "
+                         f"{count} problems, {len(seeds)} seeds, {len(starts)} starts")
+    steps = [expert_steps(p, config, _rng(p, s), _validated_start(p, x))
+             for p, s, x in zip(problems, seeds, starts)]
+    results: list = [None] * count
+    requests = {}
+
+    def advance(m, verdict=None):
+        try:
+            requests[m] = next(steps[m]) if verdict is None else steps[m].send(verdict)
+        except StopIteration as done:
+            requests.pop(m, None)
+            results[m] = done.value
+            if progress is not None:
+                progress.update(1)
+
+    for m in range(count):
+        advance(m)
+    while requests:
+        asking = sorted(requests)
+        verdicts = verify_batch(asking, *zip(*(requests[m] for m in asking)))
+        if len(verdicts) != len(asking):
+            raise ValueError(f"verify_batch answered {len(verdicts)} of {len(asking)} requests")
+        for m, verdict in zip(asking, verdicts):
+            advance(m, verdict)
+    return results
