@@ -160,22 +160,35 @@ def test_demo_samples_follow_the_expert(demo_dir):
 
 @pytest.mark.timeout(300)
 def test_demo_resume_equals_uninterrupted(demo_dir, tmp_path, monkeypatch):
-    original = data.make_demo_item
+    original = data.make_demo_items
 
-    def dies_on_second(config, index):
-        if index == 1:
+    def dies_on_second(config, first, stop, bar=None):
+        if first <= 1 < stop:
             raise KeyboardInterrupt("simulated interruption")
-        return original(config, index)
+        return original(config, first, stop, bar)
 
-    monkeypatch.setattr(data, "make_demo_item", dies_on_second)
+    monkeypatch.setattr(data, "make_demo_items", dies_on_second)
     with pytest.raises(KeyboardInterrupt):
         data.generate_demos(str(tmp_path), DEMO_CONFIG, 2, 1, progress=False)
-    monkeypatch.setattr(data, "make_demo_item", original)
+    monkeypatch.setattr(data, "make_demo_items", original)
     data.generate_demos(str(tmp_path), DEMO_CONFIG, 2, 1, progress=False)
     a, b = data.load_demos(str(demo_dir)), data.load_demos(str(tmp_path))
     assert a.keys() == b.keys()
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@pytest.mark.timeout(300)
+def test_lockstep_items_equal_one_at_a_time(demo_dir):
+    lockstep = data.make_demo_items(DEMO_CONFIG, 0, 2)  # both problems in one lockstep
+    stored = data.load_demos(str(demo_dir))  # shards of one problem each
+    for index, item in enumerate(lockstep):
+        alone = data.make_demo_item(DEMO_CONFIG, index)
+        assert item.keys() == alone.keys()
+        for k in item:
+            np.testing.assert_array_equal(item[k], alone[k], err_msg=k)
+        rows = stored["problem_id"] == index
+        np.testing.assert_array_equal(item["selected"], stored["selected"][rows])
 
 
 @pytest.mark.slow

@@ -14,9 +14,10 @@ Generation is seeded (item i from seed + i), shows a tqdm progress bar, and resu
 the same command again after an interruption and it skips finished shards and redoes
 the partial one, giving exactly the files of an uninterrupted run. `--workers K`
 generates K shards in parallel processes. Demonstrations: each problem is drawn by
-`envs.world.problems.generate_problem`, solved by the model-based expert (`envs.expert.solver`, its
-placements verified by the batched physics settle of `envs.physics.settle`; `--backend c` is C
-MuJoCo for CPUs, `--backend mjx` the jitted, vmapped MJX settle for accelerators), and
+`envs.world.problems.generate_problem`, solved by the model-based expert (`envs.expert.solver`,
+a shard's problems in lockstep: each round, every problem's candidate placements are
+verified in one `envs.physics.settle.settle_scenes` call; `--backend c` is C MuJoCo for
+CPUs, `--backend mjx` the jitted, vmapped MJX settle for accelerators), and
 observed by the overhead camera before every move and at the goal (`observer` "c" is
 `envs.world.camera.observe_c`, C MuJoCo ray casts with no jit per scene; "mjx" is
 `envs.world.camera.observe`, compiled once per scene).
@@ -148,13 +149,17 @@ def stack_items(items: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([np.asarray(it[k]) for it in items]) for k in items[0]}
 
 
-def _make_shard(path: str, first: int, stop: int, make_item: Callable, bar=None) -> str:
+def _make_shard(path: str, first: int, stop: int, make_item: Callable, bar=None,
+                make_items: Callable | None = None) -> str:
     """Generates items [first, stop) and writes them as one shard (atomically)."""
-    items = []
-    for i in range(first, stop):
-        items.append(make_item(i))
-        if bar is not None:
-            bar.update(1)
+    if make_items is not None:
+        items = make_items(first, stop, bar)
+    else:
+        items = []
+        for i in range(first, stop):
+            items.append(make_item(i))
+            if bar is not None:
+                bar.update(1)
     write_shard(path, stack_items(items))
     return path
 
@@ -169,7 +174,9 @@ def _shard_entry(out_dir: str, k: int, items: list[int]) -> dict:
 def generate_sharded(out_dir: str, *, kind: str, split: str, config, num_items: int,
                      items_per_shard: int, make_item: Callable[[int], dict],
                      summarize: Callable[[dict], dict] | None = None,
-                     progress: bool = True, workers: int = 1) -> dict:
+                     progress: bool = True, workers: int = 1,
+                     make_items: Callable[[int, int, object], list[dict]] | None = None
+                     ) -> dict:
     """Generates a dataset of `num_items` items into `out_dir`, resuming if present.
 
     Args:
@@ -179,6 +186,9 @@ def generate_sharded(out_dir: str, *, kind: str, split: str, config, num_items: 
         (e.g. a functools.partial of a module-level function) when workers > 1.
       summarize: all arrays concatenated -> JSON-able statistics for `meta["summary"]`.
       workers: processes generating shards in parallel (1: in this process).
+      make_items: (first, stop, bar) -> the items first..stop-1 at once (e.g. solved in
+        lockstep), equal to make_item's; it tells `bar` (None in worker processes) of
+        each item done. Used instead of make_item when given.
     Returns:
       the final meta dict. Finished shards are skipped; a shard interrupted mid-way
       (only its temporary file exists) is regenerated from its first item.
@@ -217,7 +227,7 @@ def generate_sharded(out_dir: str, *, kind: str, split: str, config, num_items: 
     bar.update(sum(stop - first for k, (first, stop) in enumerate(ranges) if k in finished))
     if workers == 1:
         for k in todo:
-            _make_shard(paths[k], *ranges[k], make_item, bar)
+            _make_shard(paths[k], *ranges[k], make_item, bar, make_items)
             record(k)
     else:
         import concurrent.futures
@@ -225,7 +235,8 @@ def generate_sharded(out_dir: str, *, kind: str, split: str, config, num_items: 
 
         context = multiprocessing.get_context("spawn")  # jax is not fork-safe
         with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
-            jobs = {pool.submit(_make_shard, paths[k], *ranges[k], make_item): k for k in todo}
+            jobs = {pool.submit(_make_shard, paths[k], *ranges[k], make_item, None, make_items): k
+                    for k in todo}
             for job in concurrent.futures.as_completed(jobs):
                 job.result()
                 k = jobs[job]
@@ -328,15 +339,44 @@ def _observe(scene, positions, key, rng, config: DemoConfig):
             np.stack([np.asarray(o.mask, bool) for o in out]))
 
 
+def _demo_scene(config: DemoConfig, index: int):
+    """Problem `index` of the dataset and its scene."""
+    problem = problems.generate_problem(config.seed + index, config.objects_of(index),
+                                        config.split, config.problem)
+    return problem, scene_lib.build_scene(problem)
+
+
+def _settle_config(config: DemoConfig) -> SettleConfig:
+    return dataclasses.replace(config.settle, backend=config.backend)
+
+
 def make_demo_item(config: DemoConfig, index: int) -> dict[str, np.ndarray]:
-    """Solves problem `index` with the expert and turns every move into a sample."""
+    """Solves problem `index` with the expert (alone) and turns every move into a sample."""
+    problem, scene = _demo_scene(config, index)
+    verify = expert.settle_verifier(scene, _settle_config(config))
+    return demo_arrays(config, index, problem, scene, expert.solve(problem, verify,
+                                                                   config.expert))
+
+
+def make_demo_items(config: DemoConfig, first: int, stop: int, bar=None
+                    ) -> list[dict[str, np.ndarray]]:
+    """Items first..stop-1: the expert solves their problems in lockstep (one batched
+    settle call per round, `envs.expert.solver.solve_batch`), equal to `make_demo_item`
+    per index. `bar` (e.g. tqdm) is told of each problem solved."""
+    built = [_demo_scene(config, i) for i in range(first, stop)]
+    scenes = [scene for _, scene in built]
+    results = expert.solve_batch([p for p, _ in built],
+                                 expert.settle_batch_verifier(scenes, _settle_config(config)),
+                                 config.expert, progress=bar)
+    return [demo_arrays(config, i, p, scene, r)
+            for i, (p, scene), r in zip(range(first, stop), built, results)]
+
+
+def demo_arrays(config: DemoConfig, index: int, problem, scene, result
+                ) -> dict[str, np.ndarray]:
+    """The samples of item `index` from the expert's `result` on its problem (observed
+    by the camera before every move and at the goal)."""
     seed = config.seed + index
-    problem = problems.generate_problem(seed, config.objects_of(index), config.split,
-                                        config.problem)
-    scene = scene_lib.build_scene(problem)
-    verify = expert.settle_verifier(scene, dataclasses.replace(config.settle,
-                                                               backend=config.backend))
-    result = expert.solve(problem, verify, config.expert)
     n, slots, steps = problem.num_objects, config.slots, result.num_steps
     keep = result.success or config.keep_failed
     num = steps if keep else 0
@@ -396,8 +436,12 @@ def summarize_demos(arrays: dict[str, np.ndarray]) -> dict:
 def generate_demos(out_dir: str, config: DemoConfig, num_problems: int,
                    problems_per_shard: int = 100, progress: bool = True,
                    workers: int = 1) -> dict:
-    """Generates (or resumes) a demonstration dataset of `num_problems`; returns meta."""
+    """Generates (or resumes) a demonstration dataset of `num_problems`; returns meta.
+
+    Each shard's problems are solved by the expert in lockstep (`make_demo_items`); the
+    progress bar counts problems."""
     return generate_sharded(out_dir, kind="demos", split=config.split, config=config,
                             num_items=num_problems, items_per_shard=problems_per_shard,
                             make_item=functools.partial(make_demo_item, config),
+                            make_items=functools.partial(make_demo_items, config),
                             summarize=summarize_demos, progress=progress, workers=workers)
