@@ -235,3 +235,19 @@ def plan_buffer_move(problem: Problem, geometry: FootprintGeometry, positions: n
     options[obj] = True
     return BufferMove(obj=obj, spots=spots[order], options=options, cost=int(cost),
                       expanded=expanded)
+
+
+def free_buffer_exists(problem: Problem, positions: np.ndarray, samples: np.ndarray,
+                       config, geometry: FootprintGeometry | None = None) -> bool:
+    """Whether some object that occupies a pending goal has a feasible spot among
+    `samples` (f64[K,3]) that blocks no other pending goal: without one, parking costs an
+    extra move and n' + MFVS cannot be reached (unless no object needs parking)."""
+    geometry = FootprintGeometry(problem) if geometry is None else geometry
+    pending = _pending(problem, positions, config)
+    adj = geometry.goal_blockers(problem.goal_pos, positions, pending, config.goal_clearance)
+    for j in np.flatnonzero(adj.any(axis=0)):
+        spots, _ = feasible_spots(problem, geometry, positions, int(j), samples, config)
+        if len(spots) and not blocked_goals(problem, geometry, int(j), spots, pending,
+                                            config).any(axis=1).all():
+            return True
+    return not adj.any()

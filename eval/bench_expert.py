@@ -1,0 +1,168 @@
+"""The model-based expert against the n' + MFVS lower bound, per problem set.
+
+    python -m eval.bench_expert [--sets paper:5 paper:8 dense:5:0.34x0.26 dense:8:0.40x0.42]
+        [--problems 20] [--verifier footprint|c|mjx] [--experts lookahead greedy] [--out F]
+
+A set is `paper:N` (the evaluation problems of `envs.world.suites.make_problems`, N
+objects, test split) or `dense:N:DEPTHxWIDTH` (this module's dense generator: the same
+problem generator on a fixed DEPTH x WIDTH m table, seeds that do not fit skipped). Each
+expert (`ExpertConfig.buffer_choice`) solves the set in lockstep (`solve_batch`); the
+verifier is exact footprints ("footprint", no physics), or the physics settle with C
+MuJoCo ("c") or MJX ("mjx"). Per set and expert it prints: success, mean steps /
+(n' + MFVS) over solved problems (and the worst), seconds per problem (the set's wall
+time over its problems), and the share of problems where a free buffer exists at the
+start (`envs.expert.buffers.free_buffer_exists`: without one the bound is out of reach
+whenever some object must be parked).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from envs import cli
+from envs.expert import buffers, plan_length, solver as expert
+from envs.world import problems as problems_lib
+from envs.world.suites import make_problems, problem_seed
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertBench:
+    """What the expert benchmark measures."""
+
+    sets: cli.Names = ("paper:5", "paper:8", "dense:5:0.34x0.26", "dense:8:0.40x0.42")  # problem sets
+    problems: int = 20  # problems per set
+    seed: int = 0  # evaluation seed of the problems
+    verifier: str = "footprint"  # "footprint" (exact, no physics), "c" or "mjx" (settle)
+    experts: cli.Names = ("lookahead", "greedy")  # buffer choices compared
+    out: str = ""  # JSON file for the results ("" : print only)
+    progress: bool = True  # show a progress bar per set and expert
+
+    def __post_init__(self):
+        if self.problems < 1:
+            raise ValueError(f"problems must be >= 1, got {self.problems}")
+        if self.verifier not in ("footprint", "c", "mjx"):
+            raise ValueError(f"verifier must be footprint, c or mjx, got {self.verifier!r}")
+        for name in self.experts:
+            if name not in expert.BUFFER_CHOICES:
+                raise ValueError(f"unknown expert {name!r}; choose from {expert.BUFFER_CHOICES}")
+        for spec in self.sets:
+            parse_set(spec)
+
+
+def parse_set(spec: str) -> tuple[str, int, tuple[float, float] | None]:
+    """(kind, objects, table depth x width or None) of a set spec; ValueError if malformed."""
+    parts = spec.split(":")
+    try:
+        if parts[0] == "paper" and len(parts) == 2:
+            return "paper", int(parts[1]), None
+        if parts[0] == "dense" and len(parts) == 3:
+            depth, width = (float(v) for v in parts[2].split("x"))
+            return "dense", int(parts[1]), (depth, width)
+    except ValueError:
+        pass
+    raise ValueError(f"problem set {spec!r} is not paper:N or dense:N:DEPTHxWIDTH")
+
+
+def dense_problems(seed: int, count: int, num_objects: int, table: tuple[float, float],
+                   split: str = "test", max_seeds: int = 100_000
+                   ) -> list[problems_lib.Problem]:
+    """`count` problems on a fixed table of `table` = (depth, width) m: the evaluation
+    seeds of `seed` in order, those whose objects do not fit skipped."""
+    config = problems_lib.ProblemConfig(table_depth_range=(table[0], table[0]),
+                                        table_width_range=(table[1], table[1]))
+    found = []
+    for index in range(max_seeds):
+        try:
+            found.append(problems_lib.generate_problem(problem_seed(seed, index), num_objects,
+                                                       split, config))
+        except ValueError:
+            continue
+        if len(found) == count:
+            return found
+    raise ValueError(f"only {len(found)} of {count} problems with {num_objects} objects fit "
+                     f"a {table[0]} x {table[1]} m table in {max_seeds} seeds")
+
+
+def set_problems(spec: str, count: int, seed: int) -> list[problems_lib.Problem]:
+    """The problems of one set spec (see the module docstring)."""
+    kind, objects, table = parse_set(spec)
+    if kind == "paper":
+        return make_problems(seed, count, objects)
+    return dense_problems(seed, count, objects, table)
+
+
+def _batch_verifier(problem_list, verifier: str):
+    if verifier == "footprint":
+        return expert.footprint_batch_verifier(problem_list)
+    from envs.physics.settle import SettleConfig
+    from envs.world.scene import build_scene
+
+    return expert.settle_batch_verifier([build_scene(p) for p in problem_list],
+                                        SettleConfig(backend=verifier))
+
+
+def measure(problem_list, config: expert.ExpertConfig, verifier: str, progress: bool,
+            desc: str = "") -> dict:
+    """Success, steps over the bound, seconds per problem and free-buffer share of one
+    expert on one problem set."""
+    verify = _batch_verifier(problem_list, verifier)
+    bar = tqdm(total=len(problem_list), desc=desc, disable=not progress, unit="problem")
+    start = time.perf_counter()
+    results = expert.solve_batch(problem_list, verify, config, progress=bar)
+    seconds = time.perf_counter() - start
+    bar.close()
+    bounds = np.array([plan_length.optimal_plan_length(p) for p in problem_list])
+    free = np.array([buffers.free_buffer_exists(
+        p, p.start_pos, buffers.sample_spots(p, np.random.default_rng(0),
+                                             config.num_storage_samples), config)
+        for p in problem_list])
+    ok = np.array([r.success for r in results])
+    ratio = np.array([r.num_steps for r in results]) / bounds
+    return dict(problems=len(problem_list), success=float(ok.mean()),
+                steps_over_bound=float(ratio[ok].mean()) if ok.any() else None,
+                worst_steps_over_bound=float(ratio[ok].max()) if ok.any() else None,
+                optimal=float(np.mean(ratio[ok] == 1.0)) if ok.any() else None,
+                seconds_per_problem=seconds / len(problem_list),
+                free_buffer_share=float(free.mean()),
+                success_without_free_buffer=float(ok[~free].mean()) if (~free).any() else None)
+
+
+def run(args: ExpertBench) -> list[dict]:
+    """Measures every (set, expert); prints a table and returns its rows."""
+    rows = []
+    print(f"verifier: {args.verifier}, {args.problems} problems per set, seed {args.seed}")
+    header = (f"{'set':>20} {'expert':>10} {'success':>8} {'steps/bound':>12} {'worst':>6} "
+              f"{'optimal':>8} {'s/problem':>10} {'free buffer':>12}")
+    lines = [header]
+    for spec in args.sets:
+        problem_list = set_problems(spec, args.problems, args.seed)
+        for name in args.experts:
+            stats = measure(problem_list, expert.ExpertConfig(buffer_choice=name),
+                            args.verifier, args.progress, desc=f"{spec} {name}")
+            rows.append(dict(set=spec, expert=name, verifier=args.verifier, **stats))
+            fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+            lines.append(f"{spec:>20} {name:>10} {stats['success']:>8.2f} "
+                         f"{fmt(stats['steps_over_bound'], '.3f'):>12} "
+                         f"{fmt(stats['worst_steps_over_bound'], '.2f'):>6} "
+                         f"{fmt(stats['optimal'], '.2f'):>8} "
+                         f"{stats['seconds_per_problem']:>10.3f} "
+                         f"{stats['free_buffer_share']:>12.2f}")
+    print("\n".join(lines))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(rows, f, indent=2)
+    return rows
+
+
+def main(argv=None) -> list[dict]:
+    """Command line entry point (`python -m eval.bench_expert --help`)."""
+    return run(cli.parse(ExpertBench, argv, prog="python -m eval.bench_expert"))
+
+
+if __name__ == "__main__":
+    main()
