@@ -138,7 +138,7 @@ def run(args: ExpertBench) -> list[dict]:
     print(f"verifier: {args.verifier}, {args.problems} problems per set, seed {args.seed}")
     header = (f"{'set':>20} {'expert':>10} {'success':>8} {'steps/bound':>12} {'worst':>6} "
               f"{'optimal':>8} {'s/problem':>10} {'free buffer':>12}")
-    lines = [header]
+    print(header, flush=True)
     for spec in args.sets:
         problem_list = set_problems(spec, args.problems, args.seed)
         for name in args.experts:
@@ -146,13 +146,12 @@ def run(args: ExpertBench) -> list[dict]:
                             args.verifier, args.progress, desc=f"{spec} {name}")
             rows.append(dict(set=spec, expert=name, verifier=args.verifier, **stats))
             fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
-            lines.append(f"{spec:>20} {name:>10} {stats['success']:>8.2f} "
-                         f"{fmt(stats['steps_over_bound'], '.3f'):>12} "
-                         f"{fmt(stats['worst_steps_over_bound'], '.2f'):>6} "
-                         f"{fmt(stats['optimal'], '.2f'):>8} "
-                         f"{stats['seconds_per_problem']:>10.3f} "
-                         f"{stats['free_buffer_share']:>12.2f}")
-    print("\n".join(lines))
+            print(f"{spec:>20} {name:>10} {stats['success']:>8.2f} "
+                  f"{fmt(stats['steps_over_bound'], '.3f'):>12} "
+                  f"{fmt(stats['worst_steps_over_bound'], '.2f'):>6} "
+                  f"{fmt(stats['optimal'], '.2f'):>8} "
+                  f"{stats['seconds_per_problem']:>10.3f} "
+                  f"{stats['free_buffer_share']:>12.2f}", flush=True)
     if args.out:
         with open(args.out, "w") as f:
             json.dump(rows, f, indent=2)

@@ -31,12 +31,16 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import itertools
+import time
 
 import numpy as np
 
 from envs.expert.geometry import FootprintGeometry
 from envs.expert.plan_length import min_feedback_vertex_set
 from envs.world.problems import Problem, placed_footprint
+
+
+SLACK_RANGE = 0.05  # slack (m) beyond which a spot's exact gaps are not needed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,7 +89,14 @@ def feasible_spots(problem: Problem, geometry: FootprintGeometry, positions: np.
     others = np.array([k for k in range(problem.num_objects) if k != j], int)
     if not len(spots) or not len(others):
         return spots, slack
-    gaps = geometry.pair_gaps(np.full(len(others), j), spots, others, positions[others])
+    # Bounding circles give a lower bound of every gap; the exact gap is computed only
+    # where that bound is within SLACK_RANGE of the clearance.
+    radius = np.array([s.footprint_radius for s in problem.shapes])
+    gaps = (np.linalg.norm(spots[:, None, :2] - positions[others][None, :, :2], axis=-1)
+            - radius[j] - radius[others][None])
+    rows, cols = np.nonzero(gaps < config.storage_clearance + SLACK_RANGE)
+    gaps[rows, cols] = geometry.gaps_of_pairs(np.full(len(rows), j), spots[rows],
+                                              others[cols], positions[others][cols])
     clear = gaps.min(axis=1) >= config.storage_clearance
     slack = np.minimum(slack, gaps.min(axis=1) - config.storage_clearance)
     return spots[clear], slack[clear]
@@ -186,7 +197,8 @@ def _successors(problem, geometry, positions, adj, g, samples, config, exclude, 
 
 def plan_buffer_move(problem: Problem, geometry: FootprintGeometry, positions: np.ndarray,
                      samples: np.ndarray, rng: np.random.Generator, config,
-                     exclude=frozenset(), max_nodes: int = 1) -> BufferMove | None:
+                     exclude=frozenset(), max_nodes: int = 1, deadline: float | None = None
+                     ) -> BufferMove | None:
     """The parking move that starts the shortest plan found from `positions` (f64[n,3]).
 
     Args:
@@ -196,6 +208,7 @@ def plan_buffer_move(problem: Problem, geometry: FootprintGeometry, positions: n
       config: an ExpertConfig (clearances, margins, reach, tolerance).
       exclude: objects not to park now (their parking was just rejected).
       max_nodes: A* expansions (1: one-step lookahead, the successors' bounds only).
+      deadline: `time.perf_counter()` value after which no further state is expanded.
     Returns:
       None when no object that occupies a pending goal has a feasible spot.
     """
@@ -209,7 +222,8 @@ def plan_buffer_move(problem: Problem, geometry: FootprintGeometry, positions: n
     heap = [((c.g + c.h, c.h, rng.random(), next(counter)), c) for c in children]
     heapq.heapify(heap)
     expanded, best = 1, None
-    while heap and expanded < max_nodes:
+    while heap and expanded < max_nodes and (deadline is None
+                                             or time.perf_counter() < deadline):
         _, node = heapq.heappop(heap)
         if node.h == 0:  # every object at its goal
             best = node

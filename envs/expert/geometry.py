@@ -63,16 +63,15 @@ class FootprintGeometry:
         points = np.asarray(points, np.float64)
         pts = points[..., :2] if points.ndim == 3 else points[:, None, :2]  # [K,m|1,2]
         q = pts - np.asarray(centres, np.float64)[None, :, :2]  # [K,m,2]
-        a = poly[None]  # [1,m,E,2]
-        ab = np.roll(poly, -1, axis=1)[None] - a
-        aq = q[:, :, None, :] - a  # [K,m,E,2]
-        cross = ab[..., 0] * aq[..., 1] - ab[..., 1] * aq[..., 0]
-        inside = np.all(cross >= 0.0, axis=-1)
-        if not exact:
-            return np.where(inside, 0.0, 1.0)
-        t = np.clip(np.sum(aq * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-18), 0.0, 1.0)
-        gap = np.linalg.norm(aq - t[..., None] * ab, axis=-1).min(-1)
-        return np.where(inside, 0.0, gap)
+        return _polygon_gaps(poly[None], q, exact)
+
+    def gaps_of_pairs(self, placed: np.ndarray, points: np.ndarray, others: np.ndarray,
+                      centres: np.ndarray) -> np.ndarray:
+        """f64[P] footprint distance (m, 0 when they meet) of object placed[p] at points[p]
+        to object others[p] at centres[p] (all of length P)."""
+        poly = self.polygons[np.asarray(placed, int), np.asarray(others, int)]  # [P,E,2]
+        q = np.asarray(points, np.float64)[:, :2] - np.asarray(centres, np.float64)[:, :2]
+        return _polygon_gaps(poly, q, True)
 
     def pair_conflicts(self, placed: np.ndarray, points: np.ndarray, others: np.ndarray,
                        centres: np.ndarray, margin: float) -> np.ndarray:
@@ -92,3 +91,17 @@ class FootprintGeometry:
             adj[rows, cols] = self.pair_conflicts(rows, goal_pos[rows][None], cols,
                                                   positions[cols], margin)[0]
         return adj
+
+
+def _polygon_gaps(poly: np.ndarray, q: np.ndarray, exact: bool) -> np.ndarray:
+    """f64[...] distance of points q[...,2] to the convex CCW polygons poly[...,E,2]
+    (broadcast together; 0 inside or on the boundary; 1.0 outside when not exact)."""
+    ab = np.roll(poly, -1, axis=-2) - poly
+    aq = q[..., None, :] - poly  # [...,E,2]
+    cross = ab[..., 0] * aq[..., 1] - ab[..., 1] * aq[..., 0]
+    inside = np.all(cross >= 0.0, axis=-1)
+    if not exact:
+        return np.where(inside, 0.0, 1.0)
+    t = np.clip(np.sum(aq * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-18), 0.0, 1.0)
+    gap = np.linalg.norm(aq - t[..., None] * ab, axis=-1).min(-1)
+    return np.where(inside, 0.0, gap)

@@ -82,7 +82,7 @@ class ExpertConfig:
     buffer_choice: str = "lookahead"  # "lookahead" (search, envs.expert.buffers) or "greedy"
     spots_per_group: int = 1  # lookahead: spots tried per group of spots blocking the same goals
     search_nodes: int = 200  # lookahead: A* expansions per parking decision (1: one step)
-    search_time_budget: float = 20.0  # lookahead: seconds of search per problem; once
+    search_time_budget: float = 10.0  # lookahead: seconds of search per problem; once
     # spent, decisions look one step ahead (results then depend on the machine; 0: no limit)
 
     def __post_init__(self):
@@ -111,10 +111,11 @@ class ExpertResult:
       moved: int32[T] the object moved at each step.
       to_goal: bool[T] True for a move to the object's goal, False for a storage move.
       goal_reached: bool[T] the moved object ended within goal_tolerance of its goal.
-      options: bool[T,n] the objects the expert's rule could equally have moved at step t
-        (it draws uniformly among them): the pending objects with a free goal when there
-        are any (`prefer_free_goals`), else the occupants of pending goals; the moved
-        object is always one of them.
+      options: bool[T,n] the objects the expert's rule could equally have moved at step t:
+        the pending objects with a free goal when there are any (`prefer_free_goals`; it
+        draws uniformly among them), else, with the lookahead, the objects whose parking
+        starts a plan no longer (by the bound) than the one chosen, or, greedy, the
+        occupants of pending goals; the moved object is always one of them.
       success: every object within goal_tolerance of its goal at the end.
       failed_attempts: moves the settle rejected (not executed).
     """
@@ -249,10 +250,11 @@ def expert_steps(problem: Problem, config: ExpertConfig, rng: np.random.Generato
         free = [i for i in choices if len(occupants[i]) == 0]
         if lookahead and not free:
             start = time.perf_counter()
-            spent = config.search_time_budget and search_seconds >= config.search_time_budget
+            deadline = (start + config.search_time_budget - search_seconds
+                        if config.search_time_budget else None)
             choice = buffers.plan_buffer_move(problem, geometry, current, samples, rng, config,
-                                              exclude=rejected,
-                                              max_nodes=1 if spent else config.search_nodes)
+                                              exclude=rejected, max_nodes=config.search_nodes,
+                                              deadline=deadline)
             search_seconds += time.perf_counter() - start
             if choice is None:  # no object that blocks a goal has a feasible spot
                 failed += 1
