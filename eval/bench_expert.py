@@ -1,6 +1,6 @@
 """The model-based expert against the n' + MFVS lower bound, per problem set.
 
-    python -m eval.bench_expert [--sets paper:5 paper:8 dense:5:0.34x0.26 dense:8:0.40x0.42]
+    python -m eval.bench_expert [--sets paper:5 paper:8 dense:5:0.36x0.30 dense:8:0.40x0.45]
         [--problems 20] [--verifier footprint|c|mjx] [--experts lookahead greedy] [--out F]
 
 A set is `paper:N` (the evaluation problems of `envs.world.suites.make_problems`, N
@@ -30,11 +30,14 @@ from envs.world import problems as problems_lib
 from envs.world.suites import make_problems, problem_seed
 
 
+DENSE_ATTEMPTS = 4  # the generator's full resamples per seed on a dense table
+
+
 @dataclasses.dataclass(frozen=True)
 class ExpertBench:
     """What the expert benchmark measures."""
 
-    sets: cli.Names = ("paper:5", "paper:8", "dense:5:0.34x0.26", "dense:8:0.40x0.42")  # problem sets
+    sets: cli.Names = ("paper:5", "paper:8", "dense:5:0.36x0.30", "dense:8:0.40x0.45")  # problem sets
     problems: int = 20  # problems per set
     seed: int = 0  # evaluation seed of the problems
     verifier: str = "footprint"  # "footprint" (exact, no physics), "c" or "mjx" (settle)
@@ -74,7 +77,8 @@ def dense_problems(seed: int, count: int, num_objects: int, table: tuple[float, 
     """`count` problems on a fixed table of `table` = (depth, width) m: the evaluation
     seeds of `seed` in order, those whose objects do not fit skipped."""
     config = problems_lib.ProblemConfig(table_depth_range=(table[0], table[0]),
-                                        table_width_range=(table[1], table[1]))
+                                        table_width_range=(table[1], table[1]),
+                                        max_attempts=DENSE_ATTEMPTS)
     found = []
     for index in range(max_seeds):
         try:

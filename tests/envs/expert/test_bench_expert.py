@@ -20,18 +20,18 @@ def test_set_specs():
 
 
 def test_dense_problems_use_the_fixed_table():
-    found = bench_expert.dense_problems(0, 3, 4, (0.34, 0.26))
+    found = bench_expert.dense_problems(0, 3, 4, (0.36, 0.30))
     assert len(found) == 3 and len({p.seed for p in found}) == 3
     for p in found:
-        assert p.table_half_extents.tolist() == pytest.approx([0.17, 0.13])
+        assert p.table_half_extents.tolist() == pytest.approx([0.18, 0.15])
 
 
 def test_small_run_reports_every_set_and_expert(tmp_path, capsys):
     out = tmp_path / "rows.json"
-    rows = bench_expert.main(["--sets", "paper:3,dense:3:0.34x0.26", "--problems", "2",
+    rows = bench_expert.main(["--sets", "paper:3,dense:3:0.36x0.30", "--problems", "2",
                               "--no-progress", "--out", str(out)])
     assert [(r["set"], r["expert"]) for r in rows] == [
-        (s, e) for s in ("paper:3", "dense:3:0.34x0.26") for e in ("lookahead", "greedy")]
+        (s, e) for s in ("paper:3", "dense:3:0.36x0.30") for e in ("lookahead", "greedy")]
     paper = rows[0]
     assert paper["success"] == 1.0 and paper["steps_over_bound"] == 1.0  # sparse: optimal
     assert all(r["steps_over_bound"] is None or r["steps_over_bound"] >= 1.0 for r in rows)
