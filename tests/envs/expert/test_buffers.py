@@ -86,7 +86,6 @@ def test_buffer_move_keeps_the_bound_where_space_is_free():
     geometry = FootprintGeometry(problem)
     assert not buffers.blocked_goals(problem, geometry, move.obj, first[None], pending,
                                      config).any()
-    assert move.obj not in {0, 1, 2} - {move.obj}
     assert buffers.plan_buffer_move(problem, geometry, problem.start_pos, samples,
                                     np.random.default_rng(1), config,
                                     exclude={0, 1, 2}) is None
