@@ -1,11 +1,12 @@
 """The model-based expert against the n' + MFVS lower bound, per problem set.
 
-    python -m eval.bench_expert [--sets paper:5 paper:8 dense:5:0.36x0.30 dense:8:0.40x0.45]
-        [--problems 20] [--verifier footprint|c|mjx] [--experts lookahead greedy] [--out F]
+    python -m eval.bench_expert [--sets paper:5 paper:8 small:3 dense:8 crowd:12]
+        [--problems 20] [--seeds 0] [--verifier footprint|c|mjx] [--experts lookahead greedy]
+        [--out F]
 
-A set is `paper:N` (the evaluation problems of `envs.world.suites.make_problems`, N
-objects, test split) or `dense:N:DEPTHxWIDTH` (this module's dense generator: the same
-problem generator on a fixed DEPTH x WIDTH m table, seeds that do not fit skipped). Each
+A set is `SUITE:N` (the evaluation problems of suite SUITE of `envs.world.suites`, N
+objects, test split) or `table:N:DEPTHxWIDTH` (the paper's generator on a fixed
+DEPTH x WIDTH m table, seeds that do not fit skipped). Each
 expert (`ExpertConfig.buffer_choice`) solves the set in lockstep (`solve_batch`); the
 verifier is exact footprints ("footprint", no physics), or the physics settle with C
 MuJoCo ("c") or MJX ("mjx"). Per set and expert it prints: success, mean steps /
@@ -27,7 +28,7 @@ from tqdm import tqdm
 from envs import cli
 from envs.expert import buffers, plan_length, solver as expert
 from envs.world import problems as problems_lib
-from envs.world.suites import make_problems, problem_seed
+from envs.world.suites import SUITES, make_problems, problem_seed
 
 
 DENSE_ATTEMPTS = 4  # the generator's full resamples per seed on a dense table
@@ -37,7 +38,7 @@ DENSE_ATTEMPTS = 4  # the generator's full resamples per seed on a dense table
 class ExpertBench:
     """What the expert benchmark measures."""
 
-    sets: cli.Names = ("paper:5", "paper:8", "dense:5:0.36x0.30", "dense:8:0.40x0.45")  # problem sets
+    sets: cli.Names = ("paper:5", "paper:8", "small:3", "dense:8", "crowd:12")  # problem sets
     problems: int = 20  # problems per set
     seed: int = 0  # evaluation seed of the problems
     verifier: str = "footprint"  # "footprint" (exact, no physics), "c" or "mjx" (settle)
@@ -61,17 +62,24 @@ def parse_set(spec: str) -> tuple[str, int, tuple[float, float] | None]:
     """(kind, objects, table depth x width or None) of a set spec; ValueError if malformed."""
     parts = spec.split(":")
     try:
-        if parts[0] == "paper" and len(parts) == 2:
-            return "paper", int(parts[1]), None
-        if parts[0] == "dense" and len(parts) == 3:
+        if parts[0] in SUITES and len(parts) == 2:
+            objects = int(parts[1])
+            low, high = SUITES[parts[0]].object_range
+            if not low <= objects <= high:
+                raise ValueError(f"problem set {spec!r}: suite {parts[0]} has {low}-{high} "
+                                 f"objects")
+            return parts[0], objects, None
+        if parts[0] == "table" and len(parts) == 3:
             depth, width = (float(v) for v in parts[2].split("x"))
-            return "dense", int(parts[1]), (depth, width)
-    except ValueError:
-        pass
-    raise ValueError(f"problem set {spec!r} is not paper:N or dense:N:DEPTHxWIDTH")
+            return "table", int(parts[1]), (depth, width)
+    except ValueError as err:
+        if "suite" in str(err):
+            raise
+    raise ValueError(f"problem set {spec!r} is not SUITE:N (SUITE one of {tuple(SUITES)}) or "
+                     f"table:N:DEPTHxWIDTH")
 
 
-def dense_problems(seed: int, count: int, num_objects: int, table: tuple[float, float],
+def fixed_table_problems(seed: int, count: int, num_objects: int, table: tuple[float, float],
                    split: str = "test", max_seeds: int = 100_000
                    ) -> list[problems_lib.Problem]:
     """`count` problems on a fixed table of `table` = (depth, width) m: the evaluation
@@ -95,9 +103,9 @@ def dense_problems(seed: int, count: int, num_objects: int, table: tuple[float, 
 def set_problems(spec: str, count: int, seed: int) -> list[problems_lib.Problem]:
     """The problems of one set spec (see the module docstring)."""
     kind, objects, table = parse_set(spec)
-    if kind == "paper":
-        return make_problems(seed, count, objects)
-    return dense_problems(seed, count, objects, table)
+    if kind == "table":
+        return fixed_table_problems(seed, count, objects, table)
+    return make_problems(kind, seed, count, objects)
 
 
 def _batch_verifier(problem_list, verifier: str):
