@@ -33,6 +33,11 @@ from nerp_jax.planner import PlanConfig
 PLAN_PRESETS = ("cpu", "gpu", "paper")  # PlanConfig class methods
 
 
+# Descriptor distance below which the lookalike suite's copies are interchangeable in the
+# matching (nerp_jax.alignment; docs/suites.md says how it was chosen).
+LOOKALIKE_TOLERANCE = 0.1
+
+
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     """One evaluation run."""
@@ -49,6 +54,7 @@ class EvalConfig:
     n_rollouts: int | None = None  # override the preset's rollouts per plan call
     num_candidates: int | None = None  # override the preset's B (delta candidates)
     pair_budget: int | None = None  # override the preset's u_xi pairs per rollout step
+    lookalike_tolerance: float | None = None  # matching: objects this alike are interchangeable (None: 0.1 on the lookalike suite, else 0)
     retry_pair_factor: Annotated[int, cli.flag("--retry-pairs")] = 8  # a plan with no collision-free first move is redone with this many times the pair budget (0: off)
     goal_tolerance: float = PlanConfig.goal_tolerance  # m, observed-centroid distance at which planners stop moving an object
     goal_snap_radius: Annotated[float, cli.flag("--goal-snap")] = PlanConfig.goal_snap_radius  # m, NeRP placements this close to the target snap onto it (0: paper)
@@ -101,9 +107,13 @@ def plan_config(config: EvalConfig, model_config, num_objects: int) -> PlanConfi
     make = getattr(PlanConfig, config.plan)  # a preset: cpu, gpu or paper
     overrides = {k: getattr(config, k) for k in ("n_rollouts", "num_candidates", "pair_budget")
                  if getattr(config, k) is not None}
+    lookalike = config.lookalike_tolerance
+    if lookalike is None:
+        lookalike = LOOKALIKE_TOLERANCE if config.suite == "lookalike" else 0.0
     return make(model=model_config, max_objects=max(12, num_objects),
                 horizon_mode=config.loop.horizon_mode, goal_tolerance=config.goal_tolerance,
-                goal_snap_radius=config.goal_snap_radius, **overrides)
+                goal_snap_radius=config.goal_snap_radius, lookalike_tolerance=lookalike,
+                **overrides)
 
 
 def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",

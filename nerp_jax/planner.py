@@ -97,6 +97,7 @@ class PlanConfig:
     grasp_axes: int = 2  # closing directions considered per object, narrowest first (the executor tries ExecutorConfig.max_grasp_axes)
     axis_separation: float = 40.0  # deg, least angle between two considered axes: ExecutorConfig.axis_separation
     grasp_directions: int = 36  # closing directions sampled over [0, 180) deg to find the object's widths
+    lookalike_tolerance: float = 0.0  # descriptor distance below which objects are interchangeable in the matching (0: strict identities, the paper)
 
     def __post_init__(self):
         positive = ("n_rollouts", "num_candidates", "max_objects")
@@ -125,6 +126,8 @@ class PlanConfig:
             raise ValueError("PlanConfig.model must be a ModelConfig")
         if not self.goal_snap_radius >= 0.0:
             raise ValueError("PlanConfig.goal_snap_radius must be >= 0")
+        if not self.lookalike_tolerance >= 0.0:
+            raise ValueError("PlanConfig.lookalike_tolerance must be >= 0")
         if self.collision_points is not None and self.collision_points < 1:
             raise ValueError("PlanConfig.collision_points must be None or >= 1")
         self._check_storage()

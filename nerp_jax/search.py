@@ -102,7 +102,8 @@ def prepare(current: Observation, target: Observation, config, avoid=None) -> tu
     """
     num_slots = current.num_slots
     if config.align_objects:
-        perm = align(current, target).astype(jnp.int32)
+        perm = align(current, target,
+                     lookalike_tolerance=config.lookalike_tolerance).astype(jnp.int32)
         target = target.permute(perm)
     else:
         perm = jnp.arange(num_slots, dtype=jnp.int32)

@@ -28,3 +28,19 @@ def test_demos_suite_flag():
         data_lib.DemoConfig(suite="dense", num_objects=12)
     with pytest.raises(ValueError, match="unknown suite"):
         data_lib.DemoConfig(suite="nope")
+
+
+def test_lookalike_suite_matches_copies_interchangeably():
+    """The lookalike suite's planners treat copies as interchangeable; others keep strict
+    identities unless the flag says otherwise."""
+    from eval.evaluate import LOOKALIKE_TOLERANCE, EvalConfig, plan_config
+    from nerp_jax.models import ModelConfig
+
+    model = ModelConfig()
+    assert plan_config(EvalConfig(suite="lookalike", object_counts=(6,)), model,
+                       6).lookalike_tolerance == LOOKALIKE_TOLERANCE
+    assert plan_config(EvalConfig(), model, 8).lookalike_tolerance == 0.0
+    assert plan_config(EvalConfig(lookalike_tolerance=0.2), model,
+                       8).lookalike_tolerance == 0.2
+    with pytest.raises(ValueError, match="lookalike_tolerance"):
+        plan_config(EvalConfig(lookalike_tolerance=-1.0), model, 8)
