@@ -23,7 +23,6 @@ in it (use the MuJoCo model's ids).
 from __future__ import annotations
 
 import dataclasses
-import weakref
 from typing import NamedTuple, Sequence
 
 import jax
@@ -124,22 +123,20 @@ def _same(x, y) -> bool:
     return type(x) is type(y) and x == y
 
 
-_CANONICAL: dict = {}
-
-
 def cached_canonical_model(model: mujoco.MjModel) -> mjx.Model:
-    """`canonical_model(model)`, built on first use and kept while `model` lives (so
-    backends that never run MJX never pay for `mjx.put_model`)."""
-    key = id(model)
-    if key not in _CANONICAL:
-        _CANONICAL[key] = canonical_model(model)
-        weakref.finalize(model, _CANONICAL.pop, key, None)
-    return _CANONICAL[key]
+    """`canonical_model(model)`, built on first use and kept while `model` lives (in the
+    world runner's cache, envs.physics.world.cached; backends that never run MJX never pay
+    for `mjx.put_model`)."""
+    from envs.physics.world import cached
+
+    return cached(model, "canonical", None, lambda: canonical_model(model))
 
 
 def cached_models() -> int:
     """Number of canonical models held by `cached_canonical_model`."""
-    return len(_CANONICAL)
+    from envs.physics.world import cached_count
+
+    return cached_count("canonical")
 
 
 def layout_difference(a: mjx.Model, b: mjx.Model) -> str | None:

@@ -21,7 +21,8 @@ _PROGRAMS: OrderedDict = OrderedDict()
 
 def contact(data):
     """The contacts of an mjx.Data (a public field in older MJX, under `_impl` in newer)."""
-    return data.contact if hasattr(data, "contact") else data._impl.contact
+    impl = getattr(data, "_impl", None)
+    return impl.contact if impl is not None and hasattr(impl, "contact") else data.contact
 
 
 def signature(*args):

@@ -45,7 +45,6 @@ MJX is the backend for the GPU machine and for large batches.
 from __future__ import annotations
 
 import copy
-import weakref
 from dataclasses import dataclass
 
 import jax
@@ -56,18 +55,16 @@ from flax import struct
 
 from envs.robot import kinematics
 from envs.world import panda
-from envs.physics.batching import bucket_size
-from envs.physics.mjx_stack import cached_canonical_model, stack_models
+from envs.physics import world as world_lib
+from envs.physics.backend import check_physics, resolve_physics
 from envs.physics.precision import float32_matmuls
 from envs.world.problems import ProblemConfig
 from envs.world.scene import object_qpos, table_top_as_plane
-from envs.physics.settle_mjx import SettleLayout, chunks as _chunks, mjx_settle
-from envs.physics.settle_mjx import velocity_index as _velocity_index
 
 OK, INTERPENETRATION, FELL_OFF_TABLE, STILL_MOVING, UNREACHABLE, NAN, TIPPED_OVER = range(7)
 REASON_NAMES = ("ok", "interpenetration", "fell_off_table", "still_moving", "unreachable", "nan",
                 "tipped_over")
-BACKENDS = ("mjx", "c")
+BACKENDS = ("auto", "mjx", "c")  # "auto": MJX on a GPU or TPU, else C (envs.physics.backend)
 
 
 @dataclass(frozen=True)
@@ -85,8 +82,16 @@ class SettleConfig:
     grasp_depth: float = 0.02  # TCP this far below the object's top, capped at half its height (m)
     approach_height: float = 0.10  # pre-grasp TCP height above the grasp point (m)
     arm_cull_margin: float = 0.05  # arm geoms farther than this from the object volume never collide (m)
-    backend: str = "mjx"  # "mjx" (jitted, vmapped) or "c" (C MuJoCo per candidate)
+    backend: str = "mjx"  # "auto", "mjx" (jitted, vmapped) or "c" (C MuJoCo per candidate)
     fast_compile: bool = False  # MJX: low XLA optimisation, ~4x faster compile, slower steps
+    threads: int = 1  # C: candidates stepped in parallel threads
+
+    def run_spec(self) -> world_lib.RunSpec:
+        """The world runner's schedule of this config."""
+        return world_lib.RunSpec(
+            max_steps=self.max_steps, check_every=self.check_every, min_steps=self.min_steps,
+            stop_at_rest=True, rest_lin_vel=self.rest_lin_vel, rest_ang_vel=self.rest_ang_vel,
+            fast_compile=self.fast_compile)
 
 
 @struct.dataclass
@@ -119,7 +124,6 @@ class _Engine:
     """Per-Scene state built once: settle model, MJX model, ids and the arm's base."""
 
     model: mujoco.MjModel  # settle model (copy of the scene's, far arm geoms culled)
-    layout: SettleLayout  # the addresses the MJX program closes over
     qpos_adr: np.ndarray  # int[n] object free-joint qpos starts
     dof_adr: np.ndarray  # int[n] object dof starts
     obj_geom_mask: np.ndarray  # bool[ngeom] geoms that belong to objects
@@ -131,7 +135,6 @@ class _Engine:
     culled_arm_geoms: int  # arm geoms removed from collision
 
 
-_ENGINES: dict[tuple[int, float], _Engine] = {}
 MAX_OBJECT_HEIGHT = 0.10  # the tallest generated object (m), for the culling volume
 
 
@@ -193,14 +196,8 @@ def _build_engine(scene, cull_margin: float) -> _Engine:
         ctrl[act] = scene.home_qpos[scene.panda_qpos_adr[i]]
     obj_geom_mask = np.zeros(settle_model.ngeom, bool)
     obj_geom_mask[np.asarray(scene.obj_geom_ids)] = True
-    layout = SettleLayout(
-        qpos_adr=tuple(int(a) for a in scene.obj_qpos_adr),
-        dof_adr=tuple(int(a) for a in scene.obj_dof_adr),
-        obj_geoms=tuple(int(g) for g in scene.obj_geom_ids), ngeom=int(settle_model.ngeom),
-        ctrl=tuple(float(c) for c in ctrl))
     return _Engine(
         model=settle_model,
-        layout=layout,
         qpos_adr=np.asarray(scene.obj_qpos_adr),
         dof_adr=np.asarray(scene.obj_dof_adr),
         obj_geom_mask=obj_geom_mask,
@@ -215,55 +212,15 @@ def _build_engine(scene, cull_margin: float) -> _Engine:
 
 def _engine(scene, config: SettleConfig) -> _Engine:
     """The cached engine of `scene` (built on first use, dropped with the scene)."""
-    key = (id(scene), float(config.arm_cull_margin))
-    engine = _ENGINES.get(key)
-    if engine is None:
-        engine = _build_engine(scene, config.arm_cull_margin)
-        _ENGINES[key] = engine
-        weakref.finalize(scene, _ENGINES.pop, key, None)
-    return engine
+    margin = float(config.arm_cull_margin)
+    return world_lib.cached(scene, "settle", margin, lambda: _build_engine(scene, margin))
 
 
-def _at_rest(qvel, lin_idx, ang_idx, config: SettleConfig, ignore=None) -> bool:
-    """Every object (except those flagged in `ignore` bool[n]) below the rest thresholds."""
-    lin = np.linalg.norm(qvel[lin_idx], axis=-1)
-    ang = np.linalg.norm(qvel[ang_idx], axis=-1)
-    still = (lin < config.rest_lin_vel) & (ang < config.rest_ang_vel)
-    return bool(np.all(still | (False if ignore is None else ignore)))
-
-
-def _run_c(engine: _Engine, config: SettleConfig, qpos: np.ndarray):
-    """C MuJoCo: the same chunked schedule, per candidate (early exit per candidate)."""
-    lin_idx, ang_idx = _velocity_index(engine.dof_adr)
-    min_chunks, max_chunks = _chunks(config)
-    model, data = engine.model, mujoco.MjData(engine.model)
-    out_qpos, out_qvel = np.empty_like(qpos), np.empty((len(qpos), model.nv))
-    depth = np.zeros(len(qpos))
-    most_chunks = 0
-    for b in range(len(qpos)):
-        mujoco.mj_resetData(model, data)
-        data.qpos[:] = qpos[b]
-        data.ctrl[:] = engine.ctrl
-        mujoco.mj_forward(model, data)
-        if data.ncon:
-            geoms = data.contact.geom[: data.ncon]
-            involved = engine.obj_geom_mask[geoms[:, 0]] | engine.obj_geom_mask[geoms[:, 1]]
-            if involved.any():
-                depth[b] = max(0.0, float(-data.contact.dist[: data.ncon][involved].min()))
-        chunks = 0
-        while chunks < max_chunks:
-            mujoco.mj_step(model, data, nstep=config.check_every)
-            chunks += 1
-            if chunks < min_chunks:
-                continue
-            if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
-                break
-            fallen = data.qpos[engine.qpos_adr + 2] < engine.table_height - config.fall_tol
-            if _at_rest(data.qvel, lin_idx, ang_idx, config, ignore=fallen):
-                break
-        most_chunks = max(most_chunks, chunks)
-        out_qpos[b], out_qvel[b] = data.qpos, data.qvel
-    return out_qpos, out_qvel, depth, most_chunks * config.check_every
+def _at_rest(qvel, dof_adr, config: SettleConfig) -> np.ndarray:
+    """bool[B]: every object of each candidate's end velocities qvel f[B, nv] at rest."""
+    lin = np.linalg.norm(qvel[:, dof_adr[:, None] + np.arange(3)], axis=-1)
+    ang = np.linalg.norm(qvel[:, dof_adr[:, None] + 3 + np.arange(3)], axis=-1)
+    return np.all((lin < config.rest_lin_vel) & (ang < config.rest_ang_vel), axis=1)
 
 
 @jax.jit
@@ -320,8 +277,7 @@ def _validate(scene, positions, moved, current, config: SettleConfig):
         raise ValueError(f"moved must be int[{len(positions)}], got {moved.dtype}{moved.shape}")
     if np.any((moved < -1) | (moved >= n)):
         raise ValueError(f"moved entries must lie in [-1, {n}), got {moved}")
-    if config.backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {config.backend!r}")
+    check_physics(config.backend, "SettleConfig.backend")
     if config.check_every < 1 or config.max_steps < 1 or config.min_steps < 0:
         raise ValueError("check_every and max_steps must be >= 1, min_steps >= 0")
     for name in ("rest_lin_vel", "rest_ang_vel", "penetration_tol", "max_displacement"):
@@ -385,8 +341,7 @@ def _classify(scene, batch: _Batch, q_end, v_end, depth, steps, config: SettleCo
     interpenetrating = (depth > config.penetration_tol) | np.any(pushed & ~fell, axis=1)
     tilt = np.degrees(np.arccos(np.clip(rot_end[..., 2, 2], -1.0, 1.0)))  # [B, n]
     tipped = np.any((tilt > config.max_tilt_deg) & ~fell, axis=1)
-    lin_idx, ang_idx = _velocity_index(engine.dof_adr)
-    moving = ~np.array([_at_rest(v, lin_idx, ang_idx, config) for v in v_end], dtype=bool)
+    moving = ~_at_rest(v_end, engine.dof_adr, config)
 
     reachable = np.ones(len(positions), bool)
     if config.check_reachability and np.any(moved >= 0):
@@ -450,33 +405,26 @@ def settle_placements(
     Returns:
       SettleResult with settled positions, validity and a reason per candidate.
     """
-    batch = _prepare(scene, positions, config, moved, current_positions)
-    engine = batch.engine
-    if config.backend == "mjx":
-        out = mjx_settle(cached_canonical_model(engine.model), np.zeros(len(batch.qpos), np.int32),
-                         batch.qpos, _fallen_z(batch, config), engine.layout, config,
-                         stacked=False)
-    else:
-        out = _run_c(engine, config, batch.qpos)
-    return _classify(scene, batch, *out, config)
+    return settle_scenes([scene], [positions], config, [moved], [current_positions])[0]
 
 
 def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), moved=None,
                   current_positions=None) -> list[SettleResult]:
-    """Settles the candidates of S scenes; with the MJX backend, in one program.
+    """Settles the candidates of S scenes in one world-runner call per object count.
 
-    Scenes of one layout (the same object count) run as one vmapped rollout over all
-    their candidates, each row with its own scene's model (envs.physics.mjx_stack).
+    The scenes of one layout (object count) are one World (envs.physics.world), their
+    candidates its rows (scene x candidate): one MJX program, or C MuJoCo row by row.
+    Each candidate ends at its own rest, so its result does not depend on the batch.
 
     Args:
       scenes: S scenes.
       positions: S arrays f[B_s, n_s, 3], as `settle_placements` takes them per scene.
-      config: as for `settle_placements` (the batch runs until its last row rests).
+      config: as for `settle_placements`.
       moved, current_positions: None, or S entries each, as for `settle_placements`.
     Returns:
       S SettleResults, in order.
     Raises:
-      ValueError: argument lengths differ, or (MJX) the scenes' layouts differ.
+      ValueError: argument lengths differ, or a candidate is malformed.
     """
     scenes = list(scenes)
     count = len(scenes)
@@ -488,22 +436,32 @@ def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), move
                          f"{len(current)}")
     batches = [_prepare(s, p, config, m, c)
                for s, p, m, c in zip(scenes, positions, moved, current)]
-    if config.backend != "mjx":
-        return [_classify(s, b, *_run_c(b.engine, config, b.qpos), config)
-                for s, b in zip(scenes, batches)]
-    layouts = {b.engine.layout for b in batches}
-    if len(layouts) > 1:
-        raise ValueError("settle_scenes needs scenes of one layout (the same object count) for "
-                         f"the MJX backend; got {len(layouts)} layouts")
-    # The scene axis is padded to a power of two, so varying S compiles few programs.
-    models = stack_models([cached_canonical_model(b.engine.model) for b in batches],
-                          size=bucket_size(len(batches)))
-    scene_index = np.concatenate([np.full(len(b.qpos), s) for s, b in enumerate(batches)])
-    q_end, v_end, depth, steps = mjx_settle(
-        models, scene_index, np.concatenate([b.qpos for b in batches]),
-        np.concatenate([_fallen_z(b, config) for b in batches]), batches[0].engine.layout,
-        config, stacked=True)
+    backend = resolve_physics(config.backend)
+    results: list = [None] * count
+    for n in sorted({s.num_objects for s in scenes}):
+        group = [k for k in range(count) if scenes[k].num_objects == n]
+        outs = _simulate([batches[k] for k in group], config, backend)
+        for k, out in zip(group, outs):
+            results[k] = _classify(scenes[k], batches[k], *out, config)
+    return results
+
+
+def _simulate(batches, config: SettleConfig, backend: str) -> list[tuple]:
+    """Runs the candidates of scenes of one layout as one World's rows; per scene,
+    (qpos f64[B,nq], qvel f64[B,nv], start depth f64[B], steps)."""
+    engines = [b.engine for b in batches]
+    world = world_lib.cached_world([e.model for e in engines],
+                                   [e.qpos_adr for e in engines],
+                                   [e.dof_adr for e in engines], backend)
+    rows = world_lib.make_rows(
+        scene=np.concatenate([np.full(len(b.qpos), s) for s, b in enumerate(batches)]),
+        qpos=np.concatenate([b.qpos for b in batches]),
+        ctrl=np.concatenate([np.repeat(b.engine.ctrl[None], len(b.qpos), 0) for b in batches]),
+        depth_a=np.concatenate([np.repeat(b.engine.obj_geom_mask[None], len(b.qpos), 0)
+                                for b in batches]),
+        fallen_z=np.concatenate([_fallen_z(b, config) for b in batches]))
+    out = world_lib.run(world, rows, config.run_spec(), backend, threads=config.threads)
     splits = np.cumsum([len(b.qpos) for b in batches])[:-1]
-    parts = zip(*(np.split(x, splits) for x in (q_end, v_end, depth)))
-    return [_classify(s, b, q, v, d, steps, config)
-            for s, b, (q, v, d) in zip(scenes, batches, parts)]
+    parts = zip(*(np.split(x, splits) for x in (out.qpos, out.qvel, out.start_depth,
+                                                   out.steps)))
+    return [(q, v, d, int(steps.max())) for q, v, d, steps in parts]

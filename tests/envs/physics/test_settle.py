@@ -109,10 +109,18 @@ def test_settle_scenes_matches_one_scene_at_a_time(scene, other_scene, candidate
     assert mjx_stack.cached_models() == held  # the C backend builds no MJX model
     with pytest.raises(ValueError, match="S >= 1 scenes"):
         settle.settle_scenes([scene, other_scene], [candidates], config)
+
+
+def test_settle_scenes_groups_object_counts(scene, candidates, c_result):
+    """Scenes of several object counts are settled one World per count, in order."""
+    config = settle.SettleConfig(backend="c", check_reachability=False)
     three = build_scene(generate_problem(0, 3))
-    with pytest.raises(ValueError, match="layout"):
-        settle.settle_scenes([scene, three], [candidates, three.problem.start_pos[None]],
-                             settle.SettleConfig(backend="mjx"))
+    start = three.problem.start_pos
+    results = settle.settle_scenes([three, scene], [start[None], candidates[:1]], config)
+    alone = settle.settle_placements(three, start[None], config)
+    np.testing.assert_allclose(np.asarray(results[0].positions), np.asarray(alone.positions))
+    assert results[0].positions.shape == (1, 3, 3) and results[1].positions.shape == (1, 2, 3)
+    assert results[1].reason_names() == [c_result.reason_names()[0]]
 
 
 @needs_mjx
