@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs.physics.cache import cached, cached_count
 from envs.physics.mjx_import import mjx
 
 
@@ -127,15 +128,11 @@ def cached_canonical_model(model: mujoco.MjModel) -> mjx.Model:
     """`canonical_model(model)`, built on first use and kept while `model` lives (in the
     world runner's cache, envs.physics.world.cached; backends that never run MJX never pay
     for `mjx.put_model`)."""
-    from envs.physics.world import cached
-
     return cached(model, "canonical", None, lambda: canonical_model(model))
 
 
 def cached_models() -> int:
     """Number of canonical models held by `cached_canonical_model`."""
-    from envs.physics.world import cached_count
-
     return cached_count("canonical")
 
 

@@ -23,8 +23,8 @@ when every row has ended, so a row's result does not depend on its batch. C MuJo
 same schedule row by row with `mujoco.mj_step` (threads optional: MuJoCo releases the
 GIL while it steps); it is the oracle the MJX tests compare against, and the CPU path.
 
-`cached(owner, kind, key, build)` is the one cache of what is built per scene or model
-(settle and executor models, canonical MJX models): an entry lives as long as its owner.
+`cached` (envs.physics.cache) is the one cache of what is built per scene or model
+(settle and executor engines, canonical MJX models); `cached_world` keeps Worlds.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ import weakref
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -43,27 +43,12 @@ import numpy as np
 from flax import struct
 
 from envs.physics.batching import bucket_size, padded_rows
+from envs.physics.cache import cached, cached_count  # noqa: F401  (the runner's cache)
+from envs.physics.mjx_stack import cached_canonical_model, stack_models
 from envs.physics.precision import float32_matmuls
 from envs.physics.programs import compiled_program, contact
 
 BACKENDS = ("mjx", "c")
-
-_CACHE: dict = {}
-
-
-def cached(owner, kind: str, key, build: Callable[[], Any]):
-    """`build()` for (owner, kind, key), built on first use and dropped with `owner`."""
-    full = (id(owner), kind, key)
-    if full not in _CACHE:
-        _CACHE[full] = build()
-        weakref.finalize(owner, _CACHE.pop, full, None)
-    return _CACHE[full]
-
-
-def cached_count(kind: str) -> int:
-    """Entries of `kind` held by `cached`."""
-    return sum(k[1] == kind for k in _CACHE)
-
 
 @struct.dataclass
 class World:
@@ -75,26 +60,30 @@ class World:
       qpos_adr: int32[S, n] object free-joint qpos starts per scene.
       dof_adr: int32[S, n] object free-joint dof starts per scene.
       models: the S mujoco.MjModels (static).
+      gather: MJX rows gather their scene's model (False: one scene, its model broadcast).
     """
 
     mjx_models: Any
     qpos_adr: jnp.ndarray
     dof_adr: jnp.ndarray
     models: tuple = struct.field(pytree_node=False)
+    gather: bool = struct.field(pytree_node=False, default=True)
 
 
-def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str) -> World:
+def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str,
+               size: int | None = None) -> World:
     """A World of S models of one layout.
 
     Args:
       models: S >= 1 MjModels with the same layout (nq, nv, nu, ngeom, object count).
       qpos_adr, dof_adr: S int arrays [n] (or one int[S, n]) of object joint addresses.
       backend: "mjx" (stacks canonical models, padded to a power of two) or "c".
+      size: MJX: pad the stacked axis to at least this many models, and always gather
+        (so any mix of up to `size` scenes shares one compiled program); None: a single
+        scene's model is broadcast over the rows.
     Raises:
       ValueError: no models, an unknown backend, or models of several layouts.
     """
-    from envs.physics.mjx_stack import cached_canonical_model, stack_models
-
     models = tuple(models)
     if not models:
         raise ValueError("a World needs at least one model")
@@ -105,12 +94,15 @@ def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str
     if len(sizes) > 1 or len(counts) > 1:
         raise ValueError(f"a World needs scenes of one layout (the same object count); got "
                          f"{len(sizes)} model sizes and object counts {sorted(counts)}")
-    stacked = None
-    if backend == "mjx":
-        stacked = stack_models([cached_canonical_model(m) for m in models],
-                               size=bucket_size(len(models)))
-    return World(mjx_models=stacked, qpos_adr=jnp.asarray(np.asarray(qpos_adr), jnp.int32),
-                 dof_adr=jnp.asarray(np.asarray(dof_adr), jnp.int32), models=models)
+    stacked, slots = None, len(models)
+    if backend == "mjx":  # the scene axis is padded too, so varying S compiles few programs
+        slots = max(bucket_size(len(models)), size or 0)
+        stacked = stack_models([cached_canonical_model(m) for m in models], size=slots)
+    pad = np.minimum(np.arange(slots), len(models) - 1)
+    return World(mjx_models=stacked,
+                 qpos_adr=jnp.asarray(np.asarray(qpos_adr)[pad], jnp.int32),
+                 dof_adr=jnp.asarray(np.asarray(dof_adr)[pad], jnp.int32), models=models,
+                 gather=len(models) > 1 or size is not None)
 
 
 MAX_WORLDS = 8  # Worlds kept by `cached_world` (least recently used dropped first)
@@ -455,7 +447,7 @@ def _mjx_arguments(world: World, rows: Rows, min_rows: int):
 
 
 def _single(world: World) -> bool:
-    return len(world.models) == 1
+    return not world.gather
 
 
 def lower(world: World, rows: Rows, spec: RunSpec, min_rows: int = 1):

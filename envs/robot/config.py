@@ -19,14 +19,14 @@ REASON_NAMES = ("ok", "unreachable", "too_wide", "grasp_slipped", "dropped_early
                 "arm_collided", "nan", "path_blocked")
 PHASES = ("approach", "descend", "close", "lift", "transfer", "lower", "release",
           "retreat", "home", "settle")
-BACKENDS = ("c", "mjx")
+BACKENDS = ("auto", "c", "mjx")  # "auto": MJX on a GPU or TPU, else C (envs.physics.backend)
 
 
 @dataclass(frozen=True)
 class ExecutorConfig:
     """Executor settings (metres, seconds, radians unless noted)."""
 
-    backend: str = "c"  # "c" (C MuJoCo, one execution at a time) or "mjx" (vmapped, GPU)
+    backend: str = "c"  # "auto", "c" (C MuJoCo, one execution at a time) or "mjx" (vmapped, GPU)
     contact_above_tcp: float = 0.006  # TCP this far below the object's widest height (m)
     width_band: float = 0.003  # points this close to the widest extent define its height (m)
     pad_table_clearance: float = 0.004  # finger tips stay this far above the table (m)

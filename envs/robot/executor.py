@@ -16,11 +16,12 @@ scenes (for a batch of problems). The steps, and where they live:
    "path_blocked" (IK paths exist, each collides), nothing moves.
 3. Trajectory (envs.robot.path.control_schedule): joint targets per physics step along
    that path, through the phases PHASES (envs.robot.config, with ExecutorConfig).
-4. Simulation, one control schedule, two backends with the same model and outcome rules
-   (envs.robot.sim: the executor's MuJoCo model, `classify`):
-   "c"   C MuJoCo (envs.robot.sim), one execution at a time; fast on a CPU (tests, CI).
-   "mjx" MJX (envs.robot.sim_mjx): `execute_many` / `execute_batch` vmap B executions (of
-         B scenes of one layout, or of one scene) in one jitted rollout; for the GPU.
+4. Simulation, one control schedule, on the world runner (envs.physics.world) with the
+   executor's MuJoCo model and outcome rules (envs.robot.sim: `run_executions`, `classify`):
+   "c"   C MuJoCo, one execution at a time; fast on a CPU (tests, CI).
+   "mjx" MJX: `execute_many` / `execute_batch` vmap B executions (of B scenes of one
+         layout, or of one scene) in one jitted rollout; for the GPU.
+   "auto" MJX on a GPU or TPU, else C (envs.physics.backend).
 5. Outcome: REASON_NAMES, "ok" or the first failure that applies (`classify`).
 
 Placement points are reference points of the moved object (the planner's are observed
@@ -42,11 +43,11 @@ from envs.physics.batching import bucket_size
 from envs.robot.config import (  # noqa: F401
     ARM_COLLIDED, BACKENDS, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PATH_BLOCKED, PHASES,
     REASON_NAMES, TOO_WIDE, UNREACHABLE, ExecutorConfig)
-from envs.robot.sim_mjx import _run_mjx
 from envs.robot.path import (
     StaticCheck, _key_poses, _path_points, _plan_candidates_jit, _transfer_heights,
     control_schedule)
-from envs.robot.sim import _engine, _run_c, classify
+from envs.physics.backend import check_physics, resolve_physics
+from envs.robot.sim import _engine, _run_c, classify, run_executions
 from envs.robot.grasp import (  # noqa: F401
     MAX_GRIPPER_GAP, PAD_TIP_BELOW_TCP, Grasp, finger_opening, grasp_candidates,
     object_points, plan_grasp)
@@ -129,8 +130,7 @@ def _validate(scene, positions, obj, placement_points, placement_mask, cost_map,
     ref = positions[int(obj)] if reference is None else np.asarray(reference, np.float64)
     if ref.shape != (3,) or not np.all(np.isfinite(ref)):
         raise ValueError(f"reference must be 3 finite numbers, got {ref!r}")
-    if config.backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {config.backend!r}")
+    check_physics(config.backend, "ExecutorConfig.backend")
     if len(config.phase_seconds) != len(PHASES) or min(config.phase_seconds) <= 0:
         raise ValueError(f"phase_seconds must be {len(PHASES)} positive durations")
     if config.waypoints_per_segment < 1:
@@ -285,11 +285,8 @@ def simulate(plans, scenes, positions, objs, config: ExecutorConfig, start=None
     start = time.perf_counter() if start is None else start
     engines = [_engine(s, config) for s in scenes]
     qpos0 = np.stack([object_qpos(s, p) for s, p in zip(scenes, positions)])
-    if config.backend == "c":
-        outs = [_run_c(e, s, q, p.ctrl, o)
-                for e, s, q, p, o in zip(engines, scenes, qpos0, plans, objs)]
-    else:
-        outs = _run_mjx(engines, qpos0, [p.ctrl for p in plans], objs, config)
+    outs = run_executions(engines, qpos0, [p.ctrl for p in plans], objs, config,
+                          resolve_physics(config.backend))
     results = []
     for plan, engine, scene, pos0, o, (q_end, obj_pos, tcp, depth) in zip(
             plans, engines, scenes, positions, objs, outs):

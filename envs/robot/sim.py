@@ -1,10 +1,12 @@
-"""The executor's MuJoCo model and its physics: C MuJoCo rollout and outcome rules.
+"""The executor's MuJoCo model and its physics: rollouts on the world runner, outcome rules.
 
 `_engine` builds, once per scene, a copy of the scene model for the executor (the scene's
 own model, used by settle and the camera, is untouched) and a second copy for static path
-checks. `_run_c` replays one control schedule in C MuJoCo (`mujoco.mj_step`), one execution
-at a time, fast on a CPU; `classify` turns the records of either backend (this one or
-envs.robot.sim_mjx) into an outcome, the first that applies: "nan" (state not finite),
+checks. `run_executions` replays B control schedules as rows of the world runner
+(envs.physics.world: MJX, one vmapped program for rows of several scenes of one layout;
+or C MuJoCo, row by row), recording the moved object, the TCP and the arm's penetration
+per step; `_run_c` is one C row with a per-step hook (the video). `classify` turns the
+records into an outcome, the first that applies: "nan" (state not finite),
 "grasp_slipped" (after the lift the object did not rise with the hand), "dropped_early" (it
 left the hand before the release: moved `slip_tol` sideways or sank `drop_height` in it),
 "arm_collided" (an arm geom penetrated the table or another object deeper than
@@ -28,12 +30,13 @@ limit). The executor model differs from the scene's in:
 from __future__ import annotations
 
 import copy
-import weakref
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
+from envs.physics import world as world_lib
+from envs.physics.batching import bucket_size
 from envs.world import panda
 from envs.robot.config import (ARM_COLLIDED, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PHASES,
                                   ExecutorConfig)
@@ -62,9 +65,7 @@ class _Engine:
     check_data: mujoco.MjData  # its scratch data
     panda_qpos_adr: np.ndarray  # int[9] qpos addresses of the 7 arm joints and 2 fingers
     obj_qpos_adr: np.ndarray  # int[n] object free-joint qpos starts
-
-
-_ENGINES: dict = {}
+    obj_dof_adr: np.ndarray  # int[n] object free-joint dof starts
 
 
 def _build_engine(scene, config: ExecutorConfig) -> _Engine:
@@ -116,7 +117,7 @@ def _build_engine(scene, config: ExecutorConfig) -> _Engine:
         home_arm=np.asarray(scene.home_qpos[scene.panda_qpos_adr[:7]], np.float64),
         steps_per_phase=steps, lead=lead, dt=float(dt), check_model=check,
         check_data=mujoco.MjData(check), panda_qpos_adr=np.asarray(scene.panda_qpos_adr),
-        obj_qpos_adr=np.asarray(scene.obj_qpos_adr))
+        obj_qpos_adr=np.asarray(scene.obj_qpos_adr), obj_dof_adr=np.asarray(scene.obj_dof_adr))
 
 
 def _engine(scene, config: ExecutorConfig) -> _Engine:
@@ -124,12 +125,7 @@ def _engine(scene, config: ExecutorConfig) -> _Engine:
            config.arm_joint_damping, config.impratio, config.elliptic_cones,
            config.finger_solimp, config.finger_solref, config.path_clearance,
            config.finger_armature)
-    engine = _ENGINES.get(key)
-    if engine is None:
-        engine = _build_engine(scene, config)
-        _ENGINES[key] = engine
-        weakref.finalize(scene, _ENGINES.pop, key, None)
-    return engine
+    return world_lib.cached(scene, "executor", key, lambda: _build_engine(scene, config))
 
 
 def _other_geoms(engine: _Engine, obj: int) -> np.ndarray:
@@ -151,46 +147,68 @@ def _arm_hits(arm, other, geom):
     return (arm[g0] & other[g1]) | (arm[g1] & other[g0])
 
 
-def _arm_penetration_c(engine: _Engine, data, other_geoms: np.ndarray) -> float:
-    """Deepest penetration (m, >= 0) of an arm geom into the table or another object."""
-    if data.ncon == 0:
-        return 0.0
-    g = data.contact.geom[: data.ncon]
-    hit = _arm_hits(engine.arm_geoms, other_geoms, g)
-    if not hit.any():
-        return 0.0
-    return max(0.0, float(-data.contact.dist[: data.ncon][hit].min()))
+def _spec(steps: int, config: ExecutorConfig) -> world_lib.RunSpec:
+    """The world runner's schedule of an execution: every step recorded, no early end."""
+    return world_lib.RunSpec(max_steps=steps, check_every=min(100, steps), stop_at_rest=False,
+                             record=True, fast_compile=config.fast_compile)
+
+
+def _rows(engines, unique, qpos0, ctrls, objs) -> world_lib.Rows:
+    """Rows of B executions: engines[b] (one of `unique`), start qpos0 f[B,nq], schedules
+    ctrls (B arrays f[T,9]), moved objects objs int[B]."""
+    first = unique[0]
+    slot = {id(e): i for i, e in enumerate(unique)}
+    full = np.zeros((len(ctrls), len(ctrls[0]), first.model.nu))
+    full[:, :, first.ctrl_index] = np.stack(ctrls)
+    return world_lib.make_rows(
+        scene=[slot[id(e)] for e in engines], qpos=qpos0, ctrl=full,
+        depth_a=np.repeat(first.arm_geoms[None], len(ctrls), 0),
+        depth_b=np.stack([_other_geoms(e, o) for e, o in zip(engines, objs)]),
+        body=[e.obj_bodies[o] for e, o in zip(engines, objs)],
+        site=[e.tcp_site for e in engines])
+
+
+def _world(unique, backend: str, rows: int = 1) -> world_lib.World:
+    """The World of the executor models `unique` (MJX: stacked to a bucket of `rows`, so
+    any mix of scenes shares one compiled program)."""
+    return world_lib.make_world([e.model for e in unique], [e.obj_qpos_adr for e in unique],
+                                [e.obj_dof_adr for e in unique], backend,
+                                size=bucket_size(rows) if backend == "mjx" else None)
+
+
+def run_executions(engines, qpos0: np.ndarray, ctrls: list, objs, config: ExecutorConfig,
+                   backend: str) -> list[tuple]:
+    """Replays B schedules `ctrls` (each f[T,9], one T) from `qpos0` f[B,nq] on the world
+    runner ("mjx": one vmapped rollout; several scenes must share a layout; "c": C MuJoCo).
+
+    engines: B executor engines (one per row), objs int[B] moved objects. Returns, per row,
+    (qpos f64[nq] at the end, obj_pos f64[T,3] moved body, tcp f64[T,3], depth f64[T] arm
+    penetration into the table or another object), NaN from a non-finite step on.
+    """
+    if len({len(c) for c in ctrls}) != 1:
+        raise ValueError("control schedules of one execution batch must have one length")
+    unique = list({id(e): e for e in engines}.values())
+    min_rows = max(len(ctrls), config.min_rows)
+    world = _world(unique, backend, min_rows)
+    rows = _rows(engines, unique, np.asarray(qpos0, np.float64), ctrls, objs)
+    out = world_lib.run(world, rows, _spec(len(ctrls[0]), config), backend, min_rows=min_rows)
+    return [(out.qpos[b], out.body_pos[b], out.site_pos[b], out.depth[b])
+            for b in range(len(ctrls))]
 
 
 def _run_c(engine: _Engine, scene, qpos0: np.ndarray, ctrl: np.ndarray, obj: int,
            on_step=None):
-    """Replays `ctrl` f[T,9] from `qpos0` f[nq] in C MuJoCo.
+    """Replays `ctrl` f[T,9] from `qpos0` f[nq] in C MuJoCo (one row of the world runner).
 
     `on_step(t, model, data)`, if given, is called after every step (e.g. to render).
     Returns (qpos f64[nq] at the end, obj_pos f64[T,3], tcp f64[T,3], depth f64[T]).
     """
-    model = engine.model
-    data = mujoco.MjData(model)
-    data.qpos[:] = qpos0
-    full_ctrl = np.zeros(model.nu)
-    other = _other_geoms(engine, obj)
-    body = engine.obj_bodies[obj]
-    steps = len(ctrl)
-    obj_pos, tcp, depth = np.empty((steps, 3)), np.empty((steps, 3)), np.zeros(steps)
-    mujoco.mj_forward(model, data)
-    for t in range(steps):
-        full_ctrl[engine.ctrl_index] = ctrl[t]
-        data.ctrl[:] = full_ctrl
-        mujoco.mj_step(model, data)
-        obj_pos[t] = data.xpos[body]
-        tcp[t] = data.site_xpos[engine.tcp_site]
-        depth[t] = _arm_penetration_c(engine, data, other)
-        if on_step is not None:
-            on_step(t, model, data)
-        if not np.isfinite(data.qpos).all():
-            obj_pos[t:], tcp[t:], depth[t:] = np.nan, np.nan, np.nan
-            break
-    return data.qpos.copy(), obj_pos, tcp, depth
+    del scene  # the engine holds what the rollout needs
+    world = _world([engine], "c")
+    rows = _rows([engine], [engine], np.asarray(qpos0, np.float64)[None], [ctrl], [obj])
+    q, _, _, _, depth, obj_pos, tcp = world_lib.run_row_c(
+        world, rows, 0, _spec(len(ctrl), ExecutorConfig()), on_step)
+    return q, obj_pos, tcp, depth
 
 
 def classify(engine: _Engine, positions0, qpos_end, obj: int, obj_pos, tcp, depth,

@@ -11,12 +11,12 @@ from envs.robot import kinematics
 from envs.physics import settle
 from envs.world.camera import CameraConfig, make_observer
 from envs.robot.config import ExecutorConfig
-from envs.robot.sim_mjx import lower_rollout
+from envs.physics import world as world_lib
+from envs.robot import sim as executor_sim
 from envs.robot.sim import _engine as executor_engine
 from envs.physics.precision import float32_matmuls
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene
-from envs.physics.settle_mjx import lower_settle
 from tests.jaxprs import dot_generals
 
 HIGHEST = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
@@ -93,14 +93,19 @@ def test_camera_uses_full_precision(scene):
 def test_mjx_rollouts_lower_with_full_precision(scene, stacked):
     config = settle.SettleConfig(backend="mjx", max_steps=20, min_steps=10, check_every=10)
     engine = settle._engine(scene, config)
-    model = settle.cached_canonical_model(engine.model)
-    models = settle.stack_models([model] * 2) if stacked else model
+    scenes = 2 if stacked else 1
+    settle_world = world_lib.make_world([engine.model] * scenes, [engine.qpos_adr] * scenes,
+                                        [engine.dof_adr] * scenes, "mjx")
     qpos = np.repeat(scene.home_qpos[None], 2, axis=0)
-    _assert_lowered_highest(lower_settle(models, [0, 1], qpos, [0.3, 0.3], engine.layout,
-                                         config, stacked))
+    rows = world_lib.make_rows([0, scenes - 1], qpos, np.repeat(engine.ctrl[None], 2, 0),
+                               np.repeat(engine.obj_geom_mask[None], 2, 0), fallen_z=[0.3, 0.3])
+    _assert_lowered_highest(world_lib.lower(settle_world, rows, config.run_spec()))
     exec_engine = executor_engine(scene, ExecutorConfig(backend="mjx"))
     other = executor_engine(build_scene(generate_problem(4, 2, "test")),
                             ExecutorConfig(backend="mjx"))
     engines = [exec_engine, other] if stacked else [exec_engine, exec_engine]
     ctrls = [np.zeros((8, 9))] * 2
-    _assert_lowered_highest(lower_rollout(engines, qpos, ctrls, [0, 1]))
+    unique = list({id(e): e for e in engines}.values())
+    rows = executor_sim._rows(engines, unique, qpos, ctrls, [0, 1])
+    spec = executor_sim._spec(8, ExecutorConfig(backend="mjx"))
+    _assert_lowered_highest(world_lib.lower(executor_sim._world(unique, "mjx", 2), rows, spec))

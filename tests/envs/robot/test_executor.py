@@ -4,8 +4,9 @@
 import numpy as np
 import pytest
 
-from envs.robot import executor, sim_mjx as executor_mjx, sim as executor_sim, kinematics
+from envs.robot import executor, sim as executor_sim, kinematics
 from envs.physics.programs import signature
+from envs.physics import world as world_lib
 from envs.physics.mjx_stack import cached_canonical_model
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene
@@ -248,10 +249,13 @@ def test_mjx_program_is_one_for_any_mix_of_scenes(scene):
     keys = []
     for mix in ([0, 0, 0], [0, 1, 1], [0, 1, 2], [2]):
         rows = [engines[k] for k in mix]
-        args = executor_mjx._arguments(rows, np.zeros((len(rows), nq)), ctrls[: len(rows)],
-                                       [0] * len(rows))
+        unique = list({id(e): e for e in rows}.values())
+        world = executor_sim._world(unique, "mjx", rows=4)
+        batch = executor_sim._rows(rows, unique, np.zeros((len(rows), nq)), ctrls[: len(rows)],
+                                   [0] * len(rows))
+        args = world_lib._mjx_arguments(world, batch, 4)
         keys.append(signature(*args))
-        models, index = args[0], np.asarray(args[1])
+        models, index = args[0], np.asarray(args[3].scene)
         for r, k in enumerate(mix):  # the row's gathered model is its own scene's
             np.testing.assert_array_equal(
                 np.asarray(models.body_mass)[index[r]],
