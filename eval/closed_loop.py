@@ -28,8 +28,15 @@ eval.bench_executor).
 Problems are batched: all episodes of one seed run in lockstep and every plan call plans
 up to `plan_batch` problems at once (`jax.vmap` of the jitted planner), padded only to the
 next power of two; each problem draws its own planner keys and depth noise, so its
-episode is the same whatever the batch. Observations and the teleport settles run per
-problem in C MuJoCo. The Panda executions of one plan call run
+episode is the same whatever the batch. Observations run per problem in C MuJoCo. The
+teleported placements of one plan call, every problem's planned delta and its fallbacks
+(`placement_fallbacks`), are verified together (`verify_teleports`: one
+envs.physics.settle.settle_scenes call over the problems' scenes on the MJX backend; on
+the C backend, which pays per candidate, one call for the deltas and one for the
+fallbacks of those rejected); each candidate settles alone (its own early end), so the
+episodes are those of settling problem by problem. `physics` picks the backend of the
+settles and of the Panda (`--physics auto|mjx|c`, envs.physics.backend). The Panda
+executions of one plan call run
 together (envs.robot.executor.execute_many: with the MJX backend, one vmapped rollout over the
 problems' scenes, which share one compiled program, envs.physics.mjx_stack).
 """
@@ -40,7 +47,6 @@ import dataclasses
 import os
 import re
 import time
-from concurrent.futures import ThreadPoolExecutor
 from typing import Annotated, Callable, NamedTuple, Sequence
 
 import jax
@@ -51,6 +57,7 @@ from envs.world import camera, problems, scene as scene_lib
 from envs import cli
 from envs.expert import solver as expert, plan_length
 from envs.physics import settle
+from envs.physics.backend import check_physics, resolve_physics
 from envs.robot import executor as panda_executor
 from eval.metrics import Episode, displacement_stats
 from nerp_jax.horizon import check_horizon_mode, horizon_steps, steps_per_object
@@ -101,10 +108,12 @@ class LoopConfig:
     executor_config: panda_executor.ExecutorConfig = panda_executor.ExecutorConfig()  # its settings
     placement_fallbacks: Annotated[int, cli.flag("--placement-fallbacks")] = 4  # teleport: placement points tried, in cost order, when the physics rejects the planned delta (0: paper)
     avoid_failed_objects: bool = True  # Panda: an object whose execution moved nothing is not chosen again until the scene changes
-    settle_threads: int | None = None  # threads settling one plan call's placements (None: one per CPU core, at most plan_batch)
+    settle_threads: int | None = None  # C physics: threads settling one plan call's placements (None: one per CPU core)
+    physics: Annotated[str, cli.flag("--physics")] = "auto"  # physics of the settles and the Panda: "auto" (MJX on a GPU/TPU, else C), "mjx" or "c" (replaces settle.backend and executor_config.backend)
 
     def __post_init__(self):
         check_horizon_mode(self.horizon_mode)
+        check_physics(self.physics, "LoopConfig.physics")
         if self.executor not in EXECUTORS:
             raise ValueError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
         if self.settle_threads is not None and (
@@ -117,6 +126,16 @@ class LoopConfig:
         if int(self.placement_fallbacks) != self.placement_fallbacks or self.placement_fallbacks < 0:
             raise ValueError(f"placement_fallbacks must be an integer >= 0, got "
                              f"{self.placement_fallbacks!r}")
+
+    def settle_config(self) -> settle.SettleConfig:
+        """`settle` on the loop's physics backend (and its C threads)."""
+        threads = self.settle_threads or max(1, os.cpu_count() or 1)
+        return dataclasses.replace(self.settle, backend=resolve_physics(self.physics),
+                                   threads=threads)
+
+    def panda_config(self) -> panda_executor.ExecutorConfig:
+        """`executor_config` on the loop's physics backend."""
+        return dataclasses.replace(self.executor_config, backend=resolve_physics(self.physics))
 
 
 @dataclasses.dataclass
@@ -153,7 +172,7 @@ def run_expert(planner_name: str, seed: int, problem_list: Sequence[problems.Pro
     episodes, traces = [], []
     for index, problem in enumerate(problem_list, start=first_problem):
         scene = scene_lib.build_scene(problem)
-        verify = expert.settle_verifier(scene, config.settle)
+        verify = expert.settle_verifier(scene, config.settle_config())
         start = time.perf_counter()
         result = expert.solve(problem, verify, expert.ExpertConfig(
             goal_tolerance=config.success_tolerance,
@@ -188,13 +207,11 @@ def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
     its t-th call with key fold_in(fold_in(fold_in(key, n), id), t) and observes with
     depth noise from its own generator seeded by (seed, id), so an episode does not
     depend on the batch size, the padding or the other problems. The teleport settles of
-    one plan call run on `config.settle_threads` threads (each problem has its own scene
-    and physics data, so the episodes do not depend on the thread count either).
+    one plan call are verified together (`verify_teleports`; each candidate settles alone,
+    so the episodes do not depend on the batch or on the C backend's thread count).
     """
-    threads = config.settle_threads or max(1, min(config.plan_batch, os.cpu_count() or 1))
-    with ThreadPoolExecutor(threads) as pool:
-        return _run_learned(planner_name, plan_fn, seed, problem_list, config, key,
-                            max_objects, progress, pool, first_problem)
+    return _run_learned(planner_name, plan_fn, seed, problem_list, config, key,
+                        max_objects, progress, first_problem)
 
 
 def plan_rows(live: int, plan_batch: int) -> int:
@@ -204,8 +221,8 @@ def plan_rows(live: int, plan_batch: int) -> int:
 
 
 def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_objects,
-                 progress, pool, first_problem):
-    """`run_learned` with a thread pool for the settles."""
+                 progress, first_problem):
+    """The loop of `run_learned`."""
     count = len(problem_list)
     ids = [first_problem + i for i in range(count)]
     scenes = [scene_lib.build_scene(p) for p in problem_list]
@@ -277,12 +294,18 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
             plan_time[i] += elapsed
             advance(i, 1)
         # Each problem's action touches only its own entries of the per-problem lists.
-        outcomes = pool.map(lambda slot: _execute(
-            idx[slot], slot, result, problem_list[idx[slot]], scenes[idx[slot]], positions,
-            budget, failed, steps, failure, traces[idx[slot]], config, current[slot]),
-            range(len(idx)))
+        outcomes = [_request(idx[slot], slot, result, problem_list[idx[slot]], budget,
+                             failure, traces[idx[slot]], config, current[slot])
+                    for slot in range(len(idx))]
+        # Teleports of this plan call, verified together (with their fallbacks)
+        teleports = [r for r in outcomes if isinstance(r, TeleportRequest)]
+        if teleports:
+            for r, out in zip(teleports, verify_teleports(teleports, scenes, positions,
+                                                          config)):
+                _apply_teleport(r, out, positions, budget, failed, steps, failure,
+                                traces[r.problem])
         # Panda executions of this plan call, run together (one MJX rollout)
-        requests = [r for r in outcomes if r is not None]
+        requests = [r for r in outcomes if isinstance(r, PandaRequest)]
         if requests:
             moved = _execute_panda(requests, scenes, positions, budget, failed, steps, failure,
                                    traces, config, rows)
@@ -309,22 +332,51 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
 def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, failure,
              trace, config, observation=None):
     """Teleports and settles problem i's planned action, or returns the Panda executor's
-    request for it (a PandaRequest, run by `_execute_panda`).
+    request for it (a PandaRequest, run by `_execute_panda`): `_request`, then, for a
+    teleport, `verify_teleports` of that one request and `_apply_teleport`.
 
     `observation` is the current observation the plan was made from (its centroids are
-    the reference of the placement points for the Panda executor).
+    the reference of the placement points for the Panda executor and of the fallbacks).
     """
+    request = _request(i, slot, result, problem, budget, failure, trace, config, observation)
+    if not isinstance(request, TeleportRequest):
+        return request
+    scenes = {i: scene}
+    out = verify_teleports([request], scenes, positions, config)[0]
+    _apply_teleport(request, out, positions, budget, failed, steps, failure, trace)
+    return None
+
+
+class TeleportRequest(NamedTuple):
+    """One planned teleport: the planned delta first, then its fallbacks (m)."""
+
+    problem: int  # index of the problem in the loop
+    obj: int  # the object to move
+    deltas: np.ndarray  # f64[1+F,3] translations of the object: the delta, then F fallbacks
+
+
+class Verified(NamedTuple):
+    """The settle outcome of a TeleportRequest's candidates (unverified ones invalid)."""
+
+    valid: np.ndarray  # bool[1+F]
+    reasons: list  # 1+F reason names ("" where not verified)
+    positions: np.ndarray  # f64[1+F,n,3] settled positions
+
+
+def _request(i, slot, result, problem, budget, failure, trace, config, observation=None):
+    """Problem i's action of plan slot `slot`: a TeleportRequest or PandaRequest to run,
+    or None (the planner stopped or found no candidate: counted here)."""
     if result.done[slot]:
         # Its observation put every object within goal_tolerance; if the truth is not within
         # the success tolerance, this stop is what the episode failed on.
         failure[i] = "stopped_off_target"
         trace.events.append("planner_done")
-        return
+        return None
     if result.no_free_candidate[slot]:
         budget[i] -= 1
         failure[i] = "no_collision_free_placement"
         trace.events.append("no_candidate")
-        return
+        return None
     obj = int(result.object[slot])
     if not 0 <= obj < problem.num_objects:
         raise RuntimeError(f"planner returned object {obj} for a {problem.num_objects}-object "
@@ -334,15 +386,73 @@ def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, 
             raise ValueError("the Panda executor needs the observation the plan was made from")
         return PandaRequest(i, obj, *_placements(result, slot, obj, observation))
     delta = np.asarray(result.delta[slot], np.float64)
-    out, k = _teleport(scene, positions[i], obj, delta[None], config)
-    if k is None and config.placement_fallbacks and observation is not None:
+    deltas = [delta[None]]
+    if config.placement_fallbacks and observation is not None:
         points, mask, cost, centroid = _placements(result, slot, obj, observation)
         fallback = points[mask][1:] - centroid  # the planner's points in cost order
         fallback = fallback[np.linalg.norm(fallback - delta, axis=1) > 1e-3]
-        if len(fallback):
-            trace.events.append(f"rejected:{out.reason_names()[0]}")  # one failure per call
-            out, k = _teleport(scene, positions[i], obj, fallback[: config.placement_fallbacks],
-                               config)
+        deltas.append(fallback[: config.placement_fallbacks])
+    return TeleportRequest(i, obj, np.concatenate(deltas))
+
+
+def verify_teleports(requests, scenes, positions, config, together: bool | None = None
+                     ) -> list[Verified]:
+    """Settles the candidates of TeleportRequests of several problems together.
+
+    Each request's object `obj` is translated by each of its deltas on the table top of
+    problem `problem` (scenes[problem], from positions[problem]). together (default: on
+    the MJX backend): one settle_scenes call for every candidate; else (C, which pays per
+    candidate) one call for the planned deltas, one for the fallbacks of the requests
+    whose delta was rejected. Either way each candidate settles alone: the same verdicts.
+    """
+    settle_config = config.settle_config()
+    together = settle_config.backend == "mjx" if together is None else together
+
+    def candidates(r, part):
+        current = positions[r.problem]
+        cands = np.repeat(current[None], len(r.deltas[part]), axis=0)
+        cands[:, r.obj] += r.deltas[part]
+        cands[:, r.obj, 2] = scenes[r.problem].problem.table_height
+        return cands
+
+    def settle_parts(todo, part):
+        if not todo:
+            return []
+        outs = settle.settle_scenes(
+            [scenes[r.problem] for r in todo], [candidates(r, part) for r in todo],
+            settle_config, moved=[np.full(len(r.deltas[part]), r.obj) for r in todo],
+            current_positions=[positions[r.problem] for r in todo])
+        return [(np.asarray(o.valid, bool), o.reason_names(),
+                 np.asarray(o.positions, np.float64)) for o in outs]
+
+    if together:
+        return [Verified(*v) for v in settle_parts(requests, slice(None))]
+    first = settle_parts(requests, slice(0, 1))
+    again = [k for k, r in enumerate(requests) if not first[k][0][0] and len(r.deltas) > 1]
+    rest = dict(zip(again, settle_parts([requests[k] for k in again], slice(1, None))))
+    verified = []
+    for k, r in enumerate(requests):
+        valid, reasons, settled = first[k]
+        more = len(r.deltas) - 1
+        if k in rest:
+            valid, reasons = np.concatenate([valid, rest[k][0]]), reasons + rest[k][1]
+            settled = np.concatenate([settled, rest[k][2]])
+        elif more:
+            valid, reasons = np.concatenate([valid, np.zeros(more, bool)]), reasons + [""] * more
+            settled = np.concatenate([settled, np.repeat(settled, more, axis=0)])
+        verified.append(Verified(valid, reasons, settled))
+    return verified
+
+
+def _apply_teleport(request, out: Verified, positions, budget, failed, steps, failure, trace):
+    """Problem `request.problem`'s state and counters after its verified teleport: the
+    delta if valid, else the first valid fallback (one rejection event for the delta
+    when there are fallbacks), else a failed execution."""
+    i, obj = request.problem, request.obj
+    k = 0 if out.valid[0] else None
+    if k is None and len(out.valid) > 1:
+        trace.events.append(f"rejected:{out.reasons[0]}")  # one failure per call
+        k = int(np.argmax(out.valid[1:])) + 1 if out.valid[1:].any() else None
     if k is not None:
         positions[i] = np.asarray(out.positions[k], np.float64)
         budget[i] -= 1
@@ -353,19 +463,7 @@ def _execute(i, slot, result, problem, scene, positions, budget, failed, steps, 
     else:
         failed[i] += 1
         failure[i] = "physics_invalid_placement"
-        trace.events.append(f"rejected:{out.reason_names()[0]}")
-
-
-def _teleport(scene, current, obj, deltas, config):
-    """Settles object `obj` translated by each of `deltas` f64[D,3] (m) on the table top:
-    (SettleResult, index of the first valid candidate or None)."""
-    candidates = np.repeat(current[None], len(deltas), axis=0)
-    candidates[:, obj] += deltas
-    candidates[:, obj, 2] = scene.problem.table_height
-    out = settle.settle_placements(scene, candidates, config.settle,
-                                   moved=np.full(len(deltas), obj), current_positions=current)
-    valid = np.asarray(out.valid, bool)
-    return out, (int(np.argmax(valid)) if valid.any() else None)
+        trace.events.append(f"rejected:{out.reasons[1 if len(out.valid) > 1 else 0]}")
 
 
 def _placements(result, slot, obj, observation):
@@ -405,8 +503,8 @@ def _execute_panda(requests, scenes, positions, budget, failed, steps, failure, 
     that left an object elsewhere)."""
     problems_of = [r.problem for r in requests]
     # the plan call's rollout shape (MJX compiles once per shape: few, as for the planner)
-    exec_config = dataclasses.replace(config.executor_config,
-                                      min_rows=max(config.executor_config.min_rows, plan_rows))
+    panda = config.panda_config()
+    exec_config = dataclasses.replace(panda, min_rows=max(panda.min_rows, plan_rows))
     outs = panda_executor.execute_many(
         [scenes[i] for i in problems_of], [positions[i] for i in problems_of],
         [r.obj for r in requests],

@@ -52,6 +52,19 @@ def test_every_planner_runs_the_loop_and_writes_results(tiny_model, tmp_path):
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == len(lines)
 
 
+def test_physics_flag_picks_the_loop_backend():
+    from eval import rollout
+
+    assert rollout.parse_args(["--physics", "c"]).loop.physics == "c"
+    loop = closed_loop.LoopConfig(physics="mjx")
+    assert loop.settle_config().backend == "mjx" and loop.panda_config().backend == "mjx"
+    with pytest.raises(SystemExit) as err:
+        rollout.parse_args(["--physics", "warp"])
+    assert err.value.code == 2
+    with pytest.raises(ValueError, match="physics"):
+        closed_loop.LoopConfig(physics="gpu")
+
+
 def test_config_rejects_bad_settings():
     with pytest.raises(ValueError, match="unknown planners"):
         EvalConfig(planners=("nerp", "oracle"))
@@ -225,6 +238,63 @@ def test_teleport_falls_back_to_the_placement_points():
     assert np.linalg.norm(pos[0, :2] - free[:2]) < 0.005
     with pytest.raises(ValueError, match="placement_fallbacks"):
         closed_loop.LoopConfig(placement_fallbacks=-1)
+
+
+def test_teleports_verified_together_equal_problem_by_problem():
+    """One plan call's teleports of three problems (a free spot, a rejected delta with a
+    free fallback, a rejected delta whose fallbacks fail too), verified in one batched
+    call and in two (C), give each problem the state and events of its own `_execute`."""
+    from types import SimpleNamespace
+
+    from envs.world.problems import generate_problem
+    from envs.world.scene import build_scene
+
+    problem_list = [generate_problem(s, 2) for s in (3, 5, 3)]
+    scenes = [build_scene(p) for p in problem_list]
+    config = closed_loop.LoopConfig(placement_fallbacks=2, physics="c")
+    requests, observations, results = [], [], []
+    for i, problem in enumerate(problem_list):
+        hi = problem.table_center + problem.table_half_extents
+        lo = problem.table_center - problem.table_half_extents
+        free = np.array([hi[0] - 0.08, lo[1] + 0.1, problem.table_height]) - problem.start_pos[0]
+        onto_other = problem.start_pos[1] - problem.start_pos[0]
+        off_table = np.array([0.0, 2.0, 0.0])
+        centroid = problem.start_pos[0] + [0.0, 0.0, 0.02]
+        observations.append(SimpleNamespace(centroids=np.stack([centroid,
+                                                                problem.start_pos[1]])))
+        delta, second = [(free, off_table), (onto_other, free), (onto_other, off_table)][i]
+        points = np.stack([centroid + onto_other + [0.0, 0.01, 0.0], centroid + second,
+                           np.zeros(3), np.zeros(3)])
+        results.append(_fake_plan(0, delta, points, [True, True, False, False],
+                                  [0.0, 0.1, 9, 9]))
+
+    def state():
+        return ([p.start_pos.copy() for p in problem_list], [4] * 3, [0] * 3, [0] * 3,
+                [None] * 3, [closed_loop.Trace([p.start_pos.copy()], [], [])
+                             for p in problem_list])
+
+    alone = state()
+    for i in range(3):
+        positions, budget, failed, steps, failure, traces = alone
+        assert closed_loop._execute(i, 0, results[i], problem_list[i], scenes[i], positions,
+                                    budget, failed, steps, failure, traces[i], config,
+                                    observations[i]) is None
+    for together in (True, False):
+        positions, budget, failed, steps, failure, traces = state()
+        requests = [closed_loop._request(i, 0, results[i], problem_list[i], budget, failure,
+                                         traces[i], config, observations[i]) for i in range(3)]
+        assert [len(r.deltas) for r in requests] == [3, 3, 3]
+        verified = closed_loop.verify_teleports(requests, scenes, positions, config, together)
+        for r, out in zip(requests, verified):
+            closed_loop._apply_teleport(r, out, positions, budget, failed, steps, failure,
+                                        traces[r.problem])
+        for got, ref in zip(positions, alone[0]):
+            np.testing.assert_array_equal(got, ref)
+        assert (budget, failed, steps, failure) == tuple(alone[1:5])
+        assert [t.events for t in traces] == [t.events for t in alone[5]]
+    assert [t.events for t in alone[5]] == [
+        ["moved"], ["rejected:interpenetration", "moved"],
+        ["rejected:interpenetration", "rejected:interpenetration"]]
 
 
 @pytest.mark.timeout(600)
