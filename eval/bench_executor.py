@@ -1,6 +1,6 @@
 """Panda executor accuracy and cost on the expert's moves of unseen test problems.
 
-    python -m eval.bench_executor [--problems 100] [--objects 5] [--executor-config.backend c|mjx]
+    python -m eval.bench_executor [--problems 100] [--objects 5] [--physics auto|c|mjx]
 
 For each test-split problem of evaluation seed `--seed` (envs.world.suites.make_problems),
 the model-based expert solves it with the teleport-and-settle protocol; every one of its
@@ -26,6 +26,7 @@ from envs.robot import executor
 from envs.expert import solver as expert
 from envs.world import scene as scene_lib
 from envs.physics import settle
+from envs.physics.backend import check_physics, resolve_physics
 from envs.world.suites import make_problems
 
 
@@ -114,14 +115,19 @@ class ExecutorBench:
     objects: int = 5  # objects per problem
     seed: int = 0  # evaluation seed of the problem set
     batch: int = 64  # moves per executor call (and the executor's min_rows)
-    executor_config: executor.ExecutorConfig = executor.ExecutorConfig()  # the executor (backend: c or mjx)
+    executor_config: executor.ExecutorConfig = executor.ExecutorConfig()  # the executor's settings
+    physics: str = "auto"  # physics of the executions: "auto" (MJX on a GPU/TPU, else C), "mjx" or "c" (replaces executor_config.backend)
     json: str | None = None  # also write the statistics to this file (None: print only)
     progress: bool = True  # show a progress bar
+
+    def __post_init__(self):
+        check_physics(self.physics, "physics")
 
 
 def run_bench(bench: ExecutorBench) -> dict:
     """Statistics of `bench` (see `run`); prints the table and writes `bench.json`."""
-    config = dataclasses.replace(bench.executor_config, min_rows=bench.batch)
+    config = dataclasses.replace(bench.executor_config, min_rows=bench.batch,
+                                 backend=resolve_physics(bench.physics))
     stats = run(bench.problems, bench.objects, bench.seed, config, progress=bench.progress,
                 batch=bench.batch)
     print(format_table(stats, f"Panda executor, {bench.problems} test problems x "

@@ -76,12 +76,17 @@ def pad_convex(convex, shape: ConvexShape = CONVEX_SHAPE):
     )
 
 
-def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE) -> mjx.Model:
+def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE,
+                    max_geom_pairs: int = -1) -> mjx.Model:
     """mjx.put_model(model) with padded convex meshes and scene-independent metadata.
 
     Args:
       model: a MuJoCo model without height fields.
       shape: padded convex-mesh sizes.
+      max_geom_pairs: > 0: MJX's own broadphase (its `max_geom_pairs` numeric) runs the
+        narrowphase only on this many geom pairs of each pair type (mesh-mesh, capsule-mesh,
+        ...), those whose bounding spheres are closest; every step, so pairs far apart
+        cost nothing. Exact while no more pairs of a type are that close; -1: every pair.
     Returns:
       an mjx.Model that steps like mjx.put_model(model) and whose static metadata and
       array shapes depend only on the model's layout, not on its mesh shapes.
@@ -106,6 +111,10 @@ def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE) ->
     fixed["names"] = b""  # names (the model's own name differs per scene) stay in mj_model
     # 0 ("not the same frame") is always correct: it only disables a shortcut.
     fixed.update({name: np.zeros_like(getattr(m, name)) for name in _FRAME_FLAG_FIELDS})
+    if max_geom_pairs > 0:  # the one name kept: MJX looks this numeric up by name
+        fixed.update(names=b"max_geom_pairs\x00", nnumeric=1, numeric_adr=np.zeros(1, np.int32),
+                     numeric_data=np.array([float(max_geom_pairs)]),
+                     name_numericadr=np.zeros(1, np.int32))
     return m.replace(_impl=impl, **fixed)
 
 
@@ -124,11 +133,12 @@ def _same(x, y) -> bool:
     return type(x) is type(y) and x == y
 
 
-def cached_canonical_model(model: mujoco.MjModel) -> mjx.Model:
-    """`canonical_model(model)`, built on first use and kept while `model` lives (in the
-    world runner's cache, envs.physics.world.cached; backends that never run MJX never pay
-    for `mjx.put_model`)."""
-    return cached(model, "canonical", None, lambda: canonical_model(model))
+def cached_canonical_model(model: mujoco.MjModel, max_geom_pairs: int = -1) -> mjx.Model:
+    """`canonical_model(model, max_geom_pairs=...)`, built on first use and kept while
+    `model` lives (in the world runner's cache, envs.physics.cache; backends that never
+    run MJX never pay for `mjx.put_model`)."""
+    return cached(model, "canonical", int(max_geom_pairs),
+                  lambda: canonical_model(model, max_geom_pairs=int(max_geom_pairs)))
 
 
 def cached_models() -> int:

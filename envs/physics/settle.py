@@ -85,6 +85,8 @@ class SettleConfig:
     backend: str = "mjx"  # "auto", "mjx" (jitted, vmapped) or "c" (C MuJoCo per candidate)
     fast_compile: bool = False  # MJX: low XLA optimisation, ~4x faster compile, slower steps
     threads: int = 1  # C: candidates stepped in parallel threads
+    max_geom_pairs: int = -1  # MJX: narrowphase only for this many closest geom pairs per pair type (-1: all)
+    timestep: float = 0.0  # physics step of the settle model (s; 0: the scene's)
 
     def run_spec(self) -> world_lib.RunSpec:
         """The world runner's schedule of this config."""
@@ -153,10 +155,12 @@ def _object_volume(problem, heights) -> tuple[np.ndarray, np.ndarray]:
     return np.minimum(lo, lo_max), np.maximum(hi, hi_max)
 
 
-def _build_engine(scene, cull_margin: float) -> _Engine:
+def _build_engine(scene, cull_margin: float, timestep: float = 0.0) -> _Engine:
     model = scene.mj_model
     settle_model = copy.deepcopy(model)
     table_top_as_plane(settle_model, scene.table_geom_id)
+    if timestep > 0:
+        settle_model.opt.timestep = timestep
     problem = scene.problem
     heights = np.array([shape.height for shape in problem.shapes], dtype=np.float64)
     base_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, panda.BODY_NAMES[0])
@@ -212,8 +216,9 @@ def _build_engine(scene, cull_margin: float) -> _Engine:
 
 def _engine(scene, config: SettleConfig) -> _Engine:
     """The cached engine of `scene` (built on first use, dropped with the scene)."""
-    margin = float(config.arm_cull_margin)
-    return world_lib.cached(scene, "settle", margin, lambda: _build_engine(scene, margin))
+    margin, dt = float(config.arm_cull_margin), float(config.timestep)
+    return world_lib.cached(scene, "settle", (margin, dt),
+                            lambda: _build_engine(scene, margin, dt))
 
 
 def _at_rest(qvel, dof_adr, config: SettleConfig) -> np.ndarray:
@@ -283,6 +288,8 @@ def _validate(scene, positions, moved, current, config: SettleConfig):
     for name in ("rest_lin_vel", "rest_ang_vel", "penetration_tol", "max_displacement"):
         if not getattr(config, name) > 0:
             raise ValueError(f"SettleConfig.{name} must be > 0")
+    if config.max_geom_pairs == 0 or config.max_geom_pairs < -1 or config.timestep < 0:
+        raise ValueError("SettleConfig.max_geom_pairs must be -1 or >= 1 and timestep >= 0")
     if not 0.0 < config.max_tilt_deg <= 180.0:
         raise ValueError(f"SettleConfig.max_tilt_deg must lie in (0, 180], got "
                          f"{config.max_tilt_deg}")
@@ -452,7 +459,8 @@ def _simulate(batches, config: SettleConfig, backend: str) -> list[tuple]:
     engines = [b.engine for b in batches]
     world = world_lib.cached_world([e.model for e in engines],
                                    [e.qpos_adr for e in engines],
-                                   [e.dof_adr for e in engines], backend)
+                                   [e.dof_adr for e in engines], backend,
+                                   max_geom_pairs=config.max_geom_pairs)
     rows = world_lib.make_rows(
         scene=np.concatenate([np.full(len(b.qpos), s) for s, b in enumerate(batches)]),
         qpos=np.concatenate([b.qpos for b in batches]),

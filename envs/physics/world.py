@@ -71,7 +71,7 @@ class World:
 
 
 def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str,
-               size: int | None = None) -> World:
+               size: int | None = None, max_geom_pairs: int = -1) -> World:
     """A World of S models of one layout.
 
     Args:
@@ -81,6 +81,8 @@ def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str
       size: MJX: pad the stacked axis to at least this many models, and always gather
         (so any mix of up to `size` scenes shares one compiled program); None: a single
         scene's model is broadcast over the rows.
+      max_geom_pairs: MJX: narrowphase for only this many closest geom pairs per pair
+        type (envs.physics.mjx_stack.canonical_model; -1: all).
     Raises:
       ValueError: no models, an unknown backend, or models of several layouts.
     """
@@ -97,7 +99,8 @@ def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str
     stacked, slots = None, len(models)
     if backend == "mjx":  # the scene axis is padded too, so varying S compiles few programs
         slots = max(bucket_size(len(models)), size or 0)
-        stacked = stack_models([cached_canonical_model(m) for m in models], size=slots)
+        stacked = stack_models([cached_canonical_model(m, max_geom_pairs) for m in models],
+                               size=slots)
     pad = np.minimum(np.arange(slots), len(models) - 1)
     return World(mjx_models=stacked,
                  qpos_adr=jnp.asarray(np.asarray(qpos_adr)[pad], jnp.int32),
@@ -109,14 +112,15 @@ MAX_WORLDS = 8  # Worlds kept by `cached_world` (least recently used dropped fir
 _WORLDS: OrderedDict = OrderedDict()
 
 
-def cached_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str) -> World:
-    """`make_world(...)`, kept for the same models (by identity) and backend while they
+def cached_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str,
+                 max_geom_pairs: int = -1) -> World:
+    """`make_world(...)`, kept for the same models (by identity) and settings while they
     live (at most MAX_WORLDS), so repeated calls on the same scenes stack models once."""
-    key = (tuple(id(m) for m in models), backend)
+    key = (tuple(id(m) for m in models), backend, int(max_geom_pairs))
     if key in _WORLDS:
         _WORLDS.move_to_end(key)
         return _WORLDS[key]
-    world = make_world(models, qpos_adr, dof_adr, backend)
+    world = make_world(models, qpos_adr, dof_adr, backend, max_geom_pairs=max_geom_pairs)
     _WORLDS[key] = world
     for m in models:
         weakref.finalize(m, _WORLDS.pop, key, None)

@@ -15,8 +15,9 @@ the same command again after an interruption and it skips finished shards and re
 the partial one, giving exactly the files of an uninterrupted run. `--workers K`
 generates K shards in parallel processes. Demonstrations: each problem is drawn by
 `envs.world.problems.generate_problem`, solved by the model-based expert (`envs.expert.solver`, its
-placements verified by the batched physics settle of `envs.physics.settle`; `--backend c` is C
-MuJoCo for CPUs, `--backend mjx` the jitted, vmapped MJX settle for accelerators), and
+placements verified by the batched physics settle of `envs.physics.settle`; `--physics c` is C
+MuJoCo for CPUs, `--physics mjx` the jitted, vmapped MJX settle for accelerators, `auto`
+(the default) MJX on a GPU or TPU and C otherwise), and
 observed by the overhead camera before every move and at the goal (`observer` "c" is
 `envs.world.camera.observe_c`, C MuJoCo ray casts with no jit per scene; "mjx" is
 `envs.world.camera.observe`, compiled once per scene).
@@ -86,6 +87,7 @@ from envs.expert import solver as expert, plan_length
 from envs.world.camera import CameraConfig
 from envs.expert.solver import ExpertConfig
 from envs.world.problems import ProblemConfig
+from envs.physics.backend import check_physics
 from envs.physics.settle import SettleConfig
 from nerp_jax.types import cloud_centroids
 
@@ -277,7 +279,7 @@ class DemoConfig:
     max_objects: int = 0  # padded slots N of the stored arrays (0: num_objects)
     points_store: int = 64  # points kept per object cloud on disk (of the camera's P)
     keep_failed: bool = False  # also store the moves of problems the expert failed
-    backend: str = "c"  # settle backend: "c" (C MuJoCo, CPU) or "mjx" (batched, GPU)
+    backend: Annotated[str, cli.flag("--physics")] = "auto"  # settle physics: "auto" (MJX on a GPU/TPU, else C), "c" (C MuJoCo) or "mjx" (batched)
     observer: str = "c"  # camera: "c" (camera.observe_c, no per-scene jit) or "mjx" (observe)
     expert: ExpertConfig = dataclasses.field(default_factory=ExpertConfig)  # the expert
     settle: SettleConfig = dataclasses.field(default_factory=SettleConfig)  # physics settle
@@ -295,9 +297,9 @@ class DemoConfig:
                              f"got {self.min_objects}, {self.num_objects}")
         if self.points_store < 1:
             raise ValueError(f"points_store must be positive, got {self.points_store}")
-        for name in ("backend", "observer"):
-            if getattr(self, name) not in ("c", "mjx"):
-                raise ValueError(f"{name} must be 'c' or 'mjx', got {getattr(self, name)!r}")
+        check_physics(self.backend, "backend (--physics)")
+        if self.observer not in ("c", "mjx"):
+            raise ValueError(f"observer must be 'c' or 'mjx', got {self.observer!r}")
 
     @property
     def slots(self) -> int:

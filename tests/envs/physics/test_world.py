@@ -142,3 +142,15 @@ def test_mjx_agrees_with_c_row_by_row(model, rows):
         "mjx")
     np.testing.assert_allclose(alone.qpos[0], out.qpos[0], atol=1e-6)
     assert alone.steps[0] == out.steps[0]
+
+
+def test_max_geom_pairs_limits_the_narrowphase(model):
+    """The canonical model's `max_geom_pairs` keeps MJX's pair culling (looked up by name)."""
+    from envs.physics import mjx_stack
+    from envs.physics.mjx_import import mjx
+
+    full = mjx.make_data(mjx_stack.canonical_model(model))
+    culled = mjx.make_data(mjx_stack.canonical_model(model, max_geom_pairs=1))
+    # pairs: 3 with the plane (never culled), box-box, 2 sphere-box (one kept of each type)
+    assert culled._impl.ncon < full._impl.ncon
+    assert mjx_stack.canonical_model(model, max_geom_pairs=1).names == b"max_geom_pairs\x00"
