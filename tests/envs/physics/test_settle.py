@@ -223,3 +223,22 @@ def test_an_object_that_tips_over_is_flagged():
     assert out.reason_names() == ["ok"]
     with pytest.raises(ValueError, match="max_tilt_deg"):
         settle.settle_placements(scene, start[None], dataclasses.replace(config, max_tilt_deg=0))
+
+
+@pytest.mark.gpu
+@pytest.mark.timeout(1800)
+def test_mjx_and_c_verdicts_agree_at_full_size():
+    """8 objects, 1024 random one-object moves (eval.bench_settle's), 200 steps: the same
+    valid/invalid decision and reason on both backends, but for rare borderline
+    candidates (float32 MJX against float64 C, near a threshold)."""
+    from eval.bench_settle import random_candidates
+
+    scene = build_scene(generate_problem(0, 8))
+    cands = random_candidates(scene.problem, 1024, np.random.default_rng(0))
+    results = {}
+    for backend in ("mjx", "c"):
+        config = settle.SettleConfig(backend=backend, max_steps=200, threads=16)
+        results[backend] = settle.settle_placements(scene, cands, config)
+    mjx_reason, c_reason = (np.asarray(results[b].reason) for b in ("mjx", "c"))
+    assert np.mean(mjx_reason == c_reason) >= 0.99, (mjx_reason != c_reason).sum()
+    assert np.mean(np.asarray(results["mjx"].valid) == np.asarray(results["c"].valid)) >= 0.99
