@@ -96,7 +96,7 @@ class SettleBench:
         if not self.backends:
             raise ValueError("--physics needs at least one of auto, mjx, c")
         for name in self.backends:
-            check_physics(name, "--physics")
+            check_physics(name, "--physics (backends)")
         if self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
         if self.second_process and not self.cache_dir:
