@@ -18,14 +18,16 @@ Checks, in priority order (the first that applies is the reason):
   UNREACHABLE       the Panda cannot reach top-down above the moved object at its
                     current position or at its placement (grasp and pre-grasp poses).
 
-Time stepping: chunks of `check_every` steps are scanned; after each chunk (and after
-`min_steps`), the loop ends early once every candidate of the batch is at rest, else it
-stops at `max_steps`. The MJX backend (envs.physics.settle_mjx) runs vmapped chunks inside a
-lax.while_loop, with the scene's canonical model (envs.physics.mjx_stack) as an argument: every
-scene with the same object count shares one compiled program per batch bucket, and
-`settle_scenes` stacks the scenes' models to settle all their candidates in one call. The
-C backend runs the same schedule per candidate with `mujoco.mj_step` (far faster than
-MJX on a CPU for small batches). Both use the same model and agree closely.
+Time stepping (envs.physics.world, the one runner of both backends): the candidates of the
+scenes of one layout (object count) are rows of one World; chunks of `check_every` steps
+are run, and after each chunk (from `min_steps` on) a candidate ends once every object is
+at rest (or fallen), else at `max_steps`; each candidate ends on its own, so its verdict
+does not depend on its batch. MJX ("mjx"): one jitted program, rows vmapped in a
+lax.while_loop, the scenes' canonical models (envs.physics.mjx_stack) stacked as an
+argument, so every scene of a layout shares it. C MuJoCo ("c"): the same schedule row by
+row with `mujoco.mj_step` (`threads` in parallel; far faster than MJX on a CPU for small
+batches). "auto": MJX on a GPU or TPU, else C. Both use the same model and agree closely.
+The settle itself is the thin layer around the runner: build rows, run, classify.
 
 Broadphase of the held arm: the settle model is a copy of the scene's model in which
 Panda geoms that, at home, are farther than `arm_cull_margin` from the table's object
