@@ -352,6 +352,14 @@ def _program(spec: RunSpec, single: bool):
 
     min_chunks, max_chunks = spec.chunks()
     length = spec.max_steps if spec.record else 0
+    # Rows are frozen step by step only where needed (records, or a last partial chunk);
+    # else once per chunk, which saves a select of the whole state per step.
+    per_step = spec.record or spec.max_steps % spec.check_every != 0
+
+    def select(keep, new, old):
+        """Per row: `new` where keep[row], else `old` (pytrees with a leading row axis)."""
+        return jax.tree_util.tree_map(
+            lambda x, y: jnp.where(keep.reshape((-1,) + (1,) * (x.ndim - 1)), x, y), new, old)
 
     def depth_of(d, a, b):
         c = contact(d)
@@ -397,6 +405,8 @@ def _program(spec: RunSpec, single: bool):
                                                  keepdims=False)
                 new, depth = step_rows(m, d, u, rows.depth_a, rows.depth_b)
                 start_depth = jnp.where(t == 0, depth, start_depth)
+                if not per_step:  # rows that ended are restored after the chunk
+                    return new, done, start_depth, record
                 bad = live & ~jax.vmap(lambda n: jnp.all(jnp.isfinite(n.qpos)))(new)
                 if spec.record:
                     ok = live & ~bad
@@ -408,14 +418,14 @@ def _program(spec: RunSpec, single: bool):
                             buf, t, 1, keepdims=False)), t, 1)
                     record = (put(rd, depth, ok), put(rb, body_pos, ok[:, None]),
                               put(rs, site_pos, ok[:, None]))
-                d = jax.tree_util.tree_map(
-                    lambda x, y: jnp.where(live.reshape((-1,) + (1,) * (x.ndim - 1)), x, y),
-                    new, d)
-                return d, done | bad, start_depth, record
+                return select(live, new, d), done | bad, start_depth, record
 
             running = ~done
+            before = d
             d, done, start_depth, record = jax.lax.fori_loop(
                 0, spec.check_every, one_step, (d, done, start_depth, record))
+            if not per_step:
+                d = select(running, d, before)
             k = k + 1
             steps = jnp.where(running, jnp.minimum(k * spec.check_every, spec.max_steps),
                               steps)

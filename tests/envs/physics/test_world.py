@@ -154,3 +154,25 @@ def test_max_geom_pairs_limits_the_narrowphase(model):
     # pairs: 3 with the plane (never culled), box-box, 2 sphere-box (one kept of each type)
     assert culled._impl.ncon < full._impl.ncon
     assert mjx_stack.canonical_model(model, max_geom_pairs=1).names == b"max_geom_pairs\x00"
+
+
+@pytest.mark.mjx
+@pytest.mark.timeout(900)
+def test_mjx_records_a_control_schedule_like_c(model, rows):
+    """The executor's kind of rows (a control schedule, per-step records, no early end)."""
+    qadr, dadr = _addresses(model)
+    schedule = np.linspace(0.0, 0.35, 90)[:, None]  # the pusher reaches box a
+    pusher = np.zeros(model.ngeom, bool)
+    pusher[3] = True
+    two = world.make_rows([0, 0], rows.qpos[:2], np.repeat(schedule[None], 2, 0),
+                          np.repeat(pusher[None], 2, 0), body=[1, 3],
+                          site=[model.site("tip").id] * 2)
+    spec = world.RunSpec(max_steps=90, check_every=40, stop_at_rest=False, record=True,
+                         fast_compile=True)
+    ref = world.run(world.make_world([model], [qadr], [dadr], "c"), two, spec, "c")
+    out = world.run(world.make_world([model], [qadr], [dadr], "mjx"), two, spec, "mjx")
+    np.testing.assert_array_equal(out.steps, ref.steps)
+    for name in ("qpos", "body_pos", "site_pos"):
+        np.testing.assert_allclose(getattr(out, name), getattr(ref, name), atol=3e-3)
+    np.testing.assert_allclose(out.depth, ref.depth, atol=1e-3)
+    assert ref.depth.max() > 0  # the pusher touched box a
