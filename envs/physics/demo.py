@@ -1,6 +1,6 @@
 """Demo: build a problem, draw its current and target arrangements, settle placements.
 
-    python -m envs.physics.demo [--objects 6] [--seed 0] [--out demo.png] [--backend c|mjx]
+    python -m envs.physics.demo [--objects 6] [--seed 0] [--out demo.png] [--physics auto|c|mjx]
 
 Object 0 is teleported to four kinds of spots (a free spot on the table, inside another
 object, off the table, on the table but out of the Panda's top-down reach) plus an
@@ -63,7 +63,8 @@ def main(argv=None) -> None:
     parser.add_argument("--objects", type=int, default=6, help="objects in the problem (2..12)")
     parser.add_argument("--seed", type=int, default=0, help="problem seed")
     parser.add_argument("--out", default="demo.png", help="PNG of current and target arrangements")
-    parser.add_argument("--backend", default="c", choices=["c", "mjx"], help="settle backend")
+    parser.add_argument("--backend", "--physics", default="c", choices=["auto", "c", "mjx"],
+                        help="settle physics (auto: MJX on a GPU or TPU, else C)")
     parser.add_argument("--split", default="train", choices=["train", "test"])
     args = parser.parse_args(argv)
 

@@ -65,6 +65,25 @@ def test_physics_flag_picks_the_loop_backend():
         closed_loop.LoopConfig(physics="gpu")
 
 
+def test_every_physics_entry_point_takes_the_flag():
+    """--physics on train.data demos, eval.bench_settle and eval.bench_executor; a bad value
+    exits with status 2."""
+    from envs import cli
+    from eval import bench_executor, bench_settle
+    from train.data import jobs
+
+    parsers = {
+        "train.data": lambda v: jobs.parse_args(["demos", "--out", "d", *v]).config.backend,
+        "bench_settle": lambda v: cli.parse(bench_settle.SettleBench, v, "b").backends[0],
+        "bench_executor": lambda v: bench_executor.parse_args(v).physics,
+    }
+    for name, parse in parsers.items():
+        assert parse(["--physics", "mjx"]) == "mjx", name
+        with pytest.raises(SystemExit) as err:
+            parse(["--physics", "warp"])
+        assert err.value.code == 2, name
+
+
 def test_config_rejects_bad_settings():
     with pytest.raises(ValueError, match="unknown planners"):
         EvalConfig(planners=("nerp", "oracle"))
