@@ -87,7 +87,7 @@ class SettleConfig:
     backend: str = "mjx"  # "auto", "mjx" (jitted, vmapped) or "c" (C MuJoCo per candidate)
     fast_compile: bool = False  # MJX: low XLA optimisation, ~4x faster compile, slower steps
     threads: int = 1  # C: candidates stepped in parallel threads
-    max_geom_pairs: int = -1  # MJX: narrowphase only for this many closest geom pairs per pair type (-1: all)
+    max_geom_pairs: int = -1  # MJX: narrowphase for the closest this many pairs per type (-1: all)
     timestep: float = 0.0  # physics step of the settle model (s; 0: the scene's)
 
     def run_spec(self) -> world_lib.RunSpec:

@@ -448,8 +448,8 @@ def _program(spec: RunSpec, single: bool):
 
 
 def _mjx_arguments(world: World, rows: Rows, min_rows: int):
-    """The program's arguments: the world's arrays and the rows as float32 device arrays, rows padded to a power of two (the last
-    row repeated) so varying batch sizes compile few programs."""
+    """The program's arguments: the world's arrays and the rows as float32 device arrays,
+    padded to a power of two rows (the last repeated) so varying R compiles few programs."""
     pad = padded_rows(len(rows.qpos), min_rows)
     f32 = lambda x: jnp.asarray(np.asarray(x)[pad], jnp.float32)  # noqa: E731
     take = lambda x, dt: jnp.asarray(np.asarray(x)[pad], dt)  # noqa: E731

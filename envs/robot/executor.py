@@ -47,7 +47,7 @@ from envs.robot.path import (
     StaticCheck, _key_poses, _path_points, _plan_candidates_jit, _transfer_heights,
     control_schedule)
 from envs.physics.backend import check_physics, resolve_physics
-from envs.robot.sim import _engine, _run_c, classify, run_executions
+from envs.robot.sim import _engine, _run_c, classify, run_executions  # noqa: F401
 from envs.robot.grasp import (  # noqa: F401
     MAX_GRIPPER_GAP, PAD_TIP_BELOW_TCP, Grasp, finger_opening, grasp_candidates,
     object_points, plan_grasp)
