@@ -1,7 +1,8 @@
 """Settle throughput: placements verified per second, MJX beside C MuJoCo in one run.
 
     python -m eval.bench_settle [--objects 8] [--batches 1 64 1024] [--steps 200]
-        [--physics mjx c] [--threads 16] [--max-geom-pairs 8] [--cache-dir DIR --second-process]
+        [--physics mjx c] [--threads 16] [--max-geom-pairs 8] [--merge-mesh-pairs]
+        [--cache-dir DIR --second-process]
 
 Each candidate moves one object of an n-object problem to a random table spot; every
 candidate is simulated for exactly `--steps` steps (no early end, so batches are
@@ -50,7 +51,7 @@ def settle_config(args: "SettleBench", backend: str) -> SettleConfig:
     return SettleConfig(backend=backend, max_steps=args.steps, min_steps=args.steps,
                         check_every=min(25, args.steps), fast_compile=args.fast_compile,
                         threads=args.threads, max_geom_pairs=args.max_geom_pairs,
-                        timestep=args.timestep)
+                        merge_mesh_pairs=args.merge_mesh_pairs, timestep=args.timestep)
 
 
 def bench(scenes, config: SettleConfig, batch: int, seed: int) -> dict:
@@ -86,6 +87,7 @@ class SettleBench:
     fast_compile: bool = False  # MJX: low XLA optimisation (faster compile, slower steps)
     threads: int = os.cpu_count() or 1  # C: rows stepped in parallel threads
     max_geom_pairs: int = -1  # MJX: narrowphase only for this many closest geom pairs per pair type (-1: all)
+    merge_mesh_pairs: bool = False  # MJX: one collision call per geom-type pair, not per mesh pair
     timestep: float = 0.0  # settle physics step (s; 0: the scene's)
     cache_dir: str | None = None  # JAX persistent compilation cache directory (None: as nerp_jax sets it)
     second_process: bool = False  # with cache_dir: time a fresh process's first MJX call (largest batch)
@@ -111,6 +113,7 @@ def _second_process(args: SettleBench) -> float:
              str(args.threads), "--max-geom-pairs", str(args.max_geom_pairs), "--timestep",
              str(args.timestep), "--cache-dir", args.cache_dir]
     flags += ["--fast-compile"] if args.fast_compile else []
+    flags += ["--merge-mesh-pairs"] if args.merge_mesh_pairs else []
     out = subprocess.run([sys.executable, "-m", "eval.bench_settle", *flags],
                          capture_output=True, text=True, check=True).stdout
     line = [ln for ln in out.splitlines() if ln.split()[:1] == ["mjx"]][-1]
@@ -127,7 +130,7 @@ def run(args: SettleBench) -> list[dict]:
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), "
           f"{os.cpu_count()} CPU cores, {args.objects} objects, {args.steps} steps of "
           f"{args.timestep or scenes[0].mj_model.opt.timestep} s, C threads {args.threads}, "
-          f"max_geom_pairs {args.max_geom_pairs}")
+          f"max_geom_pairs {args.max_geom_pairs}, merged mesh pairs {args.merge_mesh_pairs}")
     print(f"{'backend':>7} {'batch':>6} {'first s':>8} {'compile s':>10} {'run s':>8} "
           f"{'next scene s':>13} {'placements/s':>13} {'steps/s':>10} {'valid':>6}  why invalid")
     rows = []

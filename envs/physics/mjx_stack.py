@@ -32,6 +32,7 @@ import numpy as np
 
 from envs.physics.cache import cached, cached_count
 from envs.physics.mjx_import import mjx
+from envs.physics.mjx_merge import MERGE_NUMERIC
 
 
 class ConvexShape(NamedTuple):
@@ -77,7 +78,7 @@ def pad_convex(convex, shape: ConvexShape = CONVEX_SHAPE):
 
 
 def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE,
-                    max_geom_pairs: int = -1) -> mjx.Model:
+                    max_geom_pairs: int = -1, merge_mesh_pairs: bool = False) -> mjx.Model:
     """mjx.put_model(model) with padded convex meshes and scene-independent metadata.
 
     Args:
@@ -87,6 +88,8 @@ def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE,
         narrowphase only on this many geom pairs of each pair type (mesh-mesh, capsule-mesh,
         ...), those whose bounding spheres are closest; every step, so pairs far apart
         cost nothing. Exact while no more pairs of a type are that close; -1: every pair.
+      merge_mesh_pairs: the mesh pairs of one geom-type pair and condim collide in one
+        MJX call (envs.physics.mjx_merge) instead of one call per pair of meshes.
     Returns:
       an mjx.Model that steps like mjx.put_model(model) and whose static metadata and
       array shapes depend only on the model's layout, not on its mesh shapes.
@@ -111,10 +114,14 @@ def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE,
     fixed["names"] = b""  # names (the model's own name differs per scene) stay in mj_model
     # 0 ("not the same frame") is always correct: it only disables a shortcut.
     fixed.update({name: np.zeros_like(getattr(m, name)) for name in _FRAME_FLAG_FIELDS})
-    if max_geom_pairs > 0:  # the one name kept: MJX looks this numeric up by name
-        fixed.update(names=b"max_geom_pairs\x00", nnumeric=1, numeric_adr=np.zeros(1, np.int32),
-                     numeric_data=np.array([float(max_geom_pairs)]),
-                     name_numericadr=np.zeros(1, np.int32))
+    numerics = {"max_geom_pairs": max_geom_pairs, MERGE_NUMERIC: 1 if merge_mesh_pairs else 0}
+    numerics = {k: v for k, v in numerics.items() if v > 0}
+    if numerics:  # the only names kept: MJX looks these numerics up by name
+        names = [k.encode() + b"\x00" for k in numerics]
+        fixed.update(names=b"".join(names), nnumeric=len(numerics),
+                     numeric_adr=np.arange(len(numerics), dtype=np.int32),
+                     numeric_data=np.array([float(v) for v in numerics.values()]),
+                     name_numericadr=np.cumsum([0] + [len(n) for n in names[:-1]]).astype(np.int32))
     return m.replace(_impl=impl, **fixed)
 
 
@@ -133,12 +140,14 @@ def _same(x, y) -> bool:
     return type(x) is type(y) and x == y
 
 
-def cached_canonical_model(model: mujoco.MjModel, max_geom_pairs: int = -1) -> mjx.Model:
-    """`canonical_model(model, max_geom_pairs=...)`, built on first use and kept while
-    `model` lives (in the world runner's cache, envs.physics.cache; backends that never
-    run MJX never pay for `mjx.put_model`)."""
-    return cached(model, "canonical", int(max_geom_pairs),
-                  lambda: canonical_model(model, max_geom_pairs=int(max_geom_pairs)))
+def cached_canonical_model(model: mujoco.MjModel, max_geom_pairs: int = -1,
+                           merge_mesh_pairs: bool = False) -> mjx.Model:
+    """`canonical_model(model, ...)`, built on first use and kept while `model` lives (in
+    the world runner's cache, envs.physics.cache; backends that never run MJX never pay
+    for `mjx.put_model`)."""
+    key = (int(max_geom_pairs), bool(merge_mesh_pairs))
+    return cached(model, "canonical", key, lambda: canonical_model(
+        model, max_geom_pairs=key[0], merge_mesh_pairs=key[1]))
 
 
 def cached_models() -> int:

@@ -88,6 +88,7 @@ class SettleConfig:
     fast_compile: bool = False  # MJX: low XLA optimisation, ~4x faster compile, slower steps
     threads: int = 1  # C: candidates stepped in parallel threads
     max_geom_pairs: int = -1  # MJX: narrowphase for the closest this many pairs per type (-1: all)
+    merge_mesh_pairs: bool = False  # MJX: one collision call per geom-type pair, not per mesh pair
     timestep: float = 0.0  # physics step of the settle model (s; 0: the scene's)
 
     def run_spec(self) -> world_lib.RunSpec:
@@ -462,7 +463,8 @@ def _simulate(batches, config: SettleConfig, backend: str) -> list[tuple]:
     world = world_lib.cached_world([e.model for e in engines],
                                    [e.qpos_adr for e in engines],
                                    [e.dof_adr for e in engines], backend,
-                                   max_geom_pairs=config.max_geom_pairs)
+                                   max_geom_pairs=config.max_geom_pairs,
+                                   merge_mesh_pairs=config.merge_mesh_pairs)
     rows = world_lib.make_rows(
         scene=np.concatenate([np.full(len(b.qpos), s) for s, b in enumerate(batches)]),
         qpos=np.concatenate([b.qpos for b in batches]),

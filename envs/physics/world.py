@@ -71,7 +71,8 @@ class World:
 
 
 def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str,
-               size: int | None = None, max_geom_pairs: int = -1) -> World:
+               size: int | None = None, max_geom_pairs: int = -1,
+               merge_mesh_pairs: bool = False) -> World:
     """A World of S models of one layout.
 
     Args:
@@ -83,6 +84,8 @@ def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str
         scene's model is broadcast over the rows.
       max_geom_pairs: MJX: narrowphase for only this many closest geom pairs per pair
         type (envs.physics.mjx_stack.canonical_model; -1: all).
+      merge_mesh_pairs: MJX: one collision call per geom-type pair, not per mesh pair
+        (envs.physics.mjx_merge).
     Raises:
       ValueError: no models, an unknown backend, or models of several layouts.
     """
@@ -99,8 +102,8 @@ def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str
     stacked, slots = None, len(models)
     if backend == "mjx":  # the scene axis is padded too, so varying S compiles few programs
         slots = max(bucket_size(len(models)), size or 0)
-        stacked = stack_models([cached_canonical_model(m, max_geom_pairs) for m in models],
-                               size=slots)
+        stacked = stack_models([cached_canonical_model(m, max_geom_pairs, merge_mesh_pairs)
+                                for m in models], size=slots)
     pad = np.minimum(np.arange(slots), len(models) - 1)
     return World(mjx_models=stacked,
                  qpos_adr=jnp.asarray(np.asarray(qpos_adr)[pad], jnp.int32),
@@ -113,14 +116,15 @@ _WORLDS: OrderedDict = OrderedDict()
 
 
 def cached_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str,
-                 max_geom_pairs: int = -1) -> World:
+                 max_geom_pairs: int = -1, merge_mesh_pairs: bool = False) -> World:
     """`make_world(...)`, kept for the same models (by identity) and settings while they
     live (at most MAX_WORLDS), so repeated calls on the same scenes stack models once."""
-    key = (tuple(id(m) for m in models), backend, int(max_geom_pairs))
+    key = (tuple(id(m) for m in models), backend, int(max_geom_pairs), bool(merge_mesh_pairs))
     if key in _WORLDS:
         _WORLDS.move_to_end(key)
         return _WORLDS[key]
-    world = make_world(models, qpos_adr, dof_adr, backend, max_geom_pairs=max_geom_pairs)
+    world = make_world(models, qpos_adr, dof_adr, backend, max_geom_pairs=max_geom_pairs,
+                       merge_mesh_pairs=merge_mesh_pairs)
     _WORLDS[key] = world
     for m in models:
         weakref.finalize(m, _WORLDS.pop, key, None)

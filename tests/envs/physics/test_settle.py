@@ -242,3 +242,19 @@ def test_mjx_and_c_verdicts_agree_at_full_size():
     mjx_reason, c_reason = (np.asarray(results[b].reason) for b in ("mjx", "c"))
     assert np.mean(mjx_reason == c_reason) >= 0.99, (mjx_reason != c_reason).sum()
     assert np.mean(np.asarray(results["mjx"].valid) == np.asarray(results["c"].valid)) >= 0.99
+
+
+@needs_mjx
+@pytest.mark.timeout(1800)
+@pytest.mark.parametrize("max_geom_pairs", [-1, 2])
+def test_merged_mesh_pairs_agree_with_c(scene, candidates, c_result, max_geom_pairs):
+    """MJX with one collision call per geom-type pair (envs.physics.mjx_merge), with and
+    without MJX's pair culling, gives C's verdicts and positions."""
+    config = settle.SettleConfig(backend="mjx", fast_compile=True, merge_mesh_pairs=True,
+                                 max_geom_pairs=max_geom_pairs)
+    result = settle.settle_placements(scene, candidates, config)
+    np.testing.assert_array_equal(np.asarray(result.reason), EXPECTED)
+    for b in (0, 3, 4):
+        np.testing.assert_allclose(np.asarray(result.positions[b]),
+                                   np.asarray(c_result.positions[b]), atol=2e-3)
+    assert float(result.penetration[1]) > 0.01

@@ -176,3 +176,25 @@ def test_mjx_records_a_control_schedule_like_c(model, rows):
         np.testing.assert_allclose(getattr(out, name), getattr(ref, name), atol=3e-3)
     np.testing.assert_allclose(out.depth, ref.depth, atol=1e-3)
     assert ref.depth.max() > 0  # the pusher touched box a
+
+
+def test_merged_mesh_pairs_form_one_group_per_type_pair():
+    """An 8-object settle model: MJX's 45 collision groups (one per pair of meshes) become
+    one per geom-type pair with the same pairs and contacts; max_geom_pairs then culls."""
+    from mujoco.mjx._src import collision_driver
+
+    from envs.physics import mjx_stack, settle
+    from envs.physics.mjx_import import mjx
+    from envs.world.problems import generate_problem
+    from envs.world.scene import build_scene
+
+    engine = settle._engine(build_scene(generate_problem(0, 8)), settle.SettleConfig())
+    models = [mjx_stack.canonical_model(engine.model, merge_mesh_pairs=m) for m in (False, True)]
+    groups = [collision_driver._geom_groups(m) for m in models]
+    assert len(groups[1]) < len(groups[0]) and len(groups[1]) <= 6
+    pairs = [sorted(p for v in g.values() for p in v) for g in groups]
+    assert pairs[0] == pairs[1]
+    ncon = [mjx.make_data(m)._impl.ncon for m in models]
+    assert ncon[0] == ncon[1]
+    culled = mjx_stack.canonical_model(engine.model, max_geom_pairs=8, merge_mesh_pairs=True)
+    assert mjx.make_data(culled)._impl.ncon < ncon[1]
