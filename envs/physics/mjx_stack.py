@@ -23,7 +23,6 @@ in it (use the MuJoCo model's ids).
 from __future__ import annotations
 
 import dataclasses
-import weakref
 from typing import NamedTuple, Sequence
 
 import jax
@@ -31,7 +30,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs.physics.cache import cached, cached_count
 from envs.physics.mjx_import import mjx
+from envs.physics.mjx_merge import MERGE_NUMERIC
 
 
 class ConvexShape(NamedTuple):
@@ -76,12 +77,19 @@ def pad_convex(convex, shape: ConvexShape = CONVEX_SHAPE):
     )
 
 
-def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE) -> mjx.Model:
+def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE,
+                    max_geom_pairs: int = -1, merge_mesh_pairs: bool = False) -> mjx.Model:
     """mjx.put_model(model) with padded convex meshes and scene-independent metadata.
 
     Args:
       model: a MuJoCo model without height fields.
       shape: padded convex-mesh sizes.
+      max_geom_pairs: > 0: MJX's own broadphase (its `max_geom_pairs` numeric) runs the
+        narrowphase only on this many geom pairs of each pair type (mesh-mesh, capsule-mesh,
+        ...), those whose bounding spheres are closest; every step, so pairs far apart
+        cost nothing. Exact while no more pairs of a type are that close; -1: every pair.
+      merge_mesh_pairs: the mesh pairs of one geom-type pair and condim collide in one
+        MJX call (envs.physics.mjx_merge) instead of one call per pair of meshes.
     Returns:
       an mjx.Model that steps like mjx.put_model(model) and whose static metadata and
       array shapes depend only on the model's layout, not on its mesh shapes.
@@ -106,6 +114,14 @@ def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE) ->
     fixed["names"] = b""  # names (the model's own name differs per scene) stay in mj_model
     # 0 ("not the same frame") is always correct: it only disables a shortcut.
     fixed.update({name: np.zeros_like(getattr(m, name)) for name in _FRAME_FLAG_FIELDS})
+    numerics = {"max_geom_pairs": max_geom_pairs, MERGE_NUMERIC: 1 if merge_mesh_pairs else 0}
+    numerics = {k: v for k, v in numerics.items() if v > 0}
+    if numerics:  # the only names kept: MJX looks these numerics up by name
+        names = [k.encode() + b"\x00" for k in numerics]
+        fixed.update(names=b"".join(names), nnumeric=len(numerics),
+                     numeric_adr=np.arange(len(numerics), dtype=np.int32),
+                     numeric_data=np.array([float(v) for v in numerics.values()]),
+                     name_numericadr=np.cumsum([0] + [len(n) for n in names[:-1]]).astype(np.int32))
     return m.replace(_impl=impl, **fixed)
 
 
@@ -124,22 +140,19 @@ def _same(x, y) -> bool:
     return type(x) is type(y) and x == y
 
 
-_CANONICAL: dict = {}
-
-
-def cached_canonical_model(model: mujoco.MjModel) -> mjx.Model:
-    """`canonical_model(model)`, built on first use and kept while `model` lives (so
-    backends that never run MJX never pay for `mjx.put_model`)."""
-    key = id(model)
-    if key not in _CANONICAL:
-        _CANONICAL[key] = canonical_model(model)
-        weakref.finalize(model, _CANONICAL.pop, key, None)
-    return _CANONICAL[key]
+def cached_canonical_model(model: mujoco.MjModel, max_geom_pairs: int = -1,
+                           merge_mesh_pairs: bool = False) -> mjx.Model:
+    """`canonical_model(model, ...)`, built on first use and kept while `model` lives (in
+    the world runner's cache, envs.physics.cache; backends that never run MJX never pay
+    for `mjx.put_model`)."""
+    key = (int(max_geom_pairs), bool(merge_mesh_pairs))
+    return cached(model, "canonical", key, lambda: canonical_model(
+        model, max_geom_pairs=key[0], merge_mesh_pairs=key[1]))
 
 
 def cached_models() -> int:
     """Number of canonical models held by `cached_canonical_model`."""
-    return len(_CANONICAL)
+    return cached_count("canonical")
 
 
 def layout_difference(a: mjx.Model, b: mjx.Model) -> str | None:

@@ -109,10 +109,18 @@ def test_settle_scenes_matches_one_scene_at_a_time(scene, other_scene, candidate
     assert mjx_stack.cached_models() == held  # the C backend builds no MJX model
     with pytest.raises(ValueError, match="S >= 1 scenes"):
         settle.settle_scenes([scene, other_scene], [candidates], config)
+
+
+def test_settle_scenes_groups_object_counts(scene, candidates, c_result):
+    """Scenes of several object counts are settled one World per count, in order."""
+    config = settle.SettleConfig(backend="c", check_reachability=False)
     three = build_scene(generate_problem(0, 3))
-    with pytest.raises(ValueError, match="layout"):
-        settle.settle_scenes([scene, three], [candidates, three.problem.start_pos[None]],
-                             settle.SettleConfig(backend="mjx"))
+    start = three.problem.start_pos
+    results = settle.settle_scenes([three, scene], [start[None], candidates[:1]], config)
+    alone = settle.settle_placements(three, start[None], config)
+    np.testing.assert_allclose(np.asarray(results[0].positions), np.asarray(alone.positions))
+    assert results[0].positions.shape == (1, 3, 3) and results[1].positions.shape == (1, 2, 3)
+    assert results[1].reason_names() == [c_result.reason_names()[0]]
 
 
 @needs_mjx
@@ -216,3 +224,38 @@ def test_an_object_that_tips_over_is_flagged():
     assert out.reason_names() == ["ok"]
     with pytest.raises(ValueError, match="max_tilt_deg"):
         settle.settle_placements(scene, start[None], dataclasses.replace(config, max_tilt_deg=0))
+
+
+@pytest.mark.gpu
+@pytest.mark.timeout(1800)
+def test_mjx_and_c_verdicts_agree_at_full_size():
+    """8 objects, 1024 random one-object moves (eval.bench_settle's), 200 steps: the same
+    valid/invalid decision and reason on both backends, but for rare borderline
+    candidates (float32 MJX against float64 C, near a threshold)."""
+    from eval.bench_settle import random_candidates
+
+    scene = build_scene(generate_problem(0, 8))
+    cands = random_candidates(scene.problem, 1024, np.random.default_rng(0))
+    results = {}
+    for backend in ("mjx", "c"):
+        config = settle.SettleConfig(backend=backend, max_steps=200, threads=16)
+        results[backend] = settle.settle_placements(scene, cands, config)
+    mjx_reason, c_reason = (np.asarray(results[b].reason) for b in ("mjx", "c"))
+    assert np.mean(mjx_reason == c_reason) >= 0.99, (mjx_reason != c_reason).sum()
+    assert np.mean(np.asarray(results["mjx"].valid) == np.asarray(results["c"].valid)) >= 0.99
+
+
+@needs_mjx
+@pytest.mark.timeout(1800)
+@pytest.mark.parametrize("max_geom_pairs", [-1, 2])
+def test_merged_mesh_pairs_agree_with_c(scene, candidates, c_result, max_geom_pairs):
+    """MJX with one collision call per geom-type pair (envs.physics.mjx_merge), with and
+    without MJX's pair culling, gives C's verdicts and positions."""
+    config = settle.SettleConfig(backend="mjx", fast_compile=True, merge_mesh_pairs=True,
+                                 max_geom_pairs=max_geom_pairs)
+    result = settle.settle_placements(scene, candidates, config)
+    np.testing.assert_array_equal(np.asarray(result.reason), EXPECTED)
+    for b in (0, 3, 4):
+        np.testing.assert_allclose(np.asarray(result.positions[b]),
+                                   np.asarray(c_result.positions[b]), atol=2e-3)
+    assert float(result.penetration[1]) > 0.01
