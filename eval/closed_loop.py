@@ -63,7 +63,8 @@ from eval.metrics import Episode, displacement_stats
 from nerp_jax.horizon import check_horizon_mode, horizon_steps, steps_per_object
 
 EXECUTORS = ("teleport", "panda")
-LEARNED_PLANNERS = ("nerp", "nerp_no_dropout", "nerp_no_selector", "nerp_no_goal_net")
+LEARNED_PLANNERS = ("nerp", "nerp_no_dropout", "nerp_no_selector", "nerp_no_goal_net",
+                    "nerp_paper")
 BASELINE_PLANNERS = ("heuristic", "random")
 PLANNERS = LEARNED_PLANNERS + ("expert",) + BASELINE_PLANNERS
 PAPER_NAMES = {
@@ -74,6 +75,7 @@ PAPER_NAMES = {
     "nerp_no_dropout": "w/o Dropout",
     "nerp_no_selector": "w/o OS h_Phi",
     "nerp_no_goal_net": "w/o GS r_Psi",
+    "nerp_paper": "NeRP, the paper's configuration",
 }
 
 

@@ -21,6 +21,8 @@ ABLATIONS = {
     "nerp_no_dropout": {"use_dropout": False},
     "nerp_no_selector": {"use_selector": False},
     "nerp_no_goal_net": {"use_goal_net": False},
+    # the paper's planner: pi_Omega's proposals only, u_xi's object-only check, no goal snap
+    "nerp_paper": {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0},
 }
 
 
