@@ -43,6 +43,7 @@ class ExpertBench:
     seed: int = 0  # evaluation seed of the problems
     verifier: str = "footprint"  # "footprint" (exact, no physics), "c" or "mjx" (settle)
     experts: cli.Names = ("lookahead", "greedy")  # buffer choices compared
+    storage_samples: int | None = None  # storage spots the expert draws per problem (None: ExpertConfig's)
     out: str = ""  # JSON file for the results ("" : print only)
     progress: bool = True  # show a progress bar per set and expert
 
@@ -154,7 +155,9 @@ def run(args: ExpertBench) -> list[dict]:
     for spec in args.sets:
         problem_list = set_problems(spec, args.problems, args.seed)
         for name in args.experts:
-            stats = measure(problem_list, expert.ExpertConfig(buffer_choice=name),
+            samples = ({} if args.storage_samples is None
+                       else {"num_storage_samples": args.storage_samples})
+            stats = measure(problem_list, expert.ExpertConfig(buffer_choice=name, **samples),
                             args.verifier, args.progress, desc=f"{spec} {name}")
             rows.append(dict(set=spec, expert=name, verifier=args.verifier, **stats))
             fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731

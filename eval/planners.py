@@ -21,16 +21,19 @@ ABLATIONS = {
     "nerp_no_dropout": {"use_dropout": False},
     "nerp_no_selector": {"use_selector": False},
     "nerp_no_goal_net": {"use_goal_net": False},
-    # the paper's planner: pi_Omega's proposals only, u_xi's object-only check, no goal snap
+}
+# Every NeRP variant: Table III's ablations, and the paper's planner (pi_Omega's proposals
+# only, u_xi's object-only check, no goal snap) to set beside today's.
+VARIANTS = ABLATIONS | {
     "nerp_paper": {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0},
 }
 
 
 def planner_config(name: str, base: PlanConfig) -> PlanConfig:
-    """The PlanConfig of a NeRP variant (`ABLATIONS` key) on top of `base`."""
-    if name not in ABLATIONS:
-        raise ValueError(f"unknown NeRP variant {name!r}; expected one of {tuple(ABLATIONS)}")
-    return dataclasses.replace(base, **ABLATIONS[name])
+    """The PlanConfig of a NeRP variant (`VARIANTS` key) on top of `base`."""
+    if name not in VARIANTS:
+        raise ValueError(f"unknown NeRP variant {name!r}; expected one of {tuple(VARIANTS)}")
+    return dataclasses.replace(base, **VARIANTS[name])
 
 
 def check_retry_pair_factor(factor) -> None:
@@ -49,7 +52,7 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
     check_retry_pair_factor(retry_pair_factor)
 
     def build(search: PlanConfig):
-        if name in ABLATIONS:
+        if name in VARIANTS:
             config = planner_config(name, search)
             return lambda cur, tgt, keys, hor, avoid=None: plan_batch(
                 params, cur, tgt, keys, config, hor, avoid)

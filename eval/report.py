@@ -449,6 +449,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "bench-settle": CopyTable("bench_settle"),
     "bench-observe": CopyTable("bench_observe_cpu"),
     "executor-grip": CopyTable("executor_grip_cpu"),
+    "expert-suites": CopyTable("expert_suites_cpu"),
 }
 
 

@@ -55,11 +55,10 @@ def _read_episodes(path: Path) -> list[dict]:
 def blow_ups(monkeypatch):
     """Makes every placement of problem 0 blow up (NaN state) and every placement of
     problem 1 fall off the table; problems are told apart by their start positions."""
-    real = settle.settle_placements
+    real, real_scenes = settle.settle_placements, settle.settle_scenes
     starts = {}  # problem index -> start positions
 
-    def broken(scene, positions, config, moved=None, current_positions=None):
-        out = real(scene, positions, config, moved=moved, current_positions=current_positions)
+    def tamper(out, positions, current_positions):
         here = np.asarray(current_positions if current_positions is not None else positions[0])
         for index, reason in ((0, NAN), (1, FELL)):
             if index in starts and np.allclose(here, starts[index]):
@@ -74,9 +73,20 @@ def blow_ups(monkeypatch):
                        if f.name not in ("positions", "valid", "reason")})
         return out
 
+    def broken(scene, positions, config, moved=None, current_positions=None):
+        out = real(scene, positions, config, moved=moved, current_positions=current_positions)
+        return tamper(out, positions, current_positions)
+
+    def broken_scenes(scenes, positions, config, moved=None, current_positions=None):
+        outs = real_scenes(scenes, positions, config, moved=moved,
+                           current_positions=current_positions)
+        current = [None] * len(outs) if current_positions is None else current_positions
+        return [tamper(o, p, c) for o, p, c in zip(outs, positions, current)]
+
     for index, problem in enumerate(suites.make_problems(0, 2, 3)):
         starts[index] = np.asarray(problem.start_pos)
     monkeypatch.setattr(settle, "settle_placements", broken)
+    monkeypatch.setattr(settle, "settle_scenes", broken_scenes)
     return starts
 
 

@@ -44,7 +44,15 @@ class _CountingBar:
 
 
 def _comparable(episodes):
-    return [dataclasses.replace(e, plan_time_s=0.0) for e in episodes]
+    """Episodes without wall-clock time, distances rounded to 1e-6 m: with the batched
+    verification, a problem's final positions differ with the plan batch at float32
+    rounding (<= 6e-8 m seen); steps, moves, events and failures must be equal."""
+    def rounded(value):
+        return None if value is None else round(value, 6)
+
+    return [dataclasses.replace(e, plan_time_s=0.0,
+                                max_displacement_m=rounded(e.max_displacement_m),
+                                final_error_m=rounded(e.final_error_m)) for e in episodes]
 
 
 def test_plan_rows_are_the_next_power_of_two_up_to_the_batch():

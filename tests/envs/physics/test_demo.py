@@ -35,6 +35,6 @@ def test_free_spot_is_free_and_on_table():
     assert np.linalg.norm(spot[:2] - problem.start_pos[1, :2]) > 0.03
     two = generate_problem(1, 2)
     one = dataclasses.replace(two, shapes=two.shapes[:1], start_pos=two.start_pos[:1],
-                              goal_pos=two.goal_pos[:1], yaw=two.yaw[:1])
+                              goal_pos=two.goal_pos[:1], yaw=two.yaw[:1], groups=two.groups[:1])
     with pytest.raises(ValueError, match="at least 2"):
         demo.demo_candidates(one, np.random.default_rng(0))
