@@ -62,20 +62,18 @@ class ExpertBench:
 def parse_set(spec: str) -> tuple[str, int, tuple[float, float] | None]:
     """(kind, objects, table depth x width or None) of a set spec; ValueError if malformed."""
     parts = spec.split(":")
-    try:
-        if parts[0] in SUITES and len(parts) == 2:
-            objects = int(parts[1])
-            low, high = SUITES[parts[0]].object_range
-            if not low <= objects <= high:
-                raise ValueError(f"problem set {spec!r}: suite {parts[0]} has {low}-{high} "
-                                 f"objects")
-            return parts[0], objects, None
-        if parts[0] == "table" and len(parts) == 3:
+    if len(parts) == 2 and parts[0] in SUITES and parts[1].isdigit():
+        objects = int(parts[1])
+        low, high = SUITES[parts[0]].object_range
+        if not low <= objects <= high:
+            raise ValueError(f"problem set {spec!r}: suite {parts[0]} has {low}-{high} objects")
+        return parts[0], objects, None
+    if len(parts) == 3 and parts[0] == "table":
+        try:
             depth, width = (float(v) for v in parts[2].split("x"))
             return "table", int(parts[1]), (depth, width)
-    except ValueError as err:
-        if "suite" in str(err):
-            raise
+        except ValueError:
+            pass
     raise ValueError(f"problem set {spec!r} is not SUITE:N (SUITE one of {tuple(SUITES)}) or "
                      f"table:N:DEPTHxWIDTH")
 
@@ -152,11 +150,11 @@ def run(args: ExpertBench) -> list[dict]:
     header = (f"{'set':>20} {'expert':>10} {'success':>8} {'steps/bound':>12} {'worst':>6} "
               f"{'optimal':>8} {'s/problem':>10} {'free buffer':>12}")
     print(header, flush=True)
+    samples = ({} if args.storage_samples is None
+               else {"num_storage_samples": args.storage_samples})
     for spec in args.sets:
         problem_list = set_problems(spec, args.problems, args.seed)
         for name in args.experts:
-            samples = ({} if args.storage_samples is None
-                       else {"num_storage_samples": args.storage_samples})
             stats = measure(problem_list, expert.ExpertConfig(buffer_choice=name, **samples),
                             args.verifier, args.progress, desc=f"{spec} {name}")
             rows.append(dict(set=spec, expert=name, verifier=args.verifier, **stats))
