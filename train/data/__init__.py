@@ -76,6 +76,7 @@ import dataclasses
 import functools
 import json
 import os
+import re
 from typing import Annotated, Callable
 
 import jax
@@ -291,6 +292,7 @@ class DemoConfig:
     max_objects: int = 0  # padded slots N of the stored arrays (0: num_objects)
     points_store: int = 64  # points kept per object cloud on disk (of the camera's P)
     keep_failed: bool = False  # also store the moves of problems the expert failed
+    mix: str = ""  # weighted suite mixture "SUITE:LOW-HIGH:WEIGHT,..." or "suites" (MIXTURES); overrides suite and the object counts
     backend: Annotated[str, cli.flag("--physics")] = "auto"  # settle physics: "auto" (MJX on a GPU/TPU, else C), "c" (C MuJoCo) or "mjx" (batched)
     observer: str = "c"  # camera: "c" (camera.observe_c, no per-scene jit) or "mjx" (observe)
     expert: ExpertConfig = dataclasses.field(default_factory=ExpertConfig)  # the expert
@@ -309,22 +311,108 @@ class DemoConfig:
                              f"got {self.min_objects}, {self.num_objects}")
         if self.points_store < 1:
             raise ValueError(f"points_store must be positive, got {self.points_store}")
-        suite = suites.get_suite(self.suite)
-        for n in {self.num_objects, self.min_objects or self.num_objects}:
-            suite.check_objects(n)
+        if self.mix:
+            if self.suite != "paper":
+                raise ValueError(f"mix {self.mix!r} draws the suites itself; leave suite at "
+                                 f"'paper', got {self.suite!r}")
+            most = max(entry.high for entry in self.mixture)
+            if self.max_objects and self.max_objects < most:
+                raise ValueError(f"max_objects {self.max_objects} is smaller than the "
+                                 f"mixture's {most} objects")
+        else:
+            suite = suites.get_suite(self.suite)
+            for n in {self.num_objects, self.min_objects or self.num_objects}:
+                suite.check_objects(n)
         check_physics(self.backend, "backend (--physics)")
         if self.observer not in ("c", "mjx"):
             raise ValueError(f"observer must be 'c' or 'mjx', got {self.observer!r}")
 
     @property
+    def mixture(self) -> tuple["MixEntry", ...]:
+        """The parsed `mix` (empty without one)."""
+        return parse_mix(self.mix) if self.mix else ()
+
+    @property
     def slots(self) -> int:
         """N, padded object slots of the stored arrays."""
+        if self.mix:
+            return self.max_objects or max(entry.high for entry in self.mixture)
         return self.max_objects or self.num_objects
 
+    def suite_of(self, index: int) -> str:
+        """The suite of problem `index`: `suite`, or drawn from the mixture."""
+        return draw_from_mix(self.mixture, self.seed, index)[0] if self.mix else self.suite
+
     def objects_of(self, index: int) -> int:
-        """Objects in problem `index`: num_objects, or min..num_objects in turn."""
+        """Objects in problem `index`: num_objects, min..num_objects in turn, or drawn
+        from the mixture."""
+        if self.mix:
+            return draw_from_mix(self.mixture, self.seed, index)[1]
         return objects_in_problem(index, self.min_objects or self.num_objects,
                                   self.num_objects)
+
+
+@dataclasses.dataclass(frozen=True)
+class MixEntry:
+    """One suite of a demonstration mixture: problems of `low..high` objects (uniform),
+    drawn with probability proportional to `weight`."""
+
+    suite: str  # a name of envs.world.suites.SUITES
+    low: int  # fewest objects
+    high: int  # most objects
+    weight: float  # relative share of problems (> 0)
+
+
+# Named mixtures for `DemoConfig.mix`. "suites": every suite of envs.world.suites over
+# its training range, the packed and small tables weighted up because they separate
+# planners (issue: NeRP trained on every suite).
+MIXTURES = {
+    "suites": "paper:4-8:3,small:2-3:2,dense:5-10:3,crowd:10-16:1,lookalike:4-8:1",
+}
+
+_MIX_ENTRY = re.compile(r"^([a-z_]+):(\d+)(?:-(\d+))?:([0-9.eE+-]+)$")
+
+
+def parse_mix(text: str) -> tuple[MixEntry, ...]:
+    """Parses "SUITE:LOW-HIGH:WEIGHT,..." (or "SUITE:N:WEIGHT", or a name of MIXTURES).
+
+    Raises ValueError naming the entry for an unknown suite, an object count outside the
+    suite's range, a malformed entry or weights that are negative, not finite or do not
+    sum to a positive number.
+    """
+    spec = MIXTURES.get(text, text)
+    entries = []
+    for part in (p.strip() for p in spec.split(",")):
+        match = _MIX_ENTRY.match(part)
+        if not match:
+            raise ValueError(f"mix entry {part!r} is not SUITE:LOW-HIGH:WEIGHT (named "
+                             f"mixtures: {', '.join(MIXTURES)})")
+        name, low, high, weight = match.groups()
+        low, high = int(low), int(high or low)
+        try:
+            suite = suites.get_suite(name)
+            for n in (low, high):
+                suite.check_objects(n)
+        except ValueError as err:
+            raise ValueError(f"mix entry {part!r}: {err}") from None
+        if low > high:
+            raise ValueError(f"mix entry {part!r}: {low} objects is more than {high}")
+        weight = float(weight)
+        if not np.isfinite(weight) or weight < 0:
+            raise ValueError(f"mix entry {part!r}: weight must be finite and >= 0")
+        entries.append(MixEntry(name, low, high, weight))
+    if sum(e.weight for e in entries) <= 0:
+        raise ValueError(f"mix {text!r}: the weights must sum to a positive number")
+    return tuple(entries)
+
+
+def draw_from_mix(mixture: tuple[MixEntry, ...], seed: int, index: int) -> tuple[str, int]:
+    """(suite, objects) of problem `index`, drawn from the mixture with a generator
+    seeded by (seed, index) alone, so any problem (and shard) can be redrawn."""
+    rng = np.random.default_rng([seed, index, 0x313])
+    weights = np.array([e.weight for e in mixture])
+    entry = mixture[int(rng.choice(len(mixture), p=weights / weights.sum()))]
+    return entry.suite, int(rng.integers(entry.low, entry.high + 1))
 
 
 def objects_in_problem(index: int, low: int, high: int) -> int:
@@ -347,13 +435,13 @@ def _observe(scene, positions, key, rng, config: DemoConfig):
 
 def _demo_scene(config: DemoConfig, index: int):
     """Problem `index` of the dataset (of `config.suite`) and its scene."""
-    seed = config.seed + index
-    if config.suite == "paper":
+    seed, suite = config.seed + index, config.suite_of(index)
+    if suite == "paper":
         problem = problems.generate_problem(seed, config.objects_of(index), config.split,
                                             config.problem)
     else:
-        problem = suites.get_suite(config.suite).generate(seed, config.objects_of(index),
-                                                          config.split)
+        problem = suites.get_suite(suite).generate(seed, config.objects_of(index),
+                                                   config.split)
     return problem, scene_lib.build_scene(problem)
 
 
@@ -429,14 +517,29 @@ def demo_arrays(config: DemoConfig, index: int, problem, scene, result
         "problem_success": np.array([result.success]),
         "problem_num_steps": np.array([steps], np.int32),
         "problem_optimal_length": np.array([plan_length.optimal_plan_length(problem)], np.int32),
+        "problem_suite": np.array([SUITE_IDS[config.suite_of(index)]], np.int32),
     }
+
+
+# `problem_suite` of a shard: the index of the problem's suite in envs.world.suites.SUITES.
+SUITE_IDS = {name: k for k, name in enumerate(suites.SUITES)}
 
 
 def summarize_demos(arrays: dict[str, np.ndarray]) -> dict:
     """Expert statistics of a demonstration dataset (for meta.json)."""
     ok = arrays["problem_success"]
     steps, optimal = arrays["problem_num_steps"], arrays["problem_optimal_length"]
+    per_suite = {}
+    if "problem_suite" in arrays:
+        for name, k in SUITE_IDS.items():
+            rows = arrays["problem_suite"] == k
+            if rows.any():
+                per_suite[name] = {"num_problems": int(rows.sum()),
+                                   "expert_success_rate": float(np.mean(ok[rows])),
+                                   "unsolved": int((~ok[rows]).sum())}
     return {"num_problems": int(len(ok)), "expert_success_rate": float(np.mean(ok)),
+            "unsolved_problems": int((~ok).sum()),  # their moves are stored only with keep_failed
+            "per_suite": per_suite,
             "expert_mean_steps": float(np.mean(steps[ok])) if ok.any() else None,
             "expert_std_steps": float(np.std(steps[ok])) if ok.any() else None,
             "mean_optimal_length": float(np.mean(optimal)),
