@@ -86,6 +86,7 @@ class TrainConfig:
     tasks: cli.Names = ("core", "collision")  # which tasks to train, in this order
     export_dtype: str = "bfloat16"  # dtype of the exported model's stored arrays (float32 or bfloat16)
     init_model: str = ""  # exported model whose nets stand in for tasks never trained in run_dir ("": random init)
+    finetune: bool = False  # the trained tasks also start from init_model's nets (fine-tuning) instead of a random init
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)  # network sizes
     data: DataConfig = dataclasses.field(default_factory=DataConfig)  # datasets
     optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)  # optimiser of both tasks
@@ -113,6 +114,8 @@ RESUMABLE_FIELDS = frozenset(
 
 def validate(config: TrainConfig) -> TrainConfig:
     """Raises ValueError naming the first bad field of `config`; returns it unchanged."""
+    if config.finetune and not config.init_model:
+        raise ValueError("finetune starts from init_model's nets: give --init-model")
     for name in ("core", "collision"):
         loop = getattr(config, name)
         for field in ("epochs", "batch_size", "log_every", "checkpoint_every",

@@ -183,7 +183,8 @@ def run(config: TrainConfig, mesh=None) -> dict:
                                config.seed) if name == "core" else
                 loop.collision_task(config.model, config.loss, loop_config.eval_batch_size))
         began = time.perf_counter()
-        result = loop.fit(task, initial[name], train_data, val_data, loop=loop_config,
+        start = stand_in[name] if config.finetune else initial[name]
+        result = loop.fit(task, start, train_data, val_data, loop=loop_config,
                           optim=config.optim, seed=config.seed, directory=directory,
                           model_config=config.model, mesh=mesh, progress=config.progress,
                           extra_val=extra_val)
@@ -191,6 +192,7 @@ def run(config: TrainConfig, mesh=None) -> dict:
         epochs = result.epoch_seconds
         summary["tasks"][name] = {
             "trained_in_this_call": True, "has_trained_params": result.best_step is not None,
+            **({"finetuned_from": config.init_model} if config.finetune else {}),
             "num_train": len(next(iter(train_data.values()))),
             "num_val": len(next(iter(val_data.values()))),
             **{f"num_val_{k}": len(v["collides"]) for k, v in extra_val.items()},

@@ -363,11 +363,12 @@ class MixEntry:
     weight: float  # relative share of problems (> 0)
 
 
-# Named mixtures for `DemoConfig.mix`. "suites": every suite of envs.world.suites over
-# its training range, the packed and small tables weighted up because they separate
-# planners (issue: NeRP trained on every suite).
+# Named mixtures for `DemoConfig.mix`. "suites": every suite of envs.world.suites, the
+# packed and small tables weighted up because they separate planners. Crowds stop at 12
+# objects, the networks' default padding (ModelConfig.max_objects): f_Theta's triples grow
+# as N^3, so 16 slots would make every training sample cost about 2.5x the 12-slot one.
 MIXTURES = {
-    "suites": "paper:4-8:3,small:2-3:2,dense:5-10:3,crowd:10-16:1,lookalike:4-8:1",
+    "suites": "paper:4-8:3,small:2-3:2,dense:5-10:3,crowd:10-12:1,lookalike:4-8:1",
 }
 
 _MIX_ENTRY = re.compile(r"^([a-z_]+):(\d+)(?:-(\d+))?:([0-9.eE+-]+)$")
