@@ -19,6 +19,7 @@ whenever some object must be parked).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import time
 
@@ -44,6 +45,7 @@ class ExpertBench:
     verifier: str = "footprint"  # "footprint" (exact, no physics), "c" or "mjx" (settle)
     experts: cli.Names = ("lookahead", "greedy")  # buffer choices compared
     storage_samples: int | None = None  # storage spots the expert draws per problem (None: ExpertConfig's)
+    spot_layouts: cli.Names = ("uniform",)  # storage spot layouts compared (ExpertConfig.spot_layout)
     out: str = ""  # JSON file for the results ("" : print only)
     progress: bool = True  # show a progress bar per set and expert
 
@@ -57,6 +59,10 @@ class ExpertBench:
                 raise ValueError(f"unknown expert {name!r}; choose from {expert.BUFFER_CHOICES}")
         for spec in self.sets:
             parse_set(spec)
+        for layout in self.spot_layouts:
+            if layout not in buffers.SPOT_LAYOUTS:
+                raise ValueError(f"unknown spot layout {layout!r}; choose from "
+                                 f"{buffers.SPOT_LAYOUTS}")
 
 
 def parse_set(spec: str) -> tuple[str, int, tuple[float, float] | None]:
@@ -147,19 +153,22 @@ def run(args: ExpertBench) -> list[dict]:
     """Measures every (set, expert); prints a table and returns its rows."""
     rows = []
     print(f"verifier: {args.verifier}, {args.problems} problems per set, seed {args.seed}")
-    header = (f"{'set':>20} {'expert':>10} {'success':>8} {'steps/bound':>12} {'worst':>6} "
+    header = (f"{'set':>20} {'expert':>18} {'success':>8} {'steps/bound':>12} {'worst':>6} "
               f"{'optimal':>8} {'s/problem':>10} {'free buffer':>12}")
     print(header, flush=True)
     samples = ({} if args.storage_samples is None
                else {"num_storage_samples": args.storage_samples})
     for spec in args.sets:
         problem_list = set_problems(spec, args.problems, args.seed)
-        for name in args.experts:
-            stats = measure(problem_list, expert.ExpertConfig(buffer_choice=name, **samples),
-                            args.verifier, args.progress, desc=f"{spec} {name}")
-            rows.append(dict(set=spec, expert=name, verifier=args.verifier, **stats))
+        for name, layout in itertools.product(args.experts, args.spot_layouts):
+            config = expert.ExpertConfig(buffer_choice=name, spot_layout=layout, **samples)
+            label = name if len(args.spot_layouts) == 1 else f"{name} {layout}"
+            stats = measure(problem_list, config, args.verifier, args.progress,
+                            desc=f"{spec} {label}")
+            rows.append(dict(set=spec, expert=name, spot_layout=layout,
+                             verifier=args.verifier, **stats))
             fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
-            print(f"{spec:>20} {name:>10} {stats['success']:>8.2f} "
+            print(f"{spec:>20} {label:>18} {stats['success']:>8.2f} "
                   f"{fmt(stats['steps_over_bound'], '.3f'):>12} "
                   f"{fmt(stats['worst_steps_over_bound'], '.2f'):>6} "
                   f"{fmt(stats['optimal'], '.2f'):>8} "

@@ -62,10 +62,32 @@ class BufferMove:
     expanded: int
 
 
-def sample_spots(problem: Problem, rng: np.random.Generator, count: int) -> np.ndarray:
-    """f64[count,3] spots uniform over the table top (z = table height)."""
-    xy = problem.table_center + rng.uniform(-1.0, 1.0, (count, 2)) * problem.table_half_extents
-    return np.concatenate([xy, np.full((count, 1), problem.table_height)], axis=1)
+SPOT_LAYOUTS = ("lattice", "uniform")
+
+
+def sample_spots(problem: Problem, rng: np.random.Generator, count: int,
+                 layout: str = "uniform") -> np.ndarray:
+    """f64[K,3] candidate spots on the table top (z = table height), in random order.
+
+    layout "uniform": K = count spots drawn uniformly. "lattice": the points of a square
+    lattice over the table (about `count` of them, K <= count, at a random offset), so
+    that every free patch wider than the lattice step holds a spot: a uniform draw leaves
+    gaps of that size on about e^-1 of the cells it should cover.
+    """
+    half, center = problem.table_half_extents, problem.table_center
+    if layout == "uniform":
+        xy = center + rng.uniform(-1.0, 1.0, (count, 2)) * half
+    elif layout == "lattice":
+        step = np.sqrt(4.0 * half[0] * half[1] / count)
+        cells = np.maximum(np.floor(2.0 * half / step).astype(int), 1)
+        offset = rng.uniform(0.0, 1.0, 2)
+        axes = [(np.arange(c) + offset[d]) * (2.0 * half[d] / c) - half[d]
+                for d, c in enumerate(cells)]
+        xy = center + np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 2)
+        xy = xy[rng.permutation(len(xy))]
+    else:
+        raise ValueError(f"unknown spot layout {layout!r}; choose from {SPOT_LAYOUTS}")
+    return np.concatenate([xy, np.full((len(xy), 1), problem.table_height)], axis=1)
 
 
 def feasible_spots(problem: Problem, geometry: FootprintGeometry, positions: np.ndarray,

@@ -69,6 +69,7 @@ class ExpertConfig:
     goal_tolerance: float = 0.005  # an object is at its goal within this distance (paper: 5 mm)
     max_steps_per_object: int = 2  # step limit = this x n (paper: same limit as NeRP, 2 N)
     num_storage_samples: int = 1024  # storage spots drawn at once (lookahead: once per problem)
+    spot_layout: str = "uniform"  # storage spots: "uniform" draws or a "lattice" over the table (buffers.sample_spots)
     settle_batch: int = 8  # candidate placements verified per settle call
     max_settle_batches: int = 4  # settle calls per storage move before it counts as failed
     storage_clearance: float = 0.01  # least footprint gap of a storage spot to other objects
@@ -97,6 +98,9 @@ class ExpertConfig:
         if not 0.0 <= self.storage_reach[0] < self.storage_reach[1]:
             raise ValueError(f"ExpertConfig.storage_reach must be 0 <= lo < hi, got "
                              f"{self.storage_reach}")
+        if self.spot_layout not in buffers.SPOT_LAYOUTS:
+            raise ValueError(f"ExpertConfig.spot_layout must be one of {buffers.SPOT_LAYOUTS}, "
+                             f"got {self.spot_layout!r}")
         if self.buffer_choice not in BUFFER_CHOICES:
             raise ValueError(f"ExpertConfig.buffer_choice must be one of {BUFFER_CHOICES}, "
                              f"got {self.buffer_choice!r}")
@@ -165,7 +169,8 @@ def storage_candidates(problem: Problem, positions: np.ndarray, j: int,
     `geometry` (the problem's FootprintGeometry) is built when None.
     """
     geometry = FootprintGeometry(problem) if geometry is None else geometry
-    samples = buffers.sample_spots(problem, rng, config.num_storage_samples)
+    samples = buffers.sample_spots(problem, rng, config.num_storage_samples,
+                                    config.spot_layout)
     spots, _ = buffers.feasible_spots(problem, geometry, positions, j, samples, config)
     if config.avoid_goals and len(spots):
         pending = ~at_goal(problem, positions, config.goal_tolerance)
@@ -234,7 +239,8 @@ def expert_steps(problem: Problem, config: ExpertConfig, rng: np.random.Generato
     n = problem.num_objects
     lookahead = config.buffer_choice == "lookahead" and config.prefer_free_goals
     geometry = FootprintGeometry(problem)
-    samples = buffers.sample_spots(problem, rng, config.num_storage_samples) if lookahead \
+    samples = buffers.sample_spots(problem, rng, config.num_storage_samples,
+                                    config.spot_layout) if lookahead \
         else None  # the lookahead's candidate spots, fixed for the problem
     trajectory, moved, to_goal, reached, options, failed = [current], [], [], [], [], 0
     rejected: set[int] = set()  # objects whose move failed in the current state

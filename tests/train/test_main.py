@@ -146,3 +146,30 @@ def test_init_model_stands_in_for_an_untrained_task(finished_run, tmp_path):
     other = dataclasses.replace(config.model, hidden=config.model.hidden * 2)
     with pytest.raises(ValueError, match="another model config"):
         main.run(dataclasses.replace(core_only, run_dir=str(tmp_path / "other"), model=other))
+
+
+def test_finetune_needs_an_init_model():
+    with pytest.raises(ValueError, match="finetune"):
+        config_lib.validate(dataclasses.replace(TrainConfig(), finetune=True))
+
+
+@pytest.mark.slow
+def test_finetune_starts_the_trained_task_from_the_init_model(finished_run, tmp_path,
+                                                              monkeypatch):
+    config, _ = finished_run
+    shipped = str(Path(config.run_dir) / main.MODEL_DIR)
+    old, _ = checkpoint.load_model(shipped, config.model)
+    from train import loop
+
+    starts = []
+    original = loop.fit
+    monkeypatch.setattr(loop, "fit", lambda task, params, *a, **k: (
+        starts.append(params), original(task, params, *a, **k))[1])
+    tuned = dataclasses.replace(config, run_dir=str(tmp_path / "tuned"), tasks=("core",),
+                                init_model=shipped, finetune=True,
+                                core=dataclasses.replace(config.core, epochs=1))
+    summary = main.run(tuned)
+    assert summary["tasks"]["core"]["finetuned_from"] == shipped
+    for a, b in zip(jax.tree_util.tree_leaves(starts[0]),
+                    jax.tree_util.tree_leaves(old["core"])):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b, np.float32))

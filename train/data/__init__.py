@@ -303,10 +303,11 @@ class DemoConfig:
     def __post_init__(self):
         if self.split not in ("train", "test"):
             raise ValueError(f"split must be 'train' or 'test', got {self.split!r}")
-        if self.num_objects < 2 or (self.max_objects and self.max_objects < self.num_objects):
+        if not self.mix and (self.num_objects < 2 or (self.max_objects and
+                                                      self.max_objects < self.num_objects)):
             raise ValueError(f"need num_objects >= 2 and max_objects (0 or >= num_objects), "
                              f"got {self.num_objects}, {self.max_objects}")
-        if self.min_objects and not 2 <= self.min_objects <= self.num_objects:
+        if not self.mix and self.min_objects and not 2 <= self.min_objects <= self.num_objects:
             raise ValueError(f"need 2 <= min_objects <= num_objects (or min_objects 0), "
                              f"got {self.min_objects}, {self.num_objects}")
         if self.points_store < 1:
@@ -371,7 +372,7 @@ MIXTURES = {
     "suites": "paper:4-8:3,small:2-3:2,dense:5-10:3,crowd:10-12:1,lookalike:4-8:1",
 }
 
-_MIX_ENTRY = re.compile(r"^([a-z_]+):(\d+)(?:-(\d+))?:([0-9.eE+-]+)$")
+_MIX_ENTRY = re.compile(r"^([a-z_]+):(\d+)(?:-(\d+))?:([^:,]+)$")
 
 
 def parse_mix(text: str) -> tuple[MixEntry, ...]:
@@ -398,7 +399,10 @@ def parse_mix(text: str) -> tuple[MixEntry, ...]:
             raise ValueError(f"mix entry {part!r}: {err}") from None
         if low > high:
             raise ValueError(f"mix entry {part!r}: {low} objects is more than {high}")
-        weight = float(weight)
+        try:
+            weight = float(weight)
+        except ValueError:
+            weight = float("nan")
         if not np.isfinite(weight) or weight < 0:
             raise ValueError(f"mix entry {part!r}: weight must be finite and >= 0")
         entries.append(MixEntry(name, low, high, weight))
