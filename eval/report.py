@@ -15,7 +15,9 @@ A results file is one JSON object of one of three kinds:
                   metrics.summarize output}, ...}; a run's summary.json can be copied in as
                   it is (the date and command are then "not recorded" until added);
   bench_collision {"results": [...]}, the records `eval.bench_collision --out` writes;
-  table           {"columns": [...], "rows": [[...], ...]}: a benchmark table as printed.
+  table           {"columns": [...], "rows": [[...], ...]}: a benchmark table as printed;
+                  the card files of `eval.bench_all` (card*.json) are tables that also
+                  carry `status` ("ok", "failed", "timed out", "skipped") and `error`.
 Every kind may carry `measured_on` (YYYY-MM-DD), `device`, `command`, `commit` and
 `source` (where transcribed numbers came from, or "measured ..." for numbers a run printed;
 absent for a run's own output).
@@ -370,6 +372,40 @@ class CollisionTable:
         header = ["pairs", "preset", "count", "colliding", "within 5 mm", "accuracy",
                   "precision", "recall", "accuracy within 5 mm / farther"]
         return markdown_table(header, body) + "\n\n" + sources_line([f])
+
+
+@dataclasses.dataclass(frozen=True)
+class CardTable:
+    """A table of `eval.bench_all`'s card: a results file of kind "table" that may not
+    exist yet (no run has written it); a part that did not finish says so below it."""
+
+    file: str  # results file name without .json
+
+    def files(self) -> tuple[str, ...]:
+        """Results files it needs: none (an absent card file renders as not measured)."""
+        return ()
+
+    def render(self, files: Mapping[str, ResultFile]) -> str:
+        """The Markdown table, its status and its source line, or a line saying that no
+        run has written the file."""
+        path = f"{RESULTS_DIR.as_posix()}/{self.file}.json"
+        if self.file not in files:
+            return f"Not measured yet: `python -m eval.bench_all` writes `{path}`."
+        f = _file_of_kind(files, self.file, "table")
+        lines = []
+        if f.data.get("card"):
+            lines.append(f"Card: **{f.data['card']}** ({f.device}), {f.measured_on}, "
+                         f"{f.data.get('size', 'full')} size, budget "
+                         f"{_trim(float(f.data.get('budget_s', 0)), 0)} s.\n")
+        rows = [[cell.replace("|", "\\|") for cell in row] for row in f.data["rows"]]
+        lines.append(markdown_table(f.data["columns"], rows))
+        status = f.data.get("status", "ok")
+        if status != "ok":
+            error = " ".join(str(f.data.get("error", "")).split())
+            lines.append(f"\nPart {status}" + (f": {error}" if error else "") + ".")
+        elif f.data.get("size") == "smoke" and not f.data.get("card"):
+            lines.append("\nSmoke size (tiny batches and problem counts), not the card's.")
+        return "\n".join(lines) + "\n\n" + sources_line([f])
 
 
 def _optional_percent(value) -> str:

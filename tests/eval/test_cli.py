@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from envs import cli
-from eval import bench_collision, bench_executor, bench_first_call, bench_networks
+from eval import bench_all, bench_collision, bench_executor, bench_first_call, bench_networks
 from eval import bench_observe, bench_plan, bench_settle, rollout
 from eval.evaluate import EvalConfig
 from tests.cli_checks import (assert_exits_with_error, assert_help_lists_every_field,
@@ -15,6 +15,8 @@ from tests.cli_checks import (assert_exits_with_error, assert_help_lists_every_f
 
 # (parse, config type, the flags a command line needs) of each bench
 BENCHES = {
+    "bench_all": (lambda argv: cli.parse(bench_all.CardConfig, argv, "a"), bench_all.CardConfig,
+                  {}),
     "bench_collision": (bench_collision.parse_args, bench_collision.CollisionBench,
                         {"data": ("d",)}),
     "bench_executor": (bench_executor.parse_args, bench_executor.ExecutorBench, {}),

@@ -1,0 +1,132 @@
+"""eval.bench_all: the card's parts run in processes of their own within the budget, and
+every part ends as a whole JSON file that eval.report renders: ok, failed (with its
+error), timed out (with its rows) or skipped."""
+
+from __future__ import annotations
+
+import json
+import stat
+
+import pytest
+
+from envs import cli
+from eval import bench_all, card_parts, report
+from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
+
+
+def _parse(argv):
+    return cli.parse(bench_all.CardConfig, argv, prog="python -m eval.bench_all")
+
+
+def test_flags_defaults_and_bad_part_names(capsys, monkeypatch):
+    assert _parse([]) == bench_all.CardConfig()
+    assert _parse(["--parts", "settle,plan", "--budget-s", "60"]).parts == ("settle", "plan")
+    assert_help_lists_every_field(_parse, bench_all.CardConfig(), capsys, monkeypatch)
+    assert_exits_with_error(bench_all.main, ["--parts", "plan,sttle"], capsys,
+                            "unknown parts 'sttle'; the parts are plan, settle, demos")
+    assert_exits_with_error(bench_all.main, ["--parts", "plan,plan"], capsys, "at most once")
+    assert_exits_with_error(bench_all.main, ["--smoke", "--full"], capsys, "exclude each other")
+    assert_exits_with_error(bench_all.main, ["--budget-s", "0"], capsys, "budget_s")
+    config = bench_all.CardConfig(settle_batches=(7,))
+    assert bench_all.config_from_json(bench_all.config_to_json(config)) == config
+    assert config.sized(True).settle_batches == bench_all.SMOKE_SIZES["settle_batches"]
+
+
+def test_limits_share_what_is_left():
+    shares = bench_all.SHARES["full"]
+    need, limit = bench_all.plan_limits(540.0, bench_all.PARTS, "full")
+    assert need == 60 and limit == pytest.approx(540 * shares["plan"] / sum(shares.values()))
+    assert bench_all.plan_limits(540.0, ("gpu_tests",), "full")[1] == 540 - bench_all.STOP_GRACE_S
+    need, limit = bench_all.plan_limits(70.0, ("settle", "demos"), "full")
+    assert limit == need == 60  # its minimum, though its share is less
+    need, limit = bench_all.plan_limits(20.0, ("settle",), "full")
+    assert limit < need  # skipped
+
+
+def test_write_json_is_whole_and_plain(tmp_path):
+    path = tmp_path / "card_x.json"
+    bench_all.write_json(path, {"a": float("nan"), "b": (1, 2)})
+    assert json.loads(path.read_text()) == {"a": None, "b": [1, 2]}
+    assert list(tmp_path.iterdir()) == [path]  # no temporary file left
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
+
+
+def test_pytest_summary_and_progress_are_parsed():
+    done = card_parts.parse_pytest(["..F.s [100%]", "FAILED tests/a.py::test_b - boom",
+                                    "3 passed, 1 failed, 1 skipped, 520 deselected in 12.5s"])
+    assert (done["passed"], done["failed"], done["skipped"], done["deselected"]) == (3, 1, 1, 520)
+    assert done["finished"] and done["seconds"] == 12.5
+    assert done["failed_tests"] == ["tests/a.py::test_b"]
+    cut = card_parts.parse_pytest(["....F.   [ 30%]", "..E"])
+    assert not cut["finished"] and (cut["passed"], cut["failed"], cut["errors"]) == (7, 1, 1)
+
+
+def _fake_python(tmp_path, monkeypatch, body: str):
+    """Makes the part processes run `body` (a shell script) instead of Python."""
+    fake = tmp_path / "fake_python"
+    fake.write_text("#!/bin/sh\n" + body + "\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(bench_all.sys, "executable", str(fake))
+
+
+def _run_fake_part(tmp_path, limit_s: float):
+    path = tmp_path / "card_settle.json"
+    meta = {"measured_on": "2026-01-01", "device": "test", "command": "test"}
+    outcome = bench_all.run_part("settle", bench_all.CardConfig(), path, meta, False, limit_s,
+                                 {"PATH": "/usr/bin:/bin"})
+    return outcome, report.load_result(path)
+
+
+def test_a_crashed_part_is_failed_with_its_error(tmp_path, monkeypatch):
+    _fake_python(tmp_path, monkeypatch, "echo 'XlaRuntimeError: RESOURCE_EXHAUSTED: Out of "
+                                        "memory allocating 27 GiB' >&2; kill -9 $$")
+    outcome, result = _run_fake_part(tmp_path, 30.0)
+    assert outcome.status == "failed" and "SIGKILL" in outcome.detail
+    assert result.data["status"] == "failed" and "RESOURCE_EXHAUSTED" in result.data["error"]
+    assert result.data["rows"] == [["settle", "failed", outcome.detail]]
+
+
+def test_a_hung_part_is_stopped_at_its_limit_keeping_its_rows(tmp_path, monkeypatch):
+    rows = json.dumps({"columns": ["a"], "rows": [["1"]], "status": "running"})
+    _fake_python(tmp_path, monkeypatch, f"echo '{rows}' > {tmp_path}/card_settle.json; sleep 60")
+    outcome, result = _run_fake_part(tmp_path, 1.0)
+    assert outcome.status == "timed out" and outcome.seconds < 10
+    assert result.data["status"] == "timed out" and result.data["rows"] == [["1"]]
+    assert "after 1 row" in result.data["error"]
+
+
+def test_smoke_run_writes_ok_failed_and_skipped_parts(tmp_path, capsys):
+    """Two cheap runs: a part that works beside one given a bad argument, then a budget
+    too small for any part."""
+    out = tmp_path / "card"
+    code = bench_all.main(["--smoke", "--parts", "gpu_tests,settle", "--budget-s", "120",
+                           "--tests-args", "tests/no_such_file.py", "--out", str(out)])
+    assert code == 1  # a part failed
+    files = report.load_results(out)
+    assert sorted(files) == ["card", "card_gpu_tests", "card_settle"]
+    assert all(f.kind == "table" and f.device != report.NOT_RECORDED for f in files.values())
+    tests, settle = files["card_gpu_tests"].data, files["card_settle"].data
+    assert tests["status"] == "failed" and "no_such_file.py" in tests["error"]
+    assert settle["status"] == "ok" and settle["size"] == "smoke"
+    assert [r[1] for r in settle["rows"]] == ["4"] * 3 + ["8"] * 3
+    assert settle["rows"][0][0].startswith("C MuJoCo") and float(settle["rows"][0][4]) > 0
+    assert settle["rows"][1][2].startswith("not run")  # MJX on a CPU
+    index = files["card"].data
+    assert [r[:2] for r in index["rows"]] == [["gpu_tests", "failed"], ["settle", "ok"]]
+    assert "Part failed: RuntimeError: pytest exited with 4" in \
+        report.CardTable("card_gpu_tests").render(files)
+    assert "| C MuJoCo, " in report.CardTable("card_settle").render(files)
+    assert "Card: **no GPU" in report.CardTable("card").render(files)
+
+    code = bench_all.main(["--smoke", "--parts", "demos,closed_loop", "--budget-s", "5",
+                           "--out", str(out)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "demos: skipped" in printed and "skipped parts: demos, closed_loop" in printed
+    files = report.load_results(out)
+    for part in ("demos", "closed_loop"):
+        data = files[f"card_{part}"].data
+        assert data["status"] == "skipped" and data["rows"][0][:2] == [part, "skipped"]
+    assert [r[1] for r in files["card"].data["rows"]] == ["skipped", "skipped"]
+    assert not list(out.glob(".*.tmp"))
+    assert "Not measured yet" in report.CardTable("card_plan").render(files)
