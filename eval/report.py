@@ -486,6 +486,12 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "bench-observe": CopyTable("bench_observe_cpu"),
     "executor-grip": CopyTable("executor_grip_cpu"),
     "expert-suites": CopyTable("expert_suites_cpu"),
+    "card": CardTable("card"),
+    "card-plan": CardTable("card_plan"),
+    "card-settle": CardTable("card_settle"),
+    "card-demos": CardTable("card_demos"),
+    "card-closed-loop": CardTable("card_closed_loop"),
+    "card-gpu-tests": CardTable("card_gpu_tests"),
 }
 
 
