@@ -25,8 +25,10 @@ fits is skipped. A part writes its file as soon as a row exists and again after 
 always atomically (a temporary file, then a rename), so a run cut short keeps every row
 it finished. A part that crashes (an exception, an out-of-memory abort) or runs past its
 limit is recorded as failed or timed out with its error, and the next part runs.
-`card.json` indexes the parts: status, seconds, limit and a detail line each. The files
-are tables `eval.report` renders (docs/benchmarks.md, "The whole card on one GPU").
+`bench_all_run.json` indexes the run's parts: status, seconds, limit and a detail line
+each. The part files are tables that `eval.report` renders (docs/benchmarks.md, "The whole
+card on one GPU"), its summary from the part files present, so that the files of several
+runs (e.g. `--parts settle` after a run that ran out of time there) can stand together.
 
 The size: full on a GPU or TPU; smoke (`SMOKE_SIZES`: tiny batches, 2 problems, a few
 steps; MJX rows are not run on a CPU, where its mesh programs compile for minutes) where
@@ -58,7 +60,7 @@ from envs import cli
 
 ROOT = Path(__file__).resolve().parents[1]  # the repository root (the parts run there)
 PARTS = ("plan", "settle", "demos", "closed_loop", "gpu_tests")  # every part, most important first
-INDEX_FILE = "card.json"  # the run's index of parts
+INDEX_FILE = "bench_all_run.json"  # the run's index of its parts (the docs read the part files)
 SHARES = {  # weights of the parts in what is left of the budget, by size
     "full": {"plan": 2.5, "settle": 3.5, "demos": 1.5, "closed_loop": 2.0, "gpu_tests": 1.0},
     # on a CPU, compiling the planner (plan, closed_loop) is most of the smoke run
@@ -410,7 +412,7 @@ def plan_limits(remaining: float, todo: Sequence[str], size: str) -> tuple[float
 
 
 def run_card(config: CardConfig, command: str = "python -m eval.bench_all") -> dict:
-    """Runs the parts of `config` in order within its budget; returns the index (card.json).
+    """Runs the parts of `config` in order within its budget; returns the run's index (INDEX_FILE).
 
     Prints one line as each part starts and ends, and the skipped parts at the end. A
     SIGTERM or Ctrl-C stops the running part, records it as failed and ends the run."""
@@ -445,7 +447,8 @@ def _run_card(config: CardConfig, command: str, start: float) -> dict:
     card = (info.get("nvidia_smi", "").split(",")[0] or info["device_kind"]) if accelerator \
         else f"no GPU ({info['cpus']}-core CPU)"
     meta = {"measured_on": datetime.date.today().isoformat(), "device": describe_device(info),
-            "command": command, "source": "measured by eval.bench_all", "size": size}
+            "card": card, "command": command, "source": "measured by eval.bench_all",
+            "size": size}
     commit = _commit()
     if commit:
         meta["commit"] = commit
@@ -463,7 +466,7 @@ def _run_card(config: CardConfig, command: str, start: float) -> dict:
                          f"{o.limit_s:.0f}" if o and o.limit_s else "", part_file(p),
                          (o.detail if o else "") or "-"])
         write_json(out / INDEX_FILE, dict(
-            meta, card=card, budget_s=config.budget_s, parts=list(config.parts),
+            meta, budget_s=config.budget_s, parts=list(config.parts),
             seconds=round(time.monotonic() - start, 1),
             columns=["part", "status", "seconds", "limit s", "file", "detail"], rows=rows))
 

@@ -14,6 +14,7 @@ import dataclasses
 import json
 import os
 import re
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -311,7 +312,7 @@ def gpu_tests_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
     smoke = json.loads(job.meta).get("size") == "smoke"
     cmd = [sys.executable, "-m", "pytest", "-m", config.tests_marker, "-q", "-rfE",
            "-p", "no:cacheprovider", *config.tests_args] + (["--collect-only"] if smoke else [])
-    tier = f"pytest -m {config.tests_marker}" + (" --collect-only" if smoke else "")
+    tier = f"pytest -m {shlex.quote(config.tests_marker)}" + (" --collect-only" if smoke else "")
     # pytest stays in this process's group, which eval.bench_all stops at the limit; its
     # own stop comes first, so that its counts so far are written.
     timeout = max(1.0, job.deadline - time.time() - 6.0) if job.deadline else None

@@ -392,20 +392,62 @@ class CardTable:
         if self.file not in files:
             return f"Not measured yet: `python -m eval.bench_all` writes `{path}`."
         f = _file_of_kind(files, self.file, "table")
-        lines = []
-        if f.data.get("card"):
-            lines.append(f"Card: **{f.data['card']}** ({f.device}), {f.measured_on}, "
-                         f"{f.data.get('size', 'full')} size, budget "
-                         f"{_trim(float(f.data.get('budget_s', 0)), 0)} s.\n")
-        rows = [[cell.replace("|", "\\|") for cell in row] for row in f.data["rows"]]
-        lines.append(markdown_table(f.data["columns"], rows))
+        rows = [[_cell(c) for c in row] for row in f.data["rows"]]
+        lines = [markdown_table(f.data["columns"], rows)]
         status = f.data.get("status", "ok")
         if status != "ok":
             error = " ".join(str(f.data.get("error", "")).split())
             lines.append(f"\nPart {status}" + (f": {error}" if error else "") + ".")
-        elif f.data.get("size") == "smoke" and not f.data.get("card"):
+        elif f.data.get("size") == "smoke":
             lines.append("\nSmoke size (tiny batches and problem counts), not the card's.")
         return "\n".join(lines) + "\n\n" + sources_line([f])
+
+
+@dataclasses.dataclass(frozen=True)
+class CardSummary:
+    """One row per part of `eval.bench_all`'s card, from the part files present (which
+    several runs may have written: each row says when and at what size), below a line
+    naming the card and the last date."""
+
+    parts: tuple[tuple[str, str], ...]  # (results file name without .json, part name), in order
+
+    def files(self) -> tuple[str, ...]:
+        """Results files it needs: none (a part without a file renders as not measured)."""
+        return ()
+
+    def render(self, files: Mapping[str, ResultFile]) -> str:
+        """The card line, the Markdown table and its source line."""
+        present = [files[n] for n, _ in self.parts if n in files]
+        if not present:
+            return "Not measured yet: `python -m eval.bench_all` writes `docs/results/card_*.json`."
+        for f in present:
+            _file_of_kind(files, f.name, "table")
+        cards = sorted({str(f.data.get("card") or f.device) for f in present})
+        devices = sorted({f.device for f in present})
+        last = max(f.measured_on for f in present)
+        body = []
+        for name, part in self.parts:
+            f = files.get(name)
+            if f is None:
+                body.append([part, "not measured", "", "", "", "", ""])
+                continue
+            status = str(f.data.get("status", "ok"))
+            detail = f.data.get("error") if status != "ok" else f.data.get("detail")
+            body.append([part, status, _seconds_cell(f.data.get("seconds")),
+                         _seconds_cell(f.data.get("limit_s")), f.measured_on,
+                         str(f.data.get("size", "")), _cell(" ".join(str(detail or "").split()))])
+        header = ["part", "status", "seconds", "limit s", "measured", "size", "detail"]
+        return (f"Card: **{' / '.join(cards)}** ({'; '.join(devices)}), last measured {last}.\n\n"
+                + markdown_table(header, body) + "\n\n" + sources_line(present))
+
+
+def _cell(text) -> str:
+    """A table cell's text, its pipes escaped."""
+    return str(text).replace("|", "\\|")
+
+
+def _seconds_cell(value) -> str:
+    return "" if not _is_number(value) or not value else f"{value:.0f}"
 
 
 def _optional_percent(value) -> str:
@@ -486,7 +528,8 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "bench-observe": CopyTable("bench_observe_cpu"),
     "executor-grip": CopyTable("executor_grip_cpu"),
     "expert-suites": CopyTable("expert_suites_cpu"),
-    "card": CardTable("card"),
+    "card": CardSummary(tuple((f"card_{p}", p) for p in (
+        "plan", "settle", "demos", "closed_loop", "gpu_tests"))),
     "card-plan": CardTable("card_plan"),
     "card-settle": CardTable("card_settle"),
     "card-demos": CardTable("card_demos"),

@@ -103,7 +103,7 @@ def test_smoke_run_writes_ok_failed_and_skipped_parts(tmp_path, capsys):
                            "--tests-args", "tests/no_such_file.py", "--out", str(out)])
     assert code == 1  # a part failed
     files = report.load_results(out)
-    assert sorted(files) == ["card", "card_gpu_tests", "card_settle"]
+    assert sorted(files) == ["bench_all_run", "card_gpu_tests", "card_settle"]
     assert all(f.kind == "table" and f.device != report.NOT_RECORDED for f in files.values())
     tests, settle = files["card_gpu_tests"].data, files["card_settle"].data
     assert tests["status"] == "failed" and "no_such_file.py" in tests["error"]
@@ -111,12 +111,14 @@ def test_smoke_run_writes_ok_failed_and_skipped_parts(tmp_path, capsys):
     assert [r[1] for r in settle["rows"]] == ["4"] * 3 + ["8"] * 3
     assert settle["rows"][0][0].startswith("C MuJoCo") and float(settle["rows"][0][4]) > 0
     assert settle["rows"][1][2].startswith("not run")  # MJX on a CPU
-    index = files["card"].data
+    index = files["bench_all_run"].data
     assert [r[:2] for r in index["rows"]] == [["gpu_tests", "failed"], ["settle", "ok"]]
     assert "Part failed: RuntimeError: pytest exited with 4" in \
         report.CardTable("card_gpu_tests").render(files)
     assert "| C MuJoCo, " in report.CardTable("card_settle").render(files)
-    assert "Card: **no GPU" in report.CardTable("card").render(files)
+    summary = report.BLOCKS["card"].render(files)
+    assert summary.startswith("Card: **no GPU (2-core CPU)**")
+    assert "| settle | ok |" in summary and "| plan | not measured |" in summary
 
     code = bench_all.main(["--smoke", "--parts", "demos,closed_loop", "--budget-s", "5",
                            "--out", str(out)])
@@ -127,6 +129,7 @@ def test_smoke_run_writes_ok_failed_and_skipped_parts(tmp_path, capsys):
     for part in ("demos", "closed_loop"):
         data = files[f"card_{part}"].data
         assert data["status"] == "skipped" and data["rows"][0][:2] == [part, "skipped"]
-    assert [r[1] for r in files["card"].data["rows"]] == ["skipped", "skipped"]
+    assert [r[1] for r in files["bench_all_run"].data["rows"]] == ["skipped", "skipped"]
+    assert "| demos | skipped |" in report.BLOCKS["card"].render(files)
     assert not list(out.glob(".*.tmp"))
     assert "Not measured yet" in report.CardTable("card_plan").render(files)
