@@ -11,8 +11,9 @@ The parts, most important first (`PARTS`; each writes `card_<part>.json`):
                problem, and the first call of fresh processes (eval.bench_plan,
                eval.bench_first_call);
   settle       placements verified per second at batches 1024 and 4096, 8 objects, 200
-               steps: C MuJoCo on every core, MJX with merged mesh pairs and culling, plain
-               MJX, each MJX verdict compared with C's (eval.bench_settle);
+               steps: C MuJoCo on every core and MJX with merged mesh pairs and culling,
+               batch by batch, then plain MJX; each MJX verdict compared with C's
+               (eval.bench_settle);
   demos        problems per minute of lockstep demonstrations (train.data.generate_demos)
                on MJX and on C;
   closed_loop  NeRP in the closed loop, 5 objects, 50 problems, teleport and the Panda,
@@ -104,7 +105,7 @@ class CardConfig:
     settle_objects: int = 8  # settle part: objects per scene
     settle_batches: cli.Ints = (1024, 4096)  # settle part: candidates per settle call
     settle_steps: int = 200  # settle part: physics steps per candidate
-    settle_variants: cli.Names = ("c", "mjx_merged", "mjx")  # settle part, in order (mjx_merged: merged pairs, culling)
+    settle_variants: cli.Names = ("c", "mjx_merged", "mjx")  # settle part, per batch in order, plain mjx after all batches
     cull_pairs: int = 8  # settle part, mjx_merged: narrowphase for this many closest pairs per type
     fast_compile: bool = True  # settle part: MJX with low XLA optimisation (compiles ~4x faster)
     demo_problems: int = 64  # demos part: problems per timed run (one lockstep shard)

@@ -144,9 +144,18 @@ SETTLE_LABELS = {"c": "C MuJoCo, {threads} threads", "mjx": "MJX",
                  "mjx_merged": "MJX, merged mesh pairs + culling to {cull} pairs"}
 
 
+def settle_order(variants, batches) -> list[tuple[str, int]]:
+    """(variant, batch) in the order they run: batch by batch, each batch's variants in
+    the given order, except plain MJX (measured before, the slowest to compile), whose rows
+    come after every batch of the others."""
+    first = [(v, b) for b in batches for v in variants if v != "mjx"]
+    return first + [("mjx", b) for b in batches if "mjx" in variants]
+
+
 def settle_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
-    """Placements verified per second per variant and batch, C first so that every MJX row
-    names the fraction of candidates given the same verdict and reason as C."""
+    """Placements verified per second per variant and batch (`settle_order`); an MJX row
+    names the fraction of its candidates given the same verdict and reason as C, filled in
+    once the C row of its batch exists."""
     import numpy as np
 
     from envs.world.problems import generate_problem
@@ -155,38 +164,43 @@ def settle_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
 
     threads = os.cpu_count() or 1
     scenes = [build_scene(generate_problem(k, config.settle_objects)) for k in range(2)]
-    rows, records = [], []
+    rows, records, reasons = [], [], {}  # reasons: (variant, batch) -> int[batch]
     notes = (f"{config.settle_objects} objects, {config.settle_steps} steps per candidate (no "
-             f"early end), one object teleported per candidate; MJX fast compile "
-             f"{config.fast_compile}; compile s: the first call less a second; run s: the "
-             "second call; next scene s: the same batch for another problem; same verdict: "
-             "the fraction of candidates MJX gives the same verdict and reason as C")
-    for batch in config.settle_batches:
-        c_reasons = None
-        for variant in config.settle_variants:
-            label = SETTLE_LABELS[variant].format(threads=threads, cull=config.cull_pairs)
-            if variant != "c" and not job.accelerator:
-                rows.append([label, str(batch), MJX_ON_CPU, "", "", "", "", ""])
-                emit(SETTLE_COLUMNS, rows, notes=notes, records=records)
-                continue
-            backend = "c" if variant == "c" else "mjx"
-            merged = variant == "mjx_merged"
-            args = bench_settle.SettleBench(
-                objects=config.settle_objects, batches=(batch,), steps=config.settle_steps,
-                backends=(backend,), fast_compile=config.fast_compile, threads=threads,
-                max_geom_pairs=config.cull_pairs if merged else -1, merge_mesh_pairs=merged)
-            r = bench_settle.bench(scenes, bench_settle.settle_config(args, backend), batch, 0)
-            reasons = np.asarray(r.pop("reasons"))
-            same = ""
-            if variant == "c":
-                c_reasons = reasons
-            elif c_reasons is not None:
-                same = f"{100 * float(np.mean(reasons == c_reasons)):.1f} %"
-            records.append(dict(r, variant=variant, batch=batch, same_as_c=same or None))
-            rows.append([label, str(batch), f"{r['compile_s']:.1f}", f"{r['run_s']:.2f}",
-                         f"{r['per_s']:.1f}", f"{r['next_scene_s']:.2f}", f"{r['valid']:.2f}",
-                         same or ("-" if variant != "c" else "")])
+             f"early end), one object teleported per candidate (the same candidates for "
+             f"every backend of a batch); MJX fast compile {config.fast_compile}; compile s: "
+             "the first call less a second; run s: the second call; next scene s: the same "
+             "batch for another problem; same verdict: the fraction of candidates MJX gives "
+             "the same verdict and reason as C")
+
+    def agreement():  # fills the "same verdict as C" cells of every MJX row that has its C row
+        for row, record in zip(rows, records):
+            key, c_key = (record["variant"], record["batch"]), ("c", record["batch"])
+            if key[0] != "c" and key in reasons and c_key in reasons:
+                same = float(np.mean(reasons[key] == reasons[c_key]))
+                record["same_as_c"] = same
+                row[-1] = f"{100 * same:.1f} %"
+
+    for variant, batch in settle_order(config.settle_variants, config.settle_batches):
+        label = SETTLE_LABELS[variant].format(threads=threads, cull=config.cull_pairs)
+        if variant != "c" and not job.accelerator:
+            rows.append([label, str(batch), MJX_ON_CPU, "", "", "", "", ""])
+            records.append({"variant": variant, "batch": batch, "run": False})
             emit(SETTLE_COLUMNS, rows, notes=notes, records=records)
+            continue
+        backend = "c" if variant == "c" else "mjx"
+        merged = variant == "mjx_merged"
+        args = bench_settle.SettleBench(
+            objects=config.settle_objects, batches=(batch,), steps=config.settle_steps,
+            backends=(backend,), fast_compile=config.fast_compile, threads=threads,
+            max_geom_pairs=config.cull_pairs if merged else -1, merge_mesh_pairs=merged)
+        r = bench_settle.bench(scenes, bench_settle.settle_config(args, backend), batch, 0)
+        reasons[(variant, batch)] = np.asarray(r.pop("reasons"))
+        records.append(dict(r, variant=variant, batch=batch, same_as_c=None))
+        rows.append([label, str(batch), f"{r['compile_s']:.1f}", f"{r['run_s']:.2f}",
+                     f"{r['per_s']:.1f}", f"{r['next_scene_s']:.2f}", f"{r['valid']:.2f}",
+                     "" if variant == "c" else "no C row"])
+        agreement()
+        emit(SETTLE_COLUMNS, rows, notes=notes, records=records)
 
 
 # ----------------------------------------------------------------------------- demos

@@ -43,6 +43,44 @@ def test_limits_share_what_is_left():
     assert limit < need  # skipped
 
 
+def test_settle_rows_run_batch_by_batch_plain_mjx_last():
+    order = card_parts.settle_order(("c", "mjx_merged", "mjx"), (1024, 4096))
+    assert order == [("c", 1024), ("mjx_merged", 1024), ("c", 4096), ("mjx_merged", 4096),
+                     ("mjx", 1024), ("mjx", 4096)]
+    assert card_parts.settle_order(("mjx", "c"), (8,)) == [("c", 8), ("mjx", 8)]
+
+
+def test_settle_part_compares_every_mjx_row_with_c(tmp_path, monkeypatch):
+    """The settle part's MJX path with bench_settle.bench faked (no MJX compile): what each
+    row runs, and the agreement cells, filled in once C's row of the batch exists."""
+    import numpy as np
+
+    from eval import bench_settle
+
+    calls = []
+
+    def fake_bench(scenes, config, batch, seed):
+        calls.append((config.backend, config.merge_mesh_pairs, config.max_geom_pairs, batch))
+        reasons = np.zeros(batch, int)
+        reasons[0] = config.backend == "mjx" and not config.merge_mesh_pairs  # one differs
+        return {"first_s": 2.0, "compile_s": 1.0, "run_s": 1.0, "next_scene_s": 1.0,
+                "per_s": float(batch), "steps_per_s": 0.0, "valid": 1.0, "reasons": reasons,
+                "why": "-"}
+
+    monkeypatch.setattr(bench_settle, "bench", fake_bench)
+    config = bench_all.CardConfig(settle_objects=2, settle_batches=(4, 8), settle_steps=2)
+    path = tmp_path / "card_settle.json"
+    job = card_parts.PartJob(part="settle", config=bench_all.config_to_json(config),
+                             out=str(path), accelerator=True)
+    assert card_parts.run_job(job) == 0
+    assert calls == [("c", False, -1, 4), ("mjx", True, 8, 4), ("c", False, -1, 8),
+                     ("mjx", True, 8, 8), ("mjx", False, -1, 4), ("mjx", False, -1, 8)]
+    data = json.loads(path.read_text())
+    assert data["status"] == "ok"
+    assert [r[-1] for r in data["rows"]] == ["", "100.0 %", "", "100.0 %", "75.0 %", "87.5 %"]
+    assert data["records"][-1]["same_as_c"] == 0.875
+
+
 def test_write_json_is_whole_and_plain(tmp_path):
     path = tmp_path / "card_x.json"
     bench_all.write_json(path, {"a": float("nan"), "b": (1, 2)})
@@ -108,8 +146,10 @@ def test_smoke_run_writes_ok_failed_and_skipped_parts(tmp_path, capsys):
     tests, settle = files["card_gpu_tests"].data, files["card_settle"].data
     assert tests["status"] == "failed" and "no_such_file.py" in tests["error"]
     assert settle["status"] == "ok" and settle["size"] == "smoke"
-    assert [r[1] for r in settle["rows"]] == ["4"] * 3 + ["8"] * 3
-    assert settle["rows"][0][0].startswith("C MuJoCo") and float(settle["rows"][0][4]) > 0
+    assert [(r[0].split(",")[0], r[1]) for r in settle["rows"]] == [
+        ("C MuJoCo", "4"), ("MJX", "4"), ("C MuJoCo", "8"), ("MJX", "8"), ("MJX", "4"),
+        ("MJX", "8")]
+    assert float(settle["rows"][0][4]) > 0  # placements/s
     assert settle["rows"][1][2].startswith("not run")  # MJX on a CPU
     index = files["bench_all_run"].data
     assert [r[:2] for r in index["rows"]] == [["gpu_tests", "failed"], ["settle", "ok"]]
