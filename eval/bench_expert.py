@@ -45,7 +45,7 @@ class ExpertBench:
     verifier: str = "footprint"  # "footprint" (exact, no physics), "c" or "mjx" (settle)
     experts: cli.Names = ("lookahead", "greedy")  # buffer choices compared
     storage_samples: int | None = None  # storage spots the expert draws per problem (None: ExpertConfig's)
-    spot_layouts: cli.Names = ("uniform",)  # storage spot layouts compared (ExpertConfig.spot_layout)
+    spot_layouts: cli.Names = ("lattice",)  # storage spot layouts compared (ExpertConfig.spot_layout)
     out: str = ""  # JSON file for the results ("" : print only)
     progress: bool = True  # show a progress bar per set and expert
 

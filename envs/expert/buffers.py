@@ -9,7 +9,7 @@ planners do (TRLB, Gao et al. 2022), on the footprint model of the problem (exac
 footprints, `envs.expert.geometry`):
 
 - a search state is an arrangement; its successors park one object that occupies a
-  pending goal at a candidate spot (drawn once per decision, uniform over the table,
+  pending goal at a candidate spot (laid out once per problem on a lattice over the table,
   filtered as `storage_candidates` filters them), after which every object whose goal
   is free is placed there (greedily, which never costs moves: goals are disjoint);
 - candidate spots of one object are grouped by the set of pending goals they block
@@ -71,8 +71,8 @@ def sample_spots(problem: Problem, rng: np.random.Generator, count: int,
 
     layout "uniform": K = count spots drawn uniformly. "lattice": the points of a square
     lattice over the table (about `count` of them, K <= count, at a random offset), so
-    that every free patch wider than the lattice step holds a spot: a uniform draw leaves
-    gaps of that size on about e^-1 of the cells it should cover.
+    that no point of the table is farther than 3/4 of a cell diagonal from a spot: a
+    uniform draw of as many leaves about 1/e of the cells empty.
     """
     half, center = problem.table_half_extents, problem.table_center
     if layout == "uniform":
@@ -80,7 +80,7 @@ def sample_spots(problem: Problem, rng: np.random.Generator, count: int,
     elif layout == "lattice":
         step = np.sqrt(4.0 * half[0] * half[1] / count)
         cells = np.maximum(np.floor(2.0 * half / step).astype(int), 1)
-        offset = rng.uniform(0.0, 1.0, 2)
+        offset = rng.uniform(0.25, 0.75, 2)  # in cells: no edge strip wider than 3/4 cell
         axes = [(np.arange(c) + offset[d]) * (2.0 * half[d] / c) - half[d]
                 for d, c in enumerate(cells)]
         xy = center + np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 2)

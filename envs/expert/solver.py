@@ -22,9 +22,9 @@ spots. With `prefer_free_goals=False` (the paper's literal rule, greedy buffers)
 draws among all pending objects, which wastes moves when it picks an object whose goal is
 blocked while another goal is free.
 
-Storage spots: `num_storage_samples` spots are drawn at once, uniformly over the table
-top, with the occupant's fixed yaw; those whose footprint leaves the table (minus
-`edge_margin`) or comes closer than `storage_clearance` to another object are dropped
+Storage spots: `num_storage_samples` spots are laid out at once, on a lattice over the
+table top (or drawn uniformly: `spot_layout`), with the occupant's fixed yaw; those whose
+footprint leaves the table (minus `edge_margin`) or comes closer than `storage_clearance` to another object are dropped
 (exact footprint tests, `envs.expert.geometry`), as are spots outside the Panda's
 top-down reach (`storage_reach`). The spots are verified in batches of `settle_batch`
 (`envs.expert.verifiers`: the physics settle of `envs.physics.settle` in data
@@ -69,7 +69,7 @@ class ExpertConfig:
     goal_tolerance: float = 0.005  # an object is at its goal within this distance (paper: 5 mm)
     max_steps_per_object: int = 2  # step limit = this x n (paper: same limit as NeRP, 2 N)
     num_storage_samples: int = 1024  # storage spots drawn at once (lookahead: once per problem)
-    spot_layout: str = "uniform"  # storage spots: "uniform" draws or a "lattice" over the table (buffers.sample_spots)
+    spot_layout: str = "lattice"  # storage spots: a "lattice" over the table or "uniform" draws (buffers.sample_spots)
     settle_batch: int = 8  # candidate placements verified per settle call
     max_settle_batches: int = 4  # settle calls per storage move before it counts as failed
     storage_clearance: float = 0.01  # least footprint gap of a storage spot to other objects

@@ -70,7 +70,7 @@ def test_pocket_needs_the_lookahead_and_greedy_fails_it():
         assert_never_in_collision(problem, r)
         check_consistent(problem, r)
     worse = [not r.success or r.num_steps > 5 for r in runs["greedy"]]
-    assert sum(worse) >= 4 and any(not r.success for r in runs["greedy"])
+    assert sum(worse) >= 4  # longer plans (with uniform spots some runs also fail)
 
 
 def test_buffer_move_keeps_the_bound_where_space_is_free():
@@ -143,3 +143,30 @@ def test_bad_input():
         expert.ExpertConfig(search_nodes=0)
     with pytest.raises(ValueError, match="one seed"):
         expert.solve_batch([problem], expert.footprint_batch_verifier([problem]), seeds=[1, 2])
+
+
+def test_lattice_spots_cover_the_table_without_gaps():
+    problem = line_problem([1, 2, 0])
+    count = 600
+    spots = buffers.sample_spots(problem, np.random.default_rng(3), count, "lattice")
+    assert 0.8 * count <= len(spots) <= count and spots.shape[1] == 3
+    assert np.all(spots[:, 2] == problem.table_height)
+    offset = np.abs(spots[:, :2] - problem.table_center)
+    assert np.all(offset <= problem.table_half_extents)
+    # Brute force: every point of the table lies within 3/4 of a cell diagonal of a spot;
+    # uniform draws of the same count leave larger holes.
+    step = np.sqrt(4 * np.prod(problem.table_half_extents) / count)
+    cell = 2 * problem.table_half_extents / np.floor(2 * problem.table_half_extents / step)
+    grid = np.random.default_rng(4).uniform(-1, 1, (4000, 2)) * problem.table_half_extents
+    grid += problem.table_center
+
+    def largest_hole(points):
+        return np.linalg.norm(grid[:, None] - points[None, :, :2], axis=-1).min(1).max()
+
+    assert largest_hole(spots) <= 0.75 * np.linalg.norm(cell) + 1e-9
+    uniform = buffers.sample_spots(problem, np.random.default_rng(3), count)
+    assert largest_hole(uniform) > largest_hole(spots)
+    with pytest.raises(ValueError, match="spot layout"):
+        buffers.sample_spots(problem, np.random.default_rng(3), count, "hexagons")
+    with pytest.raises(ValueError, match="spot_layout"):
+        expert.ExpertConfig(spot_layout="hexagons")

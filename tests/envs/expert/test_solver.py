@@ -60,7 +60,8 @@ def test_three_cycle_in_four_moves_without_collision():
 
 def test_storage_candidates_are_feasible_and_prefer_free_space():
     problem = line_problem([1, 2, 0])
-    config = expert.ExpertConfig(num_storage_samples=400)
+    # uniform spots: the brute force below redraws them
+    config = expert.ExpertConfig(num_storage_samples=400, spot_layout="uniform")
     spots = expert.storage_candidates(problem, problem.start_pos, 1,
                                       np.random.default_rng(0), config)
     assert len(spots) > 20
