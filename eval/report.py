@@ -519,6 +519,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
                 ("data/problem_pairs_test", "planner's queries, 400 problems of 4-8 objects"))),
     "u-xi-bands": CopyTable("u_xi_bands_cpu"),
     "training": CopyTable("training_validation"),
+    "training-suites": CopyTable("validation_suites"),
     "bench-plan": CopyTable("bench_plan_h100"),
     "bench-plan-cpu": CopyTable("bench_plan_cpu"),
     "bench-plan-batch-cpu": CopyTable("bench_plan_batch_cpu"),
