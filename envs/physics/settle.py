@@ -202,7 +202,7 @@ def _build_engine(scene, cull_margin: float, timestep: float = 0.0) -> _Engine:
             raise ValueError(f"scene model lacks actuator {name!r}")
         ctrl[act] = scene.home_qpos[scene.panda_qpos_adr[i]]
     obj_geom_mask = np.zeros(settle_model.ngeom, bool)
-    obj_geom_mask[np.asarray(scene.obj_geom_ids)] = True
+    obj_geom_mask[scene.object_geom_ids()] = True  # every part of multi-part objects
     return _Engine(
         model=settle_model,
         qpos_adr=np.asarray(scene.obj_qpos_adr),
@@ -448,12 +448,18 @@ def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), move
                for s, p, m, c in zip(scenes, positions, moved, current)]
     backend = resolve_physics(config.backend)
     results: list = [None] * count
-    for n in sorted({s.num_objects for s in scenes}):
-        group = [k for k in range(count) if scenes[k].num_objects == n]
+    for n in sorted({_layout(s) for s in scenes}):
+        group = [k for k in range(count) if _layout(scenes[k]) == n]
         outs = _simulate([batches[k] for k in group], config, backend)
         for k, out in zip(group, outs):
             results[k] = _classify(scenes[k], batches[k], *out, config)
     return results
+
+
+def _layout(scene) -> tuple[int, int, int]:
+    """(objects, geoms, meshes) of a scene: scenes of one layout share a World (objects of
+    several convex parts give scenes of one object count different layouts)."""
+    return scene.num_objects, scene.mj_model.ngeom, scene.mj_model.nmesh
 
 
 def _simulate(batches, config: SettleConfig, backend: str) -> list[tuple]:

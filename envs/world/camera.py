@@ -9,6 +9,9 @@ more than P), coloured with the object's rgba (plus optional noise) and put in s
 `Observation` padded to `max_objects` (slot order = problem order; alignment shuffles
 later).
 
+Rays see each object's visual mesh: the convex collision parts of a multi-part object
+(`envs.world.scene.PART_GEOM_GROUP`) are skipped.
+
 Occlusion: an object with fewer than `min_pixels` visible pixels (fully hidden, out of
 view, or all its pixels dropped) gets `mask[k] = False` and zero points/colours, exactly
 like a padding slot; `observe_with_counts` also returns the visible pixel count per slot
@@ -40,7 +43,7 @@ import numpy as np
 
 from envs.physics.mjx_import import mjx
 from envs.physics.precision import float32_matmuls
-from envs.world.scene import ROBOT_GEOM_GROUP, Scene
+from envs.world.scene import PART_GEOM_GROUP, ROBOT_GEOM_GROUP, Scene
 from nerp_jax.types import Observation
 
 
@@ -142,8 +145,8 @@ def _build_observer(scene: Scene, config: CameraConfig, max_objects: int) -> Cal
     rgb = np.zeros((max_objects, 3), np.float32)
     rgb[:n] = [s.rgba[:3] for s in scene.problem.shapes]
     rgb = jnp.asarray(rgb)
-    groups = (1,) * mujoco.mjNGROUP if config.see_robot else tuple(
-        int(g != ROBOT_GEOM_GROUP) for g in range(mujoco.mjNGROUP))
+    groups = tuple(int(g != PART_GEOM_GROUP and (config.see_robot or g != ROBOT_GEOM_GROUP))
+                   for g in range(mujoco.mjNGROUP))
     body_geoms = jnp.asarray(scene.obj_geom_ids)
     geom_offset = jnp.asarray(m.geom_pos[scene.obj_geom_ids])
     geom_rot = _quat_to_mat(jnp.asarray(m.geom_quat[scene.obj_geom_ids]))
@@ -344,7 +347,8 @@ def _c_ray_setup(scene: Scene, config: CameraConfig):
     cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, config.camera_name)
     if cam < 0:
         raise ValueError(f"scene has no camera named {config.camera_name!r}")
-    groups = np.array([g != ROBOT_GEOM_GROUP for g in range(mujoco.mjNGROUP)], np.uint8)
+    groups = np.array([g not in (ROBOT_GEOM_GROUP, PART_GEOM_GROUP)
+                       for g in range(mujoco.mjNGROUP)], np.uint8)
     geom_slot = np.full(model.ngeom, -1, np.int64)
     geom_slot[scene.obj_geom_ids] = np.arange(scene.num_objects)
     setup = (model, mujoco.MjData(model), cam,

@@ -63,6 +63,11 @@ class ObjectShape:
       rgba: colour in [0, 1].
       has_color: False for a mesh loaded without colours; `generate_problem` gives such
         shapes distinct colours.
+      parts: convex collision parts f64[V_k, 3] (V_k <= 32, object frame) of a
+        non-convex object (`envs.world.real_objects`); empty: the hull is the collision
+        geometry. The hull above stays the object's footprint, height and grasp shape.
+      visual: (vertices f64[W,3], faces int[G,3]) of the mesh the camera sees, or None
+        (the hull).
     """
 
     name: str
@@ -71,6 +76,8 @@ class ObjectShape:
     faces: np.ndarray
     rgba: tuple[float, float, float, float]
     has_color: bool = True
+    parts: tuple = ()
+    visual: tuple | None = None
 
     def __post_init__(self):
         v = np.asarray(self.vertices, dtype=np.float64)
@@ -97,6 +104,9 @@ class ObjectShape:
             raise ValueError(f"ObjectShape {self.name!r}: footprint is degenerate") from exc
         footprint.setflags(write=False)
         object.__setattr__(self, "_footprint", footprint)
+        object.__setattr__(self, "parts", tuple(_checked_part(self.name, p) for p in self.parts))
+        if self.visual is not None:
+            object.__setattr__(self, "visual", _checked_visual(self.name, self.visual))
 
     @property
     def height(self) -> float:
@@ -113,15 +123,55 @@ class ObjectShape:
         return self._footprint
 
     def volume(self) -> float:
-        """Volume of the hull (m^3)."""
+        """Volume of the solid (m^3): the hull's, or the sum of the parts' when it has parts."""
+        if self.parts:
+            return float(sum(ConvexHull(p).volume for p in self.parts))
         return float(ConvexHull(self.vertices).volume)
 
     def center_of_mass(self) -> np.ndarray:
-        """f64[3] centre of mass of the solid hull at uniform density (object frame, m):
-        tetrahedra from the vertex mean (inside the convex hull) to each face."""
-        inner, tri = self.vertices.mean(0), self.vertices[self.faces]
-        weight = np.abs(np.linalg.det(tri - inner))
-        return ((inner + tri.sum(1)) / 4.0 * weight[:, None]).sum(0) / weight.sum()
+        """f64[3] centre of mass of the solid at uniform density (object frame, m): of the
+        hull, or of the convex parts together when it has parts."""
+        if not self.parts:
+            return _solid_com(self.vertices, self.faces)[1]
+        masses = [_solid_com(*_convex_hull(p)) for p in self.parts]
+        weight = np.array([m for m, _ in masses])
+        return (np.stack([c for _, c in masses]) * weight[:, None]).sum(0) / weight.sum()
+
+
+def _solid_com(vertices: np.ndarray, faces: np.ndarray) -> tuple[float, np.ndarray]:
+    """(6 x volume, centre of mass f64[3]) of a convex solid: tetrahedra from the vertex
+    mean (inside the hull) to each face."""
+    inner, tri = vertices.mean(0), vertices[faces]
+    weight = np.abs(np.linalg.det(tri - inner))
+    return float(weight.sum()), ((inner + tri.sum(1)) / 4.0 * weight[:, None]).sum(0) / weight.sum()
+
+
+def _checked_part(name: str, part) -> np.ndarray:
+    """A read-only f64[V,3] convex part of 4..MAX_VERTICES finite vertices."""
+    v = np.array(part, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 3 or not 4 <= len(v) <= MAX_VERTICES \
+            or not np.all(np.isfinite(v)):
+        raise ValueError(f"ObjectShape {name!r}: a part must be [V,3] finite vertices with "
+                         f"4 <= V <= {MAX_VERTICES}, got {v.shape}")
+    v.setflags(write=False)
+    return v
+
+
+def _checked_visual(name: str, visual) -> tuple[np.ndarray, np.ndarray]:
+    """Read-only (vertices f64[W,3], faces int[G,3]) of a visual mesh."""
+    try:
+        v, f = (np.array(a) for a in visual)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"ObjectShape {name!r}: visual must be (vertices, faces)") from exc
+    v, f = v.astype(np.float64), f.astype(np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4 or not np.all(np.isfinite(v)) \
+            or f.ndim != 2 or f.shape[1] != 3 or f.size == 0 or f.min() < 0 \
+            or f.max() >= len(v):
+        raise ValueError(f"ObjectShape {name!r}: visual must be finite vertices [W>=4,3] and "
+                         f"faces [G,3] indexing them")
+    v.setflags(write=False)
+    f.setflags(write=False)
+    return v, f
 
 
 def _convex_hull(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -420,8 +470,8 @@ def tipping_angles(hull: "trimesh.Trimesh") -> tuple[list[np.ndarray], np.ndarra
     return normals, np.array(angles)
 
 
-def _rest_on_stable_face(hull) -> np.ndarray:
-    """Vertices f64[V,3] of a convex hull turned to rest on its most stable face (the
+def stable_rest_rotation(hull) -> np.ndarray:
+    """f64[3,3] rotation that turns a convex hull (trimesh) onto its most stable face (the
     largest tipping angle, `tipping_angles`), that face down, and about z so that the
     smallest rectangle around its footprint is axis-aligned (its bounding box is tight)."""
     normals, angles = tipping_angles(hull)
@@ -436,7 +486,12 @@ def _rest_on_stable_face(hull) -> np.ndarray:
     area = np.ptp(u, axis=0) * np.ptp(w, axis=0)
     yaw = -yaws[int(np.argmin(area))]
     turn = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
-    return v @ turn.T
+    return turn @ rot
+
+
+def _rest_on_stable_face(hull) -> np.ndarray:
+    """Vertices f64[V,3] of a convex hull turned by `stable_rest_rotation`."""
+    return np.asarray(hull.vertices, np.float64) @ stable_rest_rotation(hull).T
 
 
 def load_mesh_shape(path, size: float = 0.06, rgba=None, name: str | None = None,

@@ -9,7 +9,10 @@ arm (envs.world.camera).
 
 Object i is body "object_i" with a free joint whose qpos is its bottom-centre (world, m)
 and orientation quaternion (w, x, y, z); its mesh is in the object frame, so the body
-position equals the object's bottom-centre.
+position equals the object's bottom-centre. A shape with convex parts
+(`ObjectShape.parts`, a real household object) gets one colliding geom per part, in
+`PART_GEOM_GROUP`, and its visual mesh as the geom "object_i_geom" that the camera sees,
+which has no mass and collides with nothing.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from envs.world.panda import HOME_QPOS, add_panda
 from envs.world.problems import Problem
 
 ROBOT_GEOM_GROUP = 1  # Geom group of every Panda geom.
+PART_GEOM_GROUP = 3  # Convex collision parts of a multi-part object (the camera skips them).
 TABLE_THICKNESS = 0.04  # Table top slab thickness (m).
 OBJECT_DENSITY = 400.0  # kg/m^3: a 6 cm cube weighs about 86 g.
 OBJECT_FRICTION = (0.8, 0.005, 0.0001)  # Sliding, torsional, rolling.
@@ -58,6 +62,8 @@ class Scene:
       camera_id: id of the "overhead" camera.
       floor_geom_id: id of the floor plane (z = 0).
       panda_dof_adr: int[9] dof addresses of the same joints.
+      geom_object: int[ngeom] the object each geom belongs to (its parts and its visual
+        geom), -1 for the others.
     """
 
     mj_model: mujoco.MjModel
@@ -74,6 +80,13 @@ class Scene:
     camera_id: int
     floor_geom_id: int
     panda_dof_adr: np.ndarray
+    geom_object: np.ndarray | None = None
+
+    def object_geom_ids(self) -> np.ndarray:
+        """int[G] every geom of every object (for one-geom objects, `obj_geom_ids`)."""
+        if self.geom_object is None:
+            return np.asarray(self.obj_geom_ids)
+        return np.flatnonzero(self.geom_object >= 0)
 
 
 def yaw_quat(yaw) -> np.ndarray:
@@ -129,14 +142,10 @@ def build_scene(problem: Problem) -> Scene:
 
     quats = yaw_quat(problem.yaw)
     for i, shape in enumerate(problem.shapes):
-        spec.add_mesh(name=f"object_{i}_mesh", uservert=shape.vertices.ravel().tolist(),
-                      userface=shape.faces.ravel().tolist())
         body = world.add_body(name=f"object_{i}", pos=problem.start_pos[i].tolist(),
                               quat=quats[i].tolist())
         body.add_freejoint(name=f"object_{i}_joint")
-        body.add_geom(name=f"object_{i}_geom", type=mesh, meshname=f"object_{i}_mesh",
-                      rgba=list(shape.rgba), density=OBJECT_DENSITY,
-                      friction=list(OBJECT_FRICTION), condim=3)
+        _add_object_geoms(spec, body, i, shape)
 
     model = spec.compile()
     name2id = lambda kind, name: mujoco.mj_name2id(model, kind, name)
@@ -158,7 +167,11 @@ def build_scene(problem: Problem) -> Scene:
     home_ctrl = np.zeros(model.nu)
     for k, name in enumerate(panda["actuators"]):
         home_ctrl[name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, name)] = panda["home_ctrl"][k]
-    for a in (body_ids, geom_ids, qpos_adr, panda_qpos_adr, home, home_ctrl):
+    geom_object = np.where(np.isin(model.geom_bodyid, body_ids),
+                           np.searchsorted(body_ids, model.geom_bodyid), -1)
+    if np.any(np.diff(body_ids) <= 0):
+        raise ValueError("object bodies must be compiled in order")
+    for a in (body_ids, geom_ids, qpos_adr, panda_qpos_adr, home, home_ctrl, geom_object):
         a.setflags(write=False)
     return Scene(
         mj_model=model, num_objects=n, obj_body_ids=body_ids, obj_geom_ids=geom_ids,
@@ -167,7 +180,32 @@ def build_scene(problem: Problem) -> Scene:
         panda_qpos_adr=panda_qpos_adr, home_qpos=home, problem=problem, home_ctrl=home_ctrl,
         camera_id=name2id(mujoco.mjtObj.mjOBJ_CAMERA, "overhead"),
         floor_geom_id=name2id(mujoco.mjtObj.mjOBJ_GEOM, "floor"),
-        panda_dof_adr=model.jnt_dofadr[panda_joints])
+        panda_dof_adr=model.jnt_dofadr[panda_joints], geom_object=geom_object)
+
+
+def _add_object_geoms(spec, body, i: int, shape) -> None:
+    """Object i's geoms on `body`: its hull, or its convex parts and visual mesh."""
+    mesh = mujoco.mjtGeom.mjGEOM_MESH
+    if not shape.parts:
+        spec.add_mesh(name=f"object_{i}_mesh", uservert=shape.vertices.ravel().tolist(),
+                      userface=shape.faces.ravel().tolist())
+        body.add_geom(name=f"object_{i}_geom", type=mesh, meshname=f"object_{i}_mesh",
+                      rgba=list(shape.rgba), density=OBJECT_DENSITY,
+                      friction=list(OBJECT_FRICTION), condim=3)
+        return
+    for k, part in enumerate(shape.parts):
+        spec.add_mesh(name=f"object_{i}_part_{k}_mesh", uservert=part.ravel().tolist())
+        body.add_geom(name=f"object_{i}_part_{k}", type=mesh,
+                      meshname=f"object_{i}_part_{k}_mesh", rgba=list(shape.rgba),
+                      density=OBJECT_DENSITY, friction=list(OBJECT_FRICTION), condim=3,
+                      group=PART_GEOM_GROUP)
+    vertices, faces = shape.visual if shape.visual is not None else (shape.vertices,
+                                                                     shape.faces)
+    spec.add_mesh(name=f"object_{i}_mesh", uservert=vertices.ravel().tolist(),
+                  userface=faces.ravel().tolist(),
+                  inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+    body.add_geom(name=f"object_{i}_geom", type=mesh, meshname=f"object_{i}_mesh",
+                  rgba=list(shape.rgba), density=0.0, contype=0, conaffinity=0)
 
 
 def table_top_as_plane(model: mujoco.MjModel, table_geom: int) -> None:

@@ -303,8 +303,33 @@ class LookalikeSuite(Suite):
         return [2] * (n // 2) + [1] * (n % 2)
 
 
+@dataclasses.dataclass(frozen=True)
+class RealSuite(Suite):
+    """Real household objects: 4-8 objects drawn uniformly, with repeats, from the packaged
+    meshes of `split` (`envs.world.real_objects`: test mug, can, milk carton, bread; train
+    cup), each at its real size resting on its most stable face, in distinct colours,
+    on the paper's tables, scattered with 2 cm gaps; every object goes where another stood
+    (the paper's derangement). Collisions use each object's convex parts, the camera its
+    visual mesh."""
+
+    name: ClassVar[str] = "real"
+    stream: ClassVar[int | None] = 0x4EA1
+    object_range: ClassVar[tuple[int, int]] = (4, 8)
+
+    def generate(self, seed, num_objects, split="test"):
+        from envs.world.real_objects import sample_real_shape
+
+        rng = self._rng(seed, num_objects, split)
+        shapes = []
+        for k in range(num_objects):
+            shape = sample_real_shape(rng, split)
+            shapes.append(dataclasses.replace(shape, name=f"{shape.name}_{k}"))
+        return problems.generate_problem(seed, num_objects, split, self.config,
+                                         shapes=shapes, stream=self.stream + 1)
+
+
 SUITES: dict[str, Suite] = {s.name: s for s in (PaperSuite(), SmallSuite(), DenseSuite(),
-                                                CrowdSuite(), LookalikeSuite())}
+                                                CrowdSuite(), LookalikeSuite(), RealSuite())}
 
 
 def get_suite(name: str) -> Suite:
