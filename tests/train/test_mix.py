@@ -14,7 +14,8 @@ from train.data import jobs
 def test_named_mixture_draws_every_suite_in_its_weights():
     config = data.DemoConfig(mix="suites")
     mixture = config.mixture
-    assert {e.suite for e in mixture} == set(suites.SUITES)
+    # every procedural suite; the real objects are held out (one train object only)
+    assert {e.suite for e in mixture} == set(suites.SUITES) - {"real"}
     draws = [(config.suite_of(i), config.objects_of(i)) for i in range(2000)]
     counts = collections.Counter(name for name, _ in draws)
     total = sum(e.weight for e in mixture)

@@ -364,8 +364,9 @@ class MixEntry:
     weight: float  # relative share of problems (> 0)
 
 
-# Named mixtures for `DemoConfig.mix`. "suites": every suite of envs.world.suites, the
-# packed and small tables weighted up because they separate planners. Crowds stop at 12
+# Named mixtures for `DemoConfig.mix`. "suites": every suite of envs.world.suites with
+# procedural shapes (the real objects are held out to test generalisation), the packed
+# and small tables weighted up because they separate planners. Crowds stop at 12
 # objects, the networks' default padding (ModelConfig.max_objects): f_Theta's triples grow
 # as N^3, so 16 slots would make every training sample cost about 2.5x the 12-slot one.
 MIXTURES = {
