@@ -5,6 +5,10 @@ The loop is the paper's simulation protocol: observe both scenes with the overhe
 chosen object (translation, kept on the table top) and settling the physics -> observe
 again and replan, until every object is at its target or the planning budget is spent.
 
+Every planner gets each problem's usable table top as its workspace (`usable_workspace`:
+the table less the problem generator's edge margin; `LoopConfig.table_workspace`), so
+storage spots lie on the table, as a robot that knows its table plans.
+
 The budget is the paper's horizon h = 2K planning steps (or K + 1), decremented after each
 executed action. A placement that the physics settle rejects (interpenetration, fell off
 the table, unreachable for the Panda, still moving, NaN) is not executed: the object stays
@@ -112,6 +116,7 @@ class LoopConfig:
     avoid_failed_objects: bool = True  # Panda: an object whose execution moved nothing is not chosen again until the scene changes
     settle_threads: int | None = None  # C physics: threads settling one plan call's placements (None: one per CPU core)
     physics: Annotated[str, cli.flag("--physics")] = "auto"  # physics of the settles and the Panda: "auto" (MJX on a GPU/TPU, else C), "mjx" or "c" (replaces settle.backend and executor_config.backend)
+    table_workspace: bool = True  # planners get each problem's usable table top as their workspace (False: the observed extent of the clouds)
 
     def __post_init__(self):
         check_horizon_mode(self.horizon_mode)
@@ -193,13 +198,23 @@ def run_expert(planner_name: str, seed: int, problem_list: Sequence[problems.Pro
 
 
 # A batched planner: (current Observation [M,...], target Observation [M,...], keys [M],
-# horizons int[M], avoid bool[M,N]) -> PlanResult with a leading axis M.
+# horizons int[M], avoid bool[M,N], workspace f32[M,4] or None) -> PlanResult with a
+# leading axis M.
 BatchPlanner = Callable
+
+
+def usable_workspace(problem: problems.Problem, edge_margin: float) -> np.ndarray:
+    """f32[4] (x_min, x_max, y_min, y_max; m): the problem's table top less `edge_margin`
+    on every side (where its generator keeps the footprints)."""
+    lo = np.asarray(problem.table_center) - problem.table_half_extents + edge_margin
+    hi = np.asarray(problem.table_center) + problem.table_half_extents - edge_margin
+    return np.array([lo[0], hi[0], lo[1], hi[1]], np.float32)
 
 
 def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
                 problem_list: Sequence[problems.Problem], config: LoopConfig,
-                key: jax.Array, max_objects: int, progress=None, first_problem: int = 0
+                key: jax.Array, max_objects: int, progress=None, first_problem: int = 0,
+                edge_margin: float = problems.ProblemConfig().edge_margin
                 ) -> tuple[list[Episode], list[Trace]]:
     """Closed loop of a model-free planner (NeRP, ablations, classical baselines).
 
@@ -212,9 +227,11 @@ def run_learned(planner_name: str, plan_fn: BatchPlanner, seed: int,
     depend on the batch size, the padding or the other problems. The teleport settles of
     one plan call are verified together (`verify_teleports`; each candidate settles alone,
     so the episodes do not depend on the batch or on the C backend's thread count).
+    With `config.table_workspace`, each plan call gets the problems' `usable_workspace`s
+    (the table less `edge_margin`, m).
     """
     return _run_learned(planner_name, plan_fn, seed, problem_list, config, key,
-                        max_objects, progress, first_problem)
+                        max_objects, progress, first_problem, edge_margin)
 
 
 def plan_rows(live: int, plan_batch: int) -> int:
@@ -224,7 +241,7 @@ def plan_rows(live: int, plan_batch: int) -> int:
 
 
 def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_objects,
-                 progress, first_problem):
+                 progress, first_problem, edge_margin):
     """The loop of `run_learned`."""
     count = len(problem_list)
     ids = [first_problem + i for i in range(count)]
@@ -247,6 +264,7 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
     plan_calls = [0] * count  # plan calls made for each problem
     counted = [0] * count  # progress steps counted for each problem (at most its budget)
     allotted = list(budget)
+    workspaces = np.stack([usable_workspace(p, edge_margin) for p in problem_list])
 
     def advance(i, steps_done):
         """Moves the progress bar by problem i's steps, within its initial step budget."""
@@ -288,8 +306,9 @@ def _run_learned(planner_name, plan_fn, seed, problem_list, config, key, max_obj
                                 for i in padded])
         horizons = np.array([budget[i] for i in padded], np.int32)
         start = time.perf_counter()
+        workspace = workspaces[padded] if config.table_workspace else None
         result = jax.block_until_ready(plan_fn(batch_cur, batch_tgt, keys, horizons,
-                                               avoid[padded]))
+                                               avoid[padded], workspace))
         elapsed = (time.perf_counter() - start) / len(idx)
         result = jax.tree.map(np.asarray, result)
         for i in idx:

@@ -130,7 +130,8 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
       planner: a name of `eval.closed_loop.PLANNERS` ("nerp", its ablations, "expert",
         "heuristic", "random").
       config: the evaluation settings; its problem set fields (object_counts, seeds, ...)
-        are not used.
+        are not used, but `config.suite`'s edge margin shapes the planners' workspace
+        (each problem's table top less that margin, `closed_loop.usable_workspace`).
       seed: recorded in the episodes; seeds the observations' depth noise.
       key: the planners' key (None: jax.random.key(seed)). Problem i (id first_problem + i,
         n objects) plans its t-th call with fold_in(fold_in(fold_in(key, n), id), t), so
@@ -160,7 +161,8 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
                                      config.retry_pair_factor)
     return closed_loop.run_learned(planner, fn, seed, problem_list, config.loop,
                                    jax.random.key(seed) if key is None else key, max_objects,
-                                   progress, first_problem)
+                                   progress, first_problem,
+                                   suites.get_suite(config.suite).config.edge_margin)
 
 
 def _append_lines(path: Path, records: list[dict]) -> None:

@@ -1,8 +1,9 @@
 """Batched planner functions for the closed loop, one per planner name.
 
-Each learned or model-free planner becomes `fn(current, target, keys, horizons, avoid)
--> PlanResult` over a leading problem axis (avoid: bool[M, N] objects the action must not
-move, or None), built on `nerp_jax.plan_batch` /
+Each learned or model-free planner becomes `fn(current, target, keys, horizons, avoid,
+workspace) -> PlanResult` over a leading problem axis (avoid: bool[M, N] objects the
+action must not move, or None; workspace: f32[M, 4] tables as `nerp_jax.plan` takes
+them, or None), built on `nerp_jax.plan_batch` /
 `nerp_jax.baselines.plan_baseline_batch` with the configuration that the name stands for.
 """
 
@@ -23,9 +24,10 @@ ABLATIONS = {
     "nerp_no_goal_net": {"use_goal_net": False},
 }
 # Every NeRP variant: Table III's ablations, and the paper's planner (pi_Omega's proposals
-# only, u_xi's object-only check, no goal snap) to set beside today's.
+# only, u_xi's object-only check, no goal snap, no step cost) to set beside today's.
 VARIANTS = ABLATIONS | {
-    "nerp_paper": {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0},
+    "nerp_paper": {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0,
+                   "step_cost": 0.0},
 }
 
 
@@ -54,12 +56,12 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
     def build(search: PlanConfig):
         if name in VARIANTS:
             config = planner_config(name, search)
-            return lambda cur, tgt, keys, hor, avoid=None: plan_batch(
-                params, cur, tgt, keys, config, hor, avoid)
+            return lambda cur, tgt, keys, hor, avoid=None, workspace=None: plan_batch(
+                params, cur, tgt, keys, config, hor, avoid, workspace)
         if name in ("heuristic", "random"):
             config = BaselineConfig(search=search)
-            return lambda cur, tgt, keys, hor, avoid=None: plan_baseline_batch(
-                name, params, cur, tgt, keys, config, hor, avoid)
+            return lambda cur, tgt, keys, hor, avoid=None, workspace=None: plan_baseline_batch(
+                name, params, cur, tgt, keys, config, hor, avoid, workspace)
         raise ValueError(f"unknown planner {name!r}")
 
     fn = build(base)
@@ -72,18 +74,19 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
 def with_pair_retry(fn, wider_fn):
     """`fn` whose rows that found no collision-free first move take `wider_fn`'s result.
 
-    Both are batched planners (current, target, keys, horizons, avoid) -> PlanResult. Under a
+    Both are batched planners (current, target, keys, horizons, avoid, workspace) ->
+    PlanResult. Under a
     pair budget, near pairs beyond it count as colliding; where every object's goal is
     taken, the top-ranked candidates (goal moves) spend the budget and the storage moves
     go unchecked. `wider_fn` (a larger budget) runs only on calls with such a row, on the
     same inputs and keys; the other rows keep `fn`'s result, so they do not change.
     """
-    def retry(current, target, keys, horizons, avoid=None):
-        result = fn(current, target, keys, horizons, avoid)
+    def retry(current, target, keys, horizons, avoid=None, workspace=None):
+        result = fn(current, target, keys, horizons, avoid, workspace)
         stuck = np.asarray(result.no_free_candidate)
         if not stuck.any():
             return result
-        again = wider_fn(current, target, keys, horizons, avoid)
+        again = wider_fn(current, target, keys, horizons, avoid, workspace)
         return jax.tree.map(lambda a, b: np.where(
             stuck.reshape(stuck.shape + (1,) * (np.ndim(a) - 1)), b, a), result, again)
 

@@ -163,5 +163,5 @@ def reference_plan(params, current: Observation, target: Observation, key,
         placement_points=points_out, placement_mask=mask_out, cost_map=cost_out,
         predicted_error=np.float32(error0 if (done or no_free) else scores[best]),
         no_free_candidate=np.bool_(no_free), done=np.bool_(done), target_order=perm,
-        rollout_errors=scores,
+        rollout_errors=scores, outside_workspace=np.bool_(False),
     )

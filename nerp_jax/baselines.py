@@ -11,8 +11,9 @@ goal net), and return the same `PlanResult` as `nerp_jax.plan`:
   horizon, first action of the least-error rollout) with that heuristic step inside the
   rollouts in place of NeRP's networks.
 
-Storage spots are drawn uniformly in an xy box: `storage_region` if given (the robot knows
-its table), else the observed extent of all current and target clouds plus a margin.
+Storage spots are drawn uniformly in the workspace (`nerp_jax.workspace`): the
+`workspace` argument, as `nerp_jax.plan` takes it (the robot knows its table), else
+`storage_region`, else the observed extent of all current and target clouds plus a margin.
 Spots overlapping another object's target cloud (by u_xi) are avoided while others exist.
 The heuristic is memoryless (it re-picks an object each call), which suits replanning.
 """
@@ -31,7 +32,8 @@ from nerp_jax.horizon import horizon_steps
 from nerp_jax.planner import PlanConfig, call_checked
 from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, other_slots,
                              prepare, rollout_search, uniform_object_logits)
-from nerp_jax.storage import check_region, storage_bounds
+from nerp_jax.storage import check_region
+from nerp_jax.workspace import bounds as workspace_bounds
 from nerp_jax.types import Observation
 
 BASELINES = ("heuristic", "random")
@@ -44,8 +46,8 @@ class BaselineConfig:
     # shared search settings: n_rollouts, B (storage samples), horizon, epsilon, tolerances,
     # collision options; the NeRP ablation switches in it are unused here
     search: PlanConfig = field(default_factory=PlanConfig)
-    storage_region: tuple[float, float, float, float] | None = None  # x_min,x_max,y_min,y_max (m)
-    storage_margin: float = 0.05  # m, growth of the observed extent when storage_region is None
+    storage_region: tuple[float, float, float, float] | None = None  # deprecated, pass workspace=: static x_min,x_max,y_min,y_max (m)
+    storage_margin: float = 0.05  # m, growth of the observed extent when no workspace is known
     avoid_goals: bool = True  # prefer storage spots clear of other objects' target clouds
 
     def __post_init__(self):
@@ -56,7 +58,7 @@ class BaselineConfig:
             raise ValueError("BaselineConfig.storage_margin must be >= 0")
 
 
-def heuristic_step(config: BaselineConfig, collision_params, bounds, problem: PlanProblem,
+def heuristic_step(config: BaselineConfig, collision_params, problem: PlanProblem,
                    state: SceneState, key: jax.Array) -> StepOutcome:
     """One classical-heuristic move for one imagined scene (see module docstring)."""
     search = config.search
@@ -76,7 +78,7 @@ def heuristic_step(config: BaselineConfig, collision_params, bounds, problem: Pl
     blocker = others[jnp.argmax(jnp.where(hit[0], prob[0], -1.0))] if num_slots > 1 else obj
     mover = jnp.where(blocked, blocker, obj)
 
-    lo, hi = bounds
+    lo, hi = workspace_bounds(problem.workspace)
     spots = jax.random.uniform(k_storage, (num_cand, 2), minval=lo, maxval=hi)
     storage = jnp.concatenate(
         [spots - state.centroids[mover, :2], jnp.zeros((num_cand, 1))], axis=-1)
@@ -97,22 +99,23 @@ def heuristic_step(config: BaselineConfig, collision_params, bounds, problem: Pl
         deltas=jnp.where(blocked, storage, jnp.broadcast_to(to_goal, (num_cand, 3))),
         free=jnp.where(blocked, free, goal_only),
         choice=jnp.where(blocked, pick, 0).astype(jnp.int32),
-        goal_free=jnp.bool_(True),
+        goal_free=~blocked,
     )
 
 
 def baseline_core(params, current: Observation, target: Observation, key: jax.Array,
-                  horizon: jax.Array, avoid: jax.Array, config: BaselineConfig, kind: str
-                  ) -> PlanResult:
-    """Jit side of the baselines for one validated problem (no host checks)."""
-    search = config.search
+                  horizon: jax.Array, avoid: jax.Array, config: BaselineConfig, kind: str,
+                  workspace=None) -> PlanResult:
+    """Jit side of the baselines for one validated problem (no host checks); workspace:
+    None or f32[4] (m)."""
+    search = replace(config.search, storage_region=config.storage_region,
+                     storage_margin=config.storage_margin)
     if kind == "heuristic":  # greedy: one rollout of one step
         search = replace(search, n_rollouts=1)
         horizon = jnp.int32(1)
-    problem, state0, perm = prepare(current, target, search, avoid)
-    bounds = storage_bounds(config.storage_region, config.storage_margin, problem, state0)
+    problem, state0, perm = prepare(current, target, search, avoid, workspace)
     step = functools.partial(heuristic_step, replace(config, search=search),
-                             params["collision"], bounds)
+                             params["collision"])
     return rollout_search(step, search, problem, state0, key, horizon, perm)
 
 
@@ -120,10 +123,14 @@ _baseline_jit = jax.jit(baseline_core, static_argnames=("config", "kind"))
 
 
 @functools.partial(jax.jit, static_argnames=("config", "kind"))
-def _baseline_batch_jit(params, current, target, keys, horizons, avoid, config, kind):
-    core = functools.partial(baseline_core, config=config, kind=kind)
-    return jax.vmap(core, in_axes=(None, 0, 0, 0, 0, 0))(params, current, target, keys,
-                                                        horizons, avoid)
+def _baseline_batch_jit(params, current, target, keys, horizons, avoid, workspace, config,
+                        kind):
+    def core(params, current, target, key, horizon, avoid, workspace):
+        return baseline_core(params, current, target, key, horizon, avoid, config, kind,
+                             workspace)
+
+    return jax.vmap(core, in_axes=(None, 0, 0, 0, 0, 0, 0))(params, current, target, keys,
+                                                           horizons, avoid, workspace)
 
 
 def _check(kind, params, current, target, config, batched):
@@ -139,7 +146,7 @@ def _check(kind, params, current, target, config, batched):
 
 def plan_baseline(kind: str, params, current: Observation, target: Observation,
                   key: jax.Array, config: BaselineConfig = BaselineConfig(),
-                  horizon: int | None = None, avoid=None) -> PlanResult:
+                  horizon: int | None = None, avoid=None, workspace=None) -> PlanResult:
     """Next action of a model-free baseline for one scene.
 
     Args:
@@ -151,6 +158,8 @@ def plan_baseline(kind: str, params, current: Observation, target: Observation,
       key: PRNG key. config: static BaselineConfig. horizon: steps (random only; None:
         the search config's rule). avoid: None or bool[N], objects the action must not
         select (as `nerp_jax.plan`; the heuristic may still move one as a blocker).
+        workspace: None or f32[4] (x_min, x_max, y_min, y_max; m), the table as
+        `nerp_jax.plan` takes it.
 
     Returns:
       PlanResult as from `nerp_jax.plan`. Raises ValueError on bad input.
@@ -160,31 +169,37 @@ def plan_baseline(kind: str, params, current: Observation, target: Observation,
     steps = horizon_steps(config.search.horizon_mode, current.num_slots)
     horizon = jnp.int32(validate.check_horizon(horizon, steps))
     avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots))
+    workspace = validate.check_workspace(workspace)
     return call_checked(_baseline_jit, params, current, target, key, horizon, avoid,
-                        config=config, kind=kind)
+                        config=config, kind=kind, workspace=workspace)
 
 
 def plan_baseline_batch(kind: str, params, current: Observation, target: Observation,
                         keys: jax.Array, config: BaselineConfig = BaselineConfig(),
-                        horizon=None, avoid=None) -> PlanResult:
+                        horizon=None, avoid=None, workspace=None) -> PlanResult:
     """`plan_baseline` for M problems (points f32[M,N,P,3]) with M keys (avoid: None or
-    bool[M, N]); vmapped core."""
+    bool[M, N]; workspace: None, f32[4] or f32[M, 4]); vmapped core."""
     current, target = _check(kind, params, current, target, config, batched=True)
     num = current.points.shape[0]
     keys = validate.check_key(keys, batch_size=num)
     horizons = validate.check_horizons(
         horizon, num, horizon_steps(config.search.horizon_mode, current.num_slots))
     avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots, batch_size=num))
+    workspace = validate.check_workspace(workspace, batch_size=num)
     return call_checked(_baseline_batch_jit, params, current, target, keys,
-                        jnp.asarray(horizons, jnp.int32), avoid, config=config, kind=kind)
+                        jnp.asarray(horizons, jnp.int32), avoid, workspace, config=config,
+                        kind=kind)
 
 
-def heuristic_plan(params, current, target, key, config: BaselineConfig = BaselineConfig()):
+def heuristic_plan(params, current, target, key, config: BaselineConfig = BaselineConfig(),
+                   workspace=None):
     """Classical (heuristic, parallelized): `plan_baseline("heuristic", ...)`."""
-    return plan_baseline("heuristic", params, current, target, key, config)
+    return plan_baseline("heuristic", params, current, target, key, config,
+                         workspace=workspace)
 
 
 def random_plan(params, current, target, key, config: BaselineConfig = BaselineConfig(),
-                horizon: int | None = None):
+                horizon: int | None = None, workspace=None):
     """Classical (random, parallelized): `plan_baseline("random", ...)`."""
-    return plan_baseline("random", params, current, target, key, config, horizon)
+    return plan_baseline("random", params, current, target, key, config, horizon,
+                         workspace=workspace)

@@ -4,7 +4,9 @@ One step of one rollout: encode the aligned scene graph (f_Theta), sample an obj
 the selector scores (h_Phi), draw B - S translations from pi_Omega with dropout on and S
 moves to free-space storage spots (`storage`; S = 0 is the paper), reject the candidates
 u_xi says collide with any other object (and, with the hand check, those where the open
-fingers would not fit: `hand_check`), and choose the survivor r_Psi values most.
+fingers would not fit: `hand_check`), and choose the survivor r_Psi values most. The exact
+move to the object's target goes through the same checks (`StepOutcome.goal_free`), so
+the goal snap (`search`) takes it only where it is free.
 `plan_core` runs `search.rollout_search` over that step.
 """
 
@@ -19,8 +21,9 @@ from nerp_jax.collision_check import collides_with_others
 from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.hand_check import grasp_frames, hand_fits, hand_pickable, pick_clear
 from nerp_jax.models import NeRPCore
-from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, prepare,
-                             rollout_search, rollout_search_batch, uniform_object_logits)
+from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, goal_delta,
+                             prepare, rollout_search, rollout_search_batch,
+                             uniform_object_logits)
 from nerp_jax.storage import storage_deltas
 from nerp_jax.types import Observation
 
@@ -62,34 +65,37 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
         value = core.apply(params["core"], z_obj, deltas, method=NeRPCore.goal_logits)
     else:
         value = jax.random.gumbel(k_pick, (config.num_candidates,))
-    fits, goal_free = True, jnp.bool_(True)
-    if fingers:  # the exact goal move too, which the goal snap may take
-        to_goal = problem.target_centroids[obj] - state.centroids[obj]
-        if config.planar_deltas:
-            to_goal = to_goal.at[2].set(0.0)
-        fits = hand_fits(config, frames, clear, obj, jnp.concatenate([deltas, to_goal[None]]),
-                         state.points, problem.mask)
-        fits, goal_free = fits[:-1], fits[-1]
+    # the exact goal move is checked with the candidates: the goal snap may take it
+    checked = jnp.concatenate([deltas, goal_delta(config, problem, state, obj)[None]])
+    fits = True
+    if fingers:
+        fits = hand_fits(config, frames, clear, obj, checked, state.points, problem.mask)
+    priority = jnp.concatenate([value, jnp.full((1,), jnp.inf)])  # the goal move first
     free = fits & ~collides_with_others(config, params["collision"], problem, state, obj,
-                                        deltas, priority=jnp.where(fits, value, -jnp.inf))
+                                        checked, priority=jnp.where(fits, priority, -jnp.inf))
+    free, goal_free = free[:-1], free[-1]
     choice = jnp.argmax(jnp.where(free, value, -jnp.inf))
     return StepOutcome(object=obj.astype(jnp.int32), deltas=deltas, free=free,
                        choice=choice.astype(jnp.int32), goal_free=goal_free)
 
 
 def plan_core(params, current: Observation, target: Observation, key: jax.Array,
-              horizon: jax.Array, avoid: jax.Array, config) -> PlanResult:
-    """NeRP's plan for one problem, traceable (no input checks: see `planner.plan`)."""
-    problem, state0, perm = prepare(current, target, config, avoid)
+              horizon: jax.Array, avoid: jax.Array, config, workspace=None) -> PlanResult:
+    """NeRP's plan for one problem, traceable (no input checks: see `planner.plan`);
+    workspace: None or f32[4] (m)."""
+    problem, state0, perm = prepare(current, target, config, avoid, workspace)
     step = functools.partial(nerp_step, config, params)
     return rollout_search(step, config, problem, state0, key, horizon, perm)
 
 
 def plan_core_batch(params, current: Observation, target: Observation, keys: jax.Array,
-                    horizons: jax.Array, avoid: jax.Array, config) -> PlanResult:
-    """`plan_core` for M problems (leading axis M) in lockstep; row m equals `plan_core`
-    on problem m with keys[m] (see `search.rollout_search_batch`)."""
+                    horizons: jax.Array, avoid: jax.Array, config, workspace=None
+                    ) -> PlanResult:
+    """`plan_core` for M problems (leading axis M, workspace None or f32[M,4]) in
+    lockstep; row m equals `plan_core` on problem m with keys[m] (see
+    `search.rollout_search_batch`)."""
     prep = functools.partial(prepare, config=config)
-    problems, states0, perms = jax.vmap(prep)(current, target, avoid=avoid)
+    problems, states0, perms = jax.vmap(prep)(current, target, avoid=avoid,
+                                             workspace=workspace)
     step = functools.partial(nerp_step, config, params)
     return rollout_search_batch(step, config, problems, states0, keys, horizons, perms)

@@ -20,17 +20,26 @@ Decisions where the paper is silent:
   its slot k is current slot k, and `PlanResult.object` indexes the caller's *current*
   observation. Pass `align_objects=False` for inputs that are aligned already.
 - Deltas are planar by default (z set to 0): objects rest on the table and keep their yaw.
-- `goal_snap_radius` (2 cm by default; 0 is the paper): a chosen first move that lands
-  within that distance of the object's target centroid becomes exactly the move to it,
-  which makes "close to the goal" proposals precise enough for a 5 mm success test.
+- `goal_snap_radius` (2 cm by default; 0 is the paper): a chosen move (the first, and
+  each imagined one) that lands within that distance of the object's target centroid
+  becomes exactly the move to it if that move is free, which makes "close to the goal"
+  proposals precise enough for a 5 mm success test, and the imagined errors those of the
+  moves that will be executed.
+- `step_cost` (5 mm per step by default; 0 is the paper): added to a rollout's error per
+  imagined step, so that of two rollouts reaching the goals the shorter one is chosen
+  (without it, a detour whose imprecise imagined placements end 1 mm closer wins).
 - `goal_tolerance` (4 mm): an object whose observed centroid is this close to its target
   is at its goal. `eval.rollout` plans with these same defaults.
 - Storage (`storage_samples`, B // 4 by default; 0 is the paper): that many of the B
-  candidates are moves to free-space spots (`nerp_jax.storage`), so a plan still finds a
-  move when every goal is taken. The table: `storage_region` (x_min, x_max, y_min, y_max)
-  if the robot knows it (static: each table compiles once), else the box spanned by the
-  observed current and target clouds grown by `storage_margin` (0: on the table whenever
-  the table is an axis-aligned rectangle holding every object).
+  candidates are moves to free spots of an occupancy grid of the workspace
+  (`nerp_jax.storage`), clear of the other clouds and, where possible, of the pending
+  goals, so a plan still finds a move when every goal is taken.
+- The workspace (`nerp_jax.workspace`): the `workspace` argument (x_min, x_max, y_min,
+  y_max in m, dynamic: any table, one program) if the robot knows its table, else the
+  static `PlanConfig.storage_region` (deprecated in favour of the argument), else the box
+  spanned by the observed current and target clouds grown by `storage_margin` (0: on the
+  table whenever the table is an axis-aligned rectangle holding every object). Clouds
+  outside the workspace set `PlanResult.outside_workspace` (a warning, not an error).
 - Hand check (`hand_check`, "fingers" by default; "objects" is the paper's u_xi-only
   check): a move is feasible only if the executor's open fingers fit beside the object at
   the pick and at the placement (`nerp_jax.hand_check`), so a neighbour that blocks the
@@ -82,11 +91,14 @@ class PlanConfig:
     collision_dtype: str = "float32"  # u_xi layers' compute dtype: "float32" or "bfloat16" (geometry stays float32)
     collision_precision: str = "default"  # u_xi matmul precision: default/tensorfloat32/float32
     collision_points: int | None = None  # u_xi points per object at plan time (None: model's)
-    goal_snap_radius: float = 0.02  # m; a first move this close to the target centroid snaps onto it (0: paper)
+    goal_snap_radius: float = 0.02  # m; a chosen move (first or imagined) this close to the target centroid snaps onto it (0: paper)
+    step_cost: float = 0.005  # m added to a rollout's error per imagined step, so shorter plans win (0: paper)
     storage_samples: int | None = None  # S of the B candidates are free-space storage spots (None: B // 4; 0: paper, pi_Omega only)
-    storage_pool: int = 4  # spots drawn per storage candidate; the S clearest of them are kept
-    storage_region: tuple[float, float, float, float] | None = None  # x_min,x_max,y_min,y_max (m) of the table (None: observed extent)
-    storage_margin: float = 0.0  # m, growth of the observed extent when storage_region is None
+    storage_grid: int = 48  # G, occupancy-grid cells (and storage spots) along each workspace side
+    storage_gap: float = 0.01  # m, footprint clearance from other clouds at which a storage spot is free
+    storage_temperature: float = 0.005  # m, Gumbel noise scale of the storage spots' scores (variety)
+    storage_region: tuple[float, float, float, float] | None = None  # deprecated, pass plan(..., workspace=): static x_min,x_max,y_min,y_max (m) used when the argument is None
+    storage_margin: float = 0.0  # m, growth of the observed extent when no workspace is known
     hand_check: str = "fingers"  # "fingers": u_xi and the open fingers at pick and placement; "objects": u_xi only (the paper)
     # The finger geometry below matches envs.robot (tests/envs/robot/test_hand_geometry.py):
     finger_gap: float = 0.013  # m, object side to the open pad's inner face: ExecutorConfig.finger_margin + open_extra
@@ -124,8 +136,9 @@ class PlanConfig:
             )
         if not isinstance(self.model, ModelConfig):
             raise ValueError("PlanConfig.model must be a ModelConfig")
-        if not self.goal_snap_radius >= 0.0:
-            raise ValueError("PlanConfig.goal_snap_radius must be >= 0")
+        for name in ("goal_snap_radius", "step_cost"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"PlanConfig.{name} must be >= 0")
         if not self.lookalike_tolerance >= 0.0:
             raise ValueError("PlanConfig.lookalike_tolerance must be >= 0")
         if self.collision_points is not None and self.collision_points < 1:
@@ -154,11 +167,12 @@ class PlanConfig:
         if s is not None and (int(s) != s or not 0 <= s < self.num_candidates):
             raise ValueError("PlanConfig.storage_samples must be None or an integer in "
                              f"[0, num_candidates = {self.num_candidates}), got {s!r}")
-        if int(self.storage_pool) != self.storage_pool or self.storage_pool < 1:
-            raise ValueError("PlanConfig.storage_pool must be a positive integer")
+        if int(self.storage_grid) != self.storage_grid or self.storage_grid < 2:
+            raise ValueError("PlanConfig.storage_grid must be an integer >= 2")
         check_region(self.storage_region, "PlanConfig.storage_region")
-        if not self.storage_margin >= 0.0:
-            raise ValueError("PlanConfig.storage_margin must be >= 0")
+        for name in ("storage_margin", "storage_gap", "storage_temperature"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"PlanConfig.{name} must be >= 0")
 
     @property
     def num_storage(self) -> int:
@@ -192,10 +206,12 @@ class PlanConfig:
         return cls(**{**base, **overrides})
 
 
-def device_checks(params, current, target, horizon, config):
+def device_checks(params, current, target, horizon, config, workspace=None):
     """The value checks of `plan` inside traced code (see `nerp_jax.validate`); returns
-    (current, target) with float32 clouds and padding zeroed. `horizon` is int32[...]."""
+    (current, target) with float32 clouds and padding zeroed. `horizon` is int32[...],
+    `workspace` None or f32[..., 4]."""
     diag = validate.diagnose(current, target, aligned=not config.align_objects)
+    diag.update(validate.diagnose_workspace(workspace))
     diag["params_nonfinite"] = ~validate.params_finite(params)
     max_horizon = horizon_steps(config.horizon_mode, current.num_slots)
     diag["horizon_range"] = jnp.any((horizon < 0) | (horizon > max_horizon))
@@ -204,16 +220,16 @@ def device_checks(params, current, target, horizon, config):
     return validate.clean_padding(current), validate.clean_padding(target)
 
 
-def _plan_one(params, current, target, key, horizon, avoid, config, checked):
+def _plan_one(params, current, target, key, horizon, avoid, workspace, config, checked):
     if checked:
-        current, target = device_checks(params, current, target, horizon, config)
-    return plan_core(params, current, target, key, horizon, avoid, config)
+        current, target = device_checks(params, current, target, horizon, config, workspace)
+    return plan_core(params, current, target, key, horizon, avoid, config, workspace)
 
 
-def _plan_many(params, current, target, keys, horizons, avoid, config, checked):
+def _plan_many(params, current, target, keys, horizons, avoid, workspace, config, checked):
     if checked:
-        current, target = device_checks(params, current, target, horizons, config)
-    return plan_core_batch(params, current, target, keys, horizons, avoid, config)
+        current, target = device_checks(params, current, target, horizons, config, workspace)
+    return plan_core_batch(params, current, target, keys, horizons, avoid, config, workspace)
 
 
 # Eager calls check on the host and run the unchecked programs, which JAX's persistent
@@ -246,12 +262,14 @@ def _check_points_for_collision_net(current: Observation, config: PlanConfig) ->
 
 
 def check_inputs(params, current: Observation, target: Observation, key: jax.Array,
-                 config: "PlanConfig", horizon=None, avoid=None, batched: bool = False):
+                 config: "PlanConfig", horizon=None, avoid=None, batched: bool = False,
+                 workspace=None):
     """Every check of `plan` (or `plan_batch` with batched=True) on the host.
 
     Raises ValueError naming the first problem found. Returns the inputs as the jitted
     core takes them: (current, target, key, horizon int32[] or int32[M], avoid bool[N] or
-    bool[M, N]), float32 clouds with padding zeroed. Eager `plan` calls run it first.
+    bool[M, N], workspace None or f32[4] / f32[M, 4]), float32 clouds with padding
+    zeroed. Eager `plan` calls run it first.
     """
     _check_config(config)
     validate.check_params(params)
@@ -267,10 +285,11 @@ def check_inputs(params, current: Observation, target: Observation, key: jax.Arr
     else:
         horizon = jnp.int32(validate.check_horizon(horizon, steps))
     avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots, batch_size=num))
-    return current, target, key, horizon, avoid
+    return current, target, key, horizon, avoid, validate.check_workspace(workspace, num)
 
 
-def _traced_inputs(params, current, target, key, config, horizon, avoid, batched):
+def _traced_inputs(params, current, target, key, config, horizon, avoid, batched,
+                   workspace):
     """The static half of `check_inputs`, for inputs that are jax tracers."""
     _check_config(config)
     validate.check_params_static(params)
@@ -281,21 +300,23 @@ def _traced_inputs(params, current, target, key, config, horizon, avoid, batched
     key = validate.check_key(key, batch_size=num)
     horizon = validate.traced_horizon(horizon, () if num is None else (num,))
     avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots, batch_size=num))
-    return current, target, key, horizon, avoid
+    workspace = validate.workspace_static(workspace, num, traced=True)
+    return current, target, key, horizon, avoid, workspace
 
 
-def _inputs(params, current, target, key, config, horizon, avoid, batched):
-    """(current, target, key, horizon, avoid, traced): checked as `check_inputs` does
-    eagerly, or statically when any input is a tracer (the rest is checked on device)."""
-    if validate.is_traced(params, current, target, key, horizon, avoid):
-        return _traced_inputs(params, current, target, key, config, horizon, avoid,
-                              batched) + (True,)
-    return check_inputs(params, current, target, key, config, horizon, avoid, batched) + (
-        False,)
+def _inputs(params, current, target, key, config, horizon, avoid, batched, workspace):
+    """(current, target, key, horizon, avoid, workspace, traced): checked as
+    `check_inputs` does eagerly, or statically when any input is a tracer (the rest is
+    checked on device)."""
+    args = (params, current, target, key, config, horizon, avoid, batched, workspace)
+    if validate.is_traced(params, current, target, key, horizon, avoid, workspace):
+        return _traced_inputs(*args) + (True,)
+    return check_inputs(*args) + (False,)
 
 
 def plan(params, current: Observation, target: Observation, key: jax.Array,
-         config: PlanConfig = PlanConfig(), horizon=None, avoid=None) -> PlanResult:
+         config: PlanConfig = PlanConfig(), horizon=None, avoid=None,
+         workspace=None) -> PlanResult:
     """Plans the next pick-and-place action for one scene (NeRP, Algorithm 1). Jitted.
 
     Args:
@@ -309,19 +330,24 @@ def plan(params, current: Observation, target: Observation, key: jax.Array,
       avoid: None or bool[N], slots of `current` the returned action must not move (e.g.
         objects the robot just failed to pick); ignored if it covers every valid object.
         Later imagined steps may still move them.
+      workspace: None or f32[4] (x_min, x_max, y_min, y_max; m, world frame), the table
+        top where objects may be put (storage spots keep the moved cloud inside it).
+        None: `config.storage_region` if set, else the observed extent of the clouds.
 
     Returns:
-      PlanResult; `object` indexes `current`. Raises ValueError on bad input (under a
-      user's jit, a value error arrives as jax.errors.JaxRuntimeError with its message).
+      PlanResult; `object` indexes `current`; `outside_workspace` warns of clouds beyond
+      the workspace. Raises ValueError on bad input (under a user's jit, a value error
+      arrives as jax.errors.JaxRuntimeError with its message).
     """
-    current, target, key, horizon, avoid, traced = _inputs(
-        params, current, target, key, config, horizon, avoid, batched=False)
-    return call_checked(_plan_jit, params, current, target, key, horizon, avoid,
+    current, target, key, horizon, avoid, workspace, traced = _inputs(
+        params, current, target, key, config, horizon, avoid, False, workspace)
+    return call_checked(_plan_jit, params, current, target, key, horizon, avoid, workspace,
                         config=config, checked=traced)
 
 
 def plan_batch(params, current: Observation, target: Observation, keys: jax.Array,
-               config: PlanConfig = PlanConfig(), horizon=None, avoid=None) -> PlanResult:
+               config: PlanConfig = PlanConfig(), horizon=None, avoid=None,
+               workspace=None) -> PlanResult:
     """`plan` for M problems at once, their imagined steps in lockstep. Jitted.
 
     Args:
@@ -329,11 +355,12 @@ def plan_batch(params, current: Observation, target: Observation, keys: jax.Arra
       keys: M PRNG keys (problem m uses keys[m], so results equal M `plan` calls).
       horizon: None, one int for all problems, or M ints.
       avoid: None or bool[M, N], per problem as `plan` takes it.
+      workspace: None, f32[4] for all problems, or f32[M, 4], per problem as `plan`.
 
     Returns:
       PlanResult with a leading axis M on every field.
     """
-    current, target, keys, horizons, avoid, traced = _inputs(
-        params, current, target, keys, config, horizon, avoid, batched=True)
+    current, target, keys, horizons, avoid, workspace, traced = _inputs(
+        params, current, target, keys, config, horizon, avoid, True, workspace)
     return call_checked(_plan_batch_jit, params, current, target, keys, horizons, avoid,
-                        config=config, checked=traced)
+                        workspace, config=config, checked=traced)

@@ -10,13 +10,16 @@ Shapes are static: the horizon is a `lax.scan` over the largest horizon the N sl
 by a `lax.cond` when no rollout is active); the rollouts are vmapped inside each scan step.
 
 Decisions where the paper is silent:
-- A rollout's error is the least error over its active steps (ties: the one reached
-  first); a rollout whose first step has no collision-free candidate is never chosen.
+- A rollout's score is the least over its active steps t = 1, 2, ... of the error after
+  step t plus `step_cost` x t (0: the paper's least error; ties: the one reached first),
+  so of two rollouts that reach the goals the shorter wins; a rollout whose first step
+  has no collision-free candidate is never chosen.
 - An imagined step with no collision-free candidate leaves the scene unchanged; once every
   object is within `goal_tolerance` of its target the rollout stops moving.
-- `goal_snap_radius`: when the chosen first move lands within that distance of the
-  object's target centroid, the returned delta is exactly the move to the target centroid,
-  if that move passes the step's checks (`StepOutcome.goal_free`: NeRP's hand check).
+- `goal_snap_radius`: when a chosen move (the first one, and every imagined one) lands
+  within that distance of the object's target centroid, it becomes exactly the move to
+  the target centroid, if that move passes the step's checks (`StepOutcome.goal_free`:
+  NeRP's u_xi and hand check), so the rollouts imagine the placements that are executed.
 - Placements X_B are the centroids of the moved cloud for the collision-free candidates
   of the chosen first step within `placement_radius` of p_best, sorted by cost (slot 0 is
   p_best with cost 0), padded to K with `placement_mask` False and cost inf.
@@ -31,6 +34,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from nerp_jax import workspace as ws
 from nerp_jax.alignment import align
 from nerp_jax.graph import node_features
 from nerp_jax.horizon import horizon_steps
@@ -47,11 +51,12 @@ class PlanResult:
     placement_points: jax.Array  # f32[K,3]: candidate placements (moved centroids, m)
     placement_mask: jax.Array  # bool[K]: which placement slots are real
     cost_map: jax.Array  # f32[K]: distance of each placement to p_best (m); inf on padding
-    predicted_error: jax.Array  # f32[]: least imagined error of the chosen rollout (m)
+    predicted_error: jax.Array  # f32[]: imagined error where the chosen rollout scored best (m)
     no_free_candidate: jax.Array  # bool[]: no rollout found a collision-free first move
     done: jax.Array  # bool[]: every object already within goal_tolerance of its target
     target_order: jax.Array  # int32[N]: perm with target.permute(perm) aligned to current
-    rollout_errors: jax.Array  # f32[R]: score of each rollout (inf: invalid first step)
+    rollout_errors: jax.Array  # f32[R]: score of each rollout, error plus step costs (m; inf: invalid first step)
+    outside_workspace: jax.Array  # bool[]: a valid cloud sticks out of the workspace (a warning)
 
 
 @struct.dataclass
@@ -63,6 +68,7 @@ class PlanProblem:
     mask: jax.Array  # bool[N] valid objects
     radius: jax.Array  # f32[N] bounding-sphere radius of each object about its centroid
     pickable: jax.Array  # bool[N] objects the imagined step may select (see `prepare`)
+    workspace: jax.Array  # f32[4] x_min, x_max, y_min, y_max (m) where objects may go
 
 
 @struct.dataclass
@@ -93,12 +99,15 @@ class StepOutcome:
 StepFn = Callable[[PlanProblem, SceneState, jax.Array], StepOutcome]
 
 
-def prepare(current: Observation, target: Observation, config, avoid=None) -> tuple:
+def prepare(current: Observation, target: Observation, config, avoid=None,
+            workspace=None) -> tuple:
     """Aligns and packs one problem: returns (PlanProblem, SceneState, perm int32[N]).
 
     avoid: bool[N] (slots of current) objects the first action must not move, e.g. ones
     the robot just failed to pick; `pickable` excludes them unless that leaves no valid
     object. `rollout_search` applies it to the first imagined step only.
+    workspace: f32[4] (x_min, x_max, y_min, y_max, m) or None: `config.storage_region`,
+    else the observed extent grown by `config.storage_margin` (`nerp_jax.workspace`).
     """
     num_slots = current.num_slots
     if config.align_objects:
@@ -118,6 +127,8 @@ def prepare(current: Observation, target: Observation, config, avoid=None) -> tu
         mask=mask,
         radius=jnp.where(mask, spread, 0.0),
         pickable=jnp.where(allowed.any(), allowed, mask),
+        workspace=ws.resolve(workspace, config.storage_region, config.storage_margin,
+                             current.points, target.points, mask),
     )
     return problem, SceneState(points=current.points, centroids=centroids), perm
 
@@ -144,6 +155,23 @@ def uniform_object_logits(state: SceneState, problem: PlanProblem, tolerance: fl
     away = away_from_goal(state, problem, tolerance) & problem.pickable
     pick = jnp.where(away.any(), away, problem.pickable)
     return jnp.where(pick, 0.0, -jnp.inf)
+
+
+def goal_delta(config, problem: PlanProblem, state: SceneState, obj: jax.Array) -> jax.Array:
+    """f32[3] the move of object `obj` onto its target centroid (z 0 with planar deltas)."""
+    to_goal = problem.target_centroids[obj] - state.centroids[obj]
+    return to_goal.at[2].set(0.0) if config.planar_deltas else to_goal
+
+
+def snap_to_goal(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
+                 delta: jax.Array, goal_free: jax.Array) -> jax.Array:
+    """f32[3] `delta` of object `obj`, or the exact `goal_delta` where delta lands within
+    `goal_snap_radius` of it and `goal_free` (bool[]) says that move passed the checks."""
+    if config.goal_snap_radius <= 0.0:
+        return delta
+    to_goal = goal_delta(config, problem, state, obj)
+    near = jnp.linalg.norm(delta - to_goal) <= config.goal_snap_radius
+    return jnp.where(near & goal_free, to_goal, delta)
 
 
 def other_slots(obj: jax.Array, num_slots: int) -> jax.Array:
@@ -200,7 +228,10 @@ def _imagine(step_fn: StepFn, config, problems: PlanProblem, states0: SceneState
                                                   config.num_candidates), states)
         moves = active & outs.free.any(-1)
         chosen = jnp.take_along_axis(outs.deltas, outs.choice[..., None, None], axis=-2)
-        chosen = jnp.where(moves[..., None], chosen[..., 0, :], 0.0)
+        snap = jax.vmap(jax.vmap(functools.partial(snap_to_goal, config),
+                                 in_axes=(None, 0, 0, 0, 0)))
+        chosen = snap(problems, states, outs.object, chosen[..., 0, :], outs.goal_free)
+        chosen = jnp.where(moves[..., None], chosen, 0.0)
         new = jax.vmap(jax.vmap(SceneState.move))(states, outs.object, chosen)
         errors = per_rollout(scene_error)(new, problems)
         return new, (outs, errors, active)
@@ -217,9 +248,10 @@ def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepO
     tol = config.goal_tolerance
     num_cand = config.num_candidates
     step_errors = jnp.where(active, step_errors, jnp.inf)  # [R, T]
+    costed = step_errors + config.step_cost * jnp.arange(1, steps + 1)
     first_free = first.free.any(-1)
-    score = jnp.where(first_free, step_errors.min(-1), jnp.inf)
-    first_best = jnp.argmin(step_errors, axis=-1)
+    score = jnp.where(first_free, costed.min(-1), jnp.inf)
+    first_best = jnp.argmin(costed, axis=-1)
     best = jnp.argmin(jnp.where(score == score.min(), first_best, steps + 1))
 
     error0 = scene_error(state0, problem)
@@ -228,13 +260,9 @@ def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepO
     obj = first.object[best]
     deltas = first.deltas[best]
     free = first.free[best] & ~no_free & ~done
-    delta = jnp.where(free.any(), deltas[first.choice[best]], 0.0)
-    if config.goal_snap_radius > 0.0:
-        to_goal = problem.target_centroids[obj] - state0.centroids[obj]
-        if config.planar_deltas:
-            to_goal = to_goal.at[2].set(0.0)
-        near = jnp.linalg.norm(delta - to_goal) <= config.goal_snap_radius
-        delta = jnp.where(free.any() & near & first.goal_free[best], to_goal, delta)
+    delta = snap_to_goal(config, problem, state0, obj, deltas[first.choice[best]],
+                         first.goal_free[best])
+    delta = jnp.where(free.any(), delta, 0.0)
     centres = state0.centroids[obj] + deltas
     dist = jnp.linalg.norm(centres - (state0.centroids[obj] + delta), axis=-1)
     in_ball = free & (dist <= config.placement_radius)
@@ -247,11 +275,13 @@ def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepO
         placement_points=jnp.where(keep[:, None], centres[order], 0.0),
         placement_mask=keep,
         cost_map=cost[order],
-        predicted_error=jnp.where(done | no_free, error0, score[best]),
+        predicted_error=jnp.where(done | no_free, error0, step_errors[best, first_best[best]]),
         no_free_candidate=no_free,
         done=done,
         target_order=perm,
         rollout_errors=score,
+        outside_workspace=~ws.holds_clouds(problem.workspace, state0.points,
+                                           problem.target_points, problem.mask),
     )
 
 

@@ -7,7 +7,7 @@ user's `jax.jit`, `jax.vmap` or `lax.scan`:
   dtypes. They run at trace time and raise `ValueError` there, eagerly and under jit.
 - **Value** checks (NaN/inf, colours outside [0, 1], coordinates beyond MAX_COORDINATE,
   no valid object, empty objects, different object counts, NaN params, a horizon out of
-  range) are written once, for numpy and jax.numpy alike (`diagnose`). An eager call runs
+  range, a workspace with NaN or min >= max) are written once, for numpy and jax.numpy alike (`diagnose`). An eager call runs
   them on the host and raises `ValueError`. Traced code computes the same diagnosis on
   device and, only when something is wrong, a host callback raises the same message; the
   caller then sees `jax.errors.JaxRuntimeError` carrying the `ValueError` text. Either
@@ -133,6 +133,8 @@ def first_error(diag: dict) -> str | None:
     """The message of the first failed check in a `diagnose` result (None: all passed)."""
     diag = {k: np.asarray(v) for k, v in diag.items()}
     for side in SIDES:
+        if f"{side}_nonfinite_points" not in diag:  # a diagnosis of other inputs only
+            continue
         if diag[f"{side}_nonfinite_points"]:
             return f"{side}.points has NaN or inf in a valid object"
         if diag[f"{side}_nonfinite_colors"]:
@@ -148,14 +150,19 @@ def first_error(diag: dict) -> str | None:
             slot = np.argwhere(diag[f"{side}_empty"])[0].tolist()
             return (f"{side} object at index {slot} is empty (all its points coincide, e.g. "
                     "a single point)")
-    if diag["count_mismatch"]:
+    if diag.get("count_mismatch", False):
         return (f"current and target have different object counts: "
                 f"{np.atleast_1d(diag['current_count']).tolist()} vs "
                 f"{np.atleast_1d(diag['target_count']).tolist()}")
-    if diag["mask_mismatch"]:
+    if diag.get("mask_mismatch", False):
         return "aligned inputs need identical masks in current and target (slot k is object k)"
     for name, message in (("params_nonfinite", "params contain NaN or inf"),
-                          ("horizon_range", "horizon must lie in [1, {max}]")):
+                          ("horizon_range", "horizon must lie in [1, {max}]"),
+                          ("workspace_nonfinite", "workspace has NaN or inf"),
+                          ("workspace_far", "workspace has a coordinate beyond "
+                           f"{MAX_COORDINATE:g} m from the origin"),
+                          ("workspace_order", "workspace must be (x_min, x_max, y_min, "
+                           "y_max) with x_min < x_max and y_min < y_max (m)")):
         if name in diag and diag[name]:
             return message.format(max=int(diag.get("max_horizon", 0)))
     return None
@@ -317,3 +324,45 @@ def check_avoid(avoid, num_slots: int, batch_size: int | None = None):
         raise ValueError(f"avoid must be None or bool{list(want)} (slots of current), got "
                          f"dtype {values.dtype} shape {values.shape}")
     return values
+
+
+def workspace_static(workspace, batch_size: int | None = None, traced: bool = False):
+    """Static checks of a workspace: None, or (x_min, x_max, y_min, y_max) in metres as
+    a real [4] array (for a batch of M problems [M, 4], or one [4] for all). Returns None
+    or the float32 array of shape [4] ([M, 4]; numpy eagerly, jax when traced); raises
+    ValueError naming `workspace` on a wrong shape or dtype."""
+    if workspace is None:
+        return None
+    values = _as_array("workspace", workspace, traced)
+    want = (4,) if batch_size is None else (batch_size, 4)
+    real = np.issubdtype(values.dtype, np.floating) or (
+        np.issubdtype(values.dtype, np.integer) and values.dtype != np.bool_)
+    if values.shape not in ((4,), want) or not real:
+        raise ValueError(f"workspace must be None or a real array of shape {list(want)} "
+                         f"(x_min, x_max, y_min, y_max in m), got dtype {values.dtype} "
+                         f"shape {values.shape}")
+    xp = jnp if traced else np
+    return xp.broadcast_to(values.astype(xp.float32), want)
+
+
+def diagnose_workspace(workspace, xp=jnp) -> dict:
+    """Value checks of a statically valid workspace f32[..., 4] (None: none), in numpy
+    or traced jax.numpy: bool[] `workspace_nonfinite`, `workspace_far` and
+    `workspace_order` (a min not below its max), True where the check failed."""
+    if workspace is None:
+        return {}
+    finite = xp.isfinite(workspace)
+    ordered = (workspace[..., 0] < workspace[..., 1]) & (workspace[..., 2] < workspace[..., 3])
+    return {"workspace_nonfinite": xp.any(~finite),
+            "workspace_far": xp.any(finite & (xp.abs(workspace) > MAX_COORDINATE)),
+            "workspace_order": xp.any(finite.all(-1) & ~ordered)}
+
+
+def check_workspace(workspace, batch_size: int | None = None):
+    """Host check of a workspace (`workspace_static` and `diagnose_workspace`); returns
+    None or the float32 jax array [4] ([M, 4]). Raises ValueError naming it."""
+    values = workspace_static(workspace, batch_size)
+    if values is None:
+        return None
+    _raise_first_error(diagnose_workspace(values, xp=np))
+    return jnp.asarray(values)

@@ -135,7 +135,8 @@ def _plan_results(objects, n, done=False, k=4):
         placement_mask=np.zeros((batch, k), bool), cost_map=np.full((batch, k), np.inf, np.float32),
         predicted_error=np.zeros(batch, np.float32), no_free_candidate=np.zeros(batch, bool),
         done=np.full(batch, done), target_order=np.tile(np.arange(n, dtype=np.int32), (batch, 1)),
-        rollout_errors=np.zeros((batch, 1), np.float32))
+        rollout_errors=np.zeros((batch, 1), np.float32),
+        outside_workspace=np.zeros(batch, bool))
 
 
 @pytest.mark.parametrize("avoid_failed", [True, False])
@@ -150,7 +151,9 @@ def test_object_whose_execution_moved_nothing_is_avoided_until_the_scene_changes
     seen, pending = [], [0, 1]  # avoid masks the planner got; objects not at their goal
     blocked_left = [2]  # object 0's path is blocked twice, then it is placed
 
-    def first_allowed(current, target, keys, horizons, avoid):
+    def first_allowed(current, target, keys, horizons, avoid, workspace):
+        # the planner gets the problem's table top less the edge margin
+        np.testing.assert_allclose(workspace[0], closed_loop.usable_workspace(problem, 0.03))
         seen.append(np.asarray(avoid)[0].tolist())
         allowed = [o for o in pending if not avoid[0, o]] or pending
         return _plan_results([allowed[0]], 2)
@@ -422,7 +425,7 @@ def test_planner_stopping_off_target_is_its_own_failure_cause():
     batch, n = 2, 2
     calls = []
 
-    def says_done(current, target, keys, horizons, avoid):
+    def says_done(current, target, keys, horizons, avoid, workspace):
         calls.append(1)
         return _plan_results(np.full(batch, -1), n, done=True)
 

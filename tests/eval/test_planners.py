@@ -16,16 +16,16 @@ def _result(batch: int, stuck, fill: float) -> PlanResult:
         cost_map=np.full((batch, k), fill), predicted_error=np.full((batch,), fill),
         no_free_candidate=np.asarray(stuck, bool), done=np.zeros((batch,), bool),
         target_order=np.tile(np.arange(n, dtype=np.int32), (batch, 1)),
-        rollout_errors=np.full((batch, r), fill))
+        rollout_errors=np.full((batch, r), fill), outside_workspace=np.zeros((batch,), bool))
 
 
 def test_only_stuck_rows_take_the_wider_plan():
     calls = []
 
-    def narrow(current, target, keys, horizons, avoid):
+    def narrow(current, target, keys, horizons, avoid, workspace):
         return _result(3, current, 1.0)
 
-    def wider(current, target, keys, horizons, avoid):
+    def wider(current, target, keys, horizons, avoid, workspace):
         calls.append(keys)
         return _result(3, [False, False, False], 2.0)
 

@@ -84,7 +84,7 @@ def test_check_inputs_is_the_eager_check():
     fewer = nerp_jax.Observation(points=current.points, colors=current.colors, mask=mask)
     with pytest.raises(ValueError, match="different object counts"):
         nerp_jax.check_inputs(tiny_params(), fewer, target, jax.random.key(0), BASE)
-    cur, tgt, key, horizon, avoid = nerp_jax.check_inputs(
+    cur, tgt, key, horizon, avoid, workspace = nerp_jax.check_inputs(
         tiny_params(), current, target, jax.random.key(0), BASE)
     assert cur.points.dtype == jnp.float32 and int(horizon) == 0
-    assert avoid.shape == (4,) and not bool(avoid.any())
+    assert avoid.shape == (4,) and not bool(avoid.any()) and workspace is None

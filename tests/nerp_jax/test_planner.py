@@ -82,7 +82,8 @@ def assert_same_plan(got, want):
 
 # the step-level tests below check each switch; here all of them at once against the loop,
 # which knows the paper's step only (pi_Omega's proposals, u_xi's object-only check)
-PAPER = {"storage_samples": 0, "hand_check": "objects"}
+PAPER = {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0,
+         "step_cost": 0.0}
 ABLATIONS = {"paper": PAPER, "ablated": {**PAPER, "use_dropout": False, "use_selector": False,
                                          "use_goal_net": False, "horizon_mode": "K+1"}}
 
@@ -424,8 +425,13 @@ def test_goal_snap_moves_exactly_to_the_target_centroid(params, scene):
     k = int(got.object)
     want = (np.asarray(target.centroids())[k] - np.asarray(current.centroids())[k]) * [1, 1, 0]
     np.testing.assert_allclose(np.asarray(got.delta), want, atol=1e-5)
-    plain = plan(free, current, target, jax.random.key(3), BASE)
-    assert int(plain.object) == k and not np.allclose(np.asarray(plain.delta), want, atol=1e-3)
+    # without the snap the chosen move is pi_Omega's, not exactly the goal move (the
+    # imagined steps snap too, so the chosen rollout and object may differ)
+    plain = plan(free, current, target, jax.random.key(3),
+                 dataclasses.replace(BASE, goal_snap_radius=0.0))
+    j = int(plain.object)
+    exact = (np.asarray(target.centroids())[j] - np.asarray(current.centroids())[j]) * [1, 1, 0]
+    assert not np.allclose(np.asarray(plain.delta), exact, atol=1e-3)
     with pytest.raises(ValueError, match="goal_snap_radius"):
         dataclasses.replace(BASE, goal_snap_radius=-1.0)
 

@@ -1,5 +1,5 @@
-"""Storage proposals: free-space spots inside the region, and the two-box swap through
-`nerp_jax.plan` with the shipped model (the paper's configuration cannot do it)."""
+"""Storage proposals: free spots of the workspace's occupancy grid, and the two-box swap
+through `nerp_jax.plan` with the shipped model (the paper's configuration cannot do it)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,9 @@ import pytest
 from nerp_jax.checkpoint import load_model
 from nerp_jax.planner import PlanConfig, plan
 from nerp_jax.search import prepare
-from nerp_jax.storage import storage_bounds, storage_deltas
+from nerp_jax.storage import distance_field, storage_deltas
 from nerp_jax.types import make_observation
+from nerp_jax.workspace import observed_extent
 
 HALF = np.array([0.02, 0.03, 0.025])  # box half sizes (m)
 TABLE = (0.3, 0.7, -0.3, 0.3)  # x_min, x_max, y_min, y_max (m)
@@ -47,14 +48,14 @@ def shipped():
     return load_model()
 
 
-def run_teleport(config, clouds, colors, target, seed):
+def run_teleport(config, clouds, colors, target, seed, workspace=None):
     """Plans and teleports (translates the chosen cloud) until done or 2K steps; returns
     the final clouds and whether any plan had no free candidate."""
     params, _ = shipped()
     clouds, stuck = clouds.copy(), False
     for step in range(2 * len(clouds)):
         result = plan(params, make_observation(clouds, colors), target,
-                      jax.random.key(100 * seed + step), config)
+                      jax.random.key(100 * seed + step), config, workspace=workspace)
         if bool(result.done):
             break
         stuck |= bool(result.no_free_candidate)
@@ -62,39 +63,53 @@ def run_teleport(config, clouds, colors, target, seed):
     return clouds, stuck
 
 
-def test_storage_spots_lie_in_the_region_clear_of_the_others():
+@pytest.mark.parametrize("given", ["argument", "config"])
+def test_storage_spots_lie_in_the_workspace_clear_of_the_clouds(given):
+    """Spots keep the moved cloud inside the workspace (the argument, or the deprecated
+    static storage_region) and clear both clouds (both places are pending goals)."""
     clouds, colors, target, _ = two_box_swap(gap=0.02, points=64)
     region = (0.3, 0.7, -0.2, 0.2)
-    config = PlanConfig(num_candidates=16, storage_samples=8, storage_region=region)
-    problem, state, _ = prepare(make_observation(clouds, colors), target, config)
+    config = PlanConfig(num_candidates=16, storage_samples=8,
+                        storage_region=region if given == "config" else None)
+    problem, state, _ = prepare(make_observation(clouds, colors), target, config,
+                                workspace=jnp.array(region) if given == "argument" else None)
     moves = np.asarray(storage_deltas(config, problem, state, jnp.int32(0),
                                       jax.random.key(3)))
     assert moves.shape == (8, 3) and np.all(moves[:, 2] == 0.0)
     moved = clouds[0][None, :, :2] + moves[:, None, :2]  # [S,P,2]
     assert np.all(moved[..., 0] >= region[0] - 1e-6) and np.all(moved[..., 0] <= region[1] + 1e-6)
     assert np.all(moved[..., 1] >= region[2] - 1e-6) and np.all(moved[..., 1] <= region[3] + 1e-6)
-    # brute force: the moved bounding sphere clears both objects' places (both are goals)
-    centres = clouds.mean(1)[:, :2]
-    radius = np.linalg.norm(clouds - clouds.mean(1, keepdims=True), axis=-1).max(-1)
-    spots = centres[0] + moves[:, :2]
-    gap = np.linalg.norm(spots[:, None] - centres[None], axis=-1) - radius[0] - radius[None]
-    assert gap.min() > 0.0
+    # brute force: every moved point clears every point of both places by storage_gap
+    others = clouds[:, :, :2].reshape(-1, 2)
+    gap = np.linalg.norm(moved[:, :, None] - others[None, None], axis=-1).min((1, 2))
+    assert gap.min() >= config.storage_gap
+
+
+def test_distance_field_matches_brute_force():
+    rng = np.random.default_rng(1)
+    occupied = rng.uniform(size=(12, 12)) < 0.05
+    cell = np.array([0.01, 0.02])
+    centres = np.stack(np.meshgrid(np.arange(12), np.arange(12), indexing="ij"), -1) * cell
+    full = centres[occupied]
+    want = np.linalg.norm(centres[:, :, None] - full[None, None], axis=-1).min(-1)
+    np.testing.assert_allclose(np.asarray(distance_field(jnp.asarray(occupied),
+                                                         jnp.asarray(cell))), want, atol=1e-6)
 
 
 def test_observed_extent_is_the_box_of_all_clouds():
     clouds, colors, target, _ = two_box_swap(gap=0.06, points=64)
-    config = PlanConfig(num_candidates=16)
-    problem, state, _ = prepare(make_observation(clouds, colors), target, config)
-    lo, hi = storage_bounds(None, 0.01, problem, state)
+    extent = np.asarray(observed_extent(jnp.asarray(clouds), target.points,
+                                        jnp.ones(2, bool), 0.01))
     xy = clouds[..., :2].reshape(-1, 2)
-    np.testing.assert_allclose(np.asarray(lo), xy.min(0) - 0.01, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(hi), xy.max(0) + 0.01, atol=1e-6)
+    np.testing.assert_allclose(extent[[0, 2]], xy.min(0) - 0.01, atol=1e-6)
+    np.testing.assert_allclose(extent[[1, 3]], xy.max(0) + 0.01, atol=1e-6)
 
 
 def test_storage_config_is_checked():
     assert PlanConfig(num_candidates=64).num_storage == 16
     assert PlanConfig(num_candidates=64, storage_samples=0).num_storage == 0
-    for bad in ({"storage_samples": 64}, {"storage_samples": -1}, {"storage_pool": 0},
+    for bad in ({"storage_samples": 64}, {"storage_samples": -1}, {"storage_grid": 1},
+                {"storage_gap": -0.01}, {"storage_temperature": -1.0},
                 {"storage_region": (1.0, 0.0, 0.0, 1.0)}, {"storage_region": (0.0, 1.0)},
                 {"storage_margin": -0.1}):
         with pytest.raises(ValueError, match="PlanConfig.storage"):
@@ -105,9 +120,9 @@ def test_storage_config_is_checked():
 def test_two_box_swap_succeeds_through_plan():
     """Both goals taken: a box goes to storage, the other to its goal, then the first."""
     clouds, colors, target, goals = two_box_swap(gap=0.02)
-    config = PlanConfig.cpu(model=shipped()[1], storage_region=TABLE)
+    config = PlanConfig.cpu(model=shipped()[1])
     for seed in range(2):
-        final, stuck = run_teleport(config, clouds, colors, target, seed)
+        final, stuck = run_teleport(config, clouds, colors, target, seed, np.array(TABLE))
         assert not stuck
         np.testing.assert_array_less(np.linalg.norm(final.mean(1) - goals, axis=-1), 0.005)
 

@@ -1,0 +1,55 @@
+"""The workspace: the xy box of the table top where the planner may put objects.
+
+A workspace is f32[4] = (x_min, x_max, y_min, y_max) in metres, world frame. The robot
+passes its table to `nerp_jax.plan(..., workspace=...)` (a dynamic argument: any table,
+one compiled program); without one the planner uses `PlanConfig.storage_region` if set,
+else the observed extent (the box of every valid current and target cloud, grown by a
+margin). Storage spots (`nerp_jax.storage`) keep the moved cloud inside it.
+
+A workspace that does not hold every valid cloud (more than `OUTSIDE_SLACK` beyond it) is
+no error: the plan runs, and `PlanResult.outside_workspace` says so.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+OUTSIDE_SLACK = 0.01  # m, how far a cloud point may stick out before outside_workspace
+
+
+def observed_extent(points: jax.Array, target_points: jax.Array, mask: jax.Array,
+                    margin: float = 0.0) -> jax.Array:
+    """f32[4] the xy box of the valid current and target clouds (f32[N,P,3] each, mask
+    bool[N]) grown by `margin` (m)."""
+    valid = jnp.concatenate([mask, mask])[:, None, None]
+    xy = jnp.concatenate([points, target_points], axis=0)[..., :2]
+    lo = jnp.where(valid, xy, jnp.inf).min(axis=(0, 1)) - margin
+    hi = jnp.where(valid, xy, -jnp.inf).max(axis=(0, 1)) + margin
+    return jnp.stack([lo[0], hi[0], lo[1], hi[1]]).astype(jnp.float32)
+
+
+def resolve(workspace, region, margin: float, points: jax.Array, target_points: jax.Array,
+            mask: jax.Array) -> jax.Array:
+    """f32[4] the workspace a plan uses: `workspace` (f32[4] or None), else the static
+    `region` tuple (or None), else the observed extent grown by `margin` (m)."""
+    if workspace is not None:
+        return jnp.asarray(workspace, jnp.float32)
+    if region is not None:
+        return jnp.asarray(region, jnp.float32)
+    return observed_extent(points, target_points, mask, margin)
+
+
+def bounds(workspace: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(lo f32[2], hi f32[2]): the xy corners of workspace f32[4] (m)."""
+    return workspace[jnp.array([0, 2])], workspace[jnp.array([1, 3])]
+
+
+def holds_clouds(workspace: jax.Array, points: jax.Array, target_points: jax.Array,
+                 mask: jax.Array, slack: float = OUTSIDE_SLACK) -> jax.Array:
+    """bool[] every valid current and target point (f32[N,P,3], mask bool[N]) lies in the
+    workspace f32[4] grown by `slack` (m)."""
+    lo, hi = bounds(workspace)
+    xy = jnp.concatenate([points, target_points], axis=0)[..., :2]
+    inside = jnp.all((xy >= lo - slack) & (xy <= hi + slack), axis=(-2, -1))
+    return jnp.all(inside | ~jnp.concatenate([mask, mask]))
