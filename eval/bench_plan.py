@@ -60,10 +60,11 @@ def bench_one(params, config: PlanConfig, num_objects: int, points: int, repeats
     horizon = jnp.int32(0)
     avoid = jnp.zeros(num_objects, bool)
     start = time.perf_counter()
+    workspace = None  # the observed extent, as `plan` without a table
     compiled = planner._plan_jit.lower(params, current, target, key, horizon, avoid,
-                                       config=config, checked=False).compile()
+                                       workspace, config=config, checked=False).compile()
     compile_s = time.perf_counter() - start
-    run = lambda: compiled(params, current, target, key, horizon, avoid)  # noqa: E731
+    run = lambda: compiled(params, current, target, key, horizon, avoid, workspace)  # noqa: E731
     jax.block_until_ready(run())
     latency = _time(run, repeats)
     row = {"objects": num_objects, "compile_s": compile_s, "plan_s": latency,

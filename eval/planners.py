@@ -24,10 +24,10 @@ ABLATIONS = {
     "nerp_no_goal_net": {"use_goal_net": False},
 }
 # Every NeRP variant: Table III's ablations, and the paper's planner (pi_Omega's proposals
-# only, u_xi's object-only check, no goal snap, no step cost) to set beside today's.
+# only, u_xi's object-only check, no goal snap, step cost or least move) beside today's.
 VARIANTS = ABLATIONS | {
     "nerp_paper": {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0,
-                   "step_cost": 0.0},
+                   "step_cost": 0.0, "min_move": 0.0, "goal_first": False},
 }
 
 

@@ -450,6 +450,16 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "bench-observe": CopyTable("bench_observe_cpu"),
     "executor-grip": CopyTable("executor_grip_cpu"),
     "expert-suites": CopyTable("expert_suites_cpu"),
+    "suites-planners": EvalTable(
+        rows=tuple(Row(f"{suite} {n}: {label}", f"suites_planner_{suite}{n}_cpu", f"{p}/{n}")
+                   for suite, n, planners in (("dense", 8, ("nerp", "heuristic", "random")),
+                                              ("small", 2, ("nerp", "heuristic", "random")),
+                                              ("paper", 5, ("nerp",)))
+                   for p, label in (("nerp", "NeRP"), ("heuristic", "classical heuristic"),
+                                    ("random", "classical random"))
+                   if p in planners),
+        columns=("problems", "success", "success_10mm", "steps", "optimal", "failures"),
+        label="suite, objects: planner"),
 }
 
 

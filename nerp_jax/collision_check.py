@@ -1,8 +1,9 @@
 """The collision check of a planning step: which candidate moves u_xi says collide.
 
 Each candidate translation of the moving object's cloud is paired with every other valid
-object; bounding spheres cull far pairs, a budget of near pairs goes through u_xi in
-priority order, and near pairs beyond the budget count as colliding.
+object; bounding spheres cull far pairs (and candidates known to be clear of every other
+cloud, such as the storage spots of `nerp_jax.storage`, skip u_xi), a budget of near pairs
+goes through u_xi in priority order, and near pairs beyond the budget count as colliding.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ def collision_logits(config, params, points_a: jax.Array, points_b: jax.Array) -
 def candidate_collisions(
     config, collision_params, moving_points, moving_centroid, moving_radius, deltas,
     obstacle_points, obstacle_centroids, obstacle_radius, obstacle_valid, priority=None,
+    cleared=None,
 ) -> tuple[jax.Array, jax.Array]:
     """Which of B translated copies of one cloud collide with which of M obstacles.
 
@@ -54,6 +56,8 @@ def candidate_collisions(
       priority f32[B] or None: with a pair budget, the near pairs of higher-priority
         candidates go through u_xi first (the planner passes r_Psi's value, so the
         candidates it would choose are the ones checked); None: closest pairs first.
+      cleared bool[B] or None: candidates known to clear every obstacle's cloud; with a
+        pair budget their pairs skip u_xi (free, prob 0) and spend none of the budget.
 
     Returns:
       (collides bool[B,M], prob f32[B,M]): u_xi says sigmoid > epsilon. With
@@ -77,7 +81,10 @@ def candidate_collisions(
     centre = moving_centroid[None, :] + deltas  # [B,3]
     gap = (jnp.linalg.norm(centre[:, None, :] - obstacle_centroids[None], axis=-1)
            - moving_radius - obstacle_radius[None] - config.sphere_margin)  # [B,M]
-    near = (valid & (gap < 0.0)).reshape(-1)
+    near = valid & (gap < 0.0)
+    if cleared is not None:
+        near = near & ~cleared[:, None]
+    near = near.reshape(-1)
     budget = min(config.pair_budget, num_cand * num_obs)
     if priority is None:
         order = -gap
@@ -96,13 +103,13 @@ def candidate_collisions(
 
 
 def collides_with_others(config, collision_params, problem, state, obj, deltas,
-                         priority=None) -> jax.Array:
+                         priority=None, cleared=None) -> jax.Array:
     """bool[B]: candidate translations `deltas` f32[B,3] of object `obj` hitting any other
-    (`priority` f32[B]: see `candidate_collisions`)."""
+    (`priority` f32[B], `cleared` bool[B]: see `candidate_collisions`)."""
     others = other_slots(obj, state.centroids.shape[0])
     hit, _ = candidate_collisions(
         config, collision_params, state.points[obj], state.centroids[obj], problem.radius[obj],
         deltas, state.points[others], state.centroids[others], problem.radius[others],
-        problem.mask[others], priority,
+        problem.mask[others], priority, cleared,
     )
     return hit.any(-1)

@@ -4,7 +4,17 @@ One step of one rollout: encode the aligned scene graph (f_Theta), sample an obj
 the selector scores (h_Phi), draw B - S translations from pi_Omega with dropout on and S
 moves to free-space storage spots (`storage`; S = 0 is the paper), reject the candidates
 u_xi says collide with any other object (and, with the hand check, those where the open
-fingers would not fit: `hand_check`), and choose the survivor r_Psi values most. The exact
+fingers would not fit: `hand_check`; moves that take the cloud out of the workspace; and
+moves shorter than `min_move`, which a robot spends a step on for nothing), and choose
+the survivor r_Psi values most.
+
+With `goal_first` (not the paper), the step places an object whenever it can: it selects
+(by h_Phi) among the pending objects whose goal the clouds leave free
+(`storage.free_goals`) while there are any (else among the pending ones), and takes the
+exact goal move whenever it passes u_xi and the hand check; a move that does not land
+within the snap radius of the goal must park the object off the pending goals' clouds
+(`storage.storage_deltas`' grid), while any candidate does. h_Phi's choice matters where
+no goal is free (which blocker to park), r_Psi's where the goal move is not free. The exact
 move to the object's target goes through the same checks (`StepOutcome.goal_free`), so
 the goal snap (`search`) takes it only where it is free.
 `plan_core` runs `search.rollout_search` over that step.
@@ -21,11 +31,12 @@ from nerp_jax.collision_check import collides_with_others
 from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.hand_check import grasp_frames, hand_fits, hand_pickable, pick_clear
 from nerp_jax.models import NeRPCore
-from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, goal_delta,
-                             prepare, rollout_search, rollout_search_batch,
-                             uniform_object_logits)
-from nerp_jax.storage import storage_deltas
+from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome,
+                             away_from_goal, goal_delta, prepare, rollout_search,
+                             rollout_search_batch, snap_to_goal, uniform_object_logits)
+from nerp_jax.storage import free_goals, storage_deltas
 from nerp_jax.types import Observation
+from nerp_jax.workspace import moves_inside
 
 
 def nerp_step(config, params, problem: PlanProblem, state: SceneState,
@@ -47,7 +58,12 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
         weights = jax.nn.log_sigmoid(core.apply(params["core"], z, method=NeRPCore.select_logits))
     else:
         weights = uniform_object_logits(state, problem, config.goal_tolerance)
-    obj = jax.random.categorical(k_select, jnp.where(problem.pickable, weights, -jnp.inf))
+    pickable = problem.pickable
+    if config.goal_first:  # pending objects whose goal the clouds leave free, else pending ones
+        pending = pickable & away_from_goal(state, problem, config.goal_tolerance)
+        ready = pending & free_goals(config, problem, state)
+        pickable = jnp.where(ready.any(), ready, jnp.where(pending.any(), pending, pickable))
+    obj = jax.random.categorical(k_select, jnp.where(pickable, weights, -jnp.inf))
     num_proposed = config.num_candidates - config.num_storage
     z_obj = jnp.broadcast_to(z[obj], (num_proposed, z.shape[-1]))
     if config.use_dropout:
@@ -57,9 +73,14 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
         deltas = core.apply(params["core"], z_obj, True, method=NeRPCore.propose)
     if config.planar_deltas:
         deltas = deltas.at[:, 2].set(0.0)
+    cleared = jnp.zeros(num_proposed + 1, bool)  # candidates known clear (and the goal move)
+    on_goal = jnp.zeros(config.num_candidates + 1, bool)  # non-goal moves onto pending goals
     if config.num_storage:  # its own stream: with S = 0 the paper's draws are unchanged
-        store = storage_deltas(config, problem, state, obj, jax.random.fold_in(key, 3))
+        store, store_clear, proposed_on_goal = storage_deltas(
+            config, problem, state, obj, jax.random.fold_in(key, 3), deltas)
         deltas = jnp.concatenate([deltas, store], axis=0)
+        cleared = jnp.concatenate([cleared[:-1], store_clear, cleared[-1:]])
+        on_goal = on_goal.at[:num_proposed].set(proposed_on_goal)
     z_obj = jnp.broadcast_to(z[obj], (config.num_candidates, z.shape[-1]))
     if config.use_goal_net:
         value = core.apply(params["core"], z_obj, deltas, method=NeRPCore.goal_logits)
@@ -71,10 +92,21 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
     if fingers:
         fits = hand_fits(config, frames, clear, obj, checked, state.points, problem.mask)
     priority = jnp.concatenate([value, jnp.full((1,), jnp.inf)])  # the goal move first
-    free = fits & ~collides_with_others(config, params["collision"], problem, state, obj,
-                                        checked, priority=jnp.where(fits, priority, -jnp.inf))
+    long_enough = jnp.linalg.norm(checked[:, :2], axis=-1) >= config.min_move
+    on_table = moves_inside(problem.workspace, state.points[obj], checked)
+    moves = fits & (long_enough & on_table).at[-1].set(True)  # the goal move: any, anywhere
+    if config.goal_first:  # a move that does not reach the goal parks off the pending goals
+        lands = jax.vmap(lambda d: snap_to_goal(config, problem, state, obj, d, True))(checked)
+        parks = ~on_goal | (jnp.abs(lands - checked[-1]).max(-1) == 0.0)
+        moves = jnp.where((moves & parks)[:-1].any(), moves & parks, moves)
+    free = moves & ~collides_with_others(config, params["collision"], problem, state, obj,
+                                         checked, priority=jnp.where(moves, priority, -jnp.inf),
+                                         cleared=cleared)
     free, goal_free = free[:-1], free[-1]
     choice = jnp.argmax(jnp.where(free, value, -jnp.inf))
+    if config.goal_first:  # a free exact goal move replaces the chosen candidate
+        deltas = deltas.at[choice].set(jnp.where(goal_free, checked[-1], deltas[choice]))
+        free = free.at[choice].set(free[choice] | goal_free)
     return StepOutcome(object=obj.astype(jnp.int32), deltas=deltas, free=free,
                        choice=choice.astype(jnp.int32), goal_free=goal_free)
 

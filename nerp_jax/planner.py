@@ -93,8 +93,10 @@ class PlanConfig:
     collision_points: int | None = None  # u_xi points per object at plan time (None: model's)
     goal_snap_radius: float = 0.02  # m; a chosen move (first or imagined) this close to the target centroid snaps onto it (0: paper)
     step_cost: float = 0.005  # m added to a rollout's error per imagined step, so shorter plans win (0: paper)
+    min_move: float = 0.01  # m, shortest candidate move kept (the exact goal move excepted; 0: paper)
+    goal_first: bool = True  # select among objects whose goal is free while any is, and take a free exact goal move (False: paper)
     storage_samples: int | None = None  # S of the B candidates are free-space storage spots (None: B // 4; 0: paper, pi_Omega only)
-    storage_grid: int = 48  # G, occupancy-grid cells (and storage spots) along each workspace side
+    storage_grid: int = 64  # G, occupancy-grid cells (and storage spots) along each workspace side
     storage_gap: float = 0.01  # m, footprint clearance from other clouds at which a storage spot is free
     storage_temperature: float = 0.005  # m, Gumbel noise scale of the storage spots' scores (variety)
     storage_region: tuple[float, float, float, float] | None = None  # deprecated, pass plan(..., workspace=): static x_min,x_max,y_min,y_max (m) used when the argument is None
@@ -136,7 +138,7 @@ class PlanConfig:
             )
         if not isinstance(self.model, ModelConfig):
             raise ValueError("PlanConfig.model must be a ModelConfig")
-        for name in ("goal_snap_radius", "step_cost"):
+        for name in ("goal_snap_radius", "step_cost", "min_move"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"PlanConfig.{name} must be >= 0")
         if not self.lookalike_tolerance >= 0.0:

@@ -11,11 +11,14 @@ built inside the jitted step from the clouds themselves:
 - their distance fields (exact Euclidean distance between cell centres, separable, O(G^3));
 - every spot of a `storage_grid` x `storage_grid` lattice over the centroid positions that
   keep the object's cloud inside the workspace is scored by its footprint clearance: the
-  least field value under the moved cloud's points, less half a cell diagonal (m);
+  least field value under the moved cloud's points, less a cell diagonal (m; a lower
+  bound of the least point-to-point distance);
 - spots clear of obstacles by `storage_gap` come first, of those the ones that block no
   pending goal, then larger clearances (capped at `CLEARANCE_CAP`); the S best, with
   Gumbel noise of scale `storage_temperature` (m) for variety across rollouts, become the
-  storage moves. u_xi (and the hand check) then judge them like every other candidate.
+  storage moves. The hand check judges them like every other candidate; u_xi only those
+  not clear of the obstacles by `storage_gap` (a clear one is free by the clouds'
+  geometry, and spends none of u_xi's pair budget).
 """
 
 from __future__ import annotations
@@ -52,6 +55,29 @@ def occupancy(xy: jax.Array, valid: jax.Array, lo: jax.Array, cell: jax.Array,
     return jnp.zeros((size, size), bool).at[idx[:, 0], idx[:, 1]].max(valid)
 
 
+def free_goals(config, problem: PlanProblem, state: SceneState) -> jax.Array:
+    """bool[N]: valid objects whose target cloud falls in no cell (of the workspace's
+    `storage_grid` grid) holding a point of another object's current cloud: their goal
+    is free by the clouds' geometry (u_xi and the hand check still judge the move)."""
+    size = config.storage_grid
+    lo, hi = ws.bounds(problem.workspace)
+    cell = (hi - lo) / size
+    num_slots, num_points = state.points.shape[:2]
+    cells = lambda xy: jnp.clip(jnp.floor((xy - lo) / cell).astype(jnp.int32), 0,  # noqa: E731
+                                size - 1)
+    idx = cells(state.points[..., :2].reshape(-1, 2))
+    slot = jnp.repeat(jnp.arange(num_slots), num_points)
+    valid = jnp.repeat(problem.mask, num_points)
+    counts = jnp.zeros((num_slots, size, size), jnp.int32).at[
+        slot, idx[:, 0], idx[:, 1]].add(valid.astype(jnp.int32))  # [N,G,G] points per cell
+    occupied = (counts > 0).astype(jnp.int32)
+    any_other = occupied.sum(0)[None] - occupied  # [N,G,G] other objects in each cell
+    tgt = cells(problem.target_points[..., :2])  # [N,P,2]
+    hit = jnp.take_along_axis(any_other.reshape(num_slots, -1),
+                              tgt[..., 0] * size + tgt[..., 1], axis=1) > 0  # [N,P]
+    return problem.mask & ~hit.any(-1)
+
+
 def distance_field(occupied: jax.Array, cell: jax.Array) -> jax.Array:
     """f32[G,G] distance (m) from each cell centre to the nearest occupied cell centre
     (occupied bool[G,G], cell sizes f32[2]); a large value where none is occupied."""
@@ -69,30 +95,23 @@ def distance_field(occupied: jax.Array, cell: jax.Array) -> jax.Array:
 def footprint_clearance(field: jax.Array, lo: jax.Array, cell: jax.Array, spots: jax.Array,
                         offsets: jax.Array) -> jax.Array:
     """f32[C]: least `field` value (m) under a cloud of offsets f32[Q,2] placed at each
-    spot f32[C,2], less half a cell diagonal (the grid's uncertainty)."""
+    spot f32[C,2], less a cell diagonal: at most the least distance from those points to
+    a point of the field's cloud."""
     size = field.shape[0]
     xy = spots[:, None, :] + offsets[None]  # [C,Q,2]
     idx = jnp.clip(jnp.floor((xy - lo) / cell).astype(jnp.int32), 0, size - 1)
-    return field[idx[..., 0], idx[..., 1]].min(-1) - 0.5 * jnp.linalg.norm(cell)
+    return field[idx[..., 0], idx[..., 1]].min(-1) - jnp.linalg.norm(cell)
 
 
-def spot_scores(config, problem: PlanProblem, state: SceneState, obj: jax.Array):
-    """(spots f32[C,2], score f32[C], clear bool[C]) of the C = storage_grid^2 centroid
-    spots of object `obj` that keep its cloud inside the workspace; `clear`: at least
-    `storage_gap` (m) from every other object's current cloud."""
+def clearances(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
+               spots: jax.Array) -> jax.Array:
+    """f32[2,C]: footprint clearance (m) of object `obj` with its centroid at each xy spot
+    f32[C,2]: [0] from the other objects' current clouds, [1] from the target clouds of
+    the other objects not yet at their goals (`footprint_clearance` on the grid)."""
     size = config.storage_grid
     lo, hi = ws.bounds(problem.workspace)
     cell = (hi - lo) / size
     num_slots, num_points = state.points.shape[:2]
-    offsets = state.points[obj, :, :2] - state.centroids[obj, :2]  # [P,2]
-    c_lo, c_hi = lo - offsets.min(0), hi - offsets.max(0)
-    middle = 0.5 * (c_lo + c_hi)
-    c_lo, c_hi = jnp.minimum(c_lo, middle), jnp.maximum(c_hi, middle)
-    frac = (jnp.arange(size, dtype=jnp.float32) + 0.5) / size
-    gx, gy = jnp.meshgrid(c_lo[0] + frac * (c_hi[0] - c_lo[0]),
-                          c_lo[1] + frac * (c_hi[1] - c_lo[1]), indexing="ij")
-    spots = jnp.stack([gx.ravel(), gy.ravel()], -1)  # [C,2]
-
     others = problem.mask & (jnp.arange(num_slots) != obj)
     pending = others & away_from_goal(state, problem, config.goal_tolerance)
     per_point = lambda flags: jnp.repeat(flags, num_points)  # noqa: E731
@@ -101,24 +120,49 @@ def spot_scores(config, problem: PlanProblem, state: SceneState, obj: jax.Array)
         occupancy(problem.target_points[..., :2].reshape(-1, 2), per_point(pending), lo,
                   cell, size)])
     fields = jax.vmap(distance_field, in_axes=(0, None))(grids, cell)
+    offsets = state.points[obj, :, :2] - state.centroids[obj, :2]  # [P,2]
     stride = max(1, num_points // FOOTPRINT_POINTS)
-    clearance = jax.vmap(footprint_clearance, in_axes=(0, None, None, None, None))(
-        fields, lo, cell, spots, offsets[::stride])  # [2,C]: obstacles, pending goals
-    gap, cap = config.storage_gap, CLEARANCE_CAP
-    clear = clearance[0] >= gap
-    score = (4.0 * cap * clear + 2.0 * cap * (clearance[1] >= gap)
-             + jnp.minimum(clearance, cap).sum(0))
-    return spots, score, clear
+    return jax.vmap(footprint_clearance, in_axes=(0, None, None, None, None))(
+        fields, lo, cell, spots, offsets[::stride])
+
+
+def lattice_spots(config, problem: PlanProblem, state: SceneState, obj: jax.Array):
+    """f32[C,2]: the C = storage_grid^2 centroid spots of object `obj` spanning the box
+    where its cloud stays inside the workspace (its middle if the cloud is wider)."""
+    size = config.storage_grid
+    lo, hi = ws.bounds(problem.workspace)
+    offsets = state.points[obj, :, :2] - state.centroids[obj, :2]  # [P,2]
+    c_lo, c_hi = lo - offsets.min(0), hi - offsets.max(0)
+    middle = 0.5 * (c_lo + c_hi)
+    c_lo, c_hi = jnp.minimum(c_lo, middle), jnp.maximum(c_hi, middle)
+    frac = (jnp.arange(size, dtype=jnp.float32) + 0.5) / size
+    gx, gy = jnp.meshgrid(c_lo[0] + frac * (c_hi[0] - c_lo[0]),
+                          c_lo[1] + frac * (c_hi[1] - c_lo[1]), indexing="ij")
+    return jnp.stack([gx.ravel(), gy.ravel()], -1)
 
 
 def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
-                   key: jax.Array) -> jax.Array:
-    """f32[S,3] planar moves of object `obj` to the S best free spots of the workspace
-    (`spot_scores` with Gumbel noise of scale `config.storage_temperature`, m;
-    S = `config.num_storage`)."""
-    num = config.num_storage
-    spots, score, _ = spot_scores(config, problem, state, obj)
+                   key: jax.Array, proposed: jax.Array | None = None):
+    """(moves f32[S,3], clear bool[S], proposed_on_goal bool[B']): planar moves of object
+    `obj` to the S best spots of the workspace (S = `config.num_storage`), which of them
+    clear every other cloud by `storage_gap`, and which of the `proposed` moves f32[B',3]
+    (e.g. pi_Omega's; None: none) come within `storage_gap` of a pending goal's cloud.
+
+    Spots clear of the obstacles come first, then those blocking no pending goal, then
+    larger clearances (capped at CLEARANCE_CAP), with Gumbel noise of scale
+    `config.storage_temperature` (m) for variety across rollouts.
+    """
+    num, gap, cap = config.num_storage, config.storage_gap, CLEARANCE_CAP
+    spots = lattice_spots(config, problem, state, obj)
+    centre = state.centroids[obj, :2]
+    extra = jnp.zeros((0, 2)) if proposed is None else centre + proposed[:, :2]
+    clearance = clearances(config, problem, state, obj, jnp.concatenate([spots, extra]))
+    lattice, extra = clearance[:, : spots.shape[0]], clearance[:, spots.shape[0]:]
+    clear = lattice[0] >= gap
+    score = (4.0 * cap * clear + 2.0 * cap * (lattice[1] >= gap)
+             + jnp.minimum(lattice, cap).sum(0))
     noisy = score + config.storage_temperature * jax.random.gumbel(key, score.shape)
     _, best = jax.lax.top_k(noisy, num)
-    moves = spots[best] - state.centroids[obj, :2]
-    return jnp.concatenate([moves, jnp.zeros((num, 1), moves.dtype)], axis=-1)
+    moves = spots[best] - centre
+    moves = jnp.concatenate([moves, jnp.zeros((num, 1), moves.dtype)], axis=-1)
+    return moves, clear[best], extra[1] < gap

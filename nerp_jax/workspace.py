@@ -53,3 +53,13 @@ def holds_clouds(workspace: jax.Array, points: jax.Array, target_points: jax.Arr
     xy = jnp.concatenate([points, target_points], axis=0)[..., :2]
     inside = jnp.all((xy >= lo - slack) & (xy <= hi + slack), axis=(-2, -1))
     return jnp.all(inside | ~jnp.concatenate([mask, mask]))
+
+
+def moves_inside(workspace: jax.Array, points: jax.Array, deltas: jax.Array,
+                 slack: float = OUTSIDE_SLACK) -> jax.Array:
+    """bool[B]: which moves deltas f32[B,3] keep the cloud points f32[P,3] inside the
+    workspace f32[4] grown by `slack` (m)."""
+    lo, hi = bounds(workspace)
+    xy_lo, xy_hi = points[:, :2].min(0), points[:, :2].max(0)
+    return jnp.all((xy_lo + deltas[:, :2] >= lo - slack)
+                   & (xy_hi + deltas[:, :2] <= hi + slack), axis=-1)

@@ -73,8 +73,9 @@ def test_storage_spots_lie_in_the_workspace_clear_of_the_clouds(given):
                         storage_region=region if given == "config" else None)
     problem, state, _ = prepare(make_observation(clouds, colors), target, config,
                                 workspace=jnp.array(region) if given == "argument" else None)
-    moves = np.asarray(storage_deltas(config, problem, state, jnp.int32(0),
-                                      jax.random.key(3)))
+    moves, clear, _ = storage_deltas(config, problem, state, jnp.int32(0), jax.random.key(3))
+    moves = np.asarray(moves)
+    assert np.all(np.asarray(clear))
     assert moves.shape == (8, 3) and np.all(moves[:, 2] == 0.0)
     moved = clouds[0][None, :, :2] + moves[:, None, :2]  # [S,P,2]
     assert np.all(moved[..., 0] >= region[0] - 1e-6) and np.all(moved[..., 0] <= region[1] + 1e-6)
@@ -135,3 +136,41 @@ def test_paper_configuration_has_no_free_candidate_in_the_swap():
     config = PlanConfig.cpu(model=shipped()[1], storage_samples=0, storage_region=TABLE)
     final, stuck = run_teleport(config, clouds, colors, target, seed=0)
     assert stuck and np.allclose(final, clouds)
+
+
+PACKED_TABLE = np.array([0.30, 0.54, -0.07, 0.16], np.float32)  # x_min, x_max, y_min, y_max
+FREE_STRIP_Y = 0.07  # m: the table is packed below this y, free above it
+
+
+def packed_table(points=128):
+    """(current Observation, target Observation, swap pair): eight boxes in two rows of
+    four with 2 cm gaps fill the table but a 9 cm strip at its far y edge; objects 1 and 2
+    swap places, the others are at their goals."""
+    rng = np.random.default_rng(4)
+    places = np.array([[x, y, 0.425] for y in (-0.04, 0.04) for x in (0.33, 0.39, 0.45, 0.51)])
+    goals = places.copy()
+    goals[[1, 2]] = places[[2, 1]]
+    shape = np.stack([box_cloud(rng, np.zeros(3), points=points) for _ in places])
+    colors = np.broadcast_to(rng.uniform(0.05, 0.95, (len(places), 1, 3)),
+                             shape.shape).copy()
+    return (make_observation(places[:, None] + shape, colors),
+            make_observation(goals[:, None] + shape, colors), (1, 2))
+
+
+@pytest.mark.timeout(300)
+def test_packed_table_parks_the_blocker_in_the_free_margin():
+    """Only the strip along the table edge is free: the first move parks one of the
+    swapping boxes there (inside the table, clear of every other box)."""
+    current, target, pair = packed_table()
+    params, model = shipped()
+    config = PlanConfig.cpu(model=model)
+    for seed in range(2):
+        result = plan(params, current, target, jax.random.key(seed), config,
+                      workspace=PACKED_TABLE)
+        obj = int(result.object)
+        assert obj in pair and not bool(result.outside_workspace)
+        moved = np.asarray(current.points[obj]) + np.asarray(result.delta)
+        assert moved[:, 1].min() > FREE_STRIP_Y
+        assert moved[:, 0].min() >= PACKED_TABLE[0] - 1e-6
+        assert moved[:, 0].max() <= PACKED_TABLE[1] + 1e-6
+        assert moved[:, 1].max() <= PACKED_TABLE[3] + 1e-6
