@@ -27,7 +27,8 @@ ABLATIONS = {
 # only, u_xi's object-only check, no goal snap, step cost or least move) beside today's.
 VARIANTS = ABLATIONS | {
     "nerp_paper": {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0,
-                   "step_cost": 0.0, "min_move": 0.0, "goal_first": False},
+                   "step_cost": 0.0, "min_move": 0.0, "goal_first": False,
+                   "stay_in_workspace": False},
 }
 
 

@@ -452,9 +452,8 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "expert-suites": CopyTable("expert_suites_cpu"),
     "suites-planners": EvalTable(
         rows=tuple(Row(f"{suite} {n}: {label}", f"suites_planner_{suite}{n}_cpu", f"{p}/{n}")
-                   for suite, n, planners in (("dense", 8, ("nerp", "heuristic", "random")),
-                                              ("small", 2, ("nerp", "heuristic", "random")),
-                                              ("paper", 5, ("nerp",)))
+                   for suite, n, planners in (("dense", 8, ("nerp",)),
+                                              ("small", 2, ("nerp", "random")))
                    for p, label in (("nerp", "NeRP"), ("heuristic", "classical heuristic"),
                                     ("random", "classical random"))
                    if p in planners),

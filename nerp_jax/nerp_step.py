@@ -93,7 +93,9 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
         fits = hand_fits(config, frames, clear, obj, checked, state.points, problem.mask)
     priority = jnp.concatenate([value, jnp.full((1,), jnp.inf)])  # the goal move first
     long_enough = jnp.linalg.norm(checked[:, :2], axis=-1) >= config.min_move
-    on_table = moves_inside(problem.workspace, state.points[obj], checked)
+    on_table = True
+    if config.stay_in_workspace:
+        on_table = moves_inside(problem.workspace, state.points[obj], checked)
     moves = fits & (long_enough & on_table).at[-1].set(True)  # the goal move: any, anywhere
     if config.goal_first:  # a move that does not reach the goal parks off the pending goals
         lands = jax.vmap(lambda d: snap_to_goal(config, problem, state, obj, d, True))(checked)

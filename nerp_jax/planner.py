@@ -94,6 +94,7 @@ class PlanConfig:
     goal_snap_radius: float = 0.02  # m; a chosen move (first or imagined) this close to the target centroid snaps onto it (0: paper)
     step_cost: float = 0.005  # m added to a rollout's error per imagined step, so shorter plans win (0: paper)
     min_move: float = 0.01  # m, shortest candidate move kept (the exact goal move excepted; 0: paper)
+    stay_in_workspace: bool = True  # drop moves that take the cloud out of the workspace (False: paper)
     goal_first: bool = True  # select among objects whose goal is free while any is, and take a free exact goal move (False: paper)
     storage_samples: int | None = None  # S of the B candidates are free-space storage spots (None: B // 4; 0: paper, pi_Omega only)
     storage_grid: int = 64  # G, occupancy-grid cells (and storage spots) along each workspace side

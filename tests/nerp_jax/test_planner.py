@@ -83,7 +83,7 @@ def assert_same_plan(got, want):
 # the step-level tests below check each switch; here all of them at once against the loop,
 # which knows the paper's step only (pi_Omega's proposals, u_xi's object-only check)
 PAPER = {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0,
-         "step_cost": 0.0, "min_move": 0.0, "goal_first": False}
+         "step_cost": 0.0, "min_move": 0.0, "goal_first": False, "stay_in_workspace": False}
 ABLATIONS = {"paper": PAPER, "ablated": {**PAPER, "use_dropout": False, "use_selector": False,
                                          "use_goal_net": False, "horizon_mode": "K+1"}}
 
