@@ -536,6 +536,15 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "card-demos": CardTable("card_demos"),
     "card-closed-loop": CardTable("card_closed_loop"),
     "card-gpu-tests": CardTable("card_gpu_tests"),
+    "suites-planners": EvalTable(
+        rows=tuple(Row(f"{suite} {n}: {label}", f"suites_planner_{suite}{n}_cpu", f"{p}/{n}")
+                   for suite, n, planners in (("dense", 8, ("nerp",)),
+                                              ("small", 2, ("nerp", "random")))
+                   for p, label in (("nerp", "NeRP"), ("heuristic", "classical heuristic"),
+                                    ("random", "classical random"))
+                   if p in planners),
+        columns=("problems", "success", "success_10mm", "steps", "optimal", "failures"),
+        label="suite, objects: planner"),
 }
 
 
