@@ -139,7 +139,7 @@ class StaticCheck:
         self.engine, self.base_qpos, self.obj = engine, base_qpos, obj
         self.clearance = float(config.path_clearance)
         self.others = _other_geoms(engine, obj)
-        self.held_geom = engine.obj_geoms[obj]
+        self.held = engine.geom_object == obj  # bool[ngeom] its colliding geoms (parts)
         self.obj_adr = engine.obj_qpos_adr[obj] + np.arange(3)
         self.held_limit = np.maximum(config.held_penetration_tol, self._rest_overlap())
         self._pick: dict = {}
@@ -161,9 +161,10 @@ class StaticCheck:
         return depth
 
     def _held_contacts(self, g: np.ndarray):
-        """(bool[C] contacts of the object, int[C] the other geom of each contact)."""
-        held = (g[:, 0] == self.held_geom) | (g[:, 1] == self.held_geom)
-        return held, np.where(g[:, 0] == self.held_geom, g[:, 1], g[:, 0])
+        """(bool[C] contacts of the object (any of its parts), int[C] the other geom of
+        each contact)."""
+        first = self.held[g[:, 0]]
+        return first | self.held[g[:, 1]], np.where(first, g[:, 1], g[:, 0])
 
     def _poses(self, path_q, path_tcp, grasp: Grasp, per_segment: int, opening: float):
         """(qpos f64[J,nq], carrying bool[J], pick int): the poses checked, in path order;

@@ -55,7 +55,8 @@ class _Engine:
 
     model: mujoco.MjModel  # copy of the scene model with grippy finger pads
     arm_geoms: np.ndarray  # bool[ngeom] Panda geoms
-    obj_geoms: np.ndarray  # int[n] object geom ids
+    geom_object: np.ndarray  # int[ngeom] object of each colliding object geom (all parts
+    # of a multi-part object), -1 for the others and for visual-only geoms
     obj_bodies: np.ndarray  # int[n] object body ids
     table_geom: int  # table-top geom id
     tcp_site: int  # TCP site id
@@ -110,11 +111,12 @@ def _build_engine(scene, config: ExecutorConfig) -> _Engine:
         raise ValueError("the executor expects a world-aligned Panda base")
     check = copy.deepcopy(model)
     check.geom_margin[arm_geoms] = config.path_clearance
-    check.geom_margin[np.asarray(scene.obj_geom_ids)] = config.path_clearance
+    geom_object = colliding_geom_object(scene, model)
+    check.geom_margin[geom_object >= 0] = config.path_clearance
     dt = model.opt.timestep
     steps = tuple(max(1, int(round(s / dt))) for s in config.phase_seconds)
     return _Engine(
-        model=model, arm_geoms=arm_geoms, obj_geoms=np.asarray(scene.obj_geom_ids),
+        model=model, arm_geoms=arm_geoms, geom_object=geom_object,
         obj_bodies=np.asarray(scene.obj_body_ids),
         table_geom=int(scene.table_geom_id),
         tcp_site=name2id(mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE), ctrl_index=ctrl_index,
@@ -126,6 +128,24 @@ def _build_engine(scene, config: ExecutorConfig) -> _Engine:
         obj_qpos_adr=np.asarray(scene.obj_qpos_adr), obj_dof_adr=np.asarray(scene.obj_dof_adr))
 
 
+def colliding_geom_object(scene, model: mujoco.MjModel) -> np.ndarray:
+    """int[ngeom] the object each colliding geom of `model` belongs to, -1 elsewhere.
+
+    A procedural object is its one mesh geom; a real object (envs.world.scene) is its
+    convex parts, while its visual mesh collides with nothing and is left out.
+    """
+    if scene.geom_object is None:
+        owner = np.full(model.ngeom, -1)
+        owner[np.asarray(scene.obj_geom_ids)] = np.arange(scene.num_objects)
+    else:
+        owner = np.asarray(scene.geom_object).copy()
+    colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+    owner[~colliding] = -1
+    if np.any(np.bincount(owner[owner >= 0], minlength=scene.num_objects) == 0):
+        raise ValueError("every object needs a colliding geom")
+    return owner
+
+
 def _engine(scene, config: ExecutorConfig) -> _Engine:
     key = (id(scene), config.finger_friction, config.finger_torsion, config.phase_seconds,
            config.arm_joint_damping, config.impratio, config.elliptic_cones,
@@ -135,11 +155,9 @@ def _engine(scene, config: ExecutorConfig) -> _Engine:
 
 
 def _other_geoms(engine: _Engine, obj: int) -> np.ndarray:
-    """bool[ngeom]: the table and every object geom but `obj`'s."""
-    mask = np.zeros(engine.model.ngeom, bool)
+    """bool[ngeom]: the table and every colliding geom of every object but `obj`."""
+    mask = (engine.geom_object >= 0) & (engine.geom_object != obj)
     mask[engine.table_geom] = True
-    mask[engine.obj_geoms] = True
-    mask[engine.obj_geoms[obj]] = False
     return mask
 
 

@@ -50,7 +50,7 @@ def test_rest_overlap_is_tolerated_but_not_deepened(scene):
     overlapped = _beside(scene, start, along, -0.006)
     base = object_qpos(scene, overlapped)
     check = StaticCheck(engine, base, 0, CONFIG)
-    other = engine.obj_geoms[1]
+    other = np.flatnonzero(engine.geom_object == 1)[0]
     assert check.held_limit[other] == pytest.approx(0.006, abs=1.5e-3)
     assert check.held_limit[engine.table_geom] == CONFIG.held_penetration_tol
     rest = base[None]
