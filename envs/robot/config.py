@@ -47,6 +47,10 @@ class ExecutorConfig:
     open_extra: float = 0.01  # open fingers this much wider than width/2 + finger_margin (m)
     max_grasp_axes: int = 4  # closing directions tried per object, narrowest first
     axis_separation: float = 40.0  # least angle between two tried closing directions (deg)
+    end_grip_elongation: float = 1.5  # an object this many times longer than its narrowest
+    # width is not gripped by rounded ends (closing within 45 deg of its long axis; inf: off)
+    flat_end_fraction: float = 0.5  # an end is flat when its face along the pads spans
+    # this fraction of the narrowest width (a box's end; a capsule's cap is rounded)
     raise_steps: tuple = (0.01, 0.02)  # fallback grasps this much higher (m): the hand box
     # then clears taller neighbours
     min_contact: float = 0.02  # vertical pad contact a raised grasp keeps (m)

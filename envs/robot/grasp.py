@@ -5,7 +5,8 @@ From the object's cloud (world, m; by default the simulator's hull vertices,
 calipers); the fingers close through the middle of the object's extent, at the height
 where it is widest across the fingers (horizontal contact normals, so a taper does not
 squeeze it out), finger tips above the table, the hand box above the object's top; raised
-variants follow for tight spots. An object wider than the open gripper (MAX_GRIPPER_GAP)
+variants follow for tight spots. An elongated object is not gripped by rounded ends (a
+capsule by its caps, where it dropped in transfer): `_rounded_end_grip`. An object wider than the open gripper (MAX_GRIPPER_GAP)
 minus `finger_margin` each side cannot be grasped ("too_wide", envs.robot.executor).
 """
 
@@ -83,9 +84,13 @@ def grasp_candidates(points, table_height: float, config: ExecutorConfig = Execu
                  top - config.hand_clearance_below_top)
     highest = max(lowest, top + PAD_TIP_BELOW_TCP - config.min_contact)
     grasps, axes = [], []
-    for e in np.argsort(widths, kind="stable"):
+    order = np.argsort(widths, kind="stable")
+    narrow = normals[order[0]]
+    for e in order:
         across = normals[e]
         if any(abs(float(across @ a)) > np.cos(np.deg2rad(config.axis_separation)) for a in axes):
+            continue
+        if _rounded_end_grip(points, hull, across, narrow, float(widths[order[0]]), config):
             continue
         axes.append(across)
         along = np.array([-across[1], across[0]])
@@ -105,6 +110,26 @@ def grasp_candidates(points, table_height: float, config: ExecutorConfig = Execu
     # Every axis at its preferred height first, then the raised fallbacks.
     return [g for level in range(len(config.raise_steps) + 1) for axis in grasps
             for g in axis[level:level + 1]]
+
+
+def _rounded_end_grip(points, hull, across, narrow, width: float,
+                      config: ExecutorConfig) -> bool:
+    """Whether closing along `across` grips an elongated object by rounded ends.
+
+    points f[P,3] the cloud, hull f[H,2] its footprint hull (m); across, narrow: unit xy
+    closing directions, this one and the narrowest (`width` m wide). True when the object
+    is at least `end_grip_elongation` times longer than `width` along its long axis
+    (perpendicular to `narrow`), `across` lies within 45 deg of that axis, and on either
+    side the points within `width_band` of the extreme span less than `flat_end_fraction`
+    of `width` along the pads: the pads would pinch a cap, not a face.
+    """
+    long_axis = np.array([-narrow[1], narrow[0]])
+    length = float(np.ptp(hull @ long_axis))
+    if length < config.end_grip_elongation * width or abs(float(across @ long_axis)) < np.sqrt(0.5):
+        return False
+    p, q = points[:, :2] @ across, points[:, :2] @ np.array([-across[1], across[0]])
+    spans = [np.ptp(q[np.abs(p - x) < config.width_band]) for x in (p.max(), p.min())]
+    return min(spans) < config.flat_end_fraction * width
 
 
 def _grasp_heights(tcp_z: float, top: float, config: ExecutorConfig) -> list[float]:
