@@ -203,7 +203,7 @@ def _world(unique, backend: str, rows: int = 1) -> world_lib.World:
 def run_executions(engines, qpos0: np.ndarray, ctrls: list, objs, config: ExecutorConfig,
                    backend: str) -> list[tuple]:
     """Replays B schedules `ctrls` (each f[T,9], one T) from `qpos0` f[B,nq] on the world
-    runner ("mjx": one vmapped rollout; several scenes must share a layout; "c": C MuJoCo).
+    runner ("mjx": one vmapped rollout per layout of the rows' scenes; "c": C MuJoCo).
 
     engines: B executor engines (one per row), objs int[B] moved objects. Returns, per row,
     (qpos f64[nq] at the end, obj_pos f64[T,3] moved body, tcp f64[T,3], depth f64[T] arm
@@ -211,13 +211,24 @@ def run_executions(engines, qpos0: np.ndarray, ctrls: list, objs, config: Execut
     """
     if len({len(c) for c in ctrls}) != 1:
         raise ValueError("control schedules of one execution batch must have one length")
-    unique = list({id(e): e for e in engines}.values())
-    min_rows = max(len(ctrls), config.min_rows)
-    world = _world(unique, backend, min_rows)
-    rows = _rows(engines, unique, np.asarray(qpos0, np.float64), ctrls, objs)
-    out = world_lib.run(world, rows, _spec(len(ctrls[0]), config), backend, min_rows=min_rows)
-    return [(out.qpos[b], out.body_pos[b], out.site_pos[b], out.depth[b])
-            for b in range(len(ctrls))]
+    qpos0 = np.asarray(qpos0, np.float64)
+    groups: dict = {}  # layout -> rows: scenes of real objects differ in geom counts
+    for b, e in enumerate(engines):
+        m = e.model
+        groups.setdefault((m.nq, m.nv, m.nu, m.ngeom, m.nbody), []).append(b)
+    out = [None] * len(ctrls)
+    for rows_b in groups.values():
+        group = [engines[b] for b in rows_b]
+        unique = list({id(e): e for e in group}.values())
+        min_rows = max(len(rows_b), config.min_rows)
+        world = _world(unique, backend, min_rows)
+        rows = _rows(group, unique, qpos0[rows_b], [ctrls[b] for b in rows_b],
+                     [objs[b] for b in rows_b])
+        res = world_lib.run(world, rows, _spec(len(ctrls[0]), config), backend,
+                            min_rows=min_rows)
+        for k, b in enumerate(rows_b):
+            out[b] = (res.qpos[k], res.body_pos[k], res.site_pos[k], res.depth[k])
+    return out
 
 
 def _run_c(engine: _Engine, scene, qpos0: np.ndarray, ctrl: np.ndarray, obj: int,

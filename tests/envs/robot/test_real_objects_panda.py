@@ -62,3 +62,14 @@ def test_placement_inside_a_real_object_is_blocked_and_a_free_one_holds(scene, f
     assert result.reason_name == "ok" and result.placement == 1, result
     assert result.error < 0.01
     np.testing.assert_allclose(result.positions[1], start[1], atol=3e-3)
+
+
+def test_executions_in_scenes_of_different_part_counts_run_together(scene, free_spot):
+    shapes = {s.name: s for s in real_objects.real_shapes("test")}
+    other = build_scene(generate_problem(3, 2, "test", shapes=[shapes["milk"], shapes["bread"]]))
+    assert other.mj_model.ngeom != scene.mj_model.ngeom  # one layout each
+    scenes = [scene, other]
+    results = executor.execute_many(scenes, [s.problem.start_pos for s in scenes], [1, 1],
+                                    [free_spot, free_spot])
+    for r in results:  # the bread of each scene, moved in one call
+        assert r.reason_name == "ok" and r.error < 0.01, r
