@@ -209,6 +209,14 @@ def format_failures(failures: Mapping[str, int]) -> str:
     return ", ".join(parts) if parts else "none"
 
 
+def format_rejections(rejections: Mapping[str, int] | None) -> str:
+    """Rejected placements and executions by reason, most first ("-" when not recorded)."""
+    if rejections is None:
+        return "-"
+    parts = [f"{n} {r}" for r, n in sorted(rejections.items(), key=lambda x: (-x[1], x[0])) if n]
+    return ", ".join(parts) if parts else "none"
+
+
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     """A GitHub Markdown table (header row, rule, one line per row)."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -293,6 +301,7 @@ EVAL_COLUMNS = {  # column name -> (header, cell(metrics, results file))
     "s_per_step": ("plan s per step", _seconds("plan_time_per_step_s")),
     "s_per_episode": ("s per episode", _seconds("wall_time_per_episode_s")),
     "failures": ("failures", lambda m, f: format_failures(m.get("failures", {}))),
+    "rejections": ("rejected actions", lambda m, f: format_rejections(m.get("rejections"))),
     "device": ("device", lambda m, f: f.device),
     "paper": ("paper (success, steps)", None),  # filled from the paper's numbers
 }
@@ -497,6 +506,12 @@ BLOCKS = {  # marker name -> the table generated between its markers
         columns=("success", "success_10mm", "success_20mm", "steps", "optimal",
                  "s_per_episode"),
         label="executor"),
+    "panda-suites": EvalTable(
+        rows=(Row("real 5: NeRP, teleport", "real5_teleport_c_4", "nerp/5"),
+              Row("real 5: NeRP, Panda", "real5_panda_c_4", "nerp/5"),
+              Row("real 5: expert, teleport", "real5_teleport_c_4", "expert/5")),
+        columns=("problems", "success", "success_10mm", "steps", "failures", "rejections"),
+        label="suite: planner, executor"),
     "sweep": EvalTable(
         rows=tuple(Row(str(n), "nerp_cpu_sweep_8", f"nerp/{n}", f"nerp/{n}" if n <= 8 else "")
                    for n in range(3, 13)),
