@@ -121,7 +121,8 @@ def panda_verifier(scene, verify, config: executor.ExecutorConfig) -> Callable:
 def run_episode(problem, config: executor.ExecutorConfig = executor.ExecutorConfig(),
                 on_step: Callable | None = None, max_moves: int | None = None,
                 replan_tolerance: float = 0.01,
-                expert_config: expert.ExpertConfig = expert.ExpertConfig()) -> Episode:
+                expert_config: expert.ExpertConfig = expert.ExpertConfig(),
+                scene=None) -> Episode:
     """Executes the expert's moves of `problem` with the Panda, replanning on deviations.
 
     The expert plans with the settle check and the Panda's planning check
@@ -133,9 +134,9 @@ def run_episode(problem, config: executor.ExecutorConfig = executor.ExecutorConf
     more than `replan_tolerance` (m) from the plan's next state makes the expert plan
     again from the state reached, as does a plan that ends short of the goal (with other
     random choices). Ends at the goal, when a new plan has no move, or after `max_moves`
-    (default 2 n) moves.
+    (default 2 n) moves. `scene`: the problem's built scene (default: built here).
     """
-    scene = scene_lib.build_scene(problem)
+    scene = scene_lib.build_scene(problem) if scene is None else scene
     verify = panda_verifier(scene, expert.settle_verifier(
         scene, settle.SettleConfig(backend="c")), config)
     engine = executor._engine(scene, config)
@@ -250,7 +251,8 @@ def record_episode(problem, path, config: executor.ExecutorConfig = executor.Exe
             frames.append(renderer.render().copy())
 
     try:
-        episode = run_episode(problem, config, grab, max_moves, replan_tolerance)
+        episode = run_episode(problem, config, grab, max_moves, replan_tolerance,
+                              scene=scene)
     finally:
         renderer.close()
     if not frames:
