@@ -507,7 +507,10 @@ BLOCKS = {  # marker name -> the table generated between its markers
                  "s_per_episode"),
         label="executor"),
     "panda-suites": EvalTable(
-        rows=(Row("real 5: NeRP, teleport", "real5_teleport_c_4", "nerp/5"),
+        rows=(Row("paper 5: NeRP, teleport", "paper5_teleport_c_4", "nerp/5"),
+              Row("paper 5: NeRP, Panda", "paper5_panda_c_4", "nerp/5"),
+              Row("paper 5: expert, teleport", "paper5_teleport_c_4", "expert/5"),
+              Row("real 5: NeRP, teleport", "real5_teleport_c_4", "nerp/5"),
               Row("real 5: NeRP, Panda", "real5_panda_c_4", "nerp/5"),
               Row("real 5: expert, teleport", "real5_teleport_c_4", "expert/5")),
         columns=("problems", "success", "success_10mm", "steps", "failures", "rejections"),
