@@ -55,7 +55,8 @@ class _Engine:
 
     model: mujoco.MjModel  # copy of the scene model with grippy finger pads
     arm_geoms: np.ndarray  # bool[ngeom] Panda geoms
-    obj_geoms: np.ndarray  # int[n] object geom ids
+    geom_object: np.ndarray  # int[ngeom] object of each colliding object geom (all parts
+    # of a multi-part object), -1 for the others and for visual-only geoms
     obj_bodies: np.ndarray  # int[n] object body ids
     table_geom: int  # table-top geom id
     tcp_site: int  # TCP site id
@@ -110,11 +111,12 @@ def _build_engine(scene, config: ExecutorConfig) -> _Engine:
         raise ValueError("the executor expects a world-aligned Panda base")
     check = copy.deepcopy(model)
     check.geom_margin[arm_geoms] = config.path_clearance
-    check.geom_margin[np.asarray(scene.obj_geom_ids)] = config.path_clearance
+    geom_object = colliding_geom_object(scene, model)
+    check.geom_margin[geom_object >= 0] = config.path_clearance
     dt = model.opt.timestep
     steps = tuple(max(1, int(round(s / dt))) for s in config.phase_seconds)
     return _Engine(
-        model=model, arm_geoms=arm_geoms, obj_geoms=np.asarray(scene.obj_geom_ids),
+        model=model, arm_geoms=arm_geoms, geom_object=geom_object,
         obj_bodies=np.asarray(scene.obj_body_ids),
         table_geom=int(scene.table_geom_id),
         tcp_site=name2id(mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE), ctrl_index=ctrl_index,
@@ -126,6 +128,24 @@ def _build_engine(scene, config: ExecutorConfig) -> _Engine:
         obj_qpos_adr=np.asarray(scene.obj_qpos_adr), obj_dof_adr=np.asarray(scene.obj_dof_adr))
 
 
+def colliding_geom_object(scene, model: mujoco.MjModel) -> np.ndarray:
+    """int[ngeom] the object each colliding geom of `model` belongs to, -1 elsewhere.
+
+    A procedural object is its one mesh geom; a real object (envs.world.scene) is its
+    convex parts, while its visual mesh collides with nothing and is left out.
+    """
+    if scene.geom_object is None:
+        owner = np.full(model.ngeom, -1)
+        owner[np.asarray(scene.obj_geom_ids)] = np.arange(scene.num_objects)
+    else:
+        owner = np.asarray(scene.geom_object).copy()
+    colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+    owner[~colliding] = -1
+    if np.any(np.bincount(owner[owner >= 0], minlength=scene.num_objects) == 0):
+        raise ValueError("every object needs a colliding geom")
+    return owner
+
+
 def _engine(scene, config: ExecutorConfig) -> _Engine:
     key = (id(scene), config.finger_friction, config.finger_torsion, config.phase_seconds,
            config.arm_joint_damping, config.impratio, config.elliptic_cones,
@@ -135,11 +155,9 @@ def _engine(scene, config: ExecutorConfig) -> _Engine:
 
 
 def _other_geoms(engine: _Engine, obj: int) -> np.ndarray:
-    """bool[ngeom]: the table and every object geom but `obj`'s."""
-    mask = np.zeros(engine.model.ngeom, bool)
+    """bool[ngeom]: the table and every colliding geom of every object but `obj`."""
+    mask = (engine.geom_object >= 0) & (engine.geom_object != obj)
     mask[engine.table_geom] = True
-    mask[engine.obj_geoms] = True
-    mask[engine.obj_geoms[obj]] = False
     return mask
 
 
@@ -185,7 +203,7 @@ def _world(unique, backend: str, rows: int = 1) -> world_lib.World:
 def run_executions(engines, qpos0: np.ndarray, ctrls: list, objs, config: ExecutorConfig,
                    backend: str) -> list[tuple]:
     """Replays B schedules `ctrls` (each f[T,9], one T) from `qpos0` f[B,nq] on the world
-    runner ("mjx": one vmapped rollout; several scenes must share a layout; "c": C MuJoCo).
+    runner ("mjx": one vmapped rollout per layout of the rows' scenes; "c": C MuJoCo).
 
     engines: B executor engines (one per row), objs int[B] moved objects. Returns, per row,
     (qpos f64[nq] at the end, obj_pos f64[T,3] moved body, tcp f64[T,3], depth f64[T] arm
@@ -193,13 +211,24 @@ def run_executions(engines, qpos0: np.ndarray, ctrls: list, objs, config: Execut
     """
     if len({len(c) for c in ctrls}) != 1:
         raise ValueError("control schedules of one execution batch must have one length")
-    unique = list({id(e): e for e in engines}.values())
-    min_rows = max(len(ctrls), config.min_rows)
-    world = _world(unique, backend, min_rows)
-    rows = _rows(engines, unique, np.asarray(qpos0, np.float64), ctrls, objs)
-    out = world_lib.run(world, rows, _spec(len(ctrls[0]), config), backend, min_rows=min_rows)
-    return [(out.qpos[b], out.body_pos[b], out.site_pos[b], out.depth[b])
-            for b in range(len(ctrls))]
+    qpos0 = np.asarray(qpos0, np.float64)
+    groups: dict = {}  # layout -> rows: scenes of real objects differ in geom counts
+    for b, e in enumerate(engines):
+        m = e.model
+        groups.setdefault((m.nq, m.nv, m.nu, m.ngeom, m.nbody), []).append(b)
+    out = [None] * len(ctrls)
+    for rows_b in groups.values():
+        group = [engines[b] for b in rows_b]
+        unique = list({id(e): e for e in group}.values())
+        min_rows = max(len(rows_b), config.min_rows)
+        world = _world(unique, backend, min_rows)
+        rows = _rows(group, unique, qpos0[rows_b], [ctrls[b] for b in rows_b],
+                     [objs[b] for b in rows_b])
+        res = world_lib.run(world, rows, _spec(len(ctrls[0]), config), backend,
+                            min_rows=min_rows)
+        for k, b in enumerate(rows_b):
+            out[b] = (res.qpos[k], res.body_pos[k], res.site_pos[k], res.depth[k])
+    return out
 
 
 def _run_c(engine: _Engine, scene, qpos0: np.ndarray, ctrl: np.ndarray, obj: int,
