@@ -20,8 +20,12 @@ TINY = ModelConfig(hidden=32, dropout_rate=0.5, max_objects=4, gnn_layers_per_le
                    collision_points=16, sa1_widths=(8, 8, 16), sa2_widths=(16, 16),
                    global_widths=(32, 32), collision_fc_widths=(16, 8), ball_query_k=8)
 N, P, B, R = 4, 32, 4, 2
+# Algorithm 1's own rules: these tests check its mechanisms (selection sampling, the
+# ablation switches, the goal snap) on tiny random nets; the packed-table rules
+# (goal_first, min_move, stay_in_workspace, step_cost) have tests of their own.
 BASE = PlanConfig(model=TINY, n_rollouts=R, num_candidates=B, max_objects=6,
-                  placement_radius=10.0)
+                  placement_radius=10.0, goal_first=False, min_move=0.0,
+                  stay_in_workspace=False, step_cost=0.0)
 COLORS = np.array([[0.9, 0.1, 0.1], [0.1, 0.9, 0.1], [0.1, 0.1, 0.9], [0.5, 0.5, 0.5]])
 
 
