@@ -20,12 +20,13 @@ TINY = ModelConfig(hidden=32, dropout_rate=0.5, max_objects=4, gnn_layers_per_le
                    collision_points=16, sa1_widths=(8, 8, 16), sa2_widths=(16, 16),
                    global_widths=(32, 32), collision_fc_widths=(16, 8), ball_query_k=8)
 N, P, B, R = 4, 32, 4, 2
-# Algorithm 1's own rules: these tests check its mechanisms (selection sampling, the
-# ablation switches, the goal snap) on tiny random nets; the packed-table rules
-# (goal_first, min_move, stay_in_workspace, step_cost) have tests of their own.
 BASE = PlanConfig(model=TINY, n_rollouts=R, num_candidates=B, max_objects=6,
-                  placement_radius=10.0, goal_first=False, min_move=0.0,
-                  stay_in_workspace=False, step_cost=0.0)
+                  placement_radius=10.0)
+# Algorithm 1's own rules, for the tests of its mechanisms (alignment, selection sampling,
+# the ablation switches, the goal snap) on tiny random nets; the packed-table rules
+# (goal_first, min_move, stay_in_workspace, step_cost) are tested beside the storage.
+PAPER_RULES = dataclasses.replace(BASE, goal_first=False, min_move=0.0,
+                                  stay_in_workspace=False, step_cost=0.0)
 COLORS = np.array([[0.9, 0.1, 0.1], [0.1, 0.9, 0.1], [0.1, 0.1, 0.9], [0.5, 0.5, 0.5]])
 
 
@@ -187,12 +188,12 @@ def test_alignment_inside_plan(params):
     shuffled, target, perm = make_scene(5, count=4, shuffle=True)
     _, aligned_target, _ = make_scene(5, count=4, shuffle=False)
     key = jax.random.key(1)
-    got = plan(params, shuffled, target, key, BASE)
+    got = plan(params, shuffled, target, key, PAPER_RULES)
     np.testing.assert_array_equal(np.asarray(target.permute(got.target_order).mask),
                                   np.asarray(aligned_target.mask))
     np.testing.assert_array_equal(perm[np.asarray(got.target_order)], np.arange(N))
     want = reference_plan(params, shuffled, aligned_target, key,
-                          dataclasses.replace(BASE, align_objects=False))
+                          dataclasses.replace(PAPER_RULES, align_objects=False))
     assert int(got.object) == int(want.object)
     np.testing.assert_allclose(np.asarray(got.delta), np.asarray(want.delta), atol=1e-6)
 
@@ -285,7 +286,7 @@ def _scores(params, problem, state, objects, deltas):
 
 def test_selector_sampling_follows_scores(params):
     current, target, _ = make_scene(6, at_goal=(0,))
-    problem, state, out = _step_samples(params, BASE, current, target)
+    problem, state, out = _step_samples(params, PAPER_RULES, current, target)
     rho = np.asarray(_scores(params, problem, state, out.object, out.deltas)[0])
     want = np.where(np.asarray(problem.mask), rho, 0.0)
     freq = np.bincount(np.asarray(out.object), minlength=N) / out.object.shape[0]
@@ -293,7 +294,7 @@ def test_selector_sampling_follows_scores(params):
     assert freq[0] > 0  # the at-goal object can be drawn by h_Phi
 
 
-ABLATED = dataclasses.replace(BASE, use_selector=False, use_goal_net=False, use_dropout=False,
+ABLATED = dataclasses.replace(PAPER_RULES, use_selector=False, use_goal_net=False, use_dropout=False,
                               storage_samples=0)
 
 
@@ -314,7 +315,7 @@ def test_ablation_switches(params):
 
 def test_goal_net_and_dropout_switches(params, scene):
     current, target, _ = scene
-    problem, state, out = _step_samples(params, BASE, current, target)
+    problem, state, out = _step_samples(params, PAPER_RULES, current, target)
     value = _scores(params, problem, state, out.object, out.deltas)[1]
     best = np.argmax(np.where(np.asarray(out.free), np.asarray(value), -np.inf), axis=-1)
     rows = np.asarray(out.free).any(-1)
@@ -407,7 +408,7 @@ def test_tiny_trained_params_reach_the_goal(params, scene):
     trained = {"core": _trained_core(params),
                "collision": with_collision_bias(params, -100.0)["collision"]}
     current, target, _ = scene
-    config = BASE
+    config = PAPER_RULES
     result = plan(trained, current, target, jax.random.key(0), config)
     check_invariants(result, current, config)
     obj = int(result.object)
@@ -424,7 +425,7 @@ def test_tiny_trained_params_reach_the_goal(params, scene):
 def test_goal_snap_moves_exactly_to_the_target_centroid(params, scene):
     current, target, _ = scene
     free = with_collision_bias(params, -100.0)
-    snap = dataclasses.replace(BASE, goal_snap_radius=1.0)
+    snap = dataclasses.replace(PAPER_RULES, goal_snap_radius=1.0)
     got = plan(free, current, target, jax.random.key(3), snap)
     k = int(got.object)
     want = (np.asarray(target.centroids())[k] - np.asarray(current.centroids())[k]) * [1, 1, 0]
@@ -432,12 +433,12 @@ def test_goal_snap_moves_exactly_to_the_target_centroid(params, scene):
     # without the snap the chosen move is pi_Omega's, not exactly the goal move (the
     # imagined steps snap too, so the chosen rollout and object may differ)
     plain = plan(free, current, target, jax.random.key(3),
-                 dataclasses.replace(BASE, goal_snap_radius=0.0))
+                 dataclasses.replace(PAPER_RULES, goal_snap_radius=0.0))
     j = int(plain.object)
     exact = (np.asarray(target.centroids())[j] - np.asarray(current.centroids())[j]) * [1, 1, 0]
     assert not np.allclose(np.asarray(plain.delta), exact, atol=1e-3)
     with pytest.raises(ValueError, match="goal_snap_radius"):
-        dataclasses.replace(BASE, goal_snap_radius=-1.0)
+        dataclasses.replace(PAPER_RULES, goal_snap_radius=-1.0)
 
 
 def test_presets_are_the_documented_settings():
