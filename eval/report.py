@@ -513,6 +513,8 @@ BLOCKS = {  # marker name -> the table generated between its markers
               Row("small 2: NeRP, teleport", "small2_teleport_c_4", "nerp/2"),
               Row("small 2: NeRP, Panda", "small2_panda_c_4", "nerp/2"),
               Row("small 2: expert, teleport", "small2_teleport_c_4", "expert/2"),
+              Row("dense 8: NeRP, Panda", "dense8_panda_c_4", "nerp/8"),
+              Row("dense 8: expert, teleport", "dense8_panda_c_4", "expert/8"),
               Row("real 5: NeRP, teleport", "real5_teleport_c_4", "nerp/5"),
               Row("real 5: NeRP, Panda", "real5_panda_c_4", "nerp/5"),
               Row("real 5: expert, teleport", "real5_teleport_c_4", "expert/5")),
