@@ -133,6 +133,7 @@ def test_a_hung_part_is_stopped_at_its_limit_keeping_its_rows(tmp_path, monkeypa
     assert "after 1 row" in result.data["error"]
 
 
+@pytest.mark.slow  # two real smoke runs in subprocesses
 def test_smoke_run_writes_ok_failed_and_skipped_parts(tmp_path, capsys):
     """Two cheap runs: a part that works beside one given a bad argument, then a budget
     too small for any part."""

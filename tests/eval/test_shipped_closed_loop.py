@@ -23,7 +23,8 @@ def _solves(suite: str, objects: int, index: int):
 
 
 @pytest.mark.timeout(600)
-@pytest.mark.parametrize("suite,objects,index", [("small", 2, 0), ("paper", 5, 0)])
+@pytest.mark.parametrize("suite,objects,index", [
+    ("small", 2, 0), pytest.param("paper", 5, 0, marks=pytest.mark.slow)])
 def test_shipped_model_solves_in_the_closed_loop(suite, objects, index):
     _solves(suite, objects, index)
 

@@ -38,6 +38,7 @@ def test_plan_under_a_user_jit_equals_the_eager_call():
     assert_same_plan(jitted(params, current, target, key, config=BASE), want)
 
 
+@pytest.mark.slow  # compiles plan under vmap and scan besides plan_batch
 def test_plan_under_vmap_and_scan_equals_plan_batch_and_the_rows():
     scenes = [make_scene(s, shuffle=True) for s in (1, 2, 3)]
     current = _stacked(*(s[0] for s in scenes))
