@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from envs import cli
 from nerp_jax.compile_cache import enable_compilation_cache
-from envs.world.objects import SPLITS
+from envs.world.families import SPLITS
 from envs.world.problems import Problem
 from envs.world import suites
 from eval import closed_loop, metrics, planners

@@ -25,7 +25,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
-from envs.world.objects import MAX_VERTICES, _farthest_point_subset
+from envs.world.hull_geometry import farthest_point_subset
+from envs.world.objects import MAX_VERTICES
 
 CACHE_FORMAT = "nerp_convex_parts_v1"
 
@@ -137,7 +138,7 @@ def simplify_hull(points, max_vertices: int) -> np.ndarray:
     try:
         hull = points[ConvexHull(points).vertices]
         if len(hull) > max_vertices:
-            hull = hull[_farthest_point_subset(hull, max_vertices)]
+            hull = hull[farthest_point_subset(hull, max_vertices)]
             hull = hull[ConvexHull(hull).vertices]
     except (QhullError, ValueError) as exc:
         raise ValueError(f"points of {len(points)} have no 3-D convex hull") from exc

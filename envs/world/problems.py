@@ -23,8 +23,9 @@ from typing import Sequence
 
 import numpy as np
 
-from envs.world.objects import (SPLITS, STAND_MARGIN, ObjectShape, sample_shape,
-                                standing_margin, with_distinct_colors)
+from envs.world.families import SPLITS
+from envs.world.objects import (STAND_MARGIN, ObjectShape, sample_shape, standing_margin,
+                                with_distinct_colors)
 
 SPLIT_TAGS = {"train": 0x7A41, "test": 0x7E57}  # First seed word of each split's stream.
 _FORMAT = "nerp_problem_v1"

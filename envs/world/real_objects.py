@@ -9,7 +9,7 @@ packages nor coacd.
 
 `make_real_shape` turns a visual mesh and its convex parts into an `ObjectShape`: it
 rests the mesh on the face of its convex hull it stands on most stably (issue 26's rule,
-`objects.stable_rest_rotation`), puts the object frame at the footprint centre of the
+`envs.world.mesh_shapes.stable_rest_rotation`), puts the object frame at the footprint centre of the
 bottom, and rejects, with `RejectedObject` giving the reason, an object that cannot stand
 (its parts' centre of mass is less than STAND_MARGIN inside the base) or cannot be
 grasped (narrower than the gripper's opening less `GRASP_MARGIN` in no direction).
@@ -27,9 +27,10 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull
 
-from envs.world import objects
-from envs.world.objects import (MAX_VERTICES, SPLITS, STAND_MARGIN, ObjectShape,
-                                standing_margin)
+from envs.world.families import SPLITS
+from envs.world.hull_geometry import base_preserving_subset, convex_hull, polygon_centroid
+from envs.world.mesh_shapes import MESH_RGBA, stable_rest_rotation
+from envs.world.objects import MAX_VERTICES, STAND_MARGIN, ObjectShape, standing_margin
 
 GRIPPER_OPENING = 0.08  # the Panda's open fingers (m)
 GRASP_MARGIN = 0.003  # free gap each side of a grasped object (m)
@@ -72,19 +73,19 @@ def make_real_shape(name: str, visual_vertices, visual_faces, parts, rgba=None,
     visual = np.asarray(visual_vertices, np.float64)
     parts = [np.asarray(p, np.float64) for p in parts]
     if rest:
-        rot = objects.stable_rest_rotation(trimesh.convex.convex_hull(visual))
+        rot = stable_rest_rotation(trimesh.convex.convex_hull(visual))
         visual, parts = visual @ rot.T, [p @ rot.T for p in parts]
-    vertices, _ = objects._convex_hull(visual - [0.0, 0.0, visual[:, 2].min()])
+    vertices, _ = convex_hull(visual - [0.0, 0.0, visual[:, 2].min()])
     if len(vertices) > MAX_VERTICES:
-        vertices = vertices[objects._base_preserving_subset(vertices, MAX_VERTICES)]
-    vertices, faces = objects._convex_hull(vertices)
+        vertices = vertices[base_preserving_subset(vertices, MAX_VERTICES)]
+    vertices, faces = convex_hull(vertices)
     ring = vertices[ConvexHull(vertices[:, :2]).vertices, :2]
-    offset = np.r_[objects._polygon_centroid(ring), visual[:, 2].min()]
+    offset = np.r_[polygon_centroid(ring), visual[:, 2].min()]
     parts = [p - offset for p in parts]
     for p in parts:  # parts resting a little below the mesh's bottom rest on it
         np.maximum(p[:, 2], 0.0, out=p[:, 2])
     shape = ObjectShape(name, REAL_FAMILY, vertices - [*offset[:2], 0.0], faces,
-                        rgba or objects.MESH_RGBA, has_color=rgba is not None,
+                        rgba or MESH_RGBA, has_color=rgba is not None,
                         parts=tuple(parts), visual=(visual - offset, visual_faces))
     margin = standing_margin(shape)
     if not margin >= STAND_MARGIN:

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import trimesh
 
-from envs.world.objects import load_mesh_shape
+from envs.world.mesh_shapes import load_mesh_shape
 from envs.world.problems import generate_problem
 from eval import EvalConfig, closed_loop, run_closed_loop
 from eval.closed_loop import plan_rows

@@ -203,7 +203,7 @@ def test_an_object_that_tips_over_is_flagged():
 
     base = np.array([[-0.015, -0.03], [0.015, -0.03], [0.015, 0.03], [-0.015, 0.03]])
     points = np.vstack([np.c_[base, np.zeros(4)], np.c_[base + [0.04, 0.0], np.full(4, 0.08)]])
-    hull = objects._hull_shape(points, "leaning_block", "mesh", (1.0, 0.0, 0.0, 1.0))
+    hull = objects.hull_shape(points, "leaning_block", "mesh", (1.0, 0.0, 0.0, 1.0))
     assert objects.standing_margin(hull) == pytest.approx(-0.005, abs=1e-6)
     box = objects.sample_shape(np.random.default_rng(0), "test", "box")
     scene = build_scene(generate_problem(5, 2, "test", shapes=[hull, box],

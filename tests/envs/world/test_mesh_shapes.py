@@ -6,8 +6,9 @@ import pytest
 import trimesh
 from scipy.spatial import ConvexHull
 
-from envs.world import objects
-from envs.world.objects import STAND_MARGIN, load_mesh_shape, standing_margin
+from envs.world import hull_geometry, mesh_shapes, objects
+from envs.world.mesh_shapes import load_mesh_shape
+from envs.world.objects import STAND_MARGIN, standing_margin
 from envs.world.problems import generate_problem
 
 
@@ -49,7 +50,7 @@ def test_the_chosen_face_has_the_largest_tipping_angle():
         hull = trimesh.convex.convex_hull(rng.normal(size=(40, 3)) * [0.03, 0.02, 0.015])
         best = -np.inf
         for n in hull.face_normals:
-            rot = objects._rotation_to_down(n)
+            rot = hull_geometry.rotation_to_down(n)
             v = hull.vertices @ rot.T
             np.testing.assert_allclose(rot @ n, [0, 0, -1], atol=1e-12)
             v[:, 2] -= v[:, 2].min()
@@ -64,7 +65,7 @@ def test_the_chosen_face_has_the_largest_tipping_angle():
             com_h = com[2] - (hull.vertices @ rot.T)[:, 2].min()
             margin = -(eq[:, :2] @ com[:2] + eq[:, 2]).max()
             best = max(best, np.arctan2(margin, com_h))
-        _, angles = objects.tipping_angles(hull)
+        _, angles = mesh_shapes.tipping_angles(hull)
         assert angles.max() == pytest.approx(best, abs=1e-9)
 
 
@@ -81,11 +82,11 @@ def test_simplification_keeps_the_base(tmp_path):
     assert len(shape.vertices) <= objects.MAX_VERTICES
     scale = 0.07 / (mesh.bounds[1] - mesh.bounds[0]).max()
     base = shape.vertices[shape.vertices[:, 2] <= 1e-9]
-    assert len(base) == objects.MAX_BASE_VERTICES
+    assert len(base) == hull_geometry.MAX_BASE_VERTICES
     radius = np.linalg.norm(base[:, :2], axis=1)
     np.testing.assert_allclose(radius, 0.015 * scale, rtol=1e-6)
     assert standing_margin(shape) > 0.9 * 0.015 * scale
-    plain = objects._hull_shape(np.asarray(trimesh.convex.convex_hull(
+    plain = objects.hull_shape(np.asarray(trimesh.convex.convex_hull(
         mesh.vertices * scale).vertices), "plain", "mesh", (1, 1, 1, 1))
     assert standing_margin(plain) < standing_margin(shape)  # what keeping the base changes
 

@@ -5,8 +5,9 @@ import pytest
 import trimesh
 from scipy.spatial import ConvexHull
 
-from envs.world.objects import (FAMILIES, MAX_VERTICES, ObjectShape, _hull_shape, load_mesh_shape,
-                          sample_shape)
+from envs.world.families import FAMILIES
+from envs.world.mesh_shapes import load_mesh_shape
+from envs.world.objects import MAX_VERTICES, ObjectShape, hull_shape, sample_shape
 
 
 def _fan_centroid(poly):
@@ -125,7 +126,7 @@ def _standing_box(sx, sy, h, lean=0.0):
     base = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]]) / 2
     top = base + [lean, 0.0]
     v = np.vstack([np.c_[base, np.zeros(4)], np.c_[top, np.full(4, h)]])
-    return _hull_shape(v, "box", "box", (1.0, 0.0, 0.0, 1.0))
+    return hull_shape(v, "box", "box", (1.0, 0.0, 0.0, 1.0))
 
 
 def test_standing_margin_against_the_analytic_centre_of_mass():
@@ -139,7 +140,7 @@ def test_standing_margin_against_the_analytic_centre_of_mass():
     assert standing_margin(_standing_box(0.04, 0.06, 0.08, 0.06)) == pytest.approx(-0.01)
     # A base of one point (a hull on its tip) cannot stand.
     tip = np.array([[0, 0, 0], [0.03, 0, 0.05], [-0.03, 0.02, 0.05], [0, -0.03, 0.05]])
-    assert standing_margin(_hull_shape(tip, "tip", "hull", (1.0, 0.0, 0.0, 1.0))) == -np.inf
+    assert standing_margin(hull_shape(tip, "tip", "hull", (1.0, 0.0, 0.0, 1.0))) == -np.inf
 
 
 def _tilt_after_3s(shape) -> float:
@@ -166,7 +167,7 @@ def _tilt_after_3s(shape) -> float:
 def test_sampled_shapes_stand_where_rejected_hulls_fall_in_mujoco(split):
     """Every drawn shape stands (margin >= STAND_MARGIN, and upright after 3 s on a
     MuJoCo table); most random hulls that the check rejects fall over there."""
-    from envs.world import objects
+    from envs.world import families, objects
 
     rng = np.random.default_rng(7)
     shapes = [sample_shape(rng, split, "hull") for _ in range(12)]
@@ -174,7 +175,8 @@ def test_sampled_shapes_stand_where_rejected_hulls_fall_in_mujoco(split):
     assert max(_tilt_after_3s(s) for s in shapes) < 5.0
     rejected = []
     while len(rejected) < 12:  # the hull generator alone, without the check
-        raw = objects._hull_shape(objects._hull(rng, split), "raw", "hull", (1, 0, 0, 1))
+        points = families.GENERATORS["hull"](rng, split)
+        raw = objects.hull_shape(points, "raw", "hull", (1, 0, 0, 1))
         if objects.standing_margin(raw) < 0.0:
             rejected.append(raw)
     assert sum(_tilt_after_3s(s) > 10.0 for s in rejected) >= 6

@@ -1,6 +1,6 @@
 """User mesh files: huge, non-watertight, zero-volume, or not a mesh at all.
 
-`envs.world.objects.load_mesh_shape` must either return a valid tabletop object (documented:
+`envs.world.mesh_shapes.load_mesh_shape` must either return a valid tabletop object (documented:
 only the vertices' convex hull is used, so holes and bad faces do not matter) or raise a
 ValueError naming the file, in bounded time. (tests/envs/world/test_objects.py covers the
 formats, an exact box, a missing/empty/garbage/flat file and the size argument.)
@@ -19,8 +19,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from envs.world import objects
-from envs.world.objects import MAX_VERTICES, load_mesh_shape
+from envs.world import mesh_shapes
+from envs.world.mesh_shapes import load_mesh_shape
+from envs.world.objects import MAX_VERTICES
 
 TRIED: collections.Counter = collections.Counter()
 PROPERTY = settings(max_examples=25, deadline=None, derandomize=True,
@@ -62,7 +63,7 @@ def test_thinned_large_mesh_keeps_a_box_exactly(tmp_path):
     box = trimesh.creation.box(extents=[4.0, 2.0, 1.0])
     for _ in range(7):
         box = box.subdivide()  # 196,608 faces, every vertex on the box surface
-    assert len(box.vertices) > objects.HULL_INPUT_LIMIT
+    assert len(box.vertices) > mesh_shapes.HULL_INPUT_LIMIT
     path = tmp_path / "fine_brick.ply"
     box.export(path)
     shape = load_mesh_shape(path, size=0.08)
@@ -74,7 +75,7 @@ def test_thinned_large_mesh_keeps_a_box_exactly(tmp_path):
 def test_oversized_file_is_refused_before_reading(tmp_path, monkeypatch):
     path = tmp_path / "big.stl"
     trimesh.creation.box().export(path)
-    monkeypatch.setattr(objects, "MAX_MESH_FILE_BYTES", os.path.getsize(path) - 1)
+    monkeypatch.setattr(mesh_shapes, "MAX_MESH_FILE_BYTES", os.path.getsize(path) - 1)
     with pytest.raises(ValueError, match=r"big\.stl.*MB, more than"):
         load_mesh_shape(path)
 
