@@ -10,7 +10,7 @@ import stat
 import pytest
 
 from envs import cli
-from eval import bench_all, card_parts, report
+from eval import bench_all, card_parts, report, report_tables, results_files
 from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
 
 
@@ -112,7 +112,7 @@ def _run_fake_part(tmp_path, limit_s: float):
     meta = {"measured_on": "2026-01-01", "device": "test", "command": "test"}
     outcome = bench_all.run_part("settle", bench_all.CardConfig(), path, meta, False, limit_s,
                                  {"PATH": "/usr/bin:/bin"})
-    return outcome, report.load_result(path)
+    return outcome, results_files.load_result(path)
 
 
 def test_a_crashed_part_is_failed_with_its_error(tmp_path, monkeypatch):
@@ -141,9 +141,9 @@ def test_smoke_run_writes_ok_failed_and_skipped_parts(tmp_path, capsys):
     code = bench_all.main(["--smoke", "--parts", "gpu_tests,settle", "--budget-s", "120",
                            "--tests-args", "tests/no_such_file.py", "--out", str(out)])
     assert code == 1  # a part failed
-    files = report.load_results(out)
+    files = results_files.load_results(out)
     assert sorted(files) == ["bench_all_run", "card_gpu_tests", "card_settle"]
-    assert all(f.kind == "table" and f.device != report.NOT_RECORDED for f in files.values())
+    assert all(f.kind == "table" and f.device != results_files.NOT_RECORDED for f in files.values())
     tests, settle = files["card_gpu_tests"].data, files["card_settle"].data
     assert tests["status"] == "failed" and "no_such_file.py" in tests["error"]
     assert settle["status"] == "ok" and settle["size"] == "smoke"
@@ -155,8 +155,8 @@ def test_smoke_run_writes_ok_failed_and_skipped_parts(tmp_path, capsys):
     index = files["bench_all_run"].data
     assert [r[:2] for r in index["rows"]] == [["gpu_tests", "failed"], ["settle", "ok"]]
     assert "Part failed: RuntimeError: pytest exited with 4" in \
-        report.CardTable("card_gpu_tests").render(files)
-    assert "| C MuJoCo, " in report.CardTable("card_settle").render(files)
+        report_tables.CardTable("card_gpu_tests").render(files)
+    assert "| C MuJoCo, " in report_tables.CardTable("card_settle").render(files)
     summary = report.BLOCKS["card"].render(files)
     assert summary.startswith("Card: **no GPU (2-core CPU)**")
     assert "| settle | ok |" in summary and "| plan | not measured |" in summary
@@ -166,11 +166,11 @@ def test_smoke_run_writes_ok_failed_and_skipped_parts(tmp_path, capsys):
     assert code == 0
     printed = capsys.readouterr().out
     assert "demos: skipped" in printed and "skipped parts: demos, closed_loop" in printed
-    files = report.load_results(out)
+    files = results_files.load_results(out)
     for part in ("demos", "closed_loop"):
         data = files[f"card_{part}"].data
         assert data["status"] == "skipped" and data["rows"][0][:2] == [part, "skipped"]
     assert [r[1] for r in files["bench_all_run"].data["rows"]] == ["skipped", "skipped"]
     assert "| demos | skipped |" in report.BLOCKS["card"].render(files)
     assert not list(out.glob(".*.tmp"))
-    assert "Not measured yet" in report.CardTable("card_plan").render(files)
+    assert "Not measured yet" in report_tables.CardTable("card_plan").render(files)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from eval import report
+from eval import report, report_tables, results_files
 from eval.metrics import Episode, summarize
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -20,7 +20,7 @@ def _copy_docs(tmp_path: Path) -> Path:
     (tmp_path / "docs").mkdir()
     for page in (ROOT / "docs").glob("*.md"):
         shutil.copy(page, tmp_path / "docs" / page.name)
-    shutil.copytree(ROOT / report.RESULTS_DIR, tmp_path / report.RESULTS_DIR)
+    shutil.copytree(ROOT / results_files.RESULTS_DIR, tmp_path / results_files.RESULTS_DIR)
     return tmp_path
 
 
@@ -29,15 +29,16 @@ def test_committed_docs_match_the_results_files():
 
 
 def test_committed_results_files_say_when_where_and_how():
-    files = report.load_results(ROOT / report.RESULTS_DIR)
+    files = results_files.load_results(ROOT / results_files.RESULTS_DIR)
     assert files, "docs/results holds no results files"
+    missing = results_files.NOT_RECORDED
     for f in files.values():
-        assert f.measured_on != report.NOT_RECORDED and f.device != report.NOT_RECORDED, f.name
+        assert f.measured_on != missing and f.device != missing, f.name
         assert f.command or f.source, f.name
 
 
 def test_every_block_is_used_and_reads_existing_files():
-    files = report.load_results(ROOT / report.RESULTS_DIR)
+    files = results_files.load_results(ROOT / results_files.RESULTS_DIR)
     text = "".join(p.read_text() for p in report.doc_paths(ROOT))
     for name, block in report.BLOCKS.items():
         assert f"<!-- results:{name} -->" in text, name
@@ -46,7 +47,7 @@ def test_every_block_is_used_and_reads_existing_files():
 
 def test_a_changed_number_changes_the_table(tmp_path):
     root = _copy_docs(tmp_path)
-    path = root / report.RESULTS_DIR / HEADLINE_FILE
+    path = root / results_files.RESULTS_DIR / HEADLINE_FILE
     data = json.loads(path.read_text())
     data["summary"]["nerp/5"]["success_rate_5mm"] = [42.0, 0.09]
     path.write_text(json.dumps(data))
@@ -80,9 +81,9 @@ def test_check_exit_code_names_the_stale_block(tmp_path, capsys):
 ])
 def test_malformed_results_file_names_the_file(tmp_path, capsys, content, problem):
     root = _copy_docs(tmp_path)
-    bad = root / report.RESULTS_DIR / "broken_run.json"
+    bad = root / results_files.RESULTS_DIR / "broken_run.json"
     bad.write_text(content)
-    with pytest.raises(report.ReportError, match="broken_run.json") as err:
+    with pytest.raises(results_files.ReportError, match="broken_run.json") as err:
         report.regenerate(root, check=True)
     assert problem in str(err.value)
     assert report.main(["--root", str(root), "--check"]) == 2
@@ -91,13 +92,13 @@ def test_malformed_results_file_names_the_file(tmp_path, capsys, content, proble
 
 def test_missing_file_and_unclosed_block_are_named(tmp_path):
     root = _copy_docs(tmp_path)
-    (root / report.RESULTS_DIR / HEADLINE_FILE).unlink()
-    with pytest.raises(report.ReportError, match=HEADLINE_FILE):
+    (root / results_files.RESULTS_DIR / HEADLINE_FILE).unlink()
+    with pytest.raises(results_files.ReportError, match=HEADLINE_FILE):
         report.regenerate(root, check=True)
     root = _copy_docs(tmp_path / "again")
     page = root / "docs" / "suites.md"
     page.write_text(page.read_text() + "\n<!-- results:sweep -->\n")
-    with pytest.raises(report.ReportError, match="suites.md.*results:sweep"):
+    with pytest.raises(results_files.ReportError, match="suites.md.*results:sweep"):
         report.regenerate(root, check=True)
 
 
@@ -110,9 +111,9 @@ def test_an_evaluate_summary_drops_in(tmp_path):
     path = tmp_path / "run.json"
     path.write_text(json.dumps({"config": {}, "summary": summary,
                                 "summary_device": "gpu: NVIDIA H100"}))
-    run = report.load_result(path)
+    run = results_files.load_result(path)
     assert run.kind == "eval" and run.device == "gpu: NVIDIA H100"
-    table = report.EvalTable(rows=(report.Row("NeRP", "run", "nerp/5"),),
+    table = report_tables.EvalTable(rows=(report_tables.Row("NeRP", "run", "nerp/5"),),
                              columns=("problems", "success", "steps", "failures"))
     text = table.render({"run": run})
     assert "| NeRP | 3 x 4 | 75 % | 7.00 | 3 budget_spent |" in text
