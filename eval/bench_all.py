@@ -41,15 +41,12 @@ run unless `--cache-dir` names one.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import datetime
 import json
-import math
 import os
 import shlex
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -58,6 +55,9 @@ from pathlib import Path
 from typing import Sequence
 
 from envs import cli
+from eval.card_device import checkout_commit, describe_device, is_accelerator, probe_device
+from eval.card_files import status_table, write_json
+from eval.watched_process import run_echoed
 
 ROOT = Path(__file__).resolve().parents[1]  # the repository root (the parts run there)
 PARTS = ("plan", "settle", "demos", "closed_loop", "gpu_tests")  # every part, most important first
@@ -77,7 +77,6 @@ SMOKE_SIZES = {  # CardConfig fields replaced at smoke size
     "loop_problems": 2, "loop_objects": 3,
 }
 STOP_GRACE_S = 5.0  # after its limit a part gets SIGTERM, and SIGKILL this much later
-PROBE_TIMEOUT_S = 90.0  # the longest the device probe may take
 
 
 def part_file(part: str) -> str:
@@ -174,115 +173,6 @@ def config_from_json(text: str) -> CardConfig:
     return CardConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
 
 
-def write_json(path, data: dict) -> None:
-    """Writes `data` to `path` atomically: a temporary file in its directory, then a rename,
-    so the path always holds a whole JSON object (the old one until the new one is done)."""
-    path = Path(path)
-    text = json.dumps(_plain(data), indent=2, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a results file is not
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
-def _plain(value):
-    """`value` as plain JSON: numpy scalars as numbers, NaN and infinities as null."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if hasattr(value, "item") and not isinstance(value, (str, bytes)):
-        value = value.item()  # a numpy scalar
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if value is None or isinstance(value, (str, int, float, bool)):
-        return value
-    return str(value)
-
-
-def status_table(part: str, status: str, detail: str) -> dict:
-    """The table of a part that has no rows of its own (skipped, or failed before any)."""
-    return {"columns": ["part", "status", "detail"], "rows": [[part, status, detail]]}
-
-
-# ----------------------------------------------------------------------------- the device
-
-
-_PROBE = """
-import json, os
-import jax
-d = jax.devices()[0]
-print(json.dumps({"backend": jax.default_backend(), "device_kind": d.device_kind,
-                  "jax": jax.__version__, "count": jax.device_count()}))
-"""
-
-
-def probe_device() -> dict:
-    """What the parts will run on, asked of a short-lived process (this one never starts a
-    JAX backend, so it holds no GPU memory): backend, device_kind, jax version, GPU count,
-    nvidia-smi's name and memory, CPU cores; "error" when JAX could not be asked."""
-    info = {"backend": "cpu", "device_kind": "cpu", "jax": "?", "count": 0,
-            "cpus": os.cpu_count() or 1}
-    env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
-    try:
-        out = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True,
-                             timeout=PROBE_TIMEOUT_S, env=env, cwd=ROOT)
-        if out.returncode == 0:
-            info.update(json.loads(out.stdout.strip().splitlines()[-1]))
-        else:
-            info["error"] = (out.stderr.strip().splitlines() or ["no output"])[-1]
-    except (subprocess.TimeoutExpired, ValueError, IndexError) as err:
-        info["error"] = f"{type(err).__name__}: {err}"
-    try:
-        smi = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.total",
-                              "--format=csv,noheader"], capture_output=True, text=True,
-                             timeout=30)
-        if smi.returncode == 0 and smi.stdout.strip():
-            info["nvidia_smi"] = smi.stdout.strip().splitlines()[0].strip()
-    except (OSError, subprocess.TimeoutExpired):
-        pass
-    return info
-
-
-def is_accelerator(info: dict) -> bool:
-    """Whether the probed JAX backend is a GPU or TPU."""
-    return info.get("backend") in ("gpu", "cuda", "rocm", "tpu")
-
-
-def describe_device(info: dict) -> str:
-    """The device line of the results files, e.g. "one NVIDIA H100 80GB HBM3 (81559 MiB),
-    16 CPU cores, jax 0.11.2" or "2-core CPU, jax 0.9.2"."""
-    if is_accelerator(info):
-        count = info.get("count") or 1
-        smi = info.get("nvidia_smi", "")
-        memory = f" ({smi.split(',', 1)[1].strip()})" if "," in smi else ""
-        name = f"{'one' if count == 1 else count} {info['device_kind']}{memory}"
-        return f"{name}, {info['cpus']} CPU cores, jax {info['jax']}"
-    return f"{info['cpus']}-core CPU, jax {info['jax']}"
-
-
-def _commit() -> str | None:
-    """The checked-out commit (with "+changes" when the tree differs), None without git."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
-                              capture_output=True, timeout=10)
-        if head.returncode:
-            return None
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=ROOT, text=True, capture_output=True, timeout=10)
-        return head.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-
-
 # ----------------------------------------------------------------------------- one part
 
 
@@ -304,25 +194,6 @@ def _last_error(lines: Sequence[str]) -> str:
             return line[:500]
     return lines[-1][:500] if lines else "no error output"
 
-
-def _stop(proc: subprocess.Popen) -> None:
-    """Stops the part's process group (the part and what it started): SIGTERM, then
-    SIGKILL to whatever is left STOP_GRACE_S later or once the part itself ended."""
-    try:
-        os.killpg(proc.pid, signal.SIGTERM)
-    except ProcessLookupError:
-        return
-    try:
-        proc.wait(STOP_GRACE_S)
-    except subprocess.TimeoutExpired:
-        pass
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
-    proc.wait()
-
-
 def run_part(part: str, config: CardConfig, path: Path, meta: dict, accelerator: bool,
              limit_s: float, env: dict) -> PartOutcome:
     """Runs one part in a new process (eval.card_parts) for at most `limit_s` seconds and
@@ -334,32 +205,17 @@ def run_part(part: str, config: CardConfig, path: Path, meta: dict, accelerator:
            config_to_json(config), "--out", str(path), "--meta", json.dumps(meta),
            "--deadline", str(time.time() + limit_s)]
     cmd.append("--accelerator" if accelerator else "--no-accelerator")
-    tail: collections.deque = collections.deque(maxlen=60)
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True,
-                            errors="replace", start_new_session=True)
 
-    def pump():  # echo the part's stderr and keep its last lines
-        for line in proc.stderr:
-            tail.append(line)
-            sys.stderr.write(line)
-
-    reader = threading.Thread(target=pump, daemon=True)
-    reader.start()
-    timed_out = False
-    try:
-        proc.wait(limit_s)
-    except subprocess.TimeoutExpired:
-        timed_out = True
-        _stop(proc)
-    except BaseException:  # Ctrl-C or SIGTERM: stop the part too, and say so in its file
-        _stop(proc)
+    def interrupted():  # Ctrl-C or SIGTERM: the part was stopped too; say so in its file
         _finish(path, _read(path), part, meta, "failed", "the run was interrupted",
                 time.monotonic() - start, limit_s)
-        raise
-    reader.join(STOP_GRACE_S)
+
+    run = run_echoed(cmd, limit_s, stream="stderr", echo=sys.stderr, group=True,
+                     grace_s=STOP_GRACE_S, join_s=STOP_GRACE_S, keep_lines=60,
+                     interrupted=interrupted, cwd=ROOT, env=env)
     seconds = time.monotonic() - start
     data = _read(path)
-    if timed_out:
+    if run.timed_out:
         rows = len(data["rows"]) if data and data.get("status") == "running" else 0
         detail = f"stopped at its limit of {limit_s:.0f} s" + (
             f" after {rows} row{'s' if rows > 1 else ''}" if rows else "")
@@ -369,9 +225,9 @@ def run_part(part: str, config: CardConfig, path: Path, meta: dict, accelerator:
         detail = data.get("error") or data.get("detail") or ""
         _finish(path, data, part, meta, data["status"], detail, seconds, limit_s)
         return PartOutcome(data["status"], seconds, limit_s, detail)
-    code = proc.returncode
+    code = run.returncode
     why = (f"killed by {signal.Signals(-code).name}" if code < 0 else f"exited with {code}")
-    detail = f"the process {why}: {_last_error(list(tail))}"
+    detail = f"the process {why}: {_last_error(run.lines)}"
     _finish(path, data, part, meta, "failed", detail, seconds, limit_s)
     return PartOutcome("failed", seconds, limit_s, detail)
 
@@ -433,7 +289,7 @@ def _terminated(signum, frame):
 
 
 def _run_card(config: CardConfig, command: str, start: float) -> dict:
-    info = probe_device()
+    info = probe_device(ROOT)
     accelerator = is_accelerator(info)
     smoke = config.smoke or (not config.full and not accelerator)
     size = "smoke" if smoke else "full"
@@ -450,7 +306,7 @@ def _run_card(config: CardConfig, command: str, start: float) -> dict:
     meta = {"measured_on": datetime.date.today().isoformat(), "device": describe_device(info),
             "card": card, "command": command, "source": "measured by eval.bench_all",
             "size": size}
-    commit = _commit()
+    commit = checkout_commit(ROOT)
     if commit:
         meta["commit"] = commit
     print(f"[bench_all] {card}; {meta['device']}; {size} size; budget {config.budget_s:.0f} s; "

@@ -15,15 +15,15 @@ import json
 import os
 import re
 import shlex
-import subprocess
 import sys
 import tempfile
-import threading
 import time
 import traceback
 
 from envs import cli
-from eval.bench_all import PARTS, CardConfig, config_from_json, status_table, write_json
+from eval.bench_all import PARTS, CardConfig, config_from_json
+from eval.card_files import status_table, write_json
+from eval.watched_process import run_echoed
 
 MJX_ON_CPU = "not run: MJX mesh programs compile for minutes on a CPU"
 
@@ -331,31 +331,11 @@ def gpu_tests_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
     # own stop comes first, so that its counts so far are written.
     timeout = max(1.0, job.deadline - time.time() - 6.0) if job.deadline else None
     start = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            errors="replace")
-    lines: list[str] = []
-
-    def pump():
-        for line in proc.stdout:
-            lines.append(line.rstrip("\n"))
-            print(line, end="", flush=True)
-
-    reader = threading.Thread(target=pump, daemon=True)
-    reader.start()
-    stopped = False
-    try:
-        proc.wait(timeout)
-    except subprocess.TimeoutExpired:
-        stopped = True
-        proc.terminate()
-        try:
-            proc.wait(3.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    reader.join(2.0)
+    run = run_echoed(cmd, timeout, stream="stdout", echo=sys.stdout, group=False, grace_s=3.0,
+                     join_s=2.0)
+    lines, stopped = run.lines, run.timed_out
     seconds = time.perf_counter() - start
-    if smoke and proc.returncode == 0:
+    if smoke and run.returncode == 0:
         found = next((m for m in map(COLLECTED.search, reversed(lines)) if m), None)
         collected = found.group(1) if found else "?"
         result = f"{collected} tests collected (smoke size: not run)"
@@ -366,19 +346,19 @@ def gpu_tests_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
     if stopped:
         result = (f"stopped at the deadline after {seconds:.0f} s: "
                   f"{parsed['passed']} passed, {parsed['failed']} failed so far")
-    elif proc.returncode in (0, 1) and parsed["finished"]:
+    elif run.returncode in (0, 1) and parsed["finished"]:
         result = parsed["summary"]
-    elif proc.returncode == 5:  # pytest: no test was collected
+    elif run.returncode == 5:  # pytest: no test was collected
         result = "no tests collected"
     else:
         tail = [ln for ln in lines if ln.strip()][-3:]
-        raise RuntimeError(f"pytest exited with {proc.returncode}: {' / '.join(tail)}")
+        raise RuntimeError(f"pytest exited with {run.returncode}: {' / '.join(tail)}")
     if parsed["failed_tests"]:
         result += "; failing: " + ", ".join(parsed["failed_tests"][:10])
     emit(TEST_COLUMNS, [[tier, *(str(parsed[k]) for k in ("passed", "failed", "errors",
                                                           "skipped", "deselected")),
                          f"{seconds:.1f}", result]],
-         detail=result, failed_tests=parsed["failed_tests"], returncode=proc.returncode)
+         detail=result, failed_tests=parsed["failed_tests"], returncode=run.returncode)
     if stopped:
         raise PartTimeout(result)
 

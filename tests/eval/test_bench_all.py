@@ -10,7 +10,7 @@ import stat
 import pytest
 
 from envs import cli
-from eval import bench_all, card_parts, report, report_tables, results_files
+from eval import bench_all, card_files, card_parts, report, report_tables, results_files
 from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
 
 
@@ -83,7 +83,7 @@ def test_settle_part_compares_every_mjx_row_with_c(tmp_path, monkeypatch):
 
 def test_write_json_is_whole_and_plain(tmp_path):
     path = tmp_path / "card_x.json"
-    bench_all.write_json(path, {"a": float("nan"), "b": (1, 2)})
+    card_files.write_json(path, {"a": float("nan"), "b": (1, 2)})
     assert json.loads(path.read_text()) == {"a": None, "b": [1, 2]}
     assert list(tmp_path.iterdir()) == [path]  # no temporary file left
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
