@@ -52,7 +52,9 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Annotated, Sequence
+
+import tyro
 
 from envs import cli
 from eval.card_device import checkout_commit, describe_device, is_accelerator, probe_device
@@ -120,42 +122,43 @@ class CardConfig:
     def __post_init__(self):
         unknown = [p for p in self.parts if p not in PARTS]
         if unknown:
-            raise ValueError(f"unknown parts {', '.join(map(repr, unknown))}; the parts are "
-                             f"{', '.join(PARTS)}")
+            raise ValueError(f"--parts: unknown parts {', '.join(map(repr, unknown))}; the "
+                             f"parts are {', '.join(PARTS)}")
         if not self.parts or len(set(self.parts)) != len(self.parts):
             raise ValueError(f"--parts needs each part at most once and at least one, got "
                              f"{','.join(self.parts)}")
         if not self.plan_objects:
-            raise ValueError("plan_objects needs at least one object count")
+            raise ValueError("--plan-objects needs at least one object count")
         if not self.budget_s > 0:
-            raise ValueError(f"budget_s must be positive, got {self.budget_s}")
+            raise ValueError(f"--budget-s must be positive, got {self.budget_s}")
         if self.smoke and self.full:
             raise ValueError("--smoke and --full exclude each other")
         if not 0 < self.mem_fraction <= 1:
-            raise ValueError(f"mem_fraction must be in (0, 1], got {self.mem_fraction}")
+            raise ValueError(f"--mem-fraction must be in (0, 1], got {self.mem_fraction}")
         if self.plan_preset not in (None, "gpu", "cpu", "paper"):
-            raise ValueError(f"plan_preset must be gpu, cpu or paper, got {self.plan_preset!r}")
+            raise ValueError(f"--plan-preset must be gpu, cpu or paper, got {self.plan_preset!r}")
         unknown = [v for v in self.settle_variants if v not in ("c", "mjx_merged", "mjx")]
         if unknown:
-            raise ValueError(f"unknown settle variants {unknown}; choose from c, mjx_merged, mjx")
+            raise ValueError(f"--settle-variants: unknown {unknown}; choose from c, mjx_merged, "
+                             f"mjx")
         unknown = [p for p in self.demo_physics if p not in ("mjx", "c")]
         if unknown:
-            raise ValueError(f"unknown demo physics {unknown}; choose from mjx, c")
+            raise ValueError(f"--demo-physics: unknown {unknown}; choose from mjx, c")
         unknown = [e for e in self.loop_executors if e not in ("teleport", "panda")]
         if unknown:
-            raise ValueError(f"unknown executors {unknown}; choose from teleport, panda")
+            raise ValueError(f"--loop-executors: unknown {unknown}; choose from teleport, panda")
         if self.loop_physics not in ("auto", "mjx", "c"):
-            raise ValueError(f"loop_physics must be auto, mjx or c, got {self.loop_physics!r}")
+            raise ValueError(f"--loop-physics must be auto, mjx or c, got {self.loop_physics!r}")
         sizes = {"plan_points": self.plan_points, "plan_repeats": self.plan_repeats,
                  "settle_objects": self.settle_objects - 1, "settle_steps": self.settle_steps,
                  "cull_pairs": self.cull_pairs, "demo_problems": self.demo_problems,
                  "demo_objects": self.demo_objects - 1, "loop_objects": self.loop_objects - 1,
                  "loop_problems": self.loop_problems}
-        small = [k for k, v in sizes.items() if v < 1]
+        small = ["--" + k.replace("_", "-") for k, v in sizes.items() if v < 1]
         counts = (*self.plan_objects, *self.first_call_objects, *self.settle_batches)
         if small or self.plan_batch < 0 or not self.settle_batches or min(counts) < 1:
             raise ValueError(f"sizes must be positive (objects >= 2 where a scene needs two): "
-                             f"{', '.join(small) or 'plan_batch, objects or batches'}")
+                             f"{', '.join(small) or '--plan-batch, objects or --settle-batches'}")
 
     def sized(self, smoke: bool) -> "CardConfig":
         """This config at smoke size (SMOKE_SIZES replaced), or as it is."""
@@ -365,10 +368,21 @@ def _run_card(config: CardConfig, command: str, start: float) -> dict:
     return json.loads((out / INDEX_FILE).read_text())
 
 
+@dataclasses.dataclass(frozen=True)
+class BenchAllArgs:
+    """The whole benchmark card in one run: plan, settle, demos, closed loop, the gpu tests."""
+
+    # the card's parts, sizes and budget (its checks' errors are one line naming the flag)
+    card: Annotated[CardConfig, tyro.conf.arg(name="")] = CardConfig()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line entry point (`python -m eval.bench_all --help`); exit status 1 when a
     part failed or timed out, 130 when the run was interrupted."""
-    config = cli.parse(CardConfig, argv, prog="python -m eval.bench_all")
+    prog = "python -m eval.bench_all"
+    config = cli.parse(BenchAllArgs, argv, prog=prog).card
+    if config.out and os.path.exists(config.out) and not os.path.isdir(config.out):
+        cli.fail(prog, f"--out: {config.out!r} is a file, not a folder")
     args = sys.argv[1:] if argv is None else list(argv)
     try:
         index = run_card(config, " ".join(["python -m eval.bench_all", *map(shlex.quote, args)]))

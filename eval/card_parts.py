@@ -19,6 +19,9 @@ import sys
 import tempfile
 import time
 import traceback
+from typing import Annotated
+
+import tyro
 
 from envs import cli
 from eval.bench_all import PARTS, CardConfig, config_from_json
@@ -41,7 +44,8 @@ class PartJob:
 
     def __post_init__(self):
         if self.part not in PARTS:
-            raise ValueError(f"unknown part {self.part!r}; the parts are {', '.join(PARTS)}")
+            raise ValueError(f"--part: unknown part {self.part!r}; the parts are "
+                             f"{', '.join(PARTS)}")
 
 
 class PartTimeout(Exception):
@@ -386,9 +390,16 @@ def run_job(job: PartJob) -> int:
     return 0
 
 
+@dataclasses.dataclass(frozen=True)
+class PartArgs:
+    """One part of eval.bench_all's card, run in this process."""
+
+    job: Annotated[PartJob, tyro.conf.arg(name="")]  # the part (its errors: one line)
+
+
 def main(argv=None) -> int:
     """Command line of one part's process (eval.bench_all starts it)."""
-    return run_job(cli.parse(PartJob, argv, prog="python -m eval.card_parts"))
+    return run_job(cli.parse(PartArgs, argv, prog="python -m eval.card_parts").job)
 
 
 if __name__ == "__main__":

@@ -14,12 +14,13 @@ The results files are described in `eval.results_files`, the tables in `eval.rep
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import re
 import sys
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from envs import cli
 from eval.report_tables import (CardSummary, CardTable, CollisionTable, CopyTable, EvalTable,
                                 Row)
 from eval.results_files import RESULTS_DIR, ReportError, ResultFile, load_results
@@ -182,16 +183,23 @@ def regenerate(root, check: bool = False) -> list[str]:
     return stale
 
 
+@dataclasses.dataclass(frozen=True)
+class ReportArgs:
+    """Regenerates the results tables of the docs from docs/results/*.json."""
+
+    root: str | None = None  # repository root (None: the one holding this module)
+    check: bool = False  # change nothing; exit 1 naming each block that differs from the files
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: regenerate (or with --check, verify) the docs' results tables."""
-    p = argparse.ArgumentParser(prog="python -m eval.report", description=__doc__.split("\n")[0])
-    p.add_argument("--root", default=str(Path(__file__).resolve().parents[1]),
-                   help="repository root (default: the one holding this module)")
-    p.add_argument("--check", action="store_true",
-                   help="change nothing; exit 1 naming each block that differs from the files")
-    a = p.parse_args(argv)
+    prog = "python -m eval.report"
+    a = cli.parse(ReportArgs, argv, prog=prog)
+    root = Path(__file__).resolve().parents[1] if a.root is None else Path(a.root)
+    if not root.is_dir():
+        cli.fail(prog, f"--root: {a.root!r} is not a folder")
     try:
-        stale = regenerate(a.root, check=a.check)
+        stale = regenerate(root, check=a.check)
     except ReportError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

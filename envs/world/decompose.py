@@ -55,10 +55,13 @@ class DecomposeConfig:
     seed: int = 0  # CoACD's random seed
 
     def __post_init__(self):
-        if not 0 < self.threshold < 1 or self.max_parts < 1 \
-                or not 4 <= self.max_hull_vertices <= MAX_VERTICES:
-            raise ValueError(f"DecomposeConfig needs 0 < threshold < 1, max_parts >= 1 and "
-                             f"4 <= max_hull_vertices <= {MAX_VERTICES}, got {self}")
+        if not 0 < self.threshold < 1:
+            raise ValueError(f"decompose.threshold must be in (0, 1), got {self.threshold}")
+        if self.max_parts < 1:
+            raise ValueError(f"decompose.max_parts must be >= 1, got {self.max_parts}")
+        if not 4 <= self.max_hull_vertices <= MAX_VERTICES:
+            raise ValueError(f"decompose.max_hull_vertices must be in 4..{MAX_VERTICES}, got "
+                             f"{self.max_hull_vertices}")
 
 
 def read_mesh(path, limits: MeshLimits = MeshLimits()) -> tuple[np.ndarray, np.ndarray]:

@@ -126,8 +126,15 @@ class ExtractArgs:
 def main(argv: Sequence[str] | None = None) -> int:
     from envs import cli
 
-    args = cli.parse(ExtractArgs, argv, prog="python -m envs.world.extract_objects")
+    prog = "python -m envs.world.extract_objects"
+    args = cli.parse(ExtractArgs, argv, prog=prog)
     roots = {"robosuite": args.robosuite, "metaworld": args.metaworld}
+    for package, root in roots.items():  # checked before anything is written
+        if not root:
+            cli.fail(prog, f"--{package} is needed (the {package} wheel or the folder "
+                           f"holding its package)")
+        if not os.path.exists(root):
+            cli.fail(prog, f"--{package}: {root!r} does not exist")
     out = args.out or real.data_dir()
     os.makedirs(out, exist_ok=True)
     cache = os.path.expanduser(args.cache)
@@ -137,8 +144,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         record = {"name": source.name, "split": source.split, "package": package,
                   "version": version, "licence": licence,
                   "files": [dataclasses.asdict(p) for p in source.pieces]}
-        if not roots[package]:
-            raise SystemExit(f"--{package} is needed for {source.name!r}")
         try:
             shape = extract(source, roots[package], args.decompose, cache)
         except ValueError as exc:  # non-manifold, cannot stand, too wide: recorded

@@ -102,19 +102,20 @@ class DescribeArgs:
     """Problem suites: their measured footprint coverage."""
 
     describe: bool = False  # print the coverage table of every suite
-    count: int = 20  # problems per suite
-    seed: int = 0  # evaluation seed
-
-    def __post_init__(self):
-        if self.count < 1 or self.seed < 0:
-            raise ValueError(f"need count >= 1 and seed >= 0, got {self.count}, {self.seed}")
+    count: int = 20  # problems per suite (>= 1)
+    seed: int = 0  # evaluation seed (>= 0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """`python -m envs.world.suites --describe [--count N]`: prints the coverage table."""
     from envs import cli
 
-    args = cli.parse(DescribeArgs, argv, prog="python -m envs.world.suites")
+    prog = "python -m envs.world.suites"
+    args = cli.parse(DescribeArgs, argv, prog=prog)
+    if args.count < 1:
+        cli.fail(prog, f"--count must be >= 1, got {args.count}")
+    if args.seed < 0:
+        cli.fail(prog, f"--seed must be >= 0, got {args.seed}")
     if args.describe:
         print(format_description(describe(args.count, args.seed)))
     else:

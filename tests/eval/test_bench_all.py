@@ -26,10 +26,24 @@ def test_flags_defaults_and_bad_part_names(capsys, monkeypatch):
                             "unknown parts 'sttle'; the parts are plan, settle, demos")
     assert_exits_with_error(bench_all.main, ["--parts", "plan,plan"], capsys, "at most once")
     assert_exits_with_error(bench_all.main, ["--smoke", "--full"], capsys, "exclude each other")
-    assert_exits_with_error(bench_all.main, ["--budget-s", "0"], capsys, "budget_s")
+    assert_exits_with_error(bench_all.main, ["--budget-s", "0"], capsys, "--budget-s")
     config = bench_all.CardConfig(settle_batches=(7,))
     assert bench_all.config_from_json(bench_all.config_to_json(config)) == config
     assert config.sized(True).settle_batches == bench_all.SMOKE_SIZES["settle_batches"]
+
+
+@pytest.mark.parametrize("main, argv, flag", [
+    (bench_all.main, ["--budget-s", "0"], "--budget-s"),
+    (bench_all.main, ["--mem-fraction", "2"], "--mem-fraction"),
+    (bench_all.main, ["--out", __file__], "--out"),
+    (card_parts.main, ["--part", "nosuch", "--config", "{}", "--out", "x.json"], "--part"),
+])
+def test_a_bad_flag_is_one_line_naming_it_and_status_2(main, argv, flag, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and flag in err[0], err
 
 
 def test_limits_share_what_is_left():

@@ -118,3 +118,12 @@ def test_an_evaluate_summary_drops_in(tmp_path):
     text = table.render({"run": run})
     assert "| NeRP | 3 x 4 | 75 % | 7.00 | 3 budget_spent |" in text
     assert "`docs/results/run.json` (not recorded, gpu: NVIDIA H100)" in text
+
+
+@pytest.mark.parametrize("argv, flag", [(["--root", "/no/such/folder"], "--root")])
+def test_a_bad_flag_is_one_line_naming_it_and_status_2(argv, flag, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        report.main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and flag in err[0], err

@@ -7,7 +7,7 @@ import pytest
 from scipy import integrate
 from scipy.spatial import ConvexHull
 
-from envs.world import packing, suites
+from envs.world import extract_objects, packing, suites
 from envs.world.objects import STAND_MARGIN, sample_shape, standing_margin
 from envs.world.problems import (footprint_inside_table, generate_problem, objects_overlap,
                                  placed_footprint, polygon_distance)
@@ -159,3 +159,18 @@ def test_usable_area_against_integration():
 
     reference = integrate.quad(width_outside, lo[0], hi[0], points=[r], limit=200)[0]
     assert packing.usable_area(center, half, config) == pytest.approx(reference, rel=2e-3)
+
+
+@pytest.mark.parametrize("main, argv, flag", [
+    (suites.main, ["--count", "0"], "--count"),
+    (suites.main, ["--seed", "-1"], "--seed"),
+    (extract_objects.main, [], "--robosuite"),
+    (extract_objects.main, ["--robosuite", "/no/such.whl", "--metaworld", "."], "--robosuite"),
+])
+def test_a_bad_flag_is_one_line_naming_it_and_status_2(main, argv, flag, capsys):
+    """The world's entry points refuse a bad value before any work: one line, exit 2."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and flag in err[0], err
