@@ -16,8 +16,6 @@ so train and test draw from separate streams for every seed.
 
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -28,7 +26,6 @@ from envs.world.objects import (STAND_MARGIN, ObjectShape, sample_shape, standin
                                 with_distinct_colors)
 
 SPLIT_TAGS = {"train": 0x7A41, "test": 0x7E57}  # First seed word of each split's stream.
-_FORMAT = "nerp_problem_v1"
 _MAX_DENSITY = 0.5  # Random sequential scatters jam well below this area fraction.
 
 
@@ -355,47 +352,3 @@ def generate_problem(seed: int, num_objects: int, split: str = "train",
         f"could not fit {num_objects} objects (clearance {config.clearance} m) on a table "
         f"within {config.max_attempts} attempts (seed {seed}, split {split!r}); use fewer "
         f"objects, a larger table or a smaller clearance")
-
-
-def save_problem(path, problem: Problem) -> None:
-    """Writes `problem` to one .npz file (arrays plus a JSON header)."""
-    header = {"format": _FORMAT, "seed": problem.seed, "split": problem.split,
-              "table_height": problem.table_height,
-              "names": [s.name for s in problem.shapes],
-              "families": [s.family for s in problem.shapes],
-              "rgba": [list(s.rgba) for s in problem.shapes]}
-    with open(os.fspath(path), "wb") as f:
-        np.savez(f, header=np.array(json.dumps(header)),
-                 table_half_extents=problem.table_half_extents,
-                 table_center=problem.table_center, start_pos=problem.start_pos,
-                 goal_pos=problem.goal_pos, yaw=problem.yaw, groups=problem.groups,
-                 vertex_counts=np.array([len(s.vertices) for s in problem.shapes]),
-                 face_counts=np.array([len(s.faces) for s in problem.shapes]),
-                 vertices=np.concatenate([s.vertices for s in problem.shapes]),
-                 faces=np.concatenate([s.faces for s in problem.shapes]))
-
-
-def load_problem(path) -> Problem:
-    """Reads a problem written by `save_problem`; ValueError naming the file if invalid."""
-    path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise ValueError(f"problem file {path!r} does not exist")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-        header = json.loads(str(data["header"]))
-        if header.get("format") != _FORMAT:
-            raise ValueError(f"unknown format {header.get('format')!r}")
-        v_split = np.cumsum(data["vertex_counts"])[:-1]
-        f_split = np.cumsum(data["face_counts"])[:-1]
-        shapes = tuple(
-            ObjectShape(name, fam, v, f, tuple(rgba)) for name, fam, v, f, rgba in zip(
-                header["names"], header["families"], np.split(data["vertices"], v_split),
-                np.split(data["faces"], f_split), header["rgba"], strict=True))
-        return Problem(table_half_extents=data["table_half_extents"],
-                       table_height=header["table_height"], shapes=shapes,
-                       start_pos=data["start_pos"], goal_pos=data["goal_pos"],
-                       yaw=data["yaw"], seed=header["seed"], split=header["split"],
-                       table_center=data["table_center"], groups=data.get("groups"))
-    except Exception as exc:
-        raise ValueError(f"problem file {path!r} is not a valid problem: {exc}") from exc

@@ -9,7 +9,7 @@ from scipy.optimize import linear_sum_assignment
 
 from envs.world import camera, suites
 from envs.world import scene as scene_lib
-from envs.world.problems import load_problem, save_problem
+from envs.world.problem_files import load_problem, save_problem
 from eval import closed_loop
 from eval.metrics import displacement_stats, summarize
 from nerp_jax import alignment

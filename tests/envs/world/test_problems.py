@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from envs.world.objects import sample_shape
+from envs.world.problem_files import load_problem, save_problem
 from envs.world.problems import (ProblemConfig, footprint_inside_table, generate_problem,
-                           load_problem, objects_overlap, placed_footprint, save_problem)
+                                 objects_overlap, placed_footprint)
 
 
 def _clip(subject, clipper):
@@ -142,16 +143,47 @@ def test_save_load_roundtrip(tmp_path, problems):
         for name in ("table_half_extents", "table_center", "start_pos", "goal_pos", "yaw"):
             np.testing.assert_array_equal(getattr(q, name), getattr(p, name))
         assert (q.seed, q.split, q.table_height) == (p.seed, p.split, p.table_height)
-        for s, t in zip(p.shapes, q.shapes, strict=True):
-            assert (s.name, s.family, s.rgba) == (t.name, t.family, t.rgba)
-            np.testing.assert_array_equal(s.vertices, t.vertices)
-            np.testing.assert_array_equal(s.faces, t.faces)
+        _assert_same_shapes(p, q)
     with pytest.raises(ValueError, match="missing.npz"):
         load_problem(tmp_path / "missing.npz")
     bad = tmp_path / "bad.npz"
     np.savez(bad, x=np.zeros(3))
     with pytest.raises(ValueError, match="bad.npz"):
         load_problem(bad)
+
+
+def _assert_same_shapes(p, q):
+    for s, t in zip(p.shapes, q.shapes, strict=True):
+        assert (s.name, s.family, s.rgba, s.has_color) == (t.name, t.family, t.rgba, t.has_color)
+        for a, b in [(s.vertices, t.vertices), (s.faces, t.faces),
+                     *zip(s.parts, t.parts, strict=True), *zip(s.visual or (), t.visual or ())]:
+            np.testing.assert_array_equal(a, b)
+        assert len(s.parts) == len(t.parts) and (s.visual is None) == (t.visual is None)
+
+
+def test_a_real_object_keeps_its_parts_and_visual_mesh(tmp_path):
+    """Real objects (convex parts, a visual mesh) and a shape without a colour round-trip
+    whole; a file written without parts and visual meshes still loads, with neither."""
+    import dataclasses
+
+    from envs.world import suites
+
+    p = suites.make_problems("real", 0, 1, num_objects=4)[0]
+    p = dataclasses.replace(p, shapes=(dataclasses.replace(p.shapes[0], has_color=False),
+                                       *p.shapes[1:]))
+    assert all(s.parts and s.visual is not None for s in p.shapes)
+    save_problem(tmp_path / "real.npz", p)
+    q = load_problem(tmp_path / "real.npz")
+    _assert_same_shapes(p, q)
+    np.testing.assert_array_equal(q.start_pos, p.start_pos)
+    with np.load(tmp_path / "real.npz") as z:  # the arrays of a file from before
+        old = {k: z[k] for k in ("header", "table_half_extents", "table_center", "start_pos",
+                                 "goal_pos", "yaw", "groups", "vertex_counts", "face_counts",
+                                 "vertices", "faces")}
+    np.savez(tmp_path / "old.npz", **old)
+    r = load_problem(tmp_path / "old.npz")
+    assert all(not s.parts and s.visual is None for s in r.shapes)
+    np.testing.assert_array_equal(r.shapes[1].vertices, p.shapes[1].vertices)
 
 
 def test_impossible_requests_fail_fast(monkeypatch):
