@@ -48,3 +48,12 @@ def assert_exits_with_error(parse, argv, capsys, match: str) -> None:
     assert exit_info.value.code == 2
     captured = capsys.readouterr()
     assert match in " ".join((captured.err + captured.out).split())
+
+
+def assert_one_line_error(main, argv, capsys, flag: str) -> None:
+    """`main(argv)` exits with status 2 and one line on stderr that names `flag`."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(list(argv))
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and flag in err[0], err

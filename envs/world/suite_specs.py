@@ -49,6 +49,13 @@ class Suite:
         problems.check_problem_args(seed, num_objects, split)
         return problems.problem_rng(split, seed, self.stream)
 
+    def _problem(self, seed, split, shapes, yaw, center, half, start, goal,
+                 groups=None) -> Problem:
+        """The Problem of a drawn table (`center`, `half`), objects and placements."""
+        return Problem(table_half_extents=half, table_height=self.config.table_height,
+                       shapes=shapes, start_pos=start, goal_pos=goal, yaw=yaw,
+                       seed=int(seed), split=split, table_center=center, groups=groups)
+
 
 @dataclasses.dataclass(frozen=True)
 class PaperSuite(Suite):
@@ -111,10 +118,8 @@ class SmallSuite(Suite):
                 goal = None if start is None else problems.deranged_goals(
                     rng, shapes, start, yaw, center, half, config)
             if goal is not None:
-                return Problem(table_half_extents=half, table_height=config.table_height,
-                               shapes=shapes, start_pos=start, goal_pos=goal, yaw=yaw,
-                               seed=int(seed), split=split, table_center=center)
-        raise ValueError(f"suite 'small': no problem for seed {seed} in "
+                return self._problem(seed, split, shapes, yaw, center, half, start, goal)
+        raise ValueError(f"suite 'small'': no problem for seed {seed} in "
                          f"{config.max_attempts} attempts")
 
     def _close_swap(self, rng, shapes, yaw, center, half):
@@ -200,9 +205,7 @@ class DenseSuite(Suite):
             for _ in range(self.goal_tries):
                 goal = self._pack(rng, shapes, yaw, center, half, start)
                 if goal is not None:
-                    return Problem(table_half_extents=half, table_height=config.table_height,
-                                   shapes=shapes, start_pos=start, goal_pos=goal, yaw=yaw,
-                                   seed=int(seed), split=split, table_center=center)
+                    return self._problem(seed, split, shapes, yaw, center, half, start, goal)
         raise ValueError(f"suite 'dense': no problem for seed {seed} ({num_objects} objects) "
                          f"in {config.max_attempts} attempts")
 
@@ -264,10 +267,8 @@ class LookalikeSuite(Suite):
             goal = problems.deranged_goals(rng, shapes, start, yaw, center, half, config,
                                            groups)
             if goal is not None:
-                return Problem(table_half_extents=half, table_height=config.table_height,
-                               shapes=shapes, start_pos=start, goal_pos=goal, yaw=yaw,
-                               seed=int(seed), split=split, table_center=center,
-                               groups=groups)
+                return self._problem(seed, split, shapes, yaw, center, half, start, goal,
+                                     groups)
         raise ValueError(f"suite 'lookalike': no problem for seed {seed} in "
                          f"{config.max_attempts} attempts")
 

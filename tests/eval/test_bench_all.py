@@ -11,7 +11,8 @@ import pytest
 
 from envs import cli
 from eval import bench_all, card_files, card_parts, report, report_tables, results_files
-from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
+from tests.cli_checks import (assert_exits_with_error, assert_help_lists_every_field,
+                              assert_one_line_error)
 
 
 def _parse(argv):
@@ -39,11 +40,7 @@ def test_flags_defaults_and_bad_part_names(capsys, monkeypatch):
     (card_parts.main, ["--part", "nosuch", "--config", "{}", "--out", "x.json"], "--part"),
 ])
 def test_a_bad_flag_is_one_line_naming_it_and_status_2(main, argv, flag, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main(argv)
-    assert exit_info.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and flag in err[0], err
+    assert_one_line_error(main, argv, capsys, flag)
 
 
 def test_limits_share_what_is_left():

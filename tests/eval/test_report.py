@@ -8,6 +8,7 @@ import pytest
 
 from eval import report, report_tables, results_files
 from eval.metrics import Episode, summarize
+from tests.cli_checks import assert_one_line_error
 
 ROOT = Path(__file__).resolve().parents[2]
 HEADLINE_FILE = "nerp_gpu_3x500_256x192.json"
@@ -122,8 +123,4 @@ def test_an_evaluate_summary_drops_in(tmp_path):
 
 @pytest.mark.parametrize("argv, flag", [(["--root", "/no/such/folder"], "--root")])
 def test_a_bad_flag_is_one_line_naming_it_and_status_2(argv, flag, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        report.main(argv)
-    assert exit_info.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and flag in err[0], err
+    assert_one_line_error(report.main, argv, capsys, flag)

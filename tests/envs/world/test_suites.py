@@ -11,6 +11,7 @@ from envs.world import extract_objects, packing, suites
 from envs.world.objects import STAND_MARGIN, sample_shape, standing_margin
 from envs.world.problems import (footprint_inside_table, generate_problem, objects_overlap,
                                  placed_footprint, polygon_distance)
+from tests.cli_checks import assert_one_line_error
 
 COUNT = 6  # problems per suite in these tests
 
@@ -169,8 +170,4 @@ def test_usable_area_against_integration():
 ])
 def test_a_bad_flag_is_one_line_naming_it_and_status_2(main, argv, flag, capsys):
     """The world's entry points refuse a bad value before any work: one line, exit 2."""
-    with pytest.raises(SystemExit) as exit_info:
-        main(argv)
-    assert exit_info.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and flag in err[0], err
+    assert_one_line_error(main, argv, capsys, flag)
