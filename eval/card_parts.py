@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import re
 import shlex
 import sys
 import tempfile
@@ -26,6 +25,7 @@ import tyro
 from envs import cli
 from eval.bench_all import PARTS, CardConfig, config_from_json
 from eval.card_files import status_table, write_json
+from eval.pytest_counts import COLLECTED, parse_pytest
 from eval.watched_process import run_echoed
 
 MJX_ON_CPU = "not run: MJX mesh programs compile for minutes on a CPU"
@@ -297,31 +297,6 @@ def closed_loop_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
 
 TEST_COLUMNS = ["tier", "passed", "failed", "errors", "skipped", "deselected", "seconds",
                 "result"]
-COUNT = re.compile(r"(\d+) (passed|failed|errors?|skipped|deselected|xfailed|xpassed)\b")
-COLLECTED = re.compile(r"(\d+)(?:/(\d+))? tests? collected(?: \((\d+) deselected\))?")
-PROGRESS = re.compile(r"^([.FEsxX]+)\s*(\[\s*\d+%\])?$")
-ENDED = re.compile(r"\bin ([\d.]+)s\b")
-
-
-def parse_pytest(lines) -> dict:
-    """Counts of a pytest -q run from its output lines: its summary line, or where it
-    was stopped before one, the progress characters printed so far."""
-    counts = {"passed": 0, "failed": 0, "errors": 0, "skipped": 0, "deselected": 0}
-    summary = next((ln.strip("= \n") for ln in reversed(lines)
-                    if COUNT.search(ln) and ENDED.search(ln)), None)
-    failed = [ln.split()[1] for ln in lines if ln.startswith(("FAILED ", "ERROR "))
-              and len(ln.split()) > 1]
-    if summary is not None:
-        for number, word in COUNT.findall(summary):
-            key = "errors" if word.startswith("error") else word
-            if key in counts:
-                counts[key] += int(number)
-        seconds = float(ENDED.search(summary).group(1))
-        return dict(counts, summary=summary, seconds=seconds, finished=True, failed_tests=failed)
-    marks = "".join(m.group(1) for m in (PROGRESS.match(ln.strip()) for ln in lines) if m)
-    counts.update(passed=marks.count("."), failed=marks.count("F"), errors=marks.count("E"),
-                  skipped=marks.count("s"))
-    return dict(counts, summary=None, seconds=None, finished=False, failed_tests=failed)
 
 
 def gpu_tests_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:

@@ -10,7 +10,8 @@ import stat
 import pytest
 
 from envs import cli
-from eval import bench_all, card_files, card_parts, report, report_tables, results_files
+from eval import (bench_all, card_files, card_parts, pytest_counts, report, report_tables,
+                  results_files)
 from tests.cli_checks import (assert_exits_with_error, assert_help_lists_every_field,
                               assert_one_line_error)
 
@@ -101,12 +102,12 @@ def test_write_json_is_whole_and_plain(tmp_path):
 
 
 def test_pytest_summary_and_progress_are_parsed():
-    done = card_parts.parse_pytest(["..F.s [100%]", "FAILED tests/a.py::test_b - boom",
+    done = pytest_counts.parse_pytest(["..F.s [100%]", "FAILED tests/a.py::test_b - boom",
                                     "3 passed, 1 failed, 1 skipped, 520 deselected in 12.5s"])
     assert (done["passed"], done["failed"], done["skipped"], done["deselected"]) == (3, 1, 1, 520)
     assert done["finished"] and done["seconds"] == 12.5
     assert done["failed_tests"] == ["tests/a.py::test_b"]
-    cut = card_parts.parse_pytest(["....F.   [ 30%]", "..E"])
+    cut = pytest_counts.parse_pytest(["....F.   [ 30%]", "..E"])
     assert not cut["finished"] and (cut["passed"], cut["failed"], cut["errors"]) == (7, 1, 1)
 
 
