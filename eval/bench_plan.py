@@ -25,7 +25,8 @@ from eval.reference_plan import reference_plan
 from nerp_jax import planner
 from nerp_jax.models import ModelConfig, init_params
 from nerp_jax.horizon import horizon_steps
-from nerp_jax.planner import PlanConfig, plan
+from nerp_jax.config import HAND_CHECKS, PlanConfig
+from nerp_jax.planner import plan
 from nerp_jax.types import make_observation
 
 
@@ -139,8 +140,8 @@ class PlanBench:
             raise ValueError(f"preset must be gpu, paper or cpu, got {self.preset!r}")
         if self.batch < 0:
             raise ValueError(f"batch must be >= 0, got {self.batch}")
-        if self.hand_check not in planner.HAND_CHECKS:
-            raise ValueError(f"hand_check must be one of {planner.HAND_CHECKS}, got "
+        if self.hand_check not in HAND_CHECKS:
+            raise ValueError(f"hand_check must be one of {HAND_CHECKS}, got "
                              f"{self.hand_check!r}")
         if self.storage_samples is not None and self.storage_samples < 0:
             raise ValueError(f"storage_samples must be None or >= 0, got {self.storage_samples}")

@@ -89,7 +89,7 @@ def plan_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
 
     from eval import bench_first_call, bench_plan
     from nerp_jax.models import ModelConfig, init_params
-    from nerp_jax.planner import PlanConfig
+    from nerp_jax.config import PlanConfig
 
     model = ModelConfig()
     preset = config.plan_preset

@@ -27,7 +27,7 @@ from envs.world.problems import Problem
 from envs.world import suites
 from eval import closed_loop, metrics, planners
 from nerp_jax.horizon import horizon_steps
-from nerp_jax.planner import PlanConfig
+from nerp_jax.config import PlanConfig
 
 
 PLAN_PRESETS = ("cpu", "gpu", "paper")  # PlanConfig class methods

@@ -15,7 +15,8 @@ import jax
 import numpy as np
 
 from nerp_jax.baselines import BaselineConfig, plan_baseline_batch
-from nerp_jax.planner import PlanConfig, plan_batch
+from nerp_jax.config import PlanConfig
+from nerp_jax.planner import plan_batch
 
 ABLATIONS = {
     "nerp": {},

@@ -20,7 +20,8 @@ from nerp_jax.alignment import align
 from nerp_jax.graph import node_features, scene_graph_from_nodes
 from nerp_jax.models import CollisionNet, NeRPCore
 from nerp_jax.horizon import horizon_steps
-from nerp_jax.planner import PlanConfig, PlanResult
+from nerp_jax.config import PlanConfig
+from nerp_jax.types import PlanResult
 from nerp_jax.types import Observation
 
 

@@ -10,10 +10,11 @@ from nerp_jax.compile_cache import enable_default_cache
 from nerp_jax.alignment import align, object_features
 from nerp_jax.baselines import (BaselineConfig, heuristic_plan, plan_baseline,
                                 plan_baseline_batch, random_plan)
+from nerp_jax.config import PlanConfig
 from nerp_jax.graph import SceneGraph, node_features, scene_graph, scene_graph_from_nodes
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore, init_params
-from nerp_jax.planner import PlanConfig, PlanResult, check_inputs, plan, plan_batch
-from nerp_jax.types import Observation, make_observation
+from nerp_jax.planner import check_inputs, plan, plan_batch
+from nerp_jax.types import Observation, PlanResult, make_observation
 
 COMPILE_CACHE_DIR = enable_default_cache()
 

@@ -29,12 +29,13 @@ import jax.numpy as jnp
 from nerp_jax import validate
 from nerp_jax.collision_check import candidate_collisions, collides_with_others
 from nerp_jax.horizon import horizon_steps
-from nerp_jax.planner import PlanConfig, call_checked
-from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome, other_slots,
-                             prepare, rollout_search, uniform_object_logits)
+from nerp_jax.config import PlanConfig
+from nerp_jax.planner import call_checked
+from nerp_jax.search import (PlanProblem, SceneState, StepOutcome, other_slots, prepare,
+                             rollout_search, uniform_object_logits)
 from nerp_jax.storage import check_region
 from nerp_jax.workspace import bounds as workspace_bounds
-from nerp_jax.types import Observation
+from nerp_jax.types import Observation, PlanResult
 
 BASELINES = ("heuristic", "random")
 

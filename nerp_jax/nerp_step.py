@@ -17,7 +17,7 @@ within the snap radius of the goal must park the object off the pending goals' c
 no goal is free (which blocker to park), r_Psi's where the goal move is not free. The exact
 move to the object's target goes through the same checks (`StepOutcome.goal_free`), so
 the goal snap (`search`) takes it only where it is free.
-`plan_core` runs `search.rollout_search` over that step.
+`plan_core_batch` runs `search.rollout_search_batch` over that step.
 """
 
 from __future__ import annotations
@@ -31,11 +31,11 @@ from nerp_jax.collision_check import collides_with_others
 from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.hand_check import grasp_frames, hand_fits, hand_pickable, pick_clear
 from nerp_jax.models import NeRPCore
-from nerp_jax.search import (PlanProblem, PlanResult, SceneState, StepOutcome,
-                             away_from_goal, goal_delta, prepare, rollout_search,
-                             rollout_search_batch, snap_to_goal, uniform_object_logits)
+from nerp_jax.search import (PlanProblem, SceneState, StepOutcome, away_from_goal, goal_delta,
+                             prepare, rollout_search_batch, snap_to_goal,
+                             uniform_object_logits)
 from nerp_jax.storage import free_goals, storage_deltas
-from nerp_jax.types import Observation
+from nerp_jax.types import Observation, PlanResult
 from nerp_jax.workspace import moves_inside
 
 
@@ -113,21 +113,12 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
                        choice=choice.astype(jnp.int32), goal_free=goal_free)
 
 
-def plan_core(params, current: Observation, target: Observation, key: jax.Array,
-              horizon: jax.Array, avoid: jax.Array, config, workspace=None) -> PlanResult:
-    """NeRP's plan for one problem, traceable (no input checks: see `planner.plan`);
-    workspace: None or f32[4] (m)."""
-    problem, state0, perm = prepare(current, target, config, avoid, workspace)
-    step = functools.partial(nerp_step, config, params)
-    return rollout_search(step, config, problem, state0, key, horizon, perm)
-
-
 def plan_core_batch(params, current: Observation, target: Observation, keys: jax.Array,
                     horizons: jax.Array, avoid: jax.Array, config, workspace=None
                     ) -> PlanResult:
-    """`plan_core` for M problems (leading axis M, workspace None or f32[M,4]) in
-    lockstep; row m equals `plan_core` on problem m with keys[m] (see
-    `search.rollout_search_batch`)."""
+    """NeRP's plan for M problems (leading axis M, workspace None or f32[M,4]) in
+    lockstep, traceable (no input checks: see `planner.plan_batch`); row m is problem m
+    planned alone with keys[m] (see `search.rollout_search_batch`)."""
     prep = functools.partial(prepare, config=config)
     problems, states0, perms = jax.vmap(prep)(current, target, avoid=avoid,
                                              workspace=workspace)

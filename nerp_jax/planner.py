@@ -1,4 +1,5 @@
-"""The public planner: `PlanConfig`, `plan` and `plan_batch` (NeRP, Algorithm 1).
+"""The public planner: `plan` and `plan_batch` (NeRP, Algorithm 1; settings in
+`nerp_jax.config.PlanConfig`).
 
 `plan` imagines `n_rollouts` stochastic rollouts of the scene to the horizon h. At each
 imagined step of each rollout it encodes the aligned scene graph (f_Theta), samples an
@@ -9,9 +10,9 @@ and the cloud, and records the error e = sum_k ||V_now_k - V_target_k||. It retu
 first action of the rollout with the least error. The search is `search.rollout_search`,
 NeRP's step `nerp_step.nerp_step`.
 
-`plan` and `plan_batch` are jitted (the config is static: each distinct config compiles
-once) and may be called from a user's own `jax.jit`, `jax.vmap` and `lax.scan`. Input
-checks: see `nerp_jax.validate` (static ones raise ValueError at trace time; value ones
+`plan_batch` is the one planning program; `plan` runs it on a batch of 1. Both are
+jitted (the config is static: each distinct config compiles once) and may be called
+from a user's own `jax.jit`, `jax.vmap` and `lax.scan`. Input checks: see `nerp_jax.validate` (static ones raise ValueError at trace time; value ones
 raise ValueError eagerly, and under a user's trace reach the caller as a
 `jax.errors.JaxRuntimeError` holding the same message).
 
@@ -48,165 +49,15 @@ Decisions where the paper is silent:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import flax
 import jax
 import jax.numpy as jnp
 
 from nerp_jax import validate
-from nerp_jax.horizon import HORIZON_MODES, horizon_steps
-from nerp_jax.models import ModelConfig
-from nerp_jax.nerp_step import plan_core, plan_core_batch
-from nerp_jax.search import PlanResult
-from nerp_jax.storage import check_region
-from nerp_jax.types import Observation
-
-COLLISION_DTYPES = ("float32", "bfloat16")
-COLLISION_PRECISIONS = ("default", "tensorfloat32", "float32")
-HAND_CHECKS = ("fingers", "objects")
-
-
-@dataclass(frozen=True)
-class PlanConfig:
-    """Static planner settings (hashable: a jit static argument)."""
-
-    model: ModelConfig = field(default_factory=ModelConfig)  # sizes the params were built with
-    n_rollouts: int = 10  # stochastic rollouts imagined per plan call
-    num_candidates: int = 64  # B, delta proposals per imagined step
-    horizon_mode: str = "2K"  # horizon rule: "2K" (simulation) or "K+1" (real robot)
-    collision_threshold: float = 0.5  # epsilon: sigmoid(u_xi) > epsilon means collision
-    goal_tolerance: float = 0.004  # m, observed-centroid distance at which an object is at its goal
-    placement_radius: float = 0.05  # m, ball around p_best holding the returned placements
-    num_placements: int | None = None  # K, placements returned (None: B)
-    max_objects: int = 12  # largest number of object slots N accepted
-    align_objects: bool = True  # match target objects to current ones inside plan
-    planar_deltas: bool = True  # zero the z of every delta (objects rest on the table)
-    use_dropout: bool = True  # ablation switch: stochastic pi_Omega at plan time
-    use_selector: bool = True  # ablation switch: h_Phi (off: uniform over objects not at goal)
-    use_goal_net: bool = True  # ablation switch: r_Psi (off: random collision-free candidate)
-    pair_budget: int | None = None  # u_xi pairs per rollout step after sphere culling, best-valued candidates first (None: all)
-    sphere_margin: float = 0.02  # m, slack added to bounding spheres before culling a pair
-    collision_chunk: int | None = None  # pairs per u_xi batch, bounds memory (None: all at once)
-    collision_dtype: str = "float32"  # u_xi layers' compute dtype: "float32" or "bfloat16" (geometry stays float32)
-    collision_precision: str = "default"  # u_xi matmul precision: default/tensorfloat32/float32
-    collision_points: int | None = None  # u_xi points per object at plan time (None: model's)
-    goal_snap_radius: float = 0.02  # m; a chosen move (first or imagined) this close to the target centroid snaps onto it (0: paper)
-    step_cost: float = 0.005  # m added to a rollout's error per imagined step, so shorter plans win (0: paper)
-    min_move: float = 0.01  # m, shortest candidate move kept (the exact goal move excepted; 0: paper)
-    stay_in_workspace: bool = True  # drop moves that take the cloud out of the workspace (False: paper)
-    goal_first: bool = True  # select among objects whose goal is free while any is, and take a free exact goal move (False: paper)
-    storage_samples: int | None = None  # S of the B candidates are free-space storage spots (None: B // 4; 0: paper, pi_Omega only)
-    storage_grid: int = 64  # G, occupancy-grid cells (and storage spots) along each workspace side
-    storage_gap: float = 0.01  # m, footprint clearance from other clouds at which a storage spot is free
-    storage_temperature: float = 0.005  # m, Gumbel noise scale of the storage spots' scores (variety)
-    storage_region: tuple[float, float, float, float] | None = None  # deprecated, pass plan(..., workspace=): static x_min,x_max,y_min,y_max (m) used when the argument is None
-    storage_margin: float = 0.0  # m, growth of the observed extent when no workspace is known
-    hand_check: str = "fingers"  # "fingers": u_xi and the open fingers at pick and placement; "objects": u_xi only (the paper)
-    # The finger geometry below matches envs.robot (tests/envs/robot/test_hand_geometry.py):
-    finger_gap: float = 0.013  # m, object side to the open pad's inner face: ExecutorConfig.finger_margin + open_extra
-    finger_thickness: float = 0.012  # m, pad thickness across the fingers: 2 x half y of envs.world.panda's finger box
-    finger_half_width: float = 0.01  # m, pad half width along the hand x: half x of envs.world.panda's finger box
-    finger_reach_below_top: float = 0.044  # m, lowest finger tip below the object's top: ExecutorConfig.hand_clearance_below_top + envs.robot.grasp.PAD_TIP_BELOW_TCP
-    max_grasp_width: float = 0.078  # m, widest object across the fingers: envs.robot.grasp.MAX_GRIPPER_GAP - 2 ExecutorConfig.finger_margin
-    grasp_axes: int = 2  # closing directions considered per object, narrowest first (the executor tries ExecutorConfig.max_grasp_axes)
-    axis_separation: float = 40.0  # deg, least angle between two considered axes: ExecutorConfig.axis_separation
-    grasp_directions: int = 36  # closing directions sampled over [0, 180) deg to find the object's widths
-    lookalike_tolerance: float = 0.0  # descriptor distance below which objects are interchangeable in the matching (0: strict identities, the paper)
-
-    def __post_init__(self):
-        positive = ("n_rollouts", "num_candidates", "max_objects")
-        for name in positive:
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"PlanConfig.{name} must be a positive integer")
-        for name in ("num_placements", "pair_budget", "collision_chunk"):
-            value = getattr(self, name)
-            if value is not None and (int(value) != value or value < 1):
-                raise ValueError(f"PlanConfig.{name} must be None or a positive integer")
-        if self.horizon_mode not in HORIZON_MODES:
-            raise ValueError(f"PlanConfig.horizon_mode must be one of {HORIZON_MODES}, got "
-                             f"{self.horizon_mode!r}")
-        if not 0.0 < self.collision_threshold < 1.0:
-            raise ValueError("PlanConfig.collision_threshold must lie in (0, 1)")
-        for name in ("goal_tolerance", "placement_radius", "sphere_margin"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"PlanConfig.{name} must be >= 0")
-        if self.collision_dtype not in COLLISION_DTYPES:
-            raise ValueError(f"PlanConfig.collision_dtype must be one of {COLLISION_DTYPES}")
-        if self.collision_precision not in COLLISION_PRECISIONS:
-            raise ValueError(
-                f"PlanConfig.collision_precision must be one of {COLLISION_PRECISIONS}"
-            )
-        if not isinstance(self.model, ModelConfig):
-            raise ValueError("PlanConfig.model must be a ModelConfig")
-        for name in ("goal_snap_radius", "step_cost", "min_move"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"PlanConfig.{name} must be >= 0")
-        if not self.lookalike_tolerance >= 0.0:
-            raise ValueError("PlanConfig.lookalike_tolerance must be >= 0")
-        if self.collision_points is not None and self.collision_points < 1:
-            raise ValueError("PlanConfig.collision_points must be None or >= 1")
-        self._check_storage()
-        self._check_hand()
-
-    def _check_hand(self):
-        if self.hand_check not in HAND_CHECKS:
-            raise ValueError(f"PlanConfig.hand_check must be one of {HAND_CHECKS}, got "
-                             f"{self.hand_check!r}")
-        for name in ("finger_gap", "finger_thickness", "finger_half_width",
-                     "finger_reach_below_top", "max_grasp_width"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"PlanConfig.{name} must be >= 0")
-        for name in ("grasp_axes", "grasp_directions"):
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"PlanConfig.{name} must be a positive integer")
-        if self.grasp_directions < 3:
-            raise ValueError("PlanConfig.grasp_directions must be >= 3")
-        if not 0.0 <= self.axis_separation <= 90.0:
-            raise ValueError("PlanConfig.axis_separation must lie in [0, 90] degrees")
-
-    def _check_storage(self):
-        s = self.storage_samples
-        if s is not None and (int(s) != s or not 0 <= s < self.num_candidates):
-            raise ValueError("PlanConfig.storage_samples must be None or an integer in "
-                             f"[0, num_candidates = {self.num_candidates}), got {s!r}")
-        if int(self.storage_grid) != self.storage_grid or self.storage_grid < 2:
-            raise ValueError("PlanConfig.storage_grid must be an integer >= 2")
-        check_region(self.storage_region, "PlanConfig.storage_region")
-        for name in ("storage_margin", "storage_gap", "storage_temperature"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"PlanConfig.{name} must be >= 0")
-
-    @property
-    def num_storage(self) -> int:
-        """S, the storage candidates among the B of each imagined step."""
-        if self.storage_samples is None:
-            return self.num_candidates // 4
-        return int(self.storage_samples)
-
-    @classmethod
-    def paper(cls, **overrides) -> "PlanConfig":
-        """The paper's setting (10 rollouts x 64 candidates); sized for a GPU."""
-        return cls(**{"n_rollouts": 10, "num_candidates": 64, **overrides})
-
-    @classmethod
-    def gpu(cls, **overrides) -> "PlanConfig":
-        """The paper's 10 rollouts x 64 candidates with the collision net trimmed: at most
-        64 sphere-culled u_xi pairs per rollout step, bfloat16 layers, 64 points per
-        object. On an H100 at 8 objects: 76 ms per plan (dense float32: 602 ms), the same
-        decision as dense float32 for 6 of 6 keys (untrained params; measured when only
-        u_xi's parameters and points were rounded to bfloat16). The bfloat16 layers agree
-        with float32 on 99.7 % of the validation pairs (shipped u_xi)."""
-        base = {"n_rollouts": 10, "num_candidates": 64, "pair_budget": 64,
-                "collision_dtype": "bfloat16", "collision_points": 64}
-        return cls(**{**base, **overrides})
-
-    @classmethod
-    def cpu(cls, **overrides) -> "PlanConfig":
-        """A CPU-sized setting: fewer rollouts and candidates, culled collision pairs, and
-        64 u_xi points per object (8 objects plan in about 1.5 s on 2 CPU cores)."""
-        base = {"n_rollouts": 4, "num_candidates": 16, "pair_budget": 16, "collision_points": 64}
-        return cls(**{**base, **overrides})
+from nerp_jax.config import PlanConfig
+from nerp_jax.horizon import horizon_steps
+from nerp_jax.nerp_step import plan_core_batch
+from nerp_jax.types import Observation, PlanResult
 
 
 def device_checks(params, current, target, horizon, config, workspace=None):
@@ -223,16 +74,22 @@ def device_checks(params, current, target, horizon, config, workspace=None):
     return validate.clean_padding(current), validate.clean_padding(target)
 
 
-def _plan_one(params, current, target, key, horizon, avoid, workspace, config, checked):
-    if checked:
-        current, target = device_checks(params, current, target, horizon, config, workspace)
-    return plan_core(params, current, target, key, horizon, avoid, config, workspace)
-
-
 def _plan_many(params, current, target, keys, horizons, avoid, workspace, config, checked):
+    """The one planning program: M problems (leading axis M on every input but params)."""
     if checked:
         current, target = device_checks(params, current, target, horizons, config, workspace)
     return plan_core_batch(params, current, target, keys, horizons, avoid, config, workspace)
+
+
+def _add_batch_axis(tree):
+    return jax.tree_util.tree_map(lambda x: x[None], tree)
+
+
+def _plan_one(params, current, target, key, horizon, avoid, workspace, config, checked):
+    """`_plan_many` on a batch of 1 (unbatched inputs and result)."""
+    batch = _add_batch_axis((current, target, key, horizon, avoid, workspace))
+    result = _plan_many(params, *batch, config=config, checked=checked)
+    return jax.tree_util.tree_map(lambda x: x[0], result)
 
 
 # Eager calls check on the host and run the unchecked programs, which JAX's persistent

@@ -6,6 +6,7 @@ both are static so that everything jits and vmaps. Units are metres, world frame
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
@@ -91,3 +92,20 @@ def make_observation(points, colors=None, mask=None) -> Observation:
         colors=jnp.asarray(np.asarray(colors, dtype=np.float32)),
         mask=jnp.asarray(np.asarray(mask, dtype=bool)),
     )
+
+
+@struct.dataclass
+class PlanResult:
+    """One planned action. Batched results carry a leading problem axis on every field."""
+
+    object: jax.Array  # int32[]: slot of `current` to move; -1 when done
+    delta: jax.Array  # f32[3]: translation to apply to it (m); zeros if done/no candidate
+    placement_points: jax.Array  # f32[K,3]: candidate placements (moved centroids, m)
+    placement_mask: jax.Array  # bool[K]: which placement slots are real
+    cost_map: jax.Array  # f32[K]: distance of each placement to p_best (m); inf on padding
+    predicted_error: jax.Array  # f32[]: imagined error where the chosen rollout scored best (m)
+    no_free_candidate: jax.Array  # bool[]: no rollout found a collision-free first move
+    done: jax.Array  # bool[]: every object already within goal_tolerance of its target
+    target_order: jax.Array  # int32[N]: perm with target.permute(perm) aligned to current
+    rollout_errors: jax.Array  # f32[R]: score of each rollout, error plus step costs (m; inf: invalid first step)
+    outside_workspace: jax.Array  # bool[]: a valid cloud sticks out of the workspace (a warning)

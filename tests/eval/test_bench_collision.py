@@ -9,7 +9,7 @@ import pytest
 from eval import bench_collision as bc
 from nerp_jax.checkpoint import load_model
 from nerp_jax.collision_check import collision_logits
-from nerp_jax.planner import PlanConfig
+from nerp_jax.config import PlanConfig
 from train import data as data_lib
 from train.data import jobs as data_jobs
 

@@ -126,7 +126,7 @@ def _fake_plan(obj, delta, points, mask, cost):
 
 def _plan_results(objects, n, done=False, k=4):
     """A batched PlanResult that moves objects[m] (row m) by zero, or says done."""
-    from nerp_jax.planner import PlanResult
+    from nerp_jax.types import PlanResult
 
     batch = len(objects)
     return PlanResult(
@@ -416,7 +416,7 @@ def test_planner_stopping_off_target_is_its_own_failure_cause():
     """A planner that declares the problem done while an object is truly 8 mm off its target
     fails as `stopped_off_target`, not as a spent budget."""
     from envs.world.problems import generate_problem
-    from nerp_jax.planner import PlanResult
+    from nerp_jax.types import PlanResult
 
     problem = generate_problem(3, 2, "test")
     start = problem.goal_pos.copy()

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from eval import planners
-from nerp_jax.planner import PlanConfig, PlanResult
+from nerp_jax.config import PlanConfig
+from nerp_jax.types import PlanResult
 
 
 def _result(batch: int, stuck, fill: float) -> PlanResult:

@@ -11,7 +11,7 @@ import pytest
 
 from nerp_jax import hand_check
 from nerp_jax.hand_check import hand_pickable
-from nerp_jax.planner import PlanConfig
+from nerp_jax.config import PlanConfig
 
 CONFIG = PlanConfig()
 REACH = CONFIG.finger_gap + CONFIG.finger_thickness  # fingers beyond the object's side (m)

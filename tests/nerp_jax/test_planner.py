@@ -13,7 +13,8 @@ from eval.reference_plan import reference_plan
 from nerp_jax import collision_check, nerp_step, planner, search
 from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import ModelConfig, NeRPCore, init_params
-from nerp_jax.planner import PlanConfig, plan, plan_batch
+from nerp_jax.config import PAPER_SETTINGS, PlanConfig
+from nerp_jax.planner import plan, plan_batch
 from nerp_jax.types import make_observation
 
 TINY = ModelConfig(hidden=32, dropout_rate=0.5, max_objects=4, gnn_layers_per_level=1,
@@ -87,8 +88,7 @@ def assert_same_plan(got, want):
 
 # the step-level tests below check each switch; here all of them at once against the loop,
 # which knows the paper's step only (pi_Omega's proposals, u_xi's object-only check)
-PAPER = {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0,
-         "step_cost": 0.0, "min_move": 0.0, "goal_first": False, "stay_in_workspace": False}
+PAPER = PAPER_SETTINGS
 ABLATIONS = {"paper": PAPER, "ablated": {**PAPER, "use_dropout": False, "use_selector": False,
                                          "use_goal_net": False, "horizon_mode": "K+1"}}
 
@@ -182,6 +182,16 @@ def test_batch_equals_loop(params):
         check_invariants(one, cur, BASE)
         for x, y in zip(jax.tree_util.tree_leaves(batch), jax.tree_util.tree_leaves(one)):
             np.testing.assert_allclose(np.asarray(x)[m], np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+def test_plan_is_plan_batch_on_a_batch_of_one(params):
+    current, target, _ = make_scene(2, count=3, shuffle=True)
+    key = jax.random.key(5)
+    one = plan(params, current, target, key, BASE, horizon=3)
+    batch = jax.tree_util.tree_map(lambda x: x[None], (current, target))
+    rows = plan_batch(params, *batch, key[None], BASE, horizon=[3])
+    for x, y in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(rows)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y)[0])
 
 
 def test_alignment_inside_plan(params):
@@ -444,6 +454,12 @@ def test_goal_snap_moves_exactly_to_the_target_centroid(params, scene):
 def test_presets_are_the_documented_settings():
     paper, gpu, cpu = PlanConfig.paper(), PlanConfig.gpu(), PlanConfig.cpu()
     assert (paper.n_rollouts, paper.num_candidates, paper.pair_budget) == (10, 64, None)
+    # the paper's planner: Algorithm 1's own rules on the defaults' sizes and nets
+    assert paper == dataclasses.replace(
+        PlanConfig(), storage_samples=0, hand_check="objects", goal_snap_radius=0.0,
+        step_cost=0.0, min_move=0.0, goal_first=False, stay_in_workspace=False)
+    assert paper != PlanConfig()
+    assert PlanConfig.paper(n_rollouts=2).goal_first is False  # overrides keep the rules
     assert (gpu.n_rollouts, gpu.num_candidates, gpu.pair_budget) == (10, 64, 64)
     assert (gpu.collision_dtype, gpu.collision_points) == ("bfloat16", 64)
     assert (cpu.n_rollouts, cpu.num_candidates, cpu.pair_budget) == (4, 16, 16)

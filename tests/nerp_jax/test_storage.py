@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from nerp_jax.checkpoint import load_model
-from nerp_jax.planner import PlanConfig, plan
+from nerp_jax.config import PlanConfig
+from nerp_jax.planner import plan
 from nerp_jax.search import prepare
 from nerp_jax.storage import distance_field, storage_deltas
 from nerp_jax.types import make_observation

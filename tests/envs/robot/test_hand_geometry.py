@@ -10,7 +10,7 @@ import pytest
 from envs.robot import grasp
 from envs.robot.config import ExecutorConfig
 from envs.world import panda
-from nerp_jax.planner import PlanConfig
+from nerp_jax.config import PlanConfig
 
 PLAN, EXECUTOR = PlanConfig(), ExecutorConfig()
 PAD_HALF = panda._FINGER_BOX[0]  # half sizes of a finger pad box (x, y across, z)
