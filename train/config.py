@@ -13,6 +13,7 @@ import json
 from typing import Any, Mapping, Sequence
 
 from envs import cli
+from envs.physics.backend import check_physics
 from nerp_jax.models import ModelConfig
 
 
@@ -30,7 +31,7 @@ class DataConfig:
     collision_test_pairs: int = 10000  # object pairs in the generated collision test split
     collision_query_problems: int = 100  # test problems whose planner-query pairs (train.data.problem_pairs) also validate u_xi (0: none)
     data_seed: int = 0  # seed of dataset generation (the test split has its own seed stream)
-    backend: str = "c"  # physics of demonstration generation: "c" (C MuJoCo) or "mjx" (GPU)
+    physics: str = "auto"  # physics of demonstration generation: "auto" (MJX on a GPU/TPU, else C), "c" (C MuJoCo) or "mjx" (batched)
     workers: int = 1  # processes generating dataset shards in parallel
 
 
@@ -65,7 +66,7 @@ class LossConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class LoopConfig:
+class TrainLoopConfig:
     """Schedule of one training task (the core nets or the collision net)."""
 
     epochs: int = 50  # passes over the training split
@@ -91,9 +92,9 @@ class TrainConfig:
     data: DataConfig = dataclasses.field(default_factory=DataConfig)  # datasets
     optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)  # optimiser of both tasks
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)  # objective
-    core: LoopConfig = dataclasses.field(default_factory=LoopConfig)  # f_Theta, h_Phi, pi_Omega, r_Psi
-    collision: LoopConfig = dataclasses.field(
-        default_factory=lambda: LoopConfig(epochs=10, batch_size=64, eval_batch_size=128)
+    core: TrainLoopConfig = dataclasses.field(default_factory=TrainLoopConfig)  # f_Theta, h_Phi, pi_Omega, r_Psi
+    collision: TrainLoopConfig = dataclasses.field(
+        default_factory=lambda: TrainLoopConfig(epochs=10, batch_size=64, eval_batch_size=128)
     )  # u_xi
 
     def __post_init__(self):
@@ -107,7 +108,7 @@ RESUMABLE_FIELDS = frozenset(
      "core.log_every", "collision.log_every", "core.checkpoint_every",
      "collision.checkpoint_every", "core.max_to_keep", "collision.max_to_keep",
      "core.eval_batch_size", "collision.eval_batch_size", "data.generate_if_missing",
-     "data.backend", "data.workers",
+     "data.physics", "data.workers",
      "data.collision_query_problems", "export_dtype", "init_model"}
 )
 
@@ -130,8 +131,7 @@ def validate(config: TrainConfig) -> TrainConfig:
     if config.data.collision_query_problems < 0:
         raise ValueError(f"data.collision_query_problems must be >= 0, got "
                          f"{config.data.collision_query_problems}")
-    if config.data.backend not in ("c", "mjx"):
-        raise ValueError(f"data.backend must be 'c' or 'mjx', got {config.data.backend!r}")
+    check_physics(config.data.physics, "data.physics")
     if config.optim.name not in ("adagrad", "adam"):
         raise ValueError(f"optim.name must be 'adagrad' or 'adam', got {config.optim.name!r}")
     if config.optim.learning_rate <= 0:

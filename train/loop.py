@@ -33,7 +33,7 @@ from tqdm import tqdm
 from train.checkpoint import TrainCheckpointer
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore
 from train import losses, sharding
-from train.config import LoopConfig, LossConfig, OptimConfig
+from train.config import LossConfig, OptimConfig, TrainLoopConfig
 
 METRICS_FILE = "metrics.jsonl"
 CURVES_FILE = "curves.png"
@@ -274,7 +274,7 @@ def _better(metrics: Mapping, best: tuple | None, task: Task) -> bool:
 
 
 def fit(task: Task, params: Any, train_data: Mapping[str, np.ndarray],
-        val_data: Mapping[str, np.ndarray], *, loop: LoopConfig, optim: OptimConfig,
+        val_data: Mapping[str, np.ndarray], *, loop: TrainLoopConfig, optim: OptimConfig,
         seed: int, directory, model_config: ModelConfig, mesh=None,
         progress: bool = False, on_chunk: Callable[[int], None] | None = None,
         extra_val: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> FitResult:

@@ -59,7 +59,7 @@ def ensure_dataset(task: str, split: str, data: DataConfig, progress: bool) -> P
     if task == "core":
         demo_config = data_lib.DemoConfig(seed=data.data_seed, split=split,
                                           num_objects=data.num_objects,
-                                          min_objects=data.min_objects, backend=data.backend)
+                                          min_objects=data.min_objects, physics=data.physics)
         count = data.train_problems if split == "train" else data.test_problems
         data_lib.generate_demos(str(path), demo_config, count, progress=progress,
                                 workers=data.workers)

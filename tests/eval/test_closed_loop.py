@@ -73,7 +73,7 @@ def test_every_physics_entry_point_takes_the_flag():
     from train.data import jobs
 
     parsers = {
-        "train.data": lambda v: jobs.parse_args(["demos", "--out", "d", *v]).config.backend,
+        "train.data": lambda v: jobs.parse_args(["demos", "--out", "d", *v]).config.physics,
         "bench_settle": lambda v: cli.parse(bench_settle.SettleBench, v, "b").backends[0],
         "bench_executor": lambda v: bench_executor.parse_args(v).physics,
     }

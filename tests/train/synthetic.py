@@ -170,11 +170,11 @@ def write_tiny_datasets(data_dir: str, train_problems: int = 40, test_problems: 
 
 def tiny_train_config(run_dir: str, data_dir: str, epochs: int = 3):
     """A TrainConfig for `write_tiny_datasets` data and TINY_MODEL that runs in seconds."""
-    from train.config import DataConfig, LoopConfig, OptimConfig, TrainConfig
+    from train.config import DataConfig, OptimConfig, TrainConfig, TrainLoopConfig
 
-    core = LoopConfig(epochs=epochs, batch_size=16, log_every=3, checkpoint_every=6,
+    core = TrainLoopConfig(epochs=epochs, batch_size=16, log_every=3, checkpoint_every=6,
                       eval_batch_size=32, max_to_keep=2)
-    collision = LoopConfig(epochs=epochs, batch_size=16, log_every=4, checkpoint_every=8,
+    collision = TrainLoopConfig(epochs=epochs, batch_size=16, log_every=4, checkpoint_every=8,
                            eval_batch_size=24, max_to_keep=2)
     # Adagrad as in the paper, with a larger step so that a few dozen steps visibly learn
     return TrainConfig(run_dir=run_dir, seed=0, progress=False, model=TINY_MODEL,

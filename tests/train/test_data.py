@@ -224,7 +224,7 @@ def test_demo_config_validation():
         data.DemoConfig(num_objects=5, min_objects=6)
     with pytest.raises(ValueError, match="min_objects"):
         data.DemoConfig(num_objects=5, min_objects=1)
-    with pytest.raises(ValueError, match="backend"):
-        data.DemoConfig(backend="gpu")
+    with pytest.raises(ValueError, match="physics"):
+        data.DemoConfig(physics="gpu")
     with pytest.raises(ValueError, match="split"):
         data.DemoConfig(split="val")

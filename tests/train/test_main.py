@@ -50,6 +50,7 @@ def test_bad_flags_are_rejected(capsys):
                             "core.batch_size must be >= 1")
     assert_exits_with_error(parse, ["--loss.perturb-min", "0.001"], capsys, "perturb_min")
     assert_exits_with_error(parse, ["--tasks", "core,planner"], capsys, "tasks")
+    assert_exits_with_error(parse, ["--data.physics", "gpu"], capsys, "data.physics")
     assert_exits_with_error(parse, ["--core.epochs", "many"], capsys, "--core.epochs")
     assert_exits_with_error(parse, ["--epochs", "3"], capsys, "--epochs")
     with pytest.raises(ValueError, match="no fields"):

@@ -73,7 +73,7 @@ def test_mix_flag_exits_2_on_bad_mixture(capsys):
 
 @pytest.mark.timeout(300)
 def test_mixed_shard_records_suites_and_unsolved(tmp_path):
-    config = data.DemoConfig(mix="small:2-3:1,paper:3:1", backend="c", max_objects=4,
+    config = data.DemoConfig(mix="small:2-3:1,paper:3:1", physics="c", max_objects=4,
                              expert=data.ExpertConfig(search_time_budget=0.0))
     meta = data.generate_demos(str(tmp_path), config, 4, 4, progress=False)
     arrays = data.load_demos(str(tmp_path))

@@ -89,7 +89,7 @@ from envs.expert import solver as expert, plan_length
 from envs.world.camera import CameraConfig
 from envs.expert.solver import ExpertConfig
 from envs.world.problems import ProblemConfig
-from envs.physics.backend import check_physics
+from envs.physics.backend import check_physics, resolve_physics
 from envs.physics.settle import SettleConfig
 from nerp_jax.types import cloud_centroids
 
@@ -293,7 +293,7 @@ class DemoConfig:
     points_store: int = 64  # points kept per object cloud on disk (of the camera's P)
     keep_failed: bool = False  # also store the moves of problems the expert failed
     mix: str = ""  # weighted suite mixture "SUITE:LOW-HIGH:WEIGHT,..." or "suites" (MIXTURES); overrides suite and the object counts
-    backend: Annotated[str, cli.flag("--physics")] = "auto"  # settle physics: "auto" (MJX on a GPU/TPU, else C), "c" (C MuJoCo) or "mjx" (batched)
+    physics: str = "auto"  # settle physics: "auto" (MJX on a GPU/TPU, else C; resolved by generate_demos), "c" (C MuJoCo) or "mjx" (batched)
     observer: str = "c"  # camera: "c" (camera.observe_c, no per-scene jit) or "mjx" (observe)
     expert: ExpertConfig = dataclasses.field(default_factory=ExpertConfig)  # the expert
     settle: SettleConfig = dataclasses.field(default_factory=SettleConfig)  # physics settle
@@ -324,7 +324,7 @@ class DemoConfig:
             suite = suites.get_suite(self.suite)
             for n in {self.num_objects, self.min_objects or self.num_objects}:
                 suite.check_objects(n)
-        check_physics(self.backend, "backend (--physics)")
+        check_physics(self.physics, "physics (--physics)")
         if self.observer not in ("c", "mjx"):
             raise ValueError(f"observer must be 'c' or 'mjx', got {self.observer!r}")
 
@@ -452,7 +452,7 @@ def _demo_scene(config: DemoConfig, index: int):
 
 
 def _settle_config(config: DemoConfig) -> SettleConfig:
-    return dataclasses.replace(config.settle, backend=config.backend)
+    return dataclasses.replace(config.settle, backend=config.physics)
 
 
 def make_demo_item(config: DemoConfig, index: int) -> dict[str, np.ndarray]:
@@ -559,7 +559,9 @@ def generate_demos(out_dir: str, config: DemoConfig, num_problems: int,
     """Generates (or resumes) a demonstration dataset of `num_problems`; returns meta.
 
     Each shard's problems are solved by the expert in lockstep (`make_demo_items`); the
-    progress bar counts problems."""
+    progress bar counts problems. `config.physics` "auto" is resolved here, once, to
+    "mjx" or "c" (the value meta.json records)."""
+    config = dataclasses.replace(config, physics=resolve_physics(config.physics))
     return generate_sharded(out_dir, kind="demos", split=config.split, config=config,
                             num_items=num_problems, items_per_shard=problems_per_shard,
                             make_item=functools.partial(make_demo_item, config),
