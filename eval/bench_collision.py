@@ -27,7 +27,7 @@ from eval.metrics import text_table
 from nerp_jax.checkpoint import load_model
 from nerp_jax.collision_check import collision_logits
 from nerp_jax.config import PlanConfig
-from train import data as data_lib
+from train.data import format as data_lib
 from train.config import LossConfig
 from train.losses import check_collisions, collision_metrics
 

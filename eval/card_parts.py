@@ -214,7 +214,7 @@ def demos_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
     """Lockstep demonstrations (one shard) per physics backend: a first run (compiles) and
     a second on the next problems (compiled); the rate is the second run's."""
     from envs.physics.settle import SettleConfig
-    from train.data import DemoConfig, generate_demos
+    from train.data.demos import DemoConfig, generate_demos
 
     n = config.demo_problems
     threads = os.cpu_count() or 1

@@ -49,7 +49,7 @@ def _complete(path: Path) -> bool:
 
 def ensure_dataset(task: str, split: str, data: DataConfig, progress: bool) -> Path:
     """Directory of the (task, split) dataset, generating or resuming it when allowed."""
-    from train import data as data_lib
+    from train.data import demos as demo_data
 
     path = dataset_dirs(data)[(task, split)]
     if _complete(path):
@@ -57,11 +57,11 @@ def ensure_dataset(task: str, split: str, data: DataConfig, progress: bool) -> P
     if not data.generate_if_missing:
         raise ValueError(f"no complete dataset at {path} and data.generate_if_missing is off")
     if task == "core":
-        demo_config = data_lib.DemoConfig(seed=data.data_seed, split=split,
+        demo_config = demo_data.DemoConfig(seed=data.data_seed, split=split,
                                           num_objects=data.num_objects,
                                           min_objects=data.min_objects, physics=data.physics)
         count = data.train_problems if split == "train" else data.test_problems
-        data_lib.generate_demos(str(path), demo_config, count, progress=progress,
+        demo_data.generate_demos(str(path), demo_config, count, progress=progress,
                                 workers=data.workers)
     elif split == "queries":
         from train.data.problem_pairs import ProblemPairsConfig, generate_problem_pairs
@@ -91,9 +91,9 @@ def load_task_data(task: str, data: DataConfig, progress: bool = False) -> tuple
 
 def _demo_arrays(path: Path) -> dict:
     """A checked demonstration dataset, restricted to what the core nets' loss reads."""
-    from train import data as data_lib
+    from train.data import format as data_format
 
-    arrays = losses.with_select_options(data_lib.load_demos(str(path)))
+    arrays = losses.with_select_options(data_format.load_demos(str(path)))
     losses.check_demos(arrays)
     return {k: np.asarray(arrays[k]) for k in losses.DEMO_KEYS}
 
@@ -101,9 +101,9 @@ def _demo_arrays(path: Path) -> dict:
 def _collision_arrays(path: Path, with_distance: bool) -> dict:
     """A checked collision dataset, restricted to what u_xi's loss reads (plus the signed
     distances, when asked and present, for the banded validation metrics)."""
-    from train import data as data_lib
+    from train.data import format as data_format
 
-    arrays = data_lib.load_collision(str(path))
+    arrays = data_format.load_collision(str(path))
     losses.check_collisions(arrays)
     keys = losses.COLLISION_KEYS
     if with_distance and "distance" in arrays:

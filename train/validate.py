@@ -22,7 +22,7 @@ import numpy as np
 from envs import cli
 from envs.world import suites
 from nerp_jax.checkpoint import load_model
-from train import data as data_lib
+from train.data import format as data_format
 from train import losses
 from train.config import LossConfig
 
@@ -79,7 +79,7 @@ def score(model_dir: str, arrays: dict[str, np.ndarray], rows: dict[str, np.ndar
 
 def run(args: ValidateArgs) -> dict:
     """Scores every model; prints the table and returns it (written to args.out if set)."""
-    arrays = losses.with_select_options(data_lib.load_demos(args.data))
+    arrays = losses.with_select_options(data_format.load_demos(args.data))
     rows = split_by_suite(arrays)
     models = [spec.partition("=")[::2] for spec in args.models]
     scores = {name: score(path, arrays, rows, args.eval_batch_size) for name, path in models}
@@ -94,7 +94,7 @@ def run(args: ValidateArgs) -> dict:
                 value = value * 100 if key == "delta_l2_goal" and value is not None else value
                 cells.append("-" if value is None else fmt.format(value))
         table.append(cells)
-    meta = data_lib.read_meta(args.data)
+    meta = data_format.read_meta(args.data)
     result = {
         "measured_on": datetime.date.today().isoformat(),
         "device": args.device or jax.devices()[0].device_kind,

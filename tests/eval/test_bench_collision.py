@@ -10,7 +10,7 @@ from eval import bench_collision as bc
 from nerp_jax.checkpoint import load_model
 from nerp_jax.collision_check import collision_logits
 from nerp_jax.config import PlanConfig
-from train import data as data_lib
+from train.data import format as data_lib
 from train.data import jobs as data_jobs
 
 

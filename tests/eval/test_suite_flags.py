@@ -5,7 +5,7 @@ import pytest
 
 from eval import rollout
 from tests.cli_checks import assert_exits_with_error
-from train import data as data_lib
+from train.data import demos as data_lib
 from train.data import jobs
 
 

@@ -1,4 +1,4 @@
-"""Small synthetic datasets in the on-disk format of `train.data`, for tests and smoke runs.
+"""Small synthetic datasets in the on-disk format of `train.data.format`, for tests and smoke runs.
 
 Demonstrations: n objects (discs of radius `radius`, observed centroid at height
 `height`) scattered on a 0.4 x 0.6 m patch; the target arrangement is a cyclic shift of
@@ -17,7 +17,7 @@ import dataclasses
 import numpy as np
 
 from nerp_jax.models import ModelConfig
-from train import data as data_lib
+from train.data import shards
 
 # A model small enough to compile and train in seconds on a CPU (tests, smoke runs).
 TINY_MODEL = ModelConfig(hidden=32, max_objects=4, gnn_layers_per_level=1,
@@ -137,7 +137,7 @@ def make_collision_pair(config: SyntheticCollisionConfig, index: int) -> dict[st
 def write_demos(out_dir: str, config: SyntheticDemoConfig, num_problems: int, split: str,
                 problems_per_shard: int = 50) -> dict:
     """Writes (or resumes) a synthetic demonstration dataset; returns its meta."""
-    return data_lib.generate_sharded(
+    return shards.generate_sharded(
         out_dir, kind="demos", split=split, config=config, num_items=num_problems,
         items_per_shard=problems_per_shard, make_item=lambda i: make_demo_problem(config, i),
         progress=False)
@@ -146,7 +146,7 @@ def write_demos(out_dir: str, config: SyntheticDemoConfig, num_problems: int, sp
 def write_collisions(out_dir: str, config: SyntheticCollisionConfig, num_pairs: int,
                      split: str, pairs_per_shard: int = 500) -> dict:
     """Writes (or resumes) a synthetic collision dataset; returns its meta."""
-    return data_lib.generate_sharded(
+    return shards.generate_sharded(
         out_dir, kind="collision", split=split, config=config, num_items=num_pairs,
         items_per_shard=pairs_per_shard, make_item=lambda i: make_collision_pair(config, i),
         progress=False)

@@ -7,7 +7,7 @@ from scipy.optimize import linprog
 
 from envs.world.objects import ObjectShape
 from train.data import collision as cd
-from train import data as data_lib
+from train.data import format as data_format
 
 
 def box_shape(hx, hy, hz):
@@ -31,7 +31,7 @@ def hulls_intersect_lp(va, vb):
 @pytest.fixture(scope="module")
 def pairs():
     config = cd.CollisionDataConfig(seed=11, num_points=64)
-    return config, data_lib.stack_items([cd.make_pair(config, i) for i in range(120)])
+    return config, data_format.stack_items([cd.make_pair(config, i) for i in range(120)])
 
 
 def test_signed_distance_of_boxes_is_analytic():
@@ -109,7 +109,7 @@ def test_generate_and_load(tmp_path):
     meta = cd.generate_collision(str(tmp_path), config, num_pairs=5, pairs_per_shard=2,
                                  progress=False)
     assert meta["num_shards"] == 3 and meta["num_samples"] == 5 and meta["split"] == "train"
-    arrays = data_lib.load_collision(str(tmp_path))
+    arrays = data_format.load_collision(str(tmp_path))
     assert arrays["points_a"].shape == (5, 8, 3) and arrays["points_a"].dtype == np.float32
     assert arrays["collides"].dtype == bool and arrays["distance"].dtype == np.float32
     np.testing.assert_array_equal(arrays["problem_index"], np.arange(5))
@@ -135,7 +135,7 @@ def test_parallel_workers_write_the_same_dataset(tmp_path):
     parallel = cd.generate_collision(str(tmp_path / "parallel"), config, 6, 2, progress=False,
                                      workers=2)
     assert serial == parallel
-    a = data_lib.load_collision(str(tmp_path / "serial"))
-    b = data_lib.load_collision(str(tmp_path / "parallel"))
+    a = data_format.load_collision(str(tmp_path / "serial"))
+    b = data_format.load_collision(str(tmp_path / "parallel"))
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])

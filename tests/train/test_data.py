@@ -7,7 +7,9 @@ import os
 import numpy as np
 import pytest
 
-from train import data
+from train.data import format as data_format
+from train.data import demos as demo_data
+from train.data import shards
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,7 +38,7 @@ def make(out, config=ToyConfig(), num_items=7, per_shard=3, fail_at=None):
             raise KeyboardInterrupt("simulated interruption")
         return toy_item(config, i)
 
-    return data.generate_sharded(
+    return shards.generate_sharded(
         str(out), kind="demos", split="train", config=config, num_items=num_items,
         items_per_shard=per_shard, make_item=make_item, progress=False,
         summarize=lambda a: {"success_rate": float(np.mean(a["problem_success"]))})
@@ -44,10 +46,10 @@ def make(out, config=ToyConfig(), num_items=7, per_shard=3, fail_at=None):
 
 def test_shard_round_trip(tmp_path):
     arrays = toy_item(ToyConfig(), 2)
-    path = str(tmp_path / data.shard_name(0))
-    data.write_shard(path, arrays)
+    path = str(tmp_path / data_format.shard_name(0))
+    data_format.write_shard(path, arrays)
     assert not os.path.exists(path + ".tmp")
-    back = data.read_shard(path)
+    back = data_format.read_shard(path)
     assert back.keys() == arrays.keys()
     for k in arrays:
         assert back[k].dtype == arrays[k].dtype
@@ -57,10 +59,10 @@ def test_shard_round_trip(tmp_path):
 def test_generate_and_load_concatenates_in_item_order(tmp_path):
     meta = make(tmp_path)
     assert meta["complete"] and meta["num_shards"] == 3
-    assert sorted(os.listdir(tmp_path)) == ["meta.json"] + [data.shard_name(k) for k in range(3)]
+    assert sorted(os.listdir(tmp_path)) == ["meta.json"] + [data_format.shard_name(k) for k in range(3)]
     assert [s["items"] for s in meta["shards"]] == [[0, 3], [3, 6], [6, 7]]
-    loaded = data.load_demos(str(tmp_path))
-    expected = data.stack_items([toy_item(ToyConfig(), i) for i in range(7)])
+    loaded = data_format.load_demos(str(tmp_path))
+    expected = data_format.stack_items([toy_item(ToyConfig(), i) for i in range(7)])
     for k in expected:
         np.testing.assert_array_equal(loaded[k], expected[k])
     assert meta["num_samples"] == len(loaded["selected"])
@@ -74,20 +76,20 @@ def test_resume_equals_uninterrupted_run(tmp_path):
     make(full)
     with pytest.raises(KeyboardInterrupt):
         make(resumed, fail_at=4)  # dies inside shard 1
-    meta = data.read_meta(str(resumed))
+    meta = data_format.read_meta(str(resumed))
     assert not meta["complete"] and len(meta["shards"]) == 1
     with pytest.raises(ValueError, match="incomplete"):
-        data.load_demos(str(resumed))
+        data_format.load_demos(str(resumed))
     # A half-written shard file (only the temporary name) must be regenerated.
-    (resumed / (data.shard_name(1) + ".tmp")).write_bytes(b"garbage")
-    first_shard_mtime = os.path.getmtime(resumed / data.shard_name(0))
+    (resumed / (data_format.shard_name(1) + ".tmp")).write_bytes(b"garbage")
+    first_shard_mtime = os.path.getmtime(resumed / data_format.shard_name(0))
     make(resumed)
-    assert os.path.getmtime(resumed / data.shard_name(0)) == first_shard_mtime  # skipped
+    assert os.path.getmtime(resumed / data_format.shard_name(0)) == first_shard_mtime  # skipped
     assert not any(f.endswith(".tmp") for f in os.listdir(resumed))
-    a, b = data.load_demos(str(full)), data.load_demos(str(resumed))
+    a, b = data_format.load_demos(str(full)), data_format.load_demos(str(resumed))
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
-    assert data.read_meta(str(full)) == data.read_meta(str(resumed))
+    assert data_format.read_meta(str(full)) == data_format.read_meta(str(resumed))
 
 
 def test_resume_with_other_settings_is_refused(tmp_path):
@@ -102,29 +104,29 @@ def test_bad_arguments(tmp_path):
     with pytest.raises(ValueError, match="positive"):
         make(tmp_path, num_items=0)
     with pytest.raises(ValueError, match="missing"):
-        data.load_demos(str(tmp_path / "nowhere"))
+        data_format.load_demos(str(tmp_path / "nowhere"))
     make(tmp_path / "d", num_items=2)
     with pytest.raises(ValueError, match="not a collision dataset"):
-        data.load_collision(str(tmp_path / "d"))
+        data_format.load_collision(str(tmp_path / "d"))
 
 
 # ---------------------------------------------------------------- demonstrations
-DEMO_CONFIG = data.DemoConfig(seed=40, split="test", num_objects=3, max_objects=4,
+DEMO_CONFIG = demo_data.DemoConfig(seed=40, split="test", num_objects=3, max_objects=4,
                               points_store=16)
 
 
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("demos")
-    data.generate_demos(str(out), DEMO_CONFIG, num_problems=2, problems_per_shard=1,
+    demo_data.generate_demos(str(out), DEMO_CONFIG, num_problems=2, problems_per_shard=1,
                         progress=False)
     return out
 
 
 @pytest.mark.timeout(300)
 def test_demo_samples_follow_the_expert(demo_dir):
-    meta = data.read_meta(str(demo_dir))
-    d = data.load_demos(str(demo_dir))
+    meta = data_format.read_meta(str(demo_dir))
+    d = data_format.load_demos(str(demo_dir))
     s = meta["num_samples"]
     assert meta["complete"] and meta["summary"]["num_problems"] == 2 and s == len(d["selected"])
     assert d["nodes"].shape == (s, 4, 6) and d["mask"].shape == (s, 4)
@@ -160,19 +162,19 @@ def test_demo_samples_follow_the_expert(demo_dir):
 
 @pytest.mark.timeout(300)
 def test_demo_resume_equals_uninterrupted(demo_dir, tmp_path, monkeypatch):
-    original = data.make_demo_items
+    original = demo_data.make_demo_items
 
     def dies_on_second(config, first, stop, bar=None):
         if first <= 1 < stop:
             raise KeyboardInterrupt("simulated interruption")
         return original(config, first, stop, bar)
 
-    monkeypatch.setattr(data, "make_demo_items", dies_on_second)
+    monkeypatch.setattr(demo_data, "make_demo_items", dies_on_second)
     with pytest.raises(KeyboardInterrupt):
-        data.generate_demos(str(tmp_path), DEMO_CONFIG, 2, 1, progress=False)
-    monkeypatch.setattr(data, "make_demo_items", original)
-    data.generate_demos(str(tmp_path), DEMO_CONFIG, 2, 1, progress=False)
-    a, b = data.load_demos(str(demo_dir)), data.load_demos(str(tmp_path))
+        demo_data.generate_demos(str(tmp_path), DEMO_CONFIG, 2, 1, progress=False)
+    monkeypatch.setattr(demo_data, "make_demo_items", original)
+    demo_data.generate_demos(str(tmp_path), DEMO_CONFIG, 2, 1, progress=False)
+    a, b = data_format.load_demos(str(demo_dir)), data_format.load_demos(str(tmp_path))
     assert a.keys() == b.keys()
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
@@ -180,10 +182,10 @@ def test_demo_resume_equals_uninterrupted(demo_dir, tmp_path, monkeypatch):
 
 @pytest.mark.timeout(300)
 def test_lockstep_items_equal_one_at_a_time(demo_dir):
-    lockstep = data.make_demo_items(DEMO_CONFIG, 0, 2)  # both problems in one lockstep
-    stored = data.load_demos(str(demo_dir))  # shards of one problem each
+    lockstep = demo_data.make_demo_items(DEMO_CONFIG, 0, 2)  # both problems in one lockstep
+    stored = data_format.load_demos(str(demo_dir))  # shards of one problem each
     for index, item in enumerate(lockstep):
-        alone = data.make_demo_item(DEMO_CONFIG, index)
+        alone = demo_data.make_demo_item(DEMO_CONFIG, index)
         assert item.keys() == alone.keys()
         for k in item:
             np.testing.assert_array_equal(item[k], alone[k], err_msg=k)
@@ -195,8 +197,8 @@ def test_lockstep_items_equal_one_at_a_time(demo_dir):
 @pytest.mark.timeout(300)
 def test_mjx_observer_agrees_with_c(demo_dir):
     config = dataclasses.replace(DEMO_CONFIG, observer="mjx")
-    mjx_item = data.make_demo_item(config, 0)
-    c = data.load_demos(str(demo_dir))
+    mjx_item = demo_data.make_demo_item(config, 0)
+    c = data_format.load_demos(str(demo_dir))
     rows = c["problem_id"] == 0
     np.testing.assert_array_equal(mjx_item["selected"], c["selected"][rows])
     np.testing.assert_array_equal(mjx_item["mask"], c["mask"][rows])
@@ -210,7 +212,7 @@ def test_mixed_object_counts_cycle_and_pad():
     config = dataclasses.replace(DEMO_CONFIG, min_objects=2)
     assert [config.objects_of(i) for i in range(5)] == [2, 3, 2, 3, 2]
     assert [DEMO_CONFIG.objects_of(i) for i in range(3)] == [3, 3, 3]
-    item = data.make_demo_item(config, 2)  # a 2-object problem in 4 slots
+    item = demo_data.make_demo_item(config, 2)  # a 2-object problem in 4 slots
     assert item["problem_num_objects"].tolist() == [2]
     assert len(item["selected"]) >= 2 and item["nodes"].shape[1:] == (4, 6)
     assert item["mask"][:, :2].all() and not item["mask"][:, 2:].any()
@@ -219,12 +221,12 @@ def test_mixed_object_counts_cycle_and_pad():
 
 def test_demo_config_validation():
     with pytest.raises(ValueError, match="max_objects"):
-        data.DemoConfig(num_objects=5, max_objects=3)
+        demo_data.DemoConfig(num_objects=5, max_objects=3)
     with pytest.raises(ValueError, match="min_objects"):
-        data.DemoConfig(num_objects=5, min_objects=6)
+        demo_data.DemoConfig(num_objects=5, min_objects=6)
     with pytest.raises(ValueError, match="min_objects"):
-        data.DemoConfig(num_objects=5, min_objects=1)
+        demo_data.DemoConfig(num_objects=5, min_objects=1)
     with pytest.raises(ValueError, match="physics"):
-        data.DemoConfig(physics="gpu")
+        demo_data.DemoConfig(physics="gpu")
     with pytest.raises(ValueError, match="split"):
-        data.DemoConfig(split="val")
+        demo_data.DemoConfig(split="val")

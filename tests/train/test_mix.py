@@ -7,12 +7,15 @@ import pytest
 
 from envs.world import suites
 from tests.cli_checks import assert_exits_with_error
-from train import data
+from envs.expert.solver import ExpertConfig
+from train.data import format as data_format
+from train.data import demos as demo_data
+from train.data import mix as mix_lib
 from train.data import jobs
 
 
 def test_named_mixture_draws_every_suite_in_its_weights():
-    config = data.DemoConfig(mix="suites")
+    config = demo_data.DemoConfig(mix="suites")
     mixture = config.mixture
     # every procedural suite; the real objects are held out (one train object only)
     assert {e.suite for e in mixture} == set(suites.SUITES) - {"real"}
@@ -28,9 +31,9 @@ def test_named_mixture_draws_every_suite_in_its_weights():
 
 
 def test_draws_depend_on_seed_and_index_alone():
-    config = data.DemoConfig(mix="paper:4-8:1,dense:5-10:1", seed=3)
-    again = data.DemoConfig(mix="paper:4-8:1,dense:5-10:1", seed=3)
-    other = data.DemoConfig(mix="paper:4-8:1,dense:5-10:1", seed=4)
+    config = demo_data.DemoConfig(mix="paper:4-8:1,dense:5-10:1", seed=3)
+    again = demo_data.DemoConfig(mix="paper:4-8:1,dense:5-10:1", seed=3)
+    other = demo_data.DemoConfig(mix="paper:4-8:1,dense:5-10:1", seed=4)
     first = [(config.suite_of(i), config.objects_of(i)) for i in range(50)]
     assert first == [(again.suite_of(i), again.objects_of(i)) for i in range(50)]
     assert first != [(other.suite_of(i), other.objects_of(i)) for i in range(50)]
@@ -39,7 +42,7 @@ def test_draws_depend_on_seed_and_index_alone():
 
 
 def test_zero_weight_entries_are_never_drawn():
-    config = data.DemoConfig(mix="small:2-3:1,crowd:10-12:0")
+    config = demo_data.DemoConfig(mix="small:2-3:1,crowd:10-12:0")
     assert {config.suite_of(i) for i in range(200)} == {"small"}
 
 
@@ -54,7 +57,7 @@ def test_zero_weight_entries_are_never_drawn():
 ])
 def test_bad_mixtures_are_rejected(mix, message):
     with pytest.raises(ValueError, match=message):
-        data.parse_mix(mix)
+        mix_lib.parse_mix(mix)
 
 
 def test_mix_flag_exits_2_on_bad_mixture(capsys):
@@ -68,15 +71,15 @@ def test_mix_flag_exits_2_on_bad_mixture(capsys):
     assert_exits_with_error(parse, ["demos", "--out", "d", "--mix", "suites",
                                     "--max-objects", "8"], capsys, "max_objects 8")
     job = parse(["demos", "--out", "d", "--mix", "paper:4:1,small:2-3:1"])
-    assert job.config.mixture[1] == data.MixEntry("small", 2, 3, 1.0)
+    assert job.config.mixture[1] == mix_lib.MixEntry("small", 2, 3, 1.0)
 
 
 @pytest.mark.timeout(300)
 def test_mixed_shard_records_suites_and_unsolved(tmp_path):
-    config = data.DemoConfig(mix="small:2-3:1,paper:3:1", physics="c", max_objects=4,
-                             expert=data.ExpertConfig(search_time_budget=0.0))
-    meta = data.generate_demos(str(tmp_path), config, 4, 4, progress=False)
-    arrays = data.load_demos(str(tmp_path))
+    config = demo_data.DemoConfig(mix="small:2-3:1,paper:3:1", physics="c", max_objects=4,
+                             expert=ExpertConfig(search_time_budget=0.0))
+    meta = demo_data.generate_demos(str(tmp_path), config, 4, 4, progress=False)
+    arrays = data_format.load_demos(str(tmp_path))
     names = list(suites.SUITES)
     drawn = [config.suite_of(i) for i in range(4)]
     assert [names[k] for k in arrays["problem_suite"]] == drawn

@@ -9,7 +9,8 @@ from envs.world import problems
 from envs.world.camera import CameraConfig
 from tests.train.test_collision_data import hulls_intersect_lp
 from train.data import collision as cd
-from train import data as data_lib
+from train.data import format as data_format
+from train.data import mix
 from train.data import jobs as data_jobs
 from train.data import problem_pairs as pp
 
@@ -23,7 +24,7 @@ def items():
 
 
 def _problem(config, index):
-    n = data_lib.objects_in_problem(index, config.min_objects, config.num_objects)
+    n = mix.objects_in_problem(index, config.min_objects, config.num_objects)
     return problems.generate_problem(config.seed + index, n, config.split, config.problem)
 
 
@@ -93,7 +94,7 @@ def test_cli_writes_a_collision_dataset(tmp_path):
                           "--objects", "3", "--min-objects", "3", "--per-shard", "1",
                           "--no-progress"])
     assert meta["kind"] == "collision" and meta["num_shards"] == 2
-    arrays = data_lib.load_collision(str(out))
+    arrays = data_format.load_collision(str(out))
     assert len(arrays["collides"]) == meta["num_samples"] == meta["summary"]["num_pairs"]
     np.testing.assert_array_equal(arrays["problem_num_objects"], [3, 3])
     assert sum(meta["summary"]["pairs_by_placement"].values()) == meta["num_samples"]

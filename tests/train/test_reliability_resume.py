@@ -25,7 +25,7 @@ import pytest
 
 from nerp_jax import checkpoint
 from train import checkpoint as train_checkpoint
-from train import data as data_lib
+from train.data import format as data_format
 from train import loop, main
 from tests.train import synthetic
 
@@ -135,19 +135,19 @@ DATA_FLAGS = ["collision", "--num-pairs", "300", "--per-shard", "25", "--seed", 
 # the temporary name and is SIGKILLed.
 KILLED_DATA = textwrap.dedent("""
     import os, signal, sys
-    from train import data
+    from train.data import format as data_format, shards
 
     kill_shard = int(sys.argv[1])
-    write_shard = data.write_shard
+    write_shard = shards.write_shard
 
     def write_then_die(path, arrays):
-        if path.endswith(data.shard_name(kill_shard)):
+        if path.endswith(data_format.shard_name(kill_shard)):
             with open(path + ".tmp", "wb") as f:
                 f.write(b"PK\\x03\\x04 half a shard")
             os.kill(os.getpid(), signal.SIGKILL)
         return write_shard(path, arrays)
 
-    data.write_shard = write_then_die
+    shards.write_shard = write_then_die
     from train.data import jobs
     jobs.main(sys.argv[2:])
 """)
@@ -155,7 +155,7 @@ KILLED_DATA = textwrap.dedent("""
 
 def dataset_hash(path: Path) -> str:
     """SHA-256 over every array (name, dtype, shape, bytes) of a complete dataset."""
-    arrays = data_lib.load_collision(str(path))
+    arrays = data_format.load_collision(str(path))
     digest = hashlib.sha256()
     for name in sorted(arrays):
         value = np.ascontiguousarray(arrays[name])
@@ -178,11 +178,11 @@ def test_sigkilled_dataset_generation_resumes_to_the_same_dataset(tmp_path):
     _, stderr = victim.communicate(timeout=280)
     assert reference.returncode == 0, reference.stderr[-3000:]
     assert victim.returncode == -signal.SIGKILL, stderr[-3000:]
-    meta = data_lib.read_meta(str(killed))
+    meta = data_format.read_meta(str(killed))
     assert not meta["complete"] and len(meta["shards"]) == 3
-    assert (killed / (data_lib.shard_name(3) + ".tmp")).exists()
+    assert (killed / (data_format.shard_name(3) + ".tmp")).exists()
     with pytest.raises(ValueError, match="incomplete"):
-        data_lib.load_collision(str(killed))
+        data_format.load_collision(str(killed))
 
     # the same command killed at a moment of the clock's choosing, while shards appear
     timed_proc = subprocess.Popen([sys.executable, "-m", "train.data", *DATA_FLAGS,
@@ -190,14 +190,14 @@ def test_sigkilled_dataset_generation_resumes_to_the_same_dataset(tmp_path):
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and timed_proc.poll() is None:
-        meta_path = timed / data_lib.META_FILE
+        meta_path = timed / data_format.META_FILE
         if meta_path.is_file() and len(json.loads(meta_path.read_text())["shards"]) >= 2:
             break
         time.sleep(0.01)
     timed_proc.send_signal(signal.SIGKILL)
     timed_proc.wait(timeout=60)
     assert timed_proc.returncode == -signal.SIGKILL  # it was still generating
-    assert not data_lib.read_meta(str(timed))["complete"]
+    assert not data_format.read_meta(str(timed))["complete"]
 
     reruns = [subprocess.Popen([sys.executable, "-m", "train.data", *DATA_FLAGS, "--out",
                                 str(out)], cwd=REPO, env=ENV, stdout=subprocess.PIPE,
@@ -207,5 +207,5 @@ def test_sigkilled_dataset_generation_resumes_to_the_same_dataset(tmp_path):
         assert proc.returncode == 0, stderr[-3000:]
     for out in (killed, timed):
         assert dataset_hash(out) == dataset_hash(straight)
-        assert data_lib.read_meta(str(out)) == data_lib.read_meta(str(straight))
+        assert data_format.read_meta(str(out)) == data_format.read_meta(str(straight))
         assert not list(out.glob("*.tmp"))

@@ -35,7 +35,7 @@ import mujoco
 import numpy as np
 
 from envs.world.objects import ObjectShape, sample_shape
-from train import data as data_lib
+from train.data import shards
 
 SPLIT_STREAM = {"train": 0, "test": 1}  # separates the seed streams of the two splits
 CLOUD_MODES = ("camera", "surface")
@@ -213,7 +213,7 @@ def generate_collision(out_dir: str, config: CollisionDataConfig, num_pairs: int
                        pairs_per_shard: int = 5000, progress: bool = True,
                        workers: int = 1) -> dict:
     """Generates (or resumes) a collision dataset of `num_pairs` pairs; returns meta."""
-    return data_lib.generate_sharded(
+    return shards.generate_sharded(
         out_dir, kind="collision", split=config.split, config=config, num_items=num_pairs,
         items_per_shard=pairs_per_shard, make_item=functools.partial(make_pair, config),
         summarize=functools.partial(summarize, near_band=config.near_band),

@@ -1,5 +1,5 @@
 """The dataset jobs of `python -m train.data`, one subcommand each: `demos`, `collision`
-and `problem_pairs` (see `train.data` for the on-disk format).
+and `problem_pairs` (see `train.data.format` for the on-disk format).
 
 A job is a frozen dataclass: where the dataset goes, how many items, how they are
 sharded, and the generator's own config, whose fields are flags without a prefix
@@ -16,7 +16,7 @@ from typing import Annotated, Union
 import tyro
 
 from envs import cli
-from train import data as data_lib
+from train.data import demos as demo_data
 from train.data.collision import CollisionDataConfig, generate_collision
 from train.data.problem_pairs import ProblemPairsConfig, generate_problem_pairs
 
@@ -35,11 +35,11 @@ class _Job:
 
 @dataclasses.dataclass(frozen=True)
 class DemosJob(_Job):
-    """Expert demonstrations for the core nets (train.data.generate_demos)."""
+    """Expert demonstrations for the core nets (train.data.demos.generate_demos)."""
 
     num_problems: int = 7000  # problems the expert solves (paper: 7000)
     per_shard: int = 100  # problems per shard
-    config: Annotated[data_lib.DemoConfig, _Flattened] = data_lib.DemoConfig()  # generation
+    config: Annotated[demo_data.DemoConfig, _Flattened] = demo_data.DemoConfig()  # generation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +75,7 @@ def run(job: DemosJob | CollisionJob | ProblemPairsJob) -> dict:
     """Generates (or resumes) the dataset of `job` in `job.out`; returns its meta.json."""
     common = dict(progress=job.progress, workers=job.workers)
     if isinstance(job, DemosJob):
-        return data_lib.generate_demos(job.out, job.config, job.num_problems, job.per_shard,
+        return demo_data.generate_demos(job.out, job.config, job.num_problems, job.per_shard,
                                        **common)
     if isinstance(job, ProblemPairsJob):
         return generate_problem_pairs(job.out, job.config, job.num_problems, job.per_shard,

@@ -15,7 +15,7 @@ than `max_distance` are dropped: u_xi calls them free all but always, and they w
 dilute the metrics.
 
 Datasets are stored in the collision format (kind "collision"), so
-`train.data.load_collision` and `eval.bench_collision` read them. Per pair, beyond that
+`train.data.format.load_collision` and `eval.bench_collision` read them. Per pair, beyond that
 format: `placement int8[M]` (PLACEMENTS index), `delta f32[M,3]` (the moved object's
 translation, m), `moved_object`, `other_object` and `source_problem` int32[M]. Per
 problem: `problem_index`, `problem_seed` and `problem_num_objects`.
@@ -33,7 +33,8 @@ from envs.world import camera, problems, scene as scene_lib
 from envs import cli
 from envs.world.camera import CameraConfig
 from envs.world.problems import ProblemConfig
-from train import data as data_lib
+from train.data import mix
+from train.data import shards
 from train.data import collision as collision_data
 
 PLACEMENTS = ("goal", "near_goal", "on_table")  # how a pair's delta was drawn
@@ -88,7 +89,7 @@ def make_problem_pairs(config: ProblemPairsConfig, index: int) -> dict[str, np.n
     """The pairs of problem `index` (M of them; M = 0 when none is near enough)."""
     seed = config.seed + index
     problem = problems.generate_problem(
-        seed, data_lib.objects_in_problem(index, config.min_objects, config.num_objects),
+        seed, mix.objects_in_problem(index, config.min_objects, config.num_objects),
         config.split, config.problem)
     rng = np.random.default_rng([seed, 0xC011])
     obs = camera.observe_c(scene_lib.build_scene(problem), problem.start_pos, rng,
@@ -133,7 +134,7 @@ def generate_problem_pairs(out_dir: str, config: ProblemPairsConfig, num_problem
                            problems_per_shard: int = 50, progress: bool = True,
                            workers: int = 1) -> dict:
     """Generates (or resumes) the pairs of `num_problems` problems; returns meta."""
-    return data_lib.generate_sharded(
+    return shards.generate_sharded(
         out_dir, kind="collision", split=config.split, config=config, num_items=num_problems,
         items_per_shard=problems_per_shard,
         make_item=functools.partial(make_problem_pairs, config), summarize=summarize,
