@@ -41,6 +41,18 @@ def _check_step_digests(step_dir: Path) -> None:
     check_digests(step_dir, recorded, path)
 
 
+def _check_steps_visible(directory: Path, steps) -> None:
+    """Raises ValueError naming the first step directory under `directory` (a name that
+    is an integer) that is not among orbax's `steps`."""
+    hidden = sorted(int(p.name) for p in directory.iterdir()
+                    if p.is_dir() and p.name.isdigit() and int(p.name) not in set(steps)) \
+        if directory.is_dir() else []
+    if hidden:
+        raise ValueError(f"cannot restore checkpoint {directory / str(hidden[0])}: it is "
+                         "corrupt, truncated or incomplete (orbax does not list it as a "
+                         "finished step)")
+
+
 def _remove_unfinished_saves(directory: Path) -> None:
     """Deletes the temporary step directories a killed save left behind.
 
@@ -86,7 +98,11 @@ class TrainCheckpointer:
         self._best = manager("best", 1)
 
     def latest_step(self) -> int | None:
-        """Step of the newest complete periodic checkpoint, or None."""
+        """Step of the newest complete periodic checkpoint, or None (no step saved).
+
+        Raises ValueError when a step directory on disk is one orbax cannot see (damage
+        hid it), rather than answering an older step or None."""
+        _check_steps_visible(Path(self._latest.directory), self._latest.all_steps())
         return self._latest.latest_step()
 
     def save(self, step: int, state: Any) -> None:

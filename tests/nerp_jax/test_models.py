@@ -332,8 +332,12 @@ def test_collision_vmap_and_key(collision):
         np.testing.assert_allclose(float(batched[i]), float(apply(a[i], b[i])), rtol=1e-5, atol=1e-6)
     keyed = jax.jit(lambda x, y, k: model.apply(params, x, y, k))
     k = jax.random.PRNGKey(5)
-    assert float(keyed(a[0], b[0], k)) == float(keyed(a[0], b[0], k))
-    assert bool(jnp.isfinite(keyed(a[0], b[0], k)))
+    # the key draws which 16 of the 32 points u_xi sees: the same key repeats the logit,
+    # other keys (other subsets) change it
+    first = float(keyed(a[0], b[0], k))
+    assert np.isfinite(first) and float(keyed(a[0], b[0], jax.random.PRNGKey(5))) == first
+    others = {float(keyed(a[0], b[0], jax.random.PRNGKey(s))) for s in range(6, 10)}
+    assert others - {first}
     with pytest.raises(ValueError, match="fewer"):
         model.apply(params, a[0][:8], b[0])
     with pytest.raises(ValueError, match="points_b"):

@@ -192,15 +192,17 @@ def test_malformed_input_under_a_user_jit_gives_the_same_error(kind, data, seed)
 
 def _stack(bad, good):
     """A batch of two problems: the defective one first, a good one second (the bad one
-    twice where a defect in dtype or shape cannot be stacked with the good one)."""
+    twice where a defect in dtype or shape cannot be stacked with the good one; a ragged
+    one beside the good one's nested lists, which no array holds either)."""
     if not isinstance(bad, Observation):
         return bad
     fields = []
     for x, y in zip((bad.points, bad.colors, bad.mask), good):
         try:
             x = np.asarray(x)
-        except ValueError:
-            return None  # ragged: not stackable at all
+        except ValueError:  # ragged
+            fields.append([x, np.asarray(y).tolist()])
+            continue
         same = x.shape == y.shape and x.dtype == y.dtype
         fields.append(np.stack([x, y if same else x]))
     return _obs(*fields)
@@ -214,8 +216,6 @@ def test_malformed_batch_input_is_a_named_value_error(kind, data, seed):
     (cur, tgt), (cur2, tgt2) = _arrays(seed), _arrays(seed + 1)
     current, target, message = _malformed(data, kind, cur, tgt)
     current, target = _stack(current, cur2), _stack(target, tgt2)
-    if current is None or target is None:
-        return
     TRIED[f"plan_batch/{kind}"] += 1
     message = message.replace(r"must have shape \[N, P, 3\]",
                               r"must have shape \[batch, N, P, 3\]")

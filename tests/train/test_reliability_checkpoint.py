@@ -193,9 +193,8 @@ def test_damaged_training_checkpoint_is_an_error_or_restores_exactly(tmp_path_fa
         assert str(root) in str(err), err
         TRIED["train/-> ValueError"] += 1
         return
-    if step is None:  # the damage removed the step from orbax's view: nothing to resume
-        TRIED["train/-> no checkpoint"] += 1
-        return
+    # damage that hides the step from orbax must be a ValueError, never "no checkpoint"
+    assert step is not None, f"{how} of {name} hid the step without an error"
     TRIED["train/-> restored"] += 1
     assert step == 3 and _equal_trees(restored, state), f"{how} of {name} changed the state"
 
@@ -316,3 +315,15 @@ def test_export_killed_at_random_moments_keeps_a_loadable_model(tmp_path):
         values = {float(np.asarray(x).ravel()[0]) for x in jax.tree_util.tree_leaves(params)}
         assert len(values) == 1 and values.pop() >= last  # one complete version, not older
         TRIED["export/killed save"] += 1
+
+
+def test_a_step_orbax_cannot_see_is_an_error(tmp_path, monkeypatch):
+    """A step directory on disk that orbax does not list (damage hid it) is a ValueError
+    naming it, not "no checkpoint" (which would restart training from step 0)."""
+    ckpt = train_checkpoint.TrainCheckpointer(tmp_path, CONFIG)
+    ckpt.save(3, {"w": jnp.arange(4.0)})
+    monkeypatch.setattr(ckpt._latest, "all_steps", lambda *a, **k: [])
+    monkeypatch.setattr(ckpt._latest, "latest_step", lambda *a, **k: None)
+    with pytest.raises(ValueError, match=r"latest/3"):
+        ckpt.latest_step()
+    ckpt.close()
