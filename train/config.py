@@ -223,9 +223,11 @@ def load_json(path, cls: type = TrainConfig) -> Any:
 
 # ----------------------------------------------------------------------------- CLI
 
+PROG = "python -m train.main"
+
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
     """TrainConfig from command-line flags (`envs.cli`: `--section.field-name VALUE`);
     exits with status 2 on unknown, malformed or invalid (`validate`) flags."""
-    return cli.parse(TrainConfig, argv, prog="python -m train.main", description=(
+    return cli.parse(TrainConfig, argv, prog=PROG, description=(
         "Train NeRP (f_Theta, h_Phi, pi_Omega, r_Psi jointly; u_xi separately)."))

@@ -21,7 +21,8 @@ from typing import Sequence
 import jax
 import numpy as np
 
-from nerp_jax.checkpoint import load_model, save_model
+from envs import cli
+from nerp_jax.checkpoint import MODEL_CONFIG_FILE, load_model, save_model
 from train.checkpoint import TrainCheckpointer
 from nerp_jax.models import ModelConfig, init_params
 from train import config as config_lib
@@ -126,7 +127,9 @@ def initial_params(seed: int, model_config: ModelConfig) -> dict:
     return init_params(jax.random.key(seed), model_config)
 
 
-def _check_run_config(run_dir: Path, config: TrainConfig) -> None:
+def _check_stored_config(run_dir: Path, config: TrainConfig) -> None:
+    """Raises ValueError when `run_dir` holds a run whose config differs from `config`
+    in a field that alters the result."""
     path = run_dir / CONFIG_FILE
     if path.is_file():
         stored = config_lib.load_json(path)
@@ -134,8 +137,24 @@ def _check_run_config(run_dir: Path, config: TrainConfig) -> None:
         if diffs:
             raise ValueError(f"{run_dir} holds a run with another config (stored != given): "
                              f"{'; '.join(diffs)}; use a new --run-dir")
+
+
+def _check_run_config(run_dir: Path, config: TrainConfig) -> None:
+    _check_stored_config(run_dir, config)
     if jax.process_index() == 0:
-        config_lib.save_json(path, config)
+        config_lib.save_json(run_dir / CONFIG_FILE, config)
+
+
+def check_flags(config: TrainConfig) -> None:
+    """The checks of `run` that need no work: raises ValueError naming the flag whose
+    value cannot run (an --init-model that is no exported model, a --run-dir holding
+    another run)."""
+    if config.init_model and not (Path(config.init_model) / MODEL_CONFIG_FILE).is_file():
+        raise ValueError(f"--init-model: no exported model at {config.init_model}")
+    try:
+        _check_stored_config(Path(config.run_dir), config)
+    except ValueError as err:
+        raise ValueError(f"--run-dir: {err}") from None
 
 
 def _stand_in_params(config: TrainConfig) -> dict:
@@ -210,9 +229,14 @@ def run(config: TrainConfig, mesh=None) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    """Parses flags (`--help` lists them), trains, prints the summary as JSON."""
-    sharding.maybe_initialize_distributed()
+    """Parses flags (`--help` lists them), trains, prints the summary as JSON. A bad flag
+    exits with status 2 and one line on stderr, before any work."""
     config = config_lib.parse_args(argv)
+    try:
+        check_flags(config)
+    except ValueError as err:
+        cli.fail(config_lib.PROG, str(err))
+    sharding.maybe_initialize_distributed()
     summary = run(config)
     print(json.dumps(summary, indent=2))
     return summary

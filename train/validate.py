@@ -15,17 +15,19 @@ import dataclasses
 import datetime
 import json
 import os
+from pathlib import Path
 
 import jax
 import numpy as np
 
 from envs import cli
 from envs.world import suites
-from nerp_jax.checkpoint import load_model
+from nerp_jax.checkpoint import MODEL_CONFIG_FILE, load_model
 from train.data import format as data_format
 from train import losses
 from train.config import LossConfig
 
+PROG = "python -m train.validate"
 # (metric key of core_metrics, column label, format)
 METRICS = (("selection_accuracy", "selection accuracy", "{:.3f}"),
            ("goal_auc", "goal AUC", "{:.3f}"),
@@ -115,10 +117,32 @@ def run(args: ValidateArgs) -> dict:
     return result
 
 
+def check_flags(args: ValidateArgs) -> None:
+    """Raises ValueError naming the flag whose path holds nothing to score: a --models
+    directory that is no exported model, a --data directory that is no demonstration
+    dataset."""
+    for spec in args.models:
+        path = Path(spec.partition("=")[2])
+        if not (path / MODEL_CONFIG_FILE).is_file():
+            raise ValueError(f"--models: no exported model at {path} (entry {spec!r})")
+    try:
+        kind = data_format.read_meta(args.data).get("kind")
+    except (ValueError, OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"--data: {err}") from None
+    if kind != "demos":
+        raise ValueError(f"--data: {args.data!r} is not a demonstration dataset ({kind!r})")
+
+
 def main(argv=None) -> dict:
-    """Command line entry point (`python -m train.validate --help`)."""
-    return run(cli.parse(ValidateArgs, argv, prog="python -m train.validate",
-                         description="Scores exported models per suite."))
+    """Command line entry point (`python -m train.validate --help`); a bad flag exits
+    with status 2 and one line on stderr, before any model is loaded."""
+    args = cli.parse(ValidateArgs, argv, prog=PROG,
+                     description="Scores exported models per suite.")
+    try:
+        check_flags(args)
+    except ValueError as err:
+        cli.fail(PROG, str(err))
+    return run(args)
 
 
 if __name__ == "__main__":

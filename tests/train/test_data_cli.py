@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
+from tests.train.cli_errors import assert_one_line_error, refuse_work
 from train.data import jobs as data_jobs
 from train.data.jobs import CollisionJob, DemosJob, ProblemPairsJob
 
@@ -40,3 +41,20 @@ def test_bad_flags_are_rejected(capsys):
                             "pictures")
     assert_exits_with_error(data_jobs.parse_args, ["demos", "--out", "d", "--objects", "x"],
                             capsys, "--objects")
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["demos", "--out", "d", "--workers", "0"], "--workers"),
+    (["demos", "--out", "d", "--num-problems", "0"], "--num-problems"),
+    (["collision", "--out", "d", "--per-shard", "0"], "--per-shard"),
+    (["problem_pairs", "--out", "d", "--num-problems", "-1"], "--num-problems")])
+def test_bad_counts_are_one_line_errors_before_any_work(argv, flag, capsys, monkeypatch):
+    refuse_work(monkeypatch, data_jobs)
+    assert_one_line_error(data_jobs.main, argv, capsys, flag)
+
+
+def test_an_out_that_is_a_file_is_a_one_line_error(tmp_path, capsys, monkeypatch):
+    refuse_work(monkeypatch, data_jobs)
+    (tmp_path / "f").write_text("")
+    assert_one_line_error(data_jobs.main, ["collision", "--out", str(tmp_path / "f")], capsys,
+                          "--out")

@@ -13,6 +13,7 @@ import pytest
 from nerp_jax import checkpoint
 from train import checkpoint as train_checkpoint
 from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
+from tests.train.cli_errors import assert_one_line_error, refuse_work
 from train import config as config_lib
 from train import main
 from tests.train import synthetic
@@ -174,3 +175,14 @@ def test_finetune_starts_the_trained_task_from_the_init_model(finished_run, tmp_
     for a, b in zip(jax.tree_util.tree_leaves(starts[0]),
                     jax.tree_util.tree_leaves(old["core"])):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b, np.float32))
+
+
+def test_bad_paths_are_one_line_errors_before_any_work(tmp_path, capsys, monkeypatch):
+    refuse_work(monkeypatch, main)
+    assert_one_line_error(main.main, ["--init-model", str(tmp_path / "none")], capsys,
+                          "--init-model")
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    config_lib.save_json(run_dir / main.CONFIG_FILE, TrainConfig(seed=1))
+    line = assert_one_line_error(main.main, ["--run-dir", str(run_dir)], capsys, "--run-dir")
+    assert "seed" in line

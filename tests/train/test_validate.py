@@ -5,6 +5,7 @@ import pytest
 
 from envs.world import suites
 from tests.cli_checks import assert_exits_with_error
+from tests.train.cli_errors import assert_one_line_error, refuse_work
 from train import validate
 
 
@@ -29,3 +30,9 @@ def test_bad_flags_exit_2(capsys):
     assert_exits_with_error(parse, ["--models", "nerp_jax/default_model"], capsys,
                             "is not NAME=DIRECTORY")
     assert_exits_with_error(parse, ["--eval-batch-size", "0"], capsys, "eval_batch_size")
+
+
+def test_bad_paths_are_one_line_errors_before_any_work(tmp_path, capsys, monkeypatch):
+    refuse_work(monkeypatch, validate)
+    assert_one_line_error(validate.main, ["--models", f"a={tmp_path}"], capsys, "--models")
+    assert_one_line_error(validate.main, ["--data", str(tmp_path / "none")], capsys, "--data")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from typing import Annotated, Union
 
 import tyro
@@ -65,10 +66,32 @@ DataJob = Union[Annotated[DemosJob, tyro.conf.subcommand("demos")],
                 Annotated[ProblemPairsJob, tyro.conf.subcommand("problem_pairs")]]
 
 
+PROG = "python -m train.data"
+# The counts of each job that must be positive, by flag.
+_POSITIVE = ("workers", "per_shard", "num_problems", "num_pairs")
+
+
+def check_flags(job: DemosJob | CollisionJob | ProblemPairsJob) -> None:
+    """Raises ValueError naming the first count flag that is not positive, or an --out
+    that is a file."""
+    for name in _POSITIVE:
+        value = getattr(job, name, 1)
+        if value < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if os.path.exists(job.out) and not os.path.isdir(job.out):
+        raise ValueError(f"--out: {job.out!r} is a file, not a dataset directory")
+
+
 def parse_args(argv=None) -> DemosJob | CollisionJob | ProblemPairsJob:
-    """The job of a `python -m train.data` command line."""
-    return cli.parse(DataJob, argv, prog="python -m train.data",
-                     description="Generates (or resumes) a training dataset.")
+    """The job of a `python -m train.data` command line; a bad flag exits with status 2
+    and one line on stderr."""
+    job = cli.parse(DataJob, argv, prog=PROG,
+                    description="Generates (or resumes) a training dataset.")
+    try:
+        check_flags(job)
+    except ValueError as err:
+        cli.fail(PROG, str(err))
+    return job
 
 
 def run(job: DemosJob | CollisionJob | ProblemPairsJob) -> dict:
