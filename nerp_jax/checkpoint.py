@@ -33,10 +33,12 @@ naming its path.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import hashlib
 import json
 import os
 import shutil
+import sys
 import uuid
 from pathlib import Path
 from typing import Any, Mapping
@@ -148,6 +150,39 @@ def unreadable_error(where: Path, err: Exception) -> ValueError:
     )
 
 
+def _is_abandoned_read(unraisable) -> bool:
+    """Whether an unraisable-exception report is an orbax array read that a failed
+    restore left unfinished: when collected, its coroutine gets GeneratorExit, which
+    orbax's `except BaseException` turns into "Encountered error while reading array
+    index" (nothing is lost: the restore has already failed)."""
+    exc = unraisable.exc_value
+    return (isinstance(exc, Exception) and isinstance(exc.__cause__, GeneratorExit)
+            and "while reading array index" in str(exc))
+
+
+def restore_or_raise(restore, where: Path):
+    """`restore()` (an orbax restore), or the ValueError of `unreadable_error` naming
+    `where` if it raises. The reads of other arrays that a failed restore abandons are
+    collected here, and their "Exception ignored" reports dropped (every other report
+    still reaches `sys.unraisablehook`)."""
+    previous = sys.unraisablehook
+
+    def hook(unraisable):
+        if not _is_abandoned_read(unraisable):
+            previous(unraisable)
+
+    sys.unraisablehook = hook
+    try:
+        try:
+            return restore()
+        except Exception as err:  # orbax/tensorstore raise many kinds
+            error = unreadable_error(where, err)  # not chained: err holds the reads
+        gc.collect()
+    finally:
+        sys.unraisablehook = previous
+    raise error
+
+
 def save_model(directory, params: Mapping[str, Any], config: ModelConfig,
                storage_dtype: str = "float32") -> Path:
     """Exports {"core", "collision"} variables with their config to `directory`, atomically.
@@ -222,9 +257,8 @@ def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict,
         lambda x: jax.ShapeDtypeStruct(x.shape, storage_dtype, sharding=device), template)
     checkpointer = ocp.StandardCheckpointer()
     try:
-        params = checkpointer.restore(directory / "params", abstract)
-    except Exception as err:
-        raise unreadable_error(directory, err) from err
+        params = restore_or_raise(lambda: checkpointer.restore(directory / "params", abstract),
+                                  directory)
     finally:
         checkpointer.close()
     params = jax.tree_util.tree_map(lambda x, t: jax.numpy.asarray(x, t.dtype), params, template)

@@ -16,7 +16,8 @@ import orbax.checkpoint as ocp
 
 from nerp_jax.checkpoint import (MODEL_CONFIG_FILE, abstract_tree, check_digests,
                                  check_model_config, file_digests, model_config_from_dict,
-                                 model_config_to_dict, read_model_config, unreadable_error,
+                                 model_config_to_dict, read_model_config, restore_or_raise,
+                                 unreadable_error,
                                  write_json_atomic)
 from nerp_jax.models import ModelConfig
 
@@ -118,21 +119,19 @@ class TrainCheckpointer:
     def _restore(self, manager: ocp.CheckpointManager, step: int, **items) -> Any:
         where = Path(manager.directory) / str(step)
         _check_step_digests(where)
+        stored = restore_or_raise(lambda: manager.restore(step, args=ocp.args.Composite(
+            model_config=ocp.args.JsonRestore())), where)
         try:
-            stored = manager.restore(step, args=ocp.args.Composite(
-                model_config=ocp.args.JsonRestore()))
             stored_config = model_config_from_dict(stored.model_config)
         except ValueError as err:
             if "model config" in str(err):
                 raise
             raise unreadable_error(where, err) from err
-        except Exception as err:  # orbax/tensorstore raise many kinds
+        except Exception as err:  # a malformed stored config
             raise unreadable_error(where, err) from err
         check_model_config(stored_config, self.model_config, str(where))
-        try:
-            return manager.restore(step, args=ocp.args.Composite(**items))
-        except Exception as err:
-            raise unreadable_error(where, err) from err
+        return restore_or_raise(lambda: manager.restore(step, args=ocp.args.Composite(**items)),
+                                where)
 
     def restore(self, template: Any, step: int | None = None) -> Any:
         """The periodic checkpoint `step` (default: latest) shaped and placed like `template`.
@@ -151,12 +150,9 @@ class TrainCheckpointer:
         step = self._best.latest_step()
         if step is None:
             return None
-        try:
-            metrics = self._best.restore(step, args=ocp.args.Composite(
-                metrics=ocp.args.JsonRestore())).metrics
-        except Exception as err:
-            raise unreadable_error(Path(self._best.directory) / str(step), err) from err
-        return step, metrics
+        restored = restore_or_raise(lambda: self._best.restore(step, args=ocp.args.Composite(
+            metrics=ocp.args.JsonRestore())), Path(self._best.directory) / str(step))
+        return step, restored.metrics
 
     def save_best(self, step: int, params: Any, metrics: Mapping[str, Any]) -> None:
         """Replaces the best checkpoint with `params` of `step` and its `metrics`."""
