@@ -148,6 +148,12 @@ class PlanConfig:
         return cls(**{"n_rollouts": 10, "num_candidates": 64, **PAPER_SETTINGS, **overrides})
 
     @classmethod
+    def dense(cls, **overrides) -> "PlanConfig":
+        """Today's planner at its default sizes (10 rollouts x 64 candidates, dense
+        float32 u_xi): `PlanConfig(**overrides)`, named beside the other presets."""
+        return cls(**overrides)
+
+    @classmethod
     def gpu(cls, **overrides) -> "PlanConfig":
         """The paper's 10 rollouts x 64 candidates with the collision net trimmed: at most
         64 sphere-culled u_xi pairs per rollout step, bfloat16 layers, 64 points per

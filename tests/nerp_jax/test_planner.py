@@ -459,6 +459,7 @@ def test_presets_are_the_documented_settings():
         PlanConfig(), storage_samples=0, hand_check="objects", goal_snap_radius=0.0,
         step_cost=0.0, min_move=0.0, goal_first=False, stay_in_workspace=False)
     assert paper != PlanConfig()
+    assert PlanConfig.dense() == PlanConfig() and PlanConfig.dense(n_rollouts=2).n_rollouts == 2
     assert PlanConfig.paper(n_rollouts=2).goal_first is False  # overrides keep the rules
     assert (gpu.n_rollouts, gpu.num_candidates, gpu.pair_budget) == (10, 64, 64)
     assert (gpu.collision_dtype, gpu.collision_points) == ("bfloat16", 64)
