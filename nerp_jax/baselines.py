@@ -30,7 +30,7 @@ from nerp_jax import validate
 from nerp_jax.collision_check import candidate_collisions, collides_with_others
 from nerp_jax.horizon import horizon_steps
 from nerp_jax.config import PlanConfig
-from nerp_jax.planner import call_checked
+from nerp_jax.planner import batch_of_one, call_checked
 from nerp_jax.search import (PlanProblem, SceneState, StepOutcome, other_slots, prepare,
                              rollout_search, uniform_object_logits)
 from nerp_jax.storage import check_region
@@ -120,18 +120,24 @@ def baseline_core(params, current: Observation, target: Observation, key: jax.Ar
     return rollout_search(step, search, problem, state0, key, horizon, perm)
 
 
-_baseline_jit = jax.jit(baseline_core, static_argnames=("config", "kind"))
-
-
-@functools.partial(jax.jit, static_argnames=("config", "kind"))
-def _baseline_batch_jit(params, current, target, keys, horizons, avoid, workspace, config,
-                        kind):
+def _baseline_many(params, current, target, keys, horizons, avoid, workspace, config, kind):
+    """The one baseline program: `baseline_core` vmapped over M problems."""
     def core(params, current, target, key, horizon, avoid, workspace):
         return baseline_core(params, current, target, key, horizon, avoid, config, kind,
                              workspace)
 
     return jax.vmap(core, in_axes=(None, 0, 0, 0, 0, 0, 0))(params, current, target, keys,
                                                            horizons, avoid, workspace)
+
+
+def _baseline_one(params, current, target, key, horizon, avoid, workspace, config, kind):
+    """`_baseline_many` on a batch of 1 (unbatched inputs and result)."""
+    return batch_of_one(_baseline_many, params, current, target, key, horizon, avoid,
+                        workspace, config=config, kind=kind)
+
+
+_baseline_jit = jax.jit(_baseline_one, static_argnames=("config", "kind"))
+_baseline_batch_jit = jax.jit(_baseline_many, static_argnames=("config", "kind"))
 
 
 def _check(kind, params, current, target, config, batched):
@@ -172,7 +178,7 @@ def plan_baseline(kind: str, params, current: Observation, target: Observation,
     avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots))
     workspace = validate.check_workspace(workspace)
     return call_checked(_baseline_jit, params, current, target, key, horizon, avoid,
-                        config=config, kind=kind, workspace=workspace)
+                        workspace, config=config, kind=kind)
 
 
 def plan_baseline_batch(kind: str, params, current: Observation, target: Observation,

@@ -7,13 +7,14 @@ object from the selector scores (h_Phi), draws B translations from pi_Omega with
 on, moves the object's cloud by each, rejects candidates that u_xi says collide with any
 other object, scores the survivors with r_Psi, applies the best one to the graph vertex
 and the cloud, and records the error e = sum_k ||V_now_k - V_target_k||. It returns the
-first action of the rollout with the least error. The search is `search.rollout_search`,
-NeRP's step `nerp_step.nerp_step`.
+first action of the rollout with the least error. The search is
+`search.rollout_search_batch`, NeRP's step `nerp_step.nerp_step`.
 
 `plan_batch` is the one planning program; `plan` runs it on a batch of 1. Both are
 jitted (the config is static: each distinct config compiles once) and may be called
-from a user's own `jax.jit`, `jax.vmap` and `lax.scan`. Input checks: see `nerp_jax.validate` (static ones raise ValueError at trace time; value ones
-raise ValueError eagerly, and under a user's trace reach the caller as a
+from a user's own `jax.jit`, `jax.vmap` and `lax.scan`. Input checks: see
+`nerp_jax.validate` (static ones raise ValueError at trace time; value ones raise
+ValueError eagerly, and under a user's trace reach the caller as a
 `jax.errors.JaxRuntimeError` holding the same message).
 
 Decisions where the paper is silent:
@@ -81,15 +82,18 @@ def _plan_many(params, current, target, keys, horizons, avoid, workspace, config
     return plan_core_batch(params, current, target, keys, horizons, avoid, config, workspace)
 
 
-def _add_batch_axis(tree):
-    return jax.tree_util.tree_map(lambda x: x[None], tree)
+def batch_of_one(many, params, *inputs, **static):
+    """`many(params, *inputs, **static)` on a batch of 1: every input gets a leading axis
+    of length 1 (None stays None) and the result loses it."""
+    batch = jax.tree_util.tree_map(lambda x: x[None], inputs)
+    result = many(params, *batch, **static)
+    return jax.tree_util.tree_map(lambda x: x[0], result)
 
 
 def _plan_one(params, current, target, key, horizon, avoid, workspace, config, checked):
     """`_plan_many` on a batch of 1 (unbatched inputs and result)."""
-    batch = _add_batch_axis((current, target, key, horizon, avoid, workspace))
-    result = _plan_many(params, *batch, config=config, checked=checked)
-    return jax.tree_util.tree_map(lambda x: x[0], result)
+    return batch_of_one(_plan_many, params, current, target, key, horizon, avoid, workspace,
+                        config=config, checked=checked)
 
 
 # Eager calls check on the host and run the unchecked programs, which JAX's persistent

@@ -131,3 +131,14 @@ def test_baseline_rejects_bad_input(params):
     with pytest.raises(ValueError, match="storage_region"):
         BaselineConfig(storage_region=(1.0, 0.0, 0.0, 1.0))
     plan_baseline("heuristic", {"collision": params["collision"]}, current, target, key, CONFIG)
+
+
+@pytest.mark.parametrize("kind", ["heuristic", "random"])
+def test_single_is_the_batch_program_on_a_batch_of_one(params, kind):
+    current, target, _ = make_scene(2, count=3, shuffle=True)
+    key = jax.random.key(4)
+    one = plan_baseline(kind, params, current, target, key, CONFIG)
+    batch = jax.tree_util.tree_map(lambda x: x[None], (current, target))
+    rows = plan_baseline_batch(kind, params, *batch, key[None], CONFIG)
+    for x, y in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(rows)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y)[0])
