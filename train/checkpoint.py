@@ -16,7 +16,8 @@ import orbax.checkpoint as ocp
 
 from nerp_jax.checkpoint import (MODEL_CONFIG_FILE, abstract_tree, check_digests,
                                  check_model_config, file_digests, model_config_from_dict,
-                                 model_config_to_dict, read_model_config, unreadable_error,
+                                 model_config_to_dict, read_model_config, restore_or_raise,
+                                 unreadable_error,
                                  write_json_atomic)
 from nerp_jax.models import ModelConfig
 
@@ -39,6 +40,18 @@ def _check_step_digests(step_dir: Path) -> None:
         raise ValueError(f"cannot restore checkpoint {step_dir}: it is corrupt, truncated "
                          f"or incomplete (cannot read {path}: {err})") from err
     check_digests(step_dir, recorded, path)
+
+
+def _check_steps_visible(directory: Path, steps) -> None:
+    """Raises ValueError naming the first step directory under `directory` (a name that
+    is an integer) that is not among orbax's `steps`."""
+    hidden = sorted(int(p.name) for p in directory.iterdir()
+                    if p.is_dir() and p.name.isdigit() and int(p.name) not in set(steps)) \
+        if directory.is_dir() else []
+    if hidden:
+        raise ValueError(f"cannot restore checkpoint {directory / str(hidden[0])}: it is "
+                         "corrupt, truncated or incomplete (orbax does not list it as a "
+                         "finished step)")
 
 
 def _remove_unfinished_saves(directory: Path) -> None:
@@ -86,7 +99,11 @@ class TrainCheckpointer:
         self._best = manager("best", 1)
 
     def latest_step(self) -> int | None:
-        """Step of the newest complete periodic checkpoint, or None."""
+        """Step of the newest complete periodic checkpoint, or None (no step saved).
+
+        Raises ValueError when a step directory on disk is one orbax cannot see (damage
+        hid it), rather than answering an older step or None."""
+        _check_steps_visible(Path(self._latest.directory), self._latest.all_steps())
         return self._latest.latest_step()
 
     def save(self, step: int, state: Any) -> None:
@@ -102,21 +119,19 @@ class TrainCheckpointer:
     def _restore(self, manager: ocp.CheckpointManager, step: int, **items) -> Any:
         where = Path(manager.directory) / str(step)
         _check_step_digests(where)
+        stored = restore_or_raise(lambda: manager.restore(step, args=ocp.args.Composite(
+            model_config=ocp.args.JsonRestore())), where)
         try:
-            stored = manager.restore(step, args=ocp.args.Composite(
-                model_config=ocp.args.JsonRestore()))
             stored_config = model_config_from_dict(stored.model_config)
         except ValueError as err:
             if "model config" in str(err):
                 raise
             raise unreadable_error(where, err) from err
-        except Exception as err:  # orbax/tensorstore raise many kinds
+        except Exception as err:  # a malformed stored config
             raise unreadable_error(where, err) from err
         check_model_config(stored_config, self.model_config, str(where))
-        try:
-            return manager.restore(step, args=ocp.args.Composite(**items))
-        except Exception as err:
-            raise unreadable_error(where, err) from err
+        return restore_or_raise(lambda: manager.restore(step, args=ocp.args.Composite(**items)),
+                                where)
 
     def restore(self, template: Any, step: int | None = None) -> Any:
         """The periodic checkpoint `step` (default: latest) shaped and placed like `template`.
@@ -135,12 +150,9 @@ class TrainCheckpointer:
         step = self._best.latest_step()
         if step is None:
             return None
-        try:
-            metrics = self._best.restore(step, args=ocp.args.Composite(
-                metrics=ocp.args.JsonRestore())).metrics
-        except Exception as err:
-            raise unreadable_error(Path(self._best.directory) / str(step), err) from err
-        return step, metrics
+        restored = restore_or_raise(lambda: self._best.restore(step, args=ocp.args.Composite(
+            metrics=ocp.args.JsonRestore())), Path(self._best.directory) / str(step))
+        return step, restored.metrics
 
     def save_best(self, step: int, params: Any, metrics: Mapping[str, Any]) -> None:
         """Replaces the best checkpoint with `params` of `step` and its `metrics`."""

@@ -21,7 +21,8 @@ from typing import Sequence
 import jax
 import numpy as np
 
-from nerp_jax.checkpoint import load_model, save_model
+from envs import cli
+from nerp_jax.checkpoint import MODEL_CONFIG_FILE, load_model, save_model
 from train.checkpoint import TrainCheckpointer
 from nerp_jax.models import ModelConfig, init_params
 from train import config as config_lib
@@ -49,7 +50,7 @@ def _complete(path: Path) -> bool:
 
 def ensure_dataset(task: str, split: str, data: DataConfig, progress: bool) -> Path:
     """Directory of the (task, split) dataset, generating or resuming it when allowed."""
-    from train import data as data_lib
+    from train.data import demos as demo_data
 
     path = dataset_dirs(data)[(task, split)]
     if _complete(path):
@@ -57,11 +58,11 @@ def ensure_dataset(task: str, split: str, data: DataConfig, progress: bool) -> P
     if not data.generate_if_missing:
         raise ValueError(f"no complete dataset at {path} and data.generate_if_missing is off")
     if task == "core":
-        demo_config = data_lib.DemoConfig(seed=data.data_seed, split=split,
+        demo_config = demo_data.DemoConfig(seed=data.data_seed, split=split,
                                           num_objects=data.num_objects,
-                                          min_objects=data.min_objects, backend=data.backend)
+                                          min_objects=data.min_objects, physics=data.physics)
         count = data.train_problems if split == "train" else data.test_problems
-        data_lib.generate_demos(str(path), demo_config, count, progress=progress,
+        demo_data.generate_demos(str(path), demo_config, count, progress=progress,
                                 workers=data.workers)
     elif split == "queries":
         from train.data.problem_pairs import ProblemPairsConfig, generate_problem_pairs
@@ -91,9 +92,9 @@ def load_task_data(task: str, data: DataConfig, progress: bool = False) -> tuple
 
 def _demo_arrays(path: Path) -> dict:
     """A checked demonstration dataset, restricted to what the core nets' loss reads."""
-    from train import data as data_lib
+    from train.data import format as data_format
 
-    arrays = losses.with_select_options(data_lib.load_demos(str(path)))
+    arrays = losses.with_select_options(data_format.load_demos(str(path)))
     losses.check_demos(arrays)
     return {k: np.asarray(arrays[k]) for k in losses.DEMO_KEYS}
 
@@ -101,9 +102,9 @@ def _demo_arrays(path: Path) -> dict:
 def _collision_arrays(path: Path, with_distance: bool) -> dict:
     """A checked collision dataset, restricted to what u_xi's loss reads (plus the signed
     distances, when asked and present, for the banded validation metrics)."""
-    from train import data as data_lib
+    from train.data import format as data_format
 
-    arrays = data_lib.load_collision(str(path))
+    arrays = data_format.load_collision(str(path))
     losses.check_collisions(arrays)
     keys = losses.COLLISION_KEYS
     if with_distance and "distance" in arrays:
@@ -126,7 +127,9 @@ def initial_params(seed: int, model_config: ModelConfig) -> dict:
     return init_params(jax.random.key(seed), model_config)
 
 
-def _check_run_config(run_dir: Path, config: TrainConfig) -> None:
+def _check_stored_config(run_dir: Path, config: TrainConfig) -> None:
+    """Raises ValueError when `run_dir` holds a run whose config differs from `config`
+    in a field that alters the result."""
     path = run_dir / CONFIG_FILE
     if path.is_file():
         stored = config_lib.load_json(path)
@@ -134,8 +137,24 @@ def _check_run_config(run_dir: Path, config: TrainConfig) -> None:
         if diffs:
             raise ValueError(f"{run_dir} holds a run with another config (stored != given): "
                              f"{'; '.join(diffs)}; use a new --run-dir")
+
+
+def _check_run_config(run_dir: Path, config: TrainConfig) -> None:
+    _check_stored_config(run_dir, config)
     if jax.process_index() == 0:
-        config_lib.save_json(path, config)
+        config_lib.save_json(run_dir / CONFIG_FILE, config)
+
+
+def check_flags(config: TrainConfig) -> None:
+    """The checks of `run` that need no work: raises ValueError naming the flag whose
+    value cannot run (an --init-model that is no exported model, a --run-dir holding
+    another run)."""
+    if config.init_model and not (Path(config.init_model) / MODEL_CONFIG_FILE).is_file():
+        raise ValueError(f"--init-model: no exported model at {config.init_model}")
+    try:
+        _check_stored_config(Path(config.run_dir), config)
+    except ValueError as err:
+        raise ValueError(f"--run-dir: {err}") from None
 
 
 def _stand_in_params(config: TrainConfig) -> dict:
@@ -210,9 +229,14 @@ def run(config: TrainConfig, mesh=None) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    """Parses flags (`--help` lists them), trains, prints the summary as JSON."""
-    sharding.maybe_initialize_distributed()
+    """Parses flags (`--help` lists them), trains, prints the summary as JSON. A bad flag
+    exits with status 2 and one line on stderr, before any work."""
     config = config_lib.parse_args(argv)
+    try:
+        check_flags(config)
+    except ValueError as err:
+        cli.fail(config_lib.PROG, str(err))
+    sharding.maybe_initialize_distributed()
     summary = run(config)
     print(json.dumps(summary, indent=2))
     return summary

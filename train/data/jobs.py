@@ -1,5 +1,5 @@
 """The dataset jobs of `python -m train.data`, one subcommand each: `demos`, `collision`
-and `problem_pairs` (see `train.data` for the on-disk format).
+and `problem_pairs` (see `train.data.format` for the on-disk format).
 
 A job is a frozen dataclass: where the dataset goes, how many items, how they are
 sharded, and the generator's own config, whose fields are flags without a prefix
@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from typing import Annotated, Union
 
 import tyro
 
 from envs import cli
-from train import data as data_lib
+from train.data import demos as demo_data
 from train.data.collision import CollisionDataConfig, generate_collision
 from train.data.problem_pairs import ProblemPairsConfig, generate_problem_pairs
 
@@ -35,11 +36,11 @@ class _Job:
 
 @dataclasses.dataclass(frozen=True)
 class DemosJob(_Job):
-    """Expert demonstrations for the core nets (train.data.generate_demos)."""
+    """Expert demonstrations for the core nets (train.data.demos.generate_demos)."""
 
     num_problems: int = 7000  # problems the expert solves (paper: 7000)
     per_shard: int = 100  # problems per shard
-    config: Annotated[data_lib.DemoConfig, _Flattened] = data_lib.DemoConfig()  # generation
+    config: Annotated[demo_data.DemoConfig, _Flattened] = demo_data.DemoConfig()  # generation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,17 +66,39 @@ DataJob = Union[Annotated[DemosJob, tyro.conf.subcommand("demos")],
                 Annotated[ProblemPairsJob, tyro.conf.subcommand("problem_pairs")]]
 
 
+PROG = "python -m train.data"
+# The counts of each job that must be positive, by flag.
+_POSITIVE = ("workers", "per_shard", "num_problems", "num_pairs")
+
+
+def check_flags(job: DemosJob | CollisionJob | ProblemPairsJob) -> None:
+    """Raises ValueError naming the first count flag that is not positive, or an --out
+    that is a file."""
+    for name in _POSITIVE:
+        value = getattr(job, name, 1)
+        if value < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if os.path.exists(job.out) and not os.path.isdir(job.out):
+        raise ValueError(f"--out: {job.out!r} is a file, not a dataset directory")
+
+
 def parse_args(argv=None) -> DemosJob | CollisionJob | ProblemPairsJob:
-    """The job of a `python -m train.data` command line."""
-    return cli.parse(DataJob, argv, prog="python -m train.data",
-                     description="Generates (or resumes) a training dataset.")
+    """The job of a `python -m train.data` command line; a bad flag exits with status 2
+    and one line on stderr."""
+    job = cli.parse(DataJob, argv, prog=PROG,
+                    description="Generates (or resumes) a training dataset.")
+    try:
+        check_flags(job)
+    except ValueError as err:
+        cli.fail(PROG, str(err))
+    return job
 
 
 def run(job: DemosJob | CollisionJob | ProblemPairsJob) -> dict:
     """Generates (or resumes) the dataset of `job` in `job.out`; returns its meta.json."""
     common = dict(progress=job.progress, workers=job.workers)
     if isinstance(job, DemosJob):
-        return data_lib.generate_demos(job.out, job.config, job.num_problems, job.per_shard,
+        return demo_data.generate_demos(job.out, job.config, job.num_problems, job.per_shard,
                                        **common)
     if isinstance(job, ProblemPairsJob):
         return generate_problem_pairs(job.out, job.config, job.num_problems, job.per_shard,
