@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import jax
 
-PHYSICS = ("auto", "mjx", "c")
+BACKENDS = ("mjx", "c")  # the resolved backends (what the world runner steps with)
+PHYSICS = ("auto",) + BACKENDS  # what a config or a flag may name
 ACCELERATORS = ("gpu", "tpu")  # JAX backends on which "auto" picks MJX
 
 
@@ -19,6 +20,13 @@ def check_physics(name, what: str = "physics") -> str:
     """`name` if it is one of PHYSICS, else a ValueError naming `what` and the choices."""
     if name not in PHYSICS:
         raise ValueError(f"{what} must be one of {', '.join(PHYSICS)}; got {name!r}")
+    return name
+
+
+def check_backend(name) -> str:
+    """`name` if it is one of BACKENDS (a resolved backend), else a ValueError."""
+    if name not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {name!r}")
     return name
 
 

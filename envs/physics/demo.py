@@ -14,7 +14,7 @@ import argparse
 import numpy as np
 from tqdm import tqdm
 
-from envs.robot import kinematics
+from envs.world import kinematics
 from envs.world.problems import footprint_inside_table, generate_problem, objects_overlap
 from envs.world.render import save_strip
 from envs.world.scene import build_scene

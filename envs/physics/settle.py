@@ -23,7 +23,7 @@ scenes of one layout (object count) are rows of one World; chunks of `check_ever
 are run, and after each chunk (from `min_steps` on) a candidate ends once every object is
 at rest (or fallen), else at `max_steps`; each candidate ends on its own, so its verdict
 does not depend on its batch. MJX ("mjx"): one jitted program, rows vmapped in a
-lax.while_loop, the scenes' canonical models (envs.physics.mjx_stack) stacked as an
+lax.while_loop, the scenes' canonical models (envs.sim.mjx_stack) stacked as an
 argument, so every scene of a layout shares it. C MuJoCo ("c"): the same schedule row by
 row with `mujoco.mj_step` (`threads` in parallel; far faster than MJX on a CPU for small
 batches). "auto": MJX on a GPU or TPU, else C. Both use the same model and agree closely.
@@ -55,11 +55,13 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from envs.robot import kinematics
+from envs.world import kinematics
 from envs.world import panda
 from envs.physics import world as world_lib
+from envs.sim.cache import CACHE
+from envs.sim.runner import RunSpec
 from envs.physics.backend import check_physics, resolve_physics
-from envs.physics.precision import float32_matmuls
+from envs.sim.precision import float32_matmuls
 from envs.world.problems import ProblemConfig
 from envs.world.scene import object_qpos, table_top_as_plane
 
@@ -91,9 +93,9 @@ class SettleConfig:
     merge_mesh_pairs: bool = False  # MJX: one collision call per geom-type pair, not per mesh pair
     timestep: float = 0.0  # physics step of the settle model (s; 0: the scene's)
 
-    def run_spec(self) -> world_lib.RunSpec:
+    def run_spec(self) -> RunSpec:
         """The world runner's schedule of this config."""
-        return world_lib.RunSpec(
+        return RunSpec(
             max_steps=self.max_steps, check_every=self.check_every, min_steps=self.min_steps,
             stop_at_rest=True, rest_lin_vel=self.rest_lin_vel, rest_ang_vel=self.rest_ang_vel,
             fast_compile=self.fast_compile)
@@ -220,8 +222,8 @@ def _build_engine(scene, cull_margin: float, timestep: float = 0.0) -> _Engine:
 def _engine(scene, config: SettleConfig) -> _Engine:
     """The cached engine of `scene` (built on first use, dropped with the scene)."""
     margin, dt = float(config.arm_cull_margin), float(config.timestep)
-    return world_lib.cached(scene, "settle", (margin, dt),
-                            lambda: _build_engine(scene, margin, dt))
+    return CACHE.get_or_build("settle", (margin, dt), lambda: _build_engine(scene, margin, dt),
+                              (scene,))
 
 
 def _at_rest(qvel, dof_adr, config: SettleConfig) -> np.ndarray:

@@ -3,7 +3,7 @@
 A `World` is S physics models of one layout (the same bodies, joints and geoms: in this
 project, the same object count) with per-scene metadata arrays (object qpos and dof
 addresses). For MJX it holds the models' canonical forms stacked and padded
-(envs.physics.mjx_stack), for C MuJoCo the MjModels. `Rows` are R simulations (scene x
+(envs.sim.mjx_stack), for C MuJoCo the MjModels. `Rows` are R simulations (scene x
 candidate): each names its scene, start state, control schedule and what to watch.
 `run(world, rows, spec, backend)` steps every row with one semantics on both backends:
 
@@ -23,18 +23,15 @@ when every row has ended, so a row's result does not depend on its batch. C MuJo
 same schedule row by row with `mujoco.mj_step` (threads optional: MuJoCo releases the
 GIL while it steps); it is the oracle the MJX tests compare against, and the CPU path.
 
-`cached` (envs.physics.cache) is the one cache of what is built per scene or model
-(settle and executor engines, canonical MJX models); `cached_world` keeps Worlds.
+The MJX runner itself is envs.sim.runner (pure `init` and `step_chunk` over a pytree
+State); this module is its driver (padding, jit, the loop over chunks) and the C backend.
+`cached_world` keeps Worlds in the simulator's one cache (envs.sim.cache.CACHE).
 """
 
 from __future__ import annotations
 
-import math
-import weakref
-from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -42,33 +39,14 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from envs.physics.batching import bucket_size, padded_rows
-from envs.physics.cache import cached, cached_count  # noqa: F401  (the runner's cache)
-from envs.physics.mjx_stack import cached_canonical_model, stack_models
-from envs.physics.precision import float32_matmuls
-from envs.physics.programs import compiled_program, contact
-
-BACKENDS = ("mjx", "c")
-
-@struct.dataclass
-class World:
-    """S scenes of one layout as one pytree.
-
-    Attributes:
-      mjx_models: mjx.Model with leading axis S_pad >= S (canonical models, the last one
-        repeated as padding), or None for the C backend.
-      qpos_adr: int32[S, n] object free-joint qpos starts per scene.
-      dof_adr: int32[S, n] object free-joint dof starts per scene.
-      models: the S mujoco.MjModels (static).
-      gather: MJX rows gather their scene's model (False: one scene, its model broadcast).
-    """
-
-    mjx_models: Any
-    qpos_adr: jnp.ndarray
-    dof_adr: jnp.ndarray
-    models: tuple = struct.field(pytree_node=False)
-    gather: bool = struct.field(pytree_node=False, default=True)
-
+from envs.physics.backend import BACKENDS, check_backend
+from envs.sim import patches, runner
+from envs.sim.batching import bucket_size, padded_rows
+from envs.sim.cache import CACHE
+from envs.sim.mjx_stack import cached_canonical_model, stack_models
+from envs.sim.precision import float32_matmuls
+from envs.sim.programs import compiled_program
+from envs.sim.runner import Rows, RunSpec, World
 
 def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str,
                size: int | None = None, max_geom_pairs: int = -1,
@@ -83,17 +61,16 @@ def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str
         (so any mix of up to `size` scenes shares one compiled program); None: a single
         scene's model is broadcast over the rows.
       max_geom_pairs: MJX: narrowphase for only this many closest geom pairs per pair
-        type (envs.physics.mjx_stack.canonical_model; -1: all).
+        type (envs.sim.mjx_stack.canonical_model; -1: all).
       merge_mesh_pairs: MJX: one collision call per geom-type pair, not per mesh pair
-        (envs.physics.mjx_merge).
+        (envs.sim.mesh_merge).
     Raises:
       ValueError: no models, an unknown backend, or models of several layouts.
     """
     models = tuple(models)
     if not models:
         raise ValueError("a World needs at least one model")
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    check_backend(backend)
     sizes = {(m.nq, m.nv, m.nu, m.ngeom, m.nbody) for m in models}
     counts = {len(np.atleast_1d(a)) for a in qpos_adr}
     if len(sizes) > 1 or len(counts) > 1:
@@ -101,6 +78,7 @@ def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str
                          f"{len(sizes)} model sizes and object counts {sorted(counts)}")
     stacked, slots = None, len(models)
     if backend == "mjx":  # the scene axis is padded too, so varying S compiles few programs
+        patches.install()
         slots = max(bucket_size(len(models)), size or 0)
         stacked = stack_models([cached_canonical_model(m, max_geom_pairs, merge_mesh_pairs)
                                 for m in models], size=slots)
@@ -111,50 +89,14 @@ def make_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str
                  gather=len(models) > 1 or size is not None)
 
 
-MAX_WORLDS = 8  # Worlds kept by `cached_world` (least recently used dropped first)
-_WORLDS: OrderedDict = OrderedDict()
-
-
 def cached_world(models: Sequence[mujoco.MjModel], qpos_adr, dof_adr, backend: str,
                  max_geom_pairs: int = -1, merge_mesh_pairs: bool = False) -> World:
     """`make_world(...)`, kept for the same models (by identity) and settings while they
-    live (at most MAX_WORLDS), so repeated calls on the same scenes stack models once."""
-    key = (tuple(id(m) for m in models), backend, int(max_geom_pairs), bool(merge_mesh_pairs))
-    if key in _WORLDS:
-        _WORLDS.move_to_end(key)
-        return _WORLDS[key]
-    world = make_world(models, qpos_adr, dof_adr, backend, max_geom_pairs=max_geom_pairs,
-                       merge_mesh_pairs=merge_mesh_pairs)
-    _WORLDS[key] = world
-    for m in models:
-        weakref.finalize(m, _WORLDS.pop, key, None)
-    while len(_WORLDS) > MAX_WORLDS:
-        _WORLDS.popitem(last=False)
-    return world
-
-
-@struct.dataclass
-class Rows:
-    """R simulations of a World's scenes.
-
-    Attributes:
-      scene: int32[R] scene of each row.
-      qpos: f[R, nq] start states (qvel starts at zero).
-      ctrl: f[R, T, nu] actuator targets per step (step t uses ctrl[:, min(t, T - 1)]).
-      fallen_z: f[R] an object whose qpos z is below this counts as at rest (m).
-      depth_a, depth_b: bool[R, ngeom] the geom masks whose contacts' depth is measured.
-      body: int32[R] body whose position is recorded (spec.record).
-      site: int32[R] site whose position is recorded (spec.record).
-    """
-
-    scene: jnp.ndarray
-    qpos: jnp.ndarray
-    ctrl: jnp.ndarray
-    fallen_z: jnp.ndarray
-    depth_a: jnp.ndarray
-    depth_b: jnp.ndarray
-    body: jnp.ndarray
-    site: jnp.ndarray
+    live (kind "world" of envs.sim.cache.CACHE), so repeated calls stack models once."""
+    key = (backend, int(max_geom_pairs), bool(merge_mesh_pairs))
+    return CACHE.get_or_build("world", key, lambda: make_world(
+        models, qpos_adr, dof_adr, backend, max_geom_pairs=max_geom_pairs,
+        merge_mesh_pairs=merge_mesh_pairs), tuple(models))
 
 
 def make_rows(scene, qpos, ctrl, depth_a, depth_b=None, fallen_z=None, body=None,
@@ -171,25 +113,6 @@ def make_rows(scene, qpos, ctrl, depth_a, depth_b=None, fallen_z=None, body=None
     return Rows(scene=np.asarray(scene, np.int32), qpos=qpos, ctrl=ctrl,
                 fallen_z=full(fallen_z, -np.inf, np.float64), depth_a=depth_a,
                 depth_b=depth_b, body=full(body, 0, np.int32), site=full(site, 0, np.int32))
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """How rows are stepped (hashable: part of the compiled program's key)."""
-
-    max_steps: int  # step limit per row
-    check_every: int = 25  # steps per chunk between end checks
-    min_steps: int = 0  # no rest check before this many steps
-    stop_at_rest: bool = True  # a row ends once its objects are at rest
-    rest_lin_vel: float = 0.01  # an object is at rest below this speed (m/s)
-    rest_ang_vel: float = 0.2  # ... and below this angular speed (rad/s)
-    record: bool = False  # record depth, body and site positions per step
-    fast_compile: bool = False  # MJX: low XLA optimisation (faster compile, slower steps)
-
-    def chunks(self) -> tuple[int, int]:
-        """(chunks before the first rest check, most chunks)."""
-        return (math.ceil(self.min_steps / self.check_every),
-                math.ceil(self.max_steps / self.check_every))
 
 
 @struct.dataclass
@@ -237,6 +160,9 @@ def run(world: World, rows: Rows, spec: RunSpec, backend: str, threads: int = 1,
         min_rows: int = 1) -> Outcome:
     """Steps every row of `rows` in its scene of `world` (module docstring).
 
+    The driver of the MJX runner: one jitted program runs `runner.step_chunk` while
+    `runner.running` from `runner.init`.
+
     Args:
       world, rows, spec: what to simulate and how.
       backend: "mjx" (one jitted, vmapped program) or "c" (C MuJoCo row by row).
@@ -250,9 +176,8 @@ def run(world: World, rows: Rows, spec: RunSpec, backend: str, threads: int = 1,
         if world.mjx_models is None:
             raise ValueError("this World was made for the C backend (make_world(backend='c'))")
         return _run_mjx(world, rows, spec, min_rows)
-    if backend == "c":
-        return _run_c(world, rows, spec, threads)
-    raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    check_backend(backend)
+    return _run_c(world, rows, spec, threads)
 
 
 # ---- C MuJoCo ------------------------------------------------------------------------
@@ -352,101 +277,14 @@ def _program(spec: RunSpec, single: bool):
     """The traced program f(stacked models, qpos_adr, dof_adr, rows) -> outputs of one spec
     (single: one scene, its model broadcast over the rows instead of gathered per row).
     The MjModels are not arguments, so every scene of a layout shares the program."""
-    from envs.physics.mjx_import import mjx
-
-    min_chunks, max_chunks = spec.chunks()
-    length = spec.max_steps if spec.record else 0
-    # Rows are frozen step by step only where needed (records, or a last partial chunk);
-    # else once per chunk, which saves a select of the whole state per step.
-    per_step = spec.record or spec.max_steps % spec.check_every != 0
-
-    def select(keep, new, old):
-        """Per row: `new` where keep[row], else `old` (pytrees with a leading row axis)."""
-        return jax.tree_util.tree_map(
-            lambda x, y: jnp.where(keep.reshape((-1,) + (1,) * (x.ndim - 1)), x, y), new, old)
-
-    def depth_of(d, a, b):
-        c = contact(d)
-        g0, g1 = c.geom[:, 0], c.geom[:, 1]
-        hit = (a[g0] & b[g1]) | (a[g1] & b[g0])
-        return jnp.maximum(jnp.max(jnp.where(hit, -c.dist, 0.0), initial=0.0), 0.0)
-
-    def at_rest(d, qpos_adr, dof_adr, fallen_z):
-        lin = jnp.linalg.norm(d.qvel[dof_adr[:, None] + jnp.arange(3)], axis=-1)
-        ang = jnp.linalg.norm(d.qvel[dof_adr[:, None] + 3 + jnp.arange(3)], axis=-1)
-        still = (lin < spec.rest_lin_vel) & (ang < spec.rest_ang_vel)
-        return jnp.all(still | (d.qpos[qpos_adr + 2] < fallen_z))
-
-    def finite(d):
-        return jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
 
     @float32_matmuls
     def program(models, scene_qpos_adr, scene_dof_adr, rows: Rows):
-        if single:
-            m, axis = jax.tree_util.tree_map(lambda x: x[0], models), None
-        else:
-            m, axis = jax.tree_util.tree_map(lambda x: x[rows.scene], models), 0
-        qpos_adr, dof_adr = scene_qpos_adr[rows.scene], scene_dof_adr[rows.scene]
-        count = rows.qpos.shape[0]
-        horizon = rows.ctrl.shape[1]
-        d = jax.vmap(lambda m, q, u: mjx.make_data(m).replace(qpos=q, ctrl=u),
-                     in_axes=(axis, 0, 0))(m, rows.qpos, rows.ctrl[:, 0])
-        step_rows = jax.vmap(lambda m, d, u, a, b: (lambda n: (n, depth_of(n, a, b)))(
-            mjx.step(m, d.replace(ctrl=u))), in_axes=(axis, 0, 0, 0, 0))
-        nan = jnp.full((count, length), jnp.nan, rows.qpos.dtype)
-        record0 = (nan, jnp.full((count, length, 3), jnp.nan, rows.qpos.dtype),
-                   jnp.full((count, length, 3), jnp.nan, rows.qpos.dtype))
-        zeros = jnp.zeros(count, rows.qpos.dtype)
-
-        def body(carry):
-            d, done, steps, start_depth, record, k = carry
-
-            def one_step(i, inner):
-                d, done, start_depth, record = inner
-                t = k * spec.check_every + i
-                live = ~done & (t < spec.max_steps)
-                u = jax.lax.dynamic_index_in_dim(rows.ctrl, jnp.minimum(t, horizon - 1), 1,
-                                                 keepdims=False)
-                new, depth = step_rows(m, d, u, rows.depth_a, rows.depth_b)
-                start_depth = jnp.where(t == 0, depth, start_depth)
-                if not per_step:  # rows that ended are restored after the chunk
-                    return new, done, start_depth, record
-                bad = live & ~jax.vmap(lambda n: jnp.all(jnp.isfinite(n.qpos)))(new)
-                if spec.record:
-                    ok = live & ~bad
-                    body_pos = jax.vmap(lambda n, i: n.xpos[i])(new, rows.body)
-                    site_pos = jax.vmap(lambda n, i: n.site_xpos[i])(new, rows.site)
-                    rd, rb, rs = record
-                    put = lambda buf, x, okk: jax.lax.dynamic_update_index_in_dim(  # noqa: E731
-                        buf, jnp.where(okk, x, jax.lax.dynamic_index_in_dim(
-                            buf, t, 1, keepdims=False)), t, 1)
-                    record = (put(rd, depth, ok), put(rb, body_pos, ok[:, None]),
-                              put(rs, site_pos, ok[:, None]))
-                return select(live, new, d), done | bad, start_depth, record
-
-            running = ~done
-            before = d
-            d, done, start_depth, record = jax.lax.fori_loop(
-                0, spec.check_every, one_step, (d, done, start_depth, record))
-            if not per_step:
-                d = select(running, d, before)
-            k = k + 1
-            steps = jnp.where(running, jnp.minimum(k * spec.check_every, spec.max_steps),
-                              steps)
-            end = ~jax.vmap(finite)(d)
-            if spec.stop_at_rest:
-                rest = jax.vmap(at_rest)(d, qpos_adr, dof_adr, rows.fallen_z)
-                end = end | ((k >= min_chunks) & rest)
-            return d, done | end, steps, start_depth, record, k
-
-        def cond(carry):
-            done, k = carry[1], carry[-1]
-            return (k < max_chunks) & ~jnp.all(done)
-
-        done0 = jnp.zeros(count, bool)
-        carry = (d, done0, jnp.zeros(count, jnp.int32), zeros, record0, jnp.int32(0))
-        d, _, steps, start_depth, record, _ = jax.lax.while_loop(cond, body, carry)
-        return (d.qpos, d.qvel, steps, start_depth) + record
+        world = World(mjx_models=models, qpos_adr=scene_qpos_adr, dof_adr=scene_dof_adr,
+                      models=(), gather=not single)
+        state = jax.lax.while_loop(runner.running, runner.step_chunk,
+                                   runner.init(world, rows, spec))
+        return (state.data.qpos, state.data.qvel, state.steps, state.start_depth) + state.record
 
     return program
 

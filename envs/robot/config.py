@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from envs.robot import kinematics
+from envs.world import kinematics
 
 (OK, UNREACHABLE, TOO_WIDE, GRASP_SLIPPED, DROPPED_EARLY, ARM_COLLIDED, NAN,
  PATH_BLOCKED) = range(8)

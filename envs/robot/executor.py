@@ -39,7 +39,7 @@ import numpy as np
 
 # The executor's public names (and `_engine`, `_run_c`, used by envs.robot.video and
 # the tests) stay importable from here.
-from envs.physics.batching import bucket_size
+from envs.sim.batching import bucket_size
 from envs.robot.config import (  # noqa: F401
     ARM_COLLIDED, BACKENDS, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PATH_BLOCKED, PHASES,
     REASON_NAMES, TOO_WIDE, UNREACHABLE, ExecutorConfig)

@@ -3,7 +3,7 @@
 The key TCP poses (pre-grasp, grasp, lift, above the place, place, retreat) are joined by
 vertical descents and lifts and a transfer above the objects near it (`_transfer_heights`)
 along an arc about the base, linear in radius, azimuth and height; the path is solved by
-warm-started top-down IK (envs.robot.kinematics.ik_top_down, a lax.scan), vmapped over the
+warm-started top-down IK (envs.world.kinematics.ik_top_down, a lax.scan), vmapped over the
 placements and the two hand yaws (`_plan_candidates_jit`), and checked statically against
 the table and the other objects (`StaticCheck`). `control_schedule` interpolates the
 arm's position targets between the IK solutions with a cosine time profile, plus a
@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs.robot import kinematics
+from envs.world import kinematics
 from envs.world import panda
 from envs.robot.config import PHASES, ExecutorConfig
 from envs.robot.sim import _arm_hits, _Engine, _other_geoms

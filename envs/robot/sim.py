@@ -42,7 +42,9 @@ import mujoco
 import numpy as np
 
 from envs.physics import world as world_lib
-from envs.physics.batching import bucket_size
+from envs.sim.cache import CACHE
+from envs.sim.runner import Rows, RunSpec, World
+from envs.sim.batching import bucket_size
 from envs.world import panda
 from envs.robot.config import (ARM_COLLIDED, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PHASES,
                                   ExecutorConfig)
@@ -147,11 +149,11 @@ def colliding_geom_object(scene, model: mujoco.MjModel) -> np.ndarray:
 
 
 def _engine(scene, config: ExecutorConfig) -> _Engine:
-    key = (id(scene), config.finger_friction, config.finger_torsion, config.phase_seconds,
+    key = (config.finger_friction, config.finger_torsion, config.phase_seconds,
            config.arm_joint_damping, config.impratio, config.elliptic_cones,
            config.finger_solimp, config.finger_solref, config.path_clearance,
            config.finger_armature)
-    return world_lib.cached(scene, "executor", key, lambda: _build_engine(scene, config))
+    return CACHE.get_or_build("executor", key, lambda: _build_engine(scene, config), (scene,))
 
 
 def _other_geoms(engine: _Engine, obj: int) -> np.ndarray:
@@ -171,13 +173,13 @@ def _arm_hits(arm, other, geom):
     return (arm[g0] & other[g1]) | (arm[g1] & other[g0])
 
 
-def _spec(steps: int, config: ExecutorConfig) -> world_lib.RunSpec:
+def _spec(steps: int, config: ExecutorConfig) -> RunSpec:
     """The world runner's schedule of an execution: every step recorded, no early end."""
-    return world_lib.RunSpec(max_steps=steps, check_every=min(100, steps), stop_at_rest=False,
+    return RunSpec(max_steps=steps, check_every=min(100, steps), stop_at_rest=False,
                              record=True, fast_compile=config.fast_compile)
 
 
-def _rows(engines, unique, qpos0, ctrls, objs) -> world_lib.Rows:
+def _rows(engines, unique, qpos0, ctrls, objs) -> Rows:
     """Rows of B executions: engines[b] (one of `unique`), start qpos0 f[B,nq], schedules
     ctrls (B arrays f[T,9]), moved objects objs int[B]."""
     first = unique[0]
@@ -192,7 +194,7 @@ def _rows(engines, unique, qpos0, ctrls, objs) -> world_lib.Rows:
         site=[e.tcp_site for e in engines])
 
 
-def _world(unique, backend: str, rows: int = 1) -> world_lib.World:
+def _world(unique, backend: str, rows: int = 1) -> World:
     """The World of the executor models `unique` (MJX: stacked to a bucket of `rows`, so
     any mix of scenes shares one compiled program)."""
     return world_lib.make_world([e.model for e in unique], [e.obj_qpos_adr for e in unique],

@@ -32,7 +32,6 @@ widens the view sideways (the vertical field of view is the camera's fovy).
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 from typing import Callable
 
@@ -41,8 +40,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs.physics.mjx_import import mjx
-from envs.physics.precision import float32_matmuls
+from envs.sim.cache import CACHE
+from envs.sim.mjx_import import mjx
+from envs.sim.precision import float32_matmuls
 from envs.world.scene import PART_GEOM_GROUP, ROBOT_GEOM_GROUP, Scene
 from nerp_jax.types import Observation
 
@@ -107,18 +107,8 @@ def make_observer(scene: Scene, config: CameraConfig = CameraConfig(),
         raise ValueError(f"make_observer needs a Scene, got {type(scene).__name__}")
     _validate(config)
     max_objects = scene.num_objects if max_objects is None else int(max_objects)
-    key = (id(scene), config, max_objects)
-    hit = _OBSERVERS.get(key)
-    if hit is not None and hit[0]() is scene:
-        return hit[1]
-    fn = _build_observer(scene, config, max_objects)
-    if len(_OBSERVERS) >= 16:
-        _OBSERVERS.pop(next(iter(_OBSERVERS)))
-    _OBSERVERS[key] = (weakref.ref(scene), fn)
-    return fn
-
-
-_OBSERVERS: dict = {}  # (id(scene), config, max_objects) -> (weakref(scene), fn)
+    return CACHE.get_or_build("observer", (config, max_objects),
+                              lambda: _build_observer(scene, config, max_objects), (scene,))
 
 
 def _build_observer(scene: Scene, config: CameraConfig, max_objects: int) -> Callable:
@@ -307,10 +297,6 @@ def observe_c(scene: Scene, positions, rng: np.random.Generator,
     return (obs, counts) if return_counts else obs
 
 
-_C_RAYS: dict = {}  # (id(scene), config) -> (weakref(scene), setup tuple)
-_C_RAYS_SIZE = 128  # scenes kept (about 0.5 MB each): a closed-loop chunk's scenes all fit
-
-
 def sphere_pixels(config: CameraConfig, fovy_deg: float, origin, rotation, centres,
                   radii) -> np.ndarray:
     """bool[H*W] (row-major, as `pixel_rays`): pixels whose ray may hit a geom inside one
@@ -338,11 +324,14 @@ def sphere_pixels(config: CameraConfig, fovy_deg: float, origin, rotation, centr
 
 
 def _c_ray_setup(scene: Scene, config: CameraConfig):
-    """MjData, camera id, camera-frame rays, geom groups and geom -> slot map (cached)."""
-    key = (id(scene), config)
-    hit = _C_RAYS.get(key)
-    if hit is not None and hit[0]() is scene:
-        return hit[1]
+    """MjData, camera id, camera-frame rays, geom groups and geom -> slot map (cached in
+    envs.sim.cache.CACHE while the scene lives)."""
+    return CACHE.get_or_build("c_rays", config, lambda: _build_c_ray_setup(scene, config),
+                              (scene,))
+
+
+def _build_c_ray_setup(scene: Scene, config: CameraConfig):
+    """The setup of `_c_ray_setup` (no cache)."""
     model = scene.mj_model
     cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, config.camera_name)
     if cam < 0:
@@ -353,7 +342,4 @@ def _c_ray_setup(scene: Scene, config: CameraConfig):
     geom_slot[scene.obj_geom_ids] = np.arange(scene.num_objects)
     setup = (model, mujoco.MjData(model), cam,
              pixel_rays(config, model.cam_fovy[cam]).astype(np.float64), groups, geom_slot)
-    if len(_C_RAYS) >= _C_RAYS_SIZE:
-        _C_RAYS.pop(next(iter(_C_RAYS)))
-    _C_RAYS[key] = (weakref.ref(scene), setup)
     return setup

@@ -5,8 +5,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from envs.robot import kinematics
-from envs.physics import mjx_stack, settle
+from envs.world import kinematics
+from envs.physics import settle
+from envs.sim import mjx_stack
+from envs.sim.cache import CACHE
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene, object_qpos
 
@@ -97,7 +99,7 @@ def other_scene():
 
 def test_settle_scenes_matches_one_scene_at_a_time(scene, other_scene, candidates, c_result):
     config = settle.SettleConfig(backend="c")
-    held = mjx_stack.cached_models()
+    held = CACHE.size("canonical")
     start = other_scene.problem.start_pos
     other = np.repeat(start[None], 2, axis=0)
     other[1, 1] += [0.0, 0.0, 0.02]  # a short drop of object 1
@@ -106,7 +108,7 @@ def test_settle_scenes_matches_one_scene_at_a_time(scene, other_scene, candidate
     for got, ref in ((results[0], c_result), (results[1], alone)):
         np.testing.assert_array_equal(np.asarray(got.reason), np.asarray(ref.reason))
         np.testing.assert_allclose(np.asarray(got.positions), np.asarray(ref.positions))
-    assert mjx_stack.cached_models() == held  # the C backend builds no MJX model
+    assert CACHE.size("canonical") == held  # the C backend builds no MJX model
     with pytest.raises(ValueError, match="S >= 1 scenes"):
         settle.settle_scenes([scene, other_scene], [candidates], config)
 
@@ -249,7 +251,7 @@ def test_mjx_and_c_verdicts_agree_at_full_size():
 @pytest.mark.timeout(1800)
 @pytest.mark.parametrize("max_geom_pairs", [-1, 2])
 def test_merged_mesh_pairs_agree_with_c(scene, candidates, c_result, max_geom_pairs):
-    """MJX with one collision call per geom-type pair (envs.physics.mjx_merge), with and
+    """MJX with one collision call per geom-type pair (envs.sim.mesh_merge), with and
     without MJX's pair culling, gives C's verdicts and positions."""
     config = settle.SettleConfig(backend="mjx", fast_compile=True, merge_mesh_pairs=True,
                                  max_geom_pairs=max_geom_pairs)

@@ -146,8 +146,8 @@ def test_mjx_agrees_with_c_row_by_row(model, rows):
 
 def test_max_geom_pairs_limits_the_narrowphase(model):
     """The canonical model's `max_geom_pairs` keeps MJX's pair culling (looked up by name)."""
-    from envs.physics import mjx_stack
-    from envs.physics.mjx_import import mjx
+    from envs.sim import mjx_stack
+    from envs.sim.mjx_import import mjx
 
     full = mjx.make_data(mjx_stack.canonical_model(model))
     culled = mjx.make_data(mjx_stack.canonical_model(model, max_geom_pairs=1))
@@ -183,8 +183,9 @@ def test_merged_mesh_pairs_form_one_group_per_type_pair():
     one per geom-type pair with the same pairs and contacts; max_geom_pairs then culls."""
     from mujoco.mjx._src import collision_driver
 
-    from envs.physics import mjx_stack, settle
-    from envs.physics.mjx_import import mjx
+    from envs.physics import settle
+    from envs.sim import mjx_stack
+    from envs.sim.mjx_import import mjx
     from envs.world.problems import generate_problem
     from envs.world.scene import build_scene
 

@@ -4,10 +4,11 @@
 import numpy as np
 import pytest
 
-from envs.robot import executor, sim as executor_sim, kinematics
-from envs.physics.programs import signature
+from envs.robot import executor, sim as executor_sim
+from envs.world import kinematics
+from envs.sim.programs import signature
 from envs.physics import world as world_lib
-from envs.physics.mjx_stack import cached_canonical_model
+from envs.sim.mjx_stack import cached_canonical_model
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene
 

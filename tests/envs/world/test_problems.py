@@ -223,7 +223,7 @@ def test_every_placement_is_top_down_reachable(problems):
     import jax
     import jax.numpy as jnp
 
-    from envs.robot.kinematics import reachable_top_down
+    from envs.world.kinematics import reachable_top_down
 
     targets, yaws = [], []
     for p in problems:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from envs.physics.programs import contact
+from envs.sim.programs import contact
 from envs.world.panda import HOME_QPOS, JOINT_NAMES
 from envs.world.problems import generate_problem, placed_footprint
 from envs.world.scene import (CAMERA_ASPECT, ROBOT_GEOM_GROUP, build_scene, object_positions, object_qpos,

@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.physics import programs as mjx_programs
-from envs.physics.programs import cached_programs, compiled_program, signature
+from envs.sim.cache import CACHE, CAPACITY, Cache
+from envs.sim.programs import compiled_program, signature
 from nerp_jax import compile_cache
 
 
@@ -21,7 +21,7 @@ def test_programs_are_shared_by_argument_signature():
         calls.append(1)  # traced once per compile
         return scale * x + 1.0
 
-    before = cached_programs()
+    before = CACHE.size("program")
     first = compiled_program("affine-test", affine, (jnp.arange(3.0), jnp.float32(2.0)), False)
     again = compiled_program("affine-test", affine, (jnp.ones(3), jnp.float32(5.0)), False)
     assert again is first and len(calls) == 1  # same shapes and dtypes: the same program
@@ -29,23 +29,22 @@ def test_programs_are_shared_by_argument_signature():
     other = compiled_program("affine-test", affine, (jnp.arange(4.0), jnp.float32(2.0)), True)
     assert other is not first and len(calls) == 2
     np.testing.assert_allclose(other(jnp.arange(4.0), jnp.float32(2.0)), [1.0, 3.0, 5.0, 7.0])
-    assert cached_programs() == min(before + 2, mjx_programs.MAX_PROGRAMS)
+    assert CACHE.size("program") == min(before + 2, CAPACITY["program"])
     assert signature(jnp.ones(3)) != signature(jnp.ones(4))
     assert signature({"a": jnp.ones(3)}) != signature({"b": jnp.ones(3)})
 
 
 def test_cache_drops_least_recently_used(monkeypatch):
-    monkeypatch.setattr(mjx_programs, "_PROGRAMS", type(mjx_programs._PROGRAMS)())
-    monkeypatch.setattr(mjx_programs, "MAX_PROGRAMS", 2)
+    monkeypatch.setitem(CACHE.capacity, "program", 2)
     fns = [compiled_program(f"p{k}", lambda x: x + k, (jnp.ones(2),), True) for k in range(3)]
-    assert cached_programs() == 2
+    assert CACHE.size("program") == 2
     assert compiled_program("p2", None, (jnp.ones(2),), True) is fns[2]  # still cached
     np.testing.assert_allclose(fns[0](jnp.ones(2)), [1.0, 1.0])
 
 
 _CACHE_PROBE = """
 import sys, jax, jax.numpy as jnp
-from envs.physics.programs import compiled_program
+from envs.sim.programs import compiled_program
 from nerp_jax.compile_cache import enable_compilation_cache
 events = []
 jax.monitoring.register_event_listener(lambda name, **kw: events.append(name))

@@ -7,14 +7,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.robot import kinematics
+from envs.world import kinematics
 from envs.physics import settle
 from envs.world.camera import CameraConfig, make_observer
 from envs.robot.config import ExecutorConfig
 from envs.physics import world as world_lib
 from envs.robot import sim as executor_sim
 from envs.robot.sim import _engine as executor_engine
-from envs.physics.precision import float32_matmuls
+from envs.sim import patches
+from envs.sim.precision import float32_matmuls
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene
 from tests.jaxprs import dot_generals
@@ -35,8 +36,8 @@ def _assert_all_highest(precisions):
 def _assert_lowered_highest(lowered):
     lines = [l for l in lowered.as_text().splitlines() if "stablehlo.dot_general" in l]
     assert lines, "no matmul lowered"
-    # MJX asks for HIGH in its convex collisions (reduced precision on GPUs); envs.physics.precision
-    # raises those to HIGHEST too, so every lowered matmul must be HIGHEST
+    # MJX asks for HIGH in its convex collisions (reduced precision on GPUs); the patch of
+    # envs.sim.patches raises those to HIGHEST too, so every lowered matmul must be HIGHEST
     bad = [l for l in lines if not re.search(r"precision = \[HIGHEST, HIGHEST\]", l)]
     assert not bad, bad[:3]
 
@@ -56,6 +57,7 @@ def test_decorator_sets_precision_and_keeps_values():
 def test_mjx_convex_collision_dots_are_raised_to_highest():
     from mujoco.mjx._src import collision_convex
 
+    patches.install()
     a = jnp.ones((4, 3))
     high = lambda x: collision_convex.jp.dot(x, x.T, precision=jax.lax.Precision.HIGH)  # noqa: E731
     _assert_all_highest(_dot_precisions(jax.make_jaxpr(high)(a)))

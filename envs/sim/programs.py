@@ -1,22 +1,19 @@
 """Compiling and caching the simulator's MJX programs (settle and executor rollouts).
 
-The programs take their (canonical, envs.physics.mjx_stack) MJX model as an argument, so one
+The programs take their (canonical, envs.sim.mjx_stack) MJX model as an argument, so one
 compiled program serves every scene of a layout: the cache key is the structure and
 shapes of the arguments, not the scene.
 """
 
-from collections import OrderedDict
-
 import jax
 import numpy as np
+
+from envs.sim.cache import CACHE
 
 
 # Low XLA optimisation: compiles about 4x faster, steps slower.
 FAST_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0,
                         "xla_llvm_disable_expensive_passes": True}
-MAX_PROGRAMS = 16  # compiled programs kept (least recently used dropped first)
-
-_PROGRAMS: OrderedDict = OrderedDict()
 
 
 def contact(data):
@@ -32,20 +29,9 @@ def signature(*args):
 
 
 def compiled_program(name: str, fn, args, fast_compile: bool, options=()):
-    """`jax.jit(fn)` compiled for `args` (arrays or ShapeDtypeStructs), cached by name,
-    argument signature, `options` (hashable settings `fn` closes over) and fast_compile."""
+    """`jax.jit(fn)` compiled for `args` (arrays or ShapeDtypeStructs), cached (kind
+    "program" of envs.sim.cache.CACHE) by name, argument signature, `options` (hashable
+    settings `fn` closes over) and fast_compile."""
     key = (name, signature(*args), tuple(options), fast_compile)
-    if key in _PROGRAMS:
-        _PROGRAMS.move_to_end(key)
-        return _PROGRAMS[key]
-    lowered = jax.jit(fn).lower(*args)
-    compiled = lowered.compile(FAST_COMPILE_OPTIONS if fast_compile else None)
-    _PROGRAMS[key] = compiled
-    while len(_PROGRAMS) > MAX_PROGRAMS:
-        _PROGRAMS.popitem(last=False)
-    return compiled
-
-
-def cached_programs() -> int:
-    """Number of compiled programs held."""
-    return len(_PROGRAMS)
+    return CACHE.get_or_build("program", key, lambda: jax.jit(fn).lower(*args).compile(
+        FAST_COMPILE_OPTIONS if fast_compile else None))

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from envs.physics.batching import bucket_size, padded_rows
+from envs.sim.batching import bucket_size, padded_rows
 
 
 def test_bucket_sizes_are_powers_of_two_covering_the_batch():

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.world.panda import ARM_JOINT_RANGES, HOME_QPOS, TCP_OFFSET
-from envs.physics.precision import float32_matmuls
+from envs.sim.precision import float32_matmuls
 
 # Modified DH rows (a_{i-1}, d_i, alpha_{i-1}) for joints 1..7 (m, m, rad).
 DH_PARAMS = np.array(

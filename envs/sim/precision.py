@@ -10,8 +10,10 @@ runs its matmuls at full float32 precision; the CPU computes them that way anywa
 MJX's convex-mesh collision (its separating-axis test) asks for `Precision.HIGH` in its
 own dots, which a context default does not override, and which the GPU runs at reduced
 precision: on an H100 a box resting on the table then reported a contact 13 cm deep and
-was thrown off its spot (the CPU gave no contact). Importing this module therefore gives
-MJX's convex collision module a jax.numpy whose `dot` always runs at HIGHEST precision.
+was thrown off its spot (the CPU gave no contact). `install_highest_dots` (one of the
+patches of envs.sim.patches, installed by `envs.sim.patches.install()`, never on import)
+therefore gives MJX's convex collision module a jax.numpy whose `dot` always runs at
+HIGHEST precision.
 """
 
 import functools
@@ -33,7 +35,7 @@ def float32_matmuls(fn):
     return wrapped
 
 
-class _HighestDotNumpy:
+class HighestDotNumpy:
     """jax.numpy, except that `dot` runs at HIGHEST precision whatever it is asked for."""
 
     def __getattr__(self, name):
@@ -46,15 +48,18 @@ class _HighestDotNumpy:
                        preferred_element_type=preferred_element_type, **kwargs)
 
 
-def _full_precision_mjx_collisions() -> None:
-    from envs.physics.mjx_import import mjx  # noqa: F401  (loads mujoco.mjx quietly first)
+def install_highest_dots() -> None:
+    """MJX's convex collision module gets `HighestDotNumpy` as its jax.numpy (idempotent)."""
+    from envs.sim.mjx_import import mjx  # noqa: F401  (loads mujoco.mjx quietly first)
+    from mujoco.mjx._src import collision_convex
 
-    try:
-        from mujoco.mjx._src import collision_convex
-    except ImportError:  # another MJX layout: nothing to patch
-        return
-    if getattr(collision_convex, "jp", None) is jnp:
-        collision_convex.jp = _HighestDotNumpy()
+    if not highest_dots_installed():
+        collision_convex.jp = HighestDotNumpy()
 
 
-_full_precision_mjx_collisions()
+def highest_dots_installed() -> bool:
+    """MJX's convex collisions run their dots at HIGHEST precision."""
+    from envs.sim.mjx_import import mjx  # noqa: F401
+    from mujoco.mjx._src import collision_convex
+
+    return isinstance(collision_convex.jp, HighestDotNumpy)

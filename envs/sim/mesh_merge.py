@@ -8,12 +8,14 @@ trace and XLA time (7.5 MB of HLO for 8 objects), and MJX's own broadphase
 (`max_geom_pairs`, which keeps the closest pairs of each group) cannot cull groups of one
 pair.
 
-A canonical model (envs.physics.mjx_stack) pads every convex mesh to one shape, so the
+A canonical model (envs.sim.mjx_stack) pads every convex mesh to one shape, so the
 pairs of one type pair and condim can share a call: a canonical model built with
 `merge_mesh_pairs=True` carries the numeric MERGE_NUMERIC, and for such models this
 module's grouping puts those pairs into one group (mesh id MERGED) and its collider
 gathers each pair's padded mesh arrays by the geoms' mesh ids. Other models collide as
-MJX does. Importing this module installs both (process-wide, for marked models only).
+MJX does. `install_merging` installs both (process-wide, for marked models only); it is
+one of the patches of envs.sim.patches, installed by `envs.sim.patches.install()`, never on
+import.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.physics.mjx_import import mjx  # noqa: F401  (loads mujoco.mjx quietly first)
+from envs.sim.mjx_import import mjx  # noqa: F401  (loads mujoco.mjx quietly first)
 from mujoco.mjx._src import collision_convex, collision_driver
 from mujoco.mjx._src.collision_types import ConvexInfo, GeomInfo
 from mujoco.mjx._src.types import GeomType
@@ -93,7 +95,7 @@ def _merging(collide):
     return merged_collide
 
 
-def install() -> None:
+def install_merging() -> None:
     """Installs the merged grouping and colliders into MJX (idempotent)."""
     collision_driver._geom_groups = _geom_groups
     for types, collide in list(collision_driver._COLLISION_FUNC.items()):
@@ -101,4 +103,8 @@ def install() -> None:
             collision_driver._COLLISION_FUNC[types] = _merging(collide)
 
 
-install()
+def merging_installed() -> bool:
+    """MJX groups and collides marked models' mesh pairs merged."""
+    return collision_driver._geom_groups is _geom_groups and all(
+        getattr(collide, "merging", False)
+        for types, collide in collision_driver._COLLISION_FUNC.items() if GeomType.MESH in types)

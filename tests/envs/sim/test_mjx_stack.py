@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from envs.physics.programs import compiled_program, signature
-from envs.physics.mjx_stack import (CONVEX_SHAPE, canonical_model, layout_difference, pad_convex,
+from envs.sim.programs import compiled_program, signature
+from envs.sim.mjx_stack import (CONVEX_SHAPE, canonical_model, layout_difference, pad_convex,
                             stack_models)
 from envs.world.objects import sample_shape
-from envs.physics.precision import float32_matmuls
+from envs.sim.precision import float32_matmuls
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene
 

@@ -30,9 +30,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs.physics.cache import cached, cached_count
-from envs.physics.mjx_import import mjx
-from envs.physics.mjx_merge import MERGE_NUMERIC
+from envs.sim import patches
+from envs.sim.cache import CACHE
+from envs.sim.mesh_merge import MERGE_NUMERIC
+from envs.sim.mjx_import import mjx
 
 
 class ConvexShape(NamedTuple):
@@ -89,7 +90,7 @@ def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE,
         ...), those whose bounding spheres are closest; every step, so pairs far apart
         cost nothing. Exact while no more pairs of a type are that close; -1: every pair.
       merge_mesh_pairs: the mesh pairs of one geom-type pair and condim collide in one
-        MJX call (envs.physics.mjx_merge) instead of one call per pair of meshes.
+        MJX call (envs.sim.mesh_merge; installs envs.sim.patches) instead of one call per pair of meshes.
     Returns:
       an mjx.Model that steps like mjx.put_model(model) and whose static metadata and
       array shapes depend only on the model's layout, not on its mesh shapes.
@@ -98,6 +99,8 @@ def canonical_model(model: mujoco.MjModel, shape: ConvexShape = CONVEX_SHAPE,
     """
     if model.nhfield:
         raise ValueError("canonical_model does not support height fields")
+    if merge_mesh_pairs:
+        patches.install()
     m = mjx.put_model(model)
     impl = m._impl
     convex = tuple(None if c is None else pad_convex(c, shape) for c in impl.mesh_convex)
@@ -142,17 +145,12 @@ def _same(x, y) -> bool:
 
 def cached_canonical_model(model: mujoco.MjModel, max_geom_pairs: int = -1,
                            merge_mesh_pairs: bool = False) -> mjx.Model:
-    """`canonical_model(model, ...)`, built on first use and kept while `model` lives (in
-    the world runner's cache, envs.physics.cache; backends that never run MJX never pay
-    for `mjx.put_model`)."""
+    """`canonical_model(model, ...)`, built on first use and kept while `model` lives (kind
+    "canonical" of envs.sim.cache.CACHE; backends that never run MJX never pay for
+    `mjx.put_model`)."""
     key = (int(max_geom_pairs), bool(merge_mesh_pairs))
-    return cached(model, "canonical", key, lambda: canonical_model(
-        model, max_geom_pairs=key[0], merge_mesh_pairs=key[1]))
-
-
-def cached_models() -> int:
-    """Number of canonical models held by `cached_canonical_model`."""
-    return cached_count("canonical")
+    return CACHE.get_or_build("canonical", key, lambda: canonical_model(
+        model, max_geom_pairs=key[0], merge_mesh_pairs=key[1]), (model,))
 
 
 def layout_difference(a: mjx.Model, b: mjx.Model) -> str | None:

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs.robot import kinematics
+from envs.world import kinematics
 from envs.world import panda
 
 
