@@ -46,15 +46,29 @@ def footprint_verifier(problem: Problem, clearance: float = 0.0) -> Verifier:
     return verify
 
 
-def settle_verifier(scene, settle_config=None) -> Verifier:
-    """A Verifier running `envs.physics.settle.settle_placements` on `scene`."""
-    from envs.physics import settle
+def _settle_setup(settle_config, reach, cull_box):
+    """(SettleConfig, reachability verifier, culling box) with their defaults filled in:
+    the config's Panda top-down reach (envs.physics.reach) and the largest generated table
+    (envs.physics.settle_model.problem_cull_box)."""
+    from envs.physics import settle, settle_model
 
     config = settle.SettleConfig() if settle_config is None else settle_config
+    return (config, config.reach() if reach is None else reach,
+            settle_model.problem_cull_box() if cull_box is None else cull_box)
+
+
+def settle_verifier(scene, settle_config=None, reach=None, cull_box=None) -> Verifier:
+    """A Verifier running `envs.physics.settle.settle_placements` on `scene` (reach: its
+    reachability verifier, cull_box: its culling box; None: the defaults of
+    `_settle_setup`)."""
+    from envs.physics import settle
+
+    config, reach, cull_box = _settle_setup(settle_config, reach, cull_box)
 
     def verify(current, batch, moved):
         result = settle.settle_placements(scene, batch, config, moved=moved,
-                                          current_positions=current)
+                                          current_positions=current, reach=reach,
+                                          cull_box=cull_box)
         return np.asarray(result.positions, np.float64), np.asarray(result.valid, bool)
 
     return verify
@@ -76,13 +90,15 @@ def footprint_batch_verifier(problems: Sequence[Problem], clearance: float = 0.0
     return batch_of([footprint_verifier(p, clearance) for p in problems])
 
 
-def settle_batch_verifier(scenes: Sequence, settle_config=None) -> BatchVerifier:
+def settle_batch_verifier(scenes: Sequence, settle_config=None, reach=None,
+                          cull_box=None) -> BatchVerifier:
     """A BatchVerifier settling every request of a round in one
     `envs.physics.settle.settle_scenes` call per object count (MJX stacks scenes of one
-    layout; the C backend runs each candidate with C MuJoCo)."""
+    layout; the C backend runs each candidate with C MuJoCo); reach, cull_box as for
+    `settle_verifier`."""
     from envs.physics import settle
 
-    config = settle.SettleConfig() if settle_config is None else settle_config
+    config, reach, cull_box = _settle_setup(settle_config, reach, cull_box)
 
     def verify_batch(indices, currents, candidates, moved):
         out: list = [None] * len(indices)
@@ -93,7 +109,8 @@ def settle_batch_verifier(scenes: Sequence, settle_config=None) -> BatchVerifier
             results = settle.settle_scenes([scenes[indices[r]] for r in rows],
                                            [candidates[r] for r in rows], config,
                                            moved=[moved[r] for r in rows],
-                                           current_positions=[currents[r] for r in rows])
+                                           current_positions=[currents[r] for r in rows],
+                                           reach=reach, cull_box=cull_box)
             for r, result in zip(rows, results):
                 out[r] = (np.asarray(result.positions, np.float64),
                           np.asarray(result.valid, bool))

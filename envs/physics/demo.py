@@ -19,6 +19,7 @@ from envs.world.problems import footprint_inside_table, generate_problem, object
 from envs.world.render import save_strip
 from envs.world.scene import build_scene
 from envs.physics.settle import SettleConfig, settle_placements
+from envs.physics.settle_model import problem_cull_box
 
 CANDIDATE_NAMES = ("free spot", "inside object 1", "off the table", "out of reach", "unchanged")
 
@@ -81,7 +82,9 @@ def main(argv=None) -> None:
         bar.update()
         bar.set_postfix_str(f"settling ({args.backend})")
         cands = demo_candidates(problem, np.random.default_rng(args.seed))
-        result = settle_placements(scene, cands, SettleConfig(backend=args.backend))
+        config = SettleConfig(backend=args.backend)
+        result = settle_placements(scene, cands, config, reach=config.reach(),
+                                   cull_box=problem_cull_box())
         bar.update()
 
     print(f"wrote {path}")

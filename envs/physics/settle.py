@@ -29,15 +29,13 @@ row with `mujoco.mj_step` (`threads` in parallel; far faster than MJX on a CPU f
 batches). "auto": MJX on a GPU or TPU, else C. Both use the same model and agree closely.
 The settle itself is the thin layer around the runner: build rows, run, classify.
 
-Broadphase of the held arm: the settle model is a copy of the scene's model in which
-Panda geoms that, at home, are farther than `arm_cull_margin` from the table's object
-volume (or from the largest table ProblemConfig draws, so that generated scenes
-share one layout) do not collide. The arm is held at home, so those geoms never meet an object;
-this removes most arm-object pairs, which MJX (no dynamic broadphase) would otherwise
-evaluate every step. The table box is a plane at its top in the settle model
-(`envs.world.scene.table_top_as_plane`: MJX misjudges mesh contacts with the box), so an object
-pushed past the table's edge stays at table height and is flagged by its bottom centre
-being outside the table top. The floor plane is culled.
+The settle is build, run, classify: the scene's settle model (envs.physics.settle_model:
+the Panda held at home, arm geoms far from the culling box culled, the table top a plane,
+so an object pushed past the table's edge stays at table height and is flagged by its
+bottom centre being outside the table top), one world-runner call, then the checks.
+Reachability is a verifier the caller passes (envs.physics.reach; `reach=None` is the
+Panda's top-down check of `TopDownReach`), and the culling box is an argument
+(`cull_box=None`: the largest table ProblemConfig draws, `problem_cull_box()`).
 
 Cost on a 2-core CPU: the C backend settles a few dozen candidates per second; compiling
 the MJX program for a mesh scene takes minutes there (convex-mesh collision code), so
@@ -46,29 +44,23 @@ MJX is the backend for the GPU machine and for large batches.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
-import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from flax import struct
 
-from envs.world import kinematics
-from envs.world import panda
 from envs.physics import world as world_lib
-from envs.sim.cache import CACHE
-from envs.sim.runner import RunSpec
 from envs.physics.backend import check_physics, resolve_physics
-from envs.sim.precision import float32_matmuls
-from envs.world.problems import ProblemConfig
-from envs.world.scene import object_qpos, table_top_as_plane
+from envs.physics.engine import world_of
+from envs.physics.reach import ReachQuery, Reachability, TopDownReach
+from envs.physics.settle_model import CullBox, SettleModel, problem_cull_box, settle_model
+from envs.sim.runner import RunSpec
+from envs.world.scene import object_qpos
 
 OK, INTERPENETRATION, FELL_OFF_TABLE, STILL_MOVING, UNREACHABLE, NAN, TIPPED_OVER = range(7)
 REASON_NAMES = ("ok", "interpenetration", "fell_off_table", "still_moving", "unreachable", "nan",
                 "tipped_over")
-BACKENDS = ("auto", "mjx", "c")  # "auto": MJX on a GPU or TPU, else C (envs.physics.backend)
 
 
 @dataclass(frozen=True)
@@ -82,9 +74,9 @@ class SettleConfig:
     max_displacement: float = 0.02  # larger xy push of an on-table object: interpenetration (m)
     fall_tol: float = 0.01  # bottom centre this far below the table top counts as fallen (m)
     max_tilt_deg: float = 20.0  # an object tilted farther from upright has tipped over (deg)
-    check_reachability: bool = True  # run the top-down IK checks
-    grasp_depth: float = 0.02  # TCP this far below the object's top, capped at half its height (m)
-    approach_height: float = 0.10  # pre-grasp TCP height above the grasp point (m)
+    check_reachability: bool = True  # run the reachability verifier (envs.physics.reach)
+    grasp_depth: float = 0.02  # default verifier: TCP this far below the object's top, capped at half its height (m)
+    approach_height: float = 0.10  # default verifier: pre-grasp TCP height above the grasp point (m)
     arm_cull_margin: float = 0.05  # arm geoms farther than this from the object volume never collide (m)
     backend: str = "mjx"  # "auto", "mjx" (jitted, vmapped) or "c" (C MuJoCo per candidate)
     fast_compile: bool = False  # MJX: low XLA optimisation, ~4x faster compile, slower steps
@@ -99,6 +91,10 @@ class SettleConfig:
             max_steps=self.max_steps, check_every=self.check_every, min_steps=self.min_steps,
             stop_at_rest=True, rest_lin_vel=self.rest_lin_vel, rest_ang_vel=self.rest_ang_vel,
             fast_compile=self.fast_compile)
+
+    def reach(self) -> Reachability:
+        """The default reachability verifier of this config (the Panda's, top-down)."""
+        return TopDownReach(grasp_depth=self.grasp_depth, approach_height=self.approach_height)
 
 
 @struct.dataclass
@@ -126,130 +122,11 @@ class SettleResult:
         return [REASON_NAMES[int(r)] for r in np.asarray(self.reason)]
 
 
-@dataclass(frozen=True)
-class _Engine:
-    """Per-Scene state built once: settle model, MJX model, ids and the arm's base."""
-
-    model: mujoco.MjModel  # settle model (copy of the scene's, far arm geoms culled)
-    qpos_adr: np.ndarray  # int[n] object free-joint qpos starts
-    dof_adr: np.ndarray  # int[n] object dof starts
-    obj_geom_mask: np.ndarray  # bool[ngeom] geoms that belong to objects
-    ctrl: np.ndarray  # f64[nu] actuator targets holding the Panda at home
-    base_pos: np.ndarray  # f64[3] Panda base position (world)
-    base_rot: np.ndarray  # f64[3,3] Panda base orientation (world)
-    heights: np.ndarray  # f64[n] object heights (m)
-    table_height: float  # z of the table top (m)
-    culled_arm_geoms: int  # arm geoms removed from collision
-
-
-MAX_OBJECT_HEIGHT = 0.10  # the tallest generated object (m), for the culling volume
-
-
-def _object_volume(problem, heights) -> tuple[np.ndarray, np.ndarray]:
-    """Corners (lo, hi) of a box holding every object of `problem`: the table top up to
-    twice the tallest object, or the largest table ProblemConfig draws if that is larger
-    (so that every generated scene culls the same arm geoms and shares one MJX program)."""
-    cfg = ProblemConfig()
-    centre, half = np.asarray(problem.table_center), np.asarray(problem.table_half_extents)
-    lo = np.array([*(centre - half), problem.table_height])
-    hi = np.array([*(centre + half), problem.table_height + 2.0 * heights.max()])
-    widest = 0.5 * cfg.table_width_range[1]
-    lo_max = np.array([cfg.table_near_edge_x, -widest, cfg.table_height])
-    hi_max = np.array([cfg.table_near_edge_x + cfg.table_depth_range[1], widest,
-                       cfg.table_height + 2.0 * MAX_OBJECT_HEIGHT])
-    return np.minimum(lo, lo_max), np.maximum(hi, hi_max)
-
-
-def _build_engine(scene, cull_margin: float, timestep: float = 0.0) -> _Engine:
-    model = scene.mj_model
-    settle_model = copy.deepcopy(model)
-    table_top_as_plane(settle_model, scene.table_geom_id)
-    if timestep > 0:
-        settle_model.opt.timestep = timestep
-    problem = scene.problem
-    heights = np.array([shape.height for shape in problem.shapes], dtype=np.float64)
-    base_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, panda.BODY_NAMES[0])
-    if base_id < 0:
-        raise ValueError("scene model has no Panda (body 'panda_link0')")
-    data = mujoco.MjData(settle_model)
-    data.qpos[:] = scene.home_qpos
-    mujoco.mj_forward(settle_model, data)
-
-    # Cull arm geoms whose bounding sphere at home stays clear of the object volume.
-    panda_bodies = {
-        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name in panda.BODY_NAMES
-    }
-    lo, hi = _object_volume(problem, heights)
-    culled = 0
-    for g in range(settle_model.ngeom):
-        if settle_model.geom_bodyid[g] not in panda_bodies:
-            continue
-        p, radius = data.geom_xpos[g], settle_model.geom_rbound[g]
-        gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo - p, p - hi))) - radius
-        if gap > cull_margin:
-            settle_model.geom_contype[g] = 0
-            settle_model.geom_conaffinity[g] = 0
-            culled += 1
-
-    # The floor only catches objects that already fell off the table (flagged by height).
-    floor = getattr(scene, "floor_geom_id", -1)
-    if floor is not None and floor >= 0:
-        settle_model.geom_contype[floor] = 0
-        settle_model.geom_conaffinity[floor] = 0
-
-    ctrl = np.zeros(settle_model.nu)
-    for i, name in enumerate(panda.ACTUATOR_NAMES):
-        act = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
-        if act < 0:
-            raise ValueError(f"scene model lacks actuator {name!r}")
-        ctrl[act] = scene.home_qpos[scene.panda_qpos_adr[i]]
-    obj_geom_mask = np.zeros(settle_model.ngeom, bool)
-    obj_geom_mask[scene.object_geom_ids()] = True  # every part of multi-part objects
-    return _Engine(
-        model=settle_model,
-        qpos_adr=np.asarray(scene.obj_qpos_adr),
-        dof_adr=np.asarray(scene.obj_dof_adr),
-        obj_geom_mask=obj_geom_mask,
-        ctrl=ctrl,
-        base_pos=data.xpos[base_id].copy(),
-        base_rot=data.xmat[base_id].reshape(3, 3).copy(),
-        heights=heights,
-        table_height=float(problem.table_height),
-        culled_arm_geoms=culled,
-    )
-
-
-def _engine(scene, config: SettleConfig) -> _Engine:
-    """The cached engine of `scene` (built on first use, dropped with the scene)."""
-    margin, dt = float(config.arm_cull_margin), float(config.timestep)
-    return CACHE.get_or_build("settle", (margin, dt), lambda: _build_engine(scene, margin, dt),
-                              (scene,))
-
-
 def _at_rest(qvel, dof_adr, config: SettleConfig) -> np.ndarray:
     """bool[B]: every object of each candidate's end velocities qvel f[B, nv] at rest."""
     lin = np.linalg.norm(qvel[:, dof_adr[:, None] + np.arange(3)], axis=-1)
     ang = np.linalg.norm(qvel[:, dof_adr[:, None] + 3 + np.arange(3)], axis=-1)
     return np.all((lin < config.rest_lin_vel) & (ang < config.rest_ang_vel), axis=1)
-
-
-@jax.jit
-@float32_matmuls
-def _reach_grasps(pos, height, yaw, base_pos, base_rot, grasp_depth, approach_height):
-    """bool[M]: top-down grasp and pre-grasp above each object are reachable.
-
-    pos f[M,3] bottom-centre (world, m), height f[M] (m), yaw f[M] (world, rad).
-    """
-    grasp_z = height - jnp.minimum(grasp_depth, 0.5 * height)
-    up = jnp.array([0.0, 0.0, 1.0], jnp.float32)
-    grasp = pos + grasp_z[:, None] * up
-    targets = jnp.stack([grasp, grasp + approach_height * up], axis=1)  # [M, 2, 3]
-    local = (targets - base_pos) @ base_rot  # world -> base frame, row vectors
-    local_yaw = yaw - jnp.arctan2(base_rot[1, 0], base_rot[0, 0])
-    ok = jax.vmap(
-        lambda t, y: jax.vmap(lambda p: kinematics.reachable_top_down(p, y))(t)
-    )(local, local_yaw)
-    return jnp.all(ok, axis=1)
 
 
 def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
@@ -305,7 +182,7 @@ def _validate(scene, positions, moved, current, config: SettleConfig):
 class _Batch:
     """One scene's candidates, ready to simulate and to classify afterwards."""
 
-    engine: _Engine
+    engine: SettleModel
     positions: np.ndarray  # f64[B, n, 3] requested bottom centres
     moved: np.ndarray  # int32[B]
     current: np.ndarray  # f64[n, 3] arrangement before the move
@@ -315,10 +192,19 @@ class _Batch:
     local_offset: np.ndarray  # f64[n, 3] bottom centre in each body frame
 
 
-def _prepare(scene, positions, config: SettleConfig, moved, current_positions) -> _Batch:
+def model_of(scene, config: SettleConfig = SettleConfig(),
+             cull_box: CullBox | None = None) -> SettleModel:
+    """The settle model of `scene` under `config` (cached while the scene lives; cull_box
+    None: `problem_cull_box()`)."""
+    cull_box = problem_cull_box() if cull_box is None else cull_box
+    return settle_model(scene, config.arm_cull_margin, cull_box, config.timestep)
+
+
+def _prepare(scene, positions, config: SettleConfig, moved, current_positions,
+             cull_box: CullBox) -> _Batch:
     """Validates one scene's candidates and builds their start states."""
     positions, moved, current = _validate(scene, positions, moved, current_positions, config)
-    engine = _engine(scene, config)
+    engine = model_of(scene, config, cull_box)
     # Candidate qpos: translate each object's free joint by its displacement from current.
     base_qpos = np.asarray(object_qpos(scene, current), np.float64)
     qpos = np.repeat(base_qpos[None], len(positions), axis=0)
@@ -335,8 +221,8 @@ def _fallen_z(batch: _Batch, config: SettleConfig) -> np.ndarray:
     return np.full(len(batch.qpos), batch.engine.table_height - config.fall_tol)
 
 
-def _classify(scene, batch: _Batch, q_end, v_end, depth, steps, config: SettleConfig
-              ) -> SettleResult:
+def _classify(scene, batch: _Batch, q_end, v_end, depth, steps, config: SettleConfig,
+              reach: Reachability | None) -> SettleResult:
     """Checks the simulated end states of one scene's candidates (module docstring)."""
     engine, problem, positions, moved = batch.engine, scene.problem, batch.positions, batch.moved
     finite = np.isfinite(q_end).all(axis=1) & np.isfinite(v_end).all(axis=1)
@@ -356,23 +242,11 @@ def _classify(scene, batch: _Batch, q_end, v_end, depth, steps, config: SettleCo
     moving = ~_at_rest(v_end, engine.dof_adr, config)
 
     reachable = np.ones(len(positions), bool)
-    if config.check_reachability and np.any(moved >= 0):
-        yaw = np.asarray(problem.yaw, np.float64)
-        args = (engine.base_pos, engine.base_rot, config.grasp_depth, config.approach_height)
-        args = tuple(jnp.asarray(a, jnp.float32) for a in args)
-        start_ok = np.asarray(
-            _reach_grasps(jnp.asarray(batch.current, jnp.float32),
-                          jnp.asarray(engine.heights, jnp.float32),
-                          jnp.asarray(yaw, jnp.float32), *args)
-        )
-        obj = np.maximum(moved, 0)
-        rows = np.arange(len(positions))
-        place_ok = np.asarray(
-            _reach_grasps(jnp.asarray(positions[rows, obj], jnp.float32),
-                          jnp.asarray(engine.heights[obj], jnp.float32),
-                          jnp.asarray(yaw[obj], jnp.float32), *args)
-        )
-        reachable = (moved < 0) | (start_ok[obj] & place_ok)
+    if reach is not None:
+        reachable = np.asarray(reach(ReachQuery(
+            base_pos=engine.base_pos, base_rot=engine.base_rot, heights=engine.heights,
+            yaw=np.asarray(problem.yaw, np.float64), current=batch.current,
+            positions=positions, moved=moved)), bool)
 
     reason = np.full(len(positions), OK, np.int32)
     for code, flagged in (
@@ -400,6 +274,8 @@ def settle_placements(
     config: SettleConfig = SettleConfig(),
     moved=None,
     current_positions=None,
+    reach: Reachability | None = None,
+    cull_box: CullBox | None = None,
 ) -> SettleResult:
     """Settles B candidate arrangements of `scene` and checks each one.
 
@@ -413,15 +289,22 @@ def settle_placements(
         when None (a ValueError if several do).
       current_positions: f[n, 3] arrangement before the move (defaults to the problem's
         start); the moved object must be reachable there and at its placement.
+      reach: the reachability verifier (envs.physics.reach), run when
+        config.check_reachability; None: `config.reach()`, the Panda's top-down check.
+      cull_box: ((x, y, z), (x, y, z)) corners of the box the held arm's culling keeps
+        clear of (envs.physics.settle_model); None: `problem_cull_box()`, the largest
+        table of generated problems.
 
     Returns:
       SettleResult with settled positions, validity and a reason per candidate.
     """
-    return settle_scenes([scene], [positions], config, [moved], [current_positions])[0]
+    return settle_scenes([scene], [positions], config, [moved], [current_positions], reach,
+                         cull_box)[0]
 
 
 def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), moved=None,
-                  current_positions=None) -> list[SettleResult]:
+                  current_positions=None, reach: Reachability | None = None,
+                  cull_box: CullBox | None = None) -> list[SettleResult]:
     """Settles the candidates of S scenes in one world-runner call per object count.
 
     The scenes of one layout (object count) are one World (envs.physics.world), their
@@ -433,6 +316,7 @@ def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), move
       positions: S arrays f[B_s, n_s, 3], as `settle_placements` takes them per scene.
       config: as for `settle_placements`.
       moved, current_positions: None, or S entries each, as for `settle_placements`.
+      reach, cull_box: as for `settle_placements`.
     Returns:
       S SettleResults, in order.
     Raises:
@@ -446,7 +330,9 @@ def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), move
         raise ValueError(f"settle_scenes needs S >= 1 scenes and S entries of positions, moved "
                          f"and current_positions; got {count}, {len(positions)}, {len(moved)}, "
                          f"{len(current)}")
-    batches = [_prepare(s, p, config, m, c)
+    cull_box = problem_cull_box() if cull_box is None else cull_box
+    reach = (config.reach() if reach is None else reach) if config.check_reachability else None
+    batches = [_prepare(s, p, config, m, c, cull_box)
                for s, p, m, c in zip(scenes, positions, moved, current)]
     backend = resolve_physics(config.backend)
     results: list = [None] * count
@@ -454,7 +340,7 @@ def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), move
         group = [k for k in range(count) if _layout(scenes[k]) == n]
         outs = _simulate([batches[k] for k in group], config, backend)
         for k, out in zip(group, outs):
-            results[k] = _classify(scenes[k], batches[k], *out, config)
+            results[k] = _classify(scenes[k], batches[k], *out, config, reach)
     return results
 
 
@@ -468,11 +354,8 @@ def _simulate(batches, config: SettleConfig, backend: str) -> list[tuple]:
     """Runs the candidates of scenes of one layout as one World's rows; per scene,
     (qpos f64[B,nq], qvel f64[B,nv], start depth f64[B], steps)."""
     engines = [b.engine for b in batches]
-    world = world_lib.cached_world([e.model for e in engines],
-                                   [e.qpos_adr for e in engines],
-                                   [e.dof_adr for e in engines], backend,
-                                   max_geom_pairs=config.max_geom_pairs,
-                                   merge_mesh_pairs=config.merge_mesh_pairs)
+    world = world_of(engines, backend, cached=True, max_geom_pairs=config.max_geom_pairs,
+                     merge_mesh_pairs=config.merge_mesh_pairs)
     rows = world_lib.make_rows(
         scene=np.concatenate([np.full(len(b.qpos), s) for s, b in enumerate(batches)]),
         qpos=np.concatenate([b.qpos for b in batches]),

@@ -37,17 +37,16 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-# The executor's public names (and `_engine`, `_run_c`, used by envs.robot.video and
-# the tests) stay importable from here.
+# The executor's public names (outcome codes, config, grasp helpers) are importable from here.
 from envs.sim.batching import bucket_size
 from envs.robot.config import (  # noqa: F401
     ARM_COLLIDED, BACKENDS, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PATH_BLOCKED, PHASES,
     REASON_NAMES, TOO_WIDE, UNREACHABLE, ExecutorConfig)
 from envs.robot.path import (
-    StaticCheck, _key_poses, _path_points, _plan_candidates_jit, _transfer_heights,
+    StaticCheck, key_poses, path_points, plan_candidates, transfer_heights,
     control_schedule)
 from envs.physics.backend import check_physics, resolve_physics
-from envs.robot.sim import _engine, _run_c, classify, run_executions  # noqa: F401
+from envs.robot.sim import classify, executor_model, run_executions
 from envs.robot.grasp import (  # noqa: F401
     MAX_GRIPPER_GAP, PAD_TIP_BELOW_TCP, Grasp, finger_opening, grasp_candidates,
     object_points, plan_grasp)
@@ -161,7 +160,7 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
     """
     positions, obj, pts, mask, cost, ref = _validate(
         scene, positions, obj, placement_points, placement_mask, cost_map, reference, config)
-    engine = _engine(scene, config)
+    engine = executor_model(scene, config)
     table = float(scene.problem.table_height)
     cloud = object_points(scene, positions, obj) if points is None else points
     grasps = grasp_candidates(cloud, table, config, config.max_grasp_axes)
@@ -190,12 +189,12 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
         # TCP relative to the bottom centre is kept; the carried object is lifted by place_gap.
         offset = grasp.centre - positions[obj]
         place_tcp = targets + offset + np.array([0.0, 0.0, config.place_gap])
-        transfer_z = _transfer_heights(grasp, place_tcp, positions, others, radius, obj,
+        transfer_z = transfer_heights(grasp, place_tcp, positions, others, radius, obj,
                                        engine.heights, config)
         yaws = np.array([grasp.yaw, grasp.yaw + np.pi])
         yaws = np.arctan2(np.sin(yaws), np.cos(yaws))
         pad = np.minimum(np.arange(k_pad), len(targets) - 1)
-        q, ok = _plan_candidates_jit(
+        q, ok = plan_candidates(
             jnp.asarray(grasp.centre - base, jnp.float32),
             jnp.asarray(place_tcp[pad] - base, jnp.float32),
             jnp.asarray(transfer_z[pad] - base[2], jnp.float32), jnp.asarray(yaws, jnp.float32),
@@ -219,9 +218,9 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
                 if check.pick_blocked((axis, y)):
                     blocked = True
                     continue
-                keys = np.asarray(_key_poses(jnp.asarray(grasp.centre), jnp.asarray(place_tcp[k]),
+                keys = np.asarray(key_poses(jnp.asarray(grasp.centre), jnp.asarray(place_tcp[k]),
                                              transfer_z[k], config.approach_height), np.float64)
-                path_tcp = np.asarray(_path_points(jnp.asarray(keys - base), per),
+                path_tcp = np.asarray(path_points(jnp.asarray(keys - base), per),
                                       np.float64) + base
                 opening = finger_opening(grasp.width, config)
                 if check.path_collides((axis, y), q[k, y], path_tcp, grasp, per, opening):
@@ -283,7 +282,7 @@ def simulate(plans, scenes, positions, objs, config: ExecutorConfig, start=None
     layout); the C backend one after another.
     """
     start = time.perf_counter() if start is None else start
-    engines = [_engine(s, config) for s in scenes]
+    engines = [executor_model(s, config) for s in scenes]
     qpos0 = np.stack([object_qpos(s, p) for s, p in zip(scenes, positions)])
     outs = run_executions(engines, qpos0, [p.ctrl for p in plans], objs, config,
                           resolve_physics(config.backend))

@@ -21,11 +21,11 @@ from envs.world import panda
 from envs.robot.config import ExecutorConfig
 
 # Inner face of a finger pad beyond its slide position (m): pad centre y - half width.
-_PAD_INNER_OFFSET = panda._FINGER_BOX[1][1] - panda._FINGER_BOX[0][1]
+PAD_INNER_OFFSET = panda._FINGER_BOX[1][1] - panda._FINGER_BOX[0][1]
 # Finger pad tip below the TCP (m): finger frame z + pad centre z + half height - TCP offset.
 PAD_TIP_BELOW_TCP = (panda._FINGER_POS[2] + panda._FINGER_BOX[1][2] + panda._FINGER_BOX[0][2]
                      - panda.TCP_OFFSET)
-MAX_GRIPPER_GAP = 2 * (panda.FINGER_RANGE[1] + _PAD_INNER_OFFSET)  # fully open (m)
+MAX_GRIPPER_GAP = 2 * (panda.FINGER_RANGE[1] + PAD_INNER_OFFSET)  # fully open (m)
 
 
 @dataclass(frozen=True)
@@ -152,5 +152,5 @@ def finger_opening(width: float, config: ExecutorConfig) -> float:
     """Finger slide position (m, each finger) leaving `finger_margin` plus `open_extra`
     beside an object `width` wide: no wider than needed, so the fingers meet fewer
     neighbours while opening at the release."""
-    q = width / 2 + config.finger_margin + config.open_extra - _PAD_INNER_OFFSET
+    q = width / 2 + config.finger_margin + config.open_extra - PAD_INNER_OFFSET
     return float(np.clip(q, panda.FINGER_RANGE[0], panda.FINGER_RANGE[1]))

@@ -1,10 +1,10 @@
 """The arm's motion for one pick-and-place: Cartesian path, IK along it, joint targets.
 
 The key TCP poses (pre-grasp, grasp, lift, above the place, place, retreat) are joined by
-vertical descents and lifts and a transfer above the objects near it (`_transfer_heights`)
+vertical descents and lifts and a transfer above the objects near it (`transfer_heights`)
 along an arc about the base, linear in radius, azimuth and height; the path is solved by
 warm-started top-down IK (envs.world.kinematics.ik_top_down, a lax.scan), vmapped over the
-placements and the two hand yaws (`_plan_candidates_jit`), and checked statically against
+placements and the two hand yaws (`plan_candidates`), and checked statically against
 the table and the other objects (`StaticCheck`). `control_schedule` interpolates the
 arm's position targets between the IK solutions with a cosine time profile, plus a
 velocity feed-forward; the fingers open, close and open on the same clock. Phases: PHASES;
@@ -21,14 +21,14 @@ import numpy as np
 from envs.world import kinematics
 from envs.world import panda
 from envs.robot.config import PHASES, ExecutorConfig
-from envs.robot.sim import _arm_hits, _Engine, _other_geoms
-from envs.robot.grasp import _PAD_INNER_OFFSET, Grasp
+from envs.robot.sim import arm_hits, ExecutorModel, other_geoms
+from envs.robot.grasp import PAD_INNER_OFFSET, Grasp
 
 # Cartesian segments (interpolated with IK), in path order: start key -> end key.
 _CARTESIAN = ("descend", "lift", "transfer", "lower", "retreat")
 
 
-def _key_poses(grasp_tcp, place_tcp, transfer_z, approach):
+def key_poses(grasp_tcp, place_tcp, transfer_z, approach):
     """f[6,3] key TCP positions: pre-grasp, grasp, lift, above place, place, retreat.
 
     transfer_z: TCP height of the transfer (m); approach: pre-grasp / retreat height (m).
@@ -40,7 +40,7 @@ def _key_poses(grasp_tcp, place_tcp, transfer_z, approach):
                       place_tcp + approach * up])
 
 
-def _path_points(keys, per_segment: int):
+def path_points(keys, per_segment: int):
     """f[5*S+1, 3] path through the 6 keys (base frame; S points per segment after a key).
 
     Straight lines, except the transfer (keys 2 -> 3), which moves linearly in radius,
@@ -83,18 +83,18 @@ def _plan_candidates(grasp_tcp, place_tcp, transfer_z, yaws, q_home, approach, p
     """
 
     def one(place, height, yaw):
-        keys = _key_poses(grasp_tcp, place, height, approach)
-        q, ok = _solve_path(_path_points(keys, per_segment), yaw, q_home, ik_config,
+        keys = key_poses(grasp_tcp, place, height, approach)
+        q, ok = _solve_path(path_points(keys, per_segment), yaw, q_home, ik_config,
                             track_config)
         return q, jnp.all(ok)
 
     return jax.vmap(lambda p, h: jax.vmap(lambda y: one(p, h, y))(yaws))(place_tcp, transfer_z)
 
 
-_plan_candidates_jit = jax.jit(_plan_candidates, static_argnums=(6, 7, 8))
+plan_candidates = jax.jit(_plan_candidates, static_argnums=(6, 7, 8))
 
 
-def _transfer_heights(grasp: Grasp, place_tcp, positions, others, radius, obj, heights,
+def transfer_heights(grasp: Grasp, place_tcp, positions, others, radius, obj, heights,
                       config: ExecutorConfig) -> np.ndarray:
     """f64[K] transfer TCP height per placement (world, m).
 
@@ -133,14 +133,14 @@ class StaticCheck:
     the placement: their verdict is computed once per `pick_key` and reused.
     """
 
-    def __init__(self, engine: _Engine, base_qpos: np.ndarray, obj: int,
+    def __init__(self, engine: ExecutorModel, base_qpos: np.ndarray, obj: int,
                  config: ExecutorConfig):
         """base_qpos f[nq]: the scene state (arm at home); obj: the object to move."""
         self.engine, self.base_qpos, self.obj = engine, base_qpos, obj
         self.clearance = float(config.path_clearance)
-        self.others = _other_geoms(engine, obj)
+        self.others = other_geoms(engine, obj)
         self.held = engine.geom_object == obj  # bool[ngeom] its colliding geoms (parts)
-        self.obj_adr = engine.obj_qpos_adr[obj] + np.arange(3)
+        self.obj_adr = engine.qpos_adr[obj] + np.arange(3)
         self.held_limit = np.maximum(config.held_penetration_tol, self._rest_overlap())
         self._pick: dict = {}
 
@@ -178,7 +178,7 @@ class StaticCheck:
         tcp = np.concatenate([np.repeat(path_tcp[:1], len(approach), 0), path_tcp,
                               np.repeat(path_tcp[-1:], len(back), 0)])
         carrying = (np.arange(len(configs)) >= grasp_i) & (np.arange(len(configs)) <= place_i)
-        closed = max(0.0, grasp.width / 2 - _PAD_INNER_OFFSET)
+        closed = max(0.0, grasp.width / 2 - PAD_INNER_OFFSET)
         qpos = np.repeat(self.base_qpos[None], len(configs), axis=0)
         qpos[:, e.panda_qpos_adr[:7]] = configs
         qpos[:, e.panda_qpos_adr[7:]] = np.where(carrying, closed, opening)[:, None]
@@ -193,7 +193,7 @@ class StaticCheck:
             g, dist = self._contacts(q)
             if len(g) == 0:
                 continue
-            arm_other = _arm_hits(e.arm_geoms, self.others, g)
+            arm_other = arm_hits(e.arm_geoms, self.others, g)
             at_table = (g[:, 0] == table) | (g[:, 1] == table)
             # (MuJoCo reports pairs within the sum of the two margins: compare dist here.)
             if np.any(arm_other & (dist < np.where(at_table, 0.0, self.clearance))):
@@ -233,7 +233,7 @@ def _smooth(n: int) -> np.ndarray:
     return 0.5 * (1.0 - np.cos(np.pi * tau))
 
 
-def control_schedule(engine: _Engine, path_q: np.ndarray, per_segment: int,
+def control_schedule(engine: ExecutorModel, path_q: np.ndarray, per_segment: int,
                      opening: float = panda.FINGER_RANGE[1]) -> tuple:
     """Joint targets per physics step for one execution.
 

@@ -1,11 +1,11 @@
 """The executor's MuJoCo model and its physics: rollouts on the world runner, outcome rules.
 
-`_engine` builds, once per scene, a copy of the scene model for the executor (the scene's
+`executor_model` builds, once per scene, a copy of the scene model for the executor (the scene's
 own model, used by settle and the camera, is untouched) and a second copy for static path
 checks. `run_executions` replays B control schedules as rows of the world runner
 (envs.physics.world: MJX, one vmapped program for rows of several scenes of one layout;
 or C MuJoCo, row by row), recording the moved object, the TCP and the arm's penetration
-per step; `_run_c` is one C row with a per-step hook (the video). `classify` turns the
+per step; `run_c` is one C row with a per-step hook (the video). `classify` turns the
 records into an outcome, the first that applies: "nan" (state not finite),
 "grasp_slipped" (after the lift the object did not rise with the hand), "dropped_early" (it
 left the hand before the release: moved `slip_tol` sideways or sank `drop_height` in it),
@@ -42,20 +42,22 @@ import mujoco
 import numpy as np
 
 from envs.physics import world as world_lib
+from envs.physics.engine import Engine, engine_fields, scene_model, world_of
 from envs.sim.cache import CACHE
 from envs.sim.runner import Rows, RunSpec, World
 from envs.sim.batching import bucket_size
 from envs.world import panda
 from envs.robot.config import (ARM_COLLIDED, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PHASES,
                                   ExecutorConfig)
-from envs.world.scene import object_positions, table_top_as_plane
+from envs.world.scene import object_positions
 
 
 @dataclass(frozen=True, eq=False)
-class _Engine:
-    """Per-scene state built once: executor model, ids, and the Panda base."""
+class ExecutorModel(Engine):
+    """What the executor builds once per scene (envs.physics.engine.Engine's fields: its
+    model, a copy of the scene's with grippy finger pads, object addresses and heights,
+    the Panda base, world-aligned; plus these)."""
 
-    model: mujoco.MjModel  # copy of the scene model with grippy finger pads
     arm_geoms: np.ndarray  # bool[ngeom] Panda geoms
     geom_object: np.ndarray  # int[ngeom] object of each colliding object geom (all parts
     # of a multi-part object), -1 for the others and for visual-only geoms
@@ -63,8 +65,6 @@ class _Engine:
     table_geom: int  # table-top geom id
     tcp_site: int  # TCP site id
     ctrl_index: np.ndarray  # int[9] actuator ids of panda joints 1..7, fingers 1, 2
-    base_pos: np.ndarray  # f64[3] Panda base (world); its frame is world-aligned
-    heights: np.ndarray  # f64[n] object heights (m)
     home_arm: np.ndarray  # f64[7] home joint angles (rad)
     steps_per_phase: tuple  # physics steps of each phase
     lead: np.ndarray  # f64[7] velocity feed-forward of the arm targets (s): ctrl = q + lead * v
@@ -73,13 +73,11 @@ class _Engine:
     # a collision margin of `path_clearance`
     check_data: mujoco.MjData  # its scratch data
     panda_qpos_adr: np.ndarray  # int[9] qpos addresses of the 7 arm joints and 2 fingers
-    obj_qpos_adr: np.ndarray  # int[n] object free-joint qpos starts
-    obj_dof_adr: np.ndarray  # int[n] object free-joint dof starts
 
 
-def _build_engine(scene, config: ExecutorConfig) -> _Engine:
-    model = copy.deepcopy(scene.mj_model)
-    table_top_as_plane(model, scene.table_geom_id)
+def build_executor_model(scene, config: ExecutorConfig) -> ExecutorModel:
+    """The ExecutorModel of `scene` (module docstring; no cache)."""
+    model = scene_model(scene)
     name2id = lambda kind, name: mujoco.mj_name2id(model, kind, name)  # noqa: E731
     geom_body = model.geom_bodyid
     finger_bodies = [name2id(mujoco.mjtObj.mjOBJ_BODY, b) for b in panda.BODY_NAMES[9:]]
@@ -117,17 +115,14 @@ def _build_engine(scene, config: ExecutorConfig) -> _Engine:
     check.geom_margin[geom_object >= 0] = config.path_clearance
     dt = model.opt.timestep
     steps = tuple(max(1, int(round(s / dt))) for s in config.phase_seconds)
-    return _Engine(
-        model=model, arm_geoms=arm_geoms, geom_object=geom_object,
+    return ExecutorModel(
+        **engine_fields(scene, model, data), arm_geoms=arm_geoms, geom_object=geom_object,
         obj_bodies=np.asarray(scene.obj_body_ids),
         table_geom=int(scene.table_geom_id),
         tcp_site=name2id(mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE), ctrl_index=ctrl_index,
-        base_pos=data.xpos[base].copy(),
-        heights=np.array([s.height for s in scene.problem.shapes]),
         home_arm=np.asarray(scene.home_qpos[scene.panda_qpos_adr[:7]], np.float64),
         steps_per_phase=steps, lead=lead, dt=float(dt), check_model=check,
-        check_data=mujoco.MjData(check), panda_qpos_adr=np.asarray(scene.panda_qpos_adr),
-        obj_qpos_adr=np.asarray(scene.obj_qpos_adr), obj_dof_adr=np.asarray(scene.obj_dof_adr))
+        check_data=mujoco.MjData(check), panda_qpos_adr=np.asarray(scene.panda_qpos_adr))
 
 
 def colliding_geom_object(scene, model: mujoco.MjModel) -> np.ndarray:
@@ -148,22 +143,22 @@ def colliding_geom_object(scene, model: mujoco.MjModel) -> np.ndarray:
     return owner
 
 
-def _engine(scene, config: ExecutorConfig) -> _Engine:
+def executor_model(scene, config: ExecutorConfig) -> ExecutorModel:
     key = (config.finger_friction, config.finger_torsion, config.phase_seconds,
            config.arm_joint_damping, config.impratio, config.elliptic_cones,
            config.finger_solimp, config.finger_solref, config.path_clearance,
            config.finger_armature)
-    return CACHE.get_or_build("executor", key, lambda: _build_engine(scene, config), (scene,))
+    return CACHE.get_or_build("executor", key, lambda: build_executor_model(scene, config), (scene,))
 
 
-def _other_geoms(engine: _Engine, obj: int) -> np.ndarray:
+def other_geoms(engine: ExecutorModel, obj: int) -> np.ndarray:
     """bool[ngeom]: the table and every colliding geom of every object but `obj`."""
     mask = (engine.geom_object >= 0) & (engine.geom_object != obj)
     mask[engine.table_geom] = True
     return mask
 
 
-def _arm_hits(arm, other, geom):
+def arm_hits(arm, other, geom):
     """bool[C] contacts between an arm geom and an `other` geom.
 
     arm, other: bool[ngeom] geom masks; geom: int[C,2] geom pairs of the contacts (NumPy
@@ -173,13 +168,13 @@ def _arm_hits(arm, other, geom):
     return (arm[g0] & other[g1]) | (arm[g1] & other[g0])
 
 
-def _spec(steps: int, config: ExecutorConfig) -> RunSpec:
+def execution_spec(steps: int, config: ExecutorConfig) -> RunSpec:
     """The world runner's schedule of an execution: every step recorded, no early end."""
     return RunSpec(max_steps=steps, check_every=min(100, steps), stop_at_rest=False,
-                             record=True, fast_compile=config.fast_compile)
+                   record=True, fast_compile=config.fast_compile)
 
 
-def _rows(engines, unique, qpos0, ctrls, objs) -> Rows:
+def execution_rows(engines, unique, qpos0, ctrls, objs) -> Rows:
     """Rows of B executions: engines[b] (one of `unique`), start qpos0 f[B,nq], schedules
     ctrls (B arrays f[T,9]), moved objects objs int[B]."""
     first = unique[0]
@@ -189,17 +184,15 @@ def _rows(engines, unique, qpos0, ctrls, objs) -> Rows:
     return world_lib.make_rows(
         scene=[slot[id(e)] for e in engines], qpos=qpos0, ctrl=full,
         depth_a=np.repeat(first.arm_geoms[None], len(ctrls), 0),
-        depth_b=np.stack([_other_geoms(e, o) for e, o in zip(engines, objs)]),
+        depth_b=np.stack([other_geoms(e, o) for e, o in zip(engines, objs)]),
         body=[e.obj_bodies[o] for e, o in zip(engines, objs)],
         site=[e.tcp_site for e in engines])
 
 
-def _world(unique, backend: str, rows: int = 1) -> World:
+def executor_world(unique, backend: str, rows: int = 1) -> World:
     """The World of the executor models `unique` (MJX: stacked to a bucket of `rows`, so
     any mix of scenes shares one compiled program)."""
-    return world_lib.make_world([e.model for e in unique], [e.obj_qpos_adr for e in unique],
-                                [e.obj_dof_adr for e in unique], backend,
-                                size=bucket_size(rows) if backend == "mjx" else None)
+    return world_of(unique, backend, size=bucket_size(rows) if backend == "mjx" else None)
 
 
 def run_executions(engines, qpos0: np.ndarray, ctrls: list, objs, config: ExecutorConfig,
@@ -223,17 +216,17 @@ def run_executions(engines, qpos0: np.ndarray, ctrls: list, objs, config: Execut
         group = [engines[b] for b in rows_b]
         unique = list({id(e): e for e in group}.values())
         min_rows = max(len(rows_b), config.min_rows)
-        world = _world(unique, backend, min_rows)
-        rows = _rows(group, unique, qpos0[rows_b], [ctrls[b] for b in rows_b],
+        world = executor_world(unique, backend, min_rows)
+        rows = execution_rows(group, unique, qpos0[rows_b], [ctrls[b] for b in rows_b],
                      [objs[b] for b in rows_b])
-        res = world_lib.run(world, rows, _spec(len(ctrls[0]), config), backend,
+        res = world_lib.run(world, rows, execution_spec(len(ctrls[0]), config), backend,
                             min_rows=min_rows)
         for k, b in enumerate(rows_b):
             out[b] = (res.qpos[k], res.body_pos[k], res.site_pos[k], res.depth[k])
     return out
 
 
-def _run_c(engine: _Engine, scene, qpos0: np.ndarray, ctrl: np.ndarray, obj: int,
+def run_c(engine: ExecutorModel, scene, qpos0: np.ndarray, ctrl: np.ndarray, obj: int,
            on_step=None):
     """Replays `ctrl` f[T,9] from `qpos0` f[nq] in C MuJoCo (one row of the world runner).
 
@@ -241,14 +234,14 @@ def _run_c(engine: _Engine, scene, qpos0: np.ndarray, ctrl: np.ndarray, obj: int
     Returns (qpos f64[nq] at the end, obj_pos f64[T,3], tcp f64[T,3], depth f64[T]).
     """
     del scene  # the engine holds what the rollout needs
-    world = _world([engine], "c")
-    rows = _rows([engine], [engine], np.asarray(qpos0, np.float64)[None], [ctrl], [obj])
+    world = executor_world([engine], "c")
+    rows = execution_rows([engine], [engine], np.asarray(qpos0, np.float64)[None], [ctrl], [obj])
     q, _, _, _, depth, obj_pos, tcp = world_lib.run_row_c(
-        world, rows, 0, _spec(len(ctrl), ExecutorConfig()), on_step)
+        world, rows, 0, execution_spec(len(ctrl), ExecutorConfig()), on_step)
     return q, obj_pos, tcp, depth
 
 
-def classify(engine: _Engine, positions0, qpos_end, obj: int, obj_pos, tcp, depth,
+def classify(engine: ExecutorModel, positions0, qpos_end, obj: int, obj_pos, tcp, depth,
              phase_end, config: ExecutorConfig, scene) -> tuple[int, np.ndarray]:
     """(reason, final positions f64[n,3]) from one execution's records (both backends).
 

@@ -34,7 +34,7 @@ import mujoco
 import numpy as np
 
 from envs import cli
-from envs.robot import executor
+from envs.robot import executor, sim as executor_sim
 from envs.expert import solver as expert
 from envs.world import suites, scene as scene_lib
 from envs.physics import settle
@@ -139,7 +139,7 @@ def run_episode(problem, config: executor.ExecutorConfig = executor.ExecutorConf
     scene = scene_lib.build_scene(problem) if scene is None else scene
     verify = panda_verifier(scene, expert.settle_verifier(
         scene, settle.SettleConfig(backend="c")), config)
-    engine = executor._engine(scene, config)
+    engine = executor_sim.executor_model(scene, config)
     positions = np.array(problem.start_pos, np.float64)
     plan, t = expert.solve(problem, verify, expert_config), 0
     budget = 2 * problem.num_objects if max_moves is None else int(max_moves)
@@ -164,7 +164,7 @@ def run_episode(problem, config: executor.ExecutorConfig = executor.ExecutorConf
             reasons.append(executor.REASON_NAMES[action.reason])
             errors.append(float("nan"))
             continue
-        q_end, obj_pos, tcp, depth = executor._run_c(
+        q_end, obj_pos, tcp, depth = executor_sim.run_c(
             engine, scene, scene_lib.object_qpos(scene, positions), action.ctrl, obj, on_step)
         reason, positions = executor.classify(engine, positions, q_end, obj, obj_pos, tcp,
                                               depth, action.phase_end, config, scene)
@@ -239,7 +239,7 @@ def record_episode(problem, path, config: executor.ExecutorConfig = executor.Exe
     """
     start = time.perf_counter()
     scene = scene_lib.build_scene(problem)
-    model = executor._engine(scene, config).model
+    model = executor_sim.executor_model(scene, config).model
     renderer = make_renderer(model, width, height)
     cam = _camera(problem)
     every = max(1, int(round(speed / (fps * model.opt.timestep))))

@@ -189,7 +189,7 @@ def test_merged_mesh_pairs_form_one_group_per_type_pair():
     from envs.world.problems import generate_problem
     from envs.world.scene import build_scene
 
-    engine = settle._engine(build_scene(generate_problem(0, 8)), settle.SettleConfig())
+    engine = settle.model_of(build_scene(generate_problem(0, 8)), settle.SettleConfig())
     models = [mjx_stack.canonical_model(engine.model, merge_mesh_pairs=m) for m in (False, True)]
     groups = [collision_driver._geom_groups(m) for m in models]
     assert len(groups[1]) < len(groups[0]) and len(groups[1]) <= 6

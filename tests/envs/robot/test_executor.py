@@ -124,12 +124,12 @@ def test_waypoints_agree_with_kinematics(scene, spots):
     np.testing.assert_allclose(tcp[4 * per], keys[4], atol=2e-3)  # place
     assert plan.ctrl.shape == (plan.phase_end[-1], 9)
     # The simulated Panda reaches the pre-grasp at the end of the approach phase.
-    engine = executor._engine(scene, executor.ExecutorConfig())
+    engine = executor_sim.executor_model(scene, executor.ExecutorConfig())
     from envs.world.scene import object_qpos
 
     ctrl = plan.ctrl[: plan.phase_end[0]]
     qpos0 = object_qpos(scene, scene.problem.start_pos)
-    _, _, sim_tcp, depth = executor._run_c(engine, scene, qpos0, ctrl, 0)
+    _, _, sim_tcp, depth = executor_sim.run_c(engine, scene, qpos0, ctrl, 0)
     np.testing.assert_allclose(sim_tcp[-1], keys[0], atol=5e-3)
     assert depth.max() == 0.0
 
@@ -181,7 +181,7 @@ def test_outcome_rules_on_synthetic_records(scene, spots):
     from envs.world.scene import object_qpos
 
     config = executor.ExecutorConfig()
-    engine = executor._engine(scene, config)
+    engine = executor_sim.executor_model(scene, config)
     plan = executor.plan_execution(scene, scene.problem.start_pos, 0, spots[:1])
     ends = dict(zip(executor.PHASES, plan.phase_end))
     steps = plan.phase_end[-1]
@@ -243,7 +243,7 @@ def test_mjx_program_is_one_for_any_mix_of_scenes(scene):
     call's rows come from one, two or three scenes; each row indexes its own scene."""
     config = executor.ExecutorConfig()
     others = [build_scene(generate_problem(s, 2)) for s in (5, 6)]
-    engines = {k: executor_sim._engine(s, config) for k, s in
+    engines = {k: executor_sim.executor_model(s, config) for k, s in
                enumerate([scene] + others)}
     nq = engines[0].model.nq
     ctrls = [np.zeros((3, 9))] * 3
@@ -251,8 +251,8 @@ def test_mjx_program_is_one_for_any_mix_of_scenes(scene):
     for mix in ([0, 0, 0], [0, 1, 1], [0, 1, 2], [2]):
         rows = [engines[k] for k in mix]
         unique = list({id(e): e for e in rows}.values())
-        world = executor_sim._world(unique, "mjx", rows=4)
-        batch = executor_sim._rows(rows, unique, np.zeros((len(rows), nq)), ctrls[: len(rows)],
+        world = executor_sim.executor_world(unique, "mjx", rows=4)
+        batch = executor_sim.execution_rows(rows, unique, np.zeros((len(rows), nq)), ctrls[: len(rows)],
                                    [0] * len(rows))
         args = world_lib._mjx_arguments(world, batch, 4)
         keys.append(signature(*args))

@@ -19,7 +19,7 @@ PAD_HALF = panda._FINGER_BOX[0]  # half sizes of a finger pad box (x, y across, 
 def pad_faces(width):
     """(inner, outer) face of an open pad beyond the object's side (m), from the
     executor's own finger opening (slide position) and the pad box."""
-    inner = grasp.finger_opening(width, EXECUTOR) + grasp._PAD_INNER_OFFSET - width / 2
+    inner = grasp.finger_opening(width, EXECUTOR) + grasp.PAD_INNER_OFFSET - width / 2
     return inner, inner + 2 * PAD_HALF[1]
 
 

@@ -6,7 +6,7 @@ import pytest
 from envs.robot import executor
 from envs.robot.config import ExecutorConfig
 from envs.robot.path import StaticCheck
-from envs.robot.sim import _engine
+from envs.robot.sim import executor_model
 from envs.robot.grasp import grasp_candidates, object_points
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene, object_qpos
@@ -42,7 +42,7 @@ def _closing_axis(grasp):
 
 def test_rest_overlap_is_tolerated_but_not_deepened(scene):
     start = scene.problem.start_pos
-    engine = _engine(scene, CONFIG)
+    engine = executor_model(scene, CONFIG)
     grasp = grasp_candidates(object_points(scene, start, 0),
                              float(scene.problem.table_height), CONFIG, 1)[0]
     # Along the hand's x axis (across the closing direction) the fingers stay clear.
@@ -56,7 +56,7 @@ def test_rest_overlap_is_tolerated_but_not_deepened(scene):
     rest = base[None]
     assert not check._any_collides(rest, np.array([True]))
     deeper = rest.copy()
-    deeper[0, engine.obj_qpos_adr[0]:engine.obj_qpos_adr[0] + 2] += 0.004 * along
+    deeper[0, engine.qpos_adr[0]:engine.qpos_adr[0] + 2] += 0.004 * along
     assert check._any_collides(deeper, np.array([True]))
     # Without the overlap at rest, a 6 mm overlap while carrying is a collision.
     free = StaticCheck(engine, object_qpos(scene, start), 0, CONFIG)

@@ -7,7 +7,7 @@ import pytest
 from envs.robot import executor
 from envs.robot.config import ExecutorConfig
 from envs.robot.path import StaticCheck
-from envs.robot.sim import _engine, _other_geoms
+from envs.robot.sim import executor_model, other_geoms
 from envs.world import real_objects
 from envs.world.problems import generate_problem
 from envs.world.scene import PART_GEOM_GROUP, build_scene, object_qpos
@@ -29,7 +29,7 @@ def free_spot(scene):
 
 
 def test_engine_marks_every_part_and_no_visual_geom(scene):
-    engine = _engine(scene, CONFIG)
+    engine = executor_model(scene, CONFIG)
     model = scene.mj_model
     for i, body in enumerate(scene.obj_body_ids):
         parts = np.flatnonzero((model.geom_bodyid == body)
@@ -37,14 +37,14 @@ def test_engine_marks_every_part_and_no_visual_geom(scene):
         assert len(parts) == len(scene.problem.shapes[i].parts) > 1
         np.testing.assert_array_equal(np.flatnonzero(engine.geom_object == i), parts)
         assert engine.geom_object[scene.obj_geom_ids[i]] == -1
-        assert not _other_geoms(engine, i)[parts].any()
-        assert _other_geoms(engine, 1 - i)[parts].all()
+        assert not other_geoms(engine, i)[parts].any()
+        assert other_geoms(engine, 1 - i)[parts].all()
     assert np.all(engine.check_model.geom_margin[engine.geom_object >= 0]
                   == CONFIG.path_clearance)
 
 
 def test_carried_parts_collide_with_the_other_objects_parts(scene):
-    engine = _engine(scene, CONFIG)
+    engine = executor_model(scene, CONFIG)
     start = scene.problem.start_pos
     check = StaticCheck(engine, object_qpos(scene, start), 0, CONFIG)
     onto = start.copy()

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from envs.world import kinematics
-from envs.physics import settle
+from envs.physics import reach, settle
 from envs.world.camera import CameraConfig, make_observer
 from envs.robot.config import ExecutorConfig
 from envs.physics import world as world_lib
 from envs.robot import sim as executor_sim
-from envs.robot.sim import _engine as executor_engine
+from envs.robot.sim import executor_model as executor_engine
 from envs.sim import patches
 from envs.sim.precision import float32_matmuls
 from envs.world.problems import generate_problem
@@ -73,7 +73,7 @@ def test_kinematics_and_reachability_use_full_precision():
         lambda p: kinematics.ik_top_down(p, 0.0, q))(target)))
     _assert_all_highest(_dot_precisions(jax.make_jaxpr(kinematics.reachable_top_down)(target)))
     m = 3
-    _assert_all_highest(_dot_precisions(jax.make_jaxpr(settle._reach_grasps)(
+    _assert_all_highest(_dot_precisions(jax.make_jaxpr(reach.reach_grasps)(
         jnp.zeros((m, 3)), jnp.full(m, 0.05), jnp.zeros(m), jnp.zeros(3), jnp.eye(3),
         0.02, 0.1)))
 
@@ -94,7 +94,7 @@ def test_camera_uses_full_precision(scene):
 @pytest.mark.parametrize("stacked", [False, True])
 def test_mjx_rollouts_lower_with_full_precision(scene, stacked):
     config = settle.SettleConfig(backend="mjx", max_steps=20, min_steps=10, check_every=10)
-    engine = settle._engine(scene, config)
+    engine = settle.model_of(scene, config)
     scenes = 2 if stacked else 1
     settle_world = world_lib.make_world([engine.model] * scenes, [engine.qpos_adr] * scenes,
                                         [engine.dof_adr] * scenes, "mjx")
@@ -108,6 +108,6 @@ def test_mjx_rollouts_lower_with_full_precision(scene, stacked):
     engines = [exec_engine, other] if stacked else [exec_engine, exec_engine]
     ctrls = [np.zeros((8, 9))] * 2
     unique = list({id(e): e for e in engines}.values())
-    rows = executor_sim._rows(engines, unique, qpos, ctrls, [0, 1])
-    spec = executor_sim._spec(8, ExecutorConfig(backend="mjx"))
-    _assert_lowered_highest(world_lib.lower(executor_sim._world(unique, "mjx", 2), rows, spec))
+    rows = executor_sim.execution_rows(engines, unique, qpos, ctrls, [0, 1])
+    spec = executor_sim.execution_spec(8, ExecutorConfig(backend="mjx"))
+    _assert_lowered_highest(world_lib.lower(executor_sim.executor_world(unique, "mjx", 2), rows, spec))
