@@ -1,4 +1,5 @@
-"""The package layers: dependencies point down (eval -> train -> envs -> nerp_jax), and no
+"""The package layers: dependencies point down (eval -> train -> envs -> nerp_jax), the
+floors inside envs point down too (robot -> expert -> physics -> world -> sim), and no
 module imports itself through others (no import circles), lazy imports included."""
 
 from __future__ import annotations
@@ -11,6 +12,9 @@ PACKAGES = ("nerp_jax", "envs", "train", "eval")
 # which top-level packages each may import
 ALLOWED = {"nerp_jax": {"nerp_jax"}, "envs": {"envs", "nerp_jax"},
            "train": {"train", "envs", "nerp_jax"}, "eval": {"eval", "train", "envs", "nerp_jax"}}
+# the floors inside envs, lowest first: each imports only itself and those before it
+ENVS_FLOORS = ("sim", "world", "physics", "expert", "robot")
+ENVS_UTILITIES = ("envs.cli",)  # modules of envs that import no envs floor; anyone may import them
 
 
 def module_name(path: Path) -> str:
@@ -55,6 +59,35 @@ def test_layers_point_down():
     assert not wrong, wrong
 
 
+def envs_floor(module: str) -> str | None:
+    """The envs floor of `module` (None: not a module of an envs floor)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and parts[0] == "envs" and parts[1] in ENVS_FLOORS else None
+
+
+def test_envs_floors_point_down():
+    modules = graph()
+    assert {p.name for p in (ROOT / "envs").iterdir() if p.is_dir() and (p / "__init__.py").exists()
+            } == set(ENVS_FLOORS), "a subpackage of envs not in ENVS_FLOORS"
+    wrong = []
+    for a, deps in modules.items():
+        if a.split(".")[0] != "envs":
+            continue
+        for b in deps:
+            if b.split(".")[0] != "envs" or b == "envs" or b in ENVS_UTILITIES:
+                continue
+            below = ENVS_FLOORS[:ENVS_FLOORS.index(envs_floor(a)) + 1] if envs_floor(a) else ()
+            if envs_floor(b) not in below:
+                wrong.append(f"{a} imports {b}")
+    assert not wrong, wrong
+
+
+def test_envs_utilities_import_no_floor():
+    g = graph()
+    wrong = [f"{u} imports {b}" for u in ENVS_UTILITIES for b in g[u] if envs_floor(b)]
+    assert not wrong, wrong
+
+
 def test_no_import_circles():
     g = graph()
     state, cycles = {}, []
@@ -75,5 +108,9 @@ def test_no_import_circles():
 
 
 def test_graph_sees_imports():
-    """The checker itself: it finds a known edge (the closed loop imports the settle)."""
-    assert "envs.physics.settle" in graph()["eval.closed_loop"]
+    """The checker itself: it finds known edges (the settle runs on the world runner, which
+    builds on the sim floor's runner, and the camera casts rays with the sim floor's MJX)."""
+    g = graph()
+    assert "envs.physics.world" in g["envs.physics.settle"]
+    assert "envs.sim.runner" in g["envs.physics.world"]
+    assert "envs.sim.mjx_import" in g["envs.world.camera"]

@@ -289,7 +289,7 @@ def _program(spec: RunSpec, single: bool):
     return program
 
 
-def _mjx_arguments(world: World, rows: Rows, min_rows: int):
+def mjx_arguments(world: World, rows: Rows, min_rows: int):
     """The program's arguments: the world's arrays and the rows as float32 device arrays,
     padded to a power of two rows (the last repeated) so varying R compiles few programs."""
     pad = padded_rows(len(rows.qpos), min_rows)
@@ -308,12 +308,12 @@ def _single(world: World) -> bool:
 
 def lower(world: World, rows: Rows, spec: RunSpec, min_rows: int = 1):
     """The lowered (uncompiled) MJX program, for inspection (e.g. matmul precisions)."""
-    args = _mjx_arguments(world, rows, min_rows)
+    args = mjx_arguments(world, rows, min_rows)
     return jax.jit(_program(spec, _single(world))).lower(*args)
 
 
 def _run_mjx(world: World, rows: Rows, spec: RunSpec, min_rows: int) -> Outcome:
-    args = _mjx_arguments(world, rows, min_rows)
+    args = mjx_arguments(world, rows, min_rows)
     single = _single(world)
     program = compiled_program("world", _program(spec, single), args, spec.fast_compile,
                                (spec, single))

@@ -254,7 +254,7 @@ def test_mjx_program_is_one_for_any_mix_of_scenes(scene):
         world = executor_sim.executor_world(unique, "mjx", rows=4)
         batch = executor_sim.execution_rows(rows, unique, np.zeros((len(rows), nq)), ctrls[: len(rows)],
                                    [0] * len(rows))
-        args = world_lib._mjx_arguments(world, batch, 4)
+        args = world_lib.mjx_arguments(world, batch, 4)
         keys.append(signature(*args))
         models, index = args[0], np.asarray(args[3].scene)
         for r, k in enumerate(mix):  # the row's gathered model is its own scene's
