@@ -13,6 +13,7 @@ import jax
 
 BACKENDS = ("mjx", "c")  # the resolved backends (what the world runner steps with)
 PHYSICS = ("auto",) + BACKENDS  # what a config or a flag may name
+DEFAULT_PHYSICS = "auto"  # the default of every physics setting (SettleConfig, ExecutorConfig)
 ACCELERATORS = ("gpu", "tpu")  # JAX backends on which "auto" picks MJX
 
 

@@ -51,7 +51,7 @@ import numpy as np
 from flax import struct
 
 from envs.physics import world as world_lib
-from envs.physics.backend import check_physics, resolve_physics
+from envs.physics.backend import DEFAULT_PHYSICS, check_physics, resolve_physics
 from envs.physics.engine import world_of
 from envs.physics.reach import ReachQuery, Reachability, TopDownReach
 from envs.physics.settle_model import CullBox, SettleModel, problem_cull_box, settle_model
@@ -78,7 +78,7 @@ class SettleConfig:
     grasp_depth: float = 0.02  # default verifier: TCP this far below the object's top, capped at half its height (m)
     approach_height: float = 0.10  # default verifier: pre-grasp TCP height above the grasp point (m)
     arm_cull_margin: float = 0.05  # arm geoms farther than this from the object volume never collide (m)
-    backend: str = "mjx"  # "auto", "mjx" (jitted, vmapped) or "c" (C MuJoCo per candidate)
+    backend: str = DEFAULT_PHYSICS  # "auto" (MJX on a GPU/TPU, else C), "mjx" (jitted, vmapped) or "c" (C MuJoCo per candidate)
     fast_compile: bool = False  # MJX: low XLA optimisation, ~4x faster compile, slower steps
     threads: int = 1  # C: candidates stepped in parallel threads
     max_geom_pairs: int = -1  # MJX: narrowphase for the closest this many pairs per type (-1: all)

@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from envs.physics.backend import BACKENDS, check_backend
+from envs.physics.backend import check_backend
 from envs.sim import patches, runner
 from envs.sim.batching import bucket_size, padded_rows
 from envs.sim.cache import CACHE

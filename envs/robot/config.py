@@ -1,13 +1,14 @@
 """Settings and shared definitions of the Panda executor (envs.robot.executor).
 
-Outcome codes (REASON_NAMES), execution phases (PHASES), physics backends (BACKENDS) and
-ExecutorConfig, the settings every part of the executor reads.
+Outcome codes (REASON_NAMES), execution phases (PHASES) and ExecutorConfig, the settings
+every part of the executor reads (its physics names are envs.physics.backend's PHYSICS).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from envs.physics.backend import DEFAULT_PHYSICS
 from envs.world import kinematics
 
 (OK, UNREACHABLE, TOO_WIDE, GRASP_SLIPPED, DROPPED_EARLY, ARM_COLLIDED, NAN,
@@ -19,14 +20,13 @@ REASON_NAMES = ("ok", "unreachable", "too_wide", "grasp_slipped", "dropped_early
                 "arm_collided", "nan", "path_blocked")
 PHASES = ("approach", "descend", "close", "lift", "transfer", "lower", "release",
           "retreat", "home", "settle")
-BACKENDS = ("auto", "c", "mjx")  # "auto": MJX on a GPU or TPU, else C (envs.physics.backend)
 
 
 @dataclass(frozen=True)
 class ExecutorConfig:
     """Executor settings (metres, seconds, radians unless noted)."""
 
-    backend: str = "c"  # "auto", "c" (C MuJoCo, one execution at a time) or "mjx" (vmapped, GPU)
+    backend: str = DEFAULT_PHYSICS  # "auto" (MJX on a GPU/TPU, else C), "c" (C MuJoCo, one execution at a time) or "mjx" (vmapped)
     contact_above_tcp: float = 0.006  # TCP this far below the object's widest height (m)
     width_band: float = 0.003  # points this close to the widest extent define its height (m)
     pad_table_clearance: float = 0.004  # finger tips stay this far above the table (m)

@@ -40,7 +40,7 @@ import numpy as np
 # The executor's public names (outcome codes, config, grasp helpers) are importable from here.
 from envs.sim.batching import bucket_size
 from envs.robot.config import (  # noqa: F401
-    ARM_COLLIDED, BACKENDS, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PATH_BLOCKED, PHASES,
+    ARM_COLLIDED, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PATH_BLOCKED, PHASES,
     REASON_NAMES, TOO_WIDE, UNREACHABLE, ExecutorConfig)
 from envs.robot.path import (
     StaticCheck, key_poses, path_points, plan_candidates, transfer_heights,
