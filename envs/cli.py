@@ -6,12 +6,14 @@ underscore spelling, `--field_name`). The dataclass holds the defaults; the one-
 comment beside each field is its `--help` text. Booleans are `--name` / `--no-name`;
 tuples take space-separated values (`--objects 3 5 8`); `Names` and `Ints` fields also
 take comma-separated ones (`--planners nerp,expert`). Unknown or malformed flags, and
-values the dataclass rejects (its `__post_init__` ValueError), exit with status 2 and a
-message naming the problem.
+values the dataclass rejects (its `__post_init__` ValueError), exit with status 2 and one
+line on stderr naming the problem (`prog: error: ...`, no traceback).
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import sys
 from typing import Annotated, Callable, Sequence, TypeVar
 
@@ -47,10 +49,33 @@ def parse(config_type: type[T], argv: Sequence[str] | None, prog: str,
     argv: the flags (None: sys.argv[1:]). Exits with status 2 on unknown or malformed
     flags and on values that `config_type` rejects with a ValueError.
     """
+    report = io.StringIO()  # tyro's error report (a framed box), made one line below
     try:
-        return tyro.cli(config_type, args=argv, prog=prog, description=description)
+        with contextlib.redirect_stderr(report):
+            config = tyro.cli(config_type, args=argv, prog=prog, description=description)
     except ValueError as err:  # from a nested dataclass's checks (tyro reports the outer's)
         fail(prog, str(err))
+    except SystemExit as exit_:
+        if exit_.code not in (0, None):
+            fail(prog, one_line(report.getvalue()))
+        sys.stderr.write(report.getvalue())
+        raise
+    sys.stderr.write(report.getvalue())
+    return config
+
+
+def one_line(report: str) -> str:
+    """The message of a framed tyro error report on one line: the text of the frame's
+    first section (its title and lines up to the first rule), whitespace collapsed."""
+    lines = []
+    for line in report.splitlines():
+        text = line.strip().strip("│").strip()
+        if line.strip().startswith("╭"):
+            continue
+        if not text or set(text) <= set("─╰╯"):
+            break
+        lines.append(text)
+    return " ".join(" ".join(lines).split()) or " ".join(report.split())
 
 
 def fail(prog: str, message: str):

@@ -48,3 +48,13 @@ def assert_exits_with_error(parse, argv, capsys, match: str) -> None:
     assert exit_info.value.code == 2
     captured = capsys.readouterr()
     assert match in " ".join((captured.err + captured.out).split())
+
+
+def assert_one_line_error(main, argv, capsys, flag: str) -> None:
+    """`main(argv)` exits with status 2 and one stderr line that names `flag` (no traceback)."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(list(argv))
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err
+    assert flag in err and "Traceback" not in err, err

@@ -2,6 +2,8 @@
 
     python -m envs.physics.demo [--objects 6] [--seed 0] [--out demo.png] [--physics auto|c|mjx]
 
+A bad flag or value exits with status 2 and one line naming it (envs.cli).
+
 Object 0 is teleported to four kinds of spots (a free spot on the table, inside another
 object, off the table, on the table but out of the Panda's top-down reach) plus an
 unchanged candidate; the batch is settled and a table of outcomes is printed.
@@ -9,11 +11,15 @@ unchanged candidate; the batch is settled and a table of outcomes is printed.
 
 from __future__ import annotations
 
-import argparse
+from dataclasses import dataclass
+from typing import Annotated, Sequence
 
 import numpy as np
 from tqdm import tqdm
 
+from envs import cli
+from envs.physics.backend import check_physics
+from envs.sim import patches
 from envs.world import kinematics
 from envs.world.problems import footprint_inside_table, generate_problem, objects_overlap
 from envs.world.render import save_strip
@@ -59,16 +65,33 @@ def demo_candidates(problem, rng: np.random.Generator) -> np.ndarray:
     return cands
 
 
-def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--objects", type=int, default=6, help="objects in the problem (2..12)")
-    parser.add_argument("--seed", type=int, default=0, help="problem seed")
-    parser.add_argument("--out", default="demo.png", help="PNG of current and target arrangements")
-    parser.add_argument("--backend", "--physics", default="c", choices=["auto", "c", "mjx"],
-                        help="settle physics (auto: MJX on a GPU or TPU, else C)")
-    parser.add_argument("--split", default="train", choices=["train", "test"])
-    args = parser.parse_args(argv)
+SPLITS = ("train", "test")  # problem splits (envs.world.problems.generate_problem)
 
+
+@dataclass(frozen=True)
+class DemoArgs:
+    """Draw a problem's current and target arrangements and settle five placements."""
+
+    objects: int = 6  # objects in the problem (2..12)
+    seed: int = 0  # problem seed
+    out: str = "demo.png"  # PNG of current and target arrangements
+    backend: Annotated[str, cli.flag("--physics")] = "c"  # settle physics: auto (MJX on a GPU or TPU, else C), c or mjx
+    split: str = "train"  # problem split: train or test
+
+    def __post_init__(self):
+        if not 2 <= self.objects <= 12:
+            raise ValueError(f"--objects must lie in 2..12, got {self.objects}")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
+        check_physics(self.backend, "--physics")
+        if self.split not in SPLITS:
+            raise ValueError(f"--split must be one of {', '.join(SPLITS)}; got {self.split!r}")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """`python -m envs.physics.demo [flags]` (module docstring)."""
+    args = cli.parse(DemoArgs, argv, prog="python -m envs.physics.demo")
+    patches.install()
     with tqdm(total=3, desc="demo", unit="stage") as bar:
         bar.set_postfix_str("building problem and scene")
         problem = generate_problem(args.seed, args.objects, split=args.split)

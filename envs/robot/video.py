@@ -38,6 +38,7 @@ from envs.robot import executor, sim as executor_sim
 from envs.expert import solver as expert
 from envs.world import suites, scene as scene_lib
 from envs.physics import settle
+from envs.sim import patches
 
 
 @dataclasses.dataclass(frozen=True)
@@ -265,6 +266,7 @@ def record_episode(problem, path, config: executor.ExecutorConfig = executor.Exe
 def main(argv: Sequence[str] | None = None) -> dict:
     """`python -m envs.robot.video --suite S --objects N --video FILE`: one episode's video."""
     a = cli.parse(VideoConfig, argv, prog="python -m envs.robot.video")
+    patches.install()
     out = record_episode(a.problem(), a.video, fps=a.fps, width=a.width, height=a.height,
                          max_moves=a.max_moves, speed=a.speed,
                          replan_tolerance=a.replan_tolerance)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from envs.physics import demo
+from tests.cli_checks import assert_one_line_error
 from envs.world.problems import generate_problem
 
 
@@ -38,3 +39,11 @@ def test_free_spot_is_free_and_on_table():
                               goal_pos=two.goal_pos[:1], yaw=two.yaw[:1], groups=two.groups[:1])
     with pytest.raises(ValueError, match="at least 2"):
         demo.demo_candidates(one, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["--objects", "1"], "--objects"), (["--objects", "x"], "--objects"),
+    (["--physics", "gpu"], "--physics"), (["--split", "val"], "--split"),
+    (["--seed", "-1"], "--seed"), (["--no-such-flag"], "--no-such-flag")])
+def test_bad_flags_exit_2_with_one_line(argv, flag, capsys):
+    assert_one_line_error(demo.main, argv, capsys, flag)

@@ -6,6 +6,7 @@ from PIL import Image
 
 from envs.robot import video
 from envs.world import problems, suites
+from tests.cli_checks import assert_one_line_error
 
 
 def test_config_takes_a_suite_and_checks_it(capsys):
@@ -54,3 +55,10 @@ def test_gif_is_written_beside_an_mp4_request_without_pyav(tmp_path, monkeypatch
     assert path == tmp_path / "clip.gif"
     with Image.open(path) as gif:
         assert gif.n_frames == 4 and gif.size == (10, 8)
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["--suite", "nosuch"], "suite 'nosuch'"), (["--objects", "abc"], "--objects"),
+    (["--seed", "-1"], "seed"), (["--fps", "0"], "fps"), (["--bogus", "1"], "--bogus")])
+def test_bad_flags_exit_2_with_one_line(argv, flag, capsys):
+    assert_one_line_error(video.main, argv, capsys, flag)
