@@ -1,8 +1,10 @@
 """Test tiers. The default run (`python -m pytest -q`) leaves out three marked tiers:
 
 - `slow`: tests that take minutes on a 2-core CPU (`pytest -m slow`);
-- `mjx`: tests that compile MJX programs of mesh scenes (minutes on a CPU);
-- `gpu`: what to run on a machine with a GPU (`pytest -m gpu`); every `mjx` test is in it.
+- `mjx`: tests that compile MJX programs of small mesh scenes (minutes on a CPU; CI runs
+  them after the slow tier, `pytest -m mjx`);
+- `gpu`: what to run on a machine with a GPU (`pytest -m gpu`): the full-size MJX runs,
+  marked `gpu` only, and every `mjx` test.
 
 `pytest -m "slow or mjx or gpu"` runs all of them.
 """
@@ -13,7 +15,7 @@ import pytest
 
 TIERS = {
     "slow": "takes minutes on a 2-core CPU; left out of the default run",
-    "mjx": "compiles MJX programs of mesh scenes; left out of the default run",
+    "mjx": "compiles MJX programs of small mesh scenes (CPU, minutes); left out of the default run",
     "gpu": "meant for the GPU machine (includes every mjx test); left out of the default run",
 }
 

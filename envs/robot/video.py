@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import sys
 
 if __name__ == "__main__":
     os.environ.setdefault("MUJOCO_GL", "egl")

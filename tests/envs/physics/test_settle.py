@@ -7,7 +7,6 @@ import pytest
 
 from envs.world import kinematics
 from envs.physics import settle
-from envs.sim import mjx_stack
 from envs.sim.cache import CACHE
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene, object_qpos
@@ -41,7 +40,7 @@ def c_result(scene, candidates):
 
 
 # Compiling MJX's convex-mesh collisions takes minutes on a 2-core CPU, beyond this file's
-# time budget; the agreement test is in the mjx tier (`pytest -m gpu` on the GPU machine).
+# time budget; the agreement tests are in the mjx tier (`pytest -m mjx`, CI runs it).
 needs_mjx = pytest.mark.mjx  # MJX compiles of mesh scenes: minutes on a CPU
 
 

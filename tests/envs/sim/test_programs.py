@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.sim.cache import CACHE, CAPACITY, Cache
+from envs.sim.cache import CACHE, CAPACITY
 from envs.sim.programs import compiled_program, signature
 from nerp_jax import compile_cache
 
