@@ -26,8 +26,8 @@ does not depend on its batch. MJX ("mjx"): one jitted program, rows vmapped in a
 lax.while_loop, the scenes' canonical models (envs.sim.mjx_stack) stacked as an
 argument, so every scene of a layout shares it. C MuJoCo ("c"): the same schedule row by
 row with `mujoco.mj_step` (`threads` in parallel; far faster than MJX on a CPU for small
-batches). "auto": MJX on a GPU or TPU, else C. Both use the same model and agree closely.
-The settle itself is the thin layer around the runner: build rows, run, classify.
+batches). "auto" (the default): MJX on a GPU or TPU, else C, resolved once per call. Both
+use the same model and agree closely.
 
 The settle is build, run, classify: the scene's settle model (envs.physics.settle_model:
 the Panda held at home, arm geoms far from the culling box culled, the table top a plane,

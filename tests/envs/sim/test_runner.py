@@ -5,7 +5,7 @@ import mujoco
 import numpy as np
 
 from envs.physics import world as world_lib
-from envs.sim import runner
+from envs.sim import patches, runner
 from tests.envs.physics.test_world import XML
 
 
@@ -15,6 +15,7 @@ def test_init_and_step_chunk_are_pure_over_a_pytree_state():
     qadr = np.array([model.jnt_qposadr[j] for j in joints])
     dadr = np.array([model.jnt_dofadr[j] for j in joints])
     world = world_lib.make_world([model], [qadr], [dadr], "mjx")
+    assert all(p.installed() for p in patches.PATCHES)  # building an MJX World installs them
     rows = world_lib.make_rows(np.zeros(2), np.repeat(model.qpos0[None], 2, 0),
                                np.zeros((2, 1)), np.ones((2, model.ngeom), bool))
     spec = runner.RunSpec(max_steps=20, check_every=10, record=True)
