@@ -1,10 +1,11 @@
 """Test tiers. The default run (`python -m pytest -q`) leaves out three marked tiers:
 
 - `slow`: tests that take minutes on a 2-core CPU (`pytest -m slow`);
-- `mjx`: tests that compile MJX programs of small mesh scenes (minutes on a CPU; CI runs
-  them after the slow tier, `pytest -m mjx`);
-- `gpu`: what to run on a machine with a GPU (`pytest -m gpu`): the full-size MJX runs,
-  marked `gpu` only, and every `mjx` test.
+- `mjx`: tests that compile MJX programs of small scenes on the CPU (about a minute; CI
+  runs them after the slow tier, `pytest -m mjx`);
+- `gpu`: what to run on a machine with a GPU (`pytest -m gpu`): the MJX programs of Panda
+  scenes (a quarter hour and more of compiling each on a 2-core CPU) and the full-size
+  runs, marked `gpu`, and every `mjx` test.
 
 `pytest -m "slow or mjx or gpu"` runs all of them.
 """
@@ -15,7 +16,7 @@ import pytest
 
 TIERS = {
     "slow": "takes minutes on a 2-core CPU; left out of the default run",
-    "mjx": "compiles MJX programs of small mesh scenes (CPU, minutes); left out of the default run",
+    "mjx": "compiles MJX programs of small scenes (CPU, about a minute); left out of the default run",
     "gpu": "meant for the GPU machine (includes every mjx test); left out of the default run",
 }
 

@@ -39,9 +39,11 @@ def c_result(scene, candidates):
     return settle.settle_placements(scene, candidates, settle.SettleConfig(backend="c"))
 
 
-# Compiling MJX's convex-mesh collisions takes minutes on a 2-core CPU, beyond this file's
-# time budget; the agreement tests are in the mjx tier (`pytest -m mjx`, CI runs it).
-needs_mjx = pytest.mark.mjx  # MJX compiles of mesh scenes: minutes on a CPU
+# The settle program of a 2-object Panda scene is about 2 MB of HLO: compiling it took more
+# than a quarter hour of CPU time on a 2-core CPU, beyond the mjx tier's budget, so these
+# agreement tests run in the gpu tier (the mjx tier, envs.physics.test_world, checks the
+# MJX runner against C on a small scene).
+needs_gpu = pytest.mark.gpu  # MJX programs of Panda scenes: a quarter hour and more on a CPU
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +78,7 @@ def test_free_placement_settles_within_2mm(c_result, candidates):
         assert err.max() < 2e-3, err
 
 
-@needs_mjx
+@needs_gpu
 @pytest.mark.timeout(1800)
 def test_mjx_backend_agrees_with_c(mjx_result, c_result, candidates):
     np.testing.assert_array_equal(np.asarray(mjx_result.reason), EXPECTED)
@@ -124,7 +126,7 @@ def test_settle_scenes_groups_object_counts(scene, candidates, c_result):
     assert results[1].reason_names() == [c_result.reason_names()[0]]
 
 
-@needs_mjx
+@needs_gpu
 @pytest.mark.timeout(1800)
 def test_mjx_settles_two_scenes_in_one_program(scene, other_scene, candidates, c_result):
     config = settle.SettleConfig(backend="mjx", fast_compile=True)
@@ -246,7 +248,7 @@ def test_mjx_and_c_verdicts_agree_at_full_size():
     assert np.mean(np.asarray(results["mjx"].valid) == np.asarray(results["c"].valid)) >= 0.99
 
 
-@needs_mjx
+@needs_gpu
 @pytest.mark.timeout(1800)
 @pytest.mark.parametrize("max_geom_pairs", [-1, 2])
 def test_merged_mesh_pairs_agree_with_c(scene, candidates, c_result, max_geom_pairs):

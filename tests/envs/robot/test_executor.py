@@ -161,10 +161,12 @@ def test_rejects_bad_input(scene, spots):
     assert plan.reason == executor.OK
 
 
-needs_mjx = pytest.mark.mjx  # MJX compiles of mesh scenes: minutes on a CPU
+# MJX rollouts of Panda scenes (about 2 MB of HLO): a quarter hour and more of compiling on
+# a CPU, so they run in the gpu tier (tests/envs/physics/test_world.py is the mjx tier's).
+needs_gpu = pytest.mark.gpu
 
 
-@needs_mjx
+@needs_gpu
 @pytest.mark.timeout(1800)
 def test_mjx_backend_agrees_with_c(scene, spots, moved):
     config = executor.ExecutorConfig(backend="mjx", fast_compile=True)
@@ -264,7 +266,7 @@ def test_mjx_program_is_one_for_any_mix_of_scenes(scene):
     assert len(set(keys)) == 1
 
 
-@needs_mjx
+@needs_gpu
 @pytest.mark.timeout(1800)
 def test_mjx_rollout_over_two_scenes_agrees_with_c(scene, spots, moved):
     other, free = _second_scene()
