@@ -26,7 +26,7 @@ def test_real_objects_rest_where_placed_c():
     assert float(result.penetration[0]) < 1e-3
 
 
-@pytest.mark.mjx
+@pytest.mark.gpu  # a 2 MB MJX program of a Panda scene: a quarter hour or more to compile on a CPU
 def test_mjx_settle_agrees_with_c_on_real_objects():
     problem, c = _start("c", 4)
     _, m = _start("mjx", 4)

@@ -5,8 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from envs.robot import kinematics
-from envs.physics import mjx_stack, settle
+from envs.world import kinematics
+from envs.physics import settle
+from envs.sim.cache import CACHE
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene, object_qpos
 
@@ -38,9 +39,11 @@ def c_result(scene, candidates):
     return settle.settle_placements(scene, candidates, settle.SettleConfig(backend="c"))
 
 
-# Compiling MJX's convex-mesh collisions takes minutes on a 2-core CPU, beyond this file's
-# time budget; the agreement test is in the mjx tier (`pytest -m gpu` on the GPU machine).
-needs_mjx = pytest.mark.mjx  # MJX compiles of mesh scenes: minutes on a CPU
+# The settle program of a 2-object Panda scene is about 2 MB of HLO: compiling it took more
+# than a quarter hour of CPU time on a 2-core CPU, beyond the mjx tier's budget, so these
+# agreement tests run in the gpu tier (the mjx tier, envs.physics.test_world, checks the
+# MJX runner against C on a small scene).
+needs_gpu = pytest.mark.gpu  # MJX programs of Panda scenes: a quarter hour and more on a CPU
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +78,7 @@ def test_free_placement_settles_within_2mm(c_result, candidates):
         assert err.max() < 2e-3, err
 
 
-@needs_mjx
+@needs_gpu
 @pytest.mark.timeout(1800)
 def test_mjx_backend_agrees_with_c(mjx_result, c_result, candidates):
     np.testing.assert_array_equal(np.asarray(mjx_result.reason), EXPECTED)
@@ -97,7 +100,7 @@ def other_scene():
 
 def test_settle_scenes_matches_one_scene_at_a_time(scene, other_scene, candidates, c_result):
     config = settle.SettleConfig(backend="c")
-    held = mjx_stack.cached_models()
+    held = CACHE.size("canonical")
     start = other_scene.problem.start_pos
     other = np.repeat(start[None], 2, axis=0)
     other[1, 1] += [0.0, 0.0, 0.02]  # a short drop of object 1
@@ -106,7 +109,7 @@ def test_settle_scenes_matches_one_scene_at_a_time(scene, other_scene, candidate
     for got, ref in ((results[0], c_result), (results[1], alone)):
         np.testing.assert_array_equal(np.asarray(got.reason), np.asarray(ref.reason))
         np.testing.assert_allclose(np.asarray(got.positions), np.asarray(ref.positions))
-    assert mjx_stack.cached_models() == held  # the C backend builds no MJX model
+    assert CACHE.size("canonical") == held  # the C backend builds no MJX model
     with pytest.raises(ValueError, match="S >= 1 scenes"):
         settle.settle_scenes([scene, other_scene], [candidates], config)
 
@@ -123,7 +126,7 @@ def test_settle_scenes_groups_object_counts(scene, candidates, c_result):
     assert results[1].reason_names() == [c_result.reason_names()[0]]
 
 
-@needs_mjx
+@needs_gpu
 @pytest.mark.timeout(1800)
 def test_mjx_settles_two_scenes_in_one_program(scene, other_scene, candidates, c_result):
     config = settle.SettleConfig(backend="mjx", fast_compile=True)
@@ -245,11 +248,11 @@ def test_mjx_and_c_verdicts_agree_at_full_size():
     assert np.mean(np.asarray(results["mjx"].valid) == np.asarray(results["c"].valid)) >= 0.99
 
 
-@needs_mjx
+@needs_gpu
 @pytest.mark.timeout(1800)
 @pytest.mark.parametrize("max_geom_pairs", [-1, 2])
 def test_merged_mesh_pairs_agree_with_c(scene, candidates, c_result, max_geom_pairs):
-    """MJX with one collision call per geom-type pair (envs.physics.mjx_merge), with and
+    """MJX with one collision call per geom-type pair (envs.sim.mesh_merge), with and
     without MJX's pair culling, gives C's verdicts and positions."""
     config = settle.SettleConfig(backend="mjx", fast_compile=True, merge_mesh_pairs=True,
                                  max_geom_pairs=max_geom_pairs)

@@ -7,14 +7,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.robot import kinematics
-from envs.physics import settle
+from envs.world import kinematics
+from envs.physics import reach, settle
 from envs.world.camera import CameraConfig, make_observer
 from envs.robot.config import ExecutorConfig
 from envs.physics import world as world_lib
 from envs.robot import sim as executor_sim
-from envs.robot.sim import _engine as executor_engine
-from envs.physics.precision import float32_matmuls
+from envs.robot.sim import executor_model as executor_engine
+from envs.sim import patches
+from envs.sim.precision import float32_matmuls
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene
 from tests.jaxprs import dot_generals
@@ -35,8 +36,8 @@ def _assert_all_highest(precisions):
 def _assert_lowered_highest(lowered):
     lines = [l for l in lowered.as_text().splitlines() if "stablehlo.dot_general" in l]
     assert lines, "no matmul lowered"
-    # MJX asks for HIGH in its convex collisions (reduced precision on GPUs); envs.physics.precision
-    # raises those to HIGHEST too, so every lowered matmul must be HIGHEST
+    # MJX asks for HIGH in its convex collisions (reduced precision on GPUs); the patch of
+    # envs.sim.patches raises those to HIGHEST too, so every lowered matmul must be HIGHEST
     bad = [l for l in lines if not re.search(r"precision = \[HIGHEST, HIGHEST\]", l)]
     assert not bad, bad[:3]
 
@@ -56,6 +57,7 @@ def test_decorator_sets_precision_and_keeps_values():
 def test_mjx_convex_collision_dots_are_raised_to_highest():
     from mujoco.mjx._src import collision_convex
 
+    patches.install()
     a = jnp.ones((4, 3))
     high = lambda x: collision_convex.jp.dot(x, x.T, precision=jax.lax.Precision.HIGH)  # noqa: E731
     _assert_all_highest(_dot_precisions(jax.make_jaxpr(high)(a)))
@@ -71,7 +73,7 @@ def test_kinematics_and_reachability_use_full_precision():
         lambda p: kinematics.ik_top_down(p, 0.0, q))(target)))
     _assert_all_highest(_dot_precisions(jax.make_jaxpr(kinematics.reachable_top_down)(target)))
     m = 3
-    _assert_all_highest(_dot_precisions(jax.make_jaxpr(settle._reach_grasps)(
+    _assert_all_highest(_dot_precisions(jax.make_jaxpr(reach.reach_grasps)(
         jnp.zeros((m, 3)), jnp.full(m, 0.05), jnp.zeros(m), jnp.zeros(3), jnp.eye(3),
         0.02, 0.1)))
 
@@ -92,7 +94,7 @@ def test_camera_uses_full_precision(scene):
 @pytest.mark.parametrize("stacked", [False, True])
 def test_mjx_rollouts_lower_with_full_precision(scene, stacked):
     config = settle.SettleConfig(backend="mjx", max_steps=20, min_steps=10, check_every=10)
-    engine = settle._engine(scene, config)
+    engine = settle.model_of(scene, config)
     scenes = 2 if stacked else 1
     settle_world = world_lib.make_world([engine.model] * scenes, [engine.qpos_adr] * scenes,
                                         [engine.dof_adr] * scenes, "mjx")
@@ -106,6 +108,6 @@ def test_mjx_rollouts_lower_with_full_precision(scene, stacked):
     engines = [exec_engine, other] if stacked else [exec_engine, exec_engine]
     ctrls = [np.zeros((8, 9))] * 2
     unique = list({id(e): e for e in engines}.values())
-    rows = executor_sim._rows(engines, unique, qpos, ctrls, [0, 1])
-    spec = executor_sim._spec(8, ExecutorConfig(backend="mjx"))
-    _assert_lowered_highest(world_lib.lower(executor_sim._world(unique, "mjx", 2), rows, spec))
+    rows = executor_sim.execution_rows(engines, unique, qpos, ctrls, [0, 1])
+    spec = executor_sim.execution_spec(8, ExecutorConfig(backend="mjx"))
+    _assert_lowered_highest(world_lib.lower(executor_sim.executor_world(unique, "mjx", 2), rows, spec))
