@@ -21,9 +21,9 @@ from envs.world import panda
 from envs.robot.config import ExecutorConfig
 
 # Inner face of a finger pad beyond its slide position (m): pad centre y - half width.
-PAD_INNER_OFFSET = panda._FINGER_BOX[1][1] - panda._FINGER_BOX[0][1]
+PAD_INNER_OFFSET = panda.FINGER_BOX[1][1] - panda.FINGER_BOX[0][1]
 # Finger pad tip below the TCP (m): finger frame z + pad centre z + half height - TCP offset.
-PAD_TIP_BELOW_TCP = (panda._FINGER_POS[2] + panda._FINGER_BOX[1][2] + panda._FINGER_BOX[0][2]
+PAD_TIP_BELOW_TCP = (panda.FINGER_POS[2] + panda.FINGER_BOX[1][2] + panda.FINGER_BOX[0][2]
                      - panda.TCP_OFFSET)
 MAX_GRIPPER_GAP = 2 * (panda.FINGER_RANGE[1] + PAD_INNER_OFFSET)  # fully open (m)
 

@@ -1,7 +1,7 @@
 """Franka Emika Panda written into a `mujoco.MjSpec` from its public kinematics.
 
 Body frames, joint axes and ranges follow the Panda's published kinematics (the modified
-DH table in `envs.robot.kinematics` describes the same chain). Collision geometry is made of
+DH table in `envs.world.kinematics` describes the same chain). Collision geometry is made of
 capsules and boxes only (MJX has no box-cylinder collision). The arm is gravity
 compensated and held by joint position actuators, so with `ctrl = HOME_QPOS` it stays at
 home while objects settle around it.
@@ -69,7 +69,7 @@ _LINK_FRAMES = (
     ((0.088, 0.0, 0.0), (_S2, _S2, 0.0, 0.0)),
 )
 _HAND_FRAME = ((0.0, 0.0, 0.107), (0.9238795, 0.0, 0.0, -0.3826834))
-_FINGER_POS = (0.0, 0.0, 0.0584)
+FINGER_POS = (0.0, 0.0, 0.0584)
 
 # Approximate link masses (kg), links 0..7, hand, each finger.
 _MASSES = (3.06, 2.34, 2.36, 2.38, 2.43, 3.5, 1.47, 0.45, 0.73, 0.015)
@@ -86,7 +86,7 @@ _LINK_CAPSULES = (
 )
 # Hand box (half sizes, centre) and finger pad box (half sizes, centre for the +y finger).
 _HAND_BOX = ((0.025, 0.095, 0.03), (0.0, 0.0, 0.03))
-_FINGER_BOX = ((0.01, 0.006, 0.025), (0.0, 0.008, 0.028))
+FINGER_BOX = ((0.01, 0.006, 0.025), (0.0, 0.008, 0.028))
 
 # Position actuator gains per joint (N m/rad, N/m). Damping sits on the joints, not in the
 # actuators: MuJoCo's Euler integrator treats joint damping implicitly, so the hold is
@@ -184,9 +184,9 @@ def add_panda(spec: mujoco.MjSpec, base_pos=(0.0, 0.0, 0.0)) -> dict:
     _add_collision_geom(hand, MATERIAL_NAME, type=box, size=list(half), pos=list(centre))
     hand.add_site(name=TCP_SITE, pos=[0.0, 0.0, TCP_OFFSET], size=[0.005, 0, 0])
 
-    fhalf, fcentre = _FINGER_BOX
+    fhalf, fcentre = FINGER_BOX
     for side, name, joint in ((1.0, BODY_NAMES[9], JOINT_NAMES[7]), (-1.0, BODY_NAMES[10], JOINT_NAMES[8])):
-        finger = hand.add_body(name=name, pos=list(_FINGER_POS))
+        finger = hand.add_body(name=name, pos=list(FINGER_POS))
         finger.gravcomp = 1.0
         centre = [fcentre[0], side * fcentre[1], fcentre[2]]
         finger.mass, finger.ipos, finger.explicitinertial = _MASSES[9], centre, True

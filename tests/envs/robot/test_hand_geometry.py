@@ -13,7 +13,7 @@ from envs.world import panda
 from nerp_jax.config import PlanConfig
 
 PLAN, EXECUTOR = PlanConfig(), ExecutorConfig()
-PAD_HALF = panda._FINGER_BOX[0]  # half sizes of a finger pad box (x, y across, z)
+PAD_HALF = panda.FINGER_BOX[0]  # half sizes of a finger pad box (x, y across, z)
 
 
 def pad_faces(width):
