@@ -259,7 +259,7 @@ def closed_loop_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
     """NeRP in the closed loop per executor: wall seconds per episode of one evaluation
     (its compiles included)."""
     from envs.physics.backend import resolve_physics
-    from eval.closed_loop import LoopConfig
+    from eval.loop_config import ClosedLoopConfig
     from eval.evaluate import EvalConfig, evaluate
 
     n, count = config.loop_objects, config.loop_problems
@@ -272,7 +272,7 @@ def closed_loop_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
             eval_config = EvalConfig(
                 object_counts=(n,), planners=("nerp",), problems=count, seeds=(0,),
                 plan=config.plan_preset, out_dir=tmp, strips=0, chunk=count, progress=False,
-                loop=LoopConfig(executor=executor, physics=config.loop_physics))
+                loop=ClosedLoopConfig(executor=executor, physics=config.loop_physics))
             start = time.perf_counter()
             m = evaluate(eval_config)["summary"][f"nerp/{n}"]
             wall = time.perf_counter() - start

@@ -26,6 +26,8 @@ from envs.world.objects import SPLITS
 from envs.world.problems import Problem
 from envs.world import suites
 from eval import closed_loop, metrics, planners
+from eval.episode import Trace
+from eval.loop_config import ClosedLoopConfig
 from nerp_jax.horizon import horizon_steps
 from nerp_jax.planner import PlanConfig
 
@@ -44,7 +46,7 @@ class EvalConfig:
 
     object_counts: Annotated[tuple[int, ...], cli.flag("--objects")] = (8,)  # objects per problem (in the suite's range; paper: 2..12); several = Table II sweep
     suite: str = "paper"  # problem suite (envs.world.suites.SUITES: paper, small, dense, crowd, lookalike)
-    planners: cli.Names = ("nerp", "expert", "heuristic", "random")  # who is evaluated (eval.closed_loop.PLANNERS)
+    planners: cli.Names = ("nerp", "expert", "heuristic", "random")  # who is evaluated (eval.planners.PLANNERS)
     problems: int = 500  # problems per seed and setting (paper: 500)
     seeds: tuple[int, ...] = (0, 1, 2)  # evaluation seeds; each fixes its problem set
     first_problem: int = 0  # run problems first_problem.. of each seed's set (their episodes equal those of one whole run)
@@ -61,14 +63,12 @@ class EvalConfig:
     out_dir: Annotated[str | None, cli.flag("--out")] = None  # where episodes, summary, tables and strips go (None: results/eval, with _panda for the Panda executor and _train for the train split)
     strips: int = 2  # plan strips drawn per planner (first episodes of seed 0)
     chunk: int = 64  # problems run in lockstep and appended to episodes.jsonl together
-    loop: closed_loop.LoopConfig = closed_loop.LoopConfig()  # closed-loop protocol
+    loop: ClosedLoopConfig = ClosedLoopConfig()  # closed-loop protocol
     progress: bool = True  # show a progress bar
     compile_cache: str | None = None  # directory of JAX's persistent compilation cache (None: nerp_jax's default, see nerp_jax.compile_cache)
 
     def __post_init__(self):
-        unknown = [p for p in self.planners if p not in closed_loop.PLANNERS]
-        if unknown:
-            raise ValueError(f"unknown planners {unknown}; choose from {closed_loop.PLANNERS}")
+        planners.check_planners(self.planners)
         lo, hi = suites.get_suite(self.suite).object_range
         bad = [n for n in self.object_counts if not lo <= n <= hi]
         if bad:
@@ -78,6 +78,8 @@ class EvalConfig:
             raise ValueError(f"chunk must be >= 1, got {self.chunk}")
         if self.problems < 1 or not self.seeds:
             raise ValueError("need at least one problem and one seed")
+        if min(self.seeds) < 0:
+            raise ValueError(f"--seeds must be >= 0, got {min(self.seeds)}")
         if self.first_problem < 0:
             raise ValueError(f"first_problem must be >= 0, got {self.first_problem}")
         if self.split not in SPLITS:
@@ -119,7 +121,8 @@ def plan_config(config: EvalConfig, model_config, num_objects: int) -> PlanConfi
 def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
                     config: EvalConfig = EvalConfig(), seed: int = 0,
                     key: jax.Array | None = None, *, first_problem: int = 0, model=None,
-                    progress=None) -> tuple[list[metrics.Episode], list[closed_loop.Trace]]:
+                    progress=None, physics: str | None = None
+                    ) -> tuple[list[metrics.Episode], list[Trace]]:
     """Runs `planner` in the closed loop on problems you made (e.g. with
     `envs.world.problems.generate_problem(seed, n, shapes=[envs.world.objects.load_mesh_shape(path),
     ...])`), with the settings `python -m eval.rollout` runs with (`config`: its plan
@@ -127,7 +130,7 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
 
     Args:
       problem_list: the problems (any object counts; observations pad to the largest).
-      planner: a name of `eval.closed_loop.PLANNERS` ("nerp", its ablations, "expert",
+      planner: a name of `eval.planners.PLANNERS` ("nerp", its ablations, "expert",
         "heuristic", "random").
       config: the evaluation settings; its problem set fields (object_counts, seeds, ...)
         are not used, but `config.suite`'s edge margin shapes the planners' workspace
@@ -144,25 +147,30 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
         load `config.checkpoint`; the expert needs none).
       progress: a tqdm bar in plan steps: it moves at every plan call, and a finished
         episode adds what its step budget (2K or K+1) had left (None: none).
+      physics: the resolved physics, "mjx" or "c" (None: `config.loop.physics` resolved
+        here; `evaluate` resolves it once for all its calls).
 
     Returns:
       (episodes, traces), one of each per problem, in order: eval.metrics.Episode
-      (success, steps, errors in m, failure cause) and eval.closed_loop.Trace.
+      (success, steps, errors in m, failure cause) and eval.episode.Trace.
     """
     if not problem_list:
         return [], []
-    if planner == "expert":
-        return closed_loop.run_expert(planner, seed, problem_list, config.loop, progress,
-                                      first_problem)
+    planners.check_planners([planner])
+    physics = physics or config.loop.resolved_physics()
+    labels = dict(planner=planner, seed=seed, first_problem=first_problem, progress=progress,
+                  backend=physics)
+    if planners.PLANNERS[planner].kind == "expert":
+        return closed_loop.run_expert(problem_list, config.loop, **labels)
     params, model_config = _load_params(config) if model is None else model
     max_objects = max(p.num_objects for p in problem_list)
     fn = planners.make_batch_planner(planner, params,
                                      plan_config(config, model_config, max_objects),
                                      config.retry_pair_factor)
-    return closed_loop.run_learned(planner, fn, seed, problem_list, config.loop,
-                                   jax.random.key(seed) if key is None else key, max_objects,
-                                   progress, first_problem,
-                                   suites.get_suite(config.suite).config.edge_margin)
+    return closed_loop.run_learned(
+        fn, problem_list, config.loop, key=jax.random.key(seed) if key is None else key,
+        max_objects=max_objects, edge_margin=suites.get_suite(config.suite).config.edge_margin,
+        **labels)
 
 
 def _append_lines(path: Path, records: list[dict]) -> None:
@@ -181,7 +189,7 @@ def _append_lines(path: Path, records: list[dict]) -> None:
         os.fsync(f.fileno())
 
 
-def trace_record(episode: metrics.Episode, trace: closed_loop.Trace) -> dict:
+def trace_record(episode: metrics.Episode, trace: Trace) -> dict:
     """One line of traces.jsonl: the episode's key, the object moved at each executed
     step, one event per plan call, and the true positions (m, rounded to 0.1 mm) at the
     start and after each executed step."""
@@ -229,7 +237,7 @@ def _json_lines(path):
                     continue  # a line cut by an interruption
 
 
-def _draw_strip(path, problem, trace: closed_loop.Trace, title: str):
+def _draw_strip(path, problem, trace: Trace, title: str):
     from envs.world import render
 
     panels = [dict(problem=problem, positions=problem.start_pos, title="current"),
@@ -258,7 +266,8 @@ def evaluate(config: EvalConfig) -> dict:
                          f"run is of the {config.split!r} split: give it another out_dir")
     groups = {k: [e for e in v if first_problem <= e.problem_id < end]
               for k, v in done_settings.items()}
-    needs_model = any(p != "expert" for p in config.planners)
+    physics = config.loop.resolved_physics()  # the one physics of every settle and the Panda
+    needs_model = any(planners.PLANNERS[p].kind != "expert" for p in config.planners)
     params, model_config = _load_params(config) if needs_model else (None, None)
     # The bar counts plan steps: an episode of n objects is worth its step budget (2n or
     # n+1); each plan call moves it, and a finished episode adds what its budget had left.
@@ -276,7 +285,7 @@ def evaluate(config: EvalConfig) -> dict:
                                                         config.split)
                     episodes, traces = run_closed_loop(
                         problem_list, name, config, seed, first_problem=first,
-                        model=(params, model_config), progress=bar)
+                        model=(params, model_config), progress=bar, physics=physics)
                     episodes = [dataclasses.replace(e, device=device) for e in episodes]
                     # Traces first: a kill between the two writes reruns the chunk, and
                     # the reader of traces.jsonl keeps the last line of each episode.
@@ -287,7 +296,7 @@ def evaluate(config: EvalConfig) -> dict:
                     if seed == config.seeds[0] and first == first_problem:
                         for i in range(min(config.strips, len(traces))):
                             _draw_strip(out / f"strip_{name}_{n}obj_{i}.png", problem_list[i],
-                                        traces[i], f"{closed_loop.PAPER_NAMES[name]}, "
+                                        traces[i], f"{planners.PLANNERS[name].paper_name}, "
                                         f"{n} objects, problem {first + i} of seed {seed}")
     bar.close()
     summary = {}
@@ -332,7 +341,7 @@ def tables(summary: dict, config: EvalConfig) -> str:
     (Table II) when several counts were run, ablations (Table III) when any were run."""
     parts = []
     for n in config.object_counts:
-        rows = {closed_loop.PAPER_NAMES[p]: summary[f"{p}/{n}"] for p in config.planners
+        rows = {planners.PLANNERS[p].paper_name: summary[f"{p}/{n}"] for p in config.planners
                 if p not in planners.ABLATIONS or p == "nerp"}
         if rows:
             parts.append(metrics.format_table(rows, f"Planners, {n} objects"))
@@ -343,6 +352,6 @@ def tables(summary: dict, config: EvalConfig) -> str:
     ablations = [p for p in config.planners if p in planners.ABLATIONS]
     if len(ablations) > 1:
         for n in config.object_counts:
-            rows = {closed_loop.PAPER_NAMES[p]: summary[f"{p}/{n}"] for p in ablations}
+            rows = {planners.PLANNERS[p].paper_name: summary[f"{p}/{n}"] for p in ablations}
             parts.append(metrics.format_table(rows, f"Ablations, {n} objects"))
     return "\n\n".join(parts)

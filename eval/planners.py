@@ -1,15 +1,19 @@
-"""Batched planner functions for the closed loop, one per planner name.
+"""The planners of the closed loop: one table of names, and a batched function per name.
 
-Each learned or model-free planner becomes `fn(current, target, keys, horizons, avoid,
-workspace) -> PlanResult` over a leading problem axis (avoid: bool[M, N] objects the
-action must not move, or None; workspace: f32[M, 4] tables as `nerp_jax.plan` takes
-them, or None), built on `nerp_jax.plan_batch` /
+`PLANNERS` maps each name to its `Planner` entry: the name the paper's tables give it, its
+kind ("nerp": a configuration of `nerp_jax.plan`; "baseline": a classical planner of
+`nerp_jax.baselines`; "expert": the model-based expert of `envs.expert`), and, for a NeRP
+variant, the PlanConfig fields it overrides. Each learned or model-free planner becomes
+`fn(current, target, keys, horizons, avoid, workspace) -> PlanResult` over a leading
+problem axis (avoid: bool[M, N] objects the action must not move, or None; workspace:
+f32[M, 4] tables as `nerp_jax.plan` takes them, or None), built on `nerp_jax.plan_batch` /
 `nerp_jax.baselines.plan_baseline_batch` with the configuration that the name stands for.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from types import MappingProxyType
 
 import jax
 import numpy as np
@@ -17,26 +21,59 @@ import numpy as np
 from nerp_jax.baselines import BaselineConfig, plan_baseline_batch
 from nerp_jax.planner import PlanConfig, plan_batch
 
-ABLATIONS = {
-    "nerp": {},
-    "nerp_no_dropout": {"use_dropout": False},
-    "nerp_no_selector": {"use_selector": False},
-    "nerp_no_goal_net": {"use_goal_net": False},
-}
-# Every NeRP variant: Table III's ablations, and the paper's planner (pi_Omega's proposals
-# only, u_xi's object-only check, no goal snap, step cost or least move) beside today's.
-VARIANTS = ABLATIONS | {
-    "nerp_paper": {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0,
-                   "step_cost": 0.0, "min_move": 0.0, "goal_first": False,
-                   "stay_in_workspace": False},
-}
+KINDS = ("nerp", "baseline", "expert")
+
+
+@dataclasses.dataclass(frozen=True)
+class Planner:
+    """One entry of the planner table."""
+
+    paper_name: str  # its row label in the paper's tables
+    kind: str  # "nerp" (a PlanConfig of nerp_jax.plan), "baseline" (nerp_jax.baselines) or "expert"
+    overrides: tuple[tuple[str, object], ...] = ()  # nerp: (PlanConfig field, value) pairs set on top of the preset
+    ablation: bool = False  # nerp: a row of Table III (NeRP and its ablations)
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"planner kind must be one of {KINDS}, got {self.kind!r}")
+
+
+def _nerp(paper_name: str, ablation: bool = True, **overrides) -> Planner:
+    return Planner(paper_name, "nerp", tuple(overrides.items()), ablation)
+
+
+# Every planner by name. The NeRP variants: Table III's ablations, and the paper's planner
+# (pi_Omega's proposals only, u_xi's object-only check, no goal snap, step cost or least
+# move) beside today's.
+PLANNERS = MappingProxyType({
+    "nerp": _nerp("NeRP"),
+    "nerp_no_dropout": _nerp("w/o Dropout", use_dropout=False),
+    "nerp_no_selector": _nerp("w/o OS h_Phi", use_selector=False),
+    "nerp_no_goal_net": _nerp("w/o GS r_Psi", use_goal_net=False),
+    "nerp_paper": _nerp("NeRP, the paper's configuration", ablation=False,
+                        storage_samples=0, hand_check="objects", goal_snap_radius=0.0,
+                        step_cost=0.0, min_move=0.0, goal_first=False,
+                        stay_in_workspace=False),
+    "expert": Planner("Model-based expert", "expert"),
+    "heuristic": Planner("Classical (heuristic, parallelized)", "baseline"),
+    "random": Planner("Classical (random, parallelized)", "baseline"),
+})
+ABLATIONS = tuple(name for name, p in PLANNERS.items() if p.ablation)  # Table III, NeRP first
+
+
+def check_planners(names) -> None:
+    """Raises ValueError naming the entries of `names` that are not in `PLANNERS`."""
+    unknown = [name for name in names if name not in PLANNERS]
+    if unknown:
+        raise ValueError(f"unknown planners {unknown}; choose from {tuple(PLANNERS)}")
 
 
 def planner_config(name: str, base: PlanConfig) -> PlanConfig:
-    """The PlanConfig of a NeRP variant (`VARIANTS` key) on top of `base`."""
-    if name not in VARIANTS:
-        raise ValueError(f"unknown NeRP variant {name!r}; expected one of {tuple(VARIANTS)}")
-    return dataclasses.replace(base, **VARIANTS[name])
+    """The PlanConfig of the NeRP variant `name` on top of `base`."""
+    if name not in PLANNERS or PLANNERS[name].kind != "nerp":
+        nerp = tuple(n for n, p in PLANNERS.items() if p.kind == "nerp")
+        raise ValueError(f"unknown NeRP variant {name!r}; expected one of {nerp}")
+    return dataclasses.replace(base, **dict(PLANNERS[name].overrides))
 
 
 def check_retry_pair_factor(factor) -> None:
@@ -55,11 +92,12 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
     check_retry_pair_factor(retry_pair_factor)
 
     def build(search: PlanConfig):
-        if name in VARIANTS:
+        kind = PLANNERS[name].kind if name in PLANNERS else None
+        if kind == "nerp":
             config = planner_config(name, search)
             return lambda cur, tgt, keys, hor, avoid=None, workspace=None: plan_batch(
                 params, cur, tgt, keys, config, hor, avoid, workspace)
-        if name in ("heuristic", "random"):
+        if kind == "baseline":
             config = BaselineConfig(search=search)
             return lambda cur, tgt, keys, hor, avoid=None, workspace=None: plan_baseline_batch(
                 name, params, cur, tgt, keys, config, hor, avoid, workspace)

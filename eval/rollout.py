@@ -22,6 +22,7 @@ import tyro
 
 from envs import cli
 from eval import planners
+from eval.cli import check_model_dir
 from eval.evaluate import EvalConfig, evaluate
 
 SWEEP_OBJECT_COUNTS = tuple(range(3, 13))  # Table II
@@ -45,13 +46,19 @@ class RolloutArgs:
             return dataclasses.replace(self.config, planners=("nerp",),
                                        object_counts=SWEEP_OBJECT_COUNTS)
         if self.ablations:
-            return dataclasses.replace(self.config, planners=tuple(planners.ABLATIONS))
+            return dataclasses.replace(self.config, planners=planners.ABLATIONS)
         return self.config
 
 
+PROG = "python -m eval.rollout"
+
+
 def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
-    """The EvalConfig of a `python -m eval.rollout` command line."""
-    return cli.parse(RolloutArgs, argv, prog="python -m eval.rollout").eval_config()
+    """The EvalConfig of a `python -m eval.rollout` command line (bad flags: one line on
+    stderr naming the flag, exit status 2, before any model is loaded)."""
+    config = cli.parse(RolloutArgs, argv, prog=PROG).eval_config()
+    check_model_dir(PROG, "--checkpoint", config.checkpoint)
+    return config
 
 
 def main(argv: Sequence[str] | None = None) -> dict:

@@ -75,5 +75,6 @@ def test_no_import_circles():
 
 
 def test_graph_sees_imports():
-    """The checker itself: it finds a known edge (the closed loop imports the settle)."""
-    assert "envs.physics.settle" in graph()["eval.closed_loop"]
+    """The checker itself: it finds a known edge (the closed loop's executors import the
+    settle)."""
+    assert "envs.physics.settle" in graph()["eval.executors"]

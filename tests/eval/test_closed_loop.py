@@ -7,8 +7,9 @@ import jax
 import numpy as np
 import pytest
 
-from eval import closed_loop
+from eval import closed_loop, episode, executors, planners
 from eval.evaluate import EvalConfig, evaluate
+from eval.loop_config import ClosedLoopConfig
 from eval.metrics import FAILURE_CAUSES
 from nerp_jax import checkpoint
 from tests.train import synthetic
@@ -25,14 +26,14 @@ def tiny_model(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_every_planner_runs_the_loop_and_writes_results(tiny_model, tmp_path):
-    config = EvalConfig(object_counts=(3,), planners=closed_loop.PLANNERS, problems=2,
+    config = EvalConfig(object_counts=(3,), planners=tuple(planners.PLANNERS), problems=2,
                         seeds=(0,), checkpoint=tiny_model, n_rollouts=2, num_candidates=4,
                         out_dir=str(tmp_path), strips=1, progress=False,
-                        loop=closed_loop.LoopConfig(plan_batch=2))
+                        loop=ClosedLoopConfig(plan_batch=2))
     result = evaluate(config)
     lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
     episodes = [json.loads(line) for line in lines]
-    assert len(episodes) == 2 * len(closed_loop.PLANNERS)
+    assert len(episodes) == 2 * len(planners.PLANNERS)
     for e in episodes:
         assert e["num_objects"] == 3 and e["optimal_length"] == 4  # derangement of 3: 3 + 1
         assert 0 <= e["steps"] <= 2 * 3
@@ -56,13 +57,21 @@ def test_physics_flag_picks_the_loop_backend():
     from eval import rollout
 
     assert rollout.parse_args(["--physics", "c"]).loop.physics == "c"
-    loop = closed_loop.LoopConfig(physics="mjx")
-    assert loop.settle_config().backend == "mjx" and loop.panda_config().backend == "mjx"
+    loop = ClosedLoopConfig(physics="mjx")
+    assert loop.resolved_physics() == "mjx"
+    assert loop.settle_config("mjx").backend == "mjx" and loop.panda_config("mjx").backend == "mjx"
+    assert ClosedLoopConfig().resolved_physics() == "c"  # auto, on a CPU
+    with pytest.raises(ValueError, match="resolved"):
+        loop.settle_config("auto")
+    # one physics setting: the nested settle and executor backends are not flags of it
+    with pytest.raises(SystemExit) as err:
+        rollout.parse_args(["--loop.settle.backend", "mjx"])
+    assert err.value.code == 2
     with pytest.raises(SystemExit) as err:
         rollout.parse_args(["--physics", "warp"])
     assert err.value.code == 2
     with pytest.raises(ValueError, match="physics"):
-        closed_loop.LoopConfig(physics="gpu")
+        ClosedLoopConfig(physics="gpu")
 
 
 def test_every_physics_entry_point_takes_the_flag():
@@ -121,7 +130,8 @@ def _fake_plan(obj, delta, points, mask, cost):
         object=np.array([obj]), delta=np.asarray(delta, np.float32)[None],
         placement_points=np.asarray(points, np.float32)[None],
         placement_mask=np.asarray(mask, bool)[None], cost_map=np.asarray(cost, np.float32)[None],
-        done=np.array([False]), no_free_candidate=np.array([False]))
+        done=np.array([False]), no_free_candidate=np.array([False]),
+        target_order=np.arange(2, dtype=np.int32)[None])
 
 
 def _plan_results(objects, n, done=False, k=4):
@@ -170,20 +180,45 @@ def test_object_whose_execution_moved_nothing_is_avoided_until_the_scene_changes
             reason = panda_executor.OK
         return [panda_executor.ExecResult(pos, reason, 0, problem.goal_pos[obj], 0.0, 0, 0.0)]
 
-    monkeypatch.setattr(closed_loop.panda_executor, "execute_many", fake_execute_many)
-    config = closed_loop.LoopConfig(plan_batch=1, executor="panda",
-                                    avoid_failed_objects=avoid_failed)
-    episodes, traces = closed_loop.run_learned("nerp", first_allowed, 0, [problem], config,
-                                               jax.random.key(0), max_objects=2)
+    monkeypatch.setattr(executors.panda_executor, "execute_many", fake_execute_many)
+    config = ClosedLoopConfig(plan_batch=1, executor="panda", avoid_failed_objects=avoid_failed)
+    episodes, traces = closed_loop.run_learned(first_allowed, [problem], config,
+                                               key=jax.random.key(0), max_objects=2)
     if avoid_failed:
         assert seen == [[False, False], [True, False], [False, False], [True, False]]
-        assert traces[0].events == ["failed:path_blocked", "moved", "failed:path_blocked",
-                                    "moved"]
-        assert traces[0].moved == [1, 0]
+        assert traces[0].events == ("failed:path_blocked", "moved", "failed:path_blocked",
+                                    "moved")
+        assert traces[0].moved == (1, 0)
     else:  # the same blocked object is planned again until it goes
         assert seen == [[False, False]] * 4
-        assert traces[0].moved == [0, 1]
+        assert traces[0].moved == (0, 1)
     assert episodes[0].failure is None and episodes[0].steps == 2
+
+
+def _batch(problem_list, budget=4):
+    """The EpisodeBatch at the start of `problem_list`'s episodes."""
+    n = max(p.num_objects for p in problem_list)
+    return episode.init(problem_list, [budget] * len(problem_list),
+                        [p.num_objects for p in problem_list], 0.005, n)
+
+
+def _run_call(executor, batch, rows, results, observations):
+    """`batch` after one plan call of problems `rows` (their one-row results), through
+    `step` (the executor runs the requests together)."""
+    from types import SimpleNamespace
+
+    from eval.step import Planned, step
+
+    merged = SimpleNamespace(**{k: np.concatenate([vars(r)[k] for r in results])
+                                for k in vars(results[0])})
+    return step(batch, Planned(list(rows), merged, list(observations), 0.0, len(rows)),
+                executor)
+
+
+def _state(batch, m=0):
+    """(positions, budget, failed, steps, failure, events) of problem m."""
+    return (episode.row_positions(batch, m), int(batch.budget[m]), int(batch.failed[m]),
+            int(batch.steps[m]), episode.failure_name(batch, m), batch.traces[m].events)
 
 
 def test_panda_executor_moves_or_keeps_the_budget():
@@ -194,7 +229,8 @@ def test_panda_executor_moves_or_keeps_the_budget():
 
     problem = generate_problem(3, 2)
     scene = build_scene(problem)
-    config = closed_loop.LoopConfig(executor="panda")
+    panda = executors.make(ClosedLoopConfig(executor="panda"), [scene], "c")
+    assert isinstance(panda, executors.Panda)
     lo = problem.table_center - problem.table_half_extents
     hi = problem.table_center + problem.table_half_extents
     free = np.array([hi[0] - 0.08, lo[1] + 0.1, problem.table_height])
@@ -202,24 +238,19 @@ def test_panda_executor_moves_or_keeps_the_budget():
     observation = SimpleNamespace(centroids=np.stack([centroid, problem.start_pos[1]]))
 
     def run(delta):
-        positions, budget, failed = [problem.start_pos.copy()], [4], [0]
-        steps, failure = [0], [None]
-        trace = closed_loop.Trace([positions[0].copy()], [], [])
+        start = _batch([problem])
         result = _fake_plan(0, delta, np.zeros((4, 3)), np.zeros(4, bool), np.full(4, np.inf))
-        request = closed_loop._execute(0, 0, result, problem, scene, positions, budget, failed,
-                                       steps, failure, trace, config, observation)
-        assert request is not None and trace.events == []  # the loop executes it later
-        closed_loop._execute_panda([request], [scene], positions, budget, failed, steps,
-                                   failure, [trace], config)
-        return positions[0], budget[0], failed[0], steps[0], failure[0], trace
+        after = _run_call(panda, start, [0], [result], [observation])
+        assert start.traces[0].events == () and int(start.budget[0]) == 4  # step is pure
+        return _state(after)
 
-    pos, budget, failed, steps, failure, trace = run(free - problem.start_pos[0])
-    assert trace.events == ["moved"] and (budget, failed, steps) == (3, 0, 1)
+    pos, budget, failed, steps, failure, events = run(free - problem.start_pos[0])
+    assert events == ("moved",) and (budget, failed, steps) == (3, 0, 1)
     assert np.linalg.norm(pos[0] - free) < 0.01
     # Out of reach (next to the base): not executed, h kept, nothing moves.
     near_base = np.array([lo[0] + 0.04, problem.table_center[1], problem.table_height])
-    pos, budget, failed, steps, failure, trace = run(near_base - problem.start_pos[0])
-    assert trace.events == ["failed:unreachable"] and (budget, failed, steps) == (4, 1, 0)
+    pos, budget, failed, steps, failure, events = run(near_base - problem.start_pos[0])
+    assert events == ("failed:unreachable",) and (budget, failed, steps) == (4, 1, 0)
     assert failure == "physics_invalid_placement"
     np.testing.assert_array_equal(pos, problem.start_pos)
 
@@ -243,29 +274,25 @@ def test_teleport_falls_back_to_the_placement_points():
     result = _fake_plan(0, onto_other, points, [True, True, False, False], [0.0, 0.1, 9, 9])
 
     def run(fallbacks):
-        config = closed_loop.LoopConfig(placement_fallbacks=fallbacks)
-        positions, budget, failed, steps, failure = [problem.start_pos.copy()], [4], [0], [0], [None]
-        trace = closed_loop.Trace([positions[0].copy()], [], [])
-        assert closed_loop._execute(0, 0, result, problem, scene, positions, budget, failed,
-                                    steps, failure, trace, config, observation) is None
-        return positions[0], budget[0], failed[0], steps[0], failure[0], trace.events
+        teleport = executors.make(ClosedLoopConfig(placement_fallbacks=fallbacks), [scene], "c")
+        return _state(_run_call(teleport, _batch([problem]), [0], [result], [observation]))
 
     pos, budget, failed, steps, failure, events = run(0)  # the paper: one try
     assert (budget, failed, steps, failure) == (4, 1, 0, "physics_invalid_placement")
-    assert events == ["rejected:interpenetration"]
+    assert events == ("rejected:interpenetration",)
     np.testing.assert_array_equal(pos, problem.start_pos)
     pos, budget, failed, steps, failure, events = run(2)  # the next point by cost is free
     assert (budget, failed, steps, failure) == (3, 0, 1, None)
-    assert events == ["rejected:interpenetration", "moved"]
+    assert events == ("rejected:interpenetration", "moved")
     assert np.linalg.norm(pos[0, :2] - free[:2]) < 0.005
     with pytest.raises(ValueError, match="placement_fallbacks"):
-        closed_loop.LoopConfig(placement_fallbacks=-1)
+        ClosedLoopConfig(placement_fallbacks=-1)
 
 
 def test_teleports_verified_together_equal_problem_by_problem():
     """One plan call's teleports of three problems (a free spot, a rejected delta with a
     free fallback, a rejected delta whose fallbacks fail too), verified in one batched
-    call and in two (C), give each problem the state and events of its own `_execute`."""
+    call and in two (C), give each problem the state and events of its own call."""
     from types import SimpleNamespace
 
     from envs.world.problems import generate_problem
@@ -273,8 +300,8 @@ def test_teleports_verified_together_equal_problem_by_problem():
 
     problem_list = [generate_problem(s, 2) for s in (3, 5, 3)]
     scenes = [build_scene(p) for p in problem_list]
-    config = closed_loop.LoopConfig(placement_fallbacks=2, physics="c")
-    requests, observations, results = [], [], []
+    config = ClosedLoopConfig(placement_fallbacks=2, physics="c")
+    observations, results = [], []
     for i, problem in enumerate(problem_list):
         hi = problem.table_center + problem.table_half_extents
         lo = problem.table_center - problem.table_half_extents
@@ -290,33 +317,40 @@ def test_teleports_verified_together_equal_problem_by_problem():
         results.append(_fake_plan(0, delta, points, [True, True, False, False],
                                   [0.0, 0.1, 9, 9]))
 
-    def state():
-        return ([p.start_pos.copy() for p in problem_list], [4] * 3, [0] * 3, [0] * 3,
-                [None] * 3, [closed_loop.Trace([p.start_pos.copy()], [], [])
-                             for p in problem_list])
-
-    alone = state()
+    alone = _batch(problem_list)
     for i in range(3):
-        positions, budget, failed, steps, failure, traces = alone
-        assert closed_loop._execute(i, 0, results[i], problem_list[i], scenes[i], positions,
-                                    budget, failed, steps, failure, traces[i], config,
-                                    observations[i]) is None
+        teleport = executors.Teleport(scenes, config, "c")
+        alone = _run_call(teleport, alone, [i], [results[i]], [observations[i]])
     for together in (True, False):
-        positions, budget, failed, steps, failure, traces = state()
-        requests = [closed_loop._request(i, 0, results[i], problem_list[i], budget, failure,
-                                         traces[i], config, observations[i]) for i in range(3)]
+        teleport = executors.Teleport(scenes, config, "c", together)
+        requests = [teleport.request(executors.action(i, results[i], 0, observations[i]))
+                    for i in range(3)]
         assert [len(r.deltas) for r in requests] == [3, 3, 3]
-        verified = closed_loop.verify_teleports(requests, scenes, positions, config, together)
-        for r, out in zip(requests, verified):
-            closed_loop._apply_teleport(r, out, positions, budget, failed, steps, failure,
-                                        traces[r.problem])
-        for got, ref in zip(positions, alone[0]):
-            np.testing.assert_array_equal(got, ref)
-        assert (budget, failed, steps, failure) == tuple(alone[1:5])
-        assert [t.events for t in traces] == [t.events for t in alone[5]]
-    assert [t.events for t in alone[5]] == [
-        ["moved"], ["rejected:interpenetration", "moved"],
-        ["rejected:interpenetration", "rejected:interpenetration"]]
+        batch = _run_call(teleport, _batch(problem_list), range(3), results, observations)
+        for i in range(3):
+            got, ref = _state(batch, i), _state(alone, i)
+            np.testing.assert_array_equal(got[0], ref[0])
+            assert got[1:] == ref[1:]
+    assert [t.events for t in alone.traces] == [
+        ("moved",), ("rejected:interpenetration", "moved"),
+        ("rejected:interpenetration", "rejected:interpenetration")]
+
+
+def test_episode_batch_is_a_pytree_of_rows():
+    from envs.world.problems import generate_problem
+
+    problem_list = [generate_problem(3, 2), generate_problem(4, 3)]
+    batch = _batch(problem_list)
+    assert batch.positions.shape == (2, 3, 3) and batch.avoid.shape == (2, 3)
+    np.testing.assert_array_equal(episode.row_positions(batch, 0), problem_list[0].start_pos)
+    assert not batch.positions[0, 2].any()  # padding
+    doubled = jax.tree.map(lambda x: x, batch)
+    assert type(doubled) is episode.EpisodeBatch
+    assert len(jax.tree.leaves(batch.budget)) == 1
+    moved = episode.executed(batch, 1, problem_list[1].goal_pos, 2)
+    assert episode.solved(moved, 1) and not episode.solved(batch, 1)
+    assert (int(moved.budget[1]), int(batch.budget[1])) == (3, 4)
+    assert moved.traces[1].moved == (2,) and batch.traces[1].moved == ()
 
 
 @pytest.mark.timeout(600)
@@ -324,7 +358,7 @@ def test_closed_loop_with_the_panda_executor(tiny_model, tmp_path):
     config = EvalConfig(object_counts=(3,), planners=("nerp", "expert"), problems=2,
                         seeds=(0,), checkpoint=tiny_model, n_rollouts=2, num_candidates=4,
                         out_dir=str(tmp_path), strips=0, progress=False,
-                        loop=closed_loop.LoopConfig(plan_batch=2, executor="panda"))
+                        loop=ClosedLoopConfig(plan_batch=2, executor="panda"))
     evaluate(config)
     episodes = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert len(episodes) == 4
@@ -343,14 +377,14 @@ def test_rollout_executor_flag():
     default = parse_args([])
     assert default.loop.executor == "teleport" and default.output_dir() == "results/eval"
     with pytest.raises(ValueError, match="executor"):
-        closed_loop.LoopConfig(executor="robot")
+        ClosedLoopConfig(executor="robot")
     assert default.loop.placement_fallbacks == 4 and default.pair_budget is None
     assert default.compile_cache is None
     assert parse_args(["--compile-cache", "xla"]).compile_cache == "xla"
     assert default.loop.avoid_failed_objects
     assert not parse_args(["--loop.no-avoid-failed-objects"]).loop.avoid_failed_objects
     with pytest.raises(ValueError, match="avoid_failed_objects must be a bool"):
-        closed_loop.LoopConfig(avoid_failed_objects="yes")
+        ClosedLoopConfig(avoid_failed_objects="yes")
 
 
 def test_rollout_seeds_flag_lists_the_seeds():
@@ -406,10 +440,10 @@ def test_object_out_of_view_ends_the_episode():
         raise AssertionError("the planner must not see an observation with a missing object")
 
     episodes, traces = closed_loop.run_learned(
-        "nerp", never_plans, 0, [lost], closed_loop.LoopConfig(plan_batch=2),
-        jax.random.key(0), max_objects=2)
+        never_plans, [lost], ClosedLoopConfig(plan_batch=2), key=jax.random.key(0),
+        max_objects=2)
     assert episodes[0].failure == "object_lost" and episodes[0].steps == 0
-    assert traces[0].events == ["object_lost"]
+    assert traces[0].events == ("object_lost",)
 
 
 def test_planner_stopping_off_target_is_its_own_failure_cause():
@@ -430,12 +464,12 @@ def test_planner_stopping_off_target_is_its_own_failure_cause():
         return _plan_results(np.full(batch, -1), n, done=True)
 
     episodes, traces = closed_loop.run_learned(
-        "nerp", says_done, 0, [near], closed_loop.LoopConfig(plan_batch=batch),
-        jax.random.key(0), max_objects=n)
+        says_done, [near], ClosedLoopConfig(plan_batch=batch), key=jax.random.key(0),
+        max_objects=n)
     assert len(calls) == 1
     assert episodes[0].failure == "stopped_off_target" and episodes[0].steps == 0
     assert abs(episodes[0].max_displacement_m - 0.008) < 1e-9
-    assert traces[0].events == ["planner_done"]
+    assert traces[0].events == ("planner_done",)
     assert "stopped_off_target" in FAILURE_CAUSES
 
 

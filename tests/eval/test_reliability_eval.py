@@ -25,6 +25,7 @@ import pytest
 from envs.physics import settle
 from envs.world import suites
 from eval import closed_loop, evaluate as evaluate_lib
+from eval.loop_config import ClosedLoopConfig
 from eval.evaluate import EvalConfig, evaluate
 from eval.metrics import FAILURE_CAUSES
 from nerp_jax import checkpoint
@@ -44,7 +45,7 @@ def tiny_model(tmp_path_factory):
 def _config(out_dir, planners, problems=2, **kwargs) -> EvalConfig:
     return EvalConfig(object_counts=(3,), planners=planners, problems=problems, seeds=(0,),
                       n_rollouts=2, num_candidates=4, out_dir=str(out_dir), strips=0,
-                      progress=False, loop=closed_loop.LoopConfig(plan_batch=2), **kwargs)
+                      progress=False, loop=ClosedLoopConfig(plan_batch=2), **kwargs)
 
 
 def _read_episodes(path: Path) -> list[dict]:
@@ -235,7 +236,7 @@ def test_settle_threads_do_not_change_the_episodes(tiny_model, tmp_path):
     assert _comparable(runs[1][0]) == _comparable(runs[3][0])
     assert runs[1][1] == runs[3][1]
     with pytest.raises(ValueError, match="settle_threads"):
-        closed_loop.LoopConfig(settle_threads=0)
+        ClosedLoopConfig(settle_threads=0)
 
 
 def test_episodes_of_another_split_are_not_resumed(expert_reference, tmp_path):

@@ -9,8 +9,9 @@ import trimesh
 
 from envs.world.objects import load_mesh_shape
 from envs.world.problems import generate_problem
-from eval import EvalConfig, closed_loop, run_closed_loop
-from eval.closed_loop import plan_rows
+from eval import EvalConfig, run_closed_loop
+from eval.loop_config import ClosedLoopConfig
+from eval.observations import plan_rows
 from nerp_jax import checkpoint
 from tests.train import synthetic
 
@@ -67,7 +68,7 @@ def test_episodes_do_not_depend_on_the_plan_batch(tiny_model, own_problems):
     runs, bars = {}, {}
     for batch in (1, 4):
         config = EvalConfig(n_rollouts=2, num_candidates=4,
-                            loop=closed_loop.LoopConfig(plan_batch=batch))
+                            loop=ClosedLoopConfig(plan_batch=batch))
         bars[batch] = _CountingBar()
         runs[batch] = run_closed_loop(own_problems, "nerp", config, seed=5, model=tiny_model,
                                       progress=bars[batch])

@@ -10,7 +10,7 @@ from scipy.optimize import linear_sum_assignment
 from envs.world import camera, suites
 from envs.world import scene as scene_lib
 from envs.world.problems import load_problem, save_problem
-from eval import closed_loop
+from eval import records
 from eval.metrics import displacement_stats, summarize
 from nerp_jax import alignment
 
@@ -73,7 +73,8 @@ def test_an_episode_with_copies_swapped_succeeds_group_wise_only(lookalikes):
     swap = np.arange(p.num_objects)
     first = np.flatnonzero(g == g[0])
     swap[first] = np.roll(first, 1)  # the first group's copies take each other's goals
-    episode = closed_loop._finish("expert", 0, 0, p, p.goal_pos[swap], 4, 0.0, None, 0.005)
+    episode = records.record(records.Run("expert", 0, 0.005), 0, p,
+                             records.Ending(p.goal_pos[swap], 4, 0.0, None))
     assert episode.success() and not episode.strict_success()
     assert episode.failure is None and episode.strict_max_displacement_m > 0.02
     summary = summarize([episode])

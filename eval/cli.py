@@ -1,0 +1,76 @@
+"""Command-line types and checks of the eval entry points (on top of `envs.cli`).
+
+`Resolution` is the camera flag's type (`--camera 256x192`); `parse` reads a config
+dataclass. The `check_*` functions run on a parsed config, before anything heavy is
+loaded or compiled: each ends in `envs.cli.fail` (one line naming the flag on stderr,
+exit status 2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+from typing import Annotated, Iterable, Sequence, TypeVar
+
+import tyro
+
+from envs import cli
+from envs.world import camera
+
+T = TypeVar("T")
+
+
+def resolution(text: str) -> camera.CameraConfig:
+    """'WxH' (pixels, both >= 2) -> the default CameraConfig at that resolution."""
+    match = re.fullmatch(r"(\d+)[xX](\d+)", text.strip())
+    if not match or min(int(match[1]), int(match[2])) < 2:
+        raise ValueError(f"the camera must be WIDTHxHEIGHT in pixels, both >= 2 (e.g. "
+                         f"256x192), got {text!r}")
+    return camera.CameraConfig(width=int(match[1]), height=int(match[2]))
+
+
+# On the command line the loop's camera is its resolution, `--camera 256x192`.
+Resolution = Annotated[camera.CameraConfig, tyro.constructors.PrimitiveConstructorSpec(
+    nargs=1, metavar="WxH", instance_from_str=lambda args: resolution(args[0]),
+    is_instance=lambda value: isinstance(value, camera.CameraConfig),
+    str_from_instance=lambda value: [f"{value.width}x{value.height}"])]
+
+
+def parse(config_type: type[T], argv: Sequence[str] | None, prog: str) -> T:
+    """`envs.cli.parse` of the frozen dataclass `config_type`, whose own checks (its
+    `__post_init__` ValueError) also end in one line naming the problem, exit status 2.
+
+    tyro reports the checks of the dataclass it builds in a box of several lines, and
+    leaves those of a nested one to envs.cli: `config_type` is parsed as the one unnamed
+    field of a wrapper, with the same flags.
+    """
+    wrapper = dataclasses.make_dataclass(
+        config_type.__name__ + "Args",
+        [("config", Annotated[config_type, tyro.conf.arg(name="")])], frozen=True)
+    return cli.parse(wrapper, argv, prog, description=config_type.__doc__).config
+
+
+def check_model_dir(prog: str, flag: str, path: str | None) -> None:
+    """Exits (status 2) unless `path` is None (the shipped model) or an exported model
+    directory (one holding the model config, as nerp_jax.checkpoint.save_model writes)."""
+    from nerp_jax.checkpoint import MODEL_CONFIG_FILE
+
+    if path is not None and not (Path(path) / MODEL_CONFIG_FILE).is_file():
+        cli.fail(prog, f"{flag}: no exported model at {path} (needs {MODEL_CONFIG_FILE})")
+
+
+def check_dirs(prog: str, flag: str, paths: Iterable[str]) -> None:
+    """Exits (status 2) naming `flag` and the first of `paths` that is not a directory."""
+    for path in paths:
+        if not Path(path).is_dir():
+            cli.fail(prog, f"{flag}: no directory {path}")
+
+
+def check_at_least(prog: str, flag: str, values, least: int) -> None:
+    """Exits (status 2) naming `flag` unless every integer of `values` (one or several) is
+    >= `least`."""
+    values = values if isinstance(values, (tuple, list)) else (values,)
+    if any(v < least for v in values):
+        shown = values[0] if len(values) == 1 else list(values)
+        cli.fail(prog, f"{flag} must be >= {least}, got {shown}")

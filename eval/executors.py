@@ -1,0 +1,231 @@
+"""The closed loop's executors: what becomes of a planned action, behind one protocol.
+
+An `Executor` turns problem m's planned action into a request (`request`) and runs the
+requests of one plan call together (`execute`), returning the new EpisodeBatch:
+
+- `Teleport` (the paper's protocol): the chosen object is translated by the planned delta
+  on the table top and the physics settles the scene (envs.physics.settle); a rejected
+  delta falls back to the planner's next placement points in cost order
+  (`placement_fallbacks`). The candidates of one call are verified together
+  (`verify_teleports`), each settling alone, so the verdicts do not depend on the batch.
+- `Panda`: the simulated Panda executes the action (envs.robot.executor.execute_many: one
+  MJX rollout for all requests on that backend), trying the delta first, then the
+  placement points.
+
+This is the closed loop's one door to envs.physics.settle and envs.robot.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple, Protocol, Sequence
+
+import numpy as np
+
+from envs.physics import settle
+from envs.robot import executor as panda_executor
+from eval import episode
+from eval.episode import EpisodeBatch
+from eval.loop_config import ClosedLoopConfig
+
+
+class Action(NamedTuple):
+    """Problem `problem`'s planned action of one plan call (observed frame, m)."""
+
+    problem: int  # row of the problem in the EpisodeBatch
+    obj: int  # the object to move
+    delta: np.ndarray  # f64[3] the planned translation
+    points: np.ndarray  # f64[1+K,3] placements: centroid + delta first, then the planner's
+    mask: np.ndarray  # bool[1+K] valid placements
+    cost: np.ndarray  # f64[1+K] cost of each placement, lowest tried first
+    centroid: np.ndarray  # f64[3] the object's observed centroid (reference of the points)
+
+
+def action(problem: int, result, slot: int, observation) -> Action:
+    """The Action of plan row `slot` of `result` (a PlanResult of numpy arrays) for problem
+    `problem`, whose current Observation `observation` it was planned from: the first
+    placement is the observed centroid moved by the delta (cost -1, tried first)."""
+    obj = int(result.object[slot])
+    centroids = observation.centroids  # a method or a property, as nerp_jax.types has it
+    centroid = np.asarray(centroids() if callable(centroids) else centroids, np.float64)[obj]
+    delta = np.asarray(result.delta[slot], np.float64)
+    points = np.concatenate([(centroid + delta)[None],
+                             np.asarray(result.placement_points[slot], np.float64)])
+    mask = np.concatenate([[True], np.asarray(result.placement_mask[slot], bool)])
+    cost = np.concatenate([[-1.0], np.asarray(result.cost_map[slot], np.float64)])
+    points[~mask] = 0.0
+    return Action(problem, obj, delta, points, mask, cost, centroid)
+
+
+class Executor(Protocol):
+    """Runs the planned actions of one plan call."""
+
+    def request(self, action: Action) -> object:
+        """What `execute` runs for `action`."""
+
+    def execute(self, batch: EpisodeBatch, requests: Sequence, plan_rows: int
+                ) -> EpisodeBatch:
+        """`batch` after running `requests` (one per problem) of a plan call of
+        `plan_rows` padded rows."""
+
+
+class TeleportRequest(NamedTuple):
+    """One planned teleport: the planned delta first, then its fallbacks (m)."""
+
+    problem: int  # row of the problem in the EpisodeBatch
+    obj: int  # the object to move
+    deltas: np.ndarray  # f64[1+F,3] translations of the object: the delta, then F fallbacks
+
+
+class Verified(NamedTuple):
+    """The settle outcome of a TeleportRequest's candidates (unverified ones invalid)."""
+
+    valid: np.ndarray  # bool[1+F]
+    reasons: list  # 1+F reason names ("" where not verified)
+    positions: np.ndarray  # f64[1+F,n,3] settled positions
+
+
+class Teleport:
+    """The paper's protocol: teleport the object, settle, keep the result if valid."""
+
+    def __init__(self, scenes: Sequence, config: ClosedLoopConfig, backend: str,
+                 together: bool | None = None):
+        self.scenes = list(scenes)  # the problems' scenes, by batch row
+        self.settle_config = config.settle_config(backend)  # the settles, on the resolved backend
+        self.fallbacks = config.placement_fallbacks  # placement points tried after a rejected delta
+        self.together = backend == "mjx" if together is None else together  # one settle call for every candidate
+
+    def request(self, action: Action) -> TeleportRequest:
+        deltas = [action.delta[None]]
+        if self.fallbacks:
+            fallback = action.points[action.mask][1:] - action.centroid  # in cost order
+            fallback = fallback[np.linalg.norm(fallback - action.delta, axis=1) > 1e-3]
+            deltas.append(fallback[: self.fallbacks])
+        return TeleportRequest(action.problem, action.obj, np.concatenate(deltas))
+
+    def execute(self, batch, requests, plan_rows=1):
+        for r, out in zip(requests, verify_teleports(requests, self.scenes, batch,
+                                                     self.settle_config, self.together)):
+            batch = apply_teleport(batch, r, out)
+        return batch
+
+
+def verify_teleports(requests: Sequence[TeleportRequest], scenes: Sequence,
+                     batch: EpisodeBatch, settle_config, together: bool) -> list[Verified]:
+    """Settles the candidates of TeleportRequests of several problems together.
+
+    Each request's object is translated by each of its deltas on the table top of its
+    problem (scenes[problem], from the batch's positions). together: one settle_scenes
+    call for every candidate; else (C, which pays per candidate) one call for the planned
+    deltas, one for the fallbacks of the requests whose delta was rejected. Either way
+    each candidate settles alone: the same verdicts.
+    """
+    def candidates(r, part):
+        current = episode.row_positions(batch, r.problem)
+        cands = np.repeat(current[None], len(r.deltas[part]), axis=0)
+        cands[:, r.obj] += r.deltas[part]
+        cands[:, r.obj, 2] = scenes[r.problem].problem.table_height
+        return cands
+
+    def settle_parts(todo, part):
+        if not todo:
+            return []
+        outs = settle.settle_scenes(
+            [scenes[r.problem] for r in todo], [candidates(r, part) for r in todo],
+            settle_config, moved=[np.full(len(r.deltas[part]), r.obj) for r in todo],
+            current_positions=[episode.row_positions(batch, r.problem) for r in todo])
+        return [(np.asarray(o.valid, bool), o.reason_names(),
+                 np.asarray(o.positions, np.float64)) for o in outs]
+
+    if together:
+        return [Verified(*v) for v in settle_parts(requests, slice(None))]
+    first = settle_parts(requests, slice(0, 1))
+    again = [k for k, r in enumerate(requests) if not first[k][0][0] and len(r.deltas) > 1]
+    rest = dict(zip(again, settle_parts([requests[k] for k in again], slice(1, None))))
+    return [_joined(first[k], rest.get(k), len(r.deltas) - 1) for k, r in enumerate(requests)]
+
+
+def _joined(first, rest, more: int) -> Verified:
+    """The Verified of a request from its delta's verdict `first` and its `more` fallbacks'
+    (`rest`; None: not verified, so invalid)."""
+    valid, reasons, settled = first
+    if rest is not None:
+        return Verified(np.concatenate([valid, rest[0]]), reasons + rest[1],
+                        np.concatenate([settled, rest[2]]))
+    if more:
+        return Verified(np.concatenate([valid, np.zeros(more, bool)]), reasons + [""] * more,
+                        np.concatenate([settled, np.repeat(settled, more, axis=0)]))
+    return Verified(valid, reasons, settled)
+
+
+def apply_teleport(batch: EpisodeBatch, request: TeleportRequest, out: Verified
+                   ) -> EpisodeBatch:
+    """The batch after a verified teleport: the delta if valid, else the first valid
+    fallback (one rejection event for the delta when there are fallbacks), else a failed
+    execution."""
+    m = request.problem
+    k = 0 if out.valid[0] else None
+    if k is None and len(out.valid) > 1:
+        batch = episode.log(batch, m, f"rejected:{out.reasons[0]}")  # one failure per call
+        k = int(np.argmax(out.valid[1:])) + 1 if out.valid[1:].any() else None
+    if k is not None:
+        return episode.executed(batch, m, np.asarray(out.positions[k], np.float64), request.obj)
+    return episode.rejected(batch, m, f"rejected:{out.reasons[1 if len(out.valid) > 1 else 0]}")
+
+
+class Panda:
+    """The simulated Panda executes the action (grasp, carry, place, release, settle)."""
+
+    def __init__(self, scenes: Sequence, config: ClosedLoopConfig, backend: str):
+        self.scenes = list(scenes)  # the problems' scenes, by batch row
+        self.config = config.panda_config(backend)  # the executor, on the resolved backend
+        self.avoid_failed = config.avoid_failed_objects  # avoid an object whose execution moved nothing
+
+    def request(self, action: Action) -> Action:
+        return action
+
+    def execute(self, batch, requests, plan_rows=1):
+        # the plan call's rollout shape (MJX compiles once per shape: few, as for the planner)
+        config = dataclasses.replace(self.config, min_rows=max(self.config.min_rows, plan_rows))
+        outs = panda_executor.execute_many(
+            [self.scenes[r.problem] for r in requests],
+            [episode.row_positions(batch, r.problem) for r in requests],
+            [r.obj for r in requests], [r.points for r in requests],
+            [r.mask for r in requests], [r.cost for r in requests], config,
+            references=[r.centroid for r in requests])
+        for r, out in zip(requests, outs):
+            batch, moved = apply_execution(batch, r, out, self.scenes[r.problem].problem)
+            if moved:
+                batch = episode.set_row(batch, r.problem, avoid=False)
+            elif self.avoid_failed:
+                avoid = batch.avoid[r.problem].copy()
+                avoid[r.obj] = True
+                batch = episode.set_row(batch, r.problem, avoid=avoid)
+        return batch
+
+
+def apply_execution(batch: EpisodeBatch, request: Action, out, problem
+                    ) -> tuple[EpisodeBatch, bool]:
+    """The batch after the Panda's execution `out` of `request` in `problem`, and whether
+    it moved anything (a success, or a failure that left an object elsewhere)."""
+    # The loop's state is positions with the problem's yaws (objects upright, as the
+    # teleport protocol keeps them): objects left on the table top (e.g. a dropped one,
+    # maybe tipped) stand upright on it at the xy where they ended.
+    m = request.problem
+    final = np.array(out.positions, np.float64)
+    on_table = np.all(np.abs(final[:, :2] - problem.table_center) <= problem.table_half_extents,
+                      axis=1) & (final[:, 2] > problem.table_height - 0.05)
+    final[on_table, 2] = problem.table_height
+    changed = not np.array_equal(final, episode.row_positions(batch, m))
+    if out.ok:
+        return episode.executed(batch, m, final, request.obj), True
+    batch = episode.set_row(batch, m, positions=final)
+    return episode.rejected(batch, m, f"failed:{out.reason_name}",
+                            moved=request.obj if changed else None), changed
+
+
+def make(config: ClosedLoopConfig, scenes: Sequence, backend: str) -> Executor:
+    """The executor `config.executor` names, over `scenes`, on the resolved `backend`."""
+    if config.executor == "panda":
+        return Panda(scenes, config, backend)
+    return Teleport(scenes, config, backend)

@@ -1,0 +1,92 @@
+"""One plan call of the closed loop: `plan` the live problems, then `step` the batch.
+
+`step(batch, planned, executor)` is pure: problem m's planned action (a stop, no
+candidate, or a request its executor runs with the others of the call), then the ends of
+the episodes (solved, budget spent, too many failed executions, the planner done) and the
+matching check (look-alikes may take each other's targets; any other mix-up fails).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, NamedTuple, Sequence
+
+import jax
+import numpy as np
+
+from eval import episode
+from eval.episode import EpisodeBatch
+from eval.executors import Executor, action
+from eval.observations import Targets, plan_inputs
+
+# A batched planner: (current Observation [M,...], target Observation [M,...], keys [M],
+# horizons int[M], avoid bool[M,N], workspace f32[M,4] or None) -> PlanResult with a
+# leading axis M.
+BatchPlanner = Callable
+
+
+class Planned(NamedTuple):
+    """One plan call's outcome for the live problems `rows`."""
+
+    rows: Sequence[int]  # the problems planned, in plan-row order
+    result: object  # PlanResult of numpy arrays, a row per problem (then the padding)
+    observations: list  # the rows' current Observations the plan was made from
+    seconds: float  # plan time per problem (s)
+    padded: int  # rows of the plan call (a power of two, at most the plan batch)
+
+
+def plan(plan_fn: BatchPlanner, batch: EpisodeBatch, rows: Sequence[int], current: list,
+         targets: Targets, plan_batch: int) -> Planned:
+    """Plans problems `rows` from their `current` Observations in one call of `plan_fn`."""
+    inputs = plan_inputs(batch, rows, current, targets, plan_batch)
+    start = time.perf_counter()
+    result = jax.block_until_ready(plan_fn(*inputs))
+    seconds = (time.perf_counter() - start) / len(rows)
+    return Planned(list(rows), jax.tree.map(np.asarray, result), current, seconds,
+                   len(inputs.horizons))
+
+
+def step(batch: EpisodeBatch, planned: Planned, executor: Executor) -> EpisodeBatch:
+    """The batch after executing the actions of `planned` with `executor`."""
+    requests = []
+    for slot, m in enumerate(planned.rows):
+        batch = episode.add_row(batch, m, plan_calls=1, plan_time=planned.seconds)
+        batch, request = _request(batch, planned, slot, executor)
+        if request is not None:
+            requests.append(request)
+    if requests:
+        batch = executor.execute(batch, requests, planned.padded)
+    for slot, m in enumerate(planned.rows):
+        batch = _check(batch, planned.result, slot, m)
+    return batch
+
+
+def _request(batch: EpisodeBatch, planned: Planned, slot: int, executor: Executor):
+    """(batch, request) for plan row `slot`: the request is None when the planner stopped
+    or found no candidate (counted here)."""
+    m, result = planned.rows[slot], planned.result
+    if result.done[slot]:
+        # Its observation put every object within goal_tolerance; if the truth is not within
+        # the success tolerance, this stop is what the episode failed on.
+        batch = episode.set_row(batch, m, failure="stopped_off_target")
+        return episode.log(batch, m, "planner_done"), None
+    if result.no_free_candidate[slot]:
+        batch = episode.set_row(episode.add_row(batch, m, budget=-1), m,
+                                failure="no_collision_free_placement")
+        return episode.log(batch, m, "no_candidate"), None
+    obj, n = int(result.object[slot]), int(batch.num_objects[m])
+    if not 0 <= obj < n:
+        raise RuntimeError(f"planner returned object {obj} for a {n}-object problem")
+    return batch, executor.request(action(m, result, slot, planned.observations[slot]))
+
+
+def _check(batch: EpisodeBatch, result, slot: int, m: int) -> EpisodeBatch:
+    """Ends problem m's episode if it is over; flags a wrong matching of its objects."""
+    if (episode.solved(batch, m) or batch.budget[m] <= 0
+            or batch.failed[m] > batch.max_failed[m] or result.done[slot]):
+        batch = episode.end(batch, m)
+    groups = episode.row_groups(batch, m)  # look-alikes may take each other's targets
+    order = np.asarray(result.target_order[slot][: len(groups)])
+    if np.any(order >= len(groups)) or not np.array_equal(groups[order], groups):
+        batch = episode.set_row(batch, m, failure="wrong_object_matching")
+    return batch
