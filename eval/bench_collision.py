@@ -23,6 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from envs import cli
+from eval import cli as eval_cli
 from eval.metrics import text_table
 from nerp_jax.checkpoint import load_model
 from nerp_jax.collision_check import collision_logits
@@ -149,14 +150,21 @@ def run(bench: CollisionBench) -> dict:
     return results
 
 
+PROG = "python -m eval.bench_collision"
+
+
 def parse_args(argv=None) -> CollisionBench:
     """The CollisionBench of a `python -m eval.bench_collision` command line."""
-    return cli.parse(CollisionBench, argv, prog="python -m eval.bench_collision")
+    return eval_cli.parse(CollisionBench, argv, prog=PROG)
 
 
 def main(argv=None) -> dict:
-    """Command line entry point (`python -m eval.bench_collision --help`)."""
-    return run(parse_args(argv))
+    """Command line entry point (`python -m eval.bench_collision --help`); a missing
+    dataset or model directory: one line naming the flag, exit status 2."""
+    bench = parse_args(argv)
+    eval_cli.check_dirs(PROG, "--data", bench.data)
+    eval_cli.check_model_dir(PROG, "--checkpoint", bench.checkpoint)
+    return run(bench)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from envs import cli
+from eval import cli as eval_cli
 from envs.robot import executor
 from envs.expert import solver as expert
 from envs.world import scene as scene_lib
@@ -122,6 +122,11 @@ class ExecutorBench:
 
     def __post_init__(self):
         check_physics(self.physics, "physics")
+        for name in ("problems", "objects", "batch"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name} must be >= 1, got {getattr(self, name)}")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
 
 
 def run_bench(bench: ExecutorBench) -> dict:
@@ -140,7 +145,7 @@ def run_bench(bench: ExecutorBench) -> dict:
 
 def parse_args(argv=None) -> ExecutorBench:
     """The ExecutorBench of a `python -m eval.bench_executor` command line."""
-    return cli.parse(ExecutorBench, argv, prog="python -m eval.bench_executor")
+    return eval_cli.parse(ExecutorBench, argv, prog="python -m eval.bench_executor")
 
 
 def main(argv=None) -> dict:

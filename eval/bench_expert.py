@@ -27,6 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from envs import cli
+from eval import cli as eval_cli
 from envs.expert import buffers, plan_length, solver as expert
 from envs.world import problems as problems_lib
 from envs.world.suites import SUITES, make_problems, problem_seed
@@ -52,6 +53,11 @@ class ExpertBench:
     def __post_init__(self):
         if self.problems < 1:
             raise ValueError(f"problems must be >= 1, got {self.problems}")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
+        if self.storage_samples is not None and self.storage_samples < 0:
+            raise ValueError(f"--storage-samples must be None or >= 0, got "
+                             f"{self.storage_samples}")
         if self.verifier not in ("footprint", "c", "mjx"):
             raise ValueError(f"verifier must be footprint, c or mjx, got {self.verifier!r}")
         for name in self.experts:
@@ -182,7 +188,7 @@ def run(args: ExpertBench) -> list[dict]:
 
 def main(argv=None) -> list[dict]:
     """Command line entry point (`python -m eval.bench_expert --help`)."""
-    return run(cli.parse(ExpertBench, argv, prog="python -m eval.bench_expert"))
+    return run(eval_cli.parse(ExpertBench, argv, prog="python -m eval.bench_expert"))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ import subprocess
 import sys
 import tempfile
 
-from envs import cli
+from eval import cli as eval_cli
 
 _CHILD = """
 import json, sys, time
@@ -82,7 +82,7 @@ def run(args: FirstCallBench) -> list[dict]:
 
 def main(argv=None) -> list[dict]:
     """Command line entry point (`python -m eval.bench_first_call --help`)."""
-    return run(cli.parse(FirstCallBench, argv, prog="python -m eval.bench_first_call"))
+    return run(eval_cli.parse(FirstCallBench, argv, prog="python -m eval.bench_first_call"))
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs import cli
+from eval import cli as eval_cli
 from nerp_jax.alignment import align
 from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore, init_params
@@ -85,6 +86,8 @@ class NetworksBench:
             raise ValueError("objects, candidates and chunk must be positive")
         if not self.pairs or min(self.pairs) < 1:
             raise ValueError(f"pairs must list positive integers, got {self.pairs!r}")
+        if self.reps is not None and self.reps < 1:
+            raise ValueError(f"--reps must be None or >= 1, got {self.reps}")
 
 
 def run(args: NetworksBench) -> None:
@@ -166,7 +169,7 @@ def run(args: NetworksBench) -> None:
 
 def main(argv=None) -> None:
     """Command line entry point (`python -m eval.bench_networks --help`)."""
-    run(cli.parse(NetworksBench, argv, prog="python -m eval.bench_networks"))
+    run(eval_cli.parse(NetworksBench, argv, prog="python -m eval.bench_networks"))
 
 
 if __name__ == "__main__":

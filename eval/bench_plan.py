@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import cli
+from eval import cli as eval_cli
 from eval.reference_plan import reference_plan
 from nerp_jax import planner
 from nerp_jax.models import ModelConfig, init_params
@@ -144,6 +144,13 @@ class PlanBench:
                              f"{self.hand_check!r}")
         if self.storage_samples is not None and self.storage_samples < 0:
             raise ValueError(f"storage_samples must be None or >= 0, got {self.storage_samples}")
+        if not self.objects or min(self.objects) < 1 or self.points < 1:
+            raise ValueError(f"--objects and --points must be >= 1, got "
+                             f"{list(self.objects)} and {self.points}")
+        for name in ("repeats", "agreement_trials"):
+            if getattr(self, name) is not None and getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be None or >= 1, got "
+                                 f"{getattr(self, name)}")
 
 
 OPTION_VARIANTS = {  # name: PlanConfig overrides
@@ -215,7 +222,7 @@ def run(args: PlanBench) -> None:
 
 def main(argv=None):
     """Command line entry point (`python -m eval.bench_plan --help`)."""
-    run(cli.parse(PlanBench, argv, prog="python -m eval.bench_plan"))
+    run(eval_cli.parse(PlanBench, argv, prog="python -m eval.bench_plan"))
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ import jax
 import numpy as np
 
 from envs import cli
+from eval import cli as eval_cli
 from envs.physics.backend import check_physics, resolve_physics
 from envs.physics.settle import REASON_NAMES, SettleConfig, settle_placements
 from envs.world.problems import generate_problem
@@ -101,6 +102,8 @@ class SettleBench:
             check_physics(name, "--physics (backends)")
         if self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
         if self.second_process and not self.cache_dir:
             raise ValueError("--second-process needs --cache-dir (the cache it loads from)")
         SettleConfig(max_geom_pairs=self.max_geom_pairs, timestep=self.timestep)
@@ -158,7 +161,7 @@ def run(args: SettleBench) -> list[dict]:
 
 def main(argv=None) -> None:
     """Command line entry point (`python -m eval.bench_settle --help`)."""
-    run(cli.parse(SettleBench, argv, prog="python -m eval.bench_settle"))
+    run(eval_cli.parse(SettleBench, argv, prog="python -m eval.bench_settle"))
 
 
 if __name__ == "__main__":

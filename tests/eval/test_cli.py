@@ -7,7 +7,8 @@ from __future__ import annotations
 import pytest
 
 from envs import cli
-from eval import bench_all, bench_collision, bench_executor, bench_first_call, bench_networks
+from eval import bench_all, bench_collision, bench_executor, bench_expert, bench_first_call
+from eval import bench_networks
 from eval import bench_observe, bench_plan, bench_settle, rollout
 from eval.evaluate import EvalConfig
 from tests.cli_checks import (assert_exits_with_error, assert_help_lists_every_field,
@@ -117,3 +118,45 @@ def test_rollout_bad_flags_are_rejected(capsys):
 
 def test_every_eval_config_field_has_a_flag():
     assert "--loop.settle.max-steps" in leaf_flags(EvalConfig())
+
+
+# A bad value of each eval entry point: (main, argv, the flag its one-line error names)
+BAD_FLAGS = {
+    "rollout checkpoint": (rollout.main, ["--checkpoint", "/no/such/model"], "--checkpoint"),
+    "rollout seeds": (rollout.main, ["--seeds", "-1"], "--seeds"),
+    "bench_collision data": (bench_collision.main, ["--data", "/no/such/data"], "--data"),
+    "bench_collision checkpoint": (bench_collision.main, ["--data", ".", "--checkpoint",
+                                                          "/no/such/model"], "--checkpoint"),
+    "bench_executor": (bench_executor.main, ["--problems", "0"], "--problems"),
+    "bench_executor seed": (bench_executor.main, ["--seed", "-1"], "--seed"),
+    "bench_expert": (bench_expert.main, ["--seed", "-1"], "--seed"),
+    "bench_first_call": (bench_first_call.main, ["--objects", "0"], "objects"),
+    "bench_networks": (bench_networks.main, ["--reps", "0"], "--reps"),
+    "bench_observe": (bench_observe.main, ["--scenes", "0"], "scenes"),
+    "bench_plan": (bench_plan.main, ["--points", "0"], "--points"),
+    "bench_settle": (bench_settle.main, ["--seed", "-1"], "--seed"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_FLAGS))
+def test_a_bad_flag_is_one_line_and_status_2(name, capsys):
+    main, argv, flag = BAD_FLAGS[name]
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and flag in err[0], err
+
+
+def test_rollout_missing_checkpoint_exits_without_a_traceback(tmp_path):
+    """The command a user types: one line on stderr, status 2, before loading anything."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run([sys.executable, "-m", "eval.rollout", "--checkpoint",
+                           str(tmp_path / "missing")], cwd=root, capture_output=True,
+                          text=True, timeout=300)
+    lines = [line for line in done.stderr.splitlines() if "cpu_aot_loader" not in line]
+    assert done.returncode == 2 and len(lines) == 1 and "--checkpoint" in lines[0], lines
