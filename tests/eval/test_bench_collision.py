@@ -13,6 +13,9 @@ from nerp_jax.planner import PlanConfig
 from train import data as data_lib
 from train.data import jobs as data_jobs
 
+# u_xi accuracy on the planner's queries, gpu and paper presets (docs/benchmarks.md)
+DOCUMENTED_QUERY_ACCURACY = (0.975, 0.978)
+
 
 def test_band_accuracy_matches_a_loop():
     rng = np.random.default_rng(0)
@@ -62,13 +65,21 @@ def test_main_prints_and_writes_the_metrics(dataset, tmp_path, capsys):
     assert row["preset"] == "cpu" and row["pairs"] == len(data["collides"])
     assert sum(n for n, _ in row["bands"].values()) == row["pairs"]
     assert results[(dataset, "cpu")]["collision_accuracy"] == row["collision_accuracy"]
-    assert 0.5 < row["collision_accuracy"] <= 1.0  # the shipped u_xi, far above chance
+    # The shipped u_xi on the planner's queries: accuracy 0.975 (gpu) to 0.978 (paper) over
+    # 19,465 pairs (docs/benchmarks.md, results:u-xi-queries). This set is small: allow
+    # three binomial standard errors of its pair count around that band.
+    lo, hi = DOCUMENTED_QUERY_ACCURACY
+    spread = 3 * np.sqrt(lo * (1 - lo) / row["pairs"])
+    assert lo - spread <= row["collision_accuracy"] <= min(1.0, hi + spread), row
 
 
 def test_bad_input_is_rejected(dataset, tmp_path):
     with pytest.raises(SystemExit):
         bc.main(["--data", dataset, "--presets", "fast"])
-    with pytest.raises(ValueError, match="no dataset"):
+    with pytest.raises(SystemExit) as exit_info:  # at the command line: before any loading
         bc.main(["--data", str(tmp_path / "missing"), "--presets", "cpu"])
+    assert exit_info.value.code == 2
+    with pytest.raises(ValueError, match="no dataset"):
+        bc.run(bc.CollisionBench(data=(str(tmp_path / "missing"),), presets=("cpu",)))
     with pytest.raises(ValueError, match="no pairs"):
         bc.preset_logits(PlanConfig.cpu(), {}, np.zeros((0, 8, 3)), np.zeros((0, 8, 3)))
