@@ -9,8 +9,9 @@ Examples:
   python -m eval.rollout --suite dense --objects 8     # a named suite (envs.world.suites)
 
 Every field of `eval.evaluate.EvalConfig` is a flag (`--help` lists them with their
-defaults; nested settings are `--loop.field-name`, e.g. `--loop.executor-config.backend
-mjx`), see `envs.cli`; `--sweep` and `--ablations` pick the paper's other tables.
+defaults; nested settings are `--loop.field-name`, e.g. `--loop.settle.max-steps 600`;
+the physics of the settles and the Panda is `--physics` alone), see `envs.cli`; `--sweep`
+and `--ablations` pick the paper's other tables.
 """
 
 from __future__ import annotations
