@@ -9,8 +9,9 @@ Examples:
   python -m eval.rollout --suite dense --objects 8     # a named suite (envs.world.suites)
 
 Every field of `eval.evaluate.EvalConfig` is a flag (`--help` lists them with their
-defaults; nested settings are `--loop.field-name`, e.g. `--loop.executor-config.backend
-mjx`), see `envs.cli`; `--sweep` and `--ablations` pick the paper's other tables.
+defaults; nested settings are `--loop.field-name`, e.g. `--loop.settle.max-steps 600`;
+the physics of the settles and the Panda is `--physics` alone), see `envs.cli`; `--sweep`
+and `--ablations` pick the paper's other tables.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import tyro
 
 from envs import cli
 from eval import planners
+from eval.cli import check_model_dir
 from eval.evaluate import EvalConfig, evaluate
 
 SWEEP_OBJECT_COUNTS = tuple(range(3, 13))  # Table II
@@ -45,13 +47,19 @@ class RolloutArgs:
             return dataclasses.replace(self.config, planners=("nerp",),
                                        object_counts=SWEEP_OBJECT_COUNTS)
         if self.ablations:
-            return dataclasses.replace(self.config, planners=tuple(planners.ABLATIONS))
+            return dataclasses.replace(self.config, planners=planners.ABLATIONS)
         return self.config
 
 
+PROG = "python -m eval.rollout"
+
+
 def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
-    """The EvalConfig of a `python -m eval.rollout` command line."""
-    return cli.parse(RolloutArgs, argv, prog="python -m eval.rollout").eval_config()
+    """The EvalConfig of a `python -m eval.rollout` command line (bad flags: one line on
+    stderr naming the flag, exit status 2, before any model is loaded)."""
+    config = cli.parse(RolloutArgs, argv, prog=PROG).eval_config()
+    check_model_dir(PROG, "--checkpoint", config.checkpoint)
+    return config
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
