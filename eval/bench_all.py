@@ -61,6 +61,9 @@ from eval.card_device import checkout_commit, describe_device, is_accelerator, p
 from eval.card_files import status_table, write_json
 from eval.watched_process import run_echoed
 
+# nerp_jax.config.PRESETS, spelled out: this process never imports jax (its parts do)
+PLAN_PRESETS = ("cpu", "gpu", "dense", "paper")
+
 ROOT = Path(__file__).resolve().parents[1]  # the repository root (the parts run there)
 PARTS = ("plan", "settle", "demos", "closed_loop", "gpu_tests")  # every part, most important first
 INDEX_FILE = "bench_all_run.json"  # the run's index of its parts (the docs read the part files)
@@ -135,8 +138,9 @@ class CardConfig:
             raise ValueError("--smoke and --full exclude each other")
         if not 0 < self.mem_fraction <= 1:
             raise ValueError(f"--mem-fraction must be in (0, 1], got {self.mem_fraction}")
-        if self.plan_preset not in (None, "gpu", "cpu", "paper"):
-            raise ValueError(f"--plan-preset must be gpu, cpu or paper, got {self.plan_preset!r}")
+        if self.plan_preset not in (None, *PLAN_PRESETS):
+            raise ValueError(f"--plan-preset must be one of {', '.join(PLAN_PRESETS)}, "
+                             f"got {self.plan_preset!r}")
         unknown = [v for v in self.settle_variants if v not in ("c", "mjx_merged", "mjx")]
         if unknown:
             raise ValueError(f"--settle-variants: unknown {unknown}; choose from c, mjx_merged, "

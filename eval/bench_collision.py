@@ -27,12 +27,11 @@ from eval import cli as eval_cli
 from eval.metrics import text_table
 from nerp_jax.checkpoint import load_model
 from nerp_jax.collision_check import collision_logits
-from nerp_jax.config import PlanConfig
+from nerp_jax.config import PRESETS, PlanConfig
 from train.data import format as data_lib
 from train.config import LossConfig
 from train.losses import check_collisions, collision_metrics
 
-PRESETS = ("paper", "gpu", "cpu")
 # Signed-distance band edges (m): overlaps below 0, gaps above.
 BAND_EDGES = (-0.005, -0.003, -0.002, -0.001, 0.0, 0.001, 0.002, 0.003, 0.005)
 

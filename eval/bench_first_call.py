@@ -26,6 +26,7 @@ import json, sys, time
 start = time.perf_counter()
 import jax
 import nerp_jax
+from nerp_jax.config import PRESETS
 from eval.bench_plan import synthetic_scene
 from nerp_jax.checkpoint import load_model
 params, model = load_model()
@@ -55,12 +56,12 @@ def first_call(preset: str, num_objects: int, cache_dir: str) -> dict:
 class FirstCallBench:
     """The first nerp_jax.plan call of fresh processes, cold and warm compilation cache."""
 
-    preset: str = "cpu"  # PlanConfig preset: cpu, gpu or paper
+    preset: str = "cpu"  # PlanConfig preset (nerp_jax.config.PRESETS)
     objects: tuple[int, ...] = (8,)  # object counts, one pair of processes each
 
     def __post_init__(self):
-        if self.preset not in ("cpu", "gpu", "paper"):
-            raise ValueError(f"preset must be cpu, gpu or paper, got {self.preset!r}")
+        if self.preset not in PRESETS:
+            raise ValueError(f"--preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         if any(n < 1 for n in self.objects):
             raise ValueError(f"objects must be positive, got {self.objects}")
 

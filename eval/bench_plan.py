@@ -3,7 +3,7 @@ Python-loop reference (`eval.reference_plan`) in the same run, plus decision agr
 the fidelity-trading options (sphere culling, bfloat16 u_xi) against dense float32.
 
     python -m eval.bench_plan            # PlanConfig.gpu() (10 rollouts x 64, trimmed u_xi)
-    python -m eval.bench_plan --preset paper   # the same with dense float32 u_xi
+    python -m eval.bench_plan --preset dense   # the same with dense float32 u_xi
     python -m eval.bench_plan --quick    # CPU-sized PlanConfig.cpu(), fewer repeats
     python -m eval.bench_plan --quick --options --objects 5 8   # latency of each plan option
 
@@ -25,7 +25,7 @@ from eval.reference_plan import reference_plan
 from nerp_jax import planner
 from nerp_jax.models import ModelConfig, init_params
 from nerp_jax.horizon import horizon_steps
-from nerp_jax.config import HAND_CHECKS, PlanConfig
+from nerp_jax.config import HAND_CHECKS, PRESETS, PlanConfig
 from nerp_jax.planner import plan
 from nerp_jax.types import make_observation
 
@@ -124,7 +124,7 @@ class PlanBench:
     """Benchmark of nerp_jax.plan beside the Python-loop reference, and decision agreement."""
 
     quick: bool = False  # CPU-sized config (the cpu preset), few repeats
-    preset: str | None = None  # PlanConfig preset: gpu, paper or cpu (None: gpu, or cpu with quick)
+    preset: str | None = None  # PlanConfig preset: cpu, gpu, dense or paper (None: gpu, or cpu with quick)
     objects: tuple[int, ...] = (3, 5, 8, 12)  # object counts, one row each
     points: int = 256  # points per object P
     repeats: int | None = None  # timed plan calls per row (None: 3 with quick, else 10)
@@ -136,8 +136,8 @@ class PlanBench:
     options: bool = False  # instead of the rows above: latency with and without storage and the finger check
 
     def __post_init__(self):
-        if self.preset not in (None, "gpu", "paper", "cpu"):
-            raise ValueError(f"preset must be gpu, paper or cpu, got {self.preset!r}")
+        if self.preset not in (None, *PRESETS):
+            raise ValueError(f"--preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         if self.batch < 0:
             raise ValueError(f"batch must be >= 0, got {self.batch}")
         if self.hand_check not in HAND_CHECKS:

@@ -29,10 +29,9 @@ from eval import closed_loop, metrics, planners
 from eval.episode import Trace
 from eval.loop_config import ClosedLoopConfig
 from nerp_jax.horizon import horizon_steps
-from nerp_jax.config import PlanConfig
+from nerp_jax.config import PRESETS, PlanConfig
 
 
-PLAN_PRESETS = ("cpu", "gpu", "paper")  # PlanConfig class methods
 
 
 # Descriptor distance below which the lookalike suite's copies are interchangeable in the
@@ -52,7 +51,7 @@ class EvalConfig:
     first_problem: int = 0  # run problems first_problem.. of each seed's set (their episodes equal those of one whole run)
     split: str = "test"  # object split of the problems: "test" (unseen) or "train" (tuning)
     checkpoint: str | None = None  # exported model directory (None: the shipped model)
-    plan: str = "cpu"  # PlanConfig preset: "cpu", "gpu" (10 x 64, trimmed u_xi) or "paper" (dense)
+    plan: str = "cpu"  # PlanConfig preset: "cpu", "gpu" (10 x 64, trimmed u_xi), "dense" (10 x 64, dense u_xi) or "paper" (Algorithm 1's rules)
     n_rollouts: int | None = None  # override the preset's rollouts per plan call
     num_candidates: int | None = None  # override the preset's B (delta candidates)
     pair_budget: int | None = None  # override the preset's u_xi pairs per rollout step
@@ -85,8 +84,8 @@ class EvalConfig:
         if self.split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
         planners.check_retry_pair_factor(self.retry_pair_factor)
-        if self.plan not in PLAN_PRESETS:
-            raise ValueError(f"plan must be one of {PLAN_PRESETS}, got {self.plan!r}")
+        if self.plan not in PRESETS:
+            raise ValueError(f"--plan must be one of {', '.join(PRESETS)}, got {self.plan!r}")
 
     def output_dir(self) -> str:
         """`out_dir`, or where an evaluation of these settings goes by default."""
@@ -106,7 +105,7 @@ def _load_params(config: EvalConfig):
 def plan_config(config: EvalConfig, model_config, num_objects: int) -> PlanConfig:
     """The PlanConfig that `config`'s planners start from for problems of up to
     `num_objects` objects: its preset with its overrides, horizon and goal settings."""
-    make = getattr(PlanConfig, config.plan)  # a preset: cpu, gpu or paper
+    make = getattr(PlanConfig, config.plan)  # a preset of nerp_jax.config.PRESETS
     overrides = {k: getattr(config, k) for k in ("n_rollouts", "num_candidates", "pair_budget")
                  if getattr(config, k) is not None}
     lookalike = config.lookalike_tolerance

@@ -19,7 +19,7 @@ import jax
 import numpy as np
 
 from nerp_jax.baselines import BaselineConfig, plan_baseline_batch
-from nerp_jax.config import PlanConfig
+from nerp_jax.config import PAPER_SETTINGS, PlanConfig
 from nerp_jax.planner import plan_batch
 
 KINDS = ("nerp", "baseline", "expert")
@@ -51,10 +51,7 @@ PLANNERS = MappingProxyType({
     "nerp_no_dropout": _nerp("w/o Dropout", use_dropout=False),
     "nerp_no_selector": _nerp("w/o OS h_Phi", use_selector=False),
     "nerp_no_goal_net": _nerp("w/o GS r_Psi", use_goal_net=False),
-    "nerp_paper": _nerp("NeRP, the paper's configuration", ablation=False,
-                        storage_samples=0, hand_check="objects", goal_snap_radius=0.0,
-                        step_cost=0.0, min_move=0.0, goal_first=False,
-                        stay_in_workspace=False),
+    "nerp_paper": _nerp("NeRP, the paper's configuration", ablation=False, **PAPER_SETTINGS),
     "expert": Planner("Model-based expert", "expert"),
     "heuristic": Planner("Classical (heuristic, parallelized)", "baseline"),
     "random": Planner("Classical (random, parallelized)", "baseline"),

@@ -22,6 +22,7 @@ HAND_CHECKS = ("fingers", "objects")
 PAPER_SETTINGS = {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0,
                   "step_cost": 0.0, "min_move": 0.0, "goal_first": False,
                   "stay_in_workspace": False}
+PRESETS = ("cpu", "gpu", "dense", "paper")  # PlanConfig class methods, each a named setting
 
 
 @dataclass(frozen=True)

@@ -186,3 +186,10 @@ def test_smoke_run_writes_ok_failed_and_skipped_parts(tmp_path, capsys):
     assert "| demos | skipped |" in report.BLOCKS["card"].render(files)
     assert not list(out.glob(".*.tmp"))
     assert "Not measured yet" in report_tables.CardTable("card_plan").render(files)
+
+
+def test_plan_presets_are_the_planners():
+    """bench_all spells out the presets (it never imports jax); they are nerp_jax's."""
+    from nerp_jax.config import PRESETS, PlanConfig
+    assert bench_all.PLAN_PRESETS == PRESETS
+    assert all(callable(getattr(PlanConfig, name)) for name in PRESETS)

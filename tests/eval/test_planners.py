@@ -53,3 +53,13 @@ def test_retry_factor_is_checked_and_needs_a_pair_budget():
     assert plain.__name__ != "retry" and retried.__name__ == "retry"
     dense = PlanConfig.cpu(pair_budget=None)  # every pair is checked already
     assert planners.make_batch_planner("nerp", None, dense, 8).__name__ != "retry"
+
+
+def test_the_paper_planner_is_plan_config_paper():
+    """eval's `nerp_paper` on the dense preset is exactly `PlanConfig.paper()`, and `dense`
+    is today's planner at the default sizes."""
+    from nerp_jax.config import PRESETS, PlanConfig
+    assert planners.planner_config("nerp_paper", PlanConfig.dense()) == PlanConfig.paper()
+    assert PlanConfig.dense() == PlanConfig()
+    assert PlanConfig.paper() != PlanConfig()
+    assert set(PRESETS) == {"cpu", "gpu", "dense", "paper"}
