@@ -52,9 +52,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Annotated, Sequence
-
-import tyro
+from typing import Sequence
 
 from envs import cli
 from eval.card_device import checkout_commit, describe_device, is_accelerator, probe_device
@@ -372,19 +370,11 @@ def _run_card(config: CardConfig, command: str, start: float) -> dict:
     return json.loads((out / INDEX_FILE).read_text())
 
 
-@dataclasses.dataclass(frozen=True)
-class BenchAllArgs:
-    """The whole benchmark card in one run: plan, settle, demos, closed loop, the gpu tests."""
-
-    # the card's parts, sizes and budget (its checks' errors are one line naming the flag)
-    card: Annotated[CardConfig, tyro.conf.arg(name="")] = CardConfig()
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line entry point (`python -m eval.bench_all --help`); exit status 1 when a
     part failed or timed out, 130 when the run was interrupted."""
     prog = "python -m eval.bench_all"
-    config = cli.parse(BenchAllArgs, argv, prog=prog).card
+    config = cli.parse(CardConfig, argv, prog=prog)
     if config.out and os.path.exists(config.out) and not os.path.isdir(config.out):
         cli.fail(prog, f"--out: {config.out!r} is a file, not a folder")
     args = sys.argv[1:] if argv is None else list(argv)

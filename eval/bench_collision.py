@@ -154,7 +154,7 @@ PROG = "python -m eval.bench_collision"
 
 def parse_args(argv=None) -> CollisionBench:
     """The CollisionBench of a `python -m eval.bench_collision` command line."""
-    return eval_cli.parse(CollisionBench, argv, prog=PROG)
+    return cli.parse(CollisionBench, argv, prog=PROG)
 
 
 def main(argv=None) -> dict:

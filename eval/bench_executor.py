@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from eval import cli as eval_cli
+from envs import cli
 from envs.robot import executor
 from envs.expert import solver as expert
 from envs.world import scene as scene_lib
@@ -145,7 +145,7 @@ def run_bench(bench: ExecutorBench) -> dict:
 
 def parse_args(argv=None) -> ExecutorBench:
     """The ExecutorBench of a `python -m eval.bench_executor` command line."""
-    return eval_cli.parse(ExecutorBench, argv, prog="python -m eval.bench_executor")
+    return cli.parse(ExecutorBench, argv, prog="python -m eval.bench_executor")
 
 
 def main(argv=None) -> dict:

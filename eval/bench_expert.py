@@ -27,7 +27,6 @@ import numpy as np
 from tqdm import tqdm
 
 from envs import cli
-from eval import cli as eval_cli
 from envs.expert import buffers, plan_length, solver as expert
 from envs.world import problems as problems_lib
 from envs.world.suites import SUITES, make_problems, problem_seed
@@ -188,7 +187,7 @@ def run(args: ExpertBench) -> list[dict]:
 
 def main(argv=None) -> list[dict]:
     """Command line entry point (`python -m eval.bench_expert --help`)."""
-    return run(eval_cli.parse(ExpertBench, argv, prog="python -m eval.bench_expert"))
+    return run(cli.parse(ExpertBench, argv, prog="python -m eval.bench_expert"))
 
 
 if __name__ == "__main__":

@@ -19,14 +19,14 @@ import subprocess
 import sys
 import tempfile
 
-from eval import cli as eval_cli
+from envs import cli
+from nerp_jax.config import PRESETS
 
 _CHILD = """
 import json, sys, time
 start = time.perf_counter()
 import jax
 import nerp_jax
-from nerp_jax.config import PRESETS
 from eval.bench_plan import synthetic_scene
 from nerp_jax.checkpoint import load_model
 params, model = load_model()
@@ -83,7 +83,7 @@ def run(args: FirstCallBench) -> list[dict]:
 
 def main(argv=None) -> list[dict]:
     """Command line entry point (`python -m eval.bench_first_call --help`)."""
-    return run(eval_cli.parse(FirstCallBench, argv, prog="python -m eval.bench_first_call"))
+    return run(cli.parse(FirstCallBench, argv, prog="python -m eval.bench_first_call"))
 
 
 if __name__ == "__main__":

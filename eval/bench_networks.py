@@ -22,7 +22,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs import cli
-from eval import cli as eval_cli
 from nerp_jax.alignment import align
 from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore, init_params
@@ -169,7 +168,7 @@ def run(args: NetworksBench) -> None:
 
 def main(argv=None) -> None:
     """Command line entry point (`python -m eval.bench_networks --help`)."""
-    run(eval_cli.parse(NetworksBench, argv, prog="python -m eval.bench_networks"))
+    run(cli.parse(NetworksBench, argv, prog="python -m eval.bench_networks"))
 
 
 if __name__ == "__main__":

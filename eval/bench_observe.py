@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from eval import cli as eval_cli
+from envs import cli
 from envs.world.camera import CameraConfig, observe_c
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene
@@ -64,7 +64,7 @@ def run(a: ObserveBench) -> list[dict]:
 
 def main(argv=None) -> list[dict]:
     """Command line entry point (`python -m eval.bench_observe --help`)."""
-    return run(eval_cli.parse(ObserveBench, argv, prog="python -m eval.bench_observe"))
+    return run(cli.parse(ObserveBench, argv, prog="python -m eval.bench_observe"))
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eval import cli as eval_cli
+from envs import cli
 from eval.reference_plan import reference_plan
 from nerp_jax import planner
 from nerp_jax.models import ModelConfig, init_params
@@ -223,7 +223,7 @@ def run(args: PlanBench) -> None:
 
 def main(argv=None):
     """Command line entry point (`python -m eval.bench_plan --help`)."""
-    run(eval_cli.parse(PlanBench, argv, prog="python -m eval.bench_plan"))
+    run(cli.parse(PlanBench, argv, prog="python -m eval.bench_plan"))
 
 
 if __name__ == "__main__":

@@ -30,7 +30,6 @@ import jax
 import numpy as np
 
 from envs import cli
-from eval import cli as eval_cli
 from envs.physics.backend import check_physics, resolve_physics
 from envs.physics.settle import REASON_NAMES, SettleConfig, settle_placements
 from envs.world.problems import generate_problem
@@ -161,7 +160,7 @@ def run(args: SettleBench) -> list[dict]:
 
 def main(argv=None) -> None:
     """Command line entry point (`python -m eval.bench_settle --help`)."""
-    run(eval_cli.parse(SettleBench, argv, prog="python -m eval.bench_settle"))
+    run(cli.parse(SettleBench, argv, prog="python -m eval.bench_settle"))
 
 
 if __name__ == "__main__":

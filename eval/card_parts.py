@@ -18,9 +18,6 @@ import sys
 import tempfile
 import time
 import traceback
-from typing import Annotated
-
-import tyro
 
 from envs import cli
 from eval.bench_all import PARTS, CardConfig, config_from_json
@@ -365,16 +362,9 @@ def run_job(job: PartJob) -> int:
     return 0
 
 
-@dataclasses.dataclass(frozen=True)
-class PartArgs:
-    """One part of eval.bench_all's card, run in this process."""
-
-    job: Annotated[PartJob, tyro.conf.arg(name="")]  # the part (its errors: one line)
-
-
 def main(argv=None) -> int:
     """Command line of one part's process (eval.bench_all starts it)."""
-    return run_job(cli.parse(PartArgs, argv, prog="python -m eval.card_parts").job)
+    return run_job(cli.parse(PartJob, argv, prog="python -m eval.card_parts"))
 
 
 if __name__ == "__main__":

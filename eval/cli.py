@@ -1,24 +1,21 @@
 """Command-line types and checks of the eval entry points (on top of `envs.cli`).
 
-`Resolution` is the camera flag's type (`--camera 256x192`); `parse` reads a config
-dataclass. The `check_*` functions run on a parsed config, before anything heavy is
+`Resolution` is the camera flag's type (`--camera 256x192`); configs are read with
+`envs.cli.parse`. The `check_*` functions run on a parsed config, before anything heavy is
 loaded or compiled: each ends in `envs.cli.fail` (one line naming the flag on stderr,
 exit status 2).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import re
 from pathlib import Path
-from typing import Annotated, Iterable, Sequence, TypeVar
+from typing import Annotated, Iterable
 
 import tyro
 
 from envs import cli
 from envs.world import camera
-
-T = TypeVar("T")
 
 
 def resolution(text: str) -> camera.CameraConfig:
@@ -35,20 +32,6 @@ Resolution = Annotated[camera.CameraConfig, tyro.constructors.PrimitiveConstruct
     nargs=1, metavar="WxH", instance_from_str=lambda args: resolution(args[0]),
     is_instance=lambda value: isinstance(value, camera.CameraConfig),
     str_from_instance=lambda value: [f"{value.width}x{value.height}"])]
-
-
-def parse(config_type: type[T], argv: Sequence[str] | None, prog: str) -> T:
-    """`envs.cli.parse` of the frozen dataclass `config_type`, whose own checks (its
-    `__post_init__` ValueError) also end in one line naming the problem, exit status 2.
-
-    tyro reports the checks of the dataclass it builds in a box of several lines, and
-    leaves those of a nested one to envs.cli: `config_type` is parsed as the one unnamed
-    field of a wrapper, with the same flags.
-    """
-    wrapper = dataclasses.make_dataclass(
-        config_type.__name__ + "Args",
-        [("config", Annotated[config_type, tyro.conf.arg(name="")])], frozen=True)
-    return cli.parse(wrapper, argv, prog, description=config_type.__doc__).config
 
 
 def check_model_dir(prog: str, flag: str, path: str | None) -> None:
