@@ -229,7 +229,7 @@ def demos_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
             rows.append([label, str(n), MJX_ON_CPU, "", "", "", ""])
             emit(DEMO_COLUMNS, rows, notes=notes, records=records)
             continue
-        demo = DemoConfig(num_objects=config.demo_objects, backend=physics,
+        demo = DemoConfig(num_objects=config.demo_objects, physics=physics,
                           settle=SettleConfig(threads=threads))
         times, metas = [], []
         with tempfile.TemporaryDirectory() as tmp:

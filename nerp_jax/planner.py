@@ -91,9 +91,12 @@ def batch_of_one(many, params, *inputs, **static):
 
 
 def _plan_one(params, current, target, key, horizon, avoid, workspace, config, checked):
-    """`_plan_many` on a batch of 1 (unbatched inputs and result)."""
+    """`_plan_many` on a batch of 1 (unbatched inputs and result). The device checks run
+    on the unbatched inputs, so their messages index the objects as the eager ones do."""
+    if checked:
+        current, target = device_checks(params, current, target, horizon, config, workspace)
     return batch_of_one(_plan_many, params, current, target, key, horizon, avoid, workspace,
-                        config=config, checked=checked)
+                        config=config, checked=False)
 
 
 # Eager calls check on the host and run the unchecked programs, which JAX's persistent

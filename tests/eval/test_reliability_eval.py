@@ -74,13 +74,13 @@ def blow_ups(monkeypatch):
                        if f.name not in ("positions", "valid", "reason")})
         return out
 
-    def broken(scene, positions, config, moved=None, current_positions=None):
-        out = real(scene, positions, config, moved=moved, current_positions=current_positions)
+    def broken(scene, positions, config, moved=None, current_positions=None, **where):
+        out = real(scene, positions, config, moved=moved, current_positions=current_positions,
+                   **where)
         return tamper(out, positions, current_positions)
 
-    def broken_scenes(scenes, positions, config, moved=None, current_positions=None):
-        outs = real_scenes(scenes, positions, config, moved=moved,
-                           current_positions=current_positions)
+    def broken_scenes(scenes, positions, config, moved=None, current_positions=None, *where):
+        outs = real_scenes(scenes, positions, config, moved, current_positions, *where)
         current = [None] * len(outs) if current_positions is None else current_positions
         return [tamper(o, p, c) for o, p, c in zip(outs, positions, current)]
 
