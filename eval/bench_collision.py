@@ -1,11 +1,11 @@
 """Accuracy of the collision net u_xi on collision datasets, as the planner runs it.
 
     python -m eval.bench_collision --data data/mixed/collision_test data/problem_pairs_test
-    python -m eval.bench_collision --data DIR --presets paper,gpu --out results/u_xi.json
+    python -m eval.bench_collision --data DIR --presets dense,gpu --out results/u_xi.json
 
-For every dataset and planner preset (`nerp_jax.PlanConfig.paper/gpu/cpu`: the points per
-object and the layers' dtype u_xi plans with) it prints accuracy, precision and recall at
-probability 0.5, the accuracy within 5 mm of contact and farther, and the accuracy per
+For every dataset and planner preset (`nerp_jax.config.PRESETS`: the points per object and
+the layers' dtype u_xi plans with; paper and dense plan u_xi alike) it prints accuracy,
+precision and recall at probability 0.5, the accuracy within 5 mm of contact and farther, and the accuracy per
 band of exact signed distance. Datasets are the synthetic contact pairs of
 `train.data.collision` or the planner's queries of `train.data.problem_pairs`
 (`python -m train.data problem_pairs`).

@@ -26,7 +26,7 @@ from envs.robot import executor
 from envs.expert import solver as expert
 from envs.world import scene as scene_lib
 from envs.physics import settle
-from envs.physics.backend import check_physics, resolve_physics
+from envs.physics.backend import DEFAULT_PHYSICS, check_physics, resolve_physics
 from envs.world.suites import make_problems
 
 
@@ -116,12 +116,15 @@ class ExecutorBench:
     seed: int = 0  # evaluation seed of the problem set
     batch: int = 64  # moves per executor call (and the executor's min_rows)
     executor_config: executor.ExecutorConfig = executor.ExecutorConfig()  # the executor's settings
-    physics: str = "auto"  # physics of the executions: "auto" (MJX on a GPU/TPU, else C), "mjx" or "c" (replaces executor_config.backend)
+    physics: str = "auto"  # physics of the executions: "auto" (MJX on a GPU/TPU, else C), "mjx" or "c" (the only physics flag)
     json: str | None = None  # also write the statistics to this file (None: print only)
     progress: bool = True  # show a progress bar
 
     def __post_init__(self):
-        check_physics(self.physics, "physics")
+        check_physics(self.physics, "--physics")
+        if self.executor_config.backend != DEFAULT_PHYSICS:
+            raise ValueError("--executor-config.backend is not used: set the physics with "
+                             f"--physics, got {self.executor_config.backend!r}")
         for name in ("problems", "objects", "batch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name} must be >= 1, got {getattr(self, name)}")

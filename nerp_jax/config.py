@@ -1,4 +1,4 @@
-"""`PlanConfig`, the planner's static settings, and its presets (paper, gpu, cpu).
+"""`PlanConfig`, the planner's static settings, and its presets (`PRESETS`: cpu, gpu, dense, paper).
 
 A PlanConfig is hashable: `plan` and `plan_batch` take it as a jit static argument, so
 each distinct config compiles once. The defaults are today's planner; `PAPER_SETTINGS`

@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from envs import cli
-from envs.physics.backend import check_physics
+from envs.physics.backend import DEFAULT_PHYSICS, check_physics
 from envs.sim import patches
 from envs.world import kinematics
 from envs.world.problems import footprint_inside_table, generate_problem, objects_overlap
@@ -75,7 +75,7 @@ class DemoArgs:
     objects: int = 6  # objects in the problem (2..12)
     seed: int = 0  # problem seed
     out: str = "demo.png"  # PNG of current and target arrangements
-    backend: Annotated[str, cli.flag("--physics")] = "c"  # settle physics: auto (MJX on a GPU or TPU, else C), c or mjx
+    backend: Annotated[str, cli.flag("--physics")] = DEFAULT_PHYSICS  # settle physics: auto (MJX on a GPU or TPU, else C), c or mjx
     split: str = "train"  # problem split: train or test
 
     def __post_init__(self):

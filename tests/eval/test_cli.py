@@ -63,8 +63,16 @@ def test_bench_flags_keep_their_spelling():
     assert parse(["--pairs", "1,1000", "--chunk", "4"]).pairs == (1, 1000)
     assert BENCHES["bench_plan"][0](["--no-reference", "--objects", "3", "5"]) == \
         bench_plan.PlanBench(reference=False, objects=(3, 5))
-    config = bench_executor.parse_args(["--executor-config.backend", "mjx", "--batch", "8"])
-    assert config.executor_config.backend == "mjx" and config.batch == 8
+    config = bench_executor.parse_args(["--executor-config.lift-height", "0.06", "--physics", "mjx",
+                                        "--batch", "8"])
+    assert config.executor_config.lift_height == 0.06 and config.physics == "mjx"
+    assert config.batch == 8
+
+
+def test_the_executor_bench_has_one_physics_flag(capsys):
+    """--physics decides the executions' physics; the nested backend is refused."""
+    assert_exits_with_error(bench_executor.parse_args, ["--executor-config.backend", "mjx"],
+                            capsys, "--physics")
 
 
 def test_bench_values_are_checked(capsys):
