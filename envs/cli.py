@@ -78,6 +78,16 @@ def one_line(report: str) -> str:
     return " ".join(" ".join(lines).split()) or " ".join(report.split())
 
 
+def checked(prog: str, check: Callable[[T], None], config: T) -> T:
+    """`config` once `check(config)` passes; a ValueError from the check (a value that
+    cannot run, found before any work) exits like a bad flag: one line, status 2."""
+    try:
+        check(config)
+    except ValueError as err:
+        fail(prog, str(err))
+    return config
+
+
 def fail(prog: str, message: str):
     """Exits with status 2 after printing `prog: error: message` (a check after parsing)."""
     print(f"{prog}: error: {message}", file=sys.stderr)

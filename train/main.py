@@ -231,11 +231,7 @@ def run(config: TrainConfig, mesh=None) -> dict:
 def main(argv: Sequence[str] | None = None) -> dict:
     """Parses flags (`--help` lists them), trains, prints the summary as JSON. A bad flag
     exits with status 2 and one line on stderr, before any work."""
-    config = config_lib.parse_args(argv)
-    try:
-        check_flags(config)
-    except ValueError as err:
-        cli.fail(config_lib.PROG, str(err))
+    config = cli.checked(config_lib.PROG, check_flags, config_lib.parse_args(argv))
     sharding.maybe_initialize_distributed()
     summary = run(config)
     print(json.dumps(summary, indent=2))

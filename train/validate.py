@@ -136,13 +136,8 @@ def check_flags(args: ValidateArgs) -> None:
 def main(argv=None) -> dict:
     """Command line entry point (`python -m train.validate --help`); a bad flag exits
     with status 2 and one line on stderr, before any model is loaded."""
-    args = cli.parse(ValidateArgs, argv, prog=PROG,
-                     description="Scores exported models per suite.")
-    try:
-        check_flags(args)
-    except ValueError as err:
-        cli.fail(PROG, str(err))
-    return run(args)
+    return run(cli.checked(PROG, check_flags, cli.parse(
+        ValidateArgs, argv, prog=PROG, description="Scores exported models per suite.")))
 
 
 if __name__ == "__main__":

@@ -85,13 +85,8 @@ def check_flags(job: DemosJob | CollisionJob | ProblemPairsJob) -> None:
 def parse_args(argv=None) -> DemosJob | CollisionJob | ProblemPairsJob:
     """The job of a `python -m train.data` command line; a bad flag exits with status 2
     and one line on stderr."""
-    job = cli.parse(DataJob, argv, prog=PROG,
-                    description="Generates (or resumes) a training dataset.")
-    try:
-        check_flags(job)
-    except ValueError as err:
-        cli.fail(PROG, str(err))
-    return job
+    return cli.checked(PROG, check_flags, cli.parse(
+        DataJob, argv, prog=PROG, description="Generates (or resumes) a training dataset."))
 
 
 def run(job: DemosJob | CollisionJob | ProblemPairsJob) -> dict:
