@@ -22,6 +22,7 @@ from typing import Annotated, Sequence
 import tyro
 
 from envs import cli
+from envs.sim import patches
 from eval import planners
 from eval.cli import check_model_dir
 from eval.evaluate import EvalConfig, evaluate
@@ -63,8 +64,11 @@ def parse_args(argv: Sequence[str] | None = None) -> EvalConfig:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    """Parses flags, runs the evaluation, prints the tables."""
-    result = evaluate(parse_args(argv))
+    """Parses flags, installs the MJX patches (envs.sim.patches), runs the evaluation,
+    prints the tables."""
+    config = parse_args(argv)
+    patches.install()
+    result = evaluate(config)
     print(result["tables"])
     return result
 

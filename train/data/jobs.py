@@ -17,6 +17,7 @@ from typing import Annotated, Union
 import tyro
 
 from envs import cli
+from envs.sim import patches
 from train.data import demos as demo_data
 from train.data.collision import CollisionDataConfig, generate_collision
 from train.data.problem_pairs import ProblemPairsConfig, generate_problem_pairs
@@ -102,8 +103,11 @@ def run(job: DemosJob | CollisionJob | ProblemPairsJob) -> dict:
 
 
 def main(argv=None) -> dict:
-    """Command line entry point (`python -m train.data SUBCOMMAND --help`)."""
-    meta = run(parse_args(argv))
+    """Command line entry point (`python -m train.data SUBCOMMAND --help`); installs the
+    MJX patches (envs.sim.patches) the MJX settles need."""
+    job = parse_args(argv)
+    patches.install()
+    meta = run(job)
     print(json.dumps({k: meta[k] for k in ("kind", "split", "num_items", "num_samples")}
                      | {"summary": meta.get("summary")}, indent=2))
     return meta
