@@ -37,9 +37,9 @@ Resolution = Annotated[camera.CameraConfig, tyro.constructors.PrimitiveConstruct
 def check_model_dir(prog: str, flag: str, path: str | None) -> None:
     """Exits (status 2) unless `path` is None (the shipped model) or an exported model
     directory (one holding the model config, as nerp_jax.checkpoint.save_model writes)."""
-    from nerp_jax.checkpoint import MODEL_CONFIG_FILE
+    from nerp_jax.checkpoint import MODEL_CONFIG_FILE, is_model_dir
 
-    if path is not None and not (Path(path) / MODEL_CONFIG_FILE).is_file():
+    if path is not None and not is_model_dir(path):
         cli.fail(prog, f"{flag}: no exported model at {path} (needs {MODEL_CONFIG_FILE})")
 
 
@@ -49,11 +49,3 @@ def check_dirs(prog: str, flag: str, paths: Iterable[str]) -> None:
         if not Path(path).is_dir():
             cli.fail(prog, f"{flag}: no directory {path}")
 
-
-def check_at_least(prog: str, flag: str, values, least: int) -> None:
-    """Exits (status 2) naming `flag` unless every integer of `values` (one or several) is
-    >= `least`."""
-    values = values if isinstance(values, (tuple, list)) else (values,)
-    if any(v < least for v in values):
-        shown = values[0] if len(values) == 1 else list(values)
-        cli.fail(prog, f"{flag} must be >= {least}, got {shown}")

@@ -54,6 +54,12 @@ STORAGE_DTYPES = ("float32", "bfloat16")
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "default_model"
 
 
+def is_model_dir(path) -> bool:
+    """Whether `path` is an exported model directory (it holds MODEL_CONFIG_FILE, as
+    `save_model` writes it)."""
+    return (Path(path) / MODEL_CONFIG_FILE).is_file()
+
+
 # ----------------------------------------------------------------------------- model config
 
 

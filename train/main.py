@@ -22,7 +22,7 @@ import jax
 import numpy as np
 
 from envs import cli
-from nerp_jax.checkpoint import MODEL_CONFIG_FILE, load_model, save_model
+from nerp_jax.checkpoint import is_model_dir, load_model, save_model
 from train.checkpoint import TrainCheckpointer
 from nerp_jax.models import ModelConfig, init_params
 from train import config as config_lib
@@ -149,7 +149,7 @@ def check_flags(config: TrainConfig) -> None:
     """The checks of `run` that need no work: raises ValueError naming the flag whose
     value cannot run (an --init-model that is no exported model, a --run-dir holding
     another run)."""
-    if config.init_model and not (Path(config.init_model) / MODEL_CONFIG_FILE).is_file():
+    if config.init_model and not is_model_dir(config.init_model):
         raise ValueError(f"--init-model: no exported model at {config.init_model}")
     try:
         _check_stored_config(Path(config.run_dir), config)

@@ -22,7 +22,7 @@ import numpy as np
 
 from envs import cli
 from envs.world import suites
-from nerp_jax.checkpoint import MODEL_CONFIG_FILE, load_model
+from nerp_jax.checkpoint import is_model_dir, load_model
 from train.data import format as data_format
 from train import losses
 from train.config import LossConfig
@@ -123,7 +123,7 @@ def check_flags(args: ValidateArgs) -> None:
     dataset."""
     for spec in args.models:
         path = Path(spec.partition("=")[2])
-        if not (path / MODEL_CONFIG_FILE).is_file():
+        if not is_model_dir(path):
             raise ValueError(f"--models: no exported model at {path} (entry {spec!r})")
     try:
         kind = data_format.read_meta(args.data).get("kind")
