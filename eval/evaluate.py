@@ -25,7 +25,8 @@ from nerp_jax.compile_cache import enable_compilation_cache
 from envs.world.families import SPLITS
 from envs.world.problems import Problem
 from envs.world import suites
-from eval import closed_loop, metrics, planners
+from eval import closed_loop, metrics, moves, planners, records
+from eval.records import load_traces  # noqa: F401  (eval.evaluate.load_traces, as before)
 from eval.episode import Trace
 from eval.loop_config import ClosedLoopConfig
 from nerp_jax.horizon import horizon_steps
@@ -188,15 +189,18 @@ def _append_lines(path: Path, records: list[dict]) -> None:
         os.fsync(f.fileno())
 
 
-def trace_record(episode: metrics.Episode, trace: Trace) -> dict:
+def trace_record(episode: metrics.Episode, trace: Trace, problem: Problem) -> dict:
     """One line of traces.jsonl: the episode's key, the object moved at each executed
-    step, one event per plan call, and the true positions (m, rounded to 0.1 mm) at the
-    start and after each executed step."""
+    step, one event per plan call, the true positions (m, rounded to 0.1 mm) at the
+    start and after each executed step, and the problem's goals and look-alike groups
+    (what `eval.moves` classifies the moves against)."""
     return {"planner": episode.planner, "seed": episode.seed,
             "problem_id": episode.problem_id, "num_objects": episode.num_objects,
             "split": episode.split, "moved": [int(m) for m in trace.moved],
             "events": list(trace.events),
-            "positions": np.round(np.asarray(trace.positions), 4).tolist()}
+            "positions": np.round(np.asarray(trace.positions), 4).tolist(),
+            "goals": np.round(np.asarray(problem.goal_pos), 4).tolist(),
+            "groups": np.asarray(problem.groups).astype(int).tolist()}
 
 
 def _done_settings(path: Path) -> dict:
@@ -204,7 +208,7 @@ def _done_settings(path: Path) -> dict:
     order; a problem recorded twice (a chunk rerun after an interruption) counts once."""
     groups: dict = {}
     seen: set = set()
-    for record in _json_lines(path) if path.exists() else ():
+    for record in records.json_lines(path) if path.exists() else ():
         try:
             e = metrics.Episode(**record)
         except TypeError:
@@ -216,24 +220,6 @@ def _done_settings(path: Path) -> dict:
     for episodes in groups.values():
         episodes.sort(key=lambda e: e.problem_id)
     return groups
-
-
-def load_traces(path) -> dict:
-    """traces.jsonl -> {(planner, num_objects, seed, problem_id): record}; the last line of
-    an episode wins (a chunk rerun after an interruption), a line cut short is skipped."""
-    return {(r["planner"], r["num_objects"], r["seed"], r["problem_id"]): r
-            for r in _json_lines(path)}
-
-
-def _json_lines(path):
-    """The records of a JSON-lines file; blank lines and lines cut short are skipped."""
-    with open(path) as f:
-        for line in f:
-            if line.strip():
-                try:
-                    yield json.loads(line)
-                except json.JSONDecodeError:
-                    continue  # a line cut by an interruption
 
 
 def _draw_strip(path, problem, trace: Trace, title: str):
@@ -288,8 +274,8 @@ def evaluate(config: EvalConfig) -> dict:
                     episodes = [dataclasses.replace(e, device=device) for e in episodes]
                     # Traces first: a kill between the two writes reruns the chunk, and
                     # the reader of traces.jsonl keeps the last line of each episode.
-                    _append_lines(out / "traces.jsonl", [trace_record(e, t) for e, t in
-                                                         zip(episodes, traces)])
+                    _append_lines(out / "traces.jsonl", [trace_record(e, t, p) for e, t, p in
+                                                         zip(episodes, traces, problem_list)])
                     _append_lines(episodes_path, [dataclasses.asdict(e) for e in episodes])
                     done.extend(episodes)
                     if seed == config.seeds[0] and first == first_problem:
@@ -306,11 +292,16 @@ def evaluate(config: EvalConfig) -> dict:
                                       "devices": sorted({e.device for e in eps} - {""})}
     # devices: where the episodes were planned (shards may have run elsewhere);
     # summary_device: where this summary was written.
+    wanted = lambda key: key[2] in config.seeds and first_problem <= key[3] < end  # noqa: E731
+    classes = moves.classify_dir(out, select=wanted)
+    for key in summary:
+        summary[key]["moves"] = classes.get(key, moves.count_classes([]))
     report = {"config": dataclasses.asdict(config), "summary": summary,
               "suite_version": suites.get_suite(config.suite).version,
               "summary_device": device}
     (out / "summary.json").write_text(json.dumps(_jsonable(report), indent=2))
-    text = tables(summary, config)
+    text = tables(summary, config) + "\n\n" + moves.format_moves(
+        {key: summary[key]["moves"] for key in summary}, "Executed moves by class")
     (out / "tables.txt").write_text(text + "\n")
     return {"summary": summary, "tables": text}
 

@@ -19,7 +19,7 @@ import jax
 import numpy as np
 
 from nerp_jax.baselines import BaselineConfig, plan_baseline_batch
-from nerp_jax.config import PAPER_SETTINGS, PlanConfig
+from nerp_jax.config import NO_PACKED_TABLE_RULES, PAPER_SETTINGS, PlanConfig
 from nerp_jax.planner import plan_batch
 
 KINDS = ("nerp", "baseline", "expert")
@@ -52,6 +52,8 @@ PLANNERS = MappingProxyType({
     "nerp_no_selector": _nerp("w/o OS h_Phi", use_selector=False),
     "nerp_no_goal_net": _nerp("w/o GS r_Psi", use_goal_net=False),
     "nerp_paper": _nerp("NeRP, the paper's configuration", ablation=False, **PAPER_SETTINGS),
+    "nerp_no_packing": _nerp("NeRP w/o the packed-table rules", ablation=False,
+                             **NO_PACKED_TABLE_RULES),
     "expert": Planner("Model-based expert", "expert"),
     "heuristic": Planner("Classical (heuristic, parallelized)", "baseline"),
     "random": Planner("Classical (random, parallelized)", "baseline"),

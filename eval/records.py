@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import NamedTuple, Sequence
 
 import numpy as np
@@ -58,3 +59,21 @@ def records(run: Run, ids: Sequence[int], problem_list: Sequence, batch: Episode
         episode.row_positions(batch, m), batch.steps[m], batch.plan_time[m],
         episode.failure_name(batch, m), batch.traces[m].events))
         for m, problem in enumerate(problem_list)]
+
+
+def load_traces(path) -> dict:
+    """traces.jsonl -> {(planner, num_objects, seed, problem_id): record}; the last line of
+    an episode wins (a chunk rerun after an interruption), a line cut short is skipped."""
+    return {(r["planner"], r["num_objects"], r["seed"], r["problem_id"]): r
+            for r in json_lines(path)}
+
+
+def json_lines(path):
+    """The records of a JSON-lines file; blank lines and lines cut short are skipped."""
+    with open(path) as f:
+        for line in f:
+            if line.strip():
+                try:
+                    yield json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a line cut by an interruption

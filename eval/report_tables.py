@@ -59,6 +59,23 @@ def format_rejections(rejections: Mapping[str, int] | None) -> str:
     return ", ".join(parts) if parts else "none"
 
 
+def format_moves(moves: Mapping | None) -> str:
+    """Executed moves by class (`eval.moves`) as "20 / 3 / 1 / 9 / 0 / 0 of 33"
+    (goal / near goal / onto a pending goal / storage / re-move / nothing moved; "-"
+    when not recorded)."""
+    if not moves:
+        return "-"
+    from eval.moves import MOVE_CLASSES
+
+    return " / ".join(str(moves.get(c, 0)) for c in MOVE_CLASSES) + f" of {moves['moves']}"
+
+
+def _wasted(metrics: Mapping) -> str:
+    """The share of moves near their own goal or onto a pending goal ("-": not recorded)."""
+    moves = metrics.get("moves")
+    return "-" if not moves or not moves.get("moves") else f"{100 * moves['wasted']:.0f} %"
+
+
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     """A GitHub Markdown table (header row, rule, one line per row)."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -142,6 +159,9 @@ EVAL_COLUMNS = {  # column name -> (header, cell(metrics, results file))
     "s_per_episode": ("s per episode", _seconds("wall_time_per_episode_s")),
     "failures": ("failures", lambda m, f: format_failures(m.get("failures", {}))),
     "rejections": ("rejected actions", lambda m, f: format_rejections(m.get("rejections"))),
+    "moves": ("moves: goal / near goal / on pending goal / storage / re-move / none",
+              lambda m, f: format_moves(m.get("moves"))),
+    "wasted": ("wasted moves", lambda m, f: _wasted(m)),
     "device": ("device", lambda m, f: f.device),
     "paper": ("paper (success, steps)", None),  # filled from the paper's numbers
 }

@@ -17,11 +17,15 @@ COLLISION_DTYPES = ("float32", "bfloat16")
 COLLISION_PRECISIONS = ("default", "tensorfloat32", "float32")
 HAND_CHECKS = ("fingers", "objects")
 # Where the paper's planner differs from the defaults: pi_Omega's proposals only (no
-# storage spots), u_xi's object-only check, no goal snap, step cost, least move,
-# goal-first selection or workspace bound.
+# storage spots), u_xi's object-only check, no goal snap, goal keep-out, blocked-goal
+# cost, step cost, least move, goal-first selection or workspace bound.
 PAPER_SETTINGS = {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0,
                   "step_cost": 0.0, "min_move": 0.0, "goal_first": False,
-                  "stay_in_workspace": False}
+                  "stay_in_workspace": False, "goal_keepout": 0.0, "blocked_goal_cost": 0.0}
+# The planner before the packed-table rules (goal keep-out, storage off pending goals,
+# blocked-goal cost): the settings of eval's `nerp_no_packing` row.
+NO_PACKED_TABLE_RULES = {"goal_keepout": 0.0, "blocked_goal_cost": 0.0,
+                         "storage_blocks_goals": True}
 PRESETS = ("cpu", "gpu", "dense", "paper")  # PlanConfig class methods, each a named setting
 
 
@@ -54,6 +58,9 @@ class PlanConfig:
     min_move: float = 0.01  # m, shortest candidate move kept (the exact goal move excepted; 0: paper)
     stay_in_workspace: bool = True  # drop moves that take the cloud out of the workspace (False: paper)
     goal_first: bool = True  # select among objects whose goal is free while any is, and take a free exact goal move (False: paper)
+    goal_keepout: float = 0.02  # m; a move other than the exact goal move may not land this close to the object's target (0: paper)
+    blocked_goal_cost: float = 0.02  # m added to an imagined scene's score per pending goal another cloud covers (0: paper)
+    storage_blocks_goals: bool = False  # grid storage spots on a pending goal are allowed like any other (True: before the packed-table fix)
     storage_samples: int | None = None  # S of the B candidates are free-space storage spots (None: B // 4; 0: paper, pi_Omega only)
     storage_grid: int = 64  # G, occupancy-grid cells (and storage spots) along each workspace side
     storage_gap: float = 0.01  # m, footprint clearance from other clouds at which a storage spot is free
@@ -97,7 +104,8 @@ class PlanConfig:
             )
         if not isinstance(self.model, ModelConfig):
             raise ValueError("PlanConfig.model must be a ModelConfig")
-        for name in ("goal_snap_radius", "step_cost", "min_move"):
+        for name in ("goal_snap_radius", "step_cost", "min_move", "goal_keepout",
+                     "blocked_goal_cost"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"PlanConfig.{name} must be >= 0")
         if not self.lookalike_tolerance >= 0.0:

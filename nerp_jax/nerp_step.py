@@ -17,6 +17,19 @@ within the snap radius of the goal must park the object off the pending goals' c
 no goal is free (which blocker to park), r_Psi's where the goal move is not free. The exact
 move to the object's target goes through the same checks (`StepOutcome.goal_free`), so
 the goal snap (`search`) takes it only where it is free.
+
+Packed tables spend the step budget on two kinds of wasted move, which three rules stop
+(each 0 or False in `PAPER_SETTINGS`):
+- `goal_keepout`: a candidate other than the exact goal move may not land within this
+  distance of the object's target, so an object goes to its goal exactly when the goal
+  is free and not near it while it is not (pi_Omega's near-goal proposal, which r_Psi
+  values, would land it 5 mm-2 cm off and need another move);
+- the storage grid's spots, like pi_Omega's proposals, park off the pending goals while
+  any candidate does (`storage_blocks_goals` False), and the grid ranks spots off the
+  pending goals first;
+- `blocked_goal_cost`: every imagined scene's score adds this much (m) per pending goal
+  another object's cloud covers (`blocked_goals_penalty`), so rollouts that park a blocker
+  on a goal still to be filled lose to those that do not.
 `plan_core_batch` runs `search.rollout_search_batch` over that step.
 """
 
@@ -76,11 +89,13 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
     cleared = jnp.zeros(num_proposed + 1, bool)  # candidates known clear (and the goal move)
     on_goal = jnp.zeros(config.num_candidates + 1, bool)  # non-goal moves onto pending goals
     if config.num_storage:  # its own stream: with S = 0 the paper's draws are unchanged
-        store, store_clear, proposed_on_goal = storage_deltas(
+        store, store_clear, candidate_on_goal = storage_deltas(
             config, problem, state, obj, jax.random.fold_in(key, 3), deltas)
         deltas = jnp.concatenate([deltas, store], axis=0)
         cleared = jnp.concatenate([cleared[:-1], store_clear, cleared[-1:]])
-        on_goal = on_goal.at[:num_proposed].set(proposed_on_goal)
+        if not config.storage_blocks_goals:  # grid spots too must park off pending goals
+            candidate_on_goal = candidate_on_goal.at[num_proposed:].set(False)
+        on_goal = on_goal.at[:-1].set(candidate_on_goal)
     z_obj = jnp.broadcast_to(z[obj], (config.num_candidates, z.shape[-1]))
     if config.use_goal_net:
         value = core.apply(params["core"], z_obj, deltas, method=NeRPCore.goal_logits)
@@ -97,6 +112,9 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
     if config.stay_in_workspace:
         on_table = moves_inside(problem.workspace, state.points[obj], checked)
     moves = fits & (long_enough & on_table).at[-1].set(True)  # the goal move: any, anywhere
+    if config.goal_keepout > 0.0:  # to the goal exactly, or not near it at all
+        off_goal = jnp.linalg.norm(checked[:, :2] - checked[-1, :2], axis=-1) > config.goal_keepout
+        moves = moves & off_goal.at[-1].set(True)
     if config.goal_first:  # a move that does not reach the goal parks off the pending goals
         lands = jax.vmap(lambda d: snap_to_goal(config, problem, state, obj, d, True))(checked)
         parks = ~on_goal | (jnp.abs(lands - checked[-1]).max(-1) == 0.0)
@@ -113,6 +131,14 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
                        choice=choice.astype(jnp.int32), goal_free=goal_free)
 
 
+def blocked_goals_penalty(config, state: SceneState, problem: PlanProblem) -> jax.Array:
+    """f32[] `blocked_goal_cost` (m) per pending object whose goal another object's cloud
+    covers (`storage.free_goals`): the rollout score's price of a parked blocker."""
+    pending = away_from_goal(state, problem, config.goal_tolerance)
+    blocked = pending & ~free_goals(config, problem, state)
+    return config.blocked_goal_cost * blocked.sum().astype(jnp.float32)
+
+
 def plan_core_batch(params, current: Observation, target: Observation, keys: jax.Array,
                     horizons: jax.Array, avoid: jax.Array, config, workspace=None
                     ) -> PlanResult:
@@ -123,4 +149,7 @@ def plan_core_batch(params, current: Observation, target: Observation, keys: jax
     problems, states0, perms = jax.vmap(prep)(current, target, avoid=avoid,
                                              workspace=workspace)
     step = functools.partial(nerp_step, config, params)
-    return rollout_search_batch(step, config, problems, states0, keys, horizons, perms)
+    penalty = (functools.partial(blocked_goals_penalty, config)
+               if config.blocked_goal_cost > 0.0 else None)
+    return rollout_search_batch(step, config, problems, states0, keys, horizons, perms,
+                                penalty)

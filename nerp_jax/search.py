@@ -11,7 +11,9 @@ by a `lax.cond` when no rollout is active); the rollouts are vmapped inside each
 
 Decisions where the paper is silent:
 - A rollout's score is the least over its active steps t = 1, 2, ... of the error after
-  step t plus `step_cost` x t (0: the paper's least error; ties: the one reached first),
+  step t plus `step_cost` x t plus the step function's penalty of that scene (NeRP's:
+  `blocked_goal_cost` per pending goal another cloud covers; 0: the paper's least error;
+  ties: the one reached first),
   so of two rollouts that reach the goals the shorter wins; a rollout whose first step
   has no collision-free candidate is never chosen.
 - An imagined step with no collision-free candidate leaves the scene unchanged; once every
@@ -174,11 +176,14 @@ def _no_outcome(lead: tuple[int, ...], num_cand: int) -> StepOutcome:
 
 
 def _imagine(step_fn: StepFn, config, problems: PlanProblem, states0: SceneState,
-             keys: jax.Array, horizons: jax.Array):
+             keys: jax.Array, horizons: jax.Array, penalty_fn=None):
     """The imagined rollouts of M problems in lockstep.
 
-    problems, states0: leading axis M; keys: M keys; horizons int32[M] (0: the rule).
-    Returns (first StepOutcome [M, R, ...], step errors f32[M, R, T], active bool[M, R, T]).
+    problems, states0: leading axis M; keys: M keys; horizons int32[M] (0: the rule);
+    penalty_fn: (SceneState, PlanProblem) -> f32[] a cost (m) of a scene added to its
+    error when rollouts are scored (None: none).
+    Returns (first StepOutcome [M, R, ...], step errors f32[M, R, T], penalties
+    f32[M, R, T], active bool[M, R, T]).
     Each step runs the rollouts of all M problems at once (vmapped), and a step in which
     no rollout of any problem is active is skipped (`lax.cond`).
     """
@@ -217,21 +222,26 @@ def _imagine(step_fn: StepFn, config, problems: PlanProblem, states0: SceneState
         chosen = jnp.where(moves[..., None], chosen, 0.0)
         new = jax.vmap(jax.vmap(SceneState.move))(states, outs.object, chosen)
         errors = per_rollout(scene_error)(new, problems)
-        return new, (outs, errors, active)
+        penalties = (jnp.zeros_like(errors) if penalty_fn is None
+                     else per_rollout(penalty_fn)(new, problems))
+        return new, (outs, errors, penalties, active)
 
-    _, (outs, errors, active) = jax.lax.scan(body, states, jnp.arange(steps))
+    _, (outs, errors, penalties, active) = jax.lax.scan(body, states, jnp.arange(steps))
     first = jax.tree_util.tree_map(lambda x: x[0], outs)  # step 0 of every rollout
-    return first, jnp.moveaxis(errors, 0, -1), jnp.moveaxis(active, 0, -1)
+    last = lambda x: jnp.moveaxis(x, 0, -1)  # noqa: E731
+    return first, last(errors), last(penalties), last(active)
 
 
 def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepOutcome,
-                  step_errors: jax.Array, active: jax.Array, perm: jax.Array) -> PlanResult:
-    """The first action of one problem's best rollout (first [R, ...], errors [R, T])."""
+                  step_errors: jax.Array, penalties: jax.Array, active: jax.Array,
+                  perm: jax.Array) -> PlanResult:
+    """The first action of one problem's best rollout (first [R, ...], errors and
+    penalties [R, T])."""
     steps = step_errors.shape[-1]
     tol = config.goal_tolerance
     num_cand = config.num_candidates
     step_errors = jnp.where(active, step_errors, jnp.inf)  # [R, T]
-    costed = step_errors + config.step_cost * jnp.arange(1, steps + 1)
+    costed = step_errors + penalties + config.step_cost * jnp.arange(1, steps + 1)
     first_free = first.free.any(-1)
     score = jnp.where(first_free, costed.min(-1), jnp.inf)
     first_best = jnp.argmin(costed, axis=-1)
@@ -270,17 +280,21 @@ def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepO
 
 def rollout_search_batch(step_fn: StepFn, config, problems: PlanProblem,
                          states0: SceneState, keys: jax.Array, horizons: jax.Array,
-                         perms: jax.Array) -> PlanResult:
+                         perms: jax.Array, penalty_fn=None) -> PlanResult:
     """`rollout_search` for M problems (leading axis M on every argument) in lockstep.
+
+    penalty_fn: (SceneState, PlanProblem) -> f32[] m added to an imagined scene's error
+    when its rollout is scored (None: the error alone, Algorithm 1).
 
     Problem m's result equals `rollout_search` on it alone with keys[m]; the imagined
     steps of all problems run together, and a step is skipped only when no rollout of any
     problem is active (a vmap of `rollout_search` could skip none: under vmap its
     `lax.cond` becomes a select).
     """
-    first, errors, active = _imagine(step_fn, config, problems, states0, keys, horizons)
+    first, errors, penalties, active = _imagine(step_fn, config, problems, states0, keys,
+                                                horizons, penalty_fn)
     pick = functools.partial(_first_action, config)
-    return jax.vmap(pick)(problems, states0, first, errors, active, perms)
+    return jax.vmap(pick)(problems, states0, first, errors, penalties, active, perms)
 
 
 def rollout_search(step_fn: StepFn, config, problem: PlanProblem, state0: SceneState,

@@ -13,8 +13,8 @@ built inside the jitted step from the clouds themselves:
   keep the object's cloud inside the workspace is scored by its footprint clearance: the
   least field value under the moved cloud's points, less a cell diagonal (m; a lower
   bound of the least point-to-point distance);
-- spots clear of obstacles by `storage_gap` come first, of those the ones that block no
-  pending goal, then larger clearances (capped at `CLEARANCE_CAP`); the S best, with
+- spots that block no pending goal come first, of those the ones clear of obstacles by
+  `storage_gap` (the other way round with `storage_blocks_goals`), then larger clearances (capped at `CLEARANCE_CAP`); the S best, with
   Gumbel noise of scale `storage_temperature` (m) for variety across rollouts, become the
   storage moves. The hand check judges them like every other candidate; u_xi only those
   not clear of the obstacles by `storage_gap` (a clear one is free by the clouds'
@@ -143,13 +143,15 @@ def lattice_spots(config, problem: PlanProblem, state: SceneState, obj: jax.Arra
 
 def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
                    key: jax.Array, proposed: jax.Array | None = None):
-    """(moves f32[S,3], clear bool[S], proposed_on_goal bool[B']): planar moves of object
-    `obj` to the S best spots of the workspace (S = `config.num_storage`), which of them
-    clear every other cloud by `storage_gap`, and which of the `proposed` moves f32[B',3]
-    (e.g. pi_Omega's; None: none) come within `storage_gap` of a pending goal's cloud.
+    """(moves f32[S,3], clear bool[S], on_goal bool[B'+S]): planar moves of object `obj` to
+    the S best spots of the workspace (S = `config.num_storage`), which of them clear
+    every other cloud by `storage_gap`, and which of the `proposed` moves f32[B',3] (e.g.
+    pi_Omega's; None: none), then of the S spots, come within `storage_gap` of a pending
+    goal's cloud (another object's target cloud while that object is not at its goal).
 
-    Spots clear of the obstacles come first, then those blocking no pending goal, then
-    larger clearances (capped at CLEARANCE_CAP), with Gumbel noise of scale
+    Spots blocking no pending goal come first (`storage_blocks_goals`: spots clear of the
+    obstacles first), then those clear of the obstacles, then larger clearances (capped
+    at CLEARANCE_CAP), with Gumbel noise of scale
     `config.storage_temperature` (m) for variety across rollouts.
     """
     num, gap, cap = config.num_storage, config.storage_gap, CLEARANCE_CAP
@@ -158,11 +160,11 @@ def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Arr
     extra = jnp.zeros((0, 2)) if proposed is None else centre + proposed[:, :2]
     clearance = clearances(config, problem, state, obj, jnp.concatenate([spots, extra]))
     lattice, extra = clearance[:, : spots.shape[0]], clearance[:, spots.shape[0]:]
-    clear = lattice[0] >= gap
-    score = (4.0 * cap * clear + 2.0 * cap * (lattice[1] >= gap)
-             + jnp.minimum(lattice, cap).sum(0))
+    clear, off_goals = lattice[0] >= gap, lattice[1] >= gap
+    first, second = (clear, off_goals) if config.storage_blocks_goals else (off_goals, clear)
+    score = 4.0 * cap * first + 2.0 * cap * second + jnp.minimum(lattice, cap).sum(0)
     noisy = score + config.storage_temperature * jax.random.gumbel(key, score.shape)
     _, best = jax.lax.top_k(noisy, num)
     moves = spots[best] - centre
     moves = jnp.concatenate([moves, jnp.zeros((num, 1), moves.dtype)], axis=-1)
-    return moves, clear[best], extra[1] < gap
+    return moves, clear[best], jnp.concatenate([extra[1] < gap, lattice[1][best] < gap])

@@ -74,9 +74,11 @@ def test_storage_spots_lie_in_the_workspace_clear_of_the_clouds(given):
                         storage_region=region if given == "config" else None)
     problem, state, _ = prepare(make_observation(clouds, colors), target, config,
                                 workspace=jnp.array(region) if given == "argument" else None)
-    moves, clear, _ = storage_deltas(config, problem, state, jnp.int32(0), jax.random.key(3))
+    moves, clear, on_goal = storage_deltas(config, problem, state, jnp.int32(0),
+                                           jax.random.key(3))
     moves = np.asarray(moves)
     assert np.all(np.asarray(clear))
+    assert on_goal.shape == (8,) and not np.asarray(on_goal).any()  # off the pending goal too
     assert moves.shape == (8, 3) and np.all(moves[:, 2] == 0.0)
     moved = clouds[0][None, :, :2] + moves[:, None, :2]  # [S,P,2]
     assert np.all(moved[..., 0] >= region[0] - 1e-6) and np.all(moved[..., 0] <= region[1] + 1e-6)

@@ -94,7 +94,7 @@ def test_resume_equals_uninterrupted_run(tmp_path):
 
 def test_resume_with_other_settings_is_refused(tmp_path):
     make(tmp_path, num_items=3)
-    with pytest.raises(ValueError, match="different settings.*config"):
+    with pytest.raises(ValueError, match=r"other settings \(config\.seed: 5 -> 6\)"):
         make(tmp_path, config=ToyConfig(seed=6), num_items=3)
     with pytest.raises(ValueError, match="num_items"):
         make(tmp_path, num_items=4)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
@@ -58,3 +60,15 @@ def test_an_out_that_is_a_file_is_a_one_line_error(tmp_path, capsys, monkeypatch
     (tmp_path / "f").write_text("")
     assert_one_line_error(data_jobs.main, ["collision", "--out", str(tmp_path / "f")], capsys,
                           "--out")
+
+
+def test_an_out_with_other_settings_is_a_one_line_error(tmp_path, capsys):
+    """A dataset directory made with other settings is refused before any shard is made,
+    naming the setting that differs."""
+    out = tmp_path / "pairs"
+    out.mkdir()
+    (out / "meta.json").write_text(json.dumps({"format_version": 1, "kind": "collision",
+                                               "split": "train", "config": {"seed": -7}}))
+    assert_one_line_error(data_jobs.main, ["collision", "--out", str(out), "--num-pairs", "2"],
+                          capsys, "config.seed: -7 -> 0")
+    assert sorted(p.name for p in out.iterdir()) == ["meta.json"]

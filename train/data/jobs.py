@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 from typing import Annotated, Union
 
 import tyro
@@ -21,6 +22,7 @@ from envs.sim import patches
 from train.data import demos as demo_data
 from train.data.collision import CollisionDataConfig, generate_collision
 from train.data.problem_pairs import ProblemPairsConfig, generate_problem_pairs
+from train.data.shards import SettingsMismatch
 
 # The generator's config: its fields are the job's flags, without a prefix.
 _Flattened = tyro.conf.arg(name="")
@@ -107,7 +109,11 @@ def main(argv=None) -> dict:
     MJX patches (envs.sim.patches) the MJX settles need."""
     job = parse_args(argv)
     patches.install()
-    meta = run(job)
+    try:
+        meta = run(job)
+    except SettingsMismatch as err:  # a bad --out, told like a bad flag
+        print(f"{PROG}: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
     print(json.dumps({k: meta[k] for k in ("kind", "split", "num_items", "num_samples")}
                      | {"summary": meta.get("summary")}, indent=2))
     return meta

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -40,6 +41,22 @@ def _shard_entry(out_dir: str, k: int, items: list[int]) -> dict:
     return dict(file=shard_name(k), items=items, num_samples=num_samples)
 
 
+class SettingsMismatch(ValueError):
+    """An output directory holds a dataset made with other settings."""
+
+
+def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """"name: stored -> requested" for every (nested) setting of `new` that `old` differs in."""
+    out = []
+    for key, value in new.items():
+        name, stored = f"{prefix}{key}", old.get(key)
+        if isinstance(value, dict) and isinstance(stored, dict):
+            out += _differences(stored, value, f"{name}.")
+        elif stored != value:
+            out.append(f"{name}: {stored!r} -> {value!r}")
+    return out
+
+
 def generate_sharded(out_dir: str, *, kind: str, split: str, config, num_items: int,
                      items_per_shard: int, make_item: Callable[[int], dict],
                      summarize: Callable[[dict], dict] | None = None,
@@ -72,10 +89,11 @@ def generate_sharded(out_dir: str, *, kind: str, split: str, config, num_items: 
                   items_per_shard=items_per_shard, num_shards=num_shards)
     if os.path.isfile(os.path.join(out_dir, META_FILE)):
         old = read_meta(out_dir)
-        mismatched = [k for k in header if old.get(k) != header[k]]
+        mismatched = _differences(old, header)
         if mismatched:
-            raise ValueError(f"{out_dir!r} holds a dataset made with different settings "
-                             f"({', '.join(mismatched)}); use another directory")
+            raise SettingsMismatch(f"--out {out_dir!r} holds a dataset made with other "
+                                   f"settings ({'; '.join(mismatched)}); use another "
+                                   f"directory or the same settings")
     ranges = [[k * items_per_shard, min((k + 1) * items_per_shard, num_items)]
               for k in range(num_shards)]
     paths = [os.path.join(out_dir, shard_name(k)) for k in range(num_shards)]
@@ -103,7 +121,10 @@ def generate_sharded(out_dir: str, *, kind: str, split: str, config, num_items: 
         import multiprocessing
 
         context = multiprocessing.get_context("spawn")  # jax is not fork-safe
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+        # Workers run on the CPU: on a GPU machine the parent holds the accelerator, and a
+        # worker that tried to open it too would die initialising its backend.
+        with _worker_environment(JAX_PLATFORMS="cpu"), \
+                concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
             jobs = {pool.submit(_make_shard, paths[k], *ranges[k], make_item, None, make_items): k
                     for k in todo}
             for job in concurrent.futures.as_completed(jobs):
@@ -119,3 +140,19 @@ def generate_sharded(out_dir: str, *, kind: str, split: str, config, num_items: 
         meta["summary"] = summarize(load_dataset(out_dir, require_complete=False))
     write_meta(out_dir, meta)
     return meta
+
+
+@contextlib.contextmanager
+def _worker_environment(**values: str):
+    """Sets environment variables for the processes started inside the block (spawned
+    workers inherit them), and restores the parent's afterwards."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
