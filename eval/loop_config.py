@@ -66,8 +66,9 @@ class ClosedLoopConfig:
                              f"{self.placement_fallbacks!r}")
 
     def resolved_physics(self) -> str:
-        """"mjx" or "c": `physics` with "auto" resolved (once, by the entry point)."""
-        return resolve_physics(self.physics)
+        """"mjx" or "c": `physics` with "auto" resolved (once, by the entry point) for the
+        loop's main job: the Panda's execution, or the teleport's settles."""
+        return resolve_physics(self.physics, "executor" if self.executor == "panda" else "settle")
 
     def settle_config(self, backend: str) -> SettleConfig:
         """`settle` on the resolved `backend` ("mjx" or "c") with the loop's C threads."""

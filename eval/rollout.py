@@ -68,9 +68,23 @@ def main(argv: Sequence[str] | None = None) -> dict:
     prints the tables."""
     config = parse_args(argv)
     patches.install()
-    result = evaluate(config)
+    try:
+        result = evaluate(config)
+    except Exception as err:  # an accelerator out of memory: say what to lower
+        if "RESOURCE_EXHAUSTED" not in str(err):
+            raise
+        raise SystemExit(out_of_memory_message(config, err)) from None
     print(result["tables"])
     return result
+
+
+def out_of_memory_message(config: EvalConfig, err: BaseException) -> str:
+    """One line for an evaluation that ran out of accelerator memory: the flags to lower."""
+    first = str(err).strip().splitlines()[0][:160]
+    return (f"{PROG}: out of accelerator memory ({first}); lower --plan-batch (now "
+            f"{config.loop.plan_batch}) or, with several evaluations on one GPU, give each a "
+            f"larger XLA_PYTHON_CLIENT_MEM_FRACTION or run fewer at once; the episodes "
+            f"finished so far are kept and the same command resumes")
 
 
 if __name__ == "__main__":

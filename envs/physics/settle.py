@@ -334,7 +334,7 @@ def settle_scenes(scenes, positions, config: SettleConfig = SettleConfig(), move
     reach = (config.reach() if reach is None else reach) if config.check_reachability else None
     batches = [_prepare(s, p, config, m, c, cull_box)
                for s, p, m, c in zip(scenes, positions, moved, current)]
-    backend = resolve_physics(config.backend)
+    backend = resolve_physics(config.backend, "settle")
     results: list = [None] * count
     for n in sorted({_layout(s) for s in scenes}):
         group = [k for k in range(count) if _layout(scenes[k]) == n]

@@ -231,7 +231,7 @@ def generate_demos(out_dir: str, config: DemoConfig, num_problems: int,
     Each shard's problems are solved by the expert in lockstep (`make_demo_items`); the
     progress bar counts problems. `config.physics` "auto" is resolved here, once, to
     "mjx" or "c" (the value meta.json records)."""
-    config = dataclasses.replace(config, physics=resolve_physics(config.physics))
+    config = dataclasses.replace(config, physics=resolve_physics(config.physics, "demos"))
     return generate_sharded(out_dir, kind="demos", split=config.split, config=config,
                             num_items=num_problems, items_per_shard=problems_per_shard,
                             make_item=functools.partial(make_demo_item, config),

@@ -120,10 +120,14 @@ def test_physics_resolver():
     assert backend.resolve_physics("c") == "c" and backend.resolve_physics("mjx") == "mjx"
     import jax
 
-    expected = "mjx" if jax.default_backend() in ("gpu", "tpu") else "c"
-    assert backend.resolve_physics("auto") == expected
+    accelerator = jax.default_backend() in ("gpu", "tpu")
+    for job, on_accelerator in (("settle", "c"), ("demos", "c"), ("executor", "mjx")):
+        assert backend.resolve_physics("auto", job) == (on_accelerator if accelerator else "c")
+    assert backend.resolve_physics("auto") == backend.resolve_physics("auto", "executor")
     with pytest.raises(ValueError, match="auto, mjx, c"):
         backend.resolve_physics("warp")
+    with pytest.raises(ValueError, match="physics job"):
+        backend.resolve_physics("auto", "render")
 
 
 @pytest.mark.mjx
