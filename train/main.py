@@ -22,7 +22,8 @@ import jax
 import numpy as np
 
 from envs import cli
-from nerp_jax.checkpoint import is_model_dir, load_model, save_model
+from nerp_jax.checkpoint import (MODEL_CONFIG_FILE, config_differences, is_model_dir, load_model,
+                                 read_model_config, save_model)
 from train.checkpoint import TrainCheckpointer
 from nerp_jax.models import ModelConfig, init_params
 from train import config as config_lib
@@ -151,6 +152,12 @@ def check_flags(config: TrainConfig) -> None:
     another run)."""
     if config.init_model and not is_model_dir(config.init_model):
         raise ValueError(f"--init-model: no exported model at {config.init_model}")
+    if config.init_model:  # its nets must fit this run's model, told before any work
+        stored = read_model_config(Path(config.init_model) / MODEL_CONFIG_FILE)
+        if stored != config.model:
+            raise ValueError(f"--init-model: {config.init_model} was built with another "
+                             f"model config than this run's (--model.*): "
+                             f"{'; '.join(config_differences(stored, config.model))}")
     try:
         _check_stored_config(Path(config.run_dir), config)
     except ValueError as err:

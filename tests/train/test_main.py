@@ -10,6 +10,7 @@ import jax
 import numpy as np
 import pytest
 
+import nerp_jax
 from nerp_jax import checkpoint
 from train import checkpoint as train_checkpoint
 from tests.cli_checks import assert_exits_with_error, assert_help_lists_every_field
@@ -186,3 +187,15 @@ def test_bad_paths_are_one_line_errors_before_any_work(tmp_path, capsys, monkeyp
     config_lib.save_json(run_dir / main.CONFIG_FILE, TrainConfig(seed=1))
     line = assert_one_line_error(main.main, ["--run-dir", str(run_dir)], capsys, "--run-dir")
     assert "seed" in line
+
+
+def test_an_init_model_of_another_model_config_is_refused_before_any_work(tmp_path, capsys,
+                                                                          monkeypatch):
+    """The shipped model's nets cannot start a run of other sizes: one line naming the
+    fields that differ, before any data or training."""
+    refuse_work(monkeypatch, main)
+    shipped = str(Path(nerp_jax.__file__).parent / "default_model")
+    line = assert_one_line_error(
+        main.main, ["--init-model", shipped, "--run-dir", str(tmp_path / "run"),
+                    "--model.hidden", "64"], capsys, "--init-model")
+    assert "hidden: 512 != 64" in line
