@@ -124,7 +124,7 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
                     progress=None, physics: str | None = None
                     ) -> tuple[list[metrics.Episode], list[Trace]]:
     """Runs `planner` in the closed loop on problems you made (e.g. with
-    `envs.world.problems.generate_problem(seed, n, shapes=[envs.world.objects.load_mesh_shape(path),
+    `envs.world.problems.generate_problem(seed, n, shapes=[envs.world.mesh_shapes.load_mesh_shape(path),
     ...])`), with the settings `python -m eval.rollout` runs with (`config`: its plan
     preset and overrides, goal tolerance and snap radius, pair retry, `config.loop`).
 
