@@ -35,12 +35,19 @@ Resolution = Annotated[camera.CameraConfig, tyro.constructors.PrimitiveConstruct
 
 
 def check_model_dir(prog: str, flag: str, path: str | None) -> None:
-    """Exits (status 2) unless `path` is None (the shipped model) or an exported model
-    directory (one holding the model config, as nerp_jax.checkpoint.save_model writes)."""
-    from nerp_jax.checkpoint import MODEL_CONFIG_FILE, is_model_dir
+    """Exits (status 2) unless `path` is None (the shipped model) or an intact exported
+    model directory (its config readable and every file as nerp_jax.checkpoint.save_model
+    recorded it: `verify_model_dir`)."""
+    from nerp_jax.checkpoint import MODEL_CONFIG_FILE, is_model_dir, verify_model_dir
 
-    if path is not None and not is_model_dir(path):
+    if path is None:
+        return
+    if not is_model_dir(path):
         cli.fail(prog, f"{flag}: no exported model at {path} (needs {MODEL_CONFIG_FILE})")
+    try:
+        verify_model_dir(path)
+    except ValueError as err:
+        cli.fail(prog, f"{flag}: {err}")
 
 
 def check_dirs(prog: str, flag: str, paths: Iterable[str]) -> None:

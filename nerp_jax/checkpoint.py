@@ -225,19 +225,13 @@ def save_model(directory, params: Mapping[str, Any], config: ModelConfig,
     return directory
 
 
-def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict, ModelConfig]:
-    """Loads an exported model: ({"core": ..., "collision": ...} variables, ModelConfig).
+def verify_model_dir(directory) -> tuple[str, ModelConfig]:
+    """(storage dtype, ModelConfig) of an exported model directory, checked without
+    restoring its arrays: the config, export.json and every file's SHA-256.
 
-    Args:
-      directory: made by `save_model`; None loads the model shipped with the package.
-      config: when given, the stored config must equal it (ValueError otherwise).
-
-    Raises:
-      ValueError naming the directory or file: no model there, a malformed or mismatching
-      config, a file missing or changed since `save_model` (SHA-256), or arrays orbax
-      cannot read.
+    Raises ValueError naming the directory or file, as `load_model` does.
     """
-    directory = DEFAULT_MODEL_DIR if directory is None else Path(directory).resolve()
+    directory = Path(directory)
     config_path = directory / MODEL_CONFIG_FILE
     if not config_path.is_file() or not (directory / "params").is_dir():
         raise ValueError(f"no exported model at {directory} (needs {MODEL_CONFIG_FILE} and params/)")
@@ -254,7 +248,23 @@ def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict,
         raise ValueError(f"{export_path}: unknown storage_dtype {storage_dtype!r}")
     if "sha256" in export:
         check_digests(directory, export["sha256"], export_path)
-    stored = read_model_config(config_path)
+    return storage_dtype, read_model_config(config_path)
+
+
+def load_model(directory=None, config: ModelConfig | None = None) -> tuple[dict, ModelConfig]:
+    """Loads an exported model: ({"core": ..., "collision": ...} variables, ModelConfig).
+
+    Args:
+      directory: made by `save_model`; None loads the model shipped with the package.
+      config: when given, the stored config must equal it (ValueError otherwise).
+
+    Raises:
+      ValueError naming the directory or file: no model there, a malformed or mismatching
+      config, a file missing or changed since `save_model` (SHA-256), or arrays orbax
+      cannot read.
+    """
+    directory = DEFAULT_MODEL_DIR if directory is None else Path(directory).resolve()
+    storage_dtype, stored = verify_model_dir(directory)
     if config is not None:
         check_model_config(stored, config, str(directory))
     template = jax.eval_shape(lambda: init_params(jax.random.key(0), stored))

@@ -168,3 +168,25 @@ def test_rollout_missing_checkpoint_exits_without_a_traceback(tmp_path):
                           text=True, timeout=300)
     lines = [line for line in done.stderr.splitlines() if "cpu_aot_loader" not in line]
     assert done.returncode == 2 and len(lines) == 1 and "--checkpoint" in lines[0], lines
+
+
+def test_a_damaged_checkpoint_is_one_line_naming_the_file(tmp_path, capsys):
+    """A model directory whose params file changed since export: one line naming the file
+    (its SHA-256 no longer matches), status 2, before any evaluation."""
+    import shutil
+    from pathlib import Path
+
+    import nerp_jax
+
+    model = tmp_path / "model"
+    shutil.copytree(Path(nerp_jax.__file__).parent / "default_model", model)
+    victim = max((p for p in (model / "params").rglob("*") if p.is_file()),
+                 key=lambda p: p.stat().st_size)
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    victim.write_bytes(bytes(data))
+    with pytest.raises(SystemExit) as exit_info:
+        rollout.main(["--checkpoint", str(model)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--checkpoint" in err[0] and victim.name in err[0], err
