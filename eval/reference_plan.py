@@ -68,8 +68,7 @@ def _step(nets, params, config: PlanConfig, centroids, points, target_c, mask, p
     z_obj = jnp.broadcast_to(z[obj], (num_cand, z.shape[-1]))
     deltas = np.array(nets["propose"](params["core"], z_obj, k_dropout,
                                       stochastic=config.use_dropout))
-    if config.planar_deltas:
-        deltas[:, 2] = 0.0
+    deltas[:, 2] = 0.0
     others = [j for j in range(mask.shape[0]) if j != obj and mask[j]]
     free = np.ones(num_cand, bool)
     if others:
@@ -143,7 +142,7 @@ def reference_plan(params, current: Observation, target: Observation, key,
     ties = [r for r in range(len(scores)) if scores[r] == scores.min()]
     best = min(ties, key=lambda r: reached[r])
     no_free = (not done) and not np.isfinite(scores).any()
-    num_keep = config.num_placements or config.num_candidates
+    num_keep = config.num_candidates
     points_out = np.zeros((num_keep, 3), np.float32)
     cost_out = np.full((num_keep,), np.inf, np.float32)
     mask_out = np.zeros((num_keep,), bool)

@@ -68,8 +68,7 @@ def heuristic_step(config: BaselineConfig, collision_params, problem: PlanProble
     obj = jax.random.categorical(
         k_object, uniform_object_logits(state, problem, search.goal_tolerance))
     to_goal = problem.target_centroids[obj] - state.centroids[obj]
-    if search.planar_deltas:
-        to_goal = to_goal.at[2].set(0.0)
+    to_goal = to_goal.at[2].set(0.0)
     others = other_slots(obj, num_slots)
     hit, prob = candidate_collisions(
         search, collision_params, state.points[obj], state.centroids[obj], problem.radius[obj],

@@ -35,9 +35,6 @@ def collision_logits(config, params, points_a: jax.Array, points_b: jax.Array) -
         else jax.default_matmul_precision(config.collision_precision)
     )
     with precision:
-        if config.collision_chunk is not None and config.collision_chunk < points_a.shape[0]:
-            return jax.lax.map(lambda ab: one(*ab), (points_a, points_b),
-                               batch_size=config.collision_chunk)
         return jax.vmap(one)(points_a, points_b)
 
 

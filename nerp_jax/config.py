@@ -40,16 +40,13 @@ class PlanConfig:
     collision_threshold: float = 0.5  # epsilon: sigmoid(u_xi) > epsilon means collision
     goal_tolerance: float = 0.004  # m, observed-centroid distance at which an object is at its goal
     placement_radius: float = 0.05  # m, ball around p_best holding the returned placements
-    num_placements: int | None = None  # K, placements returned (None: B)
     max_objects: int = 12  # largest number of object slots N accepted
     align_objects: bool = True  # match target objects to current ones inside plan
-    planar_deltas: bool = True  # zero the z of every delta (objects rest on the table)
     use_dropout: bool = True  # ablation switch: stochastic pi_Omega at plan time
     use_selector: bool = True  # ablation switch: h_Phi (off: uniform over objects not at goal)
     use_goal_net: bool = True  # ablation switch: r_Psi (off: random collision-free candidate)
     pair_budget: int | None = None  # u_xi pairs per rollout step after sphere culling, best-valued candidates first (None: all)
     sphere_margin: float = 0.02  # m, slack added to bounding spheres before culling a pair
-    collision_chunk: int | None = None  # pairs per u_xi batch, bounds memory (None: all at once)
     collision_dtype: str = "float32"  # u_xi layers' compute dtype: "float32" or "bfloat16" (geometry stays float32)
     collision_precision: str = "default"  # u_xi matmul precision: default/tensorfloat32/float32
     collision_points: int | None = None  # u_xi points per object at plan time (None: model's)
@@ -84,7 +81,7 @@ class PlanConfig:
         for name in positive:
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"PlanConfig.{name} must be a positive integer")
-        for name in ("num_placements", "pair_budget", "collision_chunk"):
+        for name in ("pair_budget",):
             value = getattr(self, name)
             if value is not None and (int(value) != value or value < 1):
                 raise ValueError(f"PlanConfig.{name} must be None or a positive integer")

@@ -84,8 +84,7 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
                             rngs={"dropout": k_dropout})
     else:
         deltas = core.apply(params["core"], z_obj, True, method=NeRPCore.propose)
-    if config.planar_deltas:
-        deltas = deltas.at[:, 2].set(0.0)
+    deltas = deltas.at[:, 2].set(0.0)  # objects rest on the table: planar moves
     cleared = jnp.zeros(num_proposed + 1, bool)  # candidates known clear (and the goal move)
     on_goal = jnp.zeros(config.num_candidates + 1, bool)  # non-goal moves onto pending goals
     if config.num_storage:  # its own stream: with S = 0 the paper's draws are unchanged

@@ -46,6 +46,12 @@ Decisions where the paper is silent:
   check): a move is feasible only if the executor's open fingers fit beside the object at
   the pick and at the placement (`nerp_jax.hand_check`), so a neighbour that blocks the
   fingers at a goal is cleared first.
+- Packed tables (`goal_keepout` 2 cm, `blocked_goal_cost` 2 cm, storage spots off the
+  pending goals; `PAPER_SETTINGS` turns them off, `nerp_jax.config.NO_PACKED_TABLE_RULES`
+  restores the planner before them): only the exact goal move may land near an object's
+  goal, storage spots on a goal still to be filled are taken only when no other
+  candidate parks, and a rollout pays for every pending goal another cloud covers
+  (`nerp_step`).
 """
 
 from __future__ import annotations

@@ -145,7 +145,7 @@ def uniform_object_logits(state: SceneState, problem: PlanProblem, tolerance: fl
 def goal_delta(config, problem: PlanProblem, state: SceneState, obj: jax.Array) -> jax.Array:
     """f32[3] the move of object `obj` onto its target centroid (z 0 with planar deltas)."""
     to_goal = problem.target_centroids[obj] - state.centroids[obj]
-    return to_goal.at[2].set(0.0) if config.planar_deltas else to_goal
+    return to_goal.at[2].set(0.0)
 
 
 def snap_to_goal(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
@@ -260,7 +260,7 @@ def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepO
     dist = jnp.linalg.norm(centres - (state0.centroids[obj] + delta), axis=-1)
     in_ball = free & (dist <= config.placement_radius)
     cost = jnp.where(in_ball, dist, jnp.inf)
-    order = jnp.argsort(cost)[: config.num_placements or num_cand]
+    order = jnp.argsort(cost)
     keep = in_ball[order]
     return PlanResult(
         object=jnp.where(done, -1, obj).astype(jnp.int32),
