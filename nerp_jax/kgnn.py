@@ -9,8 +9,10 @@ The local neighbourhood of a k-set is every valid k-set that shares k-1 members 
 
     f <- relu(f W1 + b + max_{g in N_L(s)} f(g) W2)
 
-as a `jraph.GraphNetwork` with `jraph.segment_max` aggregation
-(`nerp_jax.graph.max_message_passing`); an empty neighbourhood contributes 0.
+(`nerp_jax.graph.neighbour_max`); an empty neighbourhood contributes 0. Aggregation
+"segment" computes every max as a `jraph.GraphNetwork` with `jraph.segment_max` over the
+level's edges (`nerp_jax.graph.max_message_passing`); "faces" (the default, several
+times faster) computes the same values through the (k-1)-faces the neighbours share.
 """
 
 from __future__ import annotations
@@ -19,33 +21,23 @@ import flax.linen as nn
 import jax.numpy as jnp
 import jraph
 
-from nerp_jax.graph import SceneGraph, masked_segment_max, max_message_passing
+from nerp_jax.graph import AGGREGATIONS, SceneGraph, member_max, neighbour_max
 
 
 class KSetLayer(nn.Module):
     """One local k-GNN layer: relu(f W1 + b + max_{neighbours} f W2), zero on invalid sets."""
 
     features: int  # output width
+    num_slots: int  # N, object slots of the scene graph
+    aggregation: str = "faces"  # how the neighbourhood max is computed (`neighbour_max`)
 
     @nn.compact
     def __call__(self, level: jraph.GraphsTuple, h: jnp.ndarray) -> jnp.ndarray:
         """level: one level of a SceneGraph (nodes["mask"] bool[M]); h f32[M, D] -> f32[M, features]."""
         own = nn.Dense(self.features, name="self")(h)
         message = nn.Dense(self.features, use_bias=False, name="neighbour")(h)
-        pooled = max_message_passing(level, message)
+        pooled = neighbour_max(level, message, self.num_slots, self.aggregation)
         return jnp.where(level.nodes["mask"][:, None], nn.relu(own + pooled), 0.0)
-
-
-def _member_max(level: jraph.GraphsTuple, h: jnp.ndarray, num_objects: int) -> jnp.ndarray:
-    """f32[N, D]: per object slot, the max of h over the valid k-sets of `level` it belongs to.
-
-    The membership edges (set -> member slot) come from level.nodes["members"] int[M, k].
-    """
-    members = level.nodes["members"]
-    arity = members.shape[-1]
-    set_of_edge = jnp.repeat(jnp.arange(members.shape[0]), arity)
-    return masked_segment_max(h[set_of_edge], members.reshape(-1),
-                              level.nodes["mask"][set_of_edge], num_objects)
 
 
 class KGNNEncoder(nn.Module):
@@ -66,17 +58,22 @@ class KGNNEncoder(nn.Module):
 
     hidden: int  # width of every level's embeddings and of z
     layers_per_level: int = 2  # k-GNN layers at each level k = 1, 2, 3
+    aggregation: str = "faces"  # how every max is computed: "faces" or "segment"
 
     @nn.compact
     def __call__(self, graph: SceneGraph) -> jnp.ndarray:
         """graph: SceneGraph of N slots -> z f32[N, hidden]."""
+        if self.aggregation not in AGGREGATIONS:
+            raise ValueError(f"aggregation must be one of {AGGREGATIONS}, "
+                             f"got {self.aggregation!r}")
         objects, pairs, triples = graph.objects, graph.pairs, graph.triples
         n = graph.num_slots
 
         def run_level(level, h, name):
             h = jnp.where(level.nodes["mask"][:, None], h, 0.0)
             for layer in range(self.layers_per_level):
-                h = KSetLayer(self.hidden, name=f"{name}_{layer}")(level, h)
+                h = KSetLayer(self.hidden, n, self.aggregation,
+                              name=f"{name}_{layer}")(level, h)
             return h
 
         h1 = run_level(objects, objects.nodes["features"], "node")
@@ -90,6 +87,7 @@ class KGNNEncoder(nn.Module):
             "triple")
 
         readout = jnp.concatenate(
-            [h1, _member_max(pairs, h2, n), _member_max(triples, h3, n)], axis=-1)
+            [h1, member_max(pairs, h2, n, self.aggregation),
+             member_max(triples, h3, n, self.aggregation)], axis=-1)
         z = nn.relu(nn.Dense(self.hidden, name="readout")(readout))
         return jnp.where(objects.nodes["mask"][:, None], z, 0.0)

@@ -99,11 +99,13 @@ class NeRPCore(nn.Module):
     """Graph encoder f_Theta with the selector h_Phi, proposal pi_Omega and goal r_Psi."""
 
     config: ModelConfig  # network sizes
+    aggregation: str = "faces"  # how f_Theta computes its maxes: "faces" or "segment" (`nerp_jax.kgnn`)
 
     def setup(self):
         c = self.config
         h = c.hidden
-        self.encoder = KGNNEncoder(hidden=h, layers_per_level=c.gnn_layers_per_level)
+        self.encoder = KGNNEncoder(hidden=h, layers_per_level=c.gnn_layers_per_level,
+                                   aggregation=self.aggregation)
         # FC(512,512)-ReLU-FC(512,256)-ReLU-FC(256,1)
         self.selector = MLPHead(widths=(h, h // 2, 1))
         # 512-512-384-256-128-3, Dropout after the first three layers

@@ -15,6 +15,7 @@ from typing import Any, Mapping, Sequence
 from envs import cli
 from envs.physics.backend import check_physics
 from nerp_jax.models import ModelConfig
+from train.buckets import DEFAULT_BUCKETS, check_buckets
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +76,7 @@ class TrainLoopConfig:
     checkpoint_every: int = 200  # steps between periodic checkpoints (rounded up to a chunk)
     eval_batch_size: int = 1024  # samples per vmapped validation batch
     max_to_keep: int = 2  # periodic checkpoints kept besides the best one
+    buckets: cli.Ints = ()  # core task: slot counts of its object-count buckets (train.buckets), each <= model.max_objects (empty: every sample padded to the data's N)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,7 +94,8 @@ class TrainConfig:
     data: DataConfig = dataclasses.field(default_factory=DataConfig)  # datasets
     optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)  # optimiser of both tasks
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)  # objective
-    core: TrainLoopConfig = dataclasses.field(default_factory=TrainLoopConfig)  # f_Theta, h_Phi, pi_Omega, r_Psi
+    core: TrainLoopConfig = dataclasses.field(
+        default_factory=lambda: TrainLoopConfig(buckets=DEFAULT_BUCKETS))  # f_Theta, h_Phi, pi_Omega, r_Psi
     collision: TrainLoopConfig = dataclasses.field(
         default_factory=lambda: TrainLoopConfig(epochs=10, batch_size=64, eval_batch_size=128)
     )  # u_xi
@@ -123,6 +126,13 @@ def validate(config: TrainConfig) -> TrainConfig:
                       "eval_batch_size", "max_to_keep"):
             if getattr(loop, field) < 1:
                 raise ValueError(f"{name}.{field} must be >= 1, got {getattr(loop, field)}")
+    if config.core.buckets:
+        try:
+            check_buckets(config.core.buckets, config.model.max_objects)
+        except ValueError as err:
+            raise ValueError(f"core.buckets: {err}") from None
+    if config.collision.buckets:
+        raise ValueError("collision.buckets must be empty: the collision task has fixed shapes")
     bad = [t for t in config.tasks if t not in TASKS]
     if bad or not config.tasks:
         raise ValueError(f"tasks must be a non-empty subset of {TASKS}, got {config.tasks}")

@@ -8,6 +8,10 @@ lives on every device; a jitted chunk runs up to `log_every` optimiser steps in 
 `s // steps_per_epoch` (the remainder of the permutation is dropped) and draws its
 randomness (dropout, perturbed negatives, point subsets) from `fold_in(step_key, s)`, so a
 run resumed from the checkpoint of step s repeats exactly what an uninterrupted run does.
+A task with object-count buckets (`Task.buckets`, the core nets by default) instead
+splits its data into buckets of a few slot counts (`train.buckets`) and runs one jitted
+step per batch of the epoch's schedule, a function of (seed, epoch): every sample once,
+each bucket's batches of its own shape; validation pools every bucket.
 Checkpoints are written every `checkpoint_every` steps (at chunk ends) and after every
 epoch; each epoch ends with validation, and the best epoch by `Task.best_metric` is kept.
 """
@@ -16,9 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import math
-import os
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -31,12 +33,12 @@ from flax import struct
 from tqdm import tqdm
 
 from train.checkpoint import TrainCheckpointer
+from train.logs import CURVES_FILE, METRICS_FILE, MetricsLog, plot_curves  # noqa: F401
 from nerp_jax.models import CollisionNet, ModelConfig, NeRPCore
+from train import buckets as buckets_lib
 from train import losses, sharding
 from train.config import LossConfig, OptimConfig, TrainLoopConfig
 
-METRICS_FILE = "metrics.jsonl"
-CURVES_FILE = "curves.png"
 _DATA_STREAM, _STEP_STREAM, _EVAL_STREAM = 1, 2, 3  # fold_in tags of the run seed
 
 
@@ -58,6 +60,7 @@ class Task:
     eval_fn: Callable  # (params, validation data on device) -> dict of host metrics
     best_metric: str  # validation metric that selects the best checkpoint
     minimize: bool  # True when a smaller best_metric is better
+    buckets: tuple | None = None  # a demo task's object-count buckets (None: fixed shapes)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +73,7 @@ class FitResult:
     best_metrics: dict | None  # its validation metrics
     steps_per_epoch: int  # optimiser steps per epoch
     epoch_seconds: list  # wall time of each epoch trained in this call (s)
+    bucket_counts: dict | None = None  # {"train"|"val": {"<slots>": samples}} of a bucketed task
 
 
 def make_optimizer(config: OptimConfig) -> optax.GradientTransformation:
@@ -112,9 +116,14 @@ def map_batches(fn: Callable, data: Mapping[str, jnp.ndarray], batch_size: int) 
 
 @functools.lru_cache(maxsize=8)
 def core_task(model_config: ModelConfig, loss_config: LossConfig, eval_batch_size: int,
-              seed: int) -> Task:
-    """f_Theta, h_Phi, pi_Omega, r_Psi trained jointly; best epoch by validation loss."""
-    model = NeRPCore(model_config)
+              seed: int, buckets: tuple | None = None, aggregation: str = "faces") -> Task:
+    """f_Theta, h_Phi, pi_Omega, r_Psi trained jointly; best epoch by validation loss.
+
+    buckets: object-count buckets (None: every sample keeps the data's N slots);
+    aggregation: f_Theta's max (`nerp_jax.kgnn`). Its eval_fn takes one split's arrays
+    or the parts of a bucketed split, and pools them.
+    """
+    model = NeRPCore(model_config, aggregation=aggregation)
     eval_key = jax.random.fold_in(jax.random.key(seed), _EVAL_STREAM)
 
     @jax.jit
@@ -125,11 +134,15 @@ def core_task(model_config: ModelConfig, loss_config: LossConfig, eval_batch_siz
         return map_batches(one, {k: data[k] for k in losses.DEMO_KEYS}, eval_batch_size)
 
     def eval_fn(params, data):
-        host = sharding.to_host(terms(params, data))
-        return losses.core_metrics(host, sharding.to_host(data["goal_reached"]), loss_config)
+        parts = data if isinstance(data, (list, tuple)) else [data]
+        host = [sharding.to_host(terms(params, part)) for part in parts]
+        pooled = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *host)
+        goal = np.concatenate([sharding.to_host(part["goal_reached"]) for part in parts])
+        return losses.core_metrics(pooled, goal, loss_config)
 
     return Task("core", lambda p, b, k: losses.core_loss(model, p, b, k, loss_config),
-                eval_fn, best_metric="val_loss", minimize=True)
+                eval_fn, best_metric="val_loss", minimize=True,
+                buckets=None if buckets is None else tuple(buckets))
 
 
 @functools.lru_cache(maxsize=8)
@@ -194,68 +207,68 @@ def make_chunk_fn(task: Task, optim: OptimConfig, batch_size: int, num_train: in
                    out_shardings=sharding.replicated(mesh))
 
 
-# ----------------------------------------------------------------------------- logs
+@functools.lru_cache(maxsize=8)
+def make_bucket_step_fn(task: Task, optim: OptimConfig, seed: int, mesh) -> Callable:
+    """Jitted (state, part, index, weight) -> (state, terms): one optimiser step on
+    samples `index` int32[B] of one bucket's arrays `part`, weighted by weight f32[B]
+    (0: a filler), with randomness from fold_in(step key, state.step). Compiled once per
+    bucket shape; terms include "nonfinite"."""
+    step_key = jax.random.fold_in(jax.random.key(seed), _STEP_STREAM)
+    grad_fn = jax.value_and_grad(task.loss_fn, has_aux=True)
+    optimizer = make_optimizer(optim)
+
+    def step(state: TrainState, part, index, weight):
+        batch = jax.tree_util.tree_map(lambda x: jnp.take(x, index, axis=0), part)
+        batch = sharding.constrain_batch(dict(batch, weight=weight), mesh)
+        key = jax.random.fold_in(step_key, state.step)
+        (loss, terms), grads = grad_fn(state.params, batch, key)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        terms = dict(terms, nonfinite=(~jnp.isfinite(loss)).astype(jnp.float32))
+        return TrainState(state.step + 1, params, opt_state), terms
+
+    donate = (0,) if jax.default_backend() != "cpu" else ()
+    return jax.jit(step, donate_argnums=donate, out_shardings=sharding.replicated(mesh))
 
 
-class MetricsLog:
-    """JSON-lines metrics of one task; written by process 0 only."""
-
-    def __init__(self, path):
-        self.path = Path(path)
-        self.enabled = jax.process_index() == 0
-
-    def records(self) -> list[dict]:
-        """Every record written so far."""
-        if not self.path.exists():
-            return []
-        with open(self.path) as f:
-            return [json.loads(line) for line in f if line.strip()]
-
-    def truncate_after(self, step: int) -> None:
-        """Drops records of steps > `step` (those a resumed run will redo)."""
-        if not self.enabled or not self.path.exists():
-            return
-        kept = [r for r in self.records() if r["step"] <= step]
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
-        os.replace(tmp, self.path)
-
-    def append(self, record: Mapping[str, Any]) -> None:
-        """Appends one record (a JSON object with at least "kind" and "step")."""
-        if self.enabled:
-            with open(self.path, "a") as f:
-                f.write(json.dumps(dict(record)) + "\n")
+def fixed_runner(task, optim, loop, seed, mesh, train_data):
+    """(steps per epoch, run(state, epoch, start, count) -> (state, summed terms))."""
+    num_train = jax.tree_util.tree_leaves(train_data)[0].shape[0]
+    steps_per_epoch = num_train // loop.batch_size
+    if steps_per_epoch == 0:
+        raise ValueError(f"{task.name}: batch size {loop.batch_size} exceeds the "
+                         f"{num_train} training samples")
+    chunk_fn = make_chunk_fn(task, optim, loop.batch_size, num_train, seed, mesh)
+    train_dev = sharding.put_replicated(dict(train_data), mesh)
+    return steps_per_epoch, lambda state, epoch, start, count: chunk_fn(
+        state, train_dev, epoch, start, count)
 
 
-def plot_curves(records: list[dict], path, title: str) -> None:
-    """PNG of training terms, validation losses and validation scores against step."""
-    import matplotlib
+def bucket_runner(task, optim, loop, seed, mesh, train: buckets_lib.BucketedData):
+    """`fixed_runner` of a bucketed task: a jitted step per batch of the epoch's schedule
+    (`train.buckets.epoch_schedule`), randomness from fold_in(step key, step)."""
+    step_fn = make_bucket_step_fn(task, optim, seed, mesh)
+    parts = [sharding.put_replicated(part, mesh) for part in train.parts]
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def run(state, epoch, start, count):
+        part, index, weight = buckets_lib.epoch_schedule(seed, _DATA_STREAM, epoch,
+                                                         train.sizes, loop.batch_size)
+        sums = None
+        for t in range(start, start + count):
+            state, terms = step_fn(state, parts[part[t]], index[t], weight[t])
+            sums = terms if sums is None else jax.tree_util.tree_map(jnp.add, sums, terms)
+        return state, sums
 
-    skip = ("step", "epoch", "seconds", "epoch_seconds", "nonfinite")
-    is_loss = lambda name: "loss" in name or "l2" in name  # noqa: E731
-    panels = (("train", "train", lambda name: True), ("val", "validation losses", is_loss),
-              ("val", "validation scores", lambda name: not is_loss(name)))
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    for ax, (kind, label, keep) in zip(axes, panels):
-        rows = [r for r in records if r["kind"] == kind]
-        names = sorted({k for r in rows for k, v in r.items() if k not in skip and keep(k)
-                        and isinstance(v, (int, float))})
-        for name in names:
-            points = [(r["step"], r[name]) for r in rows if r.get(name) is not None]
-            ax.plot(*zip(*points), label=name, marker="." if kind == "val" else None)
-        ax.set_xlabel("step")
-        ax.set_title(f"{title}: {label}")
-        ax.grid(alpha=0.3)
-        if names:
-            ax.legend(fontsize=7)
-    fig.tight_layout()
-    tmp = Path(path).with_name(Path(path).name + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
+    return buckets_lib.steps_per_epoch(train.sizes, loop.batch_size), run
+
+
+def _bucketed(task: Task, data: Mapping[str, np.ndarray], model_config: ModelConfig):
+    """`data` split into `task.buckets` (host), restricted to the demonstration arrays."""
+    return buckets_lib.split_buckets({k: data[k] for k in losses.DEMO_KEYS}, task.buckets,
+                                     model_config.max_objects)
+
+
+# ----------------------------------------------------------------------------- fit
 
 
 def _better(metrics: Mapping, best: tuple | None, task: Task) -> bool:
@@ -268,9 +281,6 @@ def _better(metrics: Mapping, best: tuple | None, task: Task) -> bool:
     if old is None or not math.isfinite(old):
         return True
     return value < old if task.minimize else value > old
-
-
-# ----------------------------------------------------------------------------- fit
 
 
 def fit(task: Task, params: Any, train_data: Mapping[str, np.ndarray],
@@ -292,11 +302,20 @@ def fit(task: Task, params: Any, train_data: Mapping[str, np.ndarray],
     """
     mesh = sharding.data_mesh() if mesh is None else mesh
     sharding.check_batch_size(loop.batch_size, mesh)
-    num_train = jax.tree_util.tree_leaves(train_data)[0].shape[0]
-    steps_per_epoch = num_train // loop.batch_size
-    if steps_per_epoch == 0:
-        raise ValueError(f"{task.name}: batch size {loop.batch_size} exceeds the "
-                         f"{num_train} training samples")
+    bucket_counts = None
+    if task.buckets is None:
+        steps_per_epoch, run_chunk = fixed_runner(task, optim, loop, seed, mesh, train_data)
+        val_parts = dict(val_data)
+        extra_parts = {name: dict(arrays) for name, arrays in (extra_val or {}).items()}
+    else:
+        train_buckets = _bucketed(task, train_data, model_config)
+        val_buckets = _bucketed(task, val_data, model_config)
+        steps_per_epoch, run_chunk = bucket_runner(task, optim, loop, seed, mesh,
+                                                    train_buckets)
+        val_parts = val_buckets.parts
+        extra_parts = {name: _bucketed(task, arrays, model_config).parts
+                       for name, arrays in (extra_val or {}).items()}
+        bucket_counts = {"train": train_buckets.counts(), "val": val_buckets.counts()}
     total = loop.epochs * steps_per_epoch
     directory = Path(directory)
     optimizer = make_optimizer(optim)
@@ -313,18 +332,19 @@ def fit(task: Task, params: Any, train_data: Mapping[str, np.ndarray],
     # the periodic checkpoint of the same epoch end; the resumed run recomputes that
     # epoch bit for bit, finds it no better, and keeps it.
     best = checkpointer.best()
-    chunk_fn = make_chunk_fn(task, optim, loop.batch_size, num_train, seed, mesh)
-    train_dev = sharding.put_replicated(dict(train_data), mesh)
-    val_dev = sharding.put_replicated(dict(val_data), mesh)
-    extra_dev = {name: sharding.put_replicated(dict(arrays), mesh)
-                 for name, arrays in (extra_val or {}).items()}
+    if bucket_counts is not None:
+        log.append({"kind": "buckets", "step": step, "batch_size": loop.batch_size,
+                    "steps_per_epoch": steps_per_epoch, **bucket_counts})
+    val_dev = sharding.put_replicated(val_parts, mesh)
+    extra_dev = {name: sharding.put_replicated(parts, mesh)
+                 for name, parts in extra_parts.items()}
     bar = tqdm(total=total, initial=step, desc=task.name, unit="step", disable=not progress)
     epoch_seconds, epoch_start, last_saved = [], time.perf_counter(), step
     while step < total:
         epoch, start = divmod(step, steps_per_epoch)
         count = min(loop.log_every, steps_per_epoch - start)
         began = time.perf_counter()
-        state, sums = chunk_fn(state, train_dev, epoch, start, count)
+        state, sums = run_chunk(state, epoch, start, count)
         sums = sharding.to_host(sums)
         if sums.pop("nonfinite") > 0:
             raise FloatingPointError(f"{task.name}: non-finite loss within steps "
@@ -362,4 +382,5 @@ def fit(task: Task, params: Any, train_data: Mapping[str, np.ndarray],
     return FitResult(state=state, best_params=best_params,
                      best_step=best[0] if best else None,
                      best_metrics=best[1] if best else None,
-                     steps_per_epoch=steps_per_epoch, epoch_seconds=epoch_seconds)
+                     steps_per_epoch=steps_per_epoch, epoch_seconds=epoch_seconds,
+                     bucket_counts=bucket_counts)

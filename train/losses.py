@@ -125,8 +125,12 @@ def core_objective(terms: Mapping[str, jnp.ndarray], config: LossConfig,
 
 
 def core_loss(model, params, batch, key, config: LossConfig):
-    """Training loss of the core nets: (total f32[], dict of the three terms)."""
-    losses = core_objective(core_terms(model, params, batch, key, config, False), config)
+    """Training loss of the core nets: (total f32[], dict of the three terms).
+
+    An optional batch["weight"] f32[B] weights the samples (0: a filler, see
+    `train.buckets`)."""
+    losses = core_objective(core_terms(model, params, batch, key, config, False), config,
+                            batch.get("weight"))
     return losses["loss"], losses
 
 

@@ -199,7 +199,7 @@ def run(config: TrainConfig, mesh=None) -> dict:
         extra_val = {} if queries is None else {"queries": queries}
         loop_config = getattr(config, name)
         task = (loop.core_task(config.model, config.loss, loop_config.eval_batch_size,
-                               config.seed) if name == "core" else
+                               config.seed, config.core.buckets or None) if name == "core" else
                 loop.collision_task(config.model, config.loss, loop_config.eval_batch_size))
         began = time.perf_counter()
         start = stand_in[name] if config.finetune else initial[name]
@@ -215,6 +215,7 @@ def run(config: TrainConfig, mesh=None) -> dict:
             "num_train": len(next(iter(train_data.values()))),
             "num_val": len(next(iter(val_data.values()))),
             **{f"num_val_{k}": len(v["collides"]) for k, v in extra_val.items()},
+            **({"bucket_counts": result.bucket_counts} if result.bucket_counts else {}),
             "steps_per_epoch": result.steps_per_epoch, "best_step": result.best_step,
             "best_metrics": result.best_metrics, "seconds": time.perf_counter() - began,
             # the first epoch of a call includes compilation

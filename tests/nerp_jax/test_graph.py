@@ -7,8 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nerp_jax.graph import (fully_connected_edges, max_message_passing, node_features,
-                            scene_graph, scene_graph_from_nodes)
+from nerp_jax.graph import (fully_connected_edges, level_faces, max_message_passing,
+                            member_max, neighbour_max, node_features, scene_graph,
+                            scene_graph_from_nodes)
 from nerp_jax.types import TOP_BAND_M, cloud_centroids, make_observation
 
 
@@ -132,3 +133,46 @@ def test_max_message_passing_brute_force():
     # a single slot has no edges at all
     lone = scene_graph_from_nodes(np.zeros((1, 6), np.float32), np.ones(1, bool)).objects
     np.testing.assert_array_equal(np.asarray(max_message_passing(lone, values[:1])), 0.0)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 6])
+def test_face_aggregation_matches_segment_max_with_padding(n):
+    """Every level's neighbour max and the member maxes: "faces" == "segment" == brute force,
+    forward and gradient, on random graphs with padding and tied values."""
+    rng = np.random.default_rng(n)
+    mask = rng.uniform(size=n) < 0.7
+    graph = scene_graph_from_nodes(rng.normal(size=(n, 6)).astype(np.float32), mask)
+    for level in (graph.objects, graph.pairs, graph.triples):
+        m = level.nodes["mask"].shape[0]
+        values = rng.normal(size=(m, 3)).astype(np.float32)
+        values[: m // 2, 0] = 1.0  # ties
+        results = {agg: jax.jit(neighbour_max, static_argnums=(2, 3))(level, values, n, agg)
+                   for agg in ("faces", "segment")}
+        valid = np.asarray(level.nodes["mask"])
+        sets = np.asarray(level.nodes["members"]) if "members" in level.nodes else np.arange(m)[:, None]
+        k = sets.shape[1]
+        for r in range(m):
+            near = [values[s] for s in range(m) if s != r and valid[s] and valid[r]
+                    and len(set(sets[s]) & set(sets[r])) == k - 1]
+            np.testing.assert_array_equal(results["faces"][r], np.max(near, 0) if near else 0.0)
+        np.testing.assert_array_equal(results["faces"], results["segment"])
+        distinct = jnp.asarray(values + rng.normal(size=values.shape).astype(np.float32))
+        grads = {agg: jax.grad(lambda v: jnp.sum(jnp.sin(neighbour_max(level, v, n, agg))))(
+            distinct) for agg in ("faces", "segment")}
+        np.testing.assert_allclose(grads["faces"], grads["segment"], atol=1e-6)
+        if "members" in level.nodes:
+            np.testing.assert_array_equal(member_max(level, values, n, "faces"),
+                                          member_max(level, values, n, "segment"))
+
+
+def test_level_faces_tables():
+    holding, faces = level_faces(5, 3)
+    triples = list(itertools.combinations(range(5), 3))
+    pairs = list(itertools.combinations(range(5), 2))
+    for f, row in zip(pairs, holding):
+        assert sorted(row.tolist()) == [i for i, t in enumerate(triples) if set(f) <= set(t)]
+    for t, row in zip(triples, faces):
+        assert sorted(pairs[i] for i in row) == list(itertools.combinations(t, 2))
+    with pytest.raises(ValueError, match="aggregation"):
+        neighbour_max(scene_graph_from_nodes(np.zeros((3, 6), np.float32),
+                                             np.ones(3, bool)).pairs, jnp.zeros((3, 2)), 3, "x")

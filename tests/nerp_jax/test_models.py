@@ -145,6 +145,27 @@ def test_encoder_matches_numpy_reference(core, mask):
                                rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("n", [3, 7])
+def test_face_and_segment_encoders_agree(all_params, n):
+    """The fast encoder equals the segment_max one on random padded scenes (values and grads)."""
+    rng = np.random.default_rng(n)
+    nodes, mask = random_nodes(n, n), jnp.asarray(rng.uniform(size=n) < 0.7)
+
+    def encode(aggregation, params):
+        graph = scene_graph_from_nodes(nodes, mask)
+        return NeRPCore(SMALL, aggregation=aggregation).apply(
+            params, graph, method="encode").nodes["embedding"]
+
+    params = all_params["core"]
+    np.testing.assert_allclose(encode("faces", params), encode("segment", params),
+                               rtol=1e-6, atol=1e-6)
+    grads = [jax.grad(lambda p: jnp.sum(jnp.tanh(encode(a, p))))(params)
+             for a in ("faces", "segment")]
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5), *grads)
+    with pytest.raises(ValueError, match="aggregation"):
+        encode("scatter", params)
+
+
 def test_permutation_equivariance(core):
     model, params, encode = core
     nodes = random_nodes(3)
