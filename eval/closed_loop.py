@@ -43,7 +43,7 @@ from envs.world import problems, scene as scene_lib
 from eval import episode, executors, records
 from eval.loop_config import ClosedLoopConfig
 from eval.metrics import Episode
-from eval.observations import Observer, Targets, in_view
+from eval.observations import Targets, make_observer
 from eval.progress import Progress
 from eval.step import BatchPlanner, plan, step
 from nerp_jax.horizon import horizon_steps, steps_per_object
@@ -106,7 +106,8 @@ def run_learned(plan_fn: BatchPlanner, problem_list: Sequence[problems.Problem],
     ids = [first_problem + i for i in range(len(problem_list))]
     max_objects = max_objects or max(p.num_objects for p in problem_list)
     scenes = [scene_lib.build_scene(p) for p in problem_list]
-    observer = Observer(scenes, seed, ids, config.camera, max_objects)
+    observer = make_observer(config.observer, scenes, seed, ids, config.camera, max_objects,
+                             config.segmentation_noise)
     targets = Targets(
         [observer.observe(m, p.goal_pos) for m, p in enumerate(problem_list)],
         [jax.random.fold_in(jax.random.fold_in(key, p.num_objects), i)
@@ -121,16 +122,12 @@ def run_learned(plan_fn: BatchPlanner, problem_list: Sequence[problems.Problem],
     bar = Progress(progress, batch)
     while batch.active.any():
         rows = list(np.flatnonzero(batch.active)[: config.plan_batch])
-        current = observer.current(batch, rows)
-        # The planner needs every object in view (as many as in the target); an episode
-        # whose object left the view (e.g. knocked off the table) ends here.
-        seen = [in_view(c, targets.observations[m]) for c, m in zip(current, rows)]
-        batch = episode.lose(batch, [m for m, ok in zip(rows, seen) if not ok])
-        rows, current = [m for m, ok in zip(rows, seen) if ok], [
-            c for c, ok in zip(current, seen) if ok]
+        # Episodes whose objects cannot all be seen (eval.observations) end here.
+        rows, current, call_targets, lost = observer.views(batch, rows, targets)
+        batch = episode.lose(batch, lost)
         if rows:
-            batch = step(batch, plan(plan_fn, batch, rows, current, targets,
-                                     config.plan_batch), executor)
+            batch = step(batch, plan(plan_fn, batch, rows, current, call_targets,
+                                     config.plan_batch, observer.owners(rows)), executor)
         bar.update(batch)
     run = records.Run(planner, seed, config.success_tolerance)
     return records.records(run, ids, problem_list, batch), list(batch.traces)

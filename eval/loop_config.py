@@ -21,8 +21,10 @@ from envs.robot.executor import ExecutorConfig
 from envs.world import camera
 from eval.cli import Resolution
 from nerp_jax.horizon import check_horizon_mode
+from nerp_jax.perception.noise import noise_level
 
 EXECUTORS = ("teleport", "panda")
+OBSERVERS = ("direct", "rgbd")
 NESTED_BACKEND = "c"  # the backend field of `settle` and `executor_config`: unused, `physics` decides
 
 
@@ -44,6 +46,8 @@ class ClosedLoopConfig:
     settle_threads: int | None = None  # C physics: threads settling one plan call's placements (None: one per CPU core)
     physics: Annotated[str, cli.flag("--physics")] = "auto"  # physics of the settles and the Panda: "auto" (MJX on a GPU/TPU, else C), "mjx" or "c"
     table_workspace: bool = True  # planners get each problem's usable table top as their workspace (False: the observed extent of the clouds)
+    observer: Annotated[str, cli.flag("--observer")] = "direct"  # "direct" (the ray caster's segmented clouds) or "rgbd" (depth, label and colour images through nerp_jax.perception)
+    segmentation_noise: Annotated[str, cli.flag("--segmentation-noise")] = "none"  # rgbd: segmentation errors of every frame (nerp_jax.perception.noise.LEVELS: none, mild, realistic, harsh)
 
     def __post_init__(self):
         check_horizon_mode(self.horizon_mode)
@@ -61,6 +65,11 @@ class ClosedLoopConfig:
         if not isinstance(self.avoid_failed_objects, (bool, np.bool_)):
             raise ValueError(f"avoid_failed_objects must be a bool, got "
                              f"{self.avoid_failed_objects!r}")
+        if self.observer not in OBSERVERS:
+            raise ValueError(f"observer must be one of {OBSERVERS}, got {self.observer!r}")
+        noise_level(self.segmentation_noise)
+        if self.segmentation_noise != "none" and self.observer != "rgbd":
+            raise ValueError("--segmentation-noise acts on images: pass --observer rgbd")
         if int(self.placement_fallbacks) != self.placement_fallbacks or self.placement_fallbacks < 0:
             raise ValueError(f"placement_fallbacks must be an integer >= 0, got "
                              f"{self.placement_fallbacks!r}")

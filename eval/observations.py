@@ -37,6 +37,30 @@ class Observer:
         """The Observations of problems `rows` at their true positions, in order."""
         return [self.observe(m, row_positions(batch, m)) for m in rows]
 
+    def views(self, batch: EpisodeBatch, rows, targets: "Targets"):
+        """(rows planned, their current Observations, the call's Targets, rows lost): the
+        planner needs every object in view (as many as in the target); an episode whose
+        object left the view (e.g. knocked off the table) is lost."""
+        current = self.current(batch, rows)
+        seen = [in_view(c, targets.observations[m]) for c, m in zip(current, rows)]
+        return ([m for m, ok in zip(rows, seen) if ok], [c for c, ok in zip(current, seen) if ok],
+                targets, [m for m, ok in zip(rows, seen) if not ok])
+
+    def owners(self, rows):
+        """None: slot k of every observation is object k."""
+        return None
+
+
+def make_observer(kind: str, scenes: Sequence, seed: int, ids: Sequence[int],
+                  config: camera.CameraConfig, max_objects: int, noise: str = "none"):
+    """The closed loop's observer: "direct" (`Observer`, the ray caster's clouds) or
+    "rgbd" (eval.rgbd_observer: images through nerp_jax.perception, with `noise`)."""
+    if kind == "rgbd":
+        from eval.rgbd_observer import RGBDObserver
+
+        return RGBDObserver(scenes, seed, ids, config, max_objects, noise)
+    return Observer(scenes, seed, ids, config, max_objects)
+
 
 def in_view(current, target) -> bool:
     """Whether an Observation sees as many objects as the target's (none left the view)."""
@@ -69,15 +93,21 @@ class PlanInputs(NamedTuple):
 
 
 def plan_inputs(batch: EpisodeBatch, rows: Sequence[int], current: list, targets: Targets,
-                plan_batch: int) -> PlanInputs:
-    """The inputs of planning problems `rows` (their `current` Observations), padded."""
+                plan_batch: int, owners: list | None = None) -> PlanInputs:
+    """The inputs of planning problems `rows` (their `current` Observations), padded;
+    `owners` (int[N] true object of each slot per row; None: slot k is object k) maps
+    the batch's avoided objects onto the slots."""
     size = plan_rows(len(rows), plan_batch)
+    avoid = batch.avoid[list(rows)]
+    if owners is not None:
+        avoid = np.stack([np.where(o >= 0, a[np.maximum(o, 0)], False)
+                          for a, o in zip(avoid, owners)])
+    avoid = np.concatenate([avoid, np.repeat(avoid[-1:], size - len(rows), axis=0)])
     padded = list(rows) + [rows[-1]] * (size - len(rows))
     stack = lambda observations: jax.tree.map(lambda *xs: np.stack(xs), *observations)  # noqa: E731
     keys = jax.numpy.stack([jax.random.fold_in(targets.keys[m], batch.plan_calls[m])
                             for m in padded])
     return PlanInputs(stack(current + [current[-1]] * (size - len(rows))),
                       stack([targets.observations[m] for m in padded]), keys,
-                      np.array([batch.budget[m] for m in padded], np.int32),
-                      batch.avoid[padded],
+                      np.array([batch.budget[m] for m in padded], np.int32), avoid,
                       None if targets.workspaces is None else targets.workspaces[padded])

@@ -33,17 +33,19 @@ class Planned(NamedTuple):
     observations: list  # the rows' current Observations the plan was made from
     seconds: float  # plan time per problem (s)
     padded: int  # rows of the plan call (a power of two, at most the plan batch)
+    owners: list | None = None  # int[N] true object of each slot of each row's observation (None: slot k is object k)
 
 
 def plan(plan_fn: BatchPlanner, batch: EpisodeBatch, rows: Sequence[int], current: list,
-         targets: Targets, plan_batch: int) -> Planned:
-    """Plans problems `rows` from their `current` Observations in one call of `plan_fn`."""
-    inputs = plan_inputs(batch, rows, current, targets, plan_batch)
+         targets: Targets, plan_batch: int, owners: list | None = None) -> Planned:
+    """Plans problems `rows` from their `current` Observations in one call of `plan_fn`
+    (`owners`: Planned.owners)."""
+    inputs = plan_inputs(batch, rows, current, targets, plan_batch, owners)
     start = time.perf_counter()
     result = jax.block_until_ready(plan_fn(*inputs))
     seconds = (time.perf_counter() - start) / len(rows)
     return Planned(list(rows), jax.tree.map(np.asarray, result), current, seconds,
-                   len(inputs.horizons))
+                   len(inputs.horizons), owners)
 
 
 def step(batch: EpisodeBatch, planned: Planned, executor: Executor) -> EpisodeBatch:
@@ -75,9 +77,15 @@ def _request(batch: EpisodeBatch, planned: Planned, slot: int, executor: Executo
                                 failure="no_collision_free_placement")
         return episode.log(batch, m, "no_candidate"), None
     obj, n = int(result.object[slot]), int(batch.num_objects[m])
+    planned_action = action(m, result, slot, planned.observations[slot])
+    if planned.owners is not None:  # a segment of the RGB-D path: move the object it covers
+        obj = int(planned.owners[slot][obj])
+        if obj < 0:
+            return episode.rejected(batch, m, "rejected:segment_of_no_object"), None
+        planned_action = planned_action._replace(obj=obj)
     if not 0 <= obj < n:
         raise RuntimeError(f"planner returned object {obj} for a {n}-object problem")
-    return batch, executor.request(action(m, result, slot, planned.observations[slot]))
+    return batch, executor.request(planned_action)
 
 
 def _check(batch: EpisodeBatch, result, slot: int, m: int) -> EpisodeBatch:

@@ -18,10 +18,11 @@ import mujoco
 import numpy as np
 
 from envs.world import camera
-from envs.world.scene import Scene, object_qpos
+from envs.world.scene import Scene, build_scene, object_qpos
 
 # MuJoCo cameras look along their -z with y up; the optical frame looks along +z, y down.
 MUJOCO_TO_OPTICAL = np.diag([1.0, -1.0, -1.0])
+L515_DEPTH_SCALE = 0.00025  # m per unit of a RealSense L515's uint16 depth
 
 
 class RGBDFrame(NamedTuple):
@@ -81,3 +82,24 @@ def render_rgbd(scene: Scene, positions, config: camera.CameraConfig = camera.Ca
     return RGBDFrame(depth.reshape(shape).astype(np.float32),
                      labels.reshape(shape).astype(np.int32), rgb.reshape(shape + (3,)),
                      intrinsics(config, model.cam_fovy[cam]), pose)
+
+
+def save_example(path: str, problem, config: camera.CameraConfig = camera.CameraConfig(),
+                 edge_margin: float = 0.0) -> dict:
+    """Writes `problem`'s current (start) and target (goal) frames to a compressed .npz
+    as a RealSense L515 would give them (uint16 depth in 0.25 mm units, uint8 labels and
+    RGB, K, the optical-frame pose) with the table's usable extent (`workspace` f32[4],
+    m, the table less `edge_margin`); returns the arrays."""
+    scene = build_scene(problem)
+    arrays = {"depth_scale": np.float64(L515_DEPTH_SCALE)}
+    for name, positions in (("current", problem.start_pos), ("target", problem.goal_pos)):
+        frame = render_rgbd(scene, positions, config)
+        arrays[f"{name}_depth"] = np.round(frame.depth / L515_DEPTH_SCALE).astype(np.uint16)
+        arrays[f"{name}_labels"] = frame.labels.astype(np.uint8)
+        arrays[f"{name}_rgb"] = frame.rgb
+        arrays["K"], arrays["pose"] = frame.intrinsics, frame.pose
+    lo = np.asarray(problem.table_center) - problem.table_half_extents + edge_margin
+    hi = np.asarray(problem.table_center) + problem.table_half_extents - edge_margin
+    arrays["workspace"] = np.array([lo[0], hi[0], lo[1], hi[1]], np.float32)
+    np.savez_compressed(path, **arrays)
+    return arrays

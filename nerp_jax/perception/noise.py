@@ -55,12 +55,12 @@ class SegmentationNoise:
 
 LEVELS = MappingProxyType({
     "none": SegmentationNoise(),
-    "mild": SegmentationNoise(miss=0.01, miss_small=0.03, merge=0.03, split=0.02,
-                              boundary=0.3, boundary_px=1, swap=0.5, depth_at_1m=0.001),
-    "realistic": SegmentationNoise(miss=0.03, miss_small=0.1, merge=0.1, split=0.05,
-                                   boundary=0.5, boundary_px=2, swap=1.0, depth_at_1m=0.002),
-    "harsh": SegmentationNoise(miss=0.08, miss_small=0.2, merge=0.25, split=0.15,
-                               boundary=0.8, boundary_px=3, swap=1.0, depth_at_1m=0.005),
+    "mild": SegmentationNoise(miss=0.01, miss_small=0.03, merge=0.02, split=0.02,
+                              boundary=0.2, boundary_px=1, swap=0.5, depth_at_1m=0.001),
+    "realistic": SegmentationNoise(miss=0.03, miss_small=0.1, merge=0.05, split=0.04,
+                                   boundary=0.4, boundary_px=1, swap=1.0, depth_at_1m=0.002),
+    "harsh": SegmentationNoise(miss=0.08, miss_small=0.2, merge=0.15, split=0.1,
+                               boundary=0.7, boundary_px=2, swap=1.0, depth_at_1m=0.004),
 })
 
 
