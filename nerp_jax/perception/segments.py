@@ -120,9 +120,9 @@ def _plane_through(p):
 def fit_table(points, candidate, key, config: PerceptionConfig):
     """f32[4] table plane fitted to `points` f32[M,3] where `candidate` bool[M] (module
     docstring, step 3); `config.table_plane` when fewer than 3 candidates."""
-    weight = candidate.astype(jnp.float32)
-    picks = jax.random.categorical(key, jnp.log(weight + 1e-30),
-                                   shape=(config.fit_trials, 3))
+    cdf = jnp.cumsum(candidate.astype(jnp.int32))  # inverse-CDF draws of candidates
+    u = jax.random.uniform(key, (config.fit_trials, 3)) * cdf[-1]
+    picks = jnp.clip(jnp.searchsorted(cdf, u, side="right"), 0, points.shape[0] - 1)
     planes = jax.vmap(_plane_through)(points[picks])  # [T,4]
     dist = jnp.abs(points @ planes[:, :3].T + planes[:, 3])  # [M,T]
     support = jnp.sum((dist < config.fit_inlier) & candidate[:, None], axis=0)
