@@ -123,6 +123,17 @@ BLOCKS = {  # marker name -> the table generated between its markers
                    if p in planners),
         columns=("problems", "success", "success_10mm", "steps", "optimal", "failures"),
         label="suite, objects: planner"),
+    "perception-noise": EvalTable(  # docs/perception.md: NeRP under segmentation errors
+        rows=tuple(Row(f"{observer}: {label}", f"perception_{level}_cpu", f"{p}/5")
+                   for level, observer, planners in (
+                       ("direct", "direct clouds", ("nerp", "heuristic", "expert")),
+                       *((level, f"RGB-D, `{level}`", ("nerp", "heuristic"))
+                         for level in ("none", "mild", "realistic", "harsh")))
+                   for p, label in (("nerp", "NeRP"), ("heuristic", "classical heuristic"),
+                                    ("expert", "model-based expert"))
+                   if p in planners),
+        columns=("problems", "success", "success_10mm", "steps", "optimal", "failures"),
+        label="observer, noise: planner"),
 }
 
 

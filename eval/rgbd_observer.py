@@ -97,8 +97,8 @@ class RGBDObserver:
         self.perception = PerceptionConfig(
             max_objects=self.slots, num_points=config.num_points) if self.clean else \
             PerceptionConfig(max_objects=self.slots, num_points=config.num_points,
-                             min_points=MIN_NOISY_POINTS, erode_px=1, outlier_scale=3.0,
-                             table_margin=0.01)  # how frames become clouds
+                             min_points=MIN_NOISY_POINTS, depth_median_px=1, grow_px=2,
+                             outlier_scale=3.0)  # how frames become clouds
         self.reconcile = ReconcileConfig(merge_gap=2.5 * self._footprint())  # count reconciliation
         self.seen_targets = [None] * len(self.scenes)  # each problem's perceived goal
         self.last_owners = [None] * len(self.scenes)  # owners of each problem's last plan call

@@ -5,12 +5,15 @@ static; every array has a static shape). Its steps, each counted in the report:
 
 1. Slots: the object label ids (not 0, not `background_ids`) with the most pixels, at
    most N, in ascending id order. Pixels of ids beyond N are `unassigned`.
-2. Invalid depth: 0 (no return), beyond `max_depth`.
+2. Invalid depth: 0 (no return), beyond `max_depth`. With `depth_median_px`, each valid
+   depth is first replaced by the median of the valid depths of its label nearby.
 3. Table: points less than `table_margin` above the table plane, either given
    (`table="plane"`), fitted to the background pixels (`table="fit"`: the best of
    `fit_trials` random three-point planes by inliers within `fit_inlier` m, refined by a
    least-squares fit to its inliers) or kept (`table="none"`).
-4. Edges: `erode_px` pixels of each mask's boundary (a segment that erosion would leave
+4. Edges: masks grow by `grow_px` pixels onto unlabelled pixels above the table whose
+   depth is within `grow_jump` of their labelled neighbour's (what an eroded mask lost);
+   `erode_px` pixels of each mask's boundary (a segment that erosion would leave
    with fewer than `erode_keep` pixels is not eroded), and pixels `edge_jump` m or more
    farther than a 4-neighbour of the same label (bleeding onto what lies behind).
 5. Outliers: points farther from the object's median point than `outlier_scale` times
@@ -51,6 +54,9 @@ class PerceptionConfig:
     fit_trials: int = 64  # random three-point planes tried by the table fit
     fit_inlier: float = 0.005  # m, a background point this close to a plane supports it
     max_depth: float = 4.0  # m, farther depth is invalid
+    depth_median_px: int = 0  # each depth replaced by the median of the valid same-label depths within this many pixels (0: off)
+    grow_px: int = 0  # masks grow this many pixels onto unlabelled pixels above the table at their depth (0: off)
+    grow_jump: float = 0.004  # m, a grown pixel's depth is within this of its labelled neighbour's
     erode_px: int = 0  # boundary pixels eroded off every mask (0: none)
     erode_keep: int = 20  # a segment erosion would leave with fewer pixels is not eroded
     edge_jump: float = 0.0  # m, drop a pixel this much farther than a same-label 4-neighbour (0: off)
@@ -71,12 +77,13 @@ class PerceptionConfig:
             raise ValueError(f"table must be one of {TABLE_MODES}, got {self.table!r}")
         if self.sampling not in SAMPLING:
             raise ValueError(f"sampling must be one of {SAMPLING}, got {self.sampling!r}")
-        for name in ("table_margin", "fit_inlier", "max_depth", "edge_jump", "outlier_scale",
+        for name in ("grow_jump", "table_margin", "fit_inlier", "max_depth", "edge_jump", "outlier_scale",
                      "outlier_floor"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"PerceptionConfig.{name} must be >= 0")
-        if self.erode_px < 0 or self.erode_keep < 0 or self.fit_trials < 1:
-            raise ValueError("erode_px, erode_keep must be >= 0 and fit_trials >= 1")
+        if min(self.erode_px, self.erode_keep, self.depth_median_px, self.grow_px) < 0 or self.fit_trials < 1:
+            raise ValueError("erode_px, erode_keep, depth_median_px must be >= 0 and "
+                             "fit_trials >= 1")
 
 
 @struct.dataclass
@@ -87,6 +94,7 @@ class PerceptionReport:
     pixels: jnp.ndarray  # pixels carrying the label
     invalid_depth: jnp.ndarray  # dropped: no depth or beyond max_depth
     table: jnp.ndarray  # dropped: within table_margin of the table plane
+    grown: jnp.ndarray  # added: unlabelled pixels the mask grew onto (grow_px)
     edge: jnp.ndarray  # dropped: eroded boundary or depth jump
     outlier: jnp.ndarray  # dropped: outlier rejection
     kept: jnp.ndarray  # points the P samples were drawn from
@@ -144,6 +152,31 @@ def _shifted(image, dv: int, du: int, fill):
     h, w = image.shape
     padded = jnp.pad(image, ((abs(dv), abs(dv)), (abs(du), abs(du))), constant_values=fill)
     return padded[abs(dv) + dv: abs(dv) + dv + h, abs(du) + du: abs(du) + du + w]
+
+
+def median_depth(depth, labels, r: int):
+    """f32[H,W] depth with each valid pixel replaced by the median of the valid depths of
+    its label within Chebyshev distance r (edges between objects and table are kept)."""
+    stack = []
+    for dv in range(-r, r + 1):
+        for du in range(-r, r + 1):
+            d, lab = _shifted(depth, dv, du, 0.0), _shifted(labels, dv, du, -1)
+            stack.append(jnp.where((lab == labels) & (d > 0), d, jnp.nan))
+    return jnp.where(depth > 0, jnp.nanmedian(jnp.stack(stack), axis=0), 0.0)
+
+
+def grown(slot, depth, free, config: PerceptionConfig):
+    """int32[H,W] slot image with masks grown `grow_px` times by one pixel onto `free`
+    bool[H,W] pixels (unlabelled, valid, above the table) whose depth is within
+    `grow_jump` of a labelled 4-neighbour's (the part of an object a segmenter missed)."""
+    for _ in range(config.grow_px):
+        new = slot
+        for dv, du in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            ns, nd = _shifted(slot, dv, du, -1), _shifted(depth, dv, du, 0.0)
+            ok = free & (new < 0) & (ns >= 0) & (jnp.abs(nd - depth) < config.grow_jump)
+            new = jnp.where(ok, ns, new)
+        slot = new
+    return slot
 
 
 def _cleaned(slot, depth, config: PerceptionConfig):
@@ -204,6 +237,8 @@ def segment_frame(depth, labels, rgb, k, pose, key, config: PerceptionConfig):
     n = config.max_objects
     k_fit, k_pick = jax.random.split(key)
     ids, slot_flat = _slot_labels(labels, config)
+    if config.depth_median_px:
+        depth = median_depth(depth, labels, config.depth_median_px)
     points = backproject(depth, k, pose)
     flat_depth = depth.reshape(-1)
     valid = (flat_depth > 0) & (flat_depth <= config.max_depth)
@@ -217,13 +252,19 @@ def segment_frame(depth, labels, rgb, k, pose, key, config: PerceptionConfig):
         plane = plane / jnp.linalg.norm(plane[:3])
     height = points @ plane[:3] + plane[3]
     above = height >= config.table_margin if config.table != "none" else jnp.ones_like(valid)
+    labelled = slot_flat >= 0
+    if config.grow_px:
+        slot_flat = grown(slot_flat.reshape(depth.shape), depth,
+                          (valid & above & is_background).reshape(depth.shape),
+                          config).reshape(-1)
     clean = _cleaned(slot_flat.reshape(depth.shape),
                      jnp.where(depth > 0, depth, jnp.inf), config).reshape(-1)
 
     def per_slot(s, k_slot):
-        label_px = slot_flat == s
+        label_px = (slot_flat == s) & labelled
+        grown_px = (slot_flat == s) & ~labelled  # valid and above the table
         ok_depth = label_px & valid
-        ok_table = ok_depth & above
+        ok_table = (ok_depth & above) | grown_px
         ok_edge = ok_table & clean
         kept = ok_edge
         if config.outlier_scale:
@@ -232,7 +273,8 @@ def segment_frame(depth, labels, rgb, k, pose, key, config: PerceptionConfig):
             radius = jnp.nanmedian(jnp.where(ok_edge, dist, jnp.nan))
             radius = jnp.maximum(config.outlier_scale * radius, config.outlier_floor)
             kept = ok_edge & (dist <= radius)
-        counts = [jnp.sum(x) for x in (label_px, ok_depth, ok_table, ok_edge, kept)]
+        counts = [jnp.sum(x) for x in (label_px, ok_depth, ok_depth & above, ok_edge, kept,
+                                       grown_px, ok_table)]
         return _sample(kept, points, k_slot, config), jnp.stack(counts).astype(jnp.int32)
 
     idx, counts = jax.vmap(per_slot)(jnp.arange(n), jax.random.split(k_pick, n))
@@ -245,7 +287,7 @@ def segment_frame(depth, labels, rgb, k, pose, key, config: PerceptionConfig):
     object_px = (slot_flat == -1) & ~is_background
     report = PerceptionReport(
         label=ids, pixels=counts[:, 0], invalid_depth=counts[:, 0] - counts[:, 1],
-        table=counts[:, 1] - counts[:, 2], edge=counts[:, 2] - counts[:, 3],
-        outlier=counts[:, 3] - counts[:, 4], kept=counts[:, 4],
+        table=counts[:, 1] - counts[:, 2], grown=counts[:, 5],
+        edge=counts[:, 6] - counts[:, 3], outlier=counts[:, 3] - counts[:, 4], kept=counts[:, 4],
         unassigned=jnp.sum(object_px).astype(jnp.int32), plane=plane.astype(jnp.float32))
     return obs, report
