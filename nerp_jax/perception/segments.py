@@ -5,15 +5,15 @@ static; every array has a static shape). Its steps, each counted in the report:
 
 1. Slots: the object label ids (not 0, not `background_ids`) with the most pixels, at
    most N, in ascending id order. Pixels of ids beyond N are `unassigned`.
-2. Invalid depth: 0 (no return), beyond `max_depth`. With `depth_median_px`, each valid
-   depth is first replaced by the median of the valid depths of its label nearby.
+2. Invalid depth: 0 (no return), beyond `max_depth`.
 3. Table: points less than `table_margin` above the table plane, either given
    (`table="plane"`), fitted to the background pixels (`table="fit"`: the best of
    `fit_trials` random three-point planes by inliers within `fit_inlier` m, refined by a
    least-squares fit to its inliers) or kept (`table="none"`).
 4. Edges: masks grow by `grow_px` pixels onto unlabelled pixels above the table whose
    depth is within `grow_jump` of their labelled neighbour's (what an eroded mask lost);
-   `erode_px` pixels of each mask's boundary (a segment that erosion would leave
+   with `depth_median_px`, each object pixel's depth is then replaced by the median of
+   the valid depths of its (grown) mask nearby; `erode_px` pixels of each mask's boundary (a segment that erosion would leave
    with fewer than `erode_keep` pixels is not eroded), and pixels `edge_jump` m or more
    farther than a 4-neighbour of the same label (bleeding onto what lies behind).
 5. Outliers: points farther from the object's median point than `outlier_scale` times
@@ -154,15 +154,18 @@ def _shifted(image, dv: int, du: int, fill):
     return padded[abs(dv) + dv: abs(dv) + dv + h, abs(du) + du: abs(du) + du + w]
 
 
-def median_depth(depth, labels, r: int):
-    """f32[H,W] depth with each valid pixel replaced by the median of the valid depths of
-    its label within Chebyshev distance r (edges between objects and table are kept)."""
+def median_depth(depth, labels, r: int, objects):
+    """f32[H,W] depth with each valid pixel of `objects` bool[H,W] replaced by the median
+    of the valid depths of its label within Chebyshev distance r (edges between objects
+    and the table are kept; background pixels keep their depth, so that a mask can grow
+    onto them)."""
     stack = []
     for dv in range(-r, r + 1):
         for du in range(-r, r + 1):
             d, lab = _shifted(depth, dv, du, 0.0), _shifted(labels, dv, du, -1)
             stack.append(jnp.where((lab == labels) & (d > 0), d, jnp.nan))
-    return jnp.where(depth > 0, jnp.nanmedian(jnp.stack(stack), axis=0), 0.0)
+    filtered = jnp.where(depth > 0, jnp.nanmedian(jnp.stack(stack), axis=0), 0.0)
+    return jnp.where(objects, filtered, depth)
 
 
 def grown(slot, depth, free, config: PerceptionConfig):
@@ -237,27 +240,38 @@ def segment_frame(depth, labels, rgb, k, pose, key, config: PerceptionConfig):
     n = config.max_objects
     k_fit, k_pick = jax.random.split(key)
     ids, slot_flat = _slot_labels(labels, config)
-    if config.depth_median_px:
-        depth = median_depth(depth, labels, config.depth_median_px)
-    points = backproject(depth, k, pose)
-    flat_depth = depth.reshape(-1)
-    valid = (flat_depth > 0) & (flat_depth <= config.max_depth)
     is_background = jnp.isin(labels.reshape(-1),
                              jnp.asarray((0,) + tuple(config.background_ids), jnp.int32))
-    background = valid & is_background
+    shape = depth.shape
+
+    def geometry(depth):
+        points = backproject(depth, k, pose)
+        flat_depth = depth.reshape(-1)
+        return points, (flat_depth > 0) & (flat_depth <= config.max_depth)
+
+    points, valid = geometry(depth)
     if config.table == "fit":
-        plane = fit_table(points, background, k_fit, config)
+        plane = fit_table(points, valid & is_background, k_fit, config)
     else:
         plane = jnp.asarray(config.table_plane, jnp.float32)
         plane = plane / jnp.linalg.norm(plane[:3])
-    height = points @ plane[:3] + plane[3]
-    above = height >= config.table_margin if config.table != "none" else jnp.ones_like(valid)
+
+    def above_table(points):
+        if config.table == "none":
+            return jnp.ones(points.shape[0], bool)
+        return points @ plane[:3] + plane[3] >= config.table_margin
+
     labelled = slot_flat >= 0
     if config.grow_px:
-        slot_flat = grown(slot_flat.reshape(depth.shape), depth,
-                          (valid & above & is_background).reshape(depth.shape),
+        slot_flat = grown(slot_flat.reshape(shape), depth,
+                          (valid & above_table(points) & is_background).reshape(shape),
                           config).reshape(-1)
-    clean = _cleaned(slot_flat.reshape(depth.shape),
+    if config.depth_median_px:  # on the grown masks, then the geometry again
+        slot_image = slot_flat.reshape(shape)
+        depth = median_depth(depth, slot_image, config.depth_median_px, slot_image >= 0)
+        points, valid = geometry(depth)
+    above = above_table(points)
+    clean = _cleaned(slot_flat.reshape(shape),
                      jnp.where(depth > 0, depth, jnp.inf), config).reshape(-1)
 
     def per_slot(s, k_slot):

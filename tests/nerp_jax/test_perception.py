@@ -196,3 +196,21 @@ def test_noise_modes_one_at_a_time():
     assert len(np.unique(merged)) == 3  # 4 and 6 touch and merge; 3 stays alone
     _, grown = pc.corrupt(depth, labels, noise(boundary=1.0, boundary_px=3), rng)
     assert not np.array_equal(grown, labels)
+
+
+def test_median_depth_and_mask_growth_undo_noise_and_erosion():
+    depth, labels = scene()
+    rng = np.random.default_rng(0)
+    noisy = depth + np.where(labels > 0, 0.002 * rng.standard_normal(depth.shape), 0.0)
+    eroded = labels.copy()
+    v, u = np.nonzero(labels == 3)
+    ring = (v == v.min()) | (v == v.max()) | (u == u.min()) | (u == u.max())
+    eroded[v[ring], u[ring]] = 0  # the segmenter lost object 3's outer ring
+    config = pc.PerceptionConfig(max_objects=4, num_points=32, table="plane",
+                                 table_plane=(0, 0, 1, -TABLE_Z), depth_median_px=1,
+                                 grow_px=2, grow_jump=0.01)
+    obs, report = pc.perceive(noisy.astype(np.float32), K, POSE, eroded, config=config)
+    assert report.grown[0] == int(ring.sum()) and report.kept[0] == int((labels == 3).sum())
+    z = np.asarray(obs.points)[:2, :, 2]
+    assert np.abs(z - (TABLE_Z + np.array([[0.06], [0.03]]))).max() < 0.004  # 2 mm noise, filtered
+    np.testing.assert_allclose(np.asarray(obs.centroids())[0, :2], BOXES[0][1], atol=0.004)
