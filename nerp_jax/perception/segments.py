@@ -13,9 +13,10 @@ static; every array has a static shape). Its steps, each counted in the report:
 4. Edges: masks grow by `grow_px` pixels onto unlabelled pixels above the table whose
    depth is within `grow_jump` of their labelled neighbour's (what an eroded mask lost);
    with `depth_median_px`, each object pixel's depth is then replaced by the median of
-   the valid depths of its (grown) mask nearby; `erode_px` pixels of each mask's boundary (a segment that erosion would leave
-   with fewer than `erode_keep` pixels is not eroded), and pixels `edge_jump` m or more
-   farther than a 4-neighbour of the same label (bleeding onto what lies behind).
+   the valid depths of its (grown) mask nearby; `erode_px` pixels of each mask's
+   boundary go (a segment that erosion would leave with fewer than `erode_keep` pixels
+   is not eroded), and so do pixels `edge_jump` m or more farther than a 4-neighbour of
+   the same label (bleeding onto what lies behind).
 5. Outliers: points farther from the object's median point than `outlier_scale` times
    their median distance to it (and at least `outlier_floor` m).
 6. Sampling to P points: "systematic" (P evenly spaced draws over the kept pixels in
