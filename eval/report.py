@@ -128,7 +128,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
                    for level, observer, planners in (
                        ("direct", "direct clouds", ("nerp", "heuristic", "expert")),
                        *((level, f"RGB-D, `{level}`", ("nerp", "heuristic"))
-                         for level in ("none", "mild", "realistic", "harsh")))
+                         for level in ("none",)))
                    for p, label in (("nerp", "NeRP"), ("heuristic", "classical heuristic"),
                                     ("expert", "model-based expert"))
                    if p in planners),
