@@ -10,7 +10,7 @@ requests of one plan call together (`execute`), returning the new EpisodeBatch:
   (`verify_teleports`), each settling alone, so the verdicts do not depend on the batch.
 - `Panda`: the simulated Panda executes the action (envs.robot.executor.execute_many: one
   MJX rollout for all requests on that backend), trying the delta first, then the
-  placement points.
+  placement points, grasping from the clouds of the observation the plan was made from.
 
 This is the closed loop's one door to envs.physics.settle and envs.robot.
 """
@@ -39,12 +39,15 @@ class Action(NamedTuple):
     mask: np.ndarray  # bool[1+K] valid placements
     cost: np.ndarray  # f64[1+K] cost of each placement, lowest tried first
     centroid: np.ndarray  # f64[3] the object's observed centroid (reference of the points)
+    clouds: np.ndarray | None = None  # f32[N,P,3] the observation's clouds (the Panda grasps from them)
+    cloud_mask: np.ndarray | None = None  # bool[N] their valid slots
 
 
 def action(problem: int, result, slot: int, observation) -> Action:
     """The Action of plan row `slot` of `result` (a PlanResult of numpy arrays) for problem
     `problem`, whose current Observation `observation` it was planned from: the first
-    placement is the observed centroid moved by the delta (cost -1, tried first)."""
+    placement is the observed centroid moved by the delta (cost -1, tried first); the
+    observation's clouds go with it."""
     obj = int(result.object[slot])
     centroids = observation.centroids  # a method or a property, as nerp_jax.types has it
     centroid = np.asarray(centroids() if callable(centroids) else centroids, np.float64)[obj]
@@ -54,7 +57,8 @@ def action(problem: int, result, slot: int, observation) -> Action:
     mask = np.concatenate([[True], np.asarray(result.placement_mask[slot], bool)])
     cost = np.concatenate([[-1.0], np.asarray(result.cost_map[slot], np.float64)])
     points[~mask] = 0.0
-    return Action(problem, obj, delta, points, mask, cost, centroid)
+    return Action(problem, obj, delta, points, mask, cost, centroid,
+                  np.asarray(observation.points), np.asarray(observation.mask, bool))
 
 
 class Executor(Protocol):
@@ -192,7 +196,8 @@ class Panda:
             [episode.row_positions(batch, r.problem) for r in requests],
             [r.obj for r in requests], [r.points for r in requests],
             [r.mask for r in requests], [r.cost for r in requests], config,
-            references=[r.centroid for r in requests])
+            references=[r.centroid for r in requests], clouds=[r.clouds for r in requests],
+            cloud_masks=[r.cloud_mask for r in requests])
         for r, out in zip(requests, outs):
             batch, moved = apply_execution(batch, r, out, self.scenes[r.problem].problem)
             if moved:

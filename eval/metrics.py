@@ -126,7 +126,8 @@ def summarize(episodes: Iterable[Episode]) -> dict:
 
     Returns a JSON-serialisable dict: success rates (% mean, std over seeds) at each
     tolerance, steps / final error / steps-over-optimal (mean, std over successes),
-    planning time per step (s), failure counts by cause, and episode / seed counts.
+    planning time per step (s), failure counts by cause, rejected actions by cause (in all
+    and per episode), and episode / seed counts.
     """
     episodes = list(episodes)
     if not episodes:
@@ -158,6 +159,7 @@ def summarize(episodes: Iterable[Episode]) -> dict:
     }
     reasons = sorted({r for e in episodes for r in e.rejections})
     out["rejections"] = {r: sum(e.rejections.get(r, 0) for e in episodes) for r in reasons}
+    out["rejections_per_episode"] = {r: n / len(episodes) for r, n in out["rejections"].items()}
     return out
 
 

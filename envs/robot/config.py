@@ -2,6 +2,7 @@
 
 Outcome codes (REASON_NAMES), execution phases (PHASES) and ExecutorConfig, the settings
 every part of the executor reads (its physics names are envs.physics.backend's PHYSICS).
+The hand's geometry is the planner's (`ExecutorConfig.hand`, nerp_jax.hand.HandGeometry).
 """
 
 from __future__ import annotations
@@ -10,14 +11,18 @@ from dataclasses import dataclass, field
 
 from envs.physics.backend import DEFAULT_PHYSICS
 from envs.world import kinematics
+from nerp_jax.hand import HandGeometry
 
 (OK, UNREACHABLE, TOO_WIDE, GRASP_SLIPPED, DROPPED_EARLY, ARM_COLLIDED, NAN,
- PATH_BLOCKED) = range(8)
+ PATH_BLOCKED, HAND_BLOCKED, NO_GRASP_FROM_CLOUD) = range(10)
 # unreachable: no placement has IK solutions along its path; path_blocked: some do, but
 # each such path fails the static collision check (the arm or the carried object would hit
-# the table or another object).
+# the table or another object); hand_blocked: before any IK, every grasp's open hand meets
+# another object's cloud at the pick or at every placement; no_grasp_from_cloud: the
+# object's cloud has too few points (occluded) or a degenerate footprint.
 REASON_NAMES = ("ok", "unreachable", "too_wide", "grasp_slipped", "dropped_early",
-                "arm_collided", "nan", "path_blocked")
+                "arm_collided", "nan", "path_blocked", "hand_blocked", "no_grasp_from_cloud")
+GRASP_SOURCES = ("cloud", "hull")
 PHASES = ("approach", "descend", "close", "lift", "transfer", "lower", "release",
           "retreat", "home", "settle")
 
@@ -27,33 +32,25 @@ class ExecutorConfig:
     """Executor settings (metres, seconds, radians unless noted)."""
 
     backend: str = DEFAULT_PHYSICS  # "auto" (MJX on a GPU/TPU, else C), "c" (C MuJoCo, one execution at a time) or "mjx" (vmapped)
+    grasp_source: str = "cloud"  # grasps from "cloud" (the object's camera cloud, as a robot) or "hull" (the simulator's hull vertices: an oracle)
+    hand: HandGeometry = field(default_factory=HandGeometry)  # the hand, as the planner sees it
+    min_cloud_points: int = 8  # fewer distinct cloud points: no_grasp_from_cloud
     contact_above_tcp: float = 0.006  # TCP this far below the object's widest height (m)
-    width_band: float = 0.003  # points this close to the widest extent define its height (m)
     pad_table_clearance: float = 0.004  # finger tips stay this far above the table (m)
-    hand_clearance_below_top: float = 0.036  # TCP no lower than this below the top (the
-    # hand box bottom is 0.0434 m above the TCP)
+    comfort_clearance: float = 0.01  # grasps clearer than this (m) rank by preference alone
     approach_height: float = 0.08  # pre-grasp / retreat TCP height above grasp / place (m)
     transfer_clearance: float = 0.03  # carried bottom above other objects near the path (m)
     lift_height: float = 0.05  # least lift above the grasp and the place (m)
     corridor: float = 0.1  # objects this close to the transfer (plus radii) are cleared (m)
     place_gap: float = 0.002  # object bottom above the table top when released (m)
-    finger_margin: float = 0.003  # free gap each side of the object when open (m)
     # Seconds per phase, in PHASES order.
     phase_seconds: tuple = (1.2, 0.8, 0.6, 0.8, 1.6, 0.9, 0.5, 0.6, 1.2, 0.4)
     waypoints_per_segment: int = 8  # IK points per Cartesian segment
     path_clearance: float = 0.004  # the planned arm keeps this far from other objects (m)
     held_penetration_tol: float = 0.004  # the carried object may overlap others this much
     # in the plan (m; as envs.physics.settle's penetration_tol)
-    open_extra: float = 0.01  # open fingers this much wider than width/2 + finger_margin (m)
-    max_grasp_axes: int = 4  # closing directions tried per object, narrowest first
-    axis_separation: float = 40.0  # least angle between two tried closing directions (deg)
-    end_grip_elongation: float = 1.5  # an object this many times longer than its narrowest
-    # width is not gripped by rounded ends (closing within 45 deg of its long axis; inf: off)
-    flat_end_fraction: float = 0.5  # an end is flat when its face along the pads spans
-    # this fraction of the narrowest width (a box's end; a capsule's cap is rounded)
-    raise_steps: tuple = (0.01, 0.02)  # fallback grasps this much higher (m): the hand box
-    # then clears taller neighbours
-    min_contact: float = 0.02  # vertical pad contact a raised grasp keeps (m)
+    max_grasp_axes: int = 6  # closing directions tried per object, narrowest first (each
+    # at up to 4 heights and 2 hand yaws)
     lift_fraction: float = 0.5  # the object must rise this fraction of the lift
     slip_tol: float = 0.015  # horizontal object-to-TCP offset change: object lost (m)
     drop_height: float = 0.03  # the object sinking this far in the hand: object lost (m)

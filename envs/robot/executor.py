@@ -6,14 +6,19 @@ into a pick-and-place by the simulated Franka Panda of the scene and reports how
 (ExecResult); `execute_batch` runs B of them in one scene, `execute_many` B of them in B
 scenes (for a batch of problems). The steps, and where they live:
 
-1. Grasps (envs.robot.grasp): top-down grasps from the object's point cloud, narrowest first;
-   none narrow enough for the open gripper: "too_wide".
-2. Placement choice (`plan_execution`, here): placements are tried in cost order (masked
-   slots and off-table spots skipped); for each, the grasps and the two equivalent hand
-   yaws (a half turn apart) are tried; the first whose whole Cartesian path (pre-grasp,
-   grasp, lift, transfer, lower, retreat) has top-down IK solutions and passes a static
-   collision check (envs.robot.path) is executed. None: "unreachable" (no IK path) or
-   "path_blocked" (IK paths exist, each collides), nothing moves.
+1. Grasps (envs.robot.grasp): top-down grasps from the object's camera cloud (the loop's
+   observation; `grasp_source` "hull": the simulator's hull, an oracle), on the planner's
+   grasp axes (nerp_jax.hand), at several heights; none narrow enough for the open
+   gripper: "too_wide"; a cloud too thin: "no_grasp_from_cloud".
+2. Placement choice (`plan_execution`, here): every grasp is scored by the clearance of
+   its open hand to the other objects' clouds at the pick and at each placement, in one
+   vectorised call; none clear: "hand_blocked", before any IK. Placements are tried in
+   cost order (masked slots and off-table spots skipped); for each, the grasps clear
+   there, clearest first, and the two equivalent hand yaws (a half turn apart); the first
+   whose whole Cartesian path (pre-grasp, grasp, lift, transfer, lower, retreat) has
+   top-down IK solutions and passes a static collision check (envs.robot.path) is
+   executed. None: "unreachable" (no IK path) or "path_blocked" (IK paths exist, each
+   collides), nothing moves.
 3. Trajectory (envs.robot.path.control_schedule): joint targets per physics step along
    that path, through the phases PHASES (envs.robot.config, with ExecutorConfig).
 4. Simulation, one control schedule, on the world runner (envs.physics.world) with the
@@ -40,17 +45,18 @@ import numpy as np
 # The executor's public names (outcome codes, config, grasp helpers) are importable from here.
 from envs.sim.batching import bucket_size
 from envs.robot.config import (  # noqa: F401
-    ARM_COLLIDED, DROPPED_EARLY, GRASP_SLIPPED, NAN, OK, PATH_BLOCKED, PHASES,
-    REASON_NAMES, TOO_WIDE, UNREACHABLE, ExecutorConfig)
+    ARM_COLLIDED, DROPPED_EARLY, GRASP_SLIPPED, HAND_BLOCKED, NAN, NO_GRASP_FROM_CLOUD, OK,
+    PATH_BLOCKED, PHASES, REASON_NAMES, TOO_WIDE, UNREACHABLE, GRASP_SOURCES, ExecutorConfig)
 from envs.robot.path import (
     StaticCheck, key_poses, path_points, plan_candidates, transfer_heights,
     control_schedule)
 from envs.physics.backend import check_physics, resolve_physics
 from envs.robot.sim import classify, executor_model, run_executions
 from envs.robot.grasp import (  # noqa: F401
-    MAX_GRIPPER_GAP, PAD_TIP_BELOW_TCP, Grasp, finger_opening, grasp_candidates,
-    object_points, plan_grasp)
+    MAX_GRIPPER_GAP, PAD_TIP_BELOW_TCP, Grasp, NoGraspFromCloud, finger_opening,
+    grasp_candidates, grasp_clearance, grasp_clouds, grasp_order, object_points, plan_grasp)
 from envs.world.scene import object_qpos
+from nerp_jax import hand
 
 
 @dataclass(frozen=True)
@@ -130,6 +136,9 @@ def _validate(scene, positions, obj, placement_points, placement_mask, cost_map,
     if ref.shape != (3,) or not np.all(np.isfinite(ref)):
         raise ValueError(f"reference must be 3 finite numbers, got {ref!r}")
     check_physics(config.backend, "ExecutorConfig.backend")
+    if config.grasp_source not in GRASP_SOURCES:
+        raise ValueError(f"ExecutorConfig.grasp_source must be one of {GRASP_SOURCES}, got "
+                         f"{config.grasp_source!r}")
     if len(config.phase_seconds) != len(PHASES) or min(config.phase_seconds) <= 0:
         raise ValueError(f"phase_seconds must be {len(PHASES)} positive durations")
     if config.waypoints_per_segment < 1:
@@ -139,40 +148,59 @@ def _validate(scene, positions, obj, placement_points, placement_mask, cost_map,
     return positions, int(obj), points, mask, cost, ref
 
 
-def _no_plan(reason: int, grasp: Grasp) -> Plan:
-    """A Plan that executes nothing (UNREACHABLE, PATH_BLOCKED or TOO_WIDE), with `grasp`."""
+def _no_plan(reason: int, grasp: Grasp | None = None) -> Plan:
+    """A Plan that executes nothing (UNREACHABLE, PATH_BLOCKED, HAND_BLOCKED, TOO_WIDE or
+    NO_GRASP_FROM_CLOUD), with `grasp` (None: no grasp was found)."""
+    if grasp is None:
+        grasp = Grasp(centre=np.full(3, np.nan), yaw=float("nan"), width=float("nan"),
+                      top=float("nan"))
     return Plan(reason, -1, np.full(3, np.nan), grasp, grasp.yaw, None, None, None, None)
 
 
 def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
                    cost_map=None, config: ExecutorConfig = ExecutorConfig(), reference=None,
-                   points=None) -> Plan:
+                   points=None, clouds=None, cloud_mask=None) -> Plan:
     """Grasp, placement choice and control schedule for one action (no simulation).
 
-    Placements are taken in cost order; for each, the grasp axes (narrowest first) and the
-    two hand yaws are tried; the first whose whole path has IK solutions and passes the
-    static collision check (`StaticCheck`) is planned; placements off the table top are
-    skipped. None: UNREACHABLE (no path with IK solutions to an on-table placement) or
-    PATH_BLOCKED (some, but each collides); every axis wider than the open gripper: TOO_WIDE.
+    Grasps come from the object's cloud (`grasp_clouds`); every grasp is scored at the
+    pick and at each placement by the clearance of its open hand to the other objects'
+    points (`grasp_clearance`), in one call, before any IK. Placements are taken in cost
+    order; for each, the grasps still clear there, clearest first, with the two hand yaws;
+    the first whose whole path has IK solutions and passes the static collision check
+    (`StaticCheck`) is planned; placements off the table top are skipped. None: UNREACHABLE
+    (no path with IK solutions to an on-table placement), PATH_BLOCKED (some, but each
+    collides) or HAND_BLOCKED (no grasp clear at the pick and at any placement); every axis
+    wider than the open gripper: TOO_WIDE; a cloud too thin: NO_GRASP_FROM_CLOUD.
 
-    Args: as `execute`; `points` f[P,3] the object's cloud (world, m), by default its
-    hull vertices at `positions[obj]` (the simulator's ground truth).
+    Args: as `execute`.
     """
     positions, obj, pts, mask, cost, ref = _validate(
         scene, positions, obj, placement_points, placement_mask, cost_map, reference, config)
     engine = executor_model(scene, config)
     table = float(scene.problem.table_height)
-    cloud = object_points(scene, positions, obj) if points is None else points
-    grasps = grasp_candidates(cloud, table, config, config.max_grasp_axes)
+    cloud, obstacles = grasp_clouds(scene, positions, obj, config, clouds, cloud_mask, points)
+    try:
+        grasps = grasp_candidates(cloud, table, config, config.max_grasp_axes)
+    except NoGraspFromCloud:
+        return _no_plan(NO_GRASP_FROM_CLOUD)
     order = [int(i) for i in np.argsort(np.where(mask, cost, np.inf), kind="stable") if mask[i]]
     targets = positions[obj] + pts[order] - ref
     targets[:, 2] = table
     # A placement whose bottom centre is off the table top is never feasible.
     on_table = np.all(np.abs(targets[:, :2] - scene.problem.table_center)
                       <= scene.problem.table_half_extents, axis=1)
-    fits = [g for g in grasps if g.width <= MAX_GRIPPER_GAP - 2 * config.finger_margin]
+    fits = [g for g in grasps if g.width <= config.hand.max_grasp_width]
     if not fits:
         return _no_plan(TOO_WIDE, grasps[0])
+    if not on_table.any():
+        return _no_plan(UNREACHABLE, fits[0])
+    gap = grasp_clearance(fits, obstacles, np.concatenate(
+        [np.zeros((1, 3)), targets - positions[obj]]), config)  # [1+K, G]
+    free = ~hand.hand_blocked(config.hand, gap)
+    clear = free[:1] & free[1:] & on_table[:, None]  # [K, G]
+    if not clear.any():
+        return _no_plan(HAND_BLOCKED, fits[0])
+    ranked = grasp_order(gap, config)
     others = np.flatnonzero(np.arange(scene.num_objects) != obj)
     radius = np.array([sh.footprint_radius for sh in scene.problem.shapes])
     base = engine.base_pos
@@ -182,7 +210,7 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
     solved: dict = {}
 
     def solve(axis):
-        """IK paths of every placement with grasp axis `axis` (computed once, on demand)."""
+        """IK paths of every placement with grasp `axis` (computed once, on demand)."""
         if axis in solved:
             return solved[axis]
         grasp = fits[axis]
@@ -204,18 +232,19 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
                         np.asarray(ok))
         return solved[axis]
 
-    # Placements in cost order; per placement, every grasp axis. Axes are solved lazily
-    # (one vmapped IK call each), the next only when no earlier axis gave a path.
+    # Placements in cost order; per placement, the grasps clear there, clearest first.
+    # Grasps are solved lazily (one vmapped IK call each), the next only when no earlier
+    # one gave a path.
     blocked = False  # an IK path existed but collided
     check = StaticCheck(engine, base_qpos, obj, config)
-    for k in np.flatnonzero(on_table):
-        for axis in range(len(fits)):
-            grasp, place_tcp, transfer_z, yaws, q, ok = solve(axis)
+    for k in np.flatnonzero(clear.any(axis=1)):
+        for axis in ranked[k][clear[k, ranked[k]]]:
+            grasp, place_tcp, transfer_z, yaws, q, ok = solve(int(axis))
             # Of the two yaws, the one turning joint 7 least from home first.
             for y in np.argsort(np.abs(q[k, :, 0, 6] - engine.home_arm[6])):
                 if not ok[k, y]:
                     continue
-                if check.pick_blocked((axis, y)):
+                if check.pick_blocked((int(axis), y)):
                     blocked = True
                     continue
                 keys = np.asarray(key_poses(jnp.asarray(grasp.centre), jnp.asarray(place_tcp[k]),
@@ -223,7 +252,7 @@ def plan_execution(scene, positions, obj, placement_points, placement_mask=None,
                 path_tcp = np.asarray(path_points(jnp.asarray(keys - base), per),
                                       np.float64) + base
                 opening = finger_opening(grasp.width, config)
-                if check.path_collides((axis, y), q[k, y], path_tcp, grasp, per, opening):
+                if check.path_collides((int(axis), y), q[k, y], path_tcp, grasp, per, opening):
                     blocked = True
                     continue
                 ctrl, phase_end = control_schedule(engine, q[k, y], per, opening)
@@ -241,8 +270,8 @@ def _result(plan: Plan, reason, positions, obj, steps, start) -> ExecResult:
 
 
 def execute(scene, positions, obj, placement_points, placement_mask=None, cost_map=None,
-            config: ExecutorConfig = ExecutorConfig(), reference=None, points=None
-            ) -> ExecResult:
+            config: ExecutorConfig = ExecutorConfig(), reference=None, points=None,
+            clouds=None, cloud_mask=None) -> ExecResult:
     """Picks object `obj` and places it at its lowest-cost reachable placement.
 
     Args:
@@ -257,7 +286,9 @@ def execute(scene, positions, obj, placement_points, placement_mask=None, cost_m
       reference: f[3] the object's reference point now (the planner's observed centroid);
         default positions[obj] (placement points are then bottom centres; z is ignored,
         the object always goes onto the table top).
-      points: f[P,3] the object's cloud for the grasp (default its hull vertices).
+      points: f[P,3] the object's cloud for the grasp (default: as `grasp_clouds`).
+      clouds: f[N>=n,P,3] every object's cloud now (the loop's current observation,
+        world m) with cloud_mask bool[N] its valid slots; default the camera's view.
     Returns:
       ExecResult (positions after execution, reason, executed placement, error).
     Raises:
@@ -266,7 +297,7 @@ def execute(scene, positions, obj, placement_points, placement_mask=None, cost_m
     """
     start = time.perf_counter()
     plan = plan_execution(scene, positions, obj, placement_points, placement_mask, cost_map,
-                          config, reference, points)
+                          config, reference, points, clouds, cloud_mask)
     positions = np.asarray(positions, np.float64)
     if plan.reason != OK:
         return _result(plan, plan.reason, positions, int(obj), 0, start)
@@ -296,13 +327,14 @@ def simulate(plans, scenes, positions, objs, config: ExecutorConfig, start=None
 
 
 def execute_many(scenes, positions, objs, placement_points, placement_mask=None,
-                 cost_map=None, config: ExecutorConfig = ExecutorConfig(), references=None
-                 ) -> list[ExecResult]:
+                 cost_map=None, config: ExecutorConfig = ExecutorConfig(), references=None,
+                 clouds=None, cloud_masks=None) -> list[ExecResult]:
     """B independent executions, row b in scenes[b] (MJX: one vmapped rollout).
 
     Scenes may repeat; with the MJX backend they must share a layout (object count).
     positions: B arrays f[n_b,3]; objs int[B]; placement_points B arrays f[K,3];
-    placement_mask, cost_map, references: None or B entries (as `execute` takes them).
+    placement_mask, cost_map, references, clouds, cloud_masks: None or B entries (as
+    `execute` takes them).
     Returns one ExecResult per row.
     """
     start = time.perf_counter()
@@ -314,7 +346,8 @@ def execute_many(scenes, positions, objs, placement_points, placement_mask=None,
     row = lambda a, b: None if a is None else a[b]  # noqa: E731
     plans = [plan_execution(scenes[b], positions[b], objs[b], placement_points[b],
                             row(placement_mask, b), row(cost_map, b), config,
-                            row(references, b)) for b in range(batch)]
+                            row(references, b), clouds=row(clouds, b),
+                            cloud_mask=row(cloud_masks, b)) for b in range(batch)]
     results = [None] * batch
     for b in range(batch):
         if plans[b].reason != OK:

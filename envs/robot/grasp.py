@@ -1,24 +1,35 @@
-"""Top-down grasps of one object from its point cloud, and the finger opening for them.
+"""Top-down grasps of one object from its point cloud, ranked by room for the hand.
 
-From the object's cloud (world, m; by default the simulator's hull vertices,
-`object_points`): closing directions along hull edge normals, narrowest first (rotating
-calipers); the fingers close through the middle of the object's extent, at the height
-where it is widest across the fingers (horizontal contact normals, so a taper does not
-squeeze it out), finger tips above the table, the hand box above the object's top; raised
-variants follow for tight spots. An elongated object is not gripped by rounded ends (a
-capsule by its caps, where it dropped in transfer): `_rounded_end_grip`. An object wider than the open gripper (MAX_GRIPPER_GAP)
-minus `finger_margin` each side cannot be grasped ("too_wide", envs.robot.executor).
+The grasp axes are the planner's (nerp_jax.hand.grasp_frames with `ExecutorConfig.hand`):
+closing directions at the cloud's width minima, narrowest first, not by a capsule's caps;
+the fingers close through the middle of the extent, the pads where its two sides touch.
+By default the cloud is the object's camera cloud (`ExecutorConfig.grasp_source`
+"cloud"); "hull" takes the simulator's hull vertices (`object_points`, an oracle).
+
+Heights per axis (`grasp_candidates`): the preferred TCP height, where the object is
+widest across the fingers (horizontal contact normals, so a taper does not squeeze it out),
+then the lowest and the raised ones of `HandGeometry.raise_steps`; never with finger tips
+below `pad_table_clearance` above the table nor less than `min_contact` of pad on the
+object. `grasp_clearance` scores every grasp at the pick and at every placement by the
+least distance of its open hand (pads, hand box, their descent columns) to the other
+objects' clouds, in one vectorised call: the executor drops those at 0 before any IK and
+tries the clearest first. An object wider than `max_grasp_width` cannot be grasped
+("too_wide"); a cloud too thin for a grasp gives `NoGraspFromCloud`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from envs.world import panda
+from envs.sim.batching import bucket_size
+from envs.world import camera, panda
 from envs.robot.config import ExecutorConfig
+from nerp_jax import hand
 
 # Inner face of a finger pad beyond its slide position (m): pad centre y - half width.
 PAD_INNER_OFFSET = panda.FINGER_BOX[1][1] - panda.FINGER_BOX[0][1]
@@ -26,6 +37,10 @@ PAD_INNER_OFFSET = panda.FINGER_BOX[1][1] - panda.FINGER_BOX[0][1]
 PAD_TIP_BELOW_TCP = (panda.FINGER_POS[2] + panda.FINGER_BOX[1][2] + panda.FINGER_BOX[0][2]
                      - panda.TCP_OFFSET)
 MAX_GRIPPER_GAP = 2 * (panda.FINGER_RANGE[1] + PAD_INNER_OFFSET)  # fully open (m)
+
+
+class NoGraspFromCloud(ValueError):
+    """The object's cloud has too few distinct points or a degenerate footprint."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +52,11 @@ class Grasp:
     width: float  # object width across the fingers (m)
     top: float  # highest point of the object (m)
 
+    @property
+    def across(self) -> np.ndarray:
+        """f64[2] unit closing direction of the fingers."""
+        return np.array([np.sin(self.yaw), -np.cos(self.yaw)])
+
 
 def object_points(scene, positions, obj: int) -> np.ndarray:
     """f64[V,3] the hull vertices of object `obj` at `positions[obj]` (world, m)."""
@@ -47,100 +67,128 @@ def object_points(scene, positions, obj: int) -> np.ndarray:
     return shape.vertices @ rot.T + np.asarray(positions, np.float64)[obj]
 
 
+_frames = jax.jit(hand.grasp_frames, static_argnums=(0, 2))
+
+
+def checked_cloud(points, min_points: int = 3) -> np.ndarray:
+    """f64[P,3] `points` if they can give a grasp: finite, at least `min_points` distinct
+    ones, a footprint of non-zero area. Raises NoGraspFromCloud otherwise."""
+    points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise NoGraspFromCloud(f"points must have shape (P, 3), got {points.shape}")
+    if not np.all(np.isfinite(points)):
+        raise NoGraspFromCloud("points contain NaN or inf")
+    distinct = np.unique(np.round(points, 6), axis=0)
+    if len(distinct) < max(3, min_points):
+        raise NoGraspFromCloud(f"{len(distinct)} distinct points, fewer than "
+                               f"{max(3, min_points)}")
+    try:
+        ConvexHull(distinct[:, :2])
+    except Exception as exc:  # qhull: collinear or repeated points
+        raise NoGraspFromCloud("the object's points have a degenerate footprint") from exc
+    return points
+
+
 def grasp_candidates(points, table_height: float, config: ExecutorConfig = ExecutorConfig(),
                      max_axes: int = 3) -> list[Grasp]:
-    """Top-down grasps of an object's point cloud, narrowest first.
+    """Top-down grasps of an object's point cloud: every axis (narrowest first) at its
+    preferred height, then the other heights (module docstring).
 
     Args:
-      points: f[P,3] points of the object (world, m; P >= 3, a partial cloud works).
+      points: f[P,3] points of the object (world, m; a partial cloud works).
       table_height: z of the surface it stands on (m).
-      max_axes: at most this many closing directions (hull edge normals at least
-        `axis_separation` apart, by increasing width).
-    Returns:
-      Grasps: the fingers close along the normal of a hull edge, centred on the object's
-      extent along that normal and along the edge, at the height where the object is
-      widest across the fingers (so contact normals are horizontal and nothing wedges it
-      out), no lower than finger tips `pad_table_clearance` above the table and the hand
-      box clear of the top, no higher than leaves `min_contact` of pad on the object.
+      max_axes: at most this many closing directions.
+    Raises:
+      NoGraspFromCloud when the cloud is too thin for a grasp.
     """
-    points = np.asarray(points, np.float64)
-    if points.ndim != 2 or points.shape[1] != 3 or len(points) < 3:
-        raise ValueError(f"points must have shape (P >= 3, 3), got {points.shape}")
-    if not np.all(np.isfinite(points)):
-        raise ValueError("points contain NaN or inf")
-    xy = points[:, :2]
-    try:
-        hull = xy[ConvexHull(xy).vertices]
-    except Exception as exc:  # qhull: collinear or repeated points
-        raise ValueError("the object's points have a degenerate footprint") from exc
-    edges = np.roll(hull, -1, axis=0) - hull
-    normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1)
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    proj = hull @ normals.T  # [H, E]
-    widths = proj.max(axis=0) - proj.min(axis=0)
+    points = checked_cloud(points, config.min_cloud_points)
+    g = config.hand
+    size = bucket_size(len(points))
+    padded = points[np.minimum(np.arange(size), len(points) - 1)]
+    frames = jax.tree.map(lambda a: np.asarray(a[0], np.float64),
+                          _frames(g, jnp.asarray(padded[None], jnp.float32), int(max_axes)))
     top = float(points[:, 2].max())
-    # Lowest TCP: finger tips above the table and the hand box above the object's top.
     lowest = max(float(table_height) + PAD_TIP_BELOW_TCP + config.pad_table_clearance,
-                 top - config.hand_clearance_below_top)
-    highest = max(lowest, top + PAD_TIP_BELOW_TCP - config.min_contact)
-    grasps, axes = [], []
-    order = np.argsort(widths, kind="stable")
-    narrow = normals[order[0]]
-    for e in order:
-        across = normals[e]
-        if any(abs(float(across @ a)) > np.cos(np.deg2rad(config.axis_separation)) for a in axes):
-            continue
-        if _rounded_end_grip(points, hull, across, narrow, float(widths[order[0]]), config):
-            continue
-        axes.append(across)
-        along = np.array([-across[1], across[0]])
-        a, b = hull @ across, hull @ along
-        centre = across * 0.5 * (a.max() + a.min()) + along * 0.5 * (b.max() + b.min())
-        p = points[:, :2] @ across
-        near = lambda x: np.abs(p - x) < config.width_band  # noqa: E731
-        widest = 0.5 * (points[near(p.max()), 2].mean() + points[near(p.min()), 2].mean())
-        tcp_z = float(np.clip(widest - config.contact_above_tcp, lowest, highest))
-        # Fingers close along the hand y axis (sin yaw, -cos yaw): make it `across`.
-        yaw = float(np.arctan2(across[0], -across[1]))
-        grasps.append([Grasp(centre=np.array([centre[0], centre[1], z]), yaw=yaw,
-                             width=float(widths[e]), top=top)
-                       for z in _grasp_heights(tcp_z, top, config)])
-        if len(grasps) == max_axes:
-            break
-    # Every axis at its preferred height first, then the raised fallbacks.
-    return [g for level in range(len(config.raise_steps) + 1) for axis in grasps
-            for g in axis[level:level + 1]]
+                 top - (g.finger_reach_below_top - PAD_TIP_BELOW_TCP))
+    highest = max(lowest, top + PAD_TIP_BELOW_TCP - g.min_contact)
+    # the lowest, the raised ones and the planner's checked height (nerp_jax.hand_check)
+    checked = top - g.highest_tip_below_top + PAD_TIP_BELOW_TCP
+    levels = np.unique(np.round(np.clip(np.r_[lowest + np.array([0.0, *g.raise_steps]),
+                                              checked], lowest, highest), 6))
+    per_axis = []
+    for a in np.flatnonzero(frames.found):
+        preferred = float(np.clip(frames.contact_z[a] - config.contact_above_tcp, lowest,
+                                  min(highest, levels[-1])))
+        heights = [preferred] + [float(z) for z in levels if abs(z - preferred) > 2e-3]
+        across = frames.across[a]
+        yaw = float(np.arctan2(across[0], -across[1]))  # the hand y axis along `across`
+        per_axis.append([Grasp(centre=np.array([*frames.centre[a], z]), yaw=yaw,
+                               width=float(2.0 * frames.half_width[a]), top=top)
+                         for z in heights])
+    if not per_axis:
+        raise NoGraspFromCloud("the cloud gives no grasp axis")
+    depth = max(len(h) for h in per_axis)
+    return [axis[level] for level in range(depth) for axis in per_axis if level < len(axis)]
 
 
-def _rounded_end_grip(points, hull, across, narrow, width: float,
-                      config: ExecutorConfig) -> bool:
-    """Whether closing along `across` grips an elongated object by rounded ends.
+def grasp_clearance(grasps: list[Grasp], obstacles, moves, config: ExecutorConfig
+                    ) -> np.ndarray:
+    """f64[M,G] least distance (m) of each grasp's open hand to the obstacle points
+    f[Q,3] (other objects' clouds) after moving the object by moves f[M,3] (row 0 the
+    zero move: the pick); 0: a point lies in a pad, the hand box or their columns; at most
+    `HandGeometry.clearance`: blocked (nerp_jax.hand.hand_blocked); inf: no obstacle
+    point. One vectorised call for all M x G."""
+    moves = np.asarray(moves, np.float64)
+    obstacles = np.asarray(obstacles, np.float64).reshape(-1, 3)
+    if len(obstacles) == 0:
+        return np.full((len(moves), len(grasps)), np.inf)
+    across = np.stack([g.across for g in grasps])  # [G,2]
+    along = np.stack([-across[:, 1], across[:, 0]], -1)
+    centre = np.stack([g.centre for g in grasps])  # [G,3]
+    half = np.array([0.5 * g.width for g in grasps])
+    tip = centre[:, 2] - PAD_TIP_BELOW_TCP
+    gap = hand.hand_clearance(
+        config.hand, jnp.asarray(across, jnp.float32), jnp.asarray(along, jnp.float32),
+        jnp.asarray(centre[None, :, :2] + moves[:, None, :2], jnp.float32),
+        jnp.asarray(half, jnp.float32), jnp.asarray(tip[None] + moves[:, None, 2], jnp.float32),
+        jnp.asarray(obstacles, jnp.float32), jnp.ones(len(obstacles), bool))
+    return np.asarray(gap, np.float64)
 
-    points f[P,3] the cloud, hull f[H,2] its footprint hull (m); across, narrow: unit xy
-    closing directions, this one and the narrowest (`width` m wide). True when the object
-    is at least `end_grip_elongation` times longer than `width` along its long axis
-    (perpendicular to `narrow`), `across` lies within 45 deg of that axis, and on either
-    side the points within `width_band` of the extreme span less than `flat_end_fraction`
-    of `width` along the pads: the pads would pinch a cap, not a face.
+
+def grasp_clouds(scene, positions, obj: int, config: ExecutorConfig, clouds=None,
+                 cloud_mask=None, points=None):
+    """(f64[P,3] the cloud the grasp is taken from, f64[Q,3] the other objects' points).
+
+    grasp_source "cloud": the object's slot of `clouds` f[N>=n,P,3] (mask bool[N]; an
+    invalid slot gives no points), by default the camera's view now (envs.world.camera,
+    the loop's camera model); "hull": its hull vertices. The other objects' points are
+    their valid cloud slots when `clouds` is given, else their hull vertices. `points`
+    f[P,3] replaces the object's cloud.
     """
-    long_axis = np.array([-narrow[1], narrow[0]])
-    length = float(np.ptp(hull @ long_axis))
-    if length < config.end_grip_elongation * width or abs(float(across @ long_axis)) < np.sqrt(0.5):
-        return False
-    p, q = points[:, :2] @ across, points[:, :2] @ np.array([-across[1], across[0]])
-    spans = [np.ptp(q[np.abs(p - x) < config.width_band]) for x in (p.max(), p.min())]
-    return min(spans) < config.flat_end_fraction * width
+    n = scene.num_objects
+    if clouds is None and config.grasp_source == "cloud":
+        seen = camera.observe_c(scene, positions, np.random.default_rng(0))
+        clouds, cloud_mask = np.asarray(seen.points), np.asarray(seen.mask)
+    if clouds is not None:
+        clouds = np.asarray(clouds, np.float64)[:n]
+        mask = np.ones(n, bool) if cloud_mask is None else np.asarray(cloud_mask, bool)[:n]
+        others = clouds[(np.arange(n) != obj) & mask].reshape(-1, 3)
+    else:
+        others = np.concatenate([object_points(scene, positions, j) for j in range(n)
+                                 if j != obj] or [np.zeros((0, 3))])
+    if points is None and config.grasp_source == "cloud":
+        points = clouds[obj] if mask[obj] else np.zeros((0, 3))
+    elif points is None:
+        points = object_points(scene, positions, obj)
+    return np.asarray(points, np.float64), others
 
 
-def _grasp_heights(tcp_z: float, top: float, config: ExecutorConfig) -> list[float]:
-    """The preferred TCP height, then the raised ones that keep `min_contact` of pad."""
-    cap = max(tcp_z, top + PAD_TIP_BELOW_TCP - config.min_contact)
-    heights = [tcp_z]
-    for dz in config.raise_steps:
-        z = tcp_z + dz
-        if z <= cap:
-            heights.append(z)
-    return heights
+def grasp_order(gap: np.ndarray, config: ExecutorConfig) -> np.ndarray:
+    """int[K,G]: per placement, the grasps by decreasing clearance (capped at
+    `comfort_clearance`, then in candidate order) from gap f[1+K,G] (`grasp_clearance`:
+    row 0 the pick, row 1+k placement k); hopeless ones (clearance 0) last."""
+    score = np.minimum(np.minimum(gap[:1], gap[1:]), config.comfort_clearance)  # [K,G]
+    return np.argsort(-score, axis=1, kind="stable")
 
 
 def plan_grasp(points, table_height: float, config: ExecutorConfig = ExecutorConfig()) -> Grasp:
@@ -149,8 +197,8 @@ def plan_grasp(points, table_height: float, config: ExecutorConfig = ExecutorCon
 
 
 def finger_opening(width: float, config: ExecutorConfig) -> float:
-    """Finger slide position (m, each finger) leaving `finger_margin` plus `open_extra`
-    beside an object `width` wide: no wider than needed, so the fingers meet fewer
-    neighbours while opening at the release."""
-    q = width / 2 + config.finger_margin + config.open_extra - PAD_INNER_OFFSET
+    """Finger slide position (m, each finger) leaving `HandGeometry.finger_gap` beside an
+    object `width` wide: no wider than needed, so the fingers meet fewer neighbours while
+    opening at the release."""
+    q = width / 2 + config.hand.finger_gap - PAD_INNER_OFFSET
     return float(np.clip(q, panda.FINGER_RANGE[0], panda.FINGER_RANGE[1]))

@@ -12,9 +12,11 @@ import pytest
 from nerp_jax import hand_check
 from nerp_jax.hand_check import hand_pickable
 from nerp_jax.config import PlanConfig
+from nerp_jax.hand import HandGeometry
 
 CONFIG = PlanConfig()
 REACH = CONFIG.finger_gap + CONFIG.finger_thickness  # fingers beyond the object's side (m)
+MARGIN = HandGeometry().clearance  # nearer than this to the fingers blocks them (m)
 grasp_frames = jax.jit(hand_check.grasp_frames, static_argnums=0)
 pick_clear = jax.jit(hand_check.pick_clear, static_argnums=0)
 
@@ -85,17 +87,18 @@ def test_blocked_fingers_reject_the_placement_and_moving_the_neighbour_clears_it
     tight = REACH / 2  # the neighbour stands inside the finger boxes
     points, mask = scene(tight, tight)
     assert not fits_at(points, mask, (0.0, 0.0))  # both closing axes blocked
-    points, mask = scene(REACH + 0.005, tight)  # move the +x neighbour clear of the fingers
+    points, mask = scene(REACH + MARGIN + 0.005, tight)  # move the +x neighbour clear of the fingers
     assert fits_at(points, mask, (0.0, 0.0))  # the x axis is free now
     one_axis = PlanConfig(grasp_axes=1)  # the narrowest axis only; here x (ties: 0 deg first)
-    points, mask = scene(REACH + 0.005, tight)
+    points, mask = scene(REACH + MARGIN + 0.005, tight)
     assert fits_at(points, mask, (0.0, 0.0), one_axis)
-    points, mask = scene(tight, REACH + 0.005)
+    points, mask = scene(tight, REACH + MARGIN + 0.005)
     assert not fits_at(points, mask, (0.0, 0.0), one_axis)
 
 
 @pytest.mark.parametrize("gap,fits", [(0.004, False), (REACH - 0.002, False),
-                                      (REACH + 0.002, True)])
+                                      (REACH + MARGIN - 0.001, False),
+                                      (REACH + MARGIN + 0.002, True)])
 def test_the_finger_box_ends_at_the_pads_outer_face(gap, fits):
     points, mask = scene(gap, gap)
     assert fits_at(points, mask, (0.0, 0.0)) == fits
@@ -174,3 +177,15 @@ def test_plan_keeps_the_fingers_off_a_neighbour_at_the_goal():
     paper = first_places("objects")
     assert paper and all(fingers_hit_numpy(clouds[0], p, clouds[1]) for p in paper)
     assert not any(fingers_hit_numpy(clouds[0], p, clouds[1]) for p in first_places("fingers"))
+
+
+@pytest.mark.parametrize("height,fits", [(0.025, True), (0.06, False)])
+def test_the_hand_box_above_the_fingers_meets_taller_neighbours(height, fits):
+    """A neighbour beyond the pads' reach but within the hand box's 9.5 cm along the
+    closing axis blocks it when it stands above the hand box's bottom (and its column)."""
+    half = np.array([0.02, 0.045, 0.025])  # graspable across x only
+    moving = box([0.0, 0.0, 0.025], half, seed=1)
+    far = REACH + MARGIN + 0.02  # beyond the pads
+    right = box([0.02 + far + 0.01, 0.0, height], [0.01, 0.02, height], seed=2)
+    points, mask = jnp.asarray(np.stack([moving, right])), jnp.ones(2, bool)
+    assert fits_at(points, mask, (0.0, 0.0)) == fits

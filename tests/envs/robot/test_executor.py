@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from envs.robot import executor, sim as executor_sim
-from envs.world import kinematics
+from envs.world import camera, kinematics
 from envs.sim.programs import signature
 from envs.physics import world as world_lib
 from envs.sim.mjx_stack import cached_canonical_model
@@ -54,10 +54,15 @@ def test_unreachable_placement_moves_nothing(scene, spots):
     np.testing.assert_array_equal(result.positions, start)
 
 
-def test_placement_inside_another_object_is_path_blocked(scene, spots):
+def test_placement_inside_another_object_is_blocked(scene, spots):
     start = scene.problem.start_pos
     inside = start[1:2].copy()  # object 0 onto object 1's spot: IK fine, the path collides
     plan = executor.plan_execution(scene, start, 0, inside)
+    assert executor.REASON_NAMES[plan.reason] == "hand_blocked"  # the clouds say so, before IK
+    # object 1 unseen (no cloud to check against): the static path check blocks it
+    seen = camera.observe_c(scene, start, np.random.default_rng(0))
+    plan = executor.plan_execution(scene, start, 0, inside, clouds=np.asarray(seen.points),
+                                   cloud_mask=np.array([True, False]))
     assert executor.REASON_NAMES[plan.reason] == "path_blocked"
     # with a free spot among the placements the blocked one is skipped, not fatal
     plan = executor.plan_execution(scene, start, 0, np.concatenate([inside, spots[:1]]))
@@ -95,7 +100,7 @@ def test_grasp_closes_across_the_narrow_side():
     assert grasp.width == pytest.approx(0.03, abs=1e-6)
     closing = np.array([np.sin(grasp.yaw), -np.cos(grasp.yaw)])
     assert abs(closing @ (rot[:2, :2] @ [0.0, 1.0])) == pytest.approx(1.0, abs=1e-6)
-    np.testing.assert_allclose(grasp.centre[:2], [0.5, 0.1], atol=1e-9)
+    np.testing.assert_allclose(grasp.centre[:2], [0.5, 0.1], atol=1e-6)
     # TCP below the top, finger tips above the table, the hand box above the top.
     assert 0.4 + executor.PAD_TIP_BELOW_TCP < grasp.centre[2] < 0.45
     assert grasp.centre[2] + 0.0434 > 0.45

@@ -1,7 +1,5 @@
-"""Grasp axes: an elongated object is not gripped by its rounded ends (a capsule's caps),
-while flat ends (a box's) stay graspable."""
-
-import dataclasses
+"""Grasp axes (nerp_jax.hand, the planner's): an elongated object is not gripped by its
+rounded ends (a capsule's caps), while flat ends (a box's) stay graspable."""
 
 import numpy as np
 import pytest
@@ -11,7 +9,6 @@ from envs.robot.grasp import grasp_candidates
 from envs.world import objects
 
 CONFIG = ExecutorConfig()
-NO_RULE = dataclasses.replace(CONFIG, end_grip_elongation=np.inf)
 
 
 def _capsules(count: int):
@@ -39,8 +36,6 @@ def test_capsule_is_never_gripped_by_its_caps(yaw):
     long_axis = np.array([np.cos(yaw), np.sin(yaw)])  # a capsule lies along its x
     for shape in _capsules(3):
         points = _turn(shape.vertices, yaw)
-        before = grasp_candidates(points, 0.4, NO_RULE, 4)
-        assert np.any(_angles_to(before, long_axis) < 45.0)  # the caps were offered
         grasps = grasp_candidates(points, 0.4, CONFIG, 4)
         assert np.all(_angles_to(grasps, long_axis) > 45.0)
         diameter = np.ptp(shape.vertices[:, 1])

@@ -1,6 +1,6 @@
-"""The planner's finger geometry (nerp_jax.PlanConfig, which imports no MuJoCo) agrees
-with the executor's: envs.robot.config.ExecutorConfig, envs.robot.grasp, the Panda's
-finger pads (envs.world.panda)."""
+"""One hand: the planner's geometry (nerp_jax.PlanConfig's fields, nerp_jax.hand, which
+import no MuJoCo) is the executor's (ExecutorConfig.hand) and matches the Panda's finger
+pads and hand box (envs.world.panda) and envs.robot.grasp."""
 
 from __future__ import annotations
 
@@ -11,9 +11,15 @@ from envs.robot import grasp
 from envs.robot.config import ExecutorConfig
 from envs.world import panda
 from nerp_jax.config import PlanConfig
+from nerp_jax.hand import HandGeometry
 
 PLAN, EXECUTOR = PlanConfig(), ExecutorConfig()
+HAND = EXECUTOR.hand
 PAD_HALF = panda.FINGER_BOX[0]  # half sizes of a finger pad box (x, y across, z)
+
+
+def test_the_planners_hand_is_the_executors():
+    assert HandGeometry.from_plan_config(PLAN) == HAND == HandGeometry()
 
 
 def pad_faces(width):
@@ -39,13 +45,21 @@ def test_pads_of_wide_objects_stay_inside_the_box():
 
 def test_pad_width_tip_depth_and_widest_grasp():
     np.testing.assert_allclose(PLAN.finger_half_width, PAD_HALF[0], atol=1e-9)
-    np.testing.assert_allclose(
-        PLAN.finger_reach_below_top,
-        EXECUTOR.hand_clearance_below_top + grasp.PAD_TIP_BELOW_TCP, atol=1e-9)
-    np.testing.assert_allclose(PLAN.max_grasp_width,
-                               grasp.MAX_GRIPPER_GAP - 2 * EXECUTOR.finger_margin, atol=1e-9)
+    # the executor's lowest TCP, 3.6 cm below the top, puts the tips 4.4 cm below it
+    assert 0.0 < PLAN.finger_reach_below_top - grasp.PAD_TIP_BELOW_TCP < 0.04
+    margin = 0.5 * (grasp.MAX_GRIPPER_GAP - PLAN.max_grasp_width)  # free each side, open
+    assert 0.0 < margin < PLAN.finger_gap
+
+
+def test_hand_box_above_the_fingers_is_the_panda_hand():
+    half, centre = panda._HAND_BOX
+    np.testing.assert_allclose(HAND.hand_half_along, half[0], atol=1e-9)
+    np.testing.assert_allclose(HAND.hand_half_across, half[1], atol=1e-9)  # fingers slide along y
+    bottom_above_tcp = panda.TCP_OFFSET - (centre[2] + half[2])
+    np.testing.assert_allclose(HAND.hand_above_tips, bottom_above_tcp + grasp.PAD_TIP_BELOW_TCP,
+                               atol=1e-9)
 
 
 def test_grasp_axes_match_the_executors_choice():
-    assert PLAN.axis_separation == EXECUTOR.axis_separation
+    assert PLAN.axis_separation == HAND.axis_separation
     assert PLAN.grasp_axes <= EXECUTOR.max_grasp_axes  # the executor tries all of them

@@ -13,6 +13,7 @@ from envs.world.problems import generate_problem
 from envs.world.scene import PART_GEOM_GROUP, build_scene, object_qpos
 
 CONFIG = ExecutorConfig()
+HULL = ExecutorConfig(grasp_source="hull")
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +57,8 @@ def test_carried_parts_collide_with_the_other_objects_parts(scene):
 def test_placement_inside_a_real_object_is_blocked_and_a_free_one_holds(scene, free_spot):
     start = scene.problem.start_pos
     inside = start[1:2].copy()
-    plan = executor.plan_execution(scene, start, 0, inside)
-    assert executor.REASON_NAMES[plan.reason] == "path_blocked"
+    plan = executor.plan_execution(scene, start, 0, inside, config=HULL)
+    assert executor.REASON_NAMES[plan.reason] == "hand_blocked"  # its hull, before IK
     result = executor.execute(scene, start, 0, np.concatenate([inside, free_spot]))
     assert result.reason_name == "ok" and result.placement == 1, result
     assert result.error < 0.01

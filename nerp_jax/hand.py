@@ -1,0 +1,237 @@
+"""One idea of the hand: the Panda's open gripper and its grasp axes, from a point cloud.
+
+The planner's hand check (nerp_jax.hand_check) and the executor (envs.robot) both read
+this module, so they agree on what the hand can do. A grasp is top-down: the fingers close
+along a horizontal axis `across` through the grasp centre, the pads lying along `along`.
+What the open hand fills, beside and above an object whose cloud has top height `top`:
+
+- two finger pads: across, from the object's side out to `finger_gap + finger_thickness`;
+  along, +-`finger_half_width`; from the finger tips up (the column the fingers descend
+  through). The lowest tips are `finger_reach_below_top` below the top; raised grasps
+  (`raise_steps`, keeping `min_contact` of pad on the object) lift them.
+- the hand box above the fingers: +-`hand_half_across` across (19 cm: wider than any
+  object), +-`hand_half_along` along, from `hand_above_tips` above the tips up.
+
+A point of another object within `clearance` of these regions blocks the grasp
+(`hand_blocked`: `hand_clearance` <= `clearance`).
+Grasp axes (`grasp_frames`): `grasp_directions` closing directions sampled over [0, pi);
+the local minima of the cloud's width across them, refined by a golden-section search
+(where the hull's edge normals lie), narrowest first, at least `axis_separation` apart.
+An elongated object is not gripped by rounded ends (a capsule's caps): within 45 deg of
+its long axis, an axis whose extreme points span less than `flat_end_fraction` of the
+narrowest width along the pads is dropped. The grasp centre is the middle of the extent
+across and, along the pads, the mean of the middles of the two sides' extreme points
+(where the pads touch: a mug's handle beside its body does not shift the grasp off the body).
+
+Units: metres, radians (degrees where named). Functions are pure and jit-able (the
+geometry is a hashable static argument).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+_GOLDEN = 0.5 * (np.sqrt(5.0) - 1.0)
+
+
+@dataclass(frozen=True)
+class HandGeometry:
+    """The open gripper beside an object (m unless noted; see the module docstring)."""
+
+    finger_gap: float = 0.013  # object side to the open pad's inner face
+    finger_thickness: float = 0.012  # pad thickness across the fingers
+    finger_half_width: float = 0.01  # pad half width along the pads
+    finger_reach_below_top: float = 0.044  # lowest finger tip below the object's top
+    max_grasp_width: float = 0.078  # widest object across the fingers
+    hand_half_across: float = 0.095  # hand box half length along the closing direction
+    hand_half_along: float = 0.025  # hand box half width along the pads
+    hand_above_tips: float = 0.0514  # hand box bottom above the finger tips
+    clearance: float = 0.004  # a point nearer than this to the pads or the hand box blocks
+    # them (the executor's path_clearance for its arm)
+    raise_steps: tuple = (0.01, 0.02)  # raised grasps: tips this much above the lowest
+    min_contact: float = 0.02  # vertical pad contact a raised grasp keeps
+    grasp_axes: int = 2  # closing directions considered per object, narrowest first
+    axis_separation: float = 40.0  # deg, least angle between two considered axes
+    grasp_directions: int = 36  # closing directions sampled over [0, 180) deg
+    refine_steps: int = 24  # golden-section steps refining each sampled width minimum
+    width_band: float = 0.003  # points this close to an extreme count as touching it
+    end_grip_elongation: float = 1.5  # longer than this x the narrowest width: elongated
+    # (its rounded ends are not gripped; inf: the rule is off)
+    flat_end_fraction: float = 0.5  # an end is flat when its extreme points span this
+    # fraction of the narrowest width along the pads (a box's end; a capsule's cap is not)
+
+    @classmethod
+    def from_plan_config(cls, config) -> "HandGeometry":
+        """The geometry of a planner config: its fields of the same names (PlanConfig's
+        finger_gap, ..., grasp_directions), the defaults for the rest."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{n: getattr(config, n) for n in names if hasattr(config, n)})
+
+    @property
+    def finger_reach(self) -> float:
+        """Outer face of an open pad beyond the object's side (m)."""
+        return self.finger_gap + self.finger_thickness
+
+    @property
+    def highest_tip_below_top(self) -> float:
+        """Finger tips of the highest grasp tried, below the object's top (m)."""
+        return max(self.min_contact, self.finger_reach_below_top - max((0.0, *self.raise_steps)))
+
+
+def as_geometry(config) -> HandGeometry:
+    """`config` itself if a HandGeometry, else HandGeometry.from_plan_config(config)."""
+    return config if isinstance(config, HandGeometry) else HandGeometry.from_plan_config(config)
+
+
+@struct.dataclass
+class GraspFrames:
+    """The grasp axes of N objects (A per object), world xy (m)."""
+
+    across: jax.Array  # f32[N,A,2] unit closing direction of the fingers
+    along: jax.Array  # f32[N,A,2] unit direction along the pads (across turned +90 deg)
+    centre: jax.Array  # f32[N,A,2] grasp centre (see the module docstring)
+    half_width: jax.Array  # f32[N,A] half the object's width across the fingers
+    contact_z: jax.Array  # f32[N,A] mean height of the points touching the pads
+    top: jax.Array  # f32[N] highest point
+    tip_z: jax.Array  # f32[N] lowest finger tip height
+    found: jax.Array  # bool[N,A] real axes (a width minimum, not by rounded ends)
+    usable: jax.Array  # bool[N,A] real axes the open fingers can take
+
+
+def _widths(points, dirs):
+    """f32[..., D] extent of points f32[..., P, 2] along unit directions dirs f32[..., D, 2]."""
+    proj = jnp.einsum("...pk,...dk->...dp", points, dirs)
+    return proj.max(-1) - proj.min(-1)
+
+
+def _unit(angle):
+    return jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
+
+
+def _extreme_span(geometry: HandGeometry, xy, dirs):
+    """Of points xy f32[...,P,2] within `width_band` of either extreme along the unit
+    directions dirs f32[...,D,2]: (f32[...,D] the smaller of the two sides' spans along
+    the pads, f32[...,D] the mean of the two sides' middles along the pads)."""
+    perp = jnp.stack([-dirs[..., 1], dirs[..., 0]], -1)
+    p = jnp.einsum("...pk,...dk->...dp", xy, dirs)
+    q = jnp.einsum("...pk,...dk->...dp", xy, perp)
+    spans, means = [], []
+    for extreme in (p.max(-1, keepdims=True), p.min(-1, keepdims=True)):
+        near = jnp.abs(p - extreme) < geometry.width_band
+        hi = jnp.where(near, q, -jnp.inf).max(-1)
+        lo = jnp.where(near, q, jnp.inf).min(-1)
+        spans.append(hi - lo)
+        means.append(0.5 * (hi + lo))
+    return jnp.minimum(*spans), 0.5 * (means[0] + means[1])
+
+
+def grasp_frames(geometry, points: jax.Array, num_axes: int | None = None) -> GraspFrames:
+    """The grasp axes of every object's cloud points f32[N,P,3] (world, m).
+
+    geometry: a HandGeometry (or a config with its fields, e.g. PlanConfig); num_axes:
+    A, axes per object (default geometry.grasp_axes). Axes that do not exist (fewer
+    minima), are wider than `max_grasp_width` or grip rounded ends are not `usable`.
+    """
+    g = as_geometry(geometry)
+    num_dirs, num_axes = g.grasp_directions, g.grasp_axes if num_axes is None else num_axes
+    mean = points.mean(-2, keepdims=True)
+    xy = (points - mean)[..., :2]  # centred: float32 keeps sub-micron widths
+    angle = jnp.arange(num_dirs) * (np.pi / num_dirs)
+    dirs = _unit(angle)  # [D,2]
+    width = _widths(xy, jnp.broadcast_to(dirs, (*xy.shape[:-2], num_dirs, 2)))  # [N,D]
+    local_min = (width <= jnp.roll(width, 1, -1)) & (width <= jnp.roll(width, -1, -1))
+    narrow = jnp.argmin(width, -1)  # [N]
+    narrowest = jnp.take_along_axis(width, narrow[:, None], -1)[:, 0]
+    long_axis = _unit(angle[narrow] + 0.5 * np.pi)  # [N,2]
+    length = jnp.einsum("npk,nk->np", xy, long_axis)
+    elongated = jnp.ptp(length, -1) >= g.end_grip_elongation * narrowest  # [N]
+    span, _ = _extreme_span(g, xy, jnp.broadcast_to(dirs, (*xy.shape[:-2], num_dirs, 2)))
+    rounded = (elongated[:, None] & (jnp.abs(dirs @ long_axis.T).T >= np.sqrt(0.5))
+               & (span < g.flat_end_fraction * narrowest[:, None]))  # [N,D]
+    near = jnp.abs(dirs @ dirs.T) > np.cos(np.deg2rad(g.axis_separation))  # [D,D]
+
+    def take_narrowest(taken, _):
+        masked = jnp.where(taken | ~local_min | rounded, jnp.inf, width)
+        best = jnp.argmin(masked, -1)  # [N]
+        real = jnp.isfinite(jnp.take_along_axis(masked, best[:, None], -1)[:, 0])
+        return taken | near[best], (best, real)
+
+    taken0 = jnp.zeros(width.shape, bool)
+    _, (best, real) = jax.lax.scan(take_narrowest, taken0, None, length=num_axes)
+    best, real = best.T, real.T  # [N,A]
+    theta = _refine(xy, angle[best], np.pi / num_dirs, g.refine_steps)  # [N,A]
+    across = _unit(theta)  # [N,A,2]
+    along = jnp.stack([-across[..., 1], across[..., 0]], -1)
+    pa = jnp.einsum("npk,nak->nap", xy, across)
+    _, mid_b = _extreme_span(g, xy, across)
+    mid_a = 0.5 * (pa.max(-1) + pa.min(-1))
+    half = 0.5 * (pa.max(-1) - pa.min(-1))
+    touching = ((jnp.abs(pa - pa.max(-1, keepdims=True)) < g.width_band)
+                | (jnp.abs(pa - pa.min(-1, keepdims=True)) < g.width_band))
+    contact_z = ((touching * points[:, None, :, 2]).sum(-1)
+                 / jnp.maximum(touching.sum(-1), 1))
+    top = points[..., 2].max(-1)
+    return GraspFrames(
+        across=across, along=along,
+        centre=across * mid_a[..., None] + along * mid_b[..., None] + mean[:, None, 0, :2],
+        half_width=half, contact_z=contact_z, top=top,
+        tip_z=top - g.finger_reach_below_top, found=real,
+        usable=real & (2.0 * half <= g.max_grasp_width),
+    )
+
+
+def _refine(xy, theta, step: float, iterations: int):
+    """f32[N,A] the angle of least width within +-step of theta f32[N,A] (golden-section
+    search; the width of a convex footprint is unimodal near a sampled minimum)."""
+    lo, hi = theta - step, theta + step
+
+    def width_at(t):
+        return _widths(xy[:, None], _unit(t)[..., None, :])[..., 0]  # [N,A]
+
+    def body(_, bounds):
+        lo, hi = bounds
+        a = hi - _GOLDEN * (hi - lo)
+        b = lo + _GOLDEN * (hi - lo)
+        left = width_at(a) <= width_at(b)
+        return jnp.where(left, lo, a), jnp.where(left, b, hi)
+
+    lo, hi = jax.lax.fori_loop(0, iterations, body, (lo, hi))
+    best = 0.5 * (lo + hi)
+    return jnp.where(width_at(best) <= width_at(theta), best, theta)
+
+
+def hand_blocked(geometry, gap):
+    """bool[...]: grasps whose clearance `gap` f32[...] (`hand_clearance`, m) blocks them."""
+    return gap <= as_geometry(geometry).clearance
+
+
+def hand_clearance(geometry, across, along, centre, half_width, tip_z, points, weight):
+    """f32[..., A]: least distance (m) from the open hand of each grasp axis to the points
+    f32[Q,3] with weight True (bool[..., Q] broadcastable, e.g. other objects'); 0 when a
+    point lies in a finger pad or the hand box, inf when no point counts.
+
+    across, along f32[..., A, 2] (or [A,2]) grasp axes centred at centre f32[..., A, 2],
+    half_width f32[..., A] of the object, finger tips at tip_z f32[..., A] (m; each
+    broadcastable). The regions
+    (module docstring) reach up without end: the column the hand descends through.
+    """
+    g = as_geometry(geometry)
+    xy = points[:, :2]
+    s = jnp.abs(jnp.einsum("...ak,qk->...aq", across, xy) - (centre * across).sum(-1)[..., None])
+    t = jnp.abs(jnp.einsum("...ak,qk->...aq", along, xy) - (centre * along).sum(-1)[..., None])
+    below = tip_z[..., None] - points[:, 2]  # [..., A, Q] tips above the point
+
+    def gap(ds, dt, dz):
+        return jnp.sqrt(jnp.maximum(ds, 0.0) ** 2 + jnp.maximum(dt, 0.0) ** 2
+                        + jnp.maximum(dz, 0.0) ** 2)
+
+    fingers = gap(s - (half_width + g.finger_reach)[..., None], t - g.finger_half_width, below)
+    hand = gap(s - g.hand_half_across, t - g.hand_half_along, below + g.hand_above_tips)
+    dist = jnp.minimum(fingers, hand)
+    return jnp.where(weight[..., None, :], dist, jnp.inf).min(-1)
