@@ -10,7 +10,9 @@ What the open hand fills, beside and above an object whose cloud has top height 
   through). The lowest tips are `finger_reach_below_top` below the top; raised grasps
   (`raise_steps`, keeping `min_contact` of pad on the object) lift them.
 - the hand box above the fingers: +-`hand_half_across` across (19 cm: wider than any
-  object), +-`hand_half_along` along, from `hand_above_tips` above the tips up.
+  object), +-`hand_half_along` along, from `hand_above_tips` above the tips up;
+- the wrist above it: a vertical capsule of `wrist_radius` about the grasp centre, from
+  a sphere `wrist_above_tips` above the tips up.
 
 A point of another object within `clearance` of these regions blocks the grasp
 (`hand_blocked`: `hand_clearance` <= `clearance`).
@@ -52,6 +54,8 @@ class HandGeometry:
     hand_half_across: float = 0.095  # hand box half length along the closing direction
     hand_half_along: float = 0.025  # hand box half width along the pads
     hand_above_tips: float = 0.0514  # hand box bottom above the finger tips
+    wrist_radius: float = 0.045  # radius of the wrist capsule above the hand box
+    wrist_above_tips: float = 0.1484  # its lowest sphere's centre above the finger tips
     clearance: float = 0.004  # a point nearer than this to the pads or the hand box blocks
     # them (the executor's path_clearance for its arm)
     raise_steps: tuple = (0.01, 0.02)  # raised grasps: tips this much above the lowest
@@ -214,7 +218,7 @@ def hand_blocked(geometry, gap):
 def hand_clearance(geometry, across, along, centre, half_width, tip_z, points, weight):
     """f32[..., A]: least distance (m) from the open hand of each grasp axis to the points
     f32[Q,3] with weight True (bool[..., Q] broadcastable, e.g. other objects'); 0 when a
-    point lies in a finger pad or the hand box, inf when no point counts.
+    point lies in a finger pad, the hand box or the wrist, inf when no point counts.
 
     across, along f32[..., A, 2] (or [A,2]) grasp axes centred at centre f32[..., A, 2],
     half_width f32[..., A] of the object, finger tips at tip_z f32[..., A] (m; each
@@ -233,5 +237,6 @@ def hand_clearance(geometry, across, along, centre, half_width, tip_z, points, w
 
     fingers = gap(s - (half_width + g.finger_reach)[..., None], t - g.finger_half_width, below)
     hand = gap(s - g.hand_half_across, t - g.hand_half_along, below + g.hand_above_tips)
-    dist = jnp.minimum(fingers, hand)
+    wrist = jnp.maximum(gap(s, t, below + g.wrist_above_tips) - g.wrist_radius, 0.0)
+    dist = jnp.minimum(jnp.minimum(fingers, hand), wrist)
     return jnp.where(weight[..., None, :], dist, jnp.inf).min(-1)

@@ -189,3 +189,11 @@ def test_the_hand_box_above_the_fingers_meets_taller_neighbours(height, fits):
     right = box([0.02 + far + 0.01, 0.0, height], [0.01, 0.02, height], seed=2)
     points, mask = jnp.asarray(np.stack([moving, right])), jnp.ones(2, bool)
     assert fits_at(points, mask, (0.0, 0.0)) == fits
+
+
+def test_the_plan_configs_fields_are_the_hand_geometry():
+    config = PlanConfig(finger_gap=0.02, grasp_axes=3, axis_separation=30.0)
+    geometry = HandGeometry.from_plan_config(config)
+    assert (geometry.finger_gap, geometry.grasp_axes, geometry.axis_separation) == (0.02, 3, 30.0)
+    assert geometry.hand_half_across == HandGeometry().hand_half_across  # not a PlanConfig field
+    assert HandGeometry.from_plan_config(PlanConfig()) == HandGeometry()

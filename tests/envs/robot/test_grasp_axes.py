@@ -49,3 +49,21 @@ def test_flat_ends_of_an_elongated_box_stay_graspable():
     grasps = grasp_candidates(box, 0.4, CONFIG, 4)
     widths = sorted({round(g.width, 6) for g in grasps})
     assert widths == pytest.approx([0.036, 0.07])  # across and along its length
+
+
+def test_planner_and_executor_take_the_same_capsule_axes():
+    """The planner's hand check (nerp_jax.hand_check with PlanConfig) offers the executor's
+    axes: never a cap; its first axis is the executor's first."""
+    import jax.numpy as jnp
+
+    from nerp_jax import hand_check
+    from nerp_jax.config import PlanConfig
+
+    for shape in _capsules(2):
+        points = _turn(shape.vertices, 0.7)
+        frames = hand_check.grasp_frames(PlanConfig(), jnp.asarray(points[None], jnp.float32))
+        across = np.asarray(frames.across[0])[np.asarray(frames.usable[0])]
+        long_axis = np.array([np.cos(0.7), np.sin(0.7)])
+        assert len(across) and np.all(np.abs(across @ long_axis) < np.sqrt(0.5))
+        first = grasp_candidates(points, 0.4, CONFIG, 4)[0]
+        assert abs(abs(first.across @ across[0]) - 1.0) < 1e-6

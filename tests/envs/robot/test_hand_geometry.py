@@ -60,6 +60,14 @@ def test_hand_box_above_the_fingers_is_the_panda_hand():
                                atol=1e-9)
 
 
+def test_wrist_above_the_hand_box_is_link7s_capsule():
+    (_, end), radius = panda._LINK_CAPSULES[7]  # link 7's capsule along its z, to the hand
+    np.testing.assert_allclose(HAND.wrist_radius, radius, atol=1e-9)
+    above_tcp = panda.TCP_OFFSET + panda._HAND_FRAME[0][2] - end[2]
+    np.testing.assert_allclose(HAND.wrist_above_tips, above_tcp + grasp.PAD_TIP_BELOW_TCP,
+                               atol=1e-9)
+
+
 def test_grasp_axes_match_the_executors_choice():
     assert PLAN.axis_separation == HAND.axis_separation
     assert PLAN.grasp_axes <= EXECUTOR.max_grasp_axes  # the executor tries all of them
