@@ -11,7 +11,7 @@ from envs.robot.grasp import grasp_candidates, object_points
 from envs.world.problems import generate_problem
 from envs.world.scene import build_scene, object_qpos
 
-CONFIG = ExecutorConfig()
+CONFIG = ExecutorConfig(grasp_source="hull")  # grasps of the hull: the tests build them so
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +90,9 @@ def test_shared_pick_verdict_gives_the_plans_of_a_full_check(scene, monkeypatch)
         checks.append(self)
 
     monkeypatch.setattr(StaticCheck, "__init__", recording_init)
-    shared = [executor.plan_execution(scene, pos, 0, targets, config=CONFIG)
+    # the static check alone: no cloud of the neighbour for the check before IK
+    alone = {"clouds": np.zeros((2, 1, 3)), "cloud_mask": np.array([True, False])}
+    shared = [executor.plan_execution(scene, pos, 0, targets, config=CONFIG, **alone)
               for pos in (isolated, blocked)]
     assert not any(checks[0]._pick.values())  # nothing near object 0
     assert checks[1]._pick[(0, 0)] or checks[1]._pick[(0, 1)]  # the first grasp's pick hits
@@ -100,7 +102,7 @@ def test_shared_pick_verdict_gives_the_plans_of_a_full_check(scene, monkeypatch)
         return self._any_collides(poses, carrying)
 
     monkeypatch.setattr(StaticCheck, "path_collides", full_check)
-    full = [executor.plan_execution(scene, pos, 0, targets, config=CONFIG)
+    full = [executor.plan_execution(scene, pos, 0, targets, config=CONFIG, **alone)
             for pos in (isolated, blocked)]
     assert [_outcome(a) for a in shared] == [_outcome(b) for b in full]
     assert shared[0].reason == executor.OK and shared[0].placement == 1

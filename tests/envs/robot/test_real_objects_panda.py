@@ -58,7 +58,8 @@ def test_placement_inside_a_real_object_is_blocked_and_a_free_one_holds(scene, f
     start = scene.problem.start_pos
     inside = start[1:2].copy()
     plan = executor.plan_execution(scene, start, 0, inside, config=HULL)
-    assert executor.REASON_NAMES[plan.reason] == "hand_blocked"  # its hull, before IK
+    # its hull's vertices, before IK, or the static check of every part
+    assert executor.REASON_NAMES[plan.reason] in ("hand_blocked", "path_blocked")
     result = executor.execute(scene, start, 0, np.concatenate([inside, free_spot]))
     assert result.reason_name == "ok" and result.placement == 1, result
     assert result.error < 0.01
