@@ -125,6 +125,15 @@ def _per_seed(m: Mapping, f: ResultFile) -> str:
     return " / ".join(_trim(v, digits) for v in values) + " %"
 
 
+def _blocked(m: Mapping) -> str:
+    """Executions refused as path_blocked or hand_blocked, per episode."""
+    rejections = m.get("rejections")
+    if rejections is None:
+        return "-"
+    blocked = rejections.get("path_blocked", 0) + rejections.get("hand_blocked", 0)
+    return f"{blocked / m['episodes']:.2f}"
+
+
 def _seconds(key: str):
     return lambda m, f: "-" if m.get(key) is None else f"{m[key]:.3g}"
 
@@ -142,6 +151,7 @@ EVAL_COLUMNS = {  # column name -> (header, cell(metrics, results file))
     "s_per_episode": ("s per episode", _seconds("wall_time_per_episode_s")),
     "failures": ("failures", lambda m, f: format_failures(m.get("failures", {}))),
     "rejections": ("rejected actions", lambda m, f: format_rejections(m.get("rejections"))),
+    "blocked": ("blocked per episode (path + hand)", lambda m, f: _blocked(m)),
     "device": ("device", lambda m, f: f.device),
     "paper": ("paper (success, steps)", None),  # filled from the paper's numbers
 }

@@ -22,8 +22,9 @@ the local minima of the cloud's width across them, refined by a golden-section s
 An elongated object is not gripped by rounded ends (a capsule's caps): within 45 deg of
 its long axis, an axis whose extreme points span less than `flat_end_fraction` of the
 narrowest width along the pads is dropped. The grasp centre is the middle of the extent
-across and, along the pads, the mean of the middles of the two sides' extreme points
-(where the pads touch: a mug's handle beside its body does not shift the grasp off the body).
+across and, along the pads, the cloud's mean, kept where both sides' extreme points lie
+(`_pad_centre`): a long loaf is held under its weight, so it does not turn in the grip
+and land off, and a mug's handle does not pull the pads off its body.
 
 Units: metres, radians (degrees where named). Functions are pure and jit-able (the
 geometry is a hashable static argument).
@@ -118,21 +119,31 @@ def _unit(angle):
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
 
 
-def _extreme_span(geometry: HandGeometry, xy, dirs):
+def _extreme_sides(geometry: HandGeometry, xy, dirs):
     """Of points xy f32[...,P,2] within `width_band` of either extreme along the unit
-    directions dirs f32[...,D,2]: (f32[...,D] the smaller of the two sides' spans along
-    the pads, f32[...,D] the mean of the two sides' middles along the pads)."""
+    directions dirs f32[...,D,2]: (f32[...,D,2] lowest, f32[...,D,2] highest coordinate
+    along the pads of the two sides' points, f32[...,D,P] every point's coordinate along
+    the pads)."""
     perp = jnp.stack([-dirs[..., 1], dirs[..., 0]], -1)
     p = jnp.einsum("...pk,...dk->...dp", xy, dirs)
     q = jnp.einsum("...pk,...dk->...dp", xy, perp)
-    spans, means = [], []
+    lows, highs = [], []
     for extreme in (p.max(-1, keepdims=True), p.min(-1, keepdims=True)):
         near = jnp.abs(p - extreme) < geometry.width_band
-        hi = jnp.where(near, q, -jnp.inf).max(-1)
-        lo = jnp.where(near, q, jnp.inf).min(-1)
-        spans.append(hi - lo)
-        means.append(0.5 * (hi + lo))
-    return jnp.minimum(*spans), 0.5 * (means[0] + means[1])
+        highs.append(jnp.where(near, q, -jnp.inf).max(-1))
+        lows.append(jnp.where(near, q, jnp.inf).min(-1))
+    return jnp.stack(lows, -1), jnp.stack(highs, -1), q
+
+
+def _pad_centre(geometry: HandGeometry, xy, across):
+    """f32[...,A] where the pads centre along themselves: the cloud's mean there (so the
+    object's weight hangs below the pads' axis and does not turn it in the grip), kept
+    within the stretch where both sides' extreme points lie (the pads touch the object
+    where it is widest); the middle of the two sides' stretches when they do not overlap."""
+    low, high, q = _extreme_sides(geometry, xy, across)
+    lo, hi = low.max(-1), high.min(-1)
+    middle = 0.5 * (0.5 * (low + high)).sum(-1)
+    return jnp.where(lo <= hi, jnp.clip(q.mean(-1), lo, hi), middle)
 
 
 def grasp_frames(geometry, points: jax.Array, num_axes: int | None = None) -> GraspFrames:
@@ -155,7 +166,8 @@ def grasp_frames(geometry, points: jax.Array, num_axes: int | None = None) -> Gr
     long_axis = _unit(angle[narrow] + 0.5 * np.pi)  # [N,2]
     length = jnp.einsum("npk,nk->np", xy, long_axis)
     elongated = jnp.ptp(length, -1) >= g.end_grip_elongation * narrowest  # [N]
-    span, _ = _extreme_span(g, xy, jnp.broadcast_to(dirs, (*xy.shape[:-2], num_dirs, 2)))
+    low, high, _ = _extreme_sides(g, xy, jnp.broadcast_to(dirs, (*xy.shape[:-2], num_dirs, 2)))
+    span = (high - low).min(-1)  # [N,D] the narrower side's stretch along the pads
     rounded = (elongated[:, None] & (jnp.abs(dirs @ long_axis.T).T >= np.sqrt(0.5))
                & (span < g.flat_end_fraction * narrowest[:, None]))  # [N,D]
     near = jnp.abs(dirs @ dirs.T) > np.cos(np.deg2rad(g.axis_separation))  # [D,D]
@@ -173,7 +185,7 @@ def grasp_frames(geometry, points: jax.Array, num_axes: int | None = None) -> Gr
     across = _unit(theta)  # [N,A,2]
     along = jnp.stack([-across[..., 1], across[..., 0]], -1)
     pa = jnp.einsum("npk,nak->nap", xy, across)
-    _, mid_b = _extreme_span(g, xy, across)
+    mid_b = _pad_centre(g, xy, across)
     mid_a = 0.5 * (pa.max(-1) + pa.min(-1))
     half = 0.5 * (pa.max(-1) - pa.min(-1))
     touching = ((jnp.abs(pa - pa.max(-1, keepdims=True)) < g.width_band)
