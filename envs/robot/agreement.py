@@ -17,6 +17,7 @@ verdicts (arm reach, which the hand check does not model) are reported apart.
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from collections import Counter
@@ -33,20 +34,21 @@ from nerp_jax import hand_check
 from nerp_jax.config import PlanConfig
 
 
-@jax.jit
-def _planner_verdicts(points, mask):
-    config = PlanConfig()
+@functools.partial(jax.jit, static_argnums=0)
+def _planner_verdicts(config: PlanConfig, points, mask):
     frames = hand_check.grasp_frames(config, points)
     clear = hand_check.pick_clear(config, frames, points, mask)
     return hand_check.hand_pickable(frames, clear)
 
 
-def verdicts(scene, positions, rng, config: executor.ExecutorConfig):
+def verdicts(scene, positions, rng, config: executor.ExecutorConfig,
+             plan_config: PlanConfig = PlanConfig()):
     """(planner bool[n], executor reason names [n]) for every object of `scene` standing
-    at `positions` f[n,3] (its clouds drawn with `rng`)."""
+    at `positions` f[n,3] (its clouds drawn with `rng`), by the planner's hand check with
+    `plan_config` and by the executor with `config`."""
     seen = camera.observe_c(scene, positions, rng)
     points, mask = np.asarray(seen.points), np.asarray(seen.mask)
-    planner = np.asarray(_planner_verdicts(jnp.asarray(points), jnp.asarray(mask)))
+    planner = np.asarray(_planner_verdicts(plan_config, jnp.asarray(points), jnp.asarray(mask)))
     reasons = []
     for obj in range(scene.num_objects):
         plan = executor.plan_execution(scene, positions, obj, positions[obj][None],
@@ -56,14 +58,16 @@ def verdicts(scene, positions, rng, config: executor.ExecutorConfig):
 
 
 def agreement(suite: str, objects: int, problems: int, seed: int = 0,
-              config: executor.ExecutorConfig = executor.ExecutorConfig()) -> dict:
+              config: executor.ExecutorConfig = executor.ExecutorConfig(),
+              plan_config: PlanConfig = PlanConfig()) -> dict:
     """Verdict counts over `problems` problems of `suite` (start: picks; goal: placements)."""
     counts = {"picks": Counter(), "placements": Counter()}
     for k, problem in enumerate(suites.make_problems(suite, seed, problems, objects)):
         scene = build_scene(problem)
         rng = np.random.default_rng([seed, k])
         for kind, positions in (("picks", problem.start_pos), ("placements", problem.goal_pos)):
-            planner, reasons = verdicts(scene, np.asarray(positions, np.float64), rng, config)
+            planner, reasons = verdicts(scene, np.asarray(positions, np.float64), rng, config,
+                                       plan_config)
             for ok, reason in zip(planner, reasons):
                 counts[kind][_kind(bool(ok), reason)] += 1
     return {kind: dict(c) for kind, c in counts.items()}
@@ -95,6 +99,7 @@ class Args:
     problems: int = 5  # problems (each judged at its start and at its goal)
     seed: int = 0  # evaluation seed
     grasp_source: str = "cloud"  # the executor's grasps: "cloud" or "hull"
+    planner_axes: int | None = None  # PlanConfig.grasp_axes of the planner (None: its default)
     out: str | None = None  # JSON file for the counts (None: print only)
 
 
@@ -104,7 +109,9 @@ def main(argv=None) -> int:
     args = tyro.cli(Args, args=argv)
     start = time.perf_counter()
     config = executor.ExecutorConfig(backend="c", grasp_source=args.grasp_source)
-    counts = agreement(args.suite, args.objects, args.problems, args.seed, config)
+    plan_config = PlanConfig() if args.planner_axes is None else PlanConfig(
+        grasp_axes=args.planner_axes)
+    counts = agreement(args.suite, args.objects, args.problems, args.seed, config, plan_config)
     out = {"config": vars(args), "counts": counts,
            "rate": {k: rate(c) for k, c in counts.items()},
            "rate_all": rate(Counter(counts["picks"]) + Counter(counts["placements"])),
