@@ -75,6 +75,8 @@ BLOCKS = {  # marker name -> the table generated between its markers
               Row("real 5: expert, teleport", "real5_teleport_c_4", "expert/5")),
         columns=("problems", "success", "success_10mm", "steps", "failures", "rejections"),
         label="suite: planner, executor"),
+    "hand-agreement": CopyTable("hand_agreement_dense8"),
+    "panda-precision": CopyTable("panda_precision_real5"),
     "sweep": EvalTable(
         rows=tuple(Row(str(n), "nerp_cpu_sweep_8", f"nerp/{n}", f"nerp/{n}" if n <= 8 else "")
                    for n in range(3, 13)),
