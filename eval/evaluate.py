@@ -25,7 +25,7 @@ from nerp_jax.compile_cache import enable_compilation_cache
 from envs.world.families import SPLITS
 from envs.world.problems import Problem
 from envs.world import suites
-from eval import closed_loop, metrics, moves, planners, records
+from eval import closed_loop, metrics, planners, records
 from eval.records import load_traces  # noqa: F401  (eval.evaluate.load_traces, as before)
 from eval.episode import Trace
 from eval.loop_config import ClosedLoopConfig
@@ -292,6 +292,8 @@ def evaluate(config: EvalConfig) -> dict:
                                       "devices": sorted({e.device for e in eps} - {""})}
     # devices: where the episodes were planned (shards may have run elsewhere);
     # summary_device: where this summary was written.
+    from eval import moves  # here, so that `python -m eval.moves` finds it unimported
+
     wanted = lambda key: key[2] in config.seeds and first_problem <= key[3] < end  # noqa: E731
     classes = moves.classify_dir(out, select=wanted)
     for key in summary:

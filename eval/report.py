@@ -116,6 +116,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "card-demos": CardTable("card_demos"),
     "card-closed-loop": CardTable("card_closed_loop"),
     "card-gpu-tests": CardTable("card_gpu_tests"),
+    "training-suites-ft": CopyTable("validation_suites_ft_h200"),
     "suites-planners": EvalTable(
         rows=tuple(Row(f"{suite} {n}: {label}", f"suites_planner_{suite}{n}_cpu", f"{p}/{n}")
                    for suite, n, planners in (("dense", 8, ("nerp",)),

@@ -47,7 +47,13 @@ def test_rollout_episodes_equal_the_recorded_ones(tmp_path):
     want = [json.loads(line) for line in FIXTURE.read_text().splitlines()]
     assert len(got) == len(want) == 4 * 20
     for g, w in zip(got, want):
-        assert g == w, (w["planner"], w["problem_id"])
+        # positions are rounded to 0.1 mm and must match; the float errors may differ in
+        # their last digits when XLA fuses the plan program differently
+        floats = {k for k, v in w.items() if isinstance(v, float)}
+        assert {k: v for k, v in g.items() if k not in floats} == \
+            {k: v for k, v in w.items() if k not in floats}, (w["planner"], w["problem_id"])
+        for k in floats:
+            assert g[k] == pytest.approx(w[k], rel=1e-5, abs=1e-7), (w["planner"], k)
 
 
 if __name__ == "__main__":
