@@ -116,6 +116,7 @@ def _widths(points, dirs):
 
 
 def _unit(angle):
+    """f32[..., 2] unit vectors at angles f32[...] (rad) from +x."""
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
 
 

@@ -70,3 +70,8 @@ class ExecutorConfig:
     fast_compile: bool = False  # MJX: low XLA optimisation (faster compile, slower steps)
     min_rows: int = 1  # MJX: pad every rollout to at least this many rows (one compiled shape)
 
+    def __post_init__(self):
+        if self.grasp_source not in GRASP_SOURCES:
+            raise ValueError(f"ExecutorConfig.grasp_source must be one of {GRASP_SOURCES}, "
+                             f"got {self.grasp_source!r}")
+

@@ -46,7 +46,7 @@ import numpy as np
 from envs.sim.batching import bucket_size
 from envs.robot.config import (  # noqa: F401
     ARM_COLLIDED, DROPPED_EARLY, GRASP_SLIPPED, HAND_BLOCKED, NAN, NO_GRASP_FROM_CLOUD, OK,
-    PATH_BLOCKED, PHASES, REASON_NAMES, TOO_WIDE, UNREACHABLE, GRASP_SOURCES, ExecutorConfig)
+    PATH_BLOCKED, PHASES, REASON_NAMES, TOO_WIDE, UNREACHABLE, ExecutorConfig)
 from envs.robot.path import (
     StaticCheck, key_poses, path_points, plan_candidates, transfer_heights,
     control_schedule)
@@ -136,9 +136,6 @@ def _validate(scene, positions, obj, placement_points, placement_mask, cost_map,
     if ref.shape != (3,) or not np.all(np.isfinite(ref)):
         raise ValueError(f"reference must be 3 finite numbers, got {ref!r}")
     check_physics(config.backend, "ExecutorConfig.backend")
-    if config.grasp_source not in GRASP_SOURCES:
-        raise ValueError(f"ExecutorConfig.grasp_source must be one of {GRASP_SOURCES}, got "
-                         f"{config.grasp_source!r}")
     if len(config.phase_seconds) != len(PHASES) or min(config.phase_seconds) <= 0:
         raise ValueError(f"phase_seconds must be {len(PHASES)} positive durations")
     if config.waypoints_per_segment < 1:

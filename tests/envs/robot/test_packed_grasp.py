@@ -82,3 +82,13 @@ def test_an_occluded_object_gives_no_grasp_from_cloud(packed):
     thin = np.repeat(np.asarray(seen.points)[0, :1], 64, axis=0)  # one point, repeated
     result = executor.execute(packed, p.start_pos, 0, p.goal_pos[:1], points=thin)
     assert result.reason_name == "no_grasp_from_cloud"
+
+
+def test_the_hull_oracle_is_a_flag_of_the_closed_loop():
+    from eval import rollout
+
+    loop = rollout.parse_args(["--loop.executor-config.grasp-source", "hull"]).loop
+    assert loop.executor_config.grasp_source == "hull"
+    assert rollout.parse_args([]).loop.executor_config.grasp_source == "cloud"
+    with pytest.raises(ValueError, match="grasp_source"):
+        executor.ExecutorConfig(grasp_source="mesh")
