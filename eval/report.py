@@ -75,6 +75,16 @@ BLOCKS = {  # marker name -> the table generated between its markers
               Row("real 5: expert, teleport", "real5_teleport_c_4", "expert/5")),
         columns=("problems", "success", "success_10mm", "steps", "failures", "rejections"),
         label="suite: planner, executor"),
+    "panda-cloud": EvalTable(
+        rows=(Row("real 5: NeRP, teleport", "real5_teleport_c_4", "nerp/5"),
+              Row("real 5: NeRP, Panda, hull grasps, before", "real5_panda_c_4", "nerp/5"),
+              Row("real 5: NeRP, Panda, cloud grasps", "real5_panda_cloud_c_4", "nerp/5"),
+              Row("dense 8: NeRP, teleport", "dense8_teleport_c_4", "nerp/8"),
+              Row("dense 8: NeRP, Panda, hull grasps, before", "dense8_panda_c_4", "nerp/8"),
+              Row("dense 8: NeRP, Panda, cloud grasps", "dense8_panda_cloud_c_1", "nerp/8")),
+        columns=("problems", "success", "success_10mm", "steps", "failures", "rejections",
+                 "blocked"),
+        label="suite: planner, executor"),
     "hand-agreement": CopyTable("hand_agreement_dense8"),
     "panda-precision": CopyTable("panda_precision_real5"),
     "sweep": EvalTable(

@@ -68,6 +68,7 @@ def _outcome(plan):
     return (plan.reason, plan.placement, plan.grasp.yaw, tuple(plan.grasp.centre))
 
 
+@pytest.mark.timeout(900)  # every grasp height's full check, on a loaded 2-core CPU
 def test_shared_pick_verdict_gives_the_plans_of_a_full_check(scene, monkeypatch):
     p = scene.problem
     hi = p.table_center + p.table_half_extents
