@@ -79,6 +79,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
         rows=(Row("real 5: NeRP, teleport", "real5_teleport_c_4", "nerp/5"),
               Row("real 5: NeRP, Panda, hull grasps, before", "real5_panda_c_4", "nerp/5"),
               Row("real 5: NeRP, Panda, cloud grasps", "real5_panda_cloud_c_4", "nerp/5"),
+              Row("real 5: NeRP, Panda, hull grasps (oracle)", "real5_panda_hull_c_4", "nerp/5"),
               Row("dense 8: NeRP, teleport", "dense8_teleport_c_4", "nerp/8"),
               Row("dense 8: NeRP, Panda, hull grasps, before", "dense8_panda_c_4", "nerp/8"),
               Row("dense 8: NeRP, Panda, cloud grasps", "dense8_panda_cloud_c_1", "nerp/8")),
