@@ -82,7 +82,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
               Row("real 5: NeRP, Panda, hull grasps (oracle)", "real5_panda_hull_c_4", "nerp/5"),
               Row("dense 8: NeRP, teleport", "dense8_teleport_c_4", "nerp/8"),
               Row("dense 8: NeRP, Panda, hull grasps, before", "dense8_panda_c_4", "nerp/8"),
-              Row("dense 8: NeRP, Panda, cloud grasps", "dense8_panda_cloud_c_1", "nerp/8")),
+              Row("dense 8: NeRP, Panda, cloud grasps", "dense8_panda_cloud_c_2", "nerp/8")),
         columns=("problems", "success", "success_10mm", "steps", "failures", "rejections",
                  "blocked"),
         label="suite: planner, executor"),
