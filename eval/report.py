@@ -76,7 +76,10 @@ BLOCKS = {  # marker name -> the table generated between its markers
         columns=("problems", "success", "success_10mm", "steps", "failures", "rejections"),
         label="suite: planner, executor"),
     "panda-cloud": EvalTable(
-        rows=(Row("real 5: NeRP, teleport", "real5_teleport_c_4", "nerp/5"),
+        rows=(Row("small 2: NeRP, teleport", "small2_teleport_c_4", "nerp/2"),
+              Row("small 2: NeRP, Panda, hull grasps, before", "small2_panda_c_4", "nerp/2"),
+              Row("small 2: NeRP, Panda, cloud grasps", "small2_panda_cloud_c_4", "nerp/2"),
+              Row("real 5: NeRP, teleport", "real5_teleport_c_4", "nerp/5"),
               Row("real 5: NeRP, Panda, hull grasps, before", "real5_panda_c_4", "nerp/5"),
               Row("real 5: NeRP, Panda, cloud grasps", "real5_panda_cloud_c_4", "nerp/5"),
               Row("real 5: NeRP, Panda, hull grasps (oracle)", "real5_panda_hull_c_4", "nerp/5"),
