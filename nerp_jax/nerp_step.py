@@ -21,12 +21,14 @@ the goal snap (`search`) takes it only where it is free.
 Packed tables spend the step budget on two kinds of wasted move, which three rules stop
 (each 0 or False in `PAPER_SETTINGS`):
 - `goal_keepout`: a candidate other than the exact goal move may not land within this
-  distance of the object's target, so an object goes to its goal exactly when the goal
-  is free and not near it while it is not (pi_Omega's near-goal proposal, which r_Psi
-  values, would land it 5 mm-2 cm off and need another move);
+  distance of the object's target while another free candidate does not, so an object
+  goes to its goal exactly when the goal is free and not near it while it is not
+  (pi_Omega's near-goal proposal, which r_Psi values, would land it 5 mm-2 cm off and
+  need another move);
 - the storage grid's spots, like pi_Omega's proposals, park off the pending goals while
-  any candidate does (`storage_blocks_goals` False), and the grid ranks spots off the
-  pending goals first;
+  any free candidate does (`storage_blocks_goals` False), and the grid ranks spots off
+  the pending goals first. Both rules choose among the candidates u_xi and the hand check
+  left free, so they never leave a step without a move that the checks allow;
 - `blocked_goal_cost`: every imagined scene's score adds this much (m) per pending goal
   another object's cloud covers (`blocked_goals_penalty`), so rollouts that park a blocker
   on a goal still to be filled lose to those that do not.
@@ -111,16 +113,23 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
     if config.stay_in_workspace:
         on_table = moves_inside(problem.workspace, state.points[obj], checked)
     moves = fits & (long_enough & on_table).at[-1].set(True)  # the goal move: any, anywhere
-    if config.goal_keepout > 0.0:  # to the goal exactly, or not near it at all
-        off_goal = jnp.linalg.norm(checked[:, :2] - checked[-1, :2], axis=-1) > config.goal_keepout
-        moves = moves & off_goal.at[-1].set(True)
+    preferred = jnp.ones_like(moves)  # the packed-table rules: free candidates preferred
     if config.goal_first:  # a move that does not reach the goal parks off the pending goals
         lands = jax.vmap(lambda d: snap_to_goal(config, problem, state, obj, d, True))(checked)
         parks = ~on_goal | (jnp.abs(lands - checked[-1]).max(-1) == 0.0)
-        moves = jnp.where((moves & parks)[:-1].any(), moves & parks, moves)
+        if config.storage_blocks_goals:  # before the packed-table rules: judged before u_xi
+            moves = jnp.where((moves & parks)[:-1].any(), moves & parks, moves)
+        else:
+            preferred = preferred & parks
+    if config.goal_keepout > 0.0:  # to the goal exactly, or not near it at all
+        preferred = preferred & (jnp.linalg.norm(checked[:, :2] - checked[-1, :2], axis=-1)
+                                 > config.goal_keepout)
     free = moves & ~collides_with_others(config, params["collision"], problem, state, obj,
                                          checked, priority=jnp.where(moves, priority, -jnp.inf),
                                          cleared=cleared)
+    # the rules choose among the free candidates while any passes them, else any free one
+    kept = free & preferred.at[-1].set(True)
+    free = jnp.where(kept[:-1].any(), kept, free)
     free, goal_free = free[:-1], free[-1]
     choice = jnp.argmax(jnp.where(free, value, -jnp.inf))
     if config.goal_first:  # a free exact goal move replaces the chosen candidate
