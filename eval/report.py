@@ -139,6 +139,14 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "card-closed-loop": CardTable("card_closed_loop"),
     "card-gpu-tests": CardTable("card_gpu_tests"),
     "training-suites-ft": CopyTable("validation_suites_ft_h200"),
+    "packed-tables": EvalTable(
+        rows=(Row("crowd 12: NeRP, shipped model (H100)", "suite_crowd12_nerp_shipped_gpu",
+                  "nerp/12"),
+              Row("look-alike 6: NeRP, suites fine-tune (H100)",
+                  "suite_lookalike6_nerp_suites_ft_h200_gpu", "nerp/6")),
+        columns=("problems", "success", "success_10mm", "optimal", "failures", "wasted",
+                 "moves"),
+        label="suite: planner, model (machine)"),
     "suites-planners": EvalTable(
         rows=tuple(Row(f"{suite} {n}: {label}", f"suites_planner_{suite}{n}_cpu", f"{p}/{n}")
                    for suite, n, planners in (("dense", 8, ("nerp",)),
