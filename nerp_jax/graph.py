@@ -10,7 +10,9 @@ of its members. `SceneGraph` holds the three levels as `jraph.GraphsTuple`s.
 Shapes are static: every level covers all k-subsets of the N slots and carries node and
 edge masks, so padding never changes the structure and everything jits and vmaps. The
 index lists depend on N only; they are built once per N on the host (cached numpy
-constants), so building the graph inside jitted code is a few gathers.
+constants), so building the graph inside jitted code is a few gathers. The same tables
+let `nerp_jax.kgnn.neighbour_max` compute a level's neighbourhood max through the (k-1)-faces that
+neighbours share, without forming the edge messages.
 """
 
 from __future__ import annotations
@@ -30,7 +32,6 @@ from nerp_jax.types import Observation
 NODE_FEATURE_DIM = 6
 PAIR_GEOMETRY_DIM = 10
 TRIPLE_GEOMETRY_DIM = 6
-AGGREGATIONS = ("faces", "segment")  # ways `neighbour_max` and `member_max` compute a max
 
 
 @functools.lru_cache(maxsize=None)
@@ -88,6 +89,11 @@ def _share_edges(sets: list[tuple[int, ...]], shared: int) -> tuple[np.ndarray, 
     return _read_only(senders), _read_only(receivers)
 
 
+def _holding(sets: list[tuple[int, ...]], faces: list[tuple[int, ...]]) -> list[list[int]]:
+    """Per face, the indices of the sets containing it (increasing)."""
+    return [[i for i, s in enumerate(sets) if set(f) <= set(s)] for f in faces]
+
+
 @functools.lru_cache(maxsize=None)
 def kset_index(num_nodes: int) -> KSetIndex:
     """Builds (once per N, host side) the static 2-/3-set index lists for N slots."""
@@ -99,8 +105,6 @@ def kset_index(num_nodes: int) -> KSetIndex:
     subpairs = [[pair_index[q] for q in itertools.combinations(t, 2)] for t in triples]
     pair_senders, pair_receivers = _share_edges(pairs, 1)
     triple_senders, triple_receivers = _share_edges(triples, 2)
-    holding = lambda sets, faces: [[i for i, s in enumerate(sets) if set(f) <= set(s)]  # noqa: E731
-                                   for f in faces]
     return KSetIndex(
         pairs=_read_only(pairs, (-1, 2)),
         pair_senders=pair_senders,
@@ -109,10 +113,10 @@ def kset_index(num_nodes: int) -> KSetIndex:
         triple_subpairs=_read_only(subpairs, (-1, 3)),
         triple_senders=triple_senders,
         triple_receivers=triple_receivers,
-        pairs_of_slot=_read_only(holding(pairs, [(a,) for a in range(n)]), (n, n - 1)),
-        triples_of_slot=_read_only(holding(triples, [(a,) for a in range(n)]),
+        pairs_of_slot=_read_only(_holding(pairs, [(a,) for a in range(n)]), (n, n - 1)),
+        triples_of_slot=_read_only(_holding(triples, [(a,) for a in range(n)]),
                                    (n, (n - 1) * (n - 2) // 2)),
-        triples_of_pair=_read_only(holding(triples, pairs), (len(pairs), max(n - 2, 0))),
+        triples_of_pair=_read_only(_holding(triples, pairs), (len(pairs), max(n - 2, 0))),
     )
 
 
@@ -235,7 +239,7 @@ def masked_messages(graph: jraph.GraphsTuple, node_values: jnp.ndarray,
     """
     edge_fn = _sender_value if edge_fn is None else edge_fn
     messages = edge_fn(node_values[graph.senders], node_values[graph.receivers])
-    return _mask_messages(messages, graph.edges["mask"])
+    return mask_messages(messages, graph.edges["mask"])
 
 
 def max_message_passing(graph: jraph.GraphsTuple, node_values: jnp.ndarray,
@@ -256,93 +260,12 @@ def max_message_passing(graph: jraph.GraphsTuple, node_values: jnp.ndarray,
     """
     edge_fn = _sender_value if edge_fn is None else edge_fn
     network = jraph.GraphNetwork(
-        update_edge_fn=lambda edges, sent, received, _: _mask_messages(
+        update_edge_fn=lambda edges, sent, received, _: mask_messages(
             edge_fn(sent, received), edges["mask"]),
         update_node_fn=lambda nodes, sent, received, _: empty_max_to_zero(received),
         aggregate_edges_for_nodes_fn=jraph.segment_max,
     )
     return network(graph._replace(nodes=node_values)).nodes
-
-
-def level_faces(num_nodes: int, arity: int) -> tuple[np.ndarray, np.ndarray]:
-    """Static face tables of the k-set level (k = arity in 1, 2, 3) of N slots.
-
-    A face of a k-set is one of its (k-1)-subsets (the empty set for k = 1); two k-sets
-    are neighbours on their level exactly when they share a face.
-
-    Returns:
-      (holding int32[F, N-k+1]: the k-sets holding each face, faces int32[M, k]: the
-      faces of each k-set), indices into the level's nodes and into the F faces
-      (for k = 2 the faces are the slots, for k = 3 the pairs of `kset_index`).
-    """
-    index = kset_index(num_nodes)
-    if arity == 1:
-        return (_read_only(np.arange(num_nodes), (1, num_nodes)),
-                _read_only(np.zeros(num_nodes), (num_nodes, 1)))
-    if arity == 2:
-        return index.pairs_of_slot, index.pairs
-    if arity == 3:
-        return index.triples_of_pair, index.triple_subpairs
-    raise ValueError(f"arity must be 1, 2 or 3, got {arity!r}")
-
-
-def neighbour_max(level: jraph.GraphsTuple, values: jnp.ndarray, num_nodes: int,
-                  aggregation: str = "faces") -> jnp.ndarray:
-    """Max of `values` over each k-set's valid neighbours on a `SceneGraph` level.
-
-    Equal to `max_message_passing(level, values)` (aggregation "segment", which runs it):
-    0 where a k-set has no valid neighbour or is itself invalid. "faces" never forms the E edge messages:
-    per face (see `level_faces`) it keeps the largest and second largest value of the
-    valid k-sets holding it, and each k-set reads, per face, the largest of the others
-    (the second where its own value is the largest). At N = 12 that is 660 rows per
-    triple level instead of 5940, and no scatter in the forward or backward pass.
-
-    Args:
-      level: one level of a SceneGraph of N = num_nodes slots (nodes["mask"] bool[M];
-        nodes["members"] int[M, k] except on the object level, k = 1).
-      values: f[M, D].
-      aggregation: "faces" or "segment".
-
-    Returns:
-      f[M, D].
-    """
-    if aggregation == "segment":
-        return max_message_passing(level, values)
-    if aggregation != "faces":
-        raise ValueError(f"aggregation must be one of {AGGREGATIONS}, got {aggregation!r}")
-    members = level.nodes.get("members")
-    holding, faces = level_faces(num_nodes, 1 if members is None else members.shape[-1])
-    masked = _mask_messages(values, level.nodes["mask"])
-    grouped = masked[holding]  # [F, c, D]
-    first = jnp.max(grouped, axis=1, initial=-jnp.inf)
-    is_first = grouped == first[:, None]
-    rest = jnp.max(jnp.where(is_first, -jnp.inf, grouped), axis=1, initial=-jnp.inf)
-    second = jnp.where(is_first.sum(axis=1) > 1, first, rest)
-    others = jnp.where(masked[:, None] >= first[faces], second[faces], first[faces])
-    pooled = jnp.max(others, axis=1, initial=-jnp.inf)
-    return empty_max_to_zero(jnp.where(level.nodes["mask"][:, None], pooled, -jnp.inf))
-
-
-def member_max(level: jraph.GraphsTuple, values: jnp.ndarray, num_nodes: int,
-               aggregation: str = "faces") -> jnp.ndarray:
-    """f[N, D]: per slot, the max of `values` f[M, D] over the valid k-sets holding it.
-
-    0 where there is none. "segment": a segment max over the membership edges
-    (k-set -> member slot, from level.nodes["members"] int[M, k]); "faces": a gather of
-    the static table of the k-sets holding each slot (`KSetIndex`), then a max.
-    """
-    members, valid = level.nodes["members"], level.nodes["mask"]
-    if aggregation == "segment":
-        arity = members.shape[-1]
-        set_of_edge = jnp.repeat(jnp.arange(members.shape[0]), arity)
-        return masked_segment_max(values[set_of_edge], members.reshape(-1),
-                                  valid[set_of_edge], num_nodes)
-    if aggregation != "faces":
-        raise ValueError(f"aggregation must be one of {AGGREGATIONS}, got {aggregation!r}")
-    index = kset_index(num_nodes)
-    holding = index.pairs_of_slot if members.shape[-1] == 2 else index.triples_of_slot
-    masked = _mask_messages(values, valid)
-    return empty_max_to_zero(jnp.max(masked[holding], axis=1, initial=-jnp.inf))
 
 
 def masked_segment_max(data: jnp.ndarray, segment_ids: jnp.ndarray, valid: jnp.ndarray,
@@ -352,7 +275,7 @@ def masked_segment_max(data: jnp.ndarray, segment_ids: jnp.ndarray, valid: jnp.n
     Returns f[num_segments, D], 0 for segments without a valid row.
     """
     return empty_max_to_zero(
-        jraph.segment_max(_mask_messages(data, valid), segment_ids, num_segments))
+        jraph.segment_max(mask_messages(data, valid), segment_ids, num_segments))
 
 
 def empty_max_to_zero(pooled: jnp.ndarray) -> jnp.ndarray:
@@ -360,7 +283,7 @@ def empty_max_to_zero(pooled: jnp.ndarray) -> jnp.ndarray:
     return jnp.where(pooled > -jnp.inf, pooled, jnp.zeros((), pooled.dtype))
 
 
-def _mask_messages(messages: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
+def mask_messages(messages: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
     return jnp.where(valid[:, None], messages, jnp.array(-jnp.inf, messages.dtype))
 
 

@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nerp_jax.graph import (fully_connected_edges, level_faces, max_message_passing,
-                            member_max, neighbour_max, node_features, scene_graph,
-                            scene_graph_from_nodes)
+from nerp_jax.graph import (fully_connected_edges, max_message_passing, node_features,
+                            scene_graph, scene_graph_from_nodes)
+from nerp_jax.kgnn import level_faces, member_max, neighbour_max
 from nerp_jax.types import TOP_BAND_M, cloud_centroids, make_observation
 
 

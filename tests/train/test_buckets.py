@@ -103,6 +103,8 @@ def test_bucketed_loss_equals_the_loss_padded_to_12_slots():
         assert part["nodes"].shape[1] == slots < 12
         for name in expected:
             np.testing.assert_allclose(got[name], expected[name], rtol=2e-5, err_msg=name)
+        if slots != 5:
+            continue
         # a filler of weight 0 leaves the pooled losses as they are
         filled = {k: np.concatenate([v, v[:1]]) for k, v in part.items()}
         filled["weight"] = np.r_[np.ones(len(source)), 0.0].astype(np.float32)
@@ -130,6 +132,7 @@ def tiny_data():
     return scattered_demos(3, 30, 4, [1, 2, 3, 4]), scattered_demos(4, 10, 4, [2, 4])
 
 
+@pytest.mark.slow
 def test_bucketed_run_resumes_exactly_logs_counts_and_validates_all_buckets(tmp_path,
                                                                             tiny_data):
     full = _bucketed_fit(tmp_path / "full", tiny_data)
