@@ -100,6 +100,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "training-suites": CopyTable("validation_suites"),
     "bench-plan": CopyTable("bench_plan_h100"),
     "bench-plan-cpu": CopyTable("bench_plan_cpu"),
+    "bench-train": CopyTable("bench_train"),
     "bench-plan-batch-cpu": CopyTable("bench_plan_batch_cpu"),
     "first-call-cpu": CopyTable("first_call_cpu"),
     "quick-start-cpu": CopyTable("quick_start_cpu"),
