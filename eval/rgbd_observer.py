@@ -27,15 +27,16 @@ import numpy as np
 
 from envs.world import camera, rgbd
 from eval.episode import EpisodeBatch, row_positions
-from nerp_jax.perception import (PerceptionConfig, ReconcileConfig, noise_level, perceive,
-                                 reconcile)
+from nerp_jax.perception import (PerceptionConfig, ReconcileConfig, fuse_frames, noise_level,
+                                 perceive, reconcile)
 from nerp_jax.perception.noise import corrupt
 from nerp_jax.types import make_observation
 
 NOISE_STREAM = 0xD3B7  # the frames' generators: default_rng([seed, NOISE_STREAM, id])
 SPARE_SLOTS = 3  # slots beyond the objects for extra segments, when there is noise
 MIN_NOISY_POINTS = 8  # with noise, smaller segments are dropped (fragments of splits and bleeding)
-TARGET_FRAMES = 3  # frames taken of the goal arrangement (with noise)
+TARGET_FRAMES = 5  # frames fused of the goal arrangement (with noise)
+CURRENT_FRAMES = 3  # frames fused of the current scene before each plan call (with noise)
 LOOK_AGAIN = 3  # more frames taken when the current frame shows fewer objects than the target
 
 
@@ -126,13 +127,20 @@ class RGBDObserver:
         owners_px = np.pad(owners_px, ((0, 0), (0, self.max_objects - n)))
         return _Seen(obs, report.kept, owners_px)
 
+    def burst(self, m: int, positions, frames: int) -> _Seen:
+        """Problem m's `frames` frames of its objects at `positions` fused
+        (nerp_jax.perception.fuse_frames: the reference frame, objects moved to their
+        median reference point over the frames)."""
+        seen = [self.frame(m, positions) for _ in range(frames)]
+        if frames == 1:
+            return seen[0]
+        ref, fused = fuse_frames([make_observation(f.points, f.colors, f.mask) for f in seen])
+        return _Seen(fused, seen[ref].kept, seen[ref].owners_px)
+
     def observe(self, m: int, positions):
         """Problem m's goal Observation, kept for reconciling: of TARGET_FRAMES frames of
         the goal, the first whose object count is the most common (ties: the larger)."""
-        frames = [self.frame(m, positions) for _ in range(1 if self.clean else TARGET_FRAMES)]
-        counts = [int(f.mask.sum()) for f in frames]
-        best = max(counts, key=lambda c: (counts.count(c), c))
-        self.seen_targets[m] = frames[counts.index(best)]
+        self.seen_targets[m] = self.burst(m, positions, 1 if self.clean else TARGET_FRAMES)
         obs, _ = self.seen_targets[m].in_owner_order(self.scenes[m].num_objects, self.slots)
         return obs
 
@@ -142,7 +150,7 @@ class RGBDObserver:
         target = self.seen_targets[m]
         target_obs = make_observation(target.points, target.colors, target.mask)
         for attempt in range(LOOK_AGAIN + 1):
-            seen = self.frame(m, positions)
+            seen = self.burst(m, positions, 1 if self.clean else CURRENT_FRAMES)
             config = self.reconcile if attempt < LOOK_AGAIN else dataclasses.replace(
                 self.reconcile, refuse_short=False)
             out = reconcile(make_observation(seen.points, seen.colors, seen.mask), target_obs,

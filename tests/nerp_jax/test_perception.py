@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import nerp_jax
 from nerp_jax import perception as pc
 from nerp_jax.perception import camera as cam
 
@@ -214,3 +215,20 @@ def test_median_depth_and_mask_growth_undo_noise_and_erosion():
     z = np.asarray(obs.points)[:2, :, 2]
     assert np.abs(z - (TABLE_Z + np.array([[0.06], [0.03]]))).max() < 0.004  # 2 mm noise, filtered
     np.testing.assert_allclose(np.asarray(obs.centroids())[0, :2], BOXES[0][1], atol=0.004)
+
+
+def test_fusion_moves_each_object_to_its_median_reference_point():
+    depth, labels = scene()
+    base, _ = pc.perceive(depth, K, POSE, labels, config=CONFIG)
+    frames = []
+    for dx in (0.004, -0.001, 0.0, 0.03):  # object 0 moved in each frame
+        points = np.array(base.points)
+        points[0, :, 0] += dx
+        frames.append(nerp_jax.make_observation(points, base.colors, base.mask))
+    empty = nerp_jax.make_observation(np.zeros_like(points), None, np.zeros(4, bool))
+    ref, fused = pc.fuse_frames([empty] + frames)
+    assert ref == 1  # the first frame of the most common object count
+    shift = np.asarray(fused.centroids()) - np.asarray(base.centroids())
+    # object 0: the median of 4, -1 and 0 mm (30 mm is beyond the 2 cm gate)
+    np.testing.assert_allclose(shift[0], 0.0, atol=1e-6)
+    np.testing.assert_allclose(shift[1], 0.0, atol=1e-6)
