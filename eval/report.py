@@ -127,8 +127,11 @@ BLOCKS = {  # marker name -> the table generated between its markers
         rows=tuple(Row(f"{observer}: {label}", f"perception_{level}_cpu", f"{p}/5")
                    for level, observer, planners in (
                        ("direct", "direct clouds", ("nerp", "heuristic", "expert")),
-                       *((level, f"RGB-D, `{level}`", ("nerp", "heuristic"))
-                         for level in ("none",)))
+                       ("none", "RGB-D, `none`", ("nerp", "heuristic")),
+                       ("mild", "RGB-D, `mild`", ("nerp",)),
+                       ("realistic", "RGB-D, `realistic`", ("nerp", "heuristic")),
+                       ("realistic_fused", "RGB-D, `realistic`, frames fused", ("nerp",)),
+                       ("harsh", "RGB-D, `harsh`", ("nerp",)))
                    for p, label in (("nerp", "NeRP"), ("heuristic", "classical heuristic"),
                                     ("expert", "model-based expert"))
                    if p in planners),
