@@ -136,9 +136,11 @@ def record_run(results_dir: Path, name: str, command: Sequence[str], device: str
     data = {"measured_on": datetime.date.today().isoformat(), "device": device,
             "command": " ".join(["python", *command[1:]]),
             "commit": commit or "unknown", "notes": notes, "summary": summary}
+    from eval.evaluate import _jsonable  # NaN (no success to average) as null
+
     record_to.mkdir(parents=True, exist_ok=True)
     path = record_to / f"{name}.json"
-    path.write_text(json.dumps(data, indent=2) + "\n")
+    path.write_text(json.dumps(_jsonable(data), indent=2) + "\n")
     return path
 
 
