@@ -57,8 +57,10 @@ def action(problem: int, result, slot: int, observation) -> Action:
     mask = np.concatenate([[True], np.asarray(result.placement_mask[slot], bool)])
     cost = np.concatenate([[-1.0], np.asarray(result.cost_map[slot], np.float64)])
     points[~mask] = 0.0
+    clouds = getattr(observation, "points", None)  # None: an observation of centroids only
     return Action(problem, obj, delta, points, mask, cost, centroid,
-                  np.asarray(observation.points), np.asarray(observation.mask, bool))
+                  None if clouds is None else np.asarray(clouds),
+                  None if clouds is None else np.asarray(observation.mask, bool))
 
 
 class Executor(Protocol):

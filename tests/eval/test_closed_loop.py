@@ -117,8 +117,9 @@ def test_chunked_run_resumes_where_it_stopped(tmp_path):
     ids = [json.loads(line)["problem_id"] for line in
            (cut / "episodes.jsonl").read_text().splitlines()[4:]]
     assert ids == [2]  # only the unfinished chunk's problem was run again
+    # the cut directory was given no traces.jsonl, so its move classes cover the rerun only
     timeless = lambda r: {k: v for k, v in r["summary"]["expert/3"].items()  # noqa: E731
-                          if k != "plan_time_per_step_s"}
+                          if k not in ("plan_time_per_step_s", "moves")}
     assert timeless(resumed) == timeless(full)
 
 
