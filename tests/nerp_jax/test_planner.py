@@ -457,7 +457,8 @@ def test_presets_are_the_documented_settings():
     # the paper's planner: Algorithm 1's own rules on the defaults' sizes and nets
     assert paper == dataclasses.replace(
         PlanConfig(), storage_samples=0, hand_check="objects", goal_snap_radius=0.0,
-        step_cost=0.0, min_move=0.0, goal_first=False, stay_in_workspace=False)
+        step_cost=0.0, min_move=0.0, goal_first=False, stay_in_workspace=False,
+        goal_keepout=0.0, blocked_goal_cost=0.0)
     assert paper != PlanConfig()
     assert PlanConfig.dense() == PlanConfig() and PlanConfig.dense(n_rollouts=2).n_rollouts == 2
     assert PlanConfig.paper(n_rollouts=2).goal_first is False  # overrides keep the rules
