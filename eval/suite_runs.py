@@ -125,9 +125,11 @@ def summarize_dir(results_dir: Path) -> dict:
 
 
 def record_run(results_dir: Path, name: str, command: Sequence[str], device: str,
-               notes: str, record_to: Path, commit: str = "") -> Path:
-    """Writes <record_to>/<name>.json for one finished (or stopped) run."""
-    summary = summarize_dir(results_dir)
+               notes: str, record_to: Path, commit: str = "", summary: dict | None = None
+               ) -> Path:
+    """Writes <record_to>/<name>.json for one finished (or stopped) run (`summary`: its
+    `summarize_dir`, computed here when None)."""
+    summary = summarize_dir(results_dir) if summary is None else summary
     if not summary:
         raise ValueError(f"{results_dir}: no finished episode to record")
     if not commit:
@@ -192,19 +194,16 @@ def run_all(config: SuiteRunsConfig) -> list[Path]:
     for spec in config.runs:
         name = run_name(config, spec)
         try:
+            summary = summarize_dir(out / name)
             if config.record_to:
                 written.append(record_run(out / name, name, commands[spec], device,
                                           config.notes, Path(config.record_to),
-                                          config.commit))
-            print(moves.format_moves(summarize_moves(out / name), f"Moves: {name}"))
+                                          config.commit, summary))
+            print(moves.format_moves({k: v["moves"] for k, v in summary.items()},
+                                     f"Moves: {name}"))
         except (ValueError, FileNotFoundError) as err:
             print(f"[suite_runs] {name}: not recorded ({err})", flush=True)
     return written
-
-
-def summarize_moves(results_dir: Path) -> dict:
-    """The move classes of a run's finished episodes, per setting."""
-    return {k: v["moves"] for k, v in summarize_dir(results_dir).items()}
 
 
 def main(argv=None) -> int:
