@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import jax
 import pytest
 
 TIERS = {
@@ -22,6 +23,11 @@ TIERS = {
 
 
 def pytest_configure(config):
+    # The test process compiles hundreds of programs and reloads some it wrote itself
+    # (a resumed training run); jaxlib 0.9's XLA:CPU loader has crashed there (SIGSEGV
+    # inside deserialize_executable) in a long run. Tests read the persistent cache only
+    # in the fresh processes they start (the CLI tests), which inherit it.
+    jax.config.update("jax_enable_compilation_cache", False)
     for name, text in TIERS.items():
         config.addinivalue_line("markers", f"{name}: {text}")
 
