@@ -23,13 +23,18 @@ TIERS = {
 
 
 def pytest_configure(config):
-    # The test process compiles hundreds of programs and reloads some it wrote itself
-    # (a resumed training run); jaxlib 0.9's XLA:CPU loader has crashed there (SIGSEGV
-    # inside deserialize_executable) in a long run. Tests read the persistent cache only
-    # in the fresh processes they start (the CLI tests), which inherit it.
-    jax.config.update("jax_enable_compilation_cache", False)
     for name, text in TIERS.items():
         config.addinivalue_line("markers", f"{name}: {text}")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drops every compiled program after each test module. XLA:CPU maps a few memory
+    regions per loaded program, and the default run compiles thousands: one process
+    holding them all passes the kernel's limit of memory maps (vm.max_map_count, 65530),
+    and the next compile or cache load then dies with SIGSEGV inside XLA."""
+    yield
+    jax.clear_caches()
 
 
 def pytest_collection_modifyitems(config, items):
