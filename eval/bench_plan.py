@@ -25,7 +25,7 @@ from eval.reference_plan import reference_plan
 from nerp_jax import planner
 from nerp_jax.models import ModelConfig, init_params
 from nerp_jax.horizon import horizon_steps
-from nerp_jax.config import HAND_CHECKS, PRESETS, PlanConfig
+from nerp_jax.config import PRESETS, PlanConfig, Rules
 from nerp_jax.planner import plan
 from nerp_jax.types import make_observation
 
@@ -69,9 +69,9 @@ def bench_one(params, config: PlanConfig, num_objects: int, points: int, repeats
     jax.block_until_ready(run())
     latency = _time(run, repeats)
     row = {"objects": num_objects, "compile_s": compile_s, "plan_s": latency,
-           "steps": horizon_steps(config.horizon_mode, num_objects)}
+           "steps": horizon_steps(config.sizes.horizon_mode, num_objects)}
     if with_reference:
-        dense = dataclasses.replace(config, pair_budget=None)
+        dense = config.with_settings({"collision.pair_budget": None})
         reference_plan(params, current, target, key, dense)  # compiles its networks
         row["reference_s"] = _time(lambda: reference_plan(params, current, target, key, dense),
                                    1)
@@ -131,8 +131,8 @@ class PlanBench:
     reference: bool = True  # also time the Python-loop reference (eval.reference_plan)
     agreement_trials: int | None = None  # keys per agreement row (None: 2 with quick, else 10)
     batch: int = 8  # problems per batched-planning row, at the largest object count (0: none)
-    storage_samples: int | None = None  # PlanConfig.storage_samples (None: the default, B // 4; 0: paper)
-    hand_check: str = PlanConfig.hand_check  # PlanConfig.hand_check: "fingers" or "objects" (paper)
+    storage_samples: int | None = None  # PlanConfig.storage.samples (None: the default, B // 4; 0: paper)
+    hand_check: bool = Rules.hand_check  # PlanConfig.rules.hand_check: the open fingers' check (False: u_xi only, the paper)
     options: bool = False  # instead of the rows above: latency with and without storage and the finger check
 
     def __post_init__(self):
@@ -140,9 +140,6 @@ class PlanBench:
             raise ValueError(f"--preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         if self.batch < 0:
             raise ValueError(f"batch must be >= 0, got {self.batch}")
-        if self.hand_check not in HAND_CHECKS:
-            raise ValueError(f"hand_check must be one of {HAND_CHECKS}, got "
-                             f"{self.hand_check!r}")
         if self.storage_samples is not None and self.storage_samples < 0:
             raise ValueError(f"storage_samples must be None or >= 0, got {self.storage_samples}")
         if not self.objects or min(self.objects) < 1 or self.points < 1:
@@ -154,11 +151,11 @@ class PlanBench:
                                  f"{getattr(self, name)}")
 
 
-OPTION_VARIANTS = {  # name: PlanConfig overrides
-    "paper (no storage, objects)": {"storage_samples": 0, "hand_check": "objects"},
-    "storage": {"storage_samples": None, "hand_check": "objects"},
-    "fingers": {"storage_samples": 0, "hand_check": "fingers"},
-    "storage + fingers (default)": {"storage_samples": None, "hand_check": "fingers"},
+OPTION_VARIANTS = {  # name: PlanConfig settings (dotted paths)
+    "paper (no storage, objects)": {"storage.samples": 0, "rules.hand_check": False},
+    "storage": {"storage.samples": None, "rules.hand_check": False},
+    "fingers": {"storage.samples": 0, "rules.hand_check": True},
+    "storage + fingers (default)": {"storage.samples": None, "rules.hand_check": True},
 }
 
 
@@ -168,7 +165,7 @@ def run_options(params, config: PlanConfig, args: PlanBench, repeats: int) -> No
     print(f"{'objects':>7}  {'variant':<28} {'compile s':>9} {'plan ms':>9}")
     for n in args.objects:
         for name, overrides in OPTION_VARIANTS.items():
-            variant = dataclasses.replace(config, **overrides)
+            variant = config.with_settings(overrides)
             row = bench_one(params, variant, n, args.points, repeats, with_reference=False)
             print(f"{n:>7}  {name:<28} {row['compile_s']:>9.1f} {1e3 * row['plan_s']:>9.1f}",
                   flush=True)
@@ -178,8 +175,8 @@ def run(args: PlanBench) -> None:
     """Prints the latency rows and the agreement lines."""
     model = ModelConfig()
     preset = args.preset or ("cpu" if args.quick else "gpu")
-    config = getattr(PlanConfig, preset)(model=model, storage_samples=args.storage_samples,
-                                         hand_check=args.hand_check)
+    config = getattr(PlanConfig, preset)(model=model).with_settings(
+        {"storage.samples": args.storage_samples, "rules.hand_check": args.hand_check})
     repeats = args.repeats or (3 if args.quick else 10)
     trials = args.agreement_trials if args.agreement_trials is not None else (
         2 if args.quick else 10)
@@ -187,9 +184,11 @@ def run(args: PlanBench) -> None:
     jax.config.update("jax_enable_compilation_cache", False)  # time real compiles
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax "
           f"{jax.__version__}")
-    print(f"config: {preset} preset, n_rollouts={config.n_rollouts} B={config.num_candidates} "
-          f"pair_budget={config.pair_budget} horizon={config.horizon_mode} P={args.points} "
-          f"storage S={config.num_storage} hand_check={config.hand_check}")
+    sizes = config.sizes
+    print(f"config: {preset} preset, n_rollouts={sizes.n_rollouts} B={sizes.num_candidates} "
+          f"pair_budget={config.collision.pair_budget} horizon={sizes.horizon_mode} "
+          f"P={args.points} storage S={config.num_storage} "
+          f"hand_check={config.rules.hand_check}")
     if args.options:
         run_options(params, config, args, repeats)
         return
@@ -209,13 +208,13 @@ def run(args: PlanBench) -> None:
               f"plan_batch {1e3 * row['lockstep_s']:.1f}", flush=True)
     if trials:
         n = 8 if 8 in args.objects else args.objects[0]
-        dense = dataclasses.replace(config, pair_budget=None, collision_dtype="float32",
-                                    collision_points=None)
+        dense = config.with_settings({"collision.pair_budget": None, "collision.dtype": "float32",
+                                      "collision.points": None})
         for name, variant in (
             (f"{preset} preset vs dense float32", config),
-            ("pair_budget=2B (sphere culling) vs dense", dataclasses.replace(
-                dense, pair_budget=2 * config.num_candidates)),
-            ("bfloat16 u_xi vs float32", dataclasses.replace(dense, collision_dtype="bfloat16")),
+            ("pair_budget=2B (sphere culling) vs dense", dense.with_settings(
+                {"collision.pair_budget": 2 * config.sizes.num_candidates})),
+            ("bfloat16 u_xi vs float32", dense.with_settings({"collision.dtype": "bfloat16"})),
         ):
             frac = agreement(params, dense, variant, n, args.points, trials)
             print(f"same decision, {name}, {n} objects: {frac:.2f} of {trials} keys")

@@ -98,8 +98,9 @@ def plan_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
     params = init_params(jax.random.key(0), model)
     jax.config.update("jax_enable_compilation_cache", False)  # time real compiles
     rows, records = [], []
-    notes = (f"{preset} preset ({plan_config.n_rollouts} rollouts x "
-             f"{plan_config.num_candidates} candidates, pair budget {plan_config.pair_budget}), "
+    sizes = plan_config.sizes
+    notes = (f"{preset} preset ({sizes.n_rollouts} rollouts x {sizes.num_candidates} "
+             f"candidates, pair budget {plan_config.collision.pair_budget}), "
              f"untrained networks, synthetic box scenes of {config.plan_points} points per "
              f"object; time: the median of {config.plan_repeats} plan calls after compile; "
              "batched rows: ms per problem of M problems with half their horizon left; "

@@ -30,7 +30,7 @@ from eval.records import load_traces  # noqa: F401  (eval.evaluate.load_traces, 
 from eval.episode import Trace
 from eval.loop_config import ClosedLoopConfig
 from nerp_jax.horizon import horizon_steps
-from nerp_jax.config import PRESETS, PlanConfig
+from nerp_jax.config import PRESETS, PlanConfig, Rules
 
 
 
@@ -58,8 +58,8 @@ class EvalConfig:
     pair_budget: int | None = None  # override the preset's u_xi pairs per rollout step
     lookalike_tolerance: float | None = None  # matching: objects this alike are interchangeable (None: 0.1 on the lookalike suite, else 0)
     retry_pair_factor: Annotated[int, cli.flag("--retry-pairs")] = 8  # a plan with no collision-free first move is redone with this many times the pair budget (0: off)
-    goal_tolerance: float = PlanConfig.goal_tolerance  # m, observed-centroid distance at which planners stop moving an object
-    goal_snap_radius: Annotated[float, cli.flag("--goal-snap")] = PlanConfig.goal_snap_radius  # m, NeRP placements this close to the target snap onto it (0: paper)
+    goal_tolerance: float = Rules.goal_tolerance  # m, observed-centroid distance at which planners stop moving an object
+    goal_snap_radius: Annotated[float, cli.flag("--goal-snap")] = Rules.goal_snap_radius  # m, NeRP placements this close to the target snap onto it (0: paper)
     out_dir: Annotated[str | None, cli.flag("--out")] = None  # where episodes, summary, tables and strips go (None: results/eval, with _panda for the Panda executor and _train for the train split)
     strips: int = 2  # plan strips drawn per planner (first episodes of seed 0)
     chunk: int = 64  # problems run in lockstep and appended to episodes.jsonl together
@@ -107,15 +107,17 @@ def plan_config(config: EvalConfig, model_config, num_objects: int) -> PlanConfi
     """The PlanConfig that `config`'s planners start from for problems of up to
     `num_objects` objects: its preset with its overrides, horizon and goal settings."""
     make = getattr(PlanConfig, config.plan)  # a preset of nerp_jax.config.PRESETS
-    overrides = {k: getattr(config, k) for k in ("n_rollouts", "num_candidates", "pair_budget")
-                 if getattr(config, k) is not None}
+    overrides = {path: getattr(config, k) for k, path in (
+        ("n_rollouts", "sizes.n_rollouts"), ("num_candidates", "sizes.num_candidates"),
+        ("pair_budget", "collision.pair_budget")) if getattr(config, k) is not None}
     lookalike = config.lookalike_tolerance
     if lookalike is None:
         lookalike = LOOKALIKE_TOLERANCE if config.suite == "lookalike" else 0.0
-    return make(model=model_config, max_objects=max(12, num_objects),
-                horizon_mode=config.loop.horizon_mode, goal_tolerance=config.goal_tolerance,
-                goal_snap_radius=config.goal_snap_radius, lookalike_tolerance=lookalike,
-                **overrides)
+    return make(model=model_config).with_settings({
+        "sizes.max_objects": max(12, num_objects), "sizes.horizon_mode": config.loop.horizon_mode,
+        "rules.goal_tolerance": config.goal_tolerance,
+        "rules.goal_snap_radius": config.goal_snap_radius,
+        "rules.lookalike_tolerance": lookalike, **overrides})
 
 
 def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",

@@ -3,7 +3,8 @@
 `PLANNERS` maps each name to its `Planner` entry: the name the paper's tables give it, its
 kind ("nerp": a configuration of `nerp_jax.plan`; "baseline": a classical planner of
 `nerp_jax.baselines`; "expert": the model-based expert of `envs.expert`), and, for a NeRP
-variant, the PlanConfig fields it overrides. Each learned or model-free planner becomes
+variant, the PlanConfig settings it overrides (dotted paths, e.g. "rules.step_cost").
+Each learned or model-free planner becomes
 `fn(current, target, keys, horizons, avoid, workspace) -> PlanResult` over a leading
 problem axis (avoid: bool[M, N] objects the action must not move, or None; workspace:
 f32[M, 4] tables as `nerp_jax.plan` takes them, or None), built on `nerp_jax.plan_batch` /
@@ -31,7 +32,7 @@ class Planner:
 
     paper_name: str  # its row label in the paper's tables
     kind: str  # "nerp" (a PlanConfig of nerp_jax.plan), "baseline" (nerp_jax.baselines) or "expert"
-    overrides: tuple[tuple[str, object], ...] = ()  # nerp: (PlanConfig field, value) pairs set on top of the preset
+    overrides: tuple[tuple[str, object], ...] = ()  # nerp: (PlanConfig setting, value) pairs set on top of the preset (dotted paths: "ablations.use_dropout")
     ablation: bool = False  # nerp: a row of Table III (NeRP and its ablations)
 
     def __post_init__(self):
@@ -48,9 +49,9 @@ def _nerp(paper_name: str, ablation: bool = True, **overrides) -> Planner:
 # move) beside today's.
 PLANNERS = MappingProxyType({
     "nerp": _nerp("NeRP"),
-    "nerp_no_dropout": _nerp("w/o Dropout", use_dropout=False),
-    "nerp_no_selector": _nerp("w/o OS h_Phi", use_selector=False),
-    "nerp_no_goal_net": _nerp("w/o GS r_Psi", use_goal_net=False),
+    "nerp_no_dropout": _nerp("w/o Dropout", **{"ablations.use_dropout": False}),
+    "nerp_no_selector": _nerp("w/o OS h_Phi", **{"ablations.use_selector": False}),
+    "nerp_no_goal_net": _nerp("w/o GS r_Psi", **{"ablations.use_goal_net": False}),
     "nerp_paper": _nerp("NeRP, the paper's configuration", ablation=False, **PAPER_SETTINGS),
     "nerp_no_packing": _nerp("NeRP w/o the packed-table rules", ablation=False,
                              **NO_PACKED_TABLE_RULES),
@@ -73,7 +74,7 @@ def planner_config(name: str, base: PlanConfig) -> PlanConfig:
     if name not in PLANNERS or PLANNERS[name].kind != "nerp":
         nerp = tuple(n for n, p in PLANNERS.items() if p.kind == "nerp")
         raise ValueError(f"unknown NeRP variant {name!r}; expected one of {nerp}")
-    return dataclasses.replace(base, **dict(PLANNERS[name].overrides))
+    return base.with_settings(dict(PLANNERS[name].overrides))
 
 
 def check_retry_pair_factor(factor) -> None:
@@ -104,9 +105,10 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
         raise ValueError(f"unknown planner {name!r}")
 
     fn = build(base)
-    if retry_pair_factor <= 1 or base.pair_budget is None:
+    if retry_pair_factor <= 1 or base.collision.pair_budget is None:
         return fn
-    wider = dataclasses.replace(base, pair_budget=base.pair_budget * int(retry_pair_factor))
+    wider = base.with_settings(
+        {"collision.pair_budget": base.collision.pair_budget * int(retry_pair_factor)})
     return with_pair_retry(fn, build(wider))
 
 

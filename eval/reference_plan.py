@@ -4,7 +4,7 @@ This is how an unbatched implementation works: every imagined step of every roll
 the jitted networks once (f_Theta, h_Phi, pi_Omega on the B replicas, u_xi on the
 B x (N-1) pairs of that step, r_Psi) and keeps the bookkeeping in numpy. It consumes the
 PRNG key exactly as `nerp_jax.plan` does, so with dense collision checking
-(`pair_budget=None`) both return the same plan; tests use it as an oracle and
+(`collision.pair_budget` None) both return the same plan; tests use it as an oracle and
 `eval.bench_plan` as the speed baseline.
 """
 
@@ -53,21 +53,21 @@ def _networks(model_config):
 def _step(nets, params, config: PlanConfig, centroids, points, target_c, mask, pickable, key):
     """One imagined step (objects chosen from `pickable`); returns (object, deltas [B,3],
     free [B], choice)."""
-    num_cand = config.num_candidates
+    num_cand = config.sizes.num_candidates
     k_select, k_dropout, k_pick = jax.random.split(key, 3)
     nodes = np.concatenate([centroids, target_c], axis=-1).astype(np.float32)
     z = nets["encode"](params["core"], nodes, mask)
-    if config.use_selector:
+    if config.ablations.use_selector:
         weights = np.asarray(jax.nn.log_sigmoid(nets["select"](params["core"], z)))
     else:
         dist = np.where(mask, np.linalg.norm(centroids - target_c, axis=-1), 0.0)
-        away = pickable & (dist > config.goal_tolerance)
+        away = pickable & (dist > config.rules.goal_tolerance)
         weights = np.where(away if away.any() else pickable, 0.0, -np.inf)
     obj = int(jax.random.categorical(k_select,
                                      jnp.asarray(np.where(pickable, weights, -np.inf))))
     z_obj = jnp.broadcast_to(z[obj], (num_cand, z.shape[-1]))
     deltas = np.array(nets["propose"](params["core"], z_obj, k_dropout,
-                                      stochastic=config.use_dropout))
+                                      stochastic=config.ablations.use_dropout))
     deltas[:, 2] = 0.0
     others = [j for j in range(mask.shape[0]) if j != obj and mask[j]]
     free = np.ones(num_cand, bool)
@@ -77,8 +77,8 @@ def _step(nets, params, config: PlanConfig, centroids, points, target_c, mask, p
         pb = np.tile(points[others], (num_cand, 1, 1))
         logits = np.asarray(nets["collide"](params["collision"], pa, pb))
         prob = 1.0 / (1.0 + np.exp(-logits.reshape(num_cand, len(others))))
-        free = ~(prob > config.collision_threshold).any(-1)
-    if config.use_goal_net:
+        free = ~(prob > config.collision.threshold).any(-1)
+    if config.ablations.use_goal_net:
         value = np.asarray(nets["goal"](params["core"], z_obj, jnp.asarray(deltas)))
     else:
         value = np.asarray(jax.random.gumbel(k_pick, (num_cand,)))
@@ -96,7 +96,7 @@ def reference_plan(params, current: Observation, target: Observation, key,
     """
     nets = _networks(config.model)
     num_slots = current.num_slots
-    if config.align_objects:
+    if config.rules.align_objects:
         perm = np.asarray(nets["align"](current, target), np.int32)
         target = target.permute(jnp.asarray(perm))
     else:
@@ -108,16 +108,16 @@ def reference_plan(params, current: Observation, target: Observation, key,
     points0 = np.asarray(current.points, np.float32)
     cent0, target_c = nodes[:, :3].copy(), nodes[:, 3:]
     count = int(mask.sum())
-    horizon = horizon or horizon_steps(config.horizon_mode, count)
-    steps = horizon_steps(config.horizon_mode, num_slots)
-    tol = config.goal_tolerance
+    horizon = horizon or horizon_steps(config.sizes.horizon_mode, count)
+    steps = horizon_steps(config.sizes.horizon_mode, num_slots)
+    tol = config.rules.goal_tolerance
 
     def distances(cent):
         return np.where(mask, np.linalg.norm(cent - target_c, axis=-1), 0.0)
 
-    keys = jax.random.split(key, config.n_rollouts)
+    keys = jax.random.split(key, config.sizes.n_rollouts)
     scores, firsts, reached = [], [], []
-    for r in range(config.n_rollouts):
+    for r in range(config.sizes.n_rollouts):
         cent, points = cent0.copy(), points0.copy()
         errors, first = [], None
         for t in range(min(steps, horizon)):
@@ -142,7 +142,7 @@ def reference_plan(params, current: Observation, target: Observation, key,
     ties = [r for r in range(len(scores)) if scores[r] == scores.min()]
     best = min(ties, key=lambda r: reached[r])
     no_free = (not done) and not np.isfinite(scores).any()
-    num_keep = config.num_candidates
+    num_keep = config.sizes.num_candidates
     points_out = np.zeros((num_keep, 3), np.float32)
     cost_out = np.full((num_keep,), np.inf, np.float32)
     mask_out = np.zeros((num_keep,), bool)
@@ -153,7 +153,8 @@ def reference_plan(params, current: Observation, target: Observation, key,
             delta = deltas[choice]
             centres = cent0[obj] + deltas
             dist = np.linalg.norm(centres - (cent0[obj] + delta), axis=-1)
-            ball = [b for b in range(len(dist)) if free[b] and dist[b] <= config.placement_radius]
+            radius = config.rules.placement_radius
+            ball = [b for b in range(len(dist)) if free[b] and dist[b] <= radius]
             ball = sorted(ball, key=lambda b: dist[b])[:num_keep]
             points_out[: len(ball)] = centres[ball]
             cost_out[: len(ball)] = dist[ball]

@@ -12,8 +12,9 @@ goal net), and return the same `PlanResult` as `nerp_jax.plan`:
   rollouts in place of NeRP's networks.
 
 Storage spots are drawn uniformly in the workspace (`nerp_jax.workspace`): the
-`workspace` argument, as `nerp_jax.plan` takes it (the robot knows its table), else
-`storage_region`, else the observed extent of all current and target clouds plus a margin.
+`workspace` argument, as `nerp_jax.plan` takes it (the robot knows its table), else the
+observed extent of all current and target clouds plus `BaselineConfig.storage_margin`
+(5 cm: the baselines' own margin, which replaces `search.storage.margin`).
 Spots overlapping another object's target cloud (by u_xi) are avoided while others exist.
 The heuristic is memoryless (it re-picks an object each call), which suits replanning.
 """
@@ -33,7 +34,6 @@ from nerp_jax.config import PlanConfig
 from nerp_jax.planner import batch_of_one, call_checked
 from nerp_jax.search import (PlanProblem, SceneState, StepOutcome, other_slots, prepare,
                              rollout_search, uniform_object_logits)
-from nerp_jax.storage import check_region
 from nerp_jax.workspace import bounds as workspace_bounds
 from nerp_jax.types import Observation, PlanResult
 
@@ -44,17 +44,15 @@ BASELINES = ("heuristic", "random")
 class BaselineConfig:
     """Static baseline settings (hashable: a jit static argument)."""
 
-    # shared search settings: n_rollouts, B (storage samples), horizon, epsilon, tolerances,
-    # collision options; the NeRP ablation switches in it are unused here
+    # shared search settings: sizes (n_rollouts, B storage samples, horizon), rules
+    # (tolerances), collision options; its ablations, storage and hand are unused here
     search: PlanConfig = field(default_factory=PlanConfig)
-    storage_region: tuple[float, float, float, float] | None = None  # deprecated, pass workspace=: static x_min,x_max,y_min,y_max (m)
-    storage_margin: float = 0.05  # m, growth of the observed extent when no workspace is known
+    storage_margin: float = 0.05  # m, growth of the observed extent when no workspace is known (replaces search.storage.margin)
     avoid_goals: bool = True  # prefer storage spots clear of other objects' target clouds
 
     def __post_init__(self):
         if not isinstance(self.search, PlanConfig):
             raise ValueError("BaselineConfig.search must be a PlanConfig")
-        check_region(self.storage_region, "BaselineConfig.storage_region")
         if not self.storage_margin >= 0.0:
             raise ValueError("BaselineConfig.storage_margin must be >= 0")
 
@@ -63,10 +61,10 @@ def heuristic_step(config: BaselineConfig, collision_params, problem: PlanProble
                    state: SceneState, key: jax.Array) -> StepOutcome:
     """One classical-heuristic move for one imagined scene (see module docstring)."""
     search = config.search
-    num_slots, num_cand = problem.mask.shape[0], search.num_candidates
+    num_slots, num_cand = problem.mask.shape[0], search.sizes.num_candidates
     k_object, k_storage, k_pick = jax.random.split(key, 3)
     obj = jax.random.categorical(
-        k_object, uniform_object_logits(state, problem, search.goal_tolerance))
+        k_object, uniform_object_logits(state, problem, search.rules.goal_tolerance))
     to_goal = problem.target_centroids[obj] - state.centroids[obj]
     to_goal = to_goal.at[2].set(0.0)
     others = other_slots(obj, num_slots)
@@ -108,10 +106,10 @@ def baseline_core(params, current: Observation, target: Observation, key: jax.Ar
                   workspace=None) -> PlanResult:
     """Jit side of the baselines for one validated problem (no host checks); workspace:
     None or f32[4] (m)."""
-    search = replace(config.search, storage_region=config.storage_region,
-                     storage_margin=config.storage_margin)
+    search = config.search  # its storage margin is the baselines' own (explicit here)
+    search = search.replace(storage=replace(search.storage, margin=config.storage_margin))
     if kind == "heuristic":  # greedy: one rollout of one step
-        search = replace(search, n_rollouts=1)
+        search = search.replace(sizes=replace(search.sizes, n_rollouts=1))
         horizon = jnp.int32(1)
     problem, state0, perm = prepare(current, target, search, avoid, workspace)
     step = functools.partial(heuristic_step, replace(config, search=search),
@@ -146,8 +144,8 @@ def _check(kind, params, current, target, config, batched):
         raise ValueError(f"config must be a BaselineConfig, got {type(config).__name__}")
     validate.check_params(params, required=("collision",))
     return validate.check_observation_pair(
-        current, target, config.search.max_objects,
-        aligned=not config.search.align_objects, batched=batched)
+        current, target, config.search.sizes.max_objects,
+        aligned=not config.search.rules.align_objects, batched=batched)
 
 
 def plan_baseline(kind: str, params, current: Observation, target: Observation,
@@ -160,7 +158,7 @@ def plan_baseline(kind: str, params, current: Observation, target: Observation,
         rollout search over heuristic steps with random object choices).
       params: dict with a "collision" tree (u_xi); "core" is not used.
       current, target: Observations, points f32[N,P,3] (m); aligned inside unless
-        config.search.align_objects is off.
+        config.search.rules.align_objects is off.
       key: PRNG key. config: static BaselineConfig. horizon: steps (random only; None:
         the search config's rule). avoid: None or bool[N], objects the action must not
         select (as `nerp_jax.plan`; the heuristic may still move one as a blocker).
@@ -172,7 +170,7 @@ def plan_baseline(kind: str, params, current: Observation, target: Observation,
     """
     current, target = _check(kind, params, current, target, config, batched=False)
     key = validate.check_key(key)
-    steps = horizon_steps(config.search.horizon_mode, current.num_slots)
+    steps = horizon_steps(config.search.sizes.horizon_mode, current.num_slots)
     horizon = jnp.int32(validate.check_horizon(horizon, steps))
     avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots))
     workspace = validate.check_workspace(workspace)
@@ -189,7 +187,7 @@ def plan_baseline_batch(kind: str, params, current: Observation, target: Observa
     num = current.points.shape[0]
     keys = validate.check_key(keys, batch_size=num)
     horizons = validate.check_horizons(
-        horizon, num, horizon_steps(config.search.horizon_mode, current.num_slots))
+        horizon, num, horizon_steps(config.search.sizes.horizon_mode, current.num_slots))
     avoid = jnp.asarray(validate.check_avoid(avoid, current.num_slots, batch_size=num))
     workspace = validate.check_workspace(workspace, batch_size=num)
     return call_checked(_baseline_batch_jit, params, current, target, keys,

@@ -21,9 +21,9 @@ from nerp_jax.search import other_slots
 def collision_logits(config, params, points_a: jax.Array, points_b: jax.Array) -> jax.Array:
     """u_xi logits f32[Q] for Q cloud pairs points_a, points_b f32[Q,P,3]."""
     model = config.model
-    if config.collision_points is not None:
-        model = dataclasses.replace(model, collision_points=config.collision_points)
-    dtype = jnp.bfloat16 if config.collision_dtype == "bfloat16" else jnp.float32
+    if config.collision.points is not None:
+        model = dataclasses.replace(model, collision_points=config.collision.points)
+    dtype = jnp.bfloat16 if config.collision.dtype == "bfloat16" else jnp.float32
     net = CollisionNet(model, dtype=dtype)  # bfloat16: the layers, not the geometry
 
     def one(a, b):
@@ -31,8 +31,8 @@ def collision_logits(config, params, points_a: jax.Array, points_b: jax.Array) -
 
     precision = (
         contextlib.nullcontext()
-        if config.collision_precision == "default"
-        else jax.default_matmul_precision(config.collision_precision)
+        if config.collision.precision == "default"
+        else jax.default_matmul_precision(config.collision.precision)
     )
     with precision:
         return jax.vmap(one)(points_a, points_b)
@@ -58,7 +58,8 @@ def candidate_collisions(
 
     Returns:
       (collides bool[B,M], prob f32[B,M]): u_xi says sigmoid > epsilon. With
-      `config.pair_budget`, pairs whose bounding spheres (plus sphere_margin) are apart are
+      `config.collision.pair_budget`, pairs whose bounding spheres (plus
+      `collision.sphere_margin`) are apart are
       free without the network (prob 0), `pair_budget` near pairs go through u_xi (in
       `priority` order, else closest first), and near pairs beyond the budget count as
       colliding (prob 1, conservative).
@@ -67,9 +68,9 @@ def candidate_collisions(
     if num_obs == 0:
         return jnp.zeros((num_cand, 0), bool), jnp.zeros((num_cand, 0), jnp.float32)
     moved = moving_points[None] + deltas[:, None, :]  # [B,P,3]
-    eps = config.collision_threshold
+    eps = config.collision.threshold
     valid = jnp.broadcast_to(obstacle_valid[None, :], (num_cand, num_obs))
-    if config.pair_budget is None:
+    if config.collision.pair_budget is None:
         pa = jnp.repeat(moved, num_obs, axis=0)
         pb = jnp.tile(obstacle_points, (num_cand, 1, 1))
         prob = jax.nn.sigmoid(collision_logits(config, collision_params, pa, pb))
@@ -77,12 +78,12 @@ def candidate_collisions(
         return prob > eps, prob
     centre = moving_centroid[None, :] + deltas  # [B,3]
     gap = (jnp.linalg.norm(centre[:, None, :] - obstacle_centroids[None], axis=-1)
-           - moving_radius - obstacle_radius[None] - config.sphere_margin)  # [B,M]
+           - moving_radius - obstacle_radius[None] - config.collision.sphere_margin)  # [B,M]
     near = valid & (gap < 0.0)
     if cleared is not None:
         near = near & ~cleared[:, None]
     near = near.reshape(-1)
-    budget = min(config.pair_budget, num_cand * num_obs)
+    budget = min(config.collision.pair_budget, num_cand * num_obs)
     if priority is None:
         order = -gap
     else:  # whole candidates in priority order: the rank of each pair's candidate

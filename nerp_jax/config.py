@@ -1,157 +1,307 @@
-"""`PlanConfig`, the planner's static settings, and its presets (`PRESETS`: cpu, gpu, dense, paper).
+"""`PlanConfig`, the planner's static settings in sections, and its presets (`PRESETS`:
+cpu, gpu, dense, paper).
 
 A PlanConfig is hashable: `plan` and `plan_batch` take it as a jit static argument, so
-each distinct config compiles once. The defaults are today's planner; `PAPER_SETTINGS`
-are the fields on which the paper's planner (Algorithm 1 as published) differs from them.
+each distinct config compiles once. Its sections are frozen dataclasses:
+
+- `model`: the `ModelConfig` the params were built with;
+- `sizes` (`Sizes`): rollouts, candidates, object slots, horizon rule;
+- `rules` (`Rules`): how a step and a rollout are judged: Algorithm 1's own settings and
+  every departure from it;
+- `ablations` (`Ablations`): Table III's switches of the three nets;
+- `collision` (`CollisionSettings`): how u_xi runs at plan time;
+- `storage` (`StorageSettings`): the storage candidates (`nerp_jax.storage`);
+- `hand` (`nerp_jax.hand.HandGeometry`): the open gripper, the one definition the
+  executor (`envs.robot`) shares.
+
+One convention switches every departure from Algorithm 1 (each a field of `rules`, or
+`storage.samples`): the field's comment ends with "(off: VALUE)", and that value is
+Algorithm 1's behaviour. The defaults are today's planner; `PAPER_SETTINGS` is the one
+diff from them to Algorithm 1 as published, every departure at its off value.
+
+Settings are named by dotted paths ("rules.step_cost", "storage.samples"):
+`PlanConfig.with_settings` applies a mapping of them (`PAPER_SETTINGS`,
+`NO_PACKED_TABLE_RULES`, eval's planner overrides). The constructor, the presets and
+`PlanConfig.replace` also take the flat keyword names of earlier versions (`FLAT_NAMES`:
+`PlanConfig.cpu(n_rollouts=4)`, `PlanConfig(num_candidates=16)`), each set on its section.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
+from typing import Mapping
 
+from nerp_jax.hand import HandGeometry
 from nerp_jax.horizon import HORIZON_MODES
 from nerp_jax.models import ModelConfig
-from nerp_jax.storage import check_region
 
 COLLISION_DTYPES = ("float32", "bfloat16")
 COLLISION_PRECISIONS = ("default", "tensorfloat32", "float32")
-HAND_CHECKS = ("fingers", "objects")
-# Where the paper's planner differs from the defaults: pi_Omega's proposals only (no
-# storage spots), u_xi's object-only check, no goal snap, goal keep-out, blocked-goal
-# cost, step cost, least move, goal-first selection or workspace bound.
-PAPER_SETTINGS = {"storage_samples": 0, "hand_check": "objects", "goal_snap_radius": 0.0,
-                  "step_cost": 0.0, "min_move": 0.0, "goal_first": False,
-                  "stay_in_workspace": False, "goal_keepout": 0.0, "blocked_goal_cost": 0.0}
-# The planner before the packed-table rules (goal keep-out, storage off pending goals,
-# blocked-goal cost): the settings of eval's `nerp_no_packing` row.
-NO_PACKED_TABLE_RULES = {"goal_keepout": 0.0, "blocked_goal_cost": 0.0,
-                         "storage_blocks_goals": True}
 PRESETS = ("cpu", "gpu", "dense", "paper")  # PlanConfig class methods, each a named setting
 
 
-@dataclass(frozen=True)
-class PlanConfig:
-    """Static planner settings (hashable: a jit static argument)."""
+def _positive_int(value) -> bool:
+    return int(value) == value and value >= 1
 
-    model: ModelConfig = field(default_factory=ModelConfig)  # sizes the params were built with
+
+def _check_bools(section, prefix: str) -> None:
+    for f in dataclasses.fields(section):
+        if f.type in ("bool", bool) and getattr(section, f.name) not in (True, False):
+            raise ValueError(f"{prefix}.{f.name} must be a bool")
+
+
+def _check_nonnegative(section, prefix: str, names) -> None:
+    for name in names:
+        if not getattr(section, name) >= 0.0:
+            raise ValueError(f"{prefix}.{name} must be >= 0")
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """How much the planner imagines (PlanConfig.sizes)."""
+
     n_rollouts: int = 10  # stochastic rollouts imagined per plan call
-    num_candidates: int = 64  # B, delta proposals per imagined step
-    horizon_mode: str = "2K"  # horizon rule: "2K" (simulation) or "K+1" (real robot)
-    collision_threshold: float = 0.5  # epsilon: sigmoid(u_xi) > epsilon means collision
-    goal_tolerance: float = 0.004  # m, observed-centroid distance at which an object is at its goal
-    placement_radius: float = 0.05  # m, ball around p_best holding the returned placements
+    num_candidates: int = 64  # B, candidate moves per imagined step
     max_objects: int = 12  # largest number of object slots N accepted
-    align_objects: bool = True  # match target objects to current ones inside plan
-    use_dropout: bool = True  # ablation switch: stochastic pi_Omega at plan time
-    use_selector: bool = True  # ablation switch: h_Phi (off: uniform over objects not at goal)
-    use_goal_net: bool = True  # ablation switch: r_Psi (off: random collision-free candidate)
-    pair_budget: int | None = None  # u_xi pairs per rollout step after sphere culling, best-valued candidates first (None: all)
-    sphere_margin: float = 0.02  # m, slack added to bounding spheres before culling a pair
-    collision_dtype: str = "float32"  # u_xi layers' compute dtype: "float32" or "bfloat16" (geometry stays float32)
-    collision_precision: str = "default"  # u_xi matmul precision: default/tensorfloat32/float32
-    collision_points: int | None = None  # u_xi points per object at plan time (None: model's)
-    goal_snap_radius: float = 0.02  # m; a chosen move (first or imagined) this close to the target centroid snaps onto it (0: paper)
-    step_cost: float = 0.005  # m added to a rollout's error per imagined step, so shorter plans win (0: paper)
-    min_move: float = 0.01  # m, shortest candidate move kept (the exact goal move excepted; 0: paper)
-    stay_in_workspace: bool = True  # drop moves that take the cloud out of the workspace (False: paper)
-    goal_first: bool = True  # select among objects whose goal is free while any is, and take a free exact goal move (False: paper)
-    goal_keepout: float = 0.02  # m; a move other than the exact goal move may not land this close to the object's target (0: paper)
-    blocked_goal_cost: float = 0.02  # m added to an imagined scene's score per pending goal another cloud covers (0: paper)
-    storage_blocks_goals: bool = False  # grid storage spots on a pending goal are allowed like any other (True: before the packed-table fix)
-    storage_samples: int | None = None  # S of the B candidates are free-space storage spots (None: B // 4; 0: paper, pi_Omega only)
-    storage_grid: int = 64  # G, occupancy-grid cells (and storage spots) along each workspace side
-    storage_gap: float = 0.01  # m, footprint clearance from other clouds at which a storage spot is free
-    storage_temperature: float = 0.005  # m, Gumbel noise scale of the storage spots' scores (variety)
-    storage_region: tuple[float, float, float, float] | None = None  # deprecated, pass plan(..., workspace=): static x_min,x_max,y_min,y_max (m) used when the argument is None
-    storage_margin: float = 0.0  # m, growth of the observed extent when no workspace is known
-    hand_check: str = "fingers"  # "fingers": u_xi and the open fingers at pick and placement; "objects": u_xi only (the paper)
-    # The finger geometry below matches envs.robot (tests/envs/robot/test_hand_geometry.py):
-    finger_gap: float = 0.013  # m, object side to the open pad's inner face: ExecutorConfig.finger_margin + open_extra
-    finger_thickness: float = 0.012  # m, pad thickness across the fingers: 2 x half y of envs.world.panda's finger box
-    finger_half_width: float = 0.01  # m, pad half width along the hand x: half x of envs.world.panda's finger box
-    finger_reach_below_top: float = 0.044  # m, lowest finger tip below the object's top: ExecutorConfig.hand_clearance_below_top + envs.robot.grasp.PAD_TIP_BELOW_TCP
-    max_grasp_width: float = 0.078  # m, widest object across the fingers: envs.robot.grasp.MAX_GRIPPER_GAP - 2 ExecutorConfig.finger_margin
-    grasp_axes: int = 2  # closing directions considered per object, narrowest first (the executor tries ExecutorConfig.max_grasp_axes)
-    axis_separation: float = 40.0  # deg, least angle between two considered axes: ExecutorConfig.axis_separation
-    grasp_directions: int = 36  # closing directions sampled over [0, 180) deg to find the object's widths
-    lookalike_tolerance: float = 0.0  # descriptor distance below which objects are interchangeable in the matching (0: strict identities, the paper)
+    horizon_mode: str = "2K"  # horizon rule: "2K" (simulation) or "K+1" (real robot)
 
     def __post_init__(self):
-        positive = ("n_rollouts", "num_candidates", "max_objects")
-        for name in positive:
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"PlanConfig.{name} must be a positive integer")
-        for name in ("pair_budget",):
-            value = getattr(self, name)
-            if value is not None and (int(value) != value or value < 1):
-                raise ValueError(f"PlanConfig.{name} must be None or a positive integer")
+        for name in ("n_rollouts", "num_candidates", "max_objects"):
+            if not _positive_int(getattr(self, name)):
+                raise ValueError(f"PlanConfig.sizes.{name} must be a positive integer")
         if self.horizon_mode not in HORIZON_MODES:
-            raise ValueError(f"PlanConfig.horizon_mode must be one of {HORIZON_MODES}, got "
-                             f"{self.horizon_mode!r}")
-        if not 0.0 < self.collision_threshold < 1.0:
-            raise ValueError("PlanConfig.collision_threshold must lie in (0, 1)")
-        for name in ("goal_tolerance", "placement_radius", "sphere_margin"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"PlanConfig.{name} must be >= 0")
-        if self.collision_dtype not in COLLISION_DTYPES:
-            raise ValueError(f"PlanConfig.collision_dtype must be one of {COLLISION_DTYPES}")
-        if self.collision_precision not in COLLISION_PRECISIONS:
+            raise ValueError(f"PlanConfig.sizes.horizon_mode must be one of {HORIZON_MODES}, "
+                             f"got {self.horizon_mode!r}")
+
+
+@dataclass(frozen=True)
+class Rules:
+    """How imagined steps and rollouts are judged (PlanConfig.rules). The fields marked
+    "(off: VALUE)" depart from Algorithm 1, which VALUE restores (see `PAPER_SETTINGS`)."""
+
+    goal_tolerance: float = 0.004  # m, observed-centroid distance at which an object is at its goal
+    placement_radius: float = 0.05  # m, ball around p_best holding the returned placements
+    align_objects: bool = True  # match target objects to current ones inside plan
+    lookalike_tolerance: float = 0.0  # descriptor distance below which objects are interchangeable in the matching (off: 0.0, strict identities)
+    hand_check: bool = True  # a move also needs room for the open hand at pick and placement, nerp_jax.hand_check (off: False, u_xi only)
+    goal_snap_radius: float = 0.02  # m; a chosen move (first or imagined) this close to the target centroid snaps onto it (off: 0.0)
+    step_cost: float = 0.005  # m added to a rollout's error per imagined step, so shorter plans win (off: 0.0)
+    min_move: float = 0.01  # m, shortest candidate move kept, the exact goal move excepted (off: 0.0)
+    stay_in_workspace: bool = True  # drop moves that take the cloud out of the workspace (off: False)
+    goal_first: bool = True  # select among objects whose goal is free while any is, and take a free exact goal move (off: False)
+    goal_keepout: float = 0.02  # m; a move other than the exact goal move may not land this close to the object's target (off: 0.0)
+    blocked_goal_cost: float = 0.02  # m added to an imagined scene's score per pending goal another cloud covers (off: 0.0)
+    storage_off_goals: bool = True  # grid storage spots on a pending goal are taken only when no other candidate parks (off: False, before the packed-table fix)
+
+    def __post_init__(self):
+        _check_bools(self, "PlanConfig.rules")
+        _check_nonnegative(self, "PlanConfig.rules", (
+            "goal_tolerance", "placement_radius", "lookalike_tolerance", "goal_snap_radius",
+            "step_cost", "min_move", "goal_keepout", "blocked_goal_cost"))
+
+
+@dataclass(frozen=True)
+class Ablations:
+    """Table III's ablation switches (PlanConfig.ablations): True is Algorithm 1."""
+
+    use_dropout: bool = True  # stochastic pi_Omega at plan time (False: deterministic proposals)
+    use_selector: bool = True  # h_Phi picks the object (False: uniform over objects not at goal)
+    use_goal_net: bool = True  # r_Psi ranks the candidates (False: random collision-free candidate)
+
+    def __post_init__(self):
+        _check_bools(self, "PlanConfig.ablations")
+
+
+@dataclass(frozen=True)
+class CollisionSettings:
+    """How the collision net u_xi runs at plan time (PlanConfig.collision)."""
+
+    threshold: float = 0.5  # epsilon: sigmoid(u_xi) > epsilon means collision
+    pair_budget: int | None = None  # u_xi pairs per rollout step after sphere culling, best-valued candidates first (None: all)
+    sphere_margin: float = 0.02  # m, slack added to bounding spheres before culling a pair
+    dtype: str = "float32"  # u_xi layers' compute dtype: "float32" or "bfloat16" (geometry stays float32)
+    precision: str = "default"  # u_xi matmul precision: default/tensorfloat32/float32
+    points: int | None = None  # u_xi points per object at plan time (None: the model's)
+
+    def __post_init__(self):
+        if not 0.0 < self.threshold < 1.0:
+            raise ValueError("PlanConfig.collision.threshold must lie in (0, 1)")
+        if self.pair_budget is not None and not _positive_int(self.pair_budget):
+            raise ValueError("PlanConfig.collision.pair_budget must be None or a positive integer")
+        _check_nonnegative(self, "PlanConfig.collision", ("sphere_margin",))
+        if self.dtype not in COLLISION_DTYPES:
+            raise ValueError(f"PlanConfig.collision.dtype must be one of {COLLISION_DTYPES}")
+        if self.precision not in COLLISION_PRECISIONS:
             raise ValueError(
-                f"PlanConfig.collision_precision must be one of {COLLISION_PRECISIONS}"
-            )
-        if not isinstance(self.model, ModelConfig):
+                f"PlanConfig.collision.precision must be one of {COLLISION_PRECISIONS}")
+        if self.points is not None and not _positive_int(self.points):
+            raise ValueError("PlanConfig.collision.points must be None or >= 1")
+
+
+@dataclass(frozen=True)
+class StorageSettings:
+    """The storage candidates: free spots of the workspace's grid (PlanConfig.storage)."""
+
+    samples: int | None = None  # S of the B candidates are free-space storage spots, None: B // 4 (off: 0, pi_Omega only)
+    grid: int = 64  # G, occupancy-grid cells (and storage spots) along each workspace side
+    gap: float = 0.01  # m, footprint clearance from other clouds at which a storage spot is free
+    temperature: float = 0.005  # m, Gumbel noise scale of the storage spots' scores (variety)
+    margin: float = 0.0  # m, growth of the observed extent when no workspace is known
+
+    def __post_init__(self):
+        s = self.samples
+        if s is not None and (int(s) != s or s < 0):
+            raise ValueError(f"PlanConfig.storage.samples must be None or an integer >= 0, "
+                             f"got {s!r}")
+        if not _positive_int(self.grid) or self.grid < 2:
+            raise ValueError("PlanConfig.storage.grid must be an integer >= 2")
+        _check_nonnegative(self, "PlanConfig.storage", ("gap", "temperature", "margin"))
+
+
+SECTIONS = {"sizes": Sizes, "rules": Rules, "ablations": Ablations,
+            "collision": CollisionSettings, "storage": StorageSettings, "hand": HandGeometry}
+# The flat keyword names of earlier versions, each the dotted path of its setting now.
+FLAT_NAMES = {
+    **{n: f"sizes.{n}" for n in ("n_rollouts", "num_candidates", "max_objects", "horizon_mode")},
+    **{n: f"rules.{n}" for n in ("goal_tolerance", "placement_radius", "align_objects",
+                                 "lookalike_tolerance", "goal_snap_radius", "step_cost",
+                                 "min_move", "stay_in_workspace", "goal_first", "goal_keepout",
+                                 "blocked_goal_cost")},
+    **{n: f"ablations.{n}" for n in ("use_dropout", "use_selector", "use_goal_net")},
+    "collision_threshold": "collision.threshold", "pair_budget": "collision.pair_budget",
+    "sphere_margin": "collision.sphere_margin", "collision_dtype": "collision.dtype",
+    "collision_precision": "collision.precision", "collision_points": "collision.points",
+    **{f"storage_{n}": f"storage.{n}" for n in ("samples", "grid", "gap", "temperature",
+                                                "margin")},
+    **{n: f"hand.{n}" for n in ("finger_gap", "finger_thickness", "finger_half_width",
+                                "finger_reach_below_top", "max_grasp_width", "grasp_axes",
+                                "axis_separation", "grasp_directions")},
+}
+# Flat names whose setting changed form: name -> (dotted path, old value -> new value).
+_CHANGED_FLAT = {
+    "hand_check": ("rules.hand_check",
+                   lambda v: {"fingers": True, "objects": False}.get(v, v)),
+    "storage_blocks_goals": ("rules.storage_off_goals",
+                             lambda v: (not v) if isinstance(v, bool) else v),
+}
+
+# Algorithm 1 as published, against today's defaults: every departure whose default is
+# on, at its off value (pi_Omega's proposals only, u_xi's object-only check, no goal snap,
+# step cost, least move, workspace bound, goal-first selection, goal keep-out, blocked-goal
+# cost or storage rule).
+PAPER_SETTINGS = {"storage.samples": 0, "rules.hand_check": False,
+                  "rules.goal_snap_radius": 0.0, "rules.step_cost": 0.0,
+                  "rules.min_move": 0.0, "rules.goal_first": False,
+                  "rules.stay_in_workspace": False, "rules.goal_keepout": 0.0,
+                  "rules.blocked_goal_cost": 0.0, "rules.storage_off_goals": False}
+# The planner before the packed-table rules (goal keep-out, storage off pending goals,
+# blocked-goal cost): the settings of eval's `nerp_no_packing` row.
+NO_PACKED_TABLE_RULES = {"rules.goal_keepout": 0.0, "rules.blocked_goal_cost": 0.0,
+                         "rules.storage_off_goals": False}
+
+
+def setting_path(name: str) -> tuple[str, str, object]:
+    """(section, field, value converter) of a dotted setting name ("rules.step_cost") or
+    a flat name of `FLAT_NAMES`; raises ValueError for an unknown name."""
+    convert = None
+    if name in _CHANGED_FLAT:
+        name, convert = _CHANGED_FLAT[name]
+    dotted = FLAT_NAMES.get(name, name)
+    section, _, leaf = dotted.partition(".")
+    if section in SECTIONS and leaf in {f.name for f in dataclasses.fields(SECTIONS[section])}:
+        return section, leaf, convert
+    if name == "storage_region":
+        raise ValueError("PlanConfig.storage_region was removed: pass the table as "
+                         "plan(..., workspace=(x_min, x_max, y_min, y_max))")
+    raise ValueError(f"PlanConfig has no setting {name!r} (a section field such as "
+                     "'rules.step_cost', or a name of nerp_jax.config.FLAT_NAMES)")
+
+
+@dataclass(frozen=True, init=False)
+class PlanConfig:
+    """Static planner settings in sections (hashable: a jit static argument).
+
+    `PlanConfig(sizes=Sizes(...), rules=..., ...)`: each section a section instance (its
+    defaults where left out); further keywords are flat names (`FLAT_NAMES`,
+    `PlanConfig(num_candidates=16)`) or dotted paths, set on top of those sections.
+    """
+
+    model: ModelConfig  # sizes the params were built with
+    sizes: Sizes  # rollouts, candidates, object slots, horizon rule
+    rules: Rules  # Algorithm 1's settings and its departures, each with its off value
+    ablations: Ablations  # Table III's switches of pi_Omega's dropout, h_Phi and r_Psi
+    collision: CollisionSettings  # u_xi at plan time: threshold, pair budget, dtype, points
+    storage: StorageSettings  # the storage candidates' count and occupancy grid
+    hand: HandGeometry  # the open gripper, as the executor (envs.robot) has it
+
+    def __init__(self, model: ModelConfig | None = None, sizes: Sizes | None = None,
+                 rules: Rules | None = None, ablations: Ablations | None = None,
+                 collision: CollisionSettings | None = None,
+                 storage: StorageSettings | None = None, hand: HandGeometry | None = None,
+                 **settings):
+        given = {"model": model, "sizes": sizes, "rules": rules, "ablations": ablations,
+                 "collision": collision, "storage": storage, "hand": hand}
+        if model is not None and not isinstance(model, ModelConfig):
             raise ValueError("PlanConfig.model must be a ModelConfig")
-        for name in ("goal_snap_radius", "step_cost", "min_move", "goal_keepout",
-                     "blocked_goal_cost"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"PlanConfig.{name} must be >= 0")
-        if not self.lookalike_tolerance >= 0.0:
-            raise ValueError("PlanConfig.lookalike_tolerance must be >= 0")
-        if self.collision_points is not None and self.collision_points < 1:
-            raise ValueError("PlanConfig.collision_points must be None or >= 1")
-        self._check_storage()
+        values = {"model": ModelConfig() if model is None else model}
+        for name, kind in SECTIONS.items():
+            value = given[name]
+            if value is not None and not isinstance(value, kind):
+                raise ValueError(f"PlanConfig.{name} must be a {kind.__name__}")
+            values[name] = kind() if value is None else value
+        changes: dict[str, dict] = {}
+        for name, value in settings.items():
+            section, leaf, convert = setting_path(name)
+            changes.setdefault(section, {})[leaf] = value if convert is None else convert(value)
+        for section, fields in changes.items():
+            values[section] = dataclasses.replace(values[section], **fields)
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+        self.__post_init__()
+
+    def __post_init__(self):
+        s, num = self.storage.samples, self.sizes.num_candidates
+        if s is not None and not s < num:
+            raise ValueError("PlanConfig.storage.samples must be None or an integer in "
+                             f"[0, sizes.num_candidates = {num}), got {s!r}")
         self._check_hand()
 
     def _check_hand(self):
-        if self.hand_check not in HAND_CHECKS:
-            raise ValueError(f"PlanConfig.hand_check must be one of {HAND_CHECKS}, got "
-                             f"{self.hand_check!r}")
-        for name in ("finger_gap", "finger_thickness", "finger_half_width",
-                     "finger_reach_below_top", "max_grasp_width"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"PlanConfig.{name} must be >= 0")
+        h = self.hand
+        _check_nonnegative(h, "PlanConfig.hand", (
+            "finger_gap", "finger_thickness", "finger_half_width", "finger_reach_below_top",
+            "max_grasp_width"))
         for name in ("grasp_axes", "grasp_directions"):
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"PlanConfig.{name} must be a positive integer")
-        if self.grasp_directions < 3:
-            raise ValueError("PlanConfig.grasp_directions must be >= 3")
-        if not 0.0 <= self.axis_separation <= 90.0:
-            raise ValueError("PlanConfig.axis_separation must lie in [0, 90] degrees")
-
-    def _check_storage(self):
-        s = self.storage_samples
-        if s is not None and (int(s) != s or not 0 <= s < self.num_candidates):
-            raise ValueError("PlanConfig.storage_samples must be None or an integer in "
-                             f"[0, num_candidates = {self.num_candidates}), got {s!r}")
-        if int(self.storage_grid) != self.storage_grid or self.storage_grid < 2:
-            raise ValueError("PlanConfig.storage_grid must be an integer >= 2")
-        check_region(self.storage_region, "PlanConfig.storage_region")
-        for name in ("storage_margin", "storage_gap", "storage_temperature"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"PlanConfig.{name} must be >= 0")
+            if not _positive_int(getattr(h, name)):
+                raise ValueError(f"PlanConfig.hand.{name} must be a positive integer")
+        if h.grasp_directions < 3:
+            raise ValueError("PlanConfig.hand.grasp_directions must be >= 3")
+        if not 0.0 <= h.axis_separation <= 90.0:
+            raise ValueError("PlanConfig.hand.axis_separation must lie in [0, 90] degrees")
 
     @property
     def num_storage(self) -> int:
         """S, the storage candidates among the B of each imagined step."""
-        if self.storage_samples is None:
-            return self.num_candidates // 4
-        return int(self.storage_samples)
+        if self.storage.samples is None:
+            return self.sizes.num_candidates // 4
+        return int(self.storage.samples)
+
+    def replace(self, **changes) -> "PlanConfig":
+        """This config with `changes`: whole sections (`rules=Rules(...)`), flat names
+        (`FLAT_NAMES`) or dotted paths, as the constructor takes them."""
+        return dataclasses.replace(self, **changes)
+
+    def with_settings(self, settings: Mapping[str, object]) -> "PlanConfig":
+        """This config with `settings`, a mapping of dotted paths ("rules.step_cost")
+        or flat names to values (e.g. `PAPER_SETTINGS`)."""
+        return dataclasses.replace(self, **dict(settings))
 
     @classmethod
     def paper(cls, **overrides) -> "PlanConfig":
         """The paper's planner: 10 rollouts x 64 candidates, dense float32 u_xi, and
         Algorithm 1's own rules (`PAPER_SETTINGS`); sized for a GPU."""
-        return cls(**{"n_rollouts": 10, "num_candidates": 64, **PAPER_SETTINGS, **overrides})
+        return cls(**PAPER_SETTINGS).replace(**overrides)
 
     @classmethod
     def dense(cls, **overrides) -> "PlanConfig":
@@ -167,13 +317,13 @@ class PlanConfig:
         decision as dense float32 for 6 of 6 keys (untrained params; measured when only
         u_xi's parameters and points were rounded to bfloat16). The bfloat16 layers agree
         with float32 on 99.7 % of the validation pairs (shipped u_xi)."""
-        base = {"n_rollouts": 10, "num_candidates": 64, "pair_budget": 64,
-                "collision_dtype": "bfloat16", "collision_points": 64}
-        return cls(**{**base, **overrides})
+        collision = CollisionSettings(pair_budget=64, dtype="bfloat16", points=64)
+        return cls(sizes=Sizes(n_rollouts=10, num_candidates=64),
+                   collision=collision).replace(**overrides)
 
     @classmethod
     def cpu(cls, **overrides) -> "PlanConfig":
         """A CPU-sized setting: fewer rollouts and candidates, culled collision pairs, and
         64 u_xi points per object (8 objects plan in about 1.5 s on 2 CPU cores)."""
-        base = {"n_rollouts": 4, "num_candidates": 16, "pair_budget": 16, "collision_points": 64}
-        return cls(**{**base, **overrides})
+        return cls(sizes=Sizes(n_rollouts=4, num_candidates=16),
+                   collision=CollisionSettings(pair_budget=16, points=64)).replace(**overrides)

@@ -32,7 +32,6 @@ geometry is a hashable static argument).
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import jax
@@ -73,10 +72,9 @@ class HandGeometry:
 
     @classmethod
     def from_plan_config(cls, config) -> "HandGeometry":
-        """The geometry of a planner config: its fields of the same names (PlanConfig's
-        finger_gap, ..., grasp_directions), the defaults for the rest."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{n: getattr(config, n) for n in names if hasattr(config, n)})
+        """The geometry of a planner config: its `hand` section (PlanConfig.hand is a
+        HandGeometry, the one the executor shares)."""
+        return config.hand
 
     @property
     def finger_reach(self) -> float:
@@ -90,7 +88,7 @@ class HandGeometry:
 
 
 def as_geometry(config) -> HandGeometry:
-    """`config` itself if a HandGeometry, else HandGeometry.from_plan_config(config)."""
+    """`config` itself if a HandGeometry, else a PlanConfig's `hand` section."""
     return config if isinstance(config, HandGeometry) else HandGeometry.from_plan_config(config)
 
 
@@ -150,7 +148,7 @@ def _pad_centre(geometry: HandGeometry, xy, across):
 def grasp_frames(geometry, points: jax.Array, num_axes: int | None = None) -> GraspFrames:
     """The grasp axes of every object's cloud points f32[N,P,3] (world, m).
 
-    geometry: a HandGeometry (or a config with its fields, e.g. PlanConfig); num_axes:
+    geometry: a HandGeometry (or a PlanConfig, whose `hand` it is); num_axes:
     A, axes per object (default geometry.grasp_axes). Axes that do not exist (fewer
     minima), are wider than `max_grasp_width` or grip rounded ends are not `usable`.
     """

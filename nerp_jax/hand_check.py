@@ -7,7 +7,7 @@ what the open hand fills, the finger pads and the hand box above them, each with
 column it descends through. Checked at the highest grasp the executor tries
 (`HandGeometry.highest_tip_below_top`): raising the hand only clears it.
 
-With `PlanConfig.hand_check == "fingers"` an imagined step
+With `PlanConfig.rules.hand_check` on, an imagined step
 - selects only objects for which some grasp axis is clear at the pick (no point of another
   object's cloud within `clearance` of the hand's regions), unless no object has one;
 - keeps a candidate move only if some grasp axis is clear both at the pick and at the
@@ -16,8 +16,8 @@ So a goal whose neighbour stands where the hand goes is not taken, and the plan 
 the neighbour first. Objects wider than `max_grasp_width` along every axis (the executor
 reports "too_wide") are left to u_xi alone.
 
-`config` below is a PlanConfig (its flat fields finger_gap, ..., grasp_directions are read
-through `HandGeometry.from_plan_config`) or a HandGeometry. Point-in-region tests: cheap,
+`config` below is a PlanConfig (its `hand` section is read, through
+`nerp_jax.hand.as_geometry`) or a HandGeometry. Point-in-region tests: cheap,
 and whole under jit.
 """
 
@@ -33,7 +33,7 @@ __all__ = ["GraspFrames", "grasp_frames", "hand_fits", "hand_pickable", "pick_cl
 
 
 def grasp_frames(config, points: jax.Array) -> GraspFrames:
-    """The grasp axes (`config.grasp_axes` per object) of every object's cloud points
+    """The grasp axes (`config.hand.grasp_axes` per object) of every object's cloud points
     f32[N,P,3] (nerp_jax.hand.grasp_frames)."""
     return _grasp_frames(as_geometry(config), points)
 

@@ -17,38 +17,39 @@ from a user's own `jax.jit`, `jax.vmap` and `lax.scan`. Input checks: see
 ValueError eagerly, and under a user's trace reach the caller as a
 `jax.errors.JaxRuntimeError` holding the same message).
 
-Decisions where the paper is silent:
-- Alignment happens inside `plan` (`align_objects=True`): the target is permuted so that
+Decisions where the paper is silent (PlanConfig's `rules` and `storage` sections; each
+departure from Algorithm 1 has an off value, `nerp_jax.config.PAPER_SETTINGS`):
+- Alignment happens inside `plan` (`rules.align_objects=True`): the target is permuted so that
   its slot k is current slot k, and `PlanResult.object` indexes the caller's *current*
-  observation. Pass `align_objects=False` for inputs that are aligned already.
+  observation. Pass `rules.align_objects=False` for inputs that are aligned already.
 - Deltas are planar by default (z set to 0): objects rest on the table and keep their yaw.
-- `goal_snap_radius` (2 cm by default; 0 is the paper): a chosen move (the first, and
+- `rules.goal_snap_radius` (2 cm by default; 0 is the paper): a chosen move (the first, and
   each imagined one) that lands within that distance of the object's target centroid
   becomes exactly the move to it if that move is free, which makes "close to the goal"
   proposals precise enough for a 5 mm success test, and the imagined errors those of the
   moves that will be executed.
-- `step_cost` (5 mm per step by default; 0 is the paper): added to a rollout's error per
+- `rules.step_cost` (5 mm per step by default; 0 is the paper): added to a rollout's error per
   imagined step, so that of two rollouts reaching the goals the shorter one is chosen
   (without it, a detour whose imprecise imagined placements end 1 mm closer wins).
-- `goal_tolerance` (4 mm): an object whose observed centroid is this close to its target
+- `rules.goal_tolerance` (4 mm): an object whose observed centroid is this close to its target
   is at its goal. `eval.rollout` plans with these same defaults.
-- Storage (`storage_samples`, B // 4 by default; 0 is the paper): that many of the B
+- Storage (`storage.samples`, B // 4 by default; 0 is the paper): that many of the B
   candidates are moves to free spots of an occupancy grid of the workspace
   (`nerp_jax.storage`), clear of the other clouds and, where possible, of the pending
   goals, so a plan still finds a move when every goal is taken.
 - The workspace (`nerp_jax.workspace`): the `workspace` argument (x_min, x_max, y_min,
   y_max in m, dynamic: any table, one program) if the robot knows its table, else the
-  static `PlanConfig.storage_region` (deprecated in favour of the argument), else the box
-  spanned by the observed current and target clouds grown by `storage_margin` (0: on the
+  box spanned by the observed current and target clouds grown by `storage.margin` (0: on the
   table whenever the table is an axis-aligned rectangle holding every object). Clouds
   outside the workspace set `PlanResult.outside_workspace` (a warning, not an error).
-- Hand check (`hand_check`, "fingers" by default; "objects" is the paper's u_xi-only
-  check): a move is feasible only if the executor's open fingers fit beside the object at
+- Hand check (`rules.hand_check`, on by default; off is the paper's u_xi-only check;
+  the hand's geometry is PlanConfig's `hand` section, `nerp_jax.hand.HandGeometry`): a
+  move is feasible only if the executor's open fingers fit beside the object at
   the pick and at the placement (`nerp_jax.hand_check`), so a neighbour that blocks the
   fingers at a goal is cleared first.
-- Packed tables (`goal_keepout` 2 cm, `blocked_goal_cost` 2 cm, storage spots off the
-  pending goals; `PAPER_SETTINGS` turns them off, `nerp_jax.config.NO_PACKED_TABLE_RULES`
-  restores the planner before them): only the exact goal move may land near an object's
+- Packed tables (`rules.goal_keepout` 2 cm, `rules.blocked_goal_cost` 2 cm, storage
+  spots off the pending goals, `rules.storage_off_goals`; `PAPER_SETTINGS` turns them
+  off, `nerp_jax.config.NO_PACKED_TABLE_RULES` restores the planner before them): only the exact goal move may land near an object's
   goal, storage spots on a goal still to be filled are taken only when no other
   candidate parks, and a rollout pays for every pending goal another cloud covers
   (`nerp_step`).
@@ -71,10 +72,10 @@ def device_checks(params, current, target, horizon, config, workspace=None):
     """The value checks of `plan` inside traced code (see `nerp_jax.validate`); returns
     (current, target) with float32 clouds and padding zeroed. `horizon` is int32[...],
     `workspace` None or f32[..., 4]."""
-    diag = validate.diagnose(current, target, aligned=not config.align_objects)
+    diag = validate.diagnose(current, target, aligned=not config.rules.align_objects)
     diag.update(validate.diagnose_workspace(workspace))
     diag["params_nonfinite"] = ~validate.params_finite(params)
-    max_horizon = horizon_steps(config.horizon_mode, current.num_slots)
+    max_horizon = horizon_steps(config.sizes.horizon_mode, current.num_slots)
     diag["horizon_range"] = jnp.any((horizon < 0) | (horizon > max_horizon))
     diag["max_horizon"] = jnp.int32(max_horizon)
     validate.raise_on_device(diag)
@@ -127,11 +128,11 @@ def _check_config(config) -> None:
 
 def _check_points_for_collision_net(current: Observation, config: PlanConfig) -> None:
     """u_xi samples this many points of each cloud: P must not be smaller (static)."""
-    needed = config.collision_points or config.model.collision_points
+    needed = config.collision.points or config.model.collision_points
     if current.num_points < needed:
         raise ValueError(
             f"observations have P = {current.num_points} points per object, fewer than the "
-            f"{needed} that u_xi samples (PlanConfig.collision_points or the model's)")
+            f"{needed} that u_xi samples (PlanConfig.collision.points or the model's)")
 
 
 def check_inputs(params, current: Observation, target: Observation, key: jax.Array,
@@ -147,12 +148,12 @@ def check_inputs(params, current: Observation, target: Observation, key: jax.Arr
     _check_config(config)
     validate.check_params(params)
     current, target = validate.check_observation_pair(
-        current, target, config.max_objects, aligned=not config.align_objects,
+        current, target, config.sizes.max_objects, aligned=not config.rules.align_objects,
         batched=batched)
     _check_points_for_collision_net(current, config)
     num = current.points.shape[0] if batched else None
     key = validate.check_key(key, batch_size=num)
-    steps = horizon_steps(config.horizon_mode, current.num_slots)
+    steps = horizon_steps(config.sizes.horizon_mode, current.num_slots)
     if batched:
         horizon = jnp.asarray(validate.check_horizons(horizon, num, steps), jnp.int32)
     else:
@@ -166,7 +167,7 @@ def _traced_inputs(params, current, target, key, config, horizon, avoid, batched
     """The static half of `check_inputs`, for inputs that are jax tracers."""
     _check_config(config)
     validate.check_params_static(params)
-    current, target = validate.check_pair_static(current, target, config.max_objects,
+    current, target = validate.check_pair_static(current, target, config.sizes.max_objects,
                                                  batched=batched, traced=True)
     _check_points_for_collision_net(current, config)
     num = current.points.shape[0] if batched else None
@@ -194,8 +195,8 @@ def plan(params, current: Observation, target: Observation, key: jax.Array,
 
     Args:
       params: {"core": ..., "collision": ...} from `models.init_params` or a checkpoint.
-      current, target: Observations with N <= config.max_objects slots (points f32[N,P,3]
-        in metres, world frame); target is aligned inside unless config.align_objects is off.
+      current, target: Observations with N <= config.sizes.max_objects slots (points f32[N,P,3]
+        in metres, world frame); target is aligned inside unless config.rules.align_objects is off.
       key: PRNG key; the same key gives the same plan.
       config: static PlanConfig (each distinct config compiles once).
       horizon: remaining planning budget in steps (None: 2K or K+1 per config); inside a
@@ -205,7 +206,7 @@ def plan(params, current: Observation, target: Observation, key: jax.Array,
         Later imagined steps may still move them.
       workspace: None or f32[4] (x_min, x_max, y_min, y_max; m, world frame), the table
         top where objects may be put (storage spots keep the moved cloud inside it).
-        None: `config.storage_region` if set, else the observed extent of the clouds.
+        None: the observed extent of the clouds (grown by `config.storage.margin`).
 
     Returns:
       PlanResult; `object` indexes `current`; `outside_workspace` warns of clouds beyond

@@ -91,13 +91,13 @@ def prepare(current: Observation, target: Observation, config, avoid=None,
     avoid: bool[N] (slots of current) objects the first action must not move, e.g. ones
     the robot just failed to pick; `pickable` excludes them unless that leaves no valid
     object. `rollout_search` applies it to the first imagined step only.
-    workspace: f32[4] (x_min, x_max, y_min, y_max, m) or None: `config.storage_region`,
-    else the observed extent grown by `config.storage_margin` (`nerp_jax.workspace`).
+    workspace: f32[4] (x_min, x_max, y_min, y_max, m) or None: the observed extent
+    grown by `config.storage.margin` (`nerp_jax.workspace`).
     """
     num_slots = current.num_slots
-    if config.align_objects:
+    if config.rules.align_objects:
         perm = align(current, target,
-                     lookalike_tolerance=config.lookalike_tolerance).astype(jnp.int32)
+                     lookalike_tolerance=config.rules.lookalike_tolerance).astype(jnp.int32)
         target = target.permute(perm)
     else:
         perm = jnp.arange(num_slots, dtype=jnp.int32)
@@ -112,8 +112,8 @@ def prepare(current: Observation, target: Observation, config, avoid=None,
         mask=mask,
         radius=jnp.where(mask, spread, 0.0),
         pickable=jnp.where(allowed.any(), allowed, mask),
-        workspace=ws.resolve(workspace, config.storage_region, config.storage_margin,
-                             current.points, target.points, mask),
+        workspace=ws.resolve(workspace, config.storage.margin, current.points,
+                             target.points, mask),
     )
     return problem, SceneState(points=current.points, centroids=centroids), perm
 
@@ -152,10 +152,10 @@ def snap_to_goal(config, problem: PlanProblem, state: SceneState, obj: jax.Array
                  delta: jax.Array, goal_free: jax.Array) -> jax.Array:
     """f32[3] `delta` of object `obj`, or the exact `goal_delta` where delta lands within
     `goal_snap_radius` of it and `goal_free` (bool[]) says that move passed the checks."""
-    if config.goal_snap_radius <= 0.0:
+    if config.rules.goal_snap_radius <= 0.0:
         return delta
     to_goal = goal_delta(config, problem, state, obj)
-    near = jnp.linalg.norm(delta - to_goal) <= config.goal_snap_radius
+    near = jnp.linalg.norm(delta - to_goal) <= config.rules.goal_snap_radius
     return jnp.where(near & goal_free, to_goal, delta)
 
 
@@ -187,12 +187,12 @@ def _imagine(step_fn: StepFn, config, problems: PlanProblem, states0: SceneState
     Each step runs the rollouts of all M problems at once (vmapped), and a step in which
     no rollout of any problem is active is skipped (`lax.cond`).
     """
-    num_slots, num_rollouts = problems.mask.shape[-1], config.n_rollouts
+    num_slots, num_rollouts = problems.mask.shape[-1], config.sizes.n_rollouts
     num_problems = problems.mask.shape[0]
-    steps = horizon_steps(config.horizon_mode, num_slots)
+    steps = horizon_steps(config.sizes.horizon_mode, num_slots)
     counts = problems.mask.sum(-1).astype(jnp.int32)
-    horizons = jnp.where(horizons > 0, horizons, horizon_steps(config.horizon_mode, counts))
-    tol = config.goal_tolerance
+    horizons = jnp.where(horizons > 0, horizons, horizon_steps(config.sizes.horizon_mode, counts))
+    tol = config.rules.goal_tolerance
     keys = jax.vmap(lambda k: jax.random.split(k, num_rollouts))(keys)  # [M, R]
     states = jax.tree_util.tree_map(
         lambda x: jnp.broadcast_to(x[:, None], (num_problems, num_rollouts) + x.shape[1:]),
@@ -213,7 +213,7 @@ def _imagine(step_fn: StepFn, config, problems: PlanProblem, states0: SceneState
 
         outs = jax.lax.cond(active.any(), run,
                             lambda s: _no_outcome((num_problems, num_rollouts),
-                                                  config.num_candidates), states)
+                                                  config.sizes.num_candidates), states)
         moves = active & outs.free.any(-1)
         chosen = jnp.take_along_axis(outs.deltas, outs.choice[..., None, None], axis=-2)
         snap = jax.vmap(jax.vmap(functools.partial(snap_to_goal, config),
@@ -238,10 +238,10 @@ def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepO
     """The first action of one problem's best rollout (first [R, ...], errors and
     penalties [R, T])."""
     steps = step_errors.shape[-1]
-    tol = config.goal_tolerance
-    num_cand = config.num_candidates
+    tol = config.rules.goal_tolerance
+    num_cand = config.sizes.num_candidates
     step_errors = jnp.where(active, step_errors, jnp.inf)  # [R, T]
-    costed = step_errors + penalties + config.step_cost * jnp.arange(1, steps + 1)
+    costed = step_errors + penalties + config.rules.step_cost * jnp.arange(1, steps + 1)
     first_free = first.free.any(-1)
     score = jnp.where(first_free, costed.min(-1), jnp.inf)
     first_best = jnp.argmin(costed, axis=-1)
@@ -258,7 +258,7 @@ def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepO
     delta = jnp.where(free.any(), delta, 0.0)
     centres = state0.centroids[obj] + deltas
     dist = jnp.linalg.norm(centres - (state0.centroids[obj] + delta), axis=-1)
-    in_ball = free & (dist <= config.placement_radius)
+    in_ball = free & (dist <= config.rules.placement_radius)
     cost = jnp.where(in_ball, dist, jnp.inf)
     order = jnp.argsort(cost)
     keep = in_ball[order]

@@ -5,19 +5,20 @@ of them is free and the plan needs a storage spot. `storage_deltas` finds them o
 coarse occupancy grid of the workspace (`PlanProblem.workspace`, `nerp_jax.workspace`),
 built inside the jitted step from the clouds themselves:
 
-- two occupancy grids (`storage_grid` cells a side): the other objects' current clouds
+- two occupancy grids (`storage.grid` cells a side): the other objects' current clouds
   (obstacles), and the target clouds of the other objects not yet at their goals
   (pending goals, as the expert's buffer lookahead avoids them);
 - their distance fields (exact Euclidean distance between cell centres, separable, O(G^3));
-- every spot of a `storage_grid` x `storage_grid` lattice over the centroid positions that
+- every spot of a `storage.grid` x `storage.grid` lattice over the centroid positions that
   keep the object's cloud inside the workspace is scored by its footprint clearance: the
   least field value under the moved cloud's points, less a cell diagonal (m; a lower
   bound of the least point-to-point distance);
 - spots that block no pending goal come first, of those the ones clear of obstacles by
-  `storage_gap` (the other way round with `storage_blocks_goals`), then larger clearances (capped at `CLEARANCE_CAP`); the S best, with
-  Gumbel noise of scale `storage_temperature` (m) for variety across rollouts, become the
+  `storage.gap` (the other way round with `rules.storage_off_goals` False), then larger
+  clearances (capped at `CLEARANCE_CAP`); the S best, with
+  Gumbel noise of scale `storage.temperature` (m) for variety across rollouts, become the
   storage moves. The hand check judges them like every other candidate; u_xi only those
-  not clear of the obstacles by `storage_gap` (a clear one is free by the clouds'
+  not clear of the obstacles by `storage.gap` (a clear one is free by the clouds'
   geometry, and spends none of u_xi's pair budget).
 """
 
@@ -33,19 +34,6 @@ CLEARANCE_CAP = 0.05  # m, clearance beyond which a spot is not better
 FOOTPRINT_POINTS = 32  # points of the moved cloud (a stride of its P) scored per spot
 
 
-def check_region(region, name: str) -> None:
-    """Raises ValueError unless `region` is None or (x_min, x_max, y_min, y_max), min < max."""
-    if region is None:
-        return
-    try:
-        values = tuple(float(v) for v in region)
-    except (TypeError, ValueError):
-        values = ()
-    if len(values) != 4 or not (values[0] < values[1] and values[2] < values[3]):
-        raise ValueError(f"{name} must be (x_min, x_max, y_min, y_max) with min < max, got "
-                         f"{region!r}")
-
-
 def occupancy(xy: jax.Array, valid: jax.Array, lo: jax.Array, cell: jax.Array,
               size: int) -> jax.Array:
     """bool[G,G]: cells of the grid (corner `lo` f32[2], cell sizes `cell` f32[2], m)
@@ -57,9 +45,9 @@ def occupancy(xy: jax.Array, valid: jax.Array, lo: jax.Array, cell: jax.Array,
 
 def free_goals(config, problem: PlanProblem, state: SceneState) -> jax.Array:
     """bool[N]: valid objects whose target cloud falls in no cell (of the workspace's
-    `storage_grid` grid) holding a point of another object's current cloud: their goal
+    `storage.grid` grid) holding a point of another object's current cloud: their goal
     is free by the clouds' geometry (u_xi and the hand check still judge the move)."""
-    size = config.storage_grid
+    size = config.storage.grid
     lo, hi = ws.bounds(problem.workspace)
     cell = (hi - lo) / size
     num_slots, num_points = state.points.shape[:2]
@@ -108,12 +96,12 @@ def clearances(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
     """f32[2,C]: footprint clearance (m) of object `obj` with its centroid at each xy spot
     f32[C,2]: [0] from the other objects' current clouds, [1] from the target clouds of
     the other objects not yet at their goals (`footprint_clearance` on the grid)."""
-    size = config.storage_grid
+    size = config.storage.grid
     lo, hi = ws.bounds(problem.workspace)
     cell = (hi - lo) / size
     num_slots, num_points = state.points.shape[:2]
     others = problem.mask & (jnp.arange(num_slots) != obj)
-    pending = others & away_from_goal(state, problem, config.goal_tolerance)
+    pending = others & away_from_goal(state, problem, config.rules.goal_tolerance)
     per_point = lambda flags: jnp.repeat(flags, num_points)  # noqa: E731
     grids = jnp.stack([
         occupancy(state.points[..., :2].reshape(-1, 2), per_point(others), lo, cell, size),
@@ -127,9 +115,9 @@ def clearances(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
 
 
 def lattice_spots(config, problem: PlanProblem, state: SceneState, obj: jax.Array):
-    """f32[C,2]: the C = storage_grid^2 centroid spots of object `obj` spanning the box
+    """f32[C,2]: the C = storage.grid^2 centroid spots of object `obj` spanning the box
     where its cloud stays inside the workspace (its middle if the cloud is wider)."""
-    size = config.storage_grid
+    size = config.storage.grid
     lo, hi = ws.bounds(problem.workspace)
     offsets = state.points[obj, :, :2] - state.centroids[obj, :2]  # [P,2]
     c_lo, c_hi = lo - offsets.min(0), hi - offsets.max(0)
@@ -145,25 +133,25 @@ def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Arr
                    key: jax.Array, proposed: jax.Array | None = None):
     """(moves f32[S,3], clear bool[S], on_goal bool[B'+S]): planar moves of object `obj` to
     the S best spots of the workspace (S = `config.num_storage`), which of them clear
-    every other cloud by `storage_gap`, and which of the `proposed` moves f32[B',3] (e.g.
-    pi_Omega's; None: none), then of the S spots, come within `storage_gap` of a pending
+    every other cloud by `storage.gap`, and which of the `proposed` moves f32[B',3] (e.g.
+    pi_Omega's; None: none), then of the S spots, come within `storage.gap` of a pending
     goal's cloud (another object's target cloud while that object is not at its goal).
 
-    Spots blocking no pending goal come first (`storage_blocks_goals`: spots clear of the
+    Spots blocking no pending goal come first (`rules.storage_off_goals` False: spots clear of the
     obstacles first), then those clear of the obstacles, then larger clearances (capped
     at CLEARANCE_CAP), with Gumbel noise of scale
-    `config.storage_temperature` (m) for variety across rollouts.
+    `config.storage.temperature` (m) for variety across rollouts.
     """
-    num, gap, cap = config.num_storage, config.storage_gap, CLEARANCE_CAP
+    num, gap, cap = config.num_storage, config.storage.gap, CLEARANCE_CAP
     spots = lattice_spots(config, problem, state, obj)
     centre = state.centroids[obj, :2]
     extra = jnp.zeros((0, 2)) if proposed is None else centre + proposed[:, :2]
     clearance = clearances(config, problem, state, obj, jnp.concatenate([spots, extra]))
     lattice, extra = clearance[:, : spots.shape[0]], clearance[:, spots.shape[0]:]
     clear, off_goals = lattice[0] >= gap, lattice[1] >= gap
-    first, second = (clear, off_goals) if config.storage_blocks_goals else (off_goals, clear)
+    first, second = (clear, off_goals) if not config.rules.storage_off_goals else (off_goals, clear)
     score = 4.0 * cap * first + 2.0 * cap * second + jnp.minimum(lattice, cap).sum(0)
-    noisy = score + config.storage_temperature * jax.random.gumbel(key, score.shape)
+    noisy = score + config.storage.temperature * jax.random.gumbel(key, score.shape)
     _, best = jax.lax.top_k(noisy, num)
     moves = spots[best] - centre
     moves = jnp.concatenate([moves, jnp.zeros((num, 1), moves.dtype)], axis=-1)

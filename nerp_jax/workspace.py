@@ -2,9 +2,9 @@
 
 A workspace is f32[4] = (x_min, x_max, y_min, y_max) in metres, world frame. The robot
 passes its table to `nerp_jax.plan(..., workspace=...)` (a dynamic argument: any table,
-one compiled program); without one the planner uses `PlanConfig.storage_region` if set,
-else the observed extent (the box of every valid current and target cloud, grown by a
-margin). Storage spots (`nerp_jax.storage`) keep the moved cloud inside it.
+one compiled program); without one the planner uses the observed extent (the box of
+every valid current and target cloud, grown by `storage.margin`). Storage spots
+(`nerp_jax.storage`) keep the moved cloud inside it.
 
 A workspace that does not hold every valid cloud (more than `OUTSIDE_SLACK` beyond it) is
 no error: the plan runs, and `PlanResult.outside_workspace` says so.
@@ -29,14 +29,12 @@ def observed_extent(points: jax.Array, target_points: jax.Array, mask: jax.Array
     return jnp.stack([lo[0], hi[0], lo[1], hi[1]]).astype(jnp.float32)
 
 
-def resolve(workspace, region, margin: float, points: jax.Array, target_points: jax.Array,
+def resolve(workspace, margin: float, points: jax.Array, target_points: jax.Array,
             mask: jax.Array) -> jax.Array:
-    """f32[4] the workspace a plan uses: `workspace` (f32[4] or None), else the static
-    `region` tuple (or None), else the observed extent grown by `margin` (m)."""
+    """f32[4] the workspace a plan uses: `workspace` (f32[4] or None), else the observed
+    extent grown by `margin` (m)."""
     if workspace is not None:
         return jnp.asarray(workspace, jnp.float32)
-    if region is not None:
-        return jnp.asarray(region, jnp.float32)
     return observed_extent(points, target_points, mask, margin)
 
 

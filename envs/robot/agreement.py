@@ -99,7 +99,7 @@ class Args:
     problems: int = 5  # problems (each judged at its start and at its goal)
     seed: int = 0  # evaluation seed
     grasp_source: str = "cloud"  # the executor's grasps: "cloud" or "hull"
-    planner_axes: int | None = None  # PlanConfig.grasp_axes of the planner (None: its default)
+    planner_axes: int | None = None  # PlanConfig.hand.grasp_axes of the planner (None: its default)
     out: str | None = None  # JSON file for the counts (None: print only)
 
 
@@ -109,8 +109,8 @@ def main(argv=None) -> int:
     args = tyro.cli(Args, args=argv)
     start = time.perf_counter()
     config = executor.ExecutorConfig(backend="c", grasp_source=args.grasp_source)
-    plan_config = PlanConfig() if args.planner_axes is None else PlanConfig(
-        grasp_axes=args.planner_axes)
+    plan_config = PlanConfig() if args.planner_axes is None else PlanConfig().with_settings(
+        {"hand.grasp_axes": args.planner_axes})
     counts = agreement(args.suite, args.objects, args.problems, args.seed, config, plan_config)
     out = {"config": vars(args), "counts": counts,
            "rate": {k: rate(c) for k, c in counts.items()},

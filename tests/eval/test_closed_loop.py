@@ -423,8 +423,8 @@ def test_plan_overrides_reach_the_plan_config():
     config = parse_args(["--pair-budget", "32", "--placement-fallbacks", "0"])
     assert config.loop.placement_fallbacks == 0
     plan = plan_config(config, ModelConfig(), 8)
-    assert plan.pair_budget == 32 and plan.num_candidates == 16  # the cpu preset otherwise
-    assert plan_config(parse_args([]), ModelConfig(), 8).pair_budget == 16
+    assert plan.collision.pair_budget == 32 and plan.sizes.num_candidates == 16  # the cpu preset otherwise
+    assert plan_config(parse_args([]), ModelConfig(), 8).collision.pair_budget == 16
     assert parse_args([]).retry_pair_factor == 8
     assert parse_args(["--retry-pairs", "0"]).retry_pair_factor == 0
 

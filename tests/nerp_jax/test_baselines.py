@@ -64,9 +64,9 @@ def test_heuristic_agrees_with_brute_force_collisions(params):
     """With an untrained u_xi, each action must be the one its own collision calls justify."""
     scenes = [make_scene(s, count=3 + s % 2, shuffle=True) for s in range(6)]
     stack = lambda i: jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[s[i] for s in scenes])
-    config = dataclasses.replace(CONFIG, storage_region=REGION)
     keys = jax.random.split(jax.random.key(3), len(scenes))
-    batch = plan_baseline_batch("heuristic", params, stack(0), stack(1), keys, config)
+    batch = plan_baseline_batch("heuristic", params, stack(0), stack(1), keys, CONFIG,
+                                workspace=np.array(REGION, np.float32))
     moves = {"goal": 0, "storage": 0}
     for m, (cur, tgt, _) in enumerate(scenes):
         result = jax.tree_util.tree_map(lambda x: x[m], batch)
@@ -78,7 +78,7 @@ def test_heuristic_agrees_with_brute_force_collisions(params):
         obj, delta = int(result.object), np.asarray(result.delta)
         others = [k for k in range(N) if k != obj and mask[k]]
         moved = np.asarray(cur.points[obj]) + delta
-        eps = BASE.collision_threshold
+        eps = BASE.collision.threshold
         assert np.all(_collides(params["collision"], moved, np.asarray(cur.points)[others]) <= eps)
         to_goal = (_centroids(aligned) - _centroids(cur))[obj]
         if np.allclose(delta[:2], to_goal[:2], atol=1e-6):
@@ -128,8 +128,8 @@ def test_baseline_rejects_bad_input(params):
     with pytest.raises(ValueError, match="different object counts"):
         plan_baseline("random", params, current, target.replace(mask=target.mask.at[0].set(False)),
                       key, CONFIG)
-    with pytest.raises(ValueError, match="storage_region"):
-        BaselineConfig(storage_region=(1.0, 0.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="BaselineConfig.storage_margin"):
+        BaselineConfig(storage_margin=-0.1)
     plan_baseline("heuristic", {"collision": params["collision"]}, current, target, key, CONFIG)
 
 

@@ -15,7 +15,7 @@ from nerp_jax.config import PlanConfig
 from nerp_jax.hand import HandGeometry
 
 CONFIG = PlanConfig()
-REACH = CONFIG.finger_gap + CONFIG.finger_thickness  # fingers beyond the object's side (m)
+REACH = CONFIG.hand.finger_gap + CONFIG.hand.finger_thickness  # fingers beyond the object's side (m)
 MARGIN = HandGeometry().clearance  # nearer than this to the fingers blocks them (m)
 grasp_frames = jax.jit(hand_check.grasp_frames, static_argnums=0)
 pick_clear = jax.jit(hand_check.pick_clear, static_argnums=0)
@@ -52,7 +52,7 @@ def test_grasp_axes_are_the_box_normals_narrowest_first():
     # across: the middle of the extent; along the pads: the mean of the sampled cloud
     np.testing.assert_allclose(np.einsum("ak,ak->a", centre, across), 0.0, atol=1e-4)
     np.testing.assert_allclose(centre, 0.0, atol=4e-3)
-    np.testing.assert_allclose(float(frames.tip_z[0]), 0.46 - CONFIG.finger_reach_below_top,
+    np.testing.assert_allclose(float(frames.tip_z[0]), 0.46 - CONFIG.hand.finger_reach_below_top,
                                atol=1e-6)
     assert np.asarray(frames.usable[0]).all()
     wide = grasp_frames(CONFIG, jnp.asarray(box([0.5, 0.1, 0.43], [0.05, 0.06, 0.03]))[None])
@@ -140,8 +140,8 @@ def fingers_hit_numpy(points0, place_xy, obstacle):
     half_x = 0.5 * (hi[0] - lo[0])
     s = np.abs(obstacle[:, 0] - place_xy[0])
     t = np.abs(obstacle[:, 1] - place_xy[1])
-    high = obstacle[:, 2] >= points0[:, 2].max() - CONFIG.finger_reach_below_top
-    return bool(np.any((s <= half_x + REACH) & (t <= CONFIG.finger_half_width) & high))
+    high = obstacle[:, 2] >= points0[:, 2].max() - CONFIG.hand.finger_reach_below_top
+    return bool(np.any((s <= half_x + REACH) & (t <= CONFIG.hand.finger_half_width) & high))
 
 
 @pytest.mark.slow
@@ -169,7 +169,7 @@ def test_plan_keeps_the_fingers_off_a_neighbour_at_the_goal():
     middle0 = 0.5 * (clouds[0, :, :2].min(0) + clouds[0, :, :2].max(0))
 
     def first_places(hand_check):
-        config = PlanConfig.cpu(model=model, hand_check=hand_check)
+        config = PlanConfig.cpu(model=model).with_settings({"rules.hand_check": hand_check})
         places = []
         for seed in range(4):
             result = plan(params, current, target, jax.random.key(seed), config)
@@ -177,9 +177,9 @@ def test_plan_keeps_the_fingers_off_a_neighbour_at_the_goal():
                 places.append(middle0 + np.asarray(result.delta)[:2])
         return places
 
-    paper = first_places("objects")
+    paper = first_places(False)
     assert paper and all(fingers_hit_numpy(clouds[0], p, clouds[1]) for p in paper)
-    assert not any(fingers_hit_numpy(clouds[0], p, clouds[1]) for p in first_places("fingers"))
+    assert not any(fingers_hit_numpy(clouds[0], p, clouds[1]) for p in first_places(True))
 
 
 @pytest.mark.parametrize("height,fits", [(0.025, True), (0.06, False)])
@@ -194,9 +194,13 @@ def test_the_hand_box_above_the_fingers_meets_taller_neighbours(height, fits):
     assert fits_at(points, mask, (0.0, 0.0)) == fits
 
 
-def test_the_plan_configs_fields_are_the_hand_geometry():
-    config = PlanConfig(finger_gap=0.02, grasp_axes=3, axis_separation=30.0)
+def test_the_plan_configs_hand_section_is_the_hand_geometry():
+    config = PlanConfig(hand=HandGeometry(finger_gap=0.02, grasp_axes=3, axis_separation=30.0))
     geometry = HandGeometry.from_plan_config(config)
+    assert geometry is config.hand
     assert (geometry.finger_gap, geometry.grasp_axes, geometry.axis_separation) == (0.02, 3, 30.0)
-    assert geometry.hand_half_across == HandGeometry().hand_half_across  # not a PlanConfig field
     assert HandGeometry.from_plan_config(PlanConfig()) == HandGeometry()
+    # the flat names of earlier versions set the same section
+    assert PlanConfig(finger_gap=0.02, grasp_axes=3, axis_separation=30.0) == config
+    with pytest.raises(ValueError, match="PlanConfig.hand.finger_gap must be >= 0"):
+        PlanConfig(hand=HandGeometry(finger_gap=-0.01))

@@ -62,7 +62,7 @@ def test_snippet_reaches_the_planner_with_valid_inputs(monkeypatch):
     from nerp_jax import planner, validate
 
     def checked_plan(params, current, target, key, config, workspace=None):
-        validate.check_observation_pair(current, target, config.max_objects, aligned=False)
+        validate.check_observation_pair(current, target, config.sizes.max_objects, aligned=False)
         validate.check_workspace(workspace, None)
         return nerp_jax.PlanResult(*([np.int32(2), np.full(3, 0.1, np.float32)]
                                      + [None] * 9))

@@ -2,6 +2,7 @@
 
 import dataclasses
 import functools
+import re
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +14,8 @@ from eval.reference_plan import reference_plan
 from nerp_jax import collision_check, nerp_step, planner, search
 from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import ModelConfig, NeRPCore, init_params
-from nerp_jax.config import PAPER_SETTINGS, PlanConfig
+from nerp_jax.config import (NO_PACKED_TABLE_RULES, PAPER_SETTINGS, PlanConfig, Rules, Sizes,
+                             StorageSettings)
 from nerp_jax.planner import plan, plan_batch
 from nerp_jax.types import make_observation
 
@@ -156,7 +158,7 @@ def check_invariants(result, current, config):
     assert np.all(np.diff(cost[keep]) >= 0) and np.all(np.isinf(cost[~keep]))
     best = centroid + delta
     np.testing.assert_allclose(cost[keep], np.linalg.norm(pts[keep] - best, axis=-1), atol=1e-5)
-    assert np.all(cost[keep] <= config.placement_radius)
+    assert np.all(cost[keep] <= config.rules.placement_radius)
     assert np.isfinite(float(result.predicted_error))
 
 
@@ -344,7 +346,7 @@ def test_sphere_culling_against_dense(params, scene):
     check = jax.jit(collision_check.candidate_collisions, static_argnums=0)
     _, dense = check(BASE, params["collision"], *args)
     gap = (np.linalg.norm(np.asarray(cen[0] + deltas)[:, None] - np.asarray(cen[1:]), axis=-1)
-           - np.asarray(rad[0]) - np.asarray(rad[1:]) - BASE.sphere_margin)
+           - np.asarray(rad[0]) - np.asarray(rad[1:]) - BASE.collision.sphere_margin)
     near = gap < 0
     assert near.any() and (~near).any()
     culled_cfg = dataclasses.replace(BASE, pair_budget=8)
@@ -453,16 +455,48 @@ def test_goal_snap_moves_exactly_to_the_target_centroid(params, scene):
 
 def test_presets_are_the_documented_settings():
     paper, gpu, cpu = PlanConfig.paper(), PlanConfig.gpu(), PlanConfig.cpu()
-    assert (paper.n_rollouts, paper.num_candidates, paper.pair_budget) == (10, 64, None)
+    sizes = lambda c: (c.sizes.n_rollouts, c.sizes.num_candidates, c.collision.pair_budget)  # noqa: E731
+    assert sizes(paper) == (10, 64, None)
     # the paper's planner: Algorithm 1's own rules on the defaults' sizes and nets
+    assert paper == PlanConfig(
+        storage=StorageSettings(samples=0),
+        rules=Rules(hand_check=False, goal_snap_radius=0.0, step_cost=0.0, min_move=0.0,
+                    goal_first=False, stay_in_workspace=False, goal_keepout=0.0,
+                    blocked_goal_cost=0.0, storage_off_goals=False))
+    # the flat names of earlier versions still set the same settings
     assert paper == dataclasses.replace(
         PlanConfig(), storage_samples=0, hand_check="objects", goal_snap_radius=0.0,
         step_cost=0.0, min_move=0.0, goal_first=False, stay_in_workspace=False,
-        goal_keepout=0.0, blocked_goal_cost=0.0)
+        goal_keepout=0.0, blocked_goal_cost=0.0, storage_blocks_goals=True)
     assert paper != PlanConfig()
-    assert PlanConfig.dense() == PlanConfig() and PlanConfig.dense(n_rollouts=2).n_rollouts == 2
-    assert PlanConfig.paper(n_rollouts=2).goal_first is False  # overrides keep the rules
-    assert (gpu.n_rollouts, gpu.num_candidates, gpu.pair_budget) == (10, 64, 64)
-    assert (gpu.collision_dtype, gpu.collision_points) == ("bfloat16", 64)
-    assert (cpu.n_rollouts, cpu.num_candidates, cpu.pair_budget) == (4, 16, 16)
-    assert PlanConfig.gpu(n_rollouts=3).n_rollouts == 3  # overrides win
+    assert PlanConfig.dense() == PlanConfig()
+    assert PlanConfig.dense(n_rollouts=2).sizes.n_rollouts == 2
+    assert PlanConfig.paper(n_rollouts=2).rules.goal_first is False  # overrides keep the rules
+    assert sizes(gpu) == (10, 64, 64)
+    assert (gpu.collision.dtype, gpu.collision.points) == ("bfloat16", 64)
+    assert sizes(cpu) == (4, 16, 16)
+    assert PlanConfig.gpu(n_rollouts=3).sizes.n_rollouts == 3  # overrides win
+    assert PlanConfig.gpu(sizes=Sizes(n_rollouts=3)).sizes.num_candidates == 64  # a section too
+
+
+def test_every_departure_from_algorithm_1_has_its_off_value_in_paper_settings():
+    """PAPER_SETTINGS sets every field documented with an "(off: VALUE)" whose default is
+    not VALUE, to VALUE, and nothing else; the validation names the section."""
+    import ast
+    import inspect
+
+    from nerp_jax.config import SECTIONS
+    off = {}
+    for section, kind in SECTIONS.items():
+        for name, value in re.findall(r"^    (\w+): .*\(off: ([^,)]+)", inspect.getsource(kind),
+                                      re.M):
+            off[f"{section}.{name}"] = ast.literal_eval(value)
+    default = PlanConfig()
+    departed = {path: value for path, value in off.items()
+                if getattr(getattr(default, path.split(".")[0]), path.split(".")[1]) != value}
+    assert len(off) >= 11 and PAPER_SETTINGS == departed
+    assert all(off[path] == value for path, value in NO_PACKED_TABLE_RULES.items())
+    with pytest.raises(ValueError, match=r"PlanConfig\.rules\.step_cost must be >= 0"):
+        PlanConfig(rules=Rules(step_cost=-1.0))
+    with pytest.raises(ValueError, match="no setting 'rules.no_such_rule'"):
+        PlanConfig().with_settings({"rules.no_such_rule": 1})

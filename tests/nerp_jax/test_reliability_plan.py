@@ -138,12 +138,12 @@ def _malformed(data, kind, cur, tgt):
         arrays[:2] = [points[:, :keep], colors[:, :keep]]
         message = "current and target must have the same shape"
     elif kind == "too_many_slots":
-        extra = BASE.max_objects - N + data.draw(st.integers(1, 3))
+        extra = BASE.sizes.max_objects - N + data.draw(st.integers(1, 3))
         for a in (cur, tgt):
             a[:] = [np.concatenate([a[0], np.zeros((extra, P, 3), a[0].dtype)]),
                     np.concatenate([a[1], np.zeros((extra, P, 3), a[1].dtype)]),
                     np.append(a[2], np.zeros(extra, bool))]
-        message = rf"more than the configured max_objects = {BASE.max_objects}"
+        message = rf"more than the configured max_objects = {BASE.sizes.max_objects}"
     elif kind == "far_beyond_bound":
         sign = data.draw(st.sampled_from([-1.0, 1.0]))
         points[k, :, d] += sign * data.draw(st.floats(1.01 * validate.MAX_COORDINATE, 3e38))

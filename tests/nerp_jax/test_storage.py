@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from nerp_jax.checkpoint import load_model
-from nerp_jax.config import PlanConfig
+from nerp_jax.config import PlanConfig, Sizes, StorageSettings
 from nerp_jax.planner import plan
 from nerp_jax.search import prepare
 from nerp_jax.storage import distance_field, storage_deltas
@@ -64,16 +64,14 @@ def run_teleport(config, clouds, colors, target, seed, workspace=None):
     return clouds, stuck
 
 
-@pytest.mark.parametrize("given", ["argument", "config"])
-def test_storage_spots_lie_in_the_workspace_clear_of_the_clouds(given):
-    """Spots keep the moved cloud inside the workspace (the argument, or the deprecated
-    static storage_region) and clear both clouds (both places are pending goals)."""
+def test_storage_spots_lie_in_the_workspace_clear_of_the_clouds():
+    """Spots keep the moved cloud inside the workspace (the argument) and clear both
+    clouds (both places are pending goals)."""
     clouds, colors, target, _ = two_box_swap(gap=0.02, points=64)
     region = (0.3, 0.7, -0.2, 0.2)
-    config = PlanConfig(num_candidates=16, storage_samples=8,
-                        storage_region=region if given == "config" else None)
+    config = PlanConfig(sizes=Sizes(num_candidates=16), storage=StorageSettings(samples=8))
     problem, state, _ = prepare(make_observation(clouds, colors), target, config,
-                                workspace=jnp.array(region) if given == "argument" else None)
+                                workspace=jnp.array(region))
     moves, clear, on_goal = storage_deltas(config, problem, state, jnp.int32(0),
                                            jax.random.key(3))
     moves = np.asarray(moves)
@@ -86,7 +84,7 @@ def test_storage_spots_lie_in_the_workspace_clear_of_the_clouds(given):
     # brute force: every moved point clears every point of both places by storage_gap
     others = clouds[:, :, :2].reshape(-1, 2)
     gap = np.linalg.norm(moved[:, :, None] - others[None, None], axis=-1).min((1, 2))
-    assert gap.min() >= config.storage_gap
+    assert gap.min() >= config.storage.gap
 
 
 def test_distance_field_matches_brute_force():
@@ -112,12 +110,14 @@ def test_observed_extent_is_the_box_of_all_clouds():
 def test_storage_config_is_checked():
     assert PlanConfig(num_candidates=64).num_storage == 16
     assert PlanConfig(num_candidates=64, storage_samples=0).num_storage == 0
-    for bad in ({"storage_samples": 64}, {"storage_samples": -1}, {"storage_grid": 1},
-                {"storage_gap": -0.01}, {"storage_temperature": -1.0},
-                {"storage_region": (1.0, 0.0, 0.0, 1.0)}, {"storage_region": (0.0, 1.0)},
-                {"storage_margin": -0.1}):
-        with pytest.raises(ValueError, match="PlanConfig.storage"):
+    for bad, field in (({"storage_samples": 64}, "samples"), ({"storage_samples": -1}, "samples"),
+                       ({"storage_grid": 1}, "grid"), ({"storage_gap": -0.01}, "gap"),
+                       ({"storage_temperature": -1.0}, "temperature"),
+                       ({"storage_margin": -0.1}, "margin")):
+        with pytest.raises(ValueError, match=rf"PlanConfig\.storage\.{field} must"):
             PlanConfig(num_candidates=64, **bad)
+    with pytest.raises(ValueError, match="storage_region was removed"):  # workspace= instead
+        PlanConfig(storage_region=(0.0, 1.0, 0.0, 1.0))
 
 
 @pytest.mark.timeout(300)
@@ -136,8 +136,8 @@ def test_two_box_swap_succeeds_through_plan():
 def test_paper_configuration_has_no_free_candidate_in_the_swap():
     """The ablation (storage_samples=0) reproduces the failure the storage spots fix."""
     clouds, colors, target, _ = two_box_swap(gap=0.02)
-    config = PlanConfig.cpu(model=shipped()[1], storage_samples=0, storage_region=TABLE)
-    final, stuck = run_teleport(config, clouds, colors, target, seed=0)
+    config = PlanConfig.cpu(model=shipped()[1], storage_samples=0)
+    final, stuck = run_teleport(config, clouds, colors, target, seed=0, workspace=np.array(TABLE))
     assert stuck and np.allclose(final, clouds)
 
 

@@ -1,5 +1,5 @@
-"""One hand: the planner's geometry (nerp_jax.PlanConfig's fields, nerp_jax.hand, which
-import no MuJoCo) is the executor's (ExecutorConfig.hand) and matches the Panda's finger
+"""One hand: the planner's geometry (nerp_jax.PlanConfig.hand, a HandGeometry of
+nerp_jax.hand, which import no MuJoCo) is the executor's (ExecutorConfig.hand) and matches the Panda's finger
 pads and hand box (envs.world.panda) and envs.robot.grasp."""
 
 from __future__ import annotations
@@ -32,23 +32,24 @@ def pad_faces(width):
 @pytest.mark.parametrize("width", [0.02, 0.04, 0.05])
 def test_open_pads_span_the_planners_finger_box(width):
     inner, outer = pad_faces(width)
-    np.testing.assert_allclose(inner, PLAN.finger_gap, atol=1e-9)
-    np.testing.assert_allclose(outer, PLAN.finger_gap + PLAN.finger_thickness, atol=1e-9)
+    np.testing.assert_allclose(inner, PLAN.hand.finger_gap, atol=1e-9)
+    np.testing.assert_allclose(outer, PLAN.hand.finger_gap + PLAN.hand.finger_thickness, atol=1e-9)
 
 
 def test_pads_of_wide_objects_stay_inside_the_box():
     """Past 2 (FINGER_RANGE max + pad offset - gap) = 5.8 cm the slide limit opens them less."""
-    for width in np.linspace(0.06, PLAN.max_grasp_width, 5):
+    for width in np.linspace(0.06, PLAN.hand.max_grasp_width, 5):
         inner, outer = pad_faces(width)
-        assert 0.0 < inner < PLAN.finger_gap and outer < PLAN.finger_gap + PLAN.finger_thickness
+        hand = PLAN.hand
+        assert 0.0 < inner < hand.finger_gap and outer < hand.finger_gap + hand.finger_thickness
 
 
 def test_pad_width_tip_depth_and_widest_grasp():
-    np.testing.assert_allclose(PLAN.finger_half_width, PAD_HALF[0], atol=1e-9)
+    np.testing.assert_allclose(PLAN.hand.finger_half_width, PAD_HALF[0], atol=1e-9)
     # the executor's lowest TCP, 3.6 cm below the top, puts the tips 4.4 cm below it
-    assert 0.0 < PLAN.finger_reach_below_top - grasp.PAD_TIP_BELOW_TCP < 0.04
-    margin = 0.5 * (grasp.MAX_GRIPPER_GAP - PLAN.max_grasp_width)  # free each side, open
-    assert 0.0 < margin < PLAN.finger_gap
+    assert 0.0 < PLAN.hand.finger_reach_below_top - grasp.PAD_TIP_BELOW_TCP < 0.04
+    margin = 0.5 * (grasp.MAX_GRIPPER_GAP - PLAN.hand.max_grasp_width)  # free each side, open
+    assert 0.0 < margin < PLAN.hand.finger_gap
 
 
 def test_hand_box_above_the_fingers_is_the_panda_hand():
@@ -69,5 +70,5 @@ def test_wrist_above_the_hand_box_is_link7s_capsule():
 
 
 def test_grasp_axes_match_the_executors_choice():
-    assert PLAN.axis_separation == HAND.axis_separation
-    assert PLAN.grasp_axes <= EXECUTOR.max_grasp_axes  # the executor tries all of them
+    assert PLAN.hand.axis_separation == HAND.axis_separation
+    assert PLAN.hand.grasp_axes <= EXECUTOR.max_grasp_axes  # the executor tries all of them
