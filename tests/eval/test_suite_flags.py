@@ -38,9 +38,9 @@ def test_lookalike_suite_matches_copies_interchangeably():
 
     model = ModelConfig()
     assert plan_config(EvalConfig(suite="lookalike", object_counts=(6,)), model,
-                       6).lookalike_tolerance == LOOKALIKE_TOLERANCE
-    assert plan_config(EvalConfig(), model, 8).lookalike_tolerance == 0.0
+                       6).rules.lookalike_tolerance == LOOKALIKE_TOLERANCE
+    assert plan_config(EvalConfig(), model, 8).rules.lookalike_tolerance == 0.0
     assert plan_config(EvalConfig(lookalike_tolerance=0.2), model,
-                       8).lookalike_tolerance == 0.2
+                       8).rules.lookalike_tolerance == 0.2
     with pytest.raises(ValueError, match="lookalike_tolerance"):
         plan_config(EvalConfig(lookalike_tolerance=-1.0), model, 8)
