@@ -4,12 +4,18 @@ One step of one rollout: encode the aligned scene graph (f_Theta), sample an obj
 the selector scores (h_Phi), draw B - S translations from pi_Omega with dropout on and S
 moves to free-space storage spots (`storage`; S = 0 is the paper), reject the candidates
 u_xi says collide with any other object (and, with the hand check, those where the open
-fingers would not fit: `rules.hand_check`; moves that take the cloud out of the workspace; and
-moves shorter than `rules.min_move`, which a robot spends a step on for nothing), and choose
-the survivor r_Psi values most.
+fingers would not fit: `rules.hand_check`; moves that take the cloud out of the
+workspace; and moves shorter than `rules.min_move`, which a robot spends a step on for
+nothing), and choose the survivor r_Psi values most.
 
-With `rules.goal_first` (not the paper), the step places an object whenever it can: it selects
-(by h_Phi) among the pending objects whose goal the clouds leave free
+The step is a pipeline of named stages over one `Candidates` structure (the B proposals
+and, as row B, the exact goal move): `select` (f_Theta, h_Phi), `propose` (pi_Omega and
+the storage spots), `score` (r_Psi), `check` (the hand, the move rules, u_xi) and
+`choose`. Scores come before the checks: under a pair budget u_xi checks the best-valued
+candidates first.
+
+With `rules.goal_first` (not the paper), the step places an object whenever it can: it
+selects (by h_Phi) among the pending objects whose goal the clouds leave free
 (`storage.free_goals`) while there are any (else among the pending ones), and takes the
 exact goal move whenever it passes u_xi and the hand check; a move that does not land
 within the snap radius of the goal must park the object off the pending goals' clouds
@@ -20,8 +26,8 @@ the goal snap (`search`) takes it only where it is free.
 
 Packed tables spend the step budget on two kinds of wasted move, which three rules stop
 (each at its off value in `PAPER_SETTINGS`):
-- `rules.goal_keepout`: a candidate other than the exact goal move may not land within this
-  distance of the object's target while another free candidate does not, so an object
+- `rules.goal_keepout`: a candidate other than the exact goal move may not land within
+  this distance of the object's target while another free candidate does not, so an object
   goes to its goal exactly when the goal is free and not near it while it is not
   (pi_Omega's near-goal proposal, which r_Psi values, would land it 5 mm-2 cm off and
   need another move);
@@ -29,8 +35,8 @@ Packed tables spend the step budget on two kinds of wasted move, which three rul
   any free candidate does (`rules.storage_off_goals`), and the grid ranks spots off
   the pending goals first. Both rules choose among the candidates u_xi and the hand check
   left free, so they never leave a step without a move that the checks allow;
-- `rules.blocked_goal_cost`: every imagined scene's score adds this much (m) per pending goal
-  another object's cloud covers (`blocked_goals_penalty`), so rollouts that park a blocker
+- `rules.blocked_goal_cost`: every imagined scene's score adds this much (m) per pending
+  goal another object's cloud covers (`blocked_goals_penalty`), so rollouts that park a blocker
   on a goal still to be filled lose to those that do not.
 `plan_core_batch` runs `search.rollout_search_batch` over that step.
 """
@@ -38,13 +44,16 @@ Packed tables spend the step budget on two kinds of wasted move, which three rul
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from nerp_jax.collision_check import collides_with_others
 from nerp_jax.graph import scene_graph_from_nodes
-from nerp_jax.hand_check import grasp_frames, hand_fits, hand_pickable, pick_clear
+from nerp_jax.hand_check import (GraspFrames, grasp_frames, hand_fits, hand_pickable,
+                                 pick_clear)
 from nerp_jax.models import NeRPCore
 from nerp_jax.search import (PlanProblem, SceneState, StepOutcome, away_from_goal, goal_delta,
                              prepare, rollout_search_batch, snap_to_goal,
@@ -54,15 +63,53 @@ from nerp_jax.types import Observation, PlanResult
 from nerp_jax.workspace import moves_inside
 
 
-def nerp_step(config, params, problem: PlanProblem, state: SceneState,
-              key: jax.Array) -> StepOutcome:
-    """One imagined NeRP step (Algorithm 1, lines 15-28) for one rollout."""
+@struct.dataclass
+class Candidates:
+    """The candidate moves of one imagined step: rows 0..B-1 the B proposals (pi_Omega's,
+    then the S storage spots), row B the exact move to the object's target, which goes
+    through the same checks (the goal snap and `rules.goal_first` may take it). `propose`
+    fills the moves, `score` the values, `check` the verdicts."""
+
+    deltas: jax.Array  # f32[B+1,3] planar moves of the selected object (row B: to its target)
+    cleared: jax.Array  # bool[B+1] known clear of the other clouds (u_xi skips them)
+    on_goal: jax.Array  # bool[B+1] a move (not the goal move) onto a pending goal
+    value: jax.Array | None = None  # f32[B+1] r_Psi's value or Gumbel noise (row B: inf)
+    allowed: jax.Array | None = None  # bool[B+1] passes the hand, length and workspace checks
+    preferred: jax.Array | None = None  # bool[B+1] passes the packed-table rules
+    free: jax.Array | None = None  # bool[B+1] allowed, u_xi-free, preferred while any such is
+
+    @property
+    def is_goal(self) -> jax.Array:
+        """bool[B+1]: the exact goal move's row."""
+        rows = self.deltas.shape[0]
+        return jnp.arange(rows) == rows - 1
+
+
+class Picked(NamedTuple):
+    """The object an imagined step moves, and what the later stages read of the scene."""
+
+    problem: PlanProblem  # the problem, pickable narrowed to objects the open hand can take
+    embedding: jax.Array  # f32[N,H] f_Theta's object embeddings
+    obj: jax.Array  # int32[] the selected object
+    frames: GraspFrames | None  # every object's grasp axes (None: no hand check)
+    clear: jax.Array | None  # bool[N,A] grasp axes clear at the pick (None: no hand check)
+
+
+def _while_any(narrow: jax.Array, wide: jax.Array, is_goal: jax.Array) -> jax.Array:
+    """`narrow` (bool[B+1]) where some candidate other than the goal move passes it, else
+    `wide`: a rule that never leaves a step without a move the checks allow."""
+    return jnp.where((narrow & ~is_goal).any(), narrow, wide)
+
+
+def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Array) -> Picked:
+    """Stage 1: encode the aligned scene graph (f_Theta) and sample the object from h_Phi's
+    scores (uniform without it) among the pickable objects: with the hand check those the
+    open hand can take, with `rules.goal_first` the pending ones whose goal is free."""
     core = NeRPCore(config.model)
-    k_select, k_dropout, k_pick = jax.random.split(key, 3)
-    fingers = config.rules.hand_check
-    if fingers:  # only objects the open fingers can reach, while any can
-        frames = grasp_frames(config, state.points)
-        clear = pick_clear(config, frames, state.points, problem.mask)
+    frames = clear = None
+    if config.rules.hand_check:  # only objects the open fingers can reach, while any can
+        frames = grasp_frames(config.hand, state.points)
+        clear = pick_clear(config.hand, frames, state.points, problem.mask)
         reachable = problem.pickable & hand_pickable(frames, clear)
         problem = problem.replace(
             pickable=jnp.where(reachable.any(), reachable, problem.pickable))
@@ -74,69 +121,114 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
     else:
         weights = uniform_object_logits(state, problem, config.rules.goal_tolerance)
     pickable = problem.pickable
-    if config.rules.goal_first:  # pending objects whose goal the clouds leave free, else pending ones
+    if config.rules.goal_first:  # pending objects whose goal is free, else pending ones
         pending = pickable & away_from_goal(state, problem, config.rules.goal_tolerance)
         ready = pending & free_goals(config, problem, state)
         pickable = jnp.where(ready.any(), ready, jnp.where(pending.any(), pending, pickable))
-    obj = jax.random.categorical(k_select, jnp.where(pickable, weights, -jnp.inf))
+    obj = jax.random.categorical(key, jnp.where(pickable, weights, -jnp.inf))
+    return Picked(problem, z, obj, frames, clear)
+
+
+def propose(config, params, picked: Picked, state: SceneState, key_dropout: jax.Array,
+            key_storage: jax.Array) -> Candidates:
+    """Stage 2: B - S planar moves from pi_Omega (dropout on unless ablated), S moves to
+    storage spots (`storage.storage_deltas`), and the exact goal move."""
+    core = NeRPCore(config.model)
+    problem, z, obj = picked.problem, picked.embedding, picked.obj
     num_proposed = config.sizes.num_candidates - config.num_storage
     z_obj = jnp.broadcast_to(z[obj], (num_proposed, z.shape[-1]))
     if config.ablations.use_dropout:
         deltas = core.apply(params["core"], z_obj, False, method=NeRPCore.propose,
-                            rngs={"dropout": k_dropout})
+                            rngs={"dropout": key_dropout})
     else:
         deltas = core.apply(params["core"], z_obj, True, method=NeRPCore.propose)
     deltas = deltas.at[:, 2].set(0.0)  # objects rest on the table: planar moves
-    cleared = jnp.zeros(num_proposed + 1, bool)  # candidates known clear (and the goal move)
-    on_goal = jnp.zeros(config.sizes.num_candidates + 1, bool)  # non-goal moves onto pending goals
+    cleared = jnp.zeros(num_proposed, bool)
+    on_goal = jnp.zeros(num_proposed, bool)
     if config.num_storage:  # its own stream: with S = 0 the paper's draws are unchanged
-        store, store_clear, candidate_on_goal = storage_deltas(
-            config, problem, state, obj, jax.random.fold_in(key, 3), deltas)
-        deltas = jnp.concatenate([deltas, store], axis=0)
-        cleared = jnp.concatenate([cleared[:-1], store_clear, cleared[-1:]])
+        store, store_clear, on_goal = storage_deltas(config, problem, state, obj, key_storage,
+                                                     deltas)
         if config.rules.storage_off_goals:  # grid spots too must park off pending goals
-            candidate_on_goal = candidate_on_goal.at[num_proposed:].set(False)
-        on_goal = on_goal.at[:-1].set(candidate_on_goal)
-    z_obj = jnp.broadcast_to(z[obj], (config.sizes.num_candidates, z.shape[-1]))
+            on_goal = on_goal.at[num_proposed:].set(False)
+        deltas = jnp.concatenate([deltas, store], axis=0)
+        cleared = jnp.concatenate([cleared, store_clear])
+    no = jnp.zeros(1, bool)
+    return Candidates(
+        deltas=jnp.concatenate([deltas, goal_delta(config, problem, state, obj)[None]]),
+        cleared=jnp.concatenate([cleared, no]), on_goal=jnp.concatenate([on_goal, no]))
+
+
+def score(config, params, picked: Picked, cands: Candidates, key: jax.Array) -> Candidates:
+    """Stage 3: r_Psi's value of each proposal (Gumbel noise when ablated); the goal move
+    ranks first (its u_xi pairs are checked first under a pair budget)."""
+    core = NeRPCore(config.model)
+    z, proposals = picked.embedding, cands.deltas[:-1]
+    z_obj = jnp.broadcast_to(z[picked.obj], (proposals.shape[0], z.shape[-1]))
     if config.ablations.use_goal_net:
-        value = core.apply(params["core"], z_obj, deltas, method=NeRPCore.goal_logits)
+        value = core.apply(params["core"], z_obj, proposals, method=NeRPCore.goal_logits)
     else:
-        value = jax.random.gumbel(k_pick, (config.sizes.num_candidates,))
-    # the exact goal move is checked with the candidates: the goal snap may take it
-    checked = jnp.concatenate([deltas, goal_delta(config, problem, state, obj)[None]])
+        value = jax.random.gumbel(key, (proposals.shape[0],))
+    return cands.replace(value=jnp.concatenate([value, jnp.full((1,), jnp.inf)]))
+
+
+def check(config, params, picked: Picked, state: SceneState, cands: Candidates) -> Candidates:
+    """Stage 4: the verdicts. `allowed`: the open hand fits at pick and placement, the move
+    is at least `rules.min_move` long and keeps the cloud in the workspace (the goal move:
+    the hand only); `preferred`: the packed-table rules (parking off pending goals,
+    `rules.goal_keepout`); `free`: allowed and clear of the other clouds by u_xi, and
+    preferred while any such proposal is."""
+    problem, obj, deltas, is_goal = picked.problem, picked.obj, cands.deltas, cands.is_goal
+    goal_move = deltas[-1]
     fits = True
-    if fingers:
-        fits = hand_fits(config, frames, clear, obj, checked, state.points, problem.mask)
-    priority = jnp.concatenate([value, jnp.full((1,), jnp.inf)])  # the goal move first
-    long_enough = jnp.linalg.norm(checked[:, :2], axis=-1) >= config.rules.min_move
+    if picked.frames is not None:
+        fits = hand_fits(config.hand, picked.frames, picked.clear, obj, deltas, state.points,
+                         problem.mask)
+    long_enough = jnp.linalg.norm(deltas[:, :2], axis=-1) >= config.rules.min_move
     on_table = True
     if config.rules.stay_in_workspace:
-        on_table = moves_inside(problem.workspace, state.points[obj], checked)
-    moves = fits & (long_enough & on_table).at[-1].set(True)  # the goal move: any, anywhere
-    preferred = jnp.ones_like(moves)  # the packed-table rules: free candidates preferred
-    if config.rules.goal_first:  # a move that does not reach the goal parks off the pending goals
-        lands = jax.vmap(lambda d: snap_to_goal(config, problem, state, obj, d, True))(checked)
-        parks = ~on_goal | (jnp.abs(lands - checked[-1]).max(-1) == 0.0)
-        if not config.rules.storage_off_goals:  # before the packed-table rules: judged before u_xi
-            moves = jnp.where((moves & parks)[:-1].any(), moves & parks, moves)
+        on_table = moves_inside(problem.workspace, state.points[obj], deltas)
+    allowed = fits & ((long_enough & on_table) | is_goal)  # the goal move: any, anywhere
+    preferred = jnp.ones_like(allowed)
+    if config.rules.goal_first:  # a move not reaching the goal parks off the pending goals
+        lands = jax.vmap(lambda d: snap_to_goal(config, problem, state, obj, d, True))(deltas)
+        parks = ~cands.on_goal | (jnp.abs(lands - goal_move).max(-1) == 0.0)
+        if not config.rules.storage_off_goals:  # before the packed-table rules: before u_xi
+            allowed = _while_any(allowed & parks, allowed, is_goal)
         else:
             preferred = preferred & parks
     if config.rules.goal_keepout > 0.0:  # to the goal exactly, or not near it at all
-        preferred = preferred & (jnp.linalg.norm(checked[:, :2] - checked[-1, :2], axis=-1)
+        preferred = preferred & (jnp.linalg.norm(deltas[:, :2] - goal_move[:2], axis=-1)
                                  > config.rules.goal_keepout)
-    free = moves & ~collides_with_others(config, params["collision"], problem, state, obj,
-                                         checked, priority=jnp.where(moves, priority, -jnp.inf),
-                                         cleared=cleared)
+    free = allowed & ~collides_with_others(
+        config, params["collision"], problem, state, obj, deltas,
+        priority=jnp.where(allowed, cands.value, -jnp.inf), cleared=cands.cleared)
     # the rules choose among the free candidates while any passes them, else any free one
-    kept = free & preferred.at[-1].set(True)
-    free = jnp.where(kept[:-1].any(), kept, free)
-    free, goal_free = free[:-1], free[-1]
-    choice = jnp.argmax(jnp.where(free, value, -jnp.inf))
+    free = _while_any(free & (preferred | is_goal), free, is_goal)
+    return cands.replace(allowed=allowed, preferred=preferred, free=free)
+
+
+def choose(config, picked: Picked, cands: Candidates) -> StepOutcome:
+    """Stage 5: the free proposal r_Psi values most; with `rules.goal_first` a free exact
+    goal move replaces it."""
+    deltas, free, goal_free = cands.deltas[:-1], cands.free[:-1], cands.free[-1]
+    choice = jnp.argmax(jnp.where(free, cands.value[:-1], -jnp.inf))
     if config.rules.goal_first:  # a free exact goal move replaces the chosen candidate
-        deltas = deltas.at[choice].set(jnp.where(goal_free, checked[-1], deltas[choice]))
+        deltas = deltas.at[choice].set(jnp.where(goal_free, cands.deltas[-1], deltas[choice]))
         free = free.at[choice].set(free[choice] | goal_free)
-    return StepOutcome(object=obj.astype(jnp.int32), deltas=deltas, free=free,
+    return StepOutcome(object=picked.obj.astype(jnp.int32), deltas=deltas, free=free,
                        choice=choice.astype(jnp.int32), goal_free=goal_free)
+
+
+def nerp_step(config, params, problem: PlanProblem, state: SceneState,
+              key: jax.Array) -> StepOutcome:
+    """One imagined NeRP step (Algorithm 1, lines 15-28) for one rollout: select, propose,
+    score, check, choose."""
+    k_select, k_dropout, k_pick = jax.random.split(key, 3)
+    picked = select(config, params, problem, state, k_select)
+    cands = propose(config, params, picked, state, k_dropout, jax.random.fold_in(key, 3))
+    cands = score(config, params, picked, cands, k_pick)
+    cands = check(config, params, picked, state, cands)
+    return choose(config, picked, cands)
 
 
 def blocked_goals_penalty(config, state: SceneState, problem: PlanProblem) -> jax.Array:
