@@ -8,7 +8,8 @@ spent.
 
 Every planner gets each problem's usable table top as its workspace (`usable_workspace`:
 the table less the problem generator's edge margin; `ClosedLoopConfig.table_workspace`),
-so storage spots lie on the table, as a robot that knows its table plans.
+so storage spots lie on the table, as a robot that knows its table plans, and within the
+Panda's reach.
 
 The budget is the paper's horizon h = 2K planning steps (or K + 1), decremented after each
 executed action. A placement that the physics rejects (interpenetration, fell off the
@@ -78,11 +79,16 @@ def run_expert(problem_list: Sequence[problems.Problem], config: ClosedLoopConfi
 
 
 def usable_workspace(problem: problems.Problem, edge_margin: float) -> np.ndarray:
-    """f32[4] (x_min, x_max, y_min, y_max; m): the problem's table top less `edge_margin`
-    on every side (where its generator keeps the footprints)."""
+    """f32[6] (x_min, x_max, y_min, y_max, reach_min, reach_max; m, `nerp_jax.workspace`):
+    the problem's table top less `edge_margin` on every side (where its generator keeps
+    the footprints), and the ring about the Panda's base (the world origin) where its
+    generator keeps the object centres, which the Panda reaches top-down
+    (`envs.physics.reach`; an arm cannot fold onto its base, and the strip of table in front
+    of it, always empty, would draw every storage spot)."""
     lo = np.asarray(problem.table_center) - problem.table_half_extents + edge_margin
     hi = np.asarray(problem.table_center) + problem.table_half_extents - edge_margin
-    return np.array([lo[0], hi[0], lo[1], hi[1]], np.float32)
+    reach = problems.ProblemConfig()
+    return np.array([lo[0], hi[0], lo[1], hi[1], reach.min_reach, reach.max_reach], np.float32)
 
 
 def run_learned(plan_fn: BatchPlanner, problem_list: Sequence[problems.Problem],

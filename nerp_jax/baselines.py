@@ -15,7 +15,8 @@ Storage spots are drawn uniformly in the workspace (`nerp_jax.workspace`): the
 `workspace` argument, as `nerp_jax.plan` takes it (the robot knows its table), else the
 observed extent of all current and target clouds plus `BaselineConfig.storage_margin`
 (5 cm: the baselines' own margin, which replaces `search.storage.margin`).
-Spots overlapping another object's target cloud (by u_xi) are avoided while others exist.
+Spots beyond the workspace's reach are not free; spots overlapping another object's
+target cloud (by u_xi) are avoided while others exist.
 The heuristic is memoryless (it re-picks an object each call), which suits replanning.
 """
 
@@ -35,6 +36,7 @@ from nerp_jax.planner import batch_of_one, call_checked
 from nerp_jax.search import (PlanProblem, SceneState, StepOutcome, other_slots, prepare,
                              rollout_search, uniform_object_logits)
 from nerp_jax.workspace import bounds as workspace_bounds
+from nerp_jax.workspace import within_reach
 from nerp_jax.types import Observation, PlanResult
 
 BASELINES = ("heuristic", "random")
@@ -80,7 +82,8 @@ def heuristic_step(config: BaselineConfig, collision_params, problem: PlanProble
     spots = jax.random.uniform(k_storage, (num_cand, 2), minval=lo, maxval=hi)
     storage = jnp.concatenate(
         [spots - state.centroids[mover, :2], jnp.zeros((num_cand, 1))], axis=-1)
-    free = ~collides_with_others(search, collision_params, problem, state, mover, storage)
+    free = (~collides_with_others(search, collision_params, problem, state, mover, storage)
+            & within_reach(problem.workspace, spots))
     pool = free
     if config.avoid_goals:
         rest = other_slots(mover, num_slots)
@@ -105,7 +108,7 @@ def baseline_core(params, current: Observation, target: Observation, key: jax.Ar
                   horizon: jax.Array, avoid: jax.Array, config: BaselineConfig, kind: str,
                   workspace=None) -> PlanResult:
     """Jit side of the baselines for one validated problem (no host checks); workspace:
-    None or f32[4] (m)."""
+    None or f32[6] (m, `nerp_jax.workspace`)."""
     search = config.search  # its storage margin is the baselines' own (explicit here)
     search = search.replace(storage=replace(search.storage, margin=config.storage_margin))
     if kind == "heuristic":  # greedy: one rollout of one step
@@ -162,7 +165,7 @@ def plan_baseline(kind: str, params, current: Observation, target: Observation,
       key: PRNG key. config: static BaselineConfig. horizon: steps (random only; None:
         the search config's rule). avoid: None or bool[N], objects the action must not
         select (as `nerp_jax.plan`; the heuristic may still move one as a blocker).
-        workspace: None or f32[4] (x_min, x_max, y_min, y_max; m), the table as
+        workspace: None, f32[4] or f32[6] (x_min, x_max, y_min, y_max[, reach_min, reach_max]; m), the table as
         `nerp_jax.plan` takes it.
 
     Returns:
@@ -182,7 +185,7 @@ def plan_baseline_batch(kind: str, params, current: Observation, target: Observa
                         keys: jax.Array, config: BaselineConfig = BaselineConfig(),
                         horizon=None, avoid=None, workspace=None) -> PlanResult:
     """`plan_baseline` for M problems (points f32[M,N,P,3]) with M keys (avoid: None or
-    bool[M, N]; workspace: None, f32[4] or f32[M, 4]); vmapped core."""
+    bool[M, N]; workspace: None, f32[4 or 6] or f32[M, 4 or 6]); vmapped core."""
     current, target = _check(kind, params, current, target, config, batched=True)
     num = current.points.shape[0]
     keys = validate.check_key(keys, batch_size=num)

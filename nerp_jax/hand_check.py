@@ -10,10 +10,14 @@ column it descends through. Checked at the highest grasp the executor tries
 With `PlanConfig.rules.hand_check` on, an imagined step
 - selects only objects for which some grasp axis is clear at the pick (no point of another
   object's cloud within `clearance` of the hand's regions), unless no object has one;
-- keeps a candidate move only if some grasp axis is clear both at the pick and at the
-  placement (the grasp does not turn in transfer: the moves are translations).
-So a goal whose neighbour stands where the hand goes is not taken, and the plan clears
-the neighbour first. Objects wider than `max_grasp_width` along every axis (the executor
+- keeps, of the candidate moves u_xi leaves free, those for which some grasp axis is clear
+  both at the pick and at the placement (the grasp does not turn in transfer: the moves
+  are translations), while there are any (`nerp_jax.nerp_step`).
+So a goal whose neighbour stands where the hand goes is not taken while another move
+fits, and the plan clears the neighbour first. Where no free move fits (a packed table
+of tall neighbours, where no spot clears the 19 cm hand box), the step takes a free move
+all the same: giving up would end the episode, while the executor still judges the
+grasp it is asked for. Objects wider than `max_grasp_width` along every axis (the executor
 reports "too_wide") are left to u_xi alone.
 
 `config` below is a PlanConfig (its `hand` section is read, through

@@ -6,7 +6,12 @@ moves to free-space storage spots (`storage`; S = 0 is the paper), reject the ca
 u_xi says collide with any other object (and, with the hand check, those where the open
 fingers would not fit: `rules.hand_check`; moves that take the cloud out of the
 workspace; and moves shorter than `rules.min_move`, which a robot spends a step on for
-nothing), and choose the survivor r_Psi values most.
+nothing), and choose the survivor r_Psi values most. The hand check is a preference, at
+each level: of the objects the selection would take, those the open fingers can reach
+while any can; of the moves u_xi leaves free, those the open hand fits while any is. A
+packed table of tall neighbours may leave the 19 cm hand box room nowhere; the step then
+moves as u_xi allows rather than give up (giving up ends an episode; the executor still
+judges the grasp it is asked for).
 
 The step is a pipeline of named stages over one `Candidates` structure (the B proposals
 and, as row B, the exact goal move): `select` (f_Theta, h_Phi), `propose` (pi_Omega and
@@ -63,6 +68,9 @@ from nerp_jax.types import Observation, PlanResult
 from nerp_jax.workspace import moves_inside
 
 
+HAND_PRIORITY = 1e4  # subtracted from the value of a move the open hand does not fit
+
+
 @struct.dataclass
 class Candidates:
     """The candidate moves of one imagined step: rows 0..B-1 the B proposals (pi_Omega's,
@@ -74,9 +82,9 @@ class Candidates:
     cleared: jax.Array  # bool[B+1] known clear of the other clouds (u_xi skips them)
     on_goal: jax.Array  # bool[B+1] a move (not the goal move) onto a pending goal
     value: jax.Array | None = None  # f32[B+1] r_Psi's value or Gumbel noise (row B: inf)
-    allowed: jax.Array | None = None  # bool[B+1] passes the hand, length and workspace checks
+    allowed: jax.Array | None = None  # bool[B+1] passes the length and workspace checks
     preferred: jax.Array | None = None  # bool[B+1] passes the packed-table rules
-    free: jax.Array | None = None  # bool[B+1] allowed, u_xi-free, preferred while any such is
+    free: jax.Array | None = None  # bool[B+1] allowed, u_xi-free, hand-fit and preferred while any such is
 
     @property
     def is_goal(self) -> jax.Array:
@@ -88,7 +96,7 @@ class Candidates:
 class Picked(NamedTuple):
     """The object an imagined step moves, and what the later stages read of the scene."""
 
-    problem: PlanProblem  # the problem, pickable narrowed to objects the open hand can take
+    problem: PlanProblem  # the problem the step plans
     embedding: jax.Array  # f32[N,H] f_Theta's object embeddings
     obj: jax.Array  # int32[] the selected object
     frames: GraspFrames | None  # every object's grasp axes (None: no hand check)
@@ -103,16 +111,10 @@ def _while_any(narrow: jax.Array, wide: jax.Array, is_goal: jax.Array) -> jax.Ar
 
 def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Array) -> Picked:
     """Stage 1: encode the aligned scene graph (f_Theta) and sample the object from h_Phi's
-    scores (uniform without it) among the pickable objects: with the hand check those the
-    open hand can take, with `rules.goal_first` the pending ones whose goal is free."""
+    scores (uniform without it) among the pickable objects: with `rules.goal_first` the
+    pending ones whose goal is free (else the pending ones), and of those, with the hand
+    check, the ones the open hand can take (while any can)."""
     core = NeRPCore(config.model)
-    frames = clear = None
-    if config.rules.hand_check:  # only objects the open fingers can reach, while any can
-        frames = grasp_frames(config.hand, state.points)
-        clear = pick_clear(config.hand, frames, state.points, problem.mask)
-        reachable = problem.pickable & hand_pickable(frames, clear)
-        problem = problem.replace(
-            pickable=jnp.where(reachable.any(), reachable, problem.pickable))
     graph = scene_graph_from_nodes(
         jnp.concatenate([state.centroids, problem.target_centroids], axis=-1), problem.mask)
     z = core.apply(params["core"], graph, method=NeRPCore.encode).nodes["embedding"]
@@ -125,6 +127,12 @@ def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Arr
         pending = pickable & away_from_goal(state, problem, config.rules.goal_tolerance)
         ready = pending & free_goals(config, problem, state)
         pickable = jnp.where(ready.any(), ready, jnp.where(pending.any(), pending, pickable))
+    frames = clear = None
+    if config.rules.hand_check:  # of those, the ones the open fingers can reach, while any
+        frames = grasp_frames(config.hand, state.points)
+        clear = pick_clear(config.hand, frames, state.points, problem.mask)
+        reachable = pickable & hand_pickable(frames, clear)
+        pickable = jnp.where(reachable.any(), reachable, pickable)
     obj = jax.random.categorical(key, jnp.where(pickable, weights, -jnp.inf))
     return Picked(problem, z, obj, frames, clear)
 
@@ -172,14 +180,15 @@ def score(config, params, picked: Picked, cands: Candidates, key: jax.Array) -> 
 
 
 def check(config, params, picked: Picked, state: SceneState, cands: Candidates) -> Candidates:
-    """Stage 4: the verdicts. `allowed`: the open hand fits at pick and placement, the move
-    is at least `rules.min_move` long and keeps the cloud in the workspace (the goal move:
-    the hand only); `preferred`: the packed-table rules (parking off pending goals,
-    `rules.goal_keepout`); `free`: allowed and clear of the other clouds by u_xi, and
-    preferred while any such proposal is."""
+    """Stage 4: the verdicts. `allowed`: the move is at least `rules.min_move` long and
+    keeps the cloud in the workspace and within reach (the goal move: always);
+    `preferred`: the packed-table rules (parking off pending goals, `rules.goal_keepout`);
+    `free`: allowed and clear of the other clouds by u_xi, of those the ones the open hand
+    fits at pick and placement while any is, and of those the preferred while any such
+    proposal is."""
     problem, obj, deltas, is_goal = picked.problem, picked.obj, cands.deltas, cands.is_goal
     goal_move = deltas[-1]
-    fits = True
+    fits = jnp.ones(deltas.shape[0], bool)
     if picked.frames is not None:
         fits = hand_fits(config.hand, picked.frames, picked.clear, obj, deltas, state.points,
                          problem.mask)
@@ -187,7 +196,7 @@ def check(config, params, picked: Picked, state: SceneState, cands: Candidates) 
     on_table = True
     if config.rules.stay_in_workspace:
         on_table = moves_inside(problem.workspace, state.points[obj], deltas)
-    allowed = fits & ((long_enough & on_table) | is_goal)  # the goal move: any, anywhere
+    allowed = (long_enough & on_table) | is_goal  # the goal move: any, anywhere
     preferred = jnp.ones_like(allowed)
     if config.rules.goal_first:  # a move not reaching the goal parks off the pending goals
         lands = jax.vmap(lambda d: snap_to_goal(config, problem, state, obj, d, True))(deltas)
@@ -199,10 +208,15 @@ def check(config, params, picked: Picked, state: SceneState, cands: Candidates) 
     if config.rules.goal_keepout > 0.0:  # to the goal exactly, or not near it at all
         preferred = preferred & (jnp.linalg.norm(deltas[:, :2] - goal_move[:2], axis=-1)
                                  > config.rules.goal_keepout)
+    # u_xi's pairs go to the goal move first, then to the moves the open hand fits
+    priority = cands.value - jnp.where(fits, 0.0, HAND_PRIORITY)
     free = allowed & ~collides_with_others(
         config, params["collision"], problem, state, obj, deltas,
-        priority=jnp.where(allowed, cands.value, -jnp.inf), cleared=cands.cleared)
-    # the rules choose among the free candidates while any passes them, else any free one
+        priority=jnp.where(allowed, priority, -jnp.inf), cleared=cands.cleared)
+    # the hand check keeps the free moves the open hand fits while there are any (else every
+    # free move: a packed table may leave the hand room nowhere, and the step still moves);
+    # the rules choose among those while any passes them, else any of them
+    free = jnp.where((free & fits).any(), free & fits, free)
     free = _while_any(free & (preferred | is_goal), free, is_goal)
     return cands.replace(allowed=allowed, preferred=preferred, free=free)
 

@@ -38,7 +38,8 @@ departure from Algorithm 1 has an off value, `nerp_jax.config.PAPER_SETTINGS`):
   (`nerp_jax.storage`), clear of the other clouds and, where possible, of the pending
   goals, so a plan still finds a move when every goal is taken.
 - The workspace (`nerp_jax.workspace`): the `workspace` argument (x_min, x_max, y_min,
-  y_max in m, dynamic: any table, one program) if the robot knows its table, else the
+  y_max in m, and optionally the hand's reach_min, reach_max from the frame's origin;
+  dynamic: any table, one program) if the robot knows its table, else the
   box spanned by the observed current and target clouds grown by `storage.margin` (0: on the
   table whenever the table is an axis-aligned rectangle holding every object). Clouds
   outside the workspace set `PlanResult.outside_workspace` (a warning, not an error).
@@ -142,7 +143,7 @@ def check_inputs(params, current: Observation, target: Observation, key: jax.Arr
 
     Raises ValueError naming the first problem found. Returns the inputs as the jitted
     core takes them: (current, target, key, horizon int32[] or int32[M], avoid bool[N] or
-    bool[M, N], workspace None or f32[4] / f32[M, 4]), float32 clouds with padding
+    bool[M, N], workspace None or f32[6] / f32[M, 6]), float32 clouds with padding
     zeroed. Eager `plan` calls run it first.
     """
     _check_config(config)
@@ -204,8 +205,10 @@ def plan(params, current: Observation, target: Observation, key: jax.Array,
       avoid: None or bool[N], slots of `current` the returned action must not move (e.g.
         objects the robot just failed to pick); ignored if it covers every valid object.
         Later imagined steps may still move them.
-      workspace: None or f32[4] (x_min, x_max, y_min, y_max; m, world frame), the table
-        top where objects may be put (storage spots keep the moved cloud inside it).
+      workspace: None, f32[4] (x_min, x_max, y_min, y_max; m, world frame), the table
+        top where objects may be put (storage spots keep the moved cloud inside it), or
+        f32[6] with the hand's reach appended (reach_min, reach_max: xy distance of the
+        object's centre from the frame's origin, the robot's base; `nerp_jax.workspace`).
         None: the observed extent of the clouds (grown by `config.storage.margin`).
 
     Returns:
@@ -229,7 +232,7 @@ def plan_batch(params, current: Observation, target: Observation, keys: jax.Arra
       keys: M PRNG keys (problem m uses keys[m], so results equal M `plan` calls).
       horizon: None, one int for all problems, or M ints.
       avoid: None or bool[M, N], per problem as `plan` takes it.
-      workspace: None, f32[4] for all problems, or f32[M, 4], per problem as `plan`.
+      workspace: None, f32[4 or 6] for all problems, or f32[M, 4 or 6], per problem as `plan`.
 
     Returns:
       PlanResult with a leading axis M on every field.

@@ -53,7 +53,7 @@ class PlanProblem:
     mask: jax.Array  # bool[N] valid objects
     radius: jax.Array  # f32[N] bounding-sphere radius of each object about its centroid
     pickable: jax.Array  # bool[N] objects the imagined step may select (see `prepare`)
-    workspace: jax.Array  # f32[4] x_min, x_max, y_min, y_max (m) where objects may go
+    workspace: jax.Array  # f32[6] x_min, x_max, y_min, y_max, reach_min, reach_max (m) where objects may go (nerp_jax.workspace)
 
 
 @struct.dataclass
@@ -91,8 +91,8 @@ def prepare(current: Observation, target: Observation, config, avoid=None,
     avoid: bool[N] (slots of current) objects the first action must not move, e.g. ones
     the robot just failed to pick; `pickable` excludes them unless that leaves no valid
     object. `rollout_search` applies it to the first imagined step only.
-    workspace: f32[4] (x_min, x_max, y_min, y_max, m) or None: the observed extent
-    grown by `config.storage.margin` (`nerp_jax.workspace`).
+    workspace: f32[4] or f32[6] (x_min, x_max, y_min, y_max[, reach_min, reach_max], m)
+    or None: the observed extent grown by `config.storage.margin` (`nerp_jax.workspace`).
     """
     num_slots = current.num_slots
     if config.rules.align_objects:

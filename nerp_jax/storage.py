@@ -13,7 +13,8 @@ built inside the jitted step from the clouds themselves:
   keep the object's cloud inside the workspace is scored by its footprint clearance: the
   least field value under the moved cloud's points, less a cell diagonal (m; a lower
   bound of the least point-to-point distance);
-- spots that block no pending goal come first, of those the ones clear of obstacles by
+- spots within the hand's reach (`nerp_jax.workspace.within_reach`) come first; of those,
+  spots that block no pending goal, of those the ones clear of obstacles by
   `storage.gap` (the other way round with `rules.storage_off_goals` False), then larger
   clearances (capped at `CLEARANCE_CAP`); the S best, with
   Gumbel noise of scale `storage.temperature` (m) for variety across rollouts, become the
@@ -137,8 +138,9 @@ def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Arr
     pi_Omega's; None: none), then of the S spots, come within `storage.gap` of a pending
     goal's cloud (another object's target cloud while that object is not at its goal).
 
-    Spots blocking no pending goal come first (`rules.storage_off_goals` False: spots clear of the
-    obstacles first), then those clear of the obstacles, then larger clearances (capped
+    Spots within the workspace's reach come first, then those blocking no pending goal
+    (`rules.storage_off_goals` False: spots clear of the obstacles first), then those clear
+    of the obstacles, then larger clearances (capped
     at CLEARANCE_CAP), with Gumbel noise of scale
     `config.storage.temperature` (m) for variety across rollouts.
     """
@@ -150,7 +152,9 @@ def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Arr
     lattice, extra = clearance[:, : spots.shape[0]], clearance[:, spots.shape[0]:]
     clear, off_goals = lattice[0] >= gap, lattice[1] >= gap
     first, second = (clear, off_goals) if not config.rules.storage_off_goals else (off_goals, clear)
-    score = 4.0 * cap * first + 2.0 * cap * second + jnp.minimum(lattice, cap).sum(0)
+    reach = ws.within_reach(problem.workspace, spots)  # the hand reaches the spot
+    score = (8.0 * cap * reach + 4.0 * cap * first + 2.0 * cap * second
+             + jnp.minimum(lattice, cap).sum(0))
     noisy = score + config.storage.temperature * jax.random.gumbel(key, score.shape)
     _, best = jax.lax.top_k(noisy, num)
     moves = spots[best] - centre

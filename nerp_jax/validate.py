@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nerp_jax import workspace as ws
 from nerp_jax.types import Observation
 
 # A valid object whose points all lie within this distance (m) of each other is empty:
@@ -162,7 +163,8 @@ def first_error(diag: dict) -> str | None:
                           ("workspace_far", "workspace has a coordinate beyond "
                            f"{MAX_COORDINATE:g} m from the origin"),
                           ("workspace_order", "workspace must be (x_min, x_max, y_min, "
-                           "y_max) with x_min < x_max and y_min < y_max (m)")):
+                           "y_max[, reach_min, reach_max]) with x_min < x_max, y_min < y_max "
+                           "and 0 <= reach_min < reach_max (m)")):
         if name in diag and diag[name]:
             return message.format(max=int(diag.get("max_horizon", 0)))
     return None
@@ -327,32 +329,38 @@ def check_avoid(avoid, num_slots: int, batch_size: int | None = None):
 
 
 def workspace_static(workspace, batch_size: int | None = None, traced: bool = False):
-    """Static checks of a workspace: None, or (x_min, x_max, y_min, y_max) in metres as
-    a real [4] array (for a batch of M problems [M, 4], or one [4] for all). Returns None
-    or the float32 array of shape [4] ([M, 4]; numpy eagerly, jax when traced); raises
-    ValueError naming `workspace` on a wrong shape or dtype."""
+    """Static checks of a workspace: None, or (x_min, x_max, y_min, y_max) in metres,
+    optionally followed by (reach_min, reach_max) (`nerp_jax.workspace`), as a real [4] or
+    [6] array (for a batch of M problems [M, 4] or [M, 6], or one for all). Returns None
+    or the float32 array of shape [6] ([M, 6]; numpy eagerly, jax when traced; a box
+    alone gets the reach (0, FAR)); raises ValueError naming `workspace` on a wrong shape
+    or dtype."""
     if workspace is None:
         return None
     values = _as_array("workspace", workspace, traced)
-    want = (4,) if batch_size is None else (batch_size, 4)
+    wants = [(n,) if batch_size is None else (batch_size, n) for n in ws.SIZES]
     real = np.issubdtype(values.dtype, np.floating) or (
         np.issubdtype(values.dtype, np.integer) and values.dtype != np.bool_)
-    if values.shape not in ((4,), want) or not real:
-        raise ValueError(f"workspace must be None or a real array of shape {list(want)} "
-                         f"(x_min, x_max, y_min, y_max in m), got dtype {values.dtype} "
+    if values.shape not in [(n,) for n in ws.SIZES] + wants or not real:
+        raise ValueError(f"workspace must be None or a real array of shape "
+                         f"{' or '.join(str(list(w)) for w in wants)} (x_min, x_max, y_min, "
+                         f"y_max[, reach_min, reach_max] in m), got dtype {values.dtype} "
                          f"shape {values.shape}")
     xp = jnp if traced else np
-    return xp.broadcast_to(values.astype(xp.float32), want)
+    want = (6,) if batch_size is None else (batch_size, 6)
+    return xp.broadcast_to(ws.full(values.astype(xp.float32)), want)
 
 
 def diagnose_workspace(workspace, xp=jnp) -> dict:
-    """Value checks of a statically valid workspace f32[..., 4] (None: none), in numpy
+    """Value checks of a statically valid workspace f32[..., 6] (None: none), in numpy
     or traced jax.numpy: bool[] `workspace_nonfinite`, `workspace_far` and
-    `workspace_order` (a min not below its max), True where the check failed."""
+    `workspace_order` (a min not below its max, or a negative reach_min), True where the
+    check failed."""
     if workspace is None:
         return {}
     finite = xp.isfinite(workspace)
-    ordered = (workspace[..., 0] < workspace[..., 1]) & (workspace[..., 2] < workspace[..., 3])
+    ordered = ((workspace[..., 0] < workspace[..., 1]) & (workspace[..., 2] < workspace[..., 3])
+               & (workspace[..., 4] >= 0.0) & (workspace[..., 4] < workspace[..., 5]))
     return {"workspace_nonfinite": xp.any(~finite),
             "workspace_far": xp.any(finite & (xp.abs(workspace) > MAX_COORDINATE)),
             "workspace_order": xp.any(finite.all(-1) & ~ordered)}
@@ -360,7 +368,7 @@ def diagnose_workspace(workspace, xp=jnp) -> dict:
 
 def check_workspace(workspace, batch_size: int | None = None):
     """Host check of a workspace (`workspace_static` and `diagnose_workspace`); returns
-    None or the float32 jax array [4] ([M, 4]). Raises ValueError naming it."""
+    None or the float32 jax array [6] ([M, 6]). Raises ValueError naming it."""
     values = workspace_static(workspace, batch_size)
     if values is None:
         return None

@@ -484,3 +484,30 @@ def test_camera_flag_sets_the_loop_camera_resolution():
     for bad in ("256", "256x", "1x96", "ax96", "-256x192"):
         with pytest.raises(SystemExit):
             parse_args(["--camera", bad])
+
+
+def test_usable_workspace_reach_is_where_the_panda_reaches():
+    """The workspace's reach ring holds every start and goal centre of the problems, and
+    on the table it agrees with the Panda's top-down IK (envs.physics.reach) away from its
+    rim: inside, reachable; nearer the base, not."""
+    import jax.numpy as jnp
+
+    from envs.physics.reach import reach_grasps
+
+    for problem in suites.make_problems("paper", 0, 4, num_objects=8):
+        ws = closed_loop.usable_workspace(problem, 0.03)
+        assert ws.shape == (6,)
+        for pos in (problem.start_pos, problem.goal_pos):
+            dist = np.linalg.norm(pos[:, :2], axis=-1)
+            assert np.all((dist >= ws[4]) & (dist <= ws[5]))
+        xs, ys = np.meshgrid(np.linspace(ws[0], ws[1], 24), np.linspace(ws[2], ws[3], 24))
+        xy = np.stack([xs.ravel(), ys.ravel()], -1)
+        dist = np.linalg.norm(xy, axis=-1)
+        pos = np.concatenate([xy, np.full((len(xy), 1), problem.table_height)], -1)
+        ok = np.asarray(reach_grasps(
+            jnp.asarray(pos, jnp.float32), jnp.full(len(xy), 0.06, jnp.float32),
+            jnp.zeros(len(xy), jnp.float32), jnp.array([0.0, 0.0, problem.table_height]),
+            jnp.eye(3), 0.02, 0.10))
+        inside = (dist >= ws[4] + 0.01) & (dist <= ws[5] - 0.01)
+        assert np.all(ok[inside]) and not np.any(ok[dist < ws[4] - 0.02])
+        assert np.any(dist < ws[4] - 0.02)  # the table does reach nearer the base

@@ -87,6 +87,32 @@ def test_storage_spots_lie_in_the_workspace_clear_of_the_clouds():
     assert gap.min() >= config.storage.gap
 
 
+def test_storage_spots_and_baseline_spots_stay_within_reach():
+    """A workspace whose reach ring leaves out the table's near half: every storage spot of
+    NeRP's grid, and every free storage spot of the classical baselines, has its centre
+    in the ring (the swap blocks both goals, so both store)."""
+    from nerp_jax.baselines import BaselineConfig, heuristic_step
+
+    clouds, colors, target, _ = two_box_swap(gap=0.02)
+    ring = jnp.array(TABLE + (0.55, 0.9))  # TABLE's x: 0.3..0.7, the boxes at x = 0.5
+    config = PlanConfig(num_candidates=16, storage_samples=8)
+    problem, state, _ = prepare(make_observation(clouds, colors), target, config,
+                                workspace=ring)
+    for obj in range(2):
+        moves, _, _ = storage_deltas(config, problem, state, jnp.int32(obj),
+                                     jax.random.key(obj))
+        spots = np.asarray(state.centroids[obj, :2] + moves[:, :2])
+        assert np.all(np.linalg.norm(spots, axis=-1) >= 0.55 - 1e-6), (obj, spots)
+    params, _ = shipped()
+    out = heuristic_step(BaselineConfig(search=config), params["collision"], problem, state,
+                         jax.random.key(5))
+    spots = np.asarray(state.centroids[int(out.object), :2] + out.deltas[:, :2])
+    free = np.asarray(out.free)
+    assert not bool(out.goal_free) and free.any()  # blocked: storage spots, some free
+    assert np.all(np.linalg.norm(spots[free], axis=-1) >= 0.55 - 1e-6)
+    assert np.any(np.linalg.norm(spots[~free], axis=-1) < 0.55)  # the ring did reject some
+
+
 def test_distance_field_matches_brute_force():
     rng = np.random.default_rng(1)
     occupied = rng.uniform(size=(12, 12)) < 0.05

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nerp_jax import workspace as ws
 from nerp_jax.baselines import BaselineConfig, plan_baseline, plan_baseline_batch
 from nerp_jax.planner import plan, plan_batch
 from tests.nerp_jax.test_planner import BASE, make_scene, tiny_params
@@ -24,8 +25,11 @@ BAD = [  # (workspace, message)
     ([0.2, 0.8, -0.1], r"workspace must be None or a real array of shape \[4\]"),
     (np.array([True, False, True, True]), "workspace must be None or a real array"),
     ([0.2, np.nan, -0.1, 0.3], "workspace has NaN or inf"),
-    ([0.8, 0.2, -0.1, 0.3], r"workspace must be \(x_min, x_max, y_min, y_max\)"),
-    ([0.2, 0.8, 0.3, 0.3], r"workspace must be \(x_min, x_max, y_min, y_max\)"),
+    ([0.8, 0.2, -0.1, 0.3], r"workspace must be \(x_min, x_max, y_min, y_max"),
+    ([0.2, 0.8, 0.3, 0.3], r"workspace must be \(x_min, x_max, y_min, y_max"),
+    ([0.2, 0.8, -0.1, 0.3, 0.5, 0.4], r"0 <= reach_min < reach_max"),
+    ([0.2, 0.8, -0.1, 0.3, -0.1, 0.4], r"0 <= reach_min < reach_max"),
+    ([0.2, 0.8, -0.1, 0.3, 0.3], r"shape \[4\] or \[6\]"),
     ([0.2, 2e4, -0.1, 0.3], "workspace has a coordinate beyond"),
 ]
 
@@ -84,3 +88,37 @@ def test_workspace_batches_per_problem_under_vmap_and_plan_batch():
     np.testing.assert_array_equal(np.asarray(base.outside_workspace), [False, True])
     with pytest.raises(ValueError, match=r"shape \[2, 4\]"):
         plan_batch(params, current, target, keys, BASE, workspace=np.zeros((3, 4)))
+
+
+def test_reach_bounds_the_moves_kept_against_brute_force():
+    """moves_inside keeps a move when the moved cloud stays in the box and the middle of
+    its xy box lies in the reach ring; a box alone reaches everywhere (`full`)."""
+    rng = np.random.default_rng(0)
+    cloud = rng.uniform(-0.02, 0.02, (32, 3)) + np.array([0.45, 0.0, 0.03])
+    deltas = np.concatenate([rng.uniform(-0.4, 0.3, (256, 2)), np.zeros((256, 1))], -1)
+    box = np.array([0.05, 0.75, -0.4, 0.4], np.float32)
+    ring = np.concatenate([box, [0.3, 0.6]]).astype(np.float32)
+    np.testing.assert_array_equal(ws.full(box), np.concatenate([box, [0.0, ws.FAR]]))
+    got_box = np.asarray(ws.moves_inside(ws.full(jnp.asarray(box)), jnp.asarray(cloud, jnp.float32),
+                                         jnp.asarray(deltas, jnp.float32)))
+    got_ring = np.asarray(ws.moves_inside(jnp.asarray(ring), jnp.asarray(cloud, jnp.float32),
+                                          jnp.asarray(deltas, jnp.float32)))
+    moved = cloud[None, :, :2] + deltas[:, None, :2]
+    inside = np.all((moved >= box[[0, 2]] - ws.OUTSIDE_SLACK)
+                    & (moved <= box[[1, 3]] + ws.OUTSIDE_SLACK), axis=(1, 2))
+    middle = 0.5 * (moved.min(1) + moved.max(1))
+    dist = np.linalg.norm(middle, axis=-1)
+    np.testing.assert_array_equal(got_box, inside)
+    np.testing.assert_array_equal(got_ring, inside & (dist >= 0.3) & (dist <= 0.6))
+    assert got_box.sum() > got_ring.sum() > 0  # the ring cuts some, keeps some
+
+
+def test_a_box_alone_plans_as_the_box_with_an_unbounded_reach():
+    current, target, _ = make_scene(1)
+    params, key = tiny_params(), jax.random.key(1)
+    alone = plan(params, current, target, key, BASE, workspace=TABLE)
+    padded = plan(params, current, target, key, BASE,
+                  workspace=np.concatenate([TABLE, [0.0, ws.FAR]]).astype(np.float32))
+    for a, b in zip(jax.tree_util.tree_leaves(alone), jax.tree_util.tree_leaves(padded)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
