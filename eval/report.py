@@ -140,6 +140,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
     "card-closed-loop": CardTable("card_closed_loop"),
     "card-gpu-tests": CardTable("card_gpu_tests"),
     "training-suites-ft": CopyTable("validation_suites_ft_h200"),
+    "training-suites-ft-cpu": CopyTable("validation_suites_ft_cpu"),
     "packed-tables": EvalTable(
         rows=(Row("crowd 12: NeRP, shipped model (H100)", "suite_crowd12_nerp_shipped_gpu",
                   "nerp/12"),
