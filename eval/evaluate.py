@@ -117,7 +117,9 @@ def plan_config(config: EvalConfig, model_config, num_objects: int) -> PlanConfi
         "sizes.max_objects": max(12, num_objects), "sizes.horizon_mode": config.loop.horizon_mode,
         "rules.goal_tolerance": config.goal_tolerance,
         "rules.goal_snap_radius": config.goal_snap_radius,
-        "rules.lookalike_tolerance": lookalike, **overrides})
+        "rules.lookalike_tolerance": lookalike,
+        # a grasp the Panda refuses costs a failed execution: ask only for those it fits
+        "rules.hand_fallback": config.loop.executor != "panda", **overrides})
 
 
 def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",

@@ -84,7 +84,8 @@ class Rules:
     placement_radius: float = 0.05  # m, ball around p_best holding the returned placements
     align_objects: bool = True  # match target objects to current ones inside plan
     lookalike_tolerance: float = 0.0  # descriptor distance below which objects are interchangeable in the matching (off: 0.0, strict identities)
-    hand_check: bool = True  # prefer objects and moves that leave the open hand room at pick and placement while any does, nerp_jax.hand_check (off: False, u_xi only)
+    hand_check: bool = True  # objects and moves must leave the open hand room at pick and placement, nerp_jax.hand_check (off: False, u_xi only)
+    hand_fallback: bool = True  # with the hand check: where no free move fits the hand, take a free move all the same (False: none, as for an executor that pays for a refused grasp)
     goal_snap_radius: float = 0.02  # m; a chosen move (first or imagined) this close to the target centroid snaps onto it (off: 0.0)
     step_cost: float = 0.005  # m added to a rollout's error per imagined step, so shorter plans win (off: 0.0)
     min_move: float = 0.01  # m, shortest candidate move kept, the exact goal move excepted (off: 0.0)

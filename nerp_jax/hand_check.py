@@ -17,7 +17,8 @@ So a goal whose neighbour stands where the hand goes is not taken while another 
 fits, and the plan clears the neighbour first. Where no free move fits (a packed table
 of tall neighbours, where no spot clears the 19 cm hand box), the step takes a free move
 all the same: giving up would end the episode, while the executor still judges the
-grasp it is asked for. Objects wider than `max_grasp_width` along every axis (the executor
+grasp it is asked for. `PlanConfig.rules.hand_fallback` False makes the check a
+requirement, for an executor that pays for a refused grasp (the Panda's in eval). Objects wider than `max_grasp_width` along every axis (the executor
 reports "too_wide") are left to u_xi alone.
 
 `config` below is a PlanConfig (its `hand` section is read, through

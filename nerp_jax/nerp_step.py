@@ -11,7 +11,9 @@ each level: of the objects the selection would take, those the open fingers can 
 while any can; of the moves u_xi leaves free, those the open hand fits while any is. A
 packed table of tall neighbours may leave the 19 cm hand box room nowhere; the step then
 moves as u_xi allows rather than give up (giving up ends an episode; the executor still
-judges the grasp it is asked for).
+judges the grasp it is asked for). With `rules.hand_fallback` off (an executor that pays
+for a refused grasp), the check is a requirement: only objects the hand can take, while
+any can, are selected, before the goal-first tiers, and only moves it fits are kept.
 
 The step is a pipeline of named stages over one `Candidates` structure (the B proposals
 and, as row B, the exact goal move): `select` (f_Theta, h_Phi), `propose` (pi_Omega and
@@ -115,6 +117,15 @@ def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Arr
     pending ones whose goal is free (else the pending ones), and of those, with the hand
     check, the ones the open hand can take (while any can)."""
     core = NeRPCore(config.model)
+    frames = clear = None
+    strict = config.rules.hand_check and not config.rules.hand_fallback
+    if config.rules.hand_check:
+        frames = grasp_frames(config.hand, state.points)
+        clear = pick_clear(config.hand, frames, state.points, problem.mask)
+    if strict:  # only objects the open fingers can reach, while any can
+        reachable = problem.pickable & hand_pickable(frames, clear)
+        problem = problem.replace(
+            pickable=jnp.where(reachable.any(), reachable, problem.pickable))
     graph = scene_graph_from_nodes(
         jnp.concatenate([state.centroids, problem.target_centroids], axis=-1), problem.mask)
     z = core.apply(params["core"], graph, method=NeRPCore.encode).nodes["embedding"]
@@ -127,10 +138,7 @@ def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Arr
         pending = pickable & away_from_goal(state, problem, config.rules.goal_tolerance)
         ready = pending & free_goals(config, problem, state)
         pickable = jnp.where(ready.any(), ready, jnp.where(pending.any(), pending, pickable))
-    frames = clear = None
-    if config.rules.hand_check:  # of those, the ones the open fingers can reach, while any
-        frames = grasp_frames(config.hand, state.points)
-        clear = pick_clear(config.hand, frames, state.points, problem.mask)
+    if config.rules.hand_check and not strict:  # of those, the ones the hand can reach, while any
         reachable = pickable & hand_pickable(frames, clear)
         pickable = jnp.where(reachable.any(), reachable, pickable)
     obj = jax.random.categorical(key, jnp.where(pickable, weights, -jnp.inf))
@@ -197,6 +205,8 @@ def check(config, params, picked: Picked, state: SceneState, cands: Candidates) 
     if config.rules.stay_in_workspace:
         on_table = moves_inside(problem.workspace, state.points[obj], deltas)
     allowed = (long_enough & on_table) | is_goal  # the goal move: any, anywhere
+    if not config.rules.hand_fallback:  # only moves the open hand fits
+        allowed = fits & allowed
     preferred = jnp.ones_like(allowed)
     if config.rules.goal_first:  # a move not reaching the goal parks off the pending goals
         lands = jax.vmap(lambda d: snap_to_goal(config, problem, state, obj, d, True))(deltas)
@@ -216,7 +226,8 @@ def check(config, params, picked: Picked, state: SceneState, cands: Candidates) 
     # the hand check keeps the free moves the open hand fits while there are any (else every
     # free move: a packed table may leave the hand room nowhere, and the step still moves);
     # the rules choose among those while any passes them, else any of them
-    free = jnp.where((free & fits).any(), free & fits, free)
+    if config.rules.hand_fallback:
+        free = jnp.where((free & fits).any(), free & fits, free)
     free = _while_any(free & (preferred | is_goal), free, is_goal)
     return cands.replace(allowed=allowed, preferred=preferred, free=free)
 
