@@ -44,6 +44,11 @@ class BucketedData:
         return {str(s): n for s, n in zip(self.slots, self.sizes)}
 
 
+def default_buckets(max_objects: int) -> tuple[int, ...]:
+    """DEFAULT_BUCKETS fitted to a model of `max_objects` slots: those below it, then it."""
+    return tuple(b for b in DEFAULT_BUCKETS if b < max_objects) + (int(max_objects),)
+
+
 def check_buckets(buckets: Sequence[int], max_objects: int) -> tuple[int, ...]:
     """The bucket list as a tuple; ValueError unless strictly increasing in [1, max_objects]."""
     buckets = tuple(int(b) for b in buckets)

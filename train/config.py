@@ -15,7 +15,7 @@ from typing import Any, Mapping, Sequence
 from envs import cli
 from envs.physics.backend import check_physics
 from nerp_jax.models import ModelConfig
-from train.buckets import DEFAULT_BUCKETS, check_buckets
+from train.buckets import DEFAULT_BUCKETS, check_buckets, default_buckets
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,12 +95,16 @@ class TrainConfig:
     optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)  # optimiser of both tasks
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)  # objective
     core: TrainLoopConfig = dataclasses.field(
-        default_factory=lambda: TrainLoopConfig(buckets=DEFAULT_BUCKETS))  # f_Theta, h_Phi, pi_Omega, r_Psi
+        default_factory=lambda: TrainLoopConfig(buckets=DEFAULT_BUCKETS)
+    )  # f_Theta, h_Phi, pi_Omega, r_Psi (the default buckets are fitted to model.max_objects)
     collision: TrainLoopConfig = dataclasses.field(
         default_factory=lambda: TrainLoopConfig(epochs=10, batch_size=64, eval_batch_size=128)
     )  # u_xi
 
     def __post_init__(self):
+        if self.core.buckets == DEFAULT_BUCKETS:  # the default, fitted to the model's size
+            object.__setattr__(self, "core", dataclasses.replace(
+                self.core, buckets=default_buckets(self.model.max_objects)))
         validate(self)
 
 

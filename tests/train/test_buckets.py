@@ -56,6 +56,19 @@ def test_split_keeps_every_sample_with_its_valid_slots_first():
         losses.check_demos(part)
 
 
+def test_default_buckets_fit_the_model_and_explicit_ones_are_kept():
+    assert TrainConfig().core.buckets == buckets.DEFAULT_BUCKETS == (3, 5, 8, 10, 12)
+    for size, fitted in ((4, (3, 4)), (3, (3,)), (2, (2,)), (9, (3, 5, 8, 9)),
+                         (16, (3, 5, 8, 10, 12, 16))):
+        config = TrainConfig(model=ModelConfig(max_objects=size))
+        assert config.core.buckets == fitted
+        validate(config)
+    explicit = TrainConfig(model=ModelConfig(max_objects=16), core=TrainLoopConfig(buckets=(4, 9)))
+    assert explicit.core.buckets == (4, 9)
+    with pytest.raises(ValueError, match="core.buckets.*5 slots.*max_objects=4"):
+        TrainConfig(model=ModelConfig(max_objects=4), core=TrainLoopConfig(buckets=(2, 5)))
+
+
 def test_bad_buckets_and_oversized_samples_raise():
     data = scattered_demos(1, 20, 6, [2, 6])
     with pytest.raises(ValueError, match="6 valid objects.*max_objects=5"):
