@@ -86,6 +86,7 @@ class Rules:
     lookalike_tolerance: float = 0.0  # descriptor distance below which objects are interchangeable in the matching (off: 0.0, strict identities)
     hand_check: bool = True  # objects and moves must leave the open hand room at pick and placement, nerp_jax.hand_check (off: False, u_xi only)
     hand_fallback: bool = True  # with the hand check: where no free move fits the hand, take a free move all the same (False: none, as for an executor that pays for a refused grasp)
+    hand_select_share: float = 0.5  # with the hand check and its fallback: share of imagined steps that select only among objects the open hand can reach, while any can (1.0: every step)
     goal_snap_radius: float = 0.02  # m; a chosen move (first or imagined) this close to the target centroid snaps onto it (off: 0.0)
     step_cost: float = 0.005  # m added to a rollout's error per imagined step, so shorter plans win (off: 0.0)
     min_move: float = 0.01  # m, shortest candidate move kept, the exact goal move excepted (off: 0.0)
@@ -100,6 +101,9 @@ class Rules:
         _check_nonnegative(self, "PlanConfig.rules", (
             "goal_tolerance", "placement_radius", "lookalike_tolerance", "goal_snap_radius",
             "step_cost", "min_move", "goal_keepout", "blocked_goal_cost"))
+        if not 0.0 <= self.hand_select_share <= 1.0:
+            raise ValueError(f"PlanConfig.rules.hand_select_share must lie in [0, 1], "
+                             f"got {self.hand_select_share}")
 
 
 @dataclass(frozen=True)

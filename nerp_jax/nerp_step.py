@@ -8,7 +8,9 @@ fingers would not fit: `rules.hand_check`; moves that take the cloud out of the
 workspace; and moves shorter than `rules.min_move`, which a robot spends a step on for
 nothing), and choose the survivor r_Psi values most. The hand check is a preference, at
 each level: of the objects the selection would take, those the open fingers can reach
-while any can; of the moves u_xi leaves free, those the open hand fits while any is. A
+while any can (in a share `rules.hand_select_share` of the imagined steps, so the other
+rollouts still try every object); of the moves u_xi leaves free, those the open hand
+fits while any is. A
 packed table of tall neighbours may leave the 19 cm hand box room nowhere; the step then
 moves as u_xi allows rather than give up (giving up ends an episode; the executor still
 judges the grasp it is asked for). With `rules.hand_fallback` off (an executor that pays
@@ -115,7 +117,8 @@ def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Arr
     """Stage 1: encode the aligned scene graph (f_Theta) and sample the object from h_Phi's
     scores (uniform without it) among the pickable objects: with `rules.goal_first` the
     pending ones whose goal is free (else the pending ones), and of those, with the hand
-    check, the ones the open hand can take (while any can)."""
+    check, the ones the open hand can take (while any can; with its fallback, in a share
+    `rules.hand_select_share` of the steps)."""
     core = NeRPCore(config.model)
     frames = clear = None
     strict = config.rules.hand_check and not config.rules.hand_fallback
@@ -138,9 +141,13 @@ def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Arr
         pending = pickable & away_from_goal(state, problem, config.rules.goal_tolerance)
         ready = pending & free_goals(config, problem, state)
         pickable = jnp.where(ready.any(), ready, jnp.where(pending.any(), pending, pickable))
-    if config.rules.hand_check and not strict:  # of those, the ones the hand can reach, while any
+    if config.rules.hand_check and not strict:  # of those, the ones the hand can reach, while
+        # any can, in a share of the imagined steps (the others keep every object, so some
+        # rollouts still find the moves u_xi allows where the hand's objects have none)
         reachable = pickable & hand_pickable(frames, clear)
-        pickable = jnp.where(reachable.any(), reachable, pickable)
+        narrow = reachable.any() & jax.random.bernoulli(
+            jax.random.fold_in(key, 1), config.rules.hand_select_share)
+        pickable = jnp.where(narrow, reachable, pickable)
     obj = jax.random.categorical(key, jnp.where(pickable, weights, -jnp.inf))
     return Picked(problem, z, obj, frames, clear)
 

@@ -11,7 +11,7 @@ import optax
 import pytest
 
 from eval.reference_plan import reference_plan
-from nerp_jax import collision_check, nerp_step, planner, search
+from nerp_jax import collision_check, hand_check, nerp_step, planner, search
 from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import ModelConfig, NeRPCore, init_params
 from nerp_jax.config import (NO_PACKED_TABLE_RULES, PAPER_SETTINGS, PlanConfig, Rules, Sizes,
@@ -500,3 +500,33 @@ def test_every_departure_from_algorithm_1_has_its_off_value_in_paper_settings():
         PlanConfig(rules=Rules(step_cost=-1.0))
     with pytest.raises(ValueError, match="no setting 'rules.no_such_rule'"):
         PlanConfig().with_settings({"rules.no_such_rule": 1})
+
+
+@pytest.mark.parametrize("share", [1.0, 0.5])
+def test_hand_select_share_narrows_that_share_of_steps_to_hand_pickable_objects(params, share):
+    """Uniform selection over three pending boxes, of which only box 0 leaves the open
+    hand room (boxes 1 and 2 stand 3 mm from a taller neighbour on their +x side, box 3
+    the tallest, at its goal): a step takes box 0 with probability share + (1 - share) / 3."""
+    from tests.nerp_jax.test_hand_check import box
+    start = np.array([[0.3, 0.0, 0.03], [0.45, 0.0, 0.03], [0.493, 0.0, 0.06], [0.536, 0.0, 0.09]])
+    halves = np.array([[0.02, 0.02, 0.03], [0.02, 0.02, 0.03], [0.02, 0.02, 0.06],
+                       [0.02, 0.02, 0.09]])
+    clouds = np.stack([box(c, h, points=P, seed=k) for k, (c, h) in enumerate(zip(start, halves))])
+    colors = np.broadcast_to(COLORS[:, None, :], clouds.shape)
+    goals = clouds + np.where(np.arange(N) < 3, 0.25, 0.0)[:, None, None] * [0.0, 1.0, 0.0]
+    current = make_observation(clouds, colors)
+    target = make_observation(goals.astype(np.float32), colors)
+    frames = hand_check.grasp_frames(ABLATED.hand, jnp.asarray(clouds))
+    clear = hand_check.pick_clear(ABLATED.hand, frames, jnp.asarray(clouds), jnp.ones(N, bool))
+    assert np.asarray(hand_check.hand_pickable(frames, clear)).tolist() == [True, False, False, True]
+    config = ABLATED.with_settings({"rules.hand_select_share": share})
+    _, _, out = _step_samples(params, config, current, target, count=256)
+    took_box0 = float(np.mean(np.asarray(out.object) == 0))
+    np.testing.assert_allclose(took_box0, share + (1.0 - share) / 3.0, atol=0.1)
+    assert set(np.asarray(out.object).tolist()) <= {0, 1, 2}  # never box 3, at its goal
+
+
+def test_hand_select_share_is_checked():
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match=r"rules.hand_select_share must lie in \[0, 1\]"):
+            PlanConfig().with_settings({"rules.hand_select_share": bad})
