@@ -272,7 +272,7 @@ class PlanConfig:
         h = self.hand
         _check_nonnegative(h, "PlanConfig.hand", (
             "finger_gap", "finger_thickness", "finger_half_width", "finger_reach_below_top",
-            "max_grasp_width"))
+            "max_grasp_width", "cloud_error_fingers", "cloud_error_hand"))
         for name in ("grasp_axes", "grasp_directions"):
             if not _positive_int(getattr(h, name)):
                 raise ValueError(f"PlanConfig.hand.{name} must be a positive integer")

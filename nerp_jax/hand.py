@@ -7,15 +7,22 @@ What the open hand fills, beside and above an object whose cloud has top height 
 
 - two finger pads: across, from the object's side out to `finger_gap + finger_thickness`;
   along, +-`finger_half_width`; from the finger tips up (the column the fingers descend
-  through). The lowest tips are `finger_reach_below_top` below the top; raised grasps
-  (`raise_steps`, keeping `min_contact` of pad on the object) lift them.
+  through). The lowest tips are `finger_reach_below_top` below the top, but never less
+  than `table_clearance` above the table (a short object's lowest grasp is raised by
+  the table); raised grasps (`raise_steps`, keeping `min_contact` of pad on the object)
+  lift them (`grasp_tips`: the heights the executor tries, the highest the planner checks).
 - the hand box above the fingers: +-`hand_half_across` across (19 cm: wider than any
   object), +-`hand_half_along` along, from `hand_above_tips` above the tips up;
 - the wrist above it: a vertical capsule of `wrist_radius` about the grasp centre, from
   a sphere `wrist_above_tips` above the tips up.
 
 A point of another object within `clearance` of these regions blocks the grasp
-(`hand_blocked`: `hand_clearance` <= `clearance`).
+(`hand_blocked`: `hand_clearance` <= `clearance`). A camera cloud samples a surface at its
+pixels, so the true surface may stand a little beyond the points (a pixel is 6-7 mm of
+table at 128x96, and a tapered or rounded side is hidden below its top's edge): the
+planner, which sees only clouds, grows the regions sideways by `cloud_error_fingers` (the
+pads) and `cloud_error_hand` (the hand box and the wrist) (`hand_clearance(...,
+cloud_error=True)`); the executor checks its arm against the objects themselves.
 Grasp axes (`grasp_frames`): `grasp_directions` closing directions sampled over [0, pi);
 the local minima of the cloud's width across them, refined by a golden-section search
 (where the hull's edge normals lie), narrowest first, at least `axis_separation` apart.
@@ -58,9 +65,14 @@ class HandGeometry:
     wrist_above_tips: float = 0.1484  # its lowest sphere's centre above the finger tips
     clearance: float = 0.004  # a point nearer than this to the pads or the hand box blocks
     # them (the executor's path_clearance for its arm)
+    cloud_error_fingers: float = 0.001  # sideways growth of the pads' regions, in the
+    # planner's check, for a neighbour's surface beyond its cloud
+    cloud_error_hand: float = 0.002  # the same for the hand box and the wrist
     raise_steps: tuple = (0.01, 0.02)  # raised grasps: tips this much above the lowest
     min_contact: float = 0.02  # vertical pad contact a raised grasp keeps
-    grasp_axes: int = 2  # closing directions considered per object, narrowest first
+    table_clearance: float = 0.004  # finger tips stay this far above the table
+    grasp_axes: int = 4  # closing directions considered per object, narrowest first (4:
+    # all that `axis_separation` 40 deg leaves in [0, 180), as many as the executor finds)
     axis_separation: float = 40.0  # deg, least angle between two considered axes
     grasp_directions: int = 36  # closing directions sampled over [0, 180) deg
     refine_steps: int = 24  # golden-section steps refining each sampled width minimum
@@ -83,8 +95,33 @@ class HandGeometry:
 
     @property
     def highest_tip_below_top(self) -> float:
-        """Finger tips of the highest grasp tried, below the object's top (m)."""
+        """Finger tips of the highest grasp tried on an object tall enough that the table
+        does not raise its grasps, below its top (m; `grasp_tips` for any object)."""
         return max(self.min_contact, self.finger_reach_below_top - max((0.0, *self.raise_steps)))
+
+
+def grasp_tips(geometry, top, table):
+    """(lowest, levels, highest): the finger-tip heights (m) of the grasps tried on an
+    object whose top is at `top` on a table at `table` (floats, numpy or jax arrays of one
+    shape; jax in, jax out).
+
+    lowest: `finger_reach_below_top` below the top, but `table_clearance` above the table;
+    levels [..., L]: the lowest, raised by each of `raise_steps`, and the tall object's
+    highest (`highest_tip_below_top` below the top), each kept within [lowest, ceiling],
+    ceiling being `min_contact` below the top (or the lowest, if that is higher); highest:
+    the highest level, where the planner checks the hand (raising it only clears it).
+    A short object (under `finger_reach_below_top + table_clearance`) is gripped higher
+    on its side than a tall one: its tips stand on the table's limit, not the reach's.
+    """
+    g = as_geometry(geometry)
+    xp = jnp if isinstance(top, jax.Array) or isinstance(table, jax.Array) else np
+    top, table = xp.asarray(top), xp.asarray(table)
+    lowest = xp.maximum(table + g.table_clearance, top - g.finger_reach_below_top)
+    ceiling = xp.maximum(lowest, top - g.min_contact)
+    levels = xp.stack([lowest + r for r in (0.0, *g.raise_steps)]
+                      + [top - g.highest_tip_below_top + 0.0 * lowest], -1)
+    levels = xp.clip(levels, lowest[..., None], ceiling[..., None])
+    return lowest, levels, levels.max(-1)
 
 
 def as_geometry(config) -> HandGeometry:
@@ -226,7 +263,8 @@ def hand_blocked(geometry, gap):
     return gap <= as_geometry(geometry).clearance
 
 
-def hand_clearance(geometry, across, along, centre, half_width, tip_z, points, weight):
+def hand_clearance(geometry, across, along, centre, half_width, tip_z, points, weight,
+                   cloud_error: bool = False):
     """f32[..., A]: least distance (m) from the open hand of each grasp axis to the points
     f32[Q,3] with weight True (bool[..., Q] broadcastable, e.g. other objects'); 0 when a
     point lies in a finger pad, the hand box or the wrist, inf when no point counts.
@@ -235,19 +273,25 @@ def hand_clearance(geometry, across, along, centre, half_width, tip_z, points, w
     half_width f32[..., A] of the object, finger tips at tip_z f32[..., A] (m; each
     broadcastable). The regions
     (module docstring) reach up without end: the column the hand descends through.
+    cloud_error: grow them sideways by `cloud_error_fingers` and `cloud_error_hand` (the
+    planner's check, whose points are camera clouds; module docstring).
     """
     g = as_geometry(geometry)
+    grow_fingers = g.cloud_error_fingers if cloud_error else 0.0
+    grow_hand = g.cloud_error_hand if cloud_error else 0.0
     xy = points[:, :2]
     s = jnp.abs(jnp.einsum("...ak,qk->...aq", across, xy) - (centre * across).sum(-1)[..., None])
     t = jnp.abs(jnp.einsum("...ak,qk->...aq", along, xy) - (centre * along).sum(-1)[..., None])
     below = tip_z[..., None] - points[:, 2]  # [..., A, Q] tips above the point
 
-    def gap(ds, dt, dz):
-        return jnp.sqrt(jnp.maximum(ds, 0.0) ** 2 + jnp.maximum(dt, 0.0) ** 2
+    def gap(ds, dt, dz, grow):
+        return jnp.sqrt(jnp.maximum(ds - grow, 0.0) ** 2 + jnp.maximum(dt - grow, 0.0) ** 2
                         + jnp.maximum(dz, 0.0) ** 2)
 
-    fingers = gap(s - (half_width + g.finger_reach)[..., None], t - g.finger_half_width, below)
-    hand = gap(s - g.hand_half_across, t - g.hand_half_along, below + g.hand_above_tips)
-    wrist = jnp.maximum(gap(s, t, below + g.wrist_above_tips) - g.wrist_radius, 0.0)
+    fingers = gap(s - (half_width + g.finger_reach)[..., None], t - g.finger_half_width, below,
+                  grow_fingers)
+    hand = gap(s - g.hand_half_across, t - g.hand_half_along, below + g.hand_above_tips,
+               grow_hand)
+    wrist = jnp.maximum(gap(s, t, below + g.wrist_above_tips, grow_hand) - g.wrist_radius, 0.0)
     dist = jnp.minimum(jnp.minimum(fingers, hand), wrist)
     return jnp.where(weight[..., None, :], dist, jnp.inf).min(-1)

@@ -5,7 +5,12 @@ u_xi checks object against object; a robot also needs room for its hand. The exe
 `HandGeometry`): grasp axes from the cloud (narrowest first, not by a capsule's caps) and
 what the open hand fills, the finger pads and the hand box above them, each with the
 column it descends through. Checked at the highest grasp the executor tries
-(`HandGeometry.highest_tip_below_top`): raising the hand only clears it.
+(`nerp_jax.hand.grasp_tips`, the executor's rule: raising the hand only clears it), which
+for a short object the table sets: its tips stay `table_clearance` above the table, here
+the lowest point of every valid cloud (the camera sees some object's foot; within 2 mm on
+the dense-8 tables). The clouds sample the neighbours' surfaces at the camera's pixels, so
+the regions are grown sideways by `HandGeometry.cloud_error_fingers` and
+`cloud_error_hand`: the executor's arm keeps its clearance from the objects themselves.
 
 With `PlanConfig.rules.hand_check` on, an imagined step
 - selects only objects for which some grasp axis is clear at the pick (no point of another
@@ -31,10 +36,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from nerp_jax.hand import GraspFrames, as_geometry, hand_blocked, hand_clearance
+from nerp_jax.hand import GraspFrames, as_geometry, grasp_tips, hand_blocked, hand_clearance
 from nerp_jax.hand import grasp_frames as _grasp_frames
 
-__all__ = ["GraspFrames", "grasp_frames", "hand_fits", "hand_pickable", "pick_clear"]
+__all__ = ["GraspFrames", "grasp_frames", "hand_fits", "hand_pickable", "pick_clear",
+           "table_height"]
 
 
 def grasp_frames(config, points: jax.Array) -> GraspFrames:
@@ -43,9 +49,15 @@ def grasp_frames(config, points: jax.Array) -> GraspFrames:
     return _grasp_frames(as_geometry(config), points)
 
 
-def _checked_tip(config, frames: GraspFrames) -> jax.Array:
-    """f32[N] finger tips of the highest grasp the executor tries (m)."""
-    return frames.top - as_geometry(config).highest_tip_below_top
+def table_height(points: jax.Array, mask: jax.Array) -> jax.Array:
+    """f32[] the table under the objects: the lowest point of the valid clouds (points
+    f32[N,P,3], mask bool[N]; m). Planar moves keep it."""
+    return jnp.where(mask[:, None], points[..., 2], jnp.inf).min()
+
+
+def _checked_tip(config, frames: GraspFrames, points: jax.Array, mask: jax.Array) -> jax.Array:
+    """f32[N] finger tips of the highest grasp the executor tries (m; `grasp_tips`)."""
+    return grasp_tips(config, frames.top, table_height(points, mask))[2]
 
 
 def _others(points: jax.Array, mask: jax.Array):
@@ -61,7 +73,8 @@ def pick_clear(config, frames: GraspFrames, points: jax.Array, mask: jax.Array) 
     the objects' present places (points f32[N,P,3], mask bool[N])."""
     flat, other = _others(points, mask)
     gap = hand_clearance(config, frames.across, frames.along, frames.centre,
-                         frames.half_width, _checked_tip(config, frames)[:, None], flat, other)
+                         frames.half_width, _checked_tip(config, frames, points, mask)[:, None],
+                         flat, other, cloud_error=True)
     return ~hand_blocked(config, gap)
 
 
@@ -83,7 +96,7 @@ def hand_fits(config, frames: GraspFrames, clear: jax.Array, obj: jax.Array,
     axes = jnp.where(at_pick.any(), at_pick, usable)
     centre = frames.centre[obj][None] + deltas[:, None, :2]  # [B,A,2]
     half = jnp.broadcast_to(frames.half_width[obj], centre.shape[:-1])
-    tip = _checked_tip(config, frames)[obj] + deltas[:, 2]  # [B]
+    tip = _checked_tip(config, frames, points, mask)[obj] + deltas[:, 2]  # [B]
     gap = hand_clearance(config, frames.across[obj], frames.along[obj], centre, half,
-                         tip[:, None], flat, other[obj])  # [B,A]
+                         tip[:, None], flat, other[obj], cloud_error=True)  # [B,A]
     return (~hand_blocked(config, gap) & axes).any(-1) | ~usable.any()

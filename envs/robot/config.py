@@ -36,7 +36,6 @@ class ExecutorConfig:
     hand: HandGeometry = field(default_factory=HandGeometry)  # the hand, as the planner sees it
     min_cloud_points: int = 8  # fewer distinct cloud points: no_grasp_from_cloud
     contact_above_tcp: float = 0.006  # TCP this far below the object's widest height (m)
-    pad_table_clearance: float = 0.004  # finger tips stay this far above the table (m)
     comfort_clearance: float = 0.01  # grasps clearer than this (m) rank by preference alone
     approach_height: float = 0.08  # pre-grasp / retreat TCP height above grasp / place (m)
     transfer_clearance: float = 0.03  # carried bottom above other objects near the path (m)

@@ -8,12 +8,14 @@ By default the cloud is the object's camera cloud (`ExecutorConfig.grasp_source`
 
 Heights per axis (`grasp_candidates`): the preferred TCP height, where the object is
 widest across the fingers (horizontal contact normals, so a taper does not squeeze it out),
-then the lowest and the raised ones of `HandGeometry.raise_steps`; never with finger tips
-below `pad_table_clearance` above the table nor less than `min_contact` of pad on the
-object. `grasp_clearance` scores every grasp at the pick and at every placement by the
-least distance of its open hand (pads, hand box, their descent columns) to the other
-objects' clouds, in one vectorised call: the executor drops those at 0 before any IK and
-tries the clearest first. An object wider than `max_grasp_width` cannot be grasped
+then the lowest and the raised ones of `HandGeometry.raise_steps` (those within 2 mm of
+the preferred one left out, but never the highest: the one the planner's hand check
+judges); never with finger tips below `HandGeometry.table_clearance` above the table nor
+less than `min_contact` of pad on the object (`nerp_jax.hand.grasp_tips`, the rule the
+planner's check reads). `grasp_clearance` scores every grasp at the pick and at every
+placement by the least distance of its open hand (pads, hand box, their descent columns)
+to the other objects' clouds, in one vectorised call: the executor drops those at 0
+before any IK and tries the clearest first. An object wider than `max_grasp_width` cannot be grasped
 ("too_wide"); a cloud too thin for a grasp gives `NoGraspFromCloud`.
 """
 
@@ -108,18 +110,20 @@ def grasp_candidates(points, table_height: float, config: ExecutorConfig = Execu
     frames = jax.tree.map(lambda a: np.asarray(a[0], np.float64),
                           _frames(g, jnp.asarray(padded[None], jnp.float32), int(max_axes)))
     top = float(points[:, 2].max())
-    lowest = max(float(table_height) + PAD_TIP_BELOW_TCP + config.pad_table_clearance,
-                 top - (g.finger_reach_below_top - PAD_TIP_BELOW_TCP))
+    # TCP heights: the lowest, the raised ones and the highest, where the planner checks
+    # the hand (nerp_jax.hand.grasp_tips, the rule nerp_jax.hand_check reads)
+    lowest, levels, _ = (np.asarray(a, np.float64) + PAD_TIP_BELOW_TCP
+                         for a in hand.grasp_tips(g, top, float(table_height)))
+    lowest = float(lowest)
     highest = max(lowest, top + PAD_TIP_BELOW_TCP - g.min_contact)
-    # the lowest, the raised ones and the planner's checked height (nerp_jax.hand_check)
-    checked = top - g.highest_tip_below_top + PAD_TIP_BELOW_TCP
-    levels = np.unique(np.round(np.clip(np.r_[lowest + np.array([0.0, *g.raise_steps]),
-                                              checked], lowest, highest), 6))
+    levels = np.unique(np.round(levels, 6))
     per_axis = []
     for a in np.flatnonzero(frames.found):
         preferred = float(np.clip(frames.contact_z[a] - config.contact_above_tcp, lowest,
                                   min(highest, levels[-1])))
-        heights = [preferred] + [float(z) for z in levels if abs(z - preferred) > 2e-3]
+        # levels near the preferred one are left out, but the highest (the planner's) never
+        heights = [preferred] + [float(z) for z in levels if abs(z - preferred) > 2e-3
+                                 or z > preferred and z == levels[-1]]
         across = frames.across[a]
         yaw = float(np.arctan2(across[0], -across[1]))  # the hand y axis along `across`
         per_axis.append([Grasp(centre=np.array([*frames.centre[a], z]), yaw=yaw,

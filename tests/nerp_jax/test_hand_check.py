@@ -47,14 +47,17 @@ def test_grasp_axes_are_the_box_normals_narrowest_first():
     for a, angle in zip(across, (30.0, 120.0)):
         assert abs(abs(np.dot(a, [np.cos(np.deg2rad(angle)), np.sin(np.deg2rad(angle))]))
                    - 1.0) < 1e-6
-    np.testing.assert_allclose(np.asarray(frames.half_width[0]), half[:2], atol=1e-4)
-    centre = np.asarray(frames.centre[0]) - [0.5, 0.1]
+    # a box has two width minima: the other axes the config allows are not found
+    np.testing.assert_array_equal(np.asarray(frames.found[0]), [True, True, False, False])
+    np.testing.assert_allclose(np.asarray(frames.half_width[0, :2]), half[:2], atol=1e-4)
+    across = across[:2]
+    centre = np.asarray(frames.centre[0, :2]) - [0.5, 0.1]
     # across: the middle of the extent; along the pads: the mean of the sampled cloud
     np.testing.assert_allclose(np.einsum("ak,ak->a", centre, across), 0.0, atol=1e-4)
     np.testing.assert_allclose(centre, 0.0, atol=4e-3)
     np.testing.assert_allclose(float(frames.tip_z[0]), 0.46 - CONFIG.hand.finger_reach_below_top,
                                atol=1e-6)
-    assert np.asarray(frames.usable[0]).all()
+    np.testing.assert_array_equal(np.asarray(frames.usable[0]), np.asarray(frames.found[0]))
     wide = grasp_frames(CONFIG, jnp.asarray(box([0.5, 0.1, 0.43], [0.05, 0.06, 0.03]))[None])
     assert not np.asarray(wide.usable).any()  # wider than the open gripper both ways
 

@@ -35,10 +35,10 @@ def test_dense8_episode_of_the_shipped_model_on_the_panda(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(3000)
 def test_planner_and_executor_agree_on_packed_scenes():
-    """Dense-8 problems 0-4 (measured: 95 % of picks, 92.5 % of placements; 97.5 % and 95 %
-    with the executor's 6 grasp axes in the planner): the planner never accepts what the
-    executor refuses, and agrees on at least 90 % of each."""
-    counts = agreement.agreement("dense", 8, 5)
+    """Dense-8 problems 0-19 of seed 0 (measured: 98.75 % of picks, 98.1 % of placements,
+    docs/results/hand_agreement_dense8.json): the planner never accepts what the executor
+    refuses, and agrees on at least 98 % of each."""
+    counts = agreement.agreement("dense", 8, 20)
     for kind in ("picks", "placements"):
         assert not any(k.startswith("planner_only") for k in counts[kind]), counts
-        assert agreement.rate(counts[kind]) >= 0.9, counts
+        assert agreement.rate(counts[kind]) >= 0.98, counts
