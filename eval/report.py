@@ -98,6 +98,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
                  "blocked"),
         label="suite: planner, executor"),
     "hand-agreement": CopyTable("hand_agreement_dense8"),
+    "hand-agreement-seed1": CopyTable("hand_agreement_dense8_seed1"),
     "panda-precision": CopyTable("panda_precision_real5"),
     "sweep": EvalTable(
         rows=tuple(Row(str(n), "nerp_cpu_sweep_8", f"nerp/{n}", f"nerp/{n}" if n <= 8 else "")
