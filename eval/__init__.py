@@ -1,5 +1,5 @@
 """Closed-loop evaluation: `run_closed_loop` runs a planner on your own problems with the
-settings of `python -m eval.rollout` (`EvalConfig`); `eval.evaluate.evaluate` runs the
+settings of `python -m eval.rollout` (`EvalConfig`); `eval.loop.evaluate.evaluate` runs the
 paper's tables."""
 
 import os
@@ -9,6 +9,6 @@ import os
 # level. This must happen before jax loads.
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
-from eval.evaluate import EvalConfig, run_closed_loop  # noqa: E402
+from eval.loop.evaluate import EvalConfig, run_closed_loop  # noqa: E402
 
 __all__ = ["EvalConfig", "run_closed_loop"]

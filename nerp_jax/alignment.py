@@ -18,7 +18,7 @@ a group tie exactly, and a small term (LOOKALIKE_TIE_BREAK per metre) of the dis
 between i's centroid and k's breaks the tie: within a group, the matching is free and
 picks the least total travel (a copy on a goal of its group keeps it). Any member may
 fill a goal of its group; success on such problems is judged group-wise
-(`eval.metrics.displacement_stats`). It is off by default (0: the paper's matching,
+(`eval.loop.metrics.displacement_stats`). It is off by default (0: the paper's matching,
 strict identities). LOOKALIKE_TOLERANCE (0.1) suits the default descriptors on camera
 clouds: it is below the closest pair of distinct objects measured in the paper's problems
 (0.113 in 75 scenes of 5, 8 and 12 objects) and above most of the noise between copies of

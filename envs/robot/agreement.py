@@ -13,7 +13,7 @@ refuses, with its reason) and "executor_only" (the other way round). Unreachable
 verdicts (arm reach, which the hand check does not model) are reported apart.
 
 `python -m envs.robot.agreement --suite dense --objects 8 --problems 20 --out FILE.json`
-writes a results file (eval.results_files: a table of the counts per planner and kind,
+writes a results file (eval.reports.results_files: a table of the counts per planner and kind,
 beside the counts themselves); `--variants` judges more planner settings against the same
 executor verdicts, `--verbose` prints each disagreement.
 """
@@ -122,7 +122,7 @@ COLUMNS = ("agree_ok", "agree_refused:hand_blocked", "agree_refused:path_blocked
 
 
 def table(rows: list[tuple[str, dict]]) -> dict:
-    """{"columns", "rows"} (a results file's table, eval.results_files) of (label, counts
+    """{"columns", "rows"} (a results file's table, eval.reports.results_files) of (label, counts
     of one kind of verdict) pairs: the count of each kind, then the agreement."""
     seen = {k for _, c in rows for k in c}
     columns = list(COLUMNS) + sorted(seen - set(COLUMNS))

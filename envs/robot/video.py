@@ -4,7 +4,7 @@
 
 The problem is problem `seed` of evaluation seed 0 of a suite (envs.world.suites). The
 model-based expert plans the episode (teleport-and-settle protocol, as in
-eval.bench_executor, keeping only placements the Panda can plan a path for); the Panda executes its moves (envs.robot.executor) from the state
+eval.bench.bench_executor, keeping only placements the Panda can plan a path for); the Panda executes its moves (envs.robot.executor) from the state
 the previous executions actually left. The loop is closed on that state: after a move
 that fails or leaves any object farther than `replan_tolerance` from where the plan put
 it, the expert plans again from the state reached. At most `max_moves` moves are tried

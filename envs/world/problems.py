@@ -62,7 +62,7 @@ class Problem:
       table_center: f64[2] xy of the table top's centre (m).
       groups: int64[n] group of each object (None: arange(n), every object its own). Any
         member of a group may fill a goal of that group (identical look-alike objects);
-        success is judged group-wise (`eval.metrics.displacement_stats`).
+        success is judged group-wise (`eval.loop.metrics.displacement_stats`).
     """
 
     table_half_extents: np.ndarray

@@ -240,7 +240,7 @@ class LookalikeSuite(Suite):
     the paper's tables, scattered with 2 cm gaps, each copy at its own yaw. Goals permute
     the start placements so that every object goes where an object of another group
     stood. Any member of a group may fill a goal of that group (`Problem.groups`):
-    success is judged group-wise (`eval.metrics.displacement_stats`), and the planner's
+    success is judged group-wise (`eval.loop.metrics.displacement_stats`), and the planner's
     matching is free within a group (`nerp_jax.alignment`). The paper's real-world "sort
     into categories" task."""
 

@@ -10,8 +10,8 @@ import stat
 import pytest
 
 from envs import cli
-from eval import (bench_all, card_files, card_parts, pytest_counts, report, report_tables,
-                  results_files)
+from eval.bench import bench_all, card_files, card_parts, pytest_counts
+from eval.reports import report, report_tables, results_files
 from tests.cli_checks import (assert_exits_with_error, assert_help_lists_every_field,
                               assert_one_line_error)
 
@@ -67,7 +67,7 @@ def test_settle_part_compares_every_mjx_row_with_c(tmp_path, monkeypatch):
     row runs, and the agreement cells, filled in once C's row of the batch exists."""
     import numpy as np
 
-    from eval import bench_settle
+    from eval.bench import bench_settle
 
     calls = []
 

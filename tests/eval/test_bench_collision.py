@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eval import bench_collision as bc
+from eval.bench import bench_collision as bc
 from nerp_jax.checkpoint import load_model
 from nerp_jax.collision_check import collision_logits
 from nerp_jax.config import PlanConfig

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from eval import bench_expert
+from eval.bench import bench_expert
 
 
 def test_set_specs():

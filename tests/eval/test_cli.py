@@ -7,10 +7,10 @@ from __future__ import annotations
 import pytest
 
 from envs import cli
-from eval import bench_all, bench_collision, bench_executor, bench_expert, bench_first_call
-from eval import bench_networks
-from eval import bench_observe, bench_plan, bench_settle, rollout
-from eval.evaluate import EvalConfig
+from eval.bench import bench_all, bench_collision, bench_executor, bench_expert, bench_first_call
+from eval.bench import bench_networks, bench_observe, bench_plan, bench_settle
+from eval.loop import rollout
+from eval.loop.evaluate import EvalConfig
 from tests.cli_checks import (assert_exits_with_error, assert_help_lists_every_field,
                               leaf_flags)
 

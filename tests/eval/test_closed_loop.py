@@ -7,10 +7,10 @@ import jax
 import numpy as np
 import pytest
 
-from eval import closed_loop, episode, executors, planners
-from eval.evaluate import EvalConfig, evaluate
-from eval.loop_config import ClosedLoopConfig
-from eval.metrics import FAILURE_CAUSES
+from eval.loop import closed_loop, episode, executors, planners
+from eval.loop.evaluate import EvalConfig, evaluate
+from eval.loop.loop_config import ClosedLoopConfig
+from eval.loop.metrics import FAILURE_CAUSES
 from nerp_jax import checkpoint
 from tests.train import synthetic
 from envs.world import suites
@@ -54,7 +54,7 @@ def test_every_planner_runs_the_loop_and_writes_results(tiny_model, tmp_path):
 
 
 def test_physics_flag_picks_the_loop_backend():
-    from eval import rollout
+    from eval.loop import rollout
 
     assert rollout.parse_args(["--physics", "c"]).loop.physics == "c"
     loop = ClosedLoopConfig(physics="mjx")
@@ -75,10 +75,10 @@ def test_physics_flag_picks_the_loop_backend():
 
 
 def test_every_physics_entry_point_takes_the_flag():
-    """--physics on train.data demos, eval.bench_settle and eval.bench_executor; a bad value
-    exits with status 2."""
+    """--physics on train.data demos, eval.bench.bench_settle and eval.bench.bench_executor; a
+    bad value exits with status 2."""
     from envs import cli
-    from eval import bench_executor, bench_settle
+    from eval.bench import bench_executor, bench_settle
     from train.data import jobs
 
     parsers = {
@@ -208,7 +208,7 @@ def _run_call(executor, batch, rows, results, observations):
     `step` (the executor runs the requests together)."""
     from types import SimpleNamespace
 
-    from eval.step import Planned, step
+    from eval.loop.step import Planned, step
 
     merged = SimpleNamespace(**{k: np.concatenate([vars(r)[k] for r in results])
                                 for k in vars(results[0])})
@@ -370,7 +370,7 @@ def test_closed_loop_with_the_panda_executor(tiny_model, tmp_path):
 
 
 def test_rollout_executor_flag():
-    from eval.rollout import parse_args
+    from eval.loop.rollout import parse_args
 
     config = parse_args(["--executor", "panda", "--objects", "3"])
     assert config.loop.executor == "panda" and config.output_dir() == "results/eval_panda"
@@ -389,7 +389,7 @@ def test_rollout_executor_flag():
 
 
 def test_rollout_seeds_flag_lists_the_seeds():
-    from eval.rollout import parse_args
+    from eval.loop.rollout import parse_args
 
     assert parse_args([]).seeds == (0, 1, 2)
     assert parse_args(["--seeds", "3", "4"]).seeds == (3, 4)
@@ -399,7 +399,7 @@ def test_rollout_seeds_flag_lists_the_seeds():
 
 def test_split_flag_picks_the_object_split_of_the_problems():
     from envs.world.problems import generate_problem
-    from eval.rollout import parse_args
+    from eval.loop.rollout import parse_args
 
     assert parse_args([]).split == "test"
     assert parse_args(["--split", "train"]).split == "train"
@@ -416,8 +416,8 @@ def test_split_flag_picks_the_object_split_of_the_problems():
 
 
 def test_plan_overrides_reach_the_plan_config():
-    from eval.evaluate import plan_config
-    from eval.rollout import parse_args
+    from eval.loop.evaluate import plan_config
+    from eval.loop.rollout import parse_args
     from nerp_jax.models import ModelConfig
 
     config = parse_args(["--pair-budget", "32", "--placement-fallbacks", "0"])
@@ -475,7 +475,7 @@ def test_planner_stopping_off_target_is_its_own_failure_cause():
 
 
 def test_camera_flag_sets_the_loop_camera_resolution():
-    from eval.rollout import parse_args
+    from eval.loop.rollout import parse_args
 
     default = parse_args([]).loop.camera
     assert (default.width, default.height) == (128, 96)

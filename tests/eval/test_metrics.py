@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from eval.metrics import (FAILURE_CAUSES, Episode, displacement_stats, format_failures,
+from eval.loop.metrics import (FAILURE_CAUSES, Episode, displacement_stats, format_failures,
                           format_table, summarize)
 
 

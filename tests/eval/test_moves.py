@@ -1,11 +1,11 @@
-"""eval.moves on hand-made traces: every class, look-alike groups, the CLI and bad input."""
+"""eval.loop.moves on hand-made traces: every class, look-alike groups, the CLI and bad input."""
 
 import json
 
 import numpy as np
 import pytest
 
-from eval import moves
+from eval.loop import moves
 
 GOALS = np.array([[0.40, 0.00, 0.40], [0.50, 0.10, 0.40], [0.60, -0.10, 0.40]])
 START = np.array([[0.30, 0.20, 0.40], [0.40, 0.00, 0.40], [0.60, -0.10, 0.40]])

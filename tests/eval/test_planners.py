@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from eval import planners
+from eval.loop import planners
 from nerp_jax.config import PlanConfig
 from nerp_jax.types import PlanResult
 

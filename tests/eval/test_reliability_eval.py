@@ -24,10 +24,10 @@ import pytest
 
 from envs.physics import settle
 from envs.world import suites
-from eval import closed_loop, evaluate as evaluate_lib
-from eval.loop_config import ClosedLoopConfig
-from eval.evaluate import EvalConfig, evaluate
-from eval.metrics import FAILURE_CAUSES
+from eval.loop import closed_loop, evaluate as evaluate_lib
+from eval.loop.loop_config import ClosedLoopConfig
+from eval.loop.evaluate import EvalConfig, evaluate
+from eval.loop.metrics import FAILURE_CAUSES
 from nerp_jax import checkpoint
 from tests.train import synthetic
 
@@ -242,7 +242,7 @@ def test_settle_threads_do_not_change_the_episodes(tiny_model, tmp_path):
 def test_episodes_of_another_split_are_not_resumed(expert_reference, tmp_path):
     """A train-split run refuses a directory that holds test-split episodes (it would
     otherwise count them as its own finished problems)."""
-    from eval.rollout import parse_args
+    from eval.loop.rollout import parse_args
 
     assert all(e["split"] == "test" for e in expert_reference)
     (tmp_path / "episodes.jsonl").write_text(json.dumps(expert_reference[0]) + "\n")

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from eval import report, report_tables, results_files
-from eval.metrics import Episode, summarize
+from eval.reports import report, report_tables, results_files
+from eval.loop.metrics import Episode, summarize
 from tests.cli_checks import assert_one_line_error
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -104,7 +104,7 @@ def test_missing_file_and_unclosed_block_are_named(tmp_path):
 
 
 def test_an_evaluate_summary_drops_in(tmp_path):
-    """A summary.json shaped as eval.evaluate writes it renders without any edit."""
+    """A summary.json shaped as eval.loop.evaluate writes it renders without any edit."""
     episodes = [Episode("nerp", s, i, 5, 7, 7, 0.001 if i else 0.05, 0.003, 2.0,
                         None if i else "budget_spent", device="gpu: NVIDIA H100")
                 for s in (0, 1, 2) for i in range(4)]

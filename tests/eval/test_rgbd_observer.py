@@ -1,12 +1,12 @@
-"""eval.rgbd_observer: the RGB-D observer's bookkeeping, and its flags."""
+"""eval.loop.rgbd_observer: the RGB-D observer's bookkeeping, and its flags."""
 
 import numpy as np
 import pytest
 
 from envs.world import camera, problems, scene as scene_lib
-from eval import episode
-from eval.loop_config import ClosedLoopConfig
-from eval.observations import Observer, Targets, make_observer
+from eval.loop import episode
+from eval.loop.loop_config import ClosedLoopConfig
+from eval.loop.observations import Observer, Targets, make_observer
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def test_observer_flags():
 
 
 def test_rollout_takes_the_flags():
-    from eval import rollout
+    from eval.loop import rollout
 
     loop = rollout.parse_args(["--observer", "rgbd", "--segmentation-noise", "harsh"]).loop
     assert (loop.observer, loop.segmentation_noise) == ("rgbd", "harsh")

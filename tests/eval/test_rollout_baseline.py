@@ -1,7 +1,7 @@
 """Every episode of `python -m eval.rollout --objects 5 --problems 20 --seeds 0` against the
 records of that command made before the closed loop became an EpisodeBatch.
 
-The fixture holds, per episode, its eval.metrics.Episode record (less the wall-clock plan
+The fixture holds, per episode, its eval.loop.metrics.Episode record (less the wall-clock plan
 time and the device) and its trace (objects moved, events, true positions to 0.1 mm), in
 the order episodes.jsonl lists them. To record it again from a run's output directory:
 `python -m tests.eval.test_rollout_baseline OUT_DIR`.
@@ -23,7 +23,7 @@ UNTIMED = ("plan_time_s", "device")  # what differs from run to run
 def episode_records(out_dir) -> list[dict]:
     """The episodes of an eval.rollout output directory, each with its trace, in file
     order, without the fields that vary between runs."""
-    from eval.evaluate import load_traces
+    from eval.loop.evaluate import load_traces
 
     out_dir = Path(out_dir)
     traces = load_traces(out_dir / "traces.jsonl")
@@ -39,8 +39,8 @@ def episode_records(out_dir) -> list[dict]:
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
 def test_rollout_episodes_equal_the_recorded_ones(tmp_path):
-    from eval import rollout
-    from eval.evaluate import evaluate
+    from eval.loop import rollout
+    from eval.loop.evaluate import evaluate
 
     evaluate(rollout.parse_args([*COMMAND, "--out", str(tmp_path), "--no-progress"]))
     got = episode_records(tmp_path)

@@ -2,7 +2,7 @@
 
 import pytest
 
-from eval import rollout
+from eval.loop import rollout
 
 
 def _exhausted(config):

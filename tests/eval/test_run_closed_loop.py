@@ -10,8 +10,8 @@ import trimesh
 from envs.world.mesh_shapes import load_mesh_shape
 from envs.world.problems import generate_problem
 from eval import EvalConfig, run_closed_loop
-from eval.loop_config import ClosedLoopConfig
-from eval.observations import plan_rows
+from eval.loop.loop_config import ClosedLoopConfig
+from eval.loop.observations import plan_rows
 from nerp_jax import checkpoint
 from tests.train import synthetic
 

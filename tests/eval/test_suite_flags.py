@@ -3,7 +3,7 @@ object counts it allows."""
 
 import pytest
 
-from eval import rollout
+from eval.loop import rollout
 from tests.cli_checks import assert_exits_with_error
 from train.data import demos as data_lib
 from train.data import jobs
@@ -33,7 +33,7 @@ def test_demos_suite_flag():
 def test_lookalike_suite_matches_copies_interchangeably():
     """The lookalike suite's planners treat copies as interchangeable; others keep strict
     identities unless the flag says otherwise."""
-    from eval.evaluate import LOOKALIKE_TOLERANCE, EvalConfig, plan_config
+    from eval.loop.evaluate import LOOKALIKE_TOLERANCE, EvalConfig, plan_config
     from nerp_jax.models import ModelConfig
 
     model = ModelConfig()

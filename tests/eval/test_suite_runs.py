@@ -1,12 +1,13 @@
-"""eval.suite_runs: run specs, the rollout command, and results files from finished episodes."""
+"""eval.loop.suite_runs: run specs, the rollout command, and results files from finished
+episodes."""
 
 import dataclasses
 import json
 
 import pytest
 
-from eval import suite_runs
-from eval.metrics import Episode
+from eval.loop import suite_runs
+from eval.loop.metrics import Episode
 from tests.eval.test_moves import GOALS, _episode
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import optax
 import pytest
 
-from eval.reference_plan import reference_plan
+from eval.bench.reference_plan import reference_plan
 from nerp_jax import collision_check, hand_check, nerp_step, planner, search
 from nerp_jax.graph import scene_graph_from_nodes
 from nerp_jax.models import ModelConfig, NeRPCore, init_params

@@ -15,7 +15,7 @@ than `max_distance` are dropped: u_xi calls them free all but always, and they w
 dilute the metrics.
 
 Datasets are stored in the collision format (kind "collision"), so
-`train.data.format.load_collision` and `eval.bench_collision` read them. Per pair, beyond that
+`train.data.format.load_collision` and `eval.bench.bench_collision` read them. Per pair, beyond that
 format: `placement int8[M]` (PLACEMENTS index), `delta f32[M,3]` (the moved object's
 translation, m), `moved_object`, `other_object` and `source_problem` int32[M]. Per
 problem: `problem_index`, `problem_seed` and `problem_num_objects`.

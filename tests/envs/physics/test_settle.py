@@ -232,10 +232,10 @@ def test_an_object_that_tips_over_is_flagged():
 @pytest.mark.gpu
 @pytest.mark.timeout(1800)
 def test_mjx_and_c_verdicts_agree_at_full_size():
-    """8 objects, 1024 random one-object moves (eval.bench_settle's), 200 steps: the same
+    """8 objects, 1024 random one-object moves (eval.bench.bench_settle's), 200 steps: the same
     valid/invalid decision and reason on both backends, but for rare borderline
     candidates (float32 MJX against float64 C, near a threshold)."""
-    from eval.bench_settle import random_candidates
+    from eval.bench.bench_settle import random_candidates
 
     scene = build_scene(generate_problem(0, 8))
     cands = random_candidates(scene.problem, 1024, np.random.default_rng(0))

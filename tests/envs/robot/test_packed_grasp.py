@@ -85,7 +85,7 @@ def test_an_occluded_object_gives_no_grasp_from_cloud(packed):
 
 
 def test_the_hull_oracle_is_a_flag_of_the_closed_loop():
-    from eval import rollout
+    from eval.loop import rollout
 
     loop = rollout.parse_args(["--loop.executor-config.grasp-source", "hull"]).loop
     assert loop.executor_config.grasp_source == "hull"

@@ -17,7 +17,7 @@ from envs.robot import agreement
 @pytest.mark.slow
 @pytest.mark.timeout(3000)
 def test_dense8_episode_of_the_shipped_model_on_the_panda(tmp_path):
-    from eval import rollout
+    from eval.loop import rollout
 
     result = rollout.main(["--suite", "dense", "--objects", "8", "--problems", "1",
                            "--seeds", "0", "--planners", "nerp", "--executor", "panda",

@@ -10,8 +10,8 @@ from scipy.optimize import linear_sum_assignment
 from envs.world import camera, suites
 from envs.world import scene as scene_lib
 from envs.world.problem_files import load_problem, save_problem
-from eval import records
-from eval.metrics import displacement_stats, summarize
+from eval.loop import records
+from eval.loop.metrics import displacement_stats, summarize
 from nerp_jax import alignment
 
 

@@ -1,7 +1,7 @@
 """Accuracy of the collision net u_xi on collision datasets, as the planner runs it.
 
-    python -m eval.bench_collision --data data/mixed/collision_test data/problem_pairs_test
-    python -m eval.bench_collision --data DIR --presets dense,gpu --out results/u_xi.json
+    python -m eval.bench.bench_collision --data data/mixed/collision_test data/problem_pairs_test
+    python -m eval.bench.bench_collision --data DIR --presets dense,gpu --out results/u_xi.json
 
 For every dataset and planner preset (`nerp_jax.config.PRESETS`: the points per object and
 the layers' dtype u_xi plans with; paper and dense plan u_xi alike) it prints accuracy,
@@ -23,8 +23,8 @@ import numpy as np
 from tqdm import tqdm
 
 from envs import cli
-from eval import cli as eval_cli
-from eval.metrics import text_table
+from eval.loop import cli as eval_cli
+from eval.loop.metrics import text_table
 from nerp_jax.checkpoint import load_model
 from nerp_jax.collision_check import collision_logits
 from nerp_jax.config import PRESETS, PlanConfig
@@ -149,16 +149,16 @@ def run(bench: CollisionBench) -> dict:
     return results
 
 
-PROG = "python -m eval.bench_collision"
+PROG = "python -m eval.bench.bench_collision"
 
 
 def parse_args(argv=None) -> CollisionBench:
-    """The CollisionBench of a `python -m eval.bench_collision` command line."""
+    """The CollisionBench of a `python -m eval.bench.bench_collision` command line."""
     return cli.parse(CollisionBench, argv, prog=PROG)
 
 
 def main(argv=None) -> dict:
-    """Command line entry point (`python -m eval.bench_collision --help`); a missing
+    """Command line entry point (`python -m eval.bench.bench_collision --help`); a missing
     dataset or model directory: one line naming the flag, exit status 2."""
     bench = parse_args(argv)
     eval_cli.check_dirs(PROG, "--data", bench.data)

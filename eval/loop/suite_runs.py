@@ -1,12 +1,12 @@
 """The suite tables in one command: `eval.rollout` runs side by side, recorded for the docs.
 
-    python -m eval.suite_runs --out results/suites --plan gpu --problems 50 --seeds 0 1 2
+    python -m eval.loop.suite_runs --out results/suites --plan gpu --problems 50 --seeds 0 1 2
 
 starts one `eval.rollout` process per run of `--runs` (suite, objects, planners, model), at
 most `--jobs` at a time (each with its share of the GPU's memory when there is one), stops
 each at the `--budget-s` deadline, and turns each run's episodes into a results file of
 docs/results/ (`record_run`): the metrics of every planner, its move classes
-(`eval.moves`), the device, the command, the date and the commit, from whatever episodes
+(`eval.loop.moves`), the device, the command, the date and the commit, from whatever episodes
 finished (a run stopped early keeps the problems it completed, in problem order).
 `python -m eval.report` then renders them.
 """
@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Sequence
 
 from envs import cli
-from eval import metrics, moves
+from eval.loop import metrics, moves
 
 # suite, objects, planners, model tag ("shipped": the default model, else a checkpoint dir)
 DEFAULT_RUNS = (
@@ -40,7 +40,7 @@ DEFAULT_RUNS = (
 
 @dataclasses.dataclass(frozen=True)
 class SuiteRunsConfig:
-    """What `python -m eval.suite_runs` runs."""
+    """What `python -m eval.loop.suite_runs` runs."""
 
     out: str = "results/suites"  # one subdirectory per run, named like its results file
     runs: tuple[str, ...] = DEFAULT_RUNS  # "SUITE:OBJECTS:PLANNER,...:MODEL" (MODEL: shipped or a checkpoint dir)
@@ -68,7 +68,7 @@ class SuiteRunsConfig:
 def parse_run(spec: str) -> tuple[str, int, tuple[str, ...], str]:
     """"dense:8:nerp,random:shipped" -> ("dense", 8, ("nerp", "random"), "shipped")."""
     from envs.world import suites
-    from eval import planners as planner_names
+    from eval.loop import planners as planner_names
 
     parts = spec.split(":")
     if len(parts) != 4:
@@ -109,7 +109,7 @@ def summarize_dir(results_dir: Path) -> dict:
     """{"planner/objects": metrics and move classes} from a run's episodes.jsonl and
     traces.jsonl, counting only the problems of each seed finished in order (a run
     stopped early leaves a prefix of each seed's problems)."""
-    from eval.evaluate import _done_settings
+    from eval.loop.evaluate import _done_settings
 
     groups = _done_settings(results_dir / "episodes.jsonl")
     kept = {(e.planner, e.num_objects, e.seed, e.problem_id)
@@ -138,7 +138,7 @@ def record_run(results_dir: Path, name: str, command: Sequence[str], device: str
     data = {"measured_on": datetime.date.today().isoformat(), "device": device,
             "command": " ".join(["python", *command[1:]]),
             "commit": commit or "unknown", "notes": notes, "summary": summary}
-    from eval.evaluate import _jsonable  # NaN (no success to average) as null
+    from eval.loop.evaluate import _jsonable  # NaN (no success to average) as null
 
     record_to.mkdir(parents=True, exist_ok=True)
     path = record_to / f"{name}.json"
@@ -207,7 +207,7 @@ def run_all(config: SuiteRunsConfig) -> list[Path]:
 
 
 def main(argv=None) -> int:
-    config = cli.parse(SuiteRunsConfig, argv, prog="python -m eval.suite_runs",
+    config = cli.parse(SuiteRunsConfig, argv, prog="python -m eval.loop.suite_runs",
                        description=__doc__.split("\n\n")[0])
     for path in run_all(config):
         print(f"[suite_runs] wrote {path}")

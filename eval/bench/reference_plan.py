@@ -5,7 +5,7 @@ the jitted networks once (f_Theta, h_Phi, pi_Omega on the B replicas, u_xi on th
 B x (N-1) pairs of that step, r_Psi) and keeps the bookkeeping in numpy. It consumes the
 PRNG key exactly as `nerp_jax.plan` does, so with dense collision checking
 (`collision.pair_budget` None) both return the same plan; tests use it as an oracle and
-`eval.bench_plan` as the speed baseline.
+`eval.bench.bench_plan` as the speed baseline.
 """
 
 from __future__ import annotations

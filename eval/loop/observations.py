@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from envs.world import camera
-from eval.episode import EpisodeBatch, row_positions
+from eval.loop.episode import EpisodeBatch, row_positions
 
 NOISE_STREAM = 0xE7A1  # the depth-noise generators' stream: default_rng([seed, NOISE_STREAM, id])
 
@@ -54,9 +54,9 @@ class Observer:
 def make_observer(kind: str, scenes: Sequence, seed: int, ids: Sequence[int],
                   config: camera.CameraConfig, max_objects: int, noise: str = "none"):
     """The closed loop's observer: "direct" (`Observer`, the ray caster's clouds) or
-    "rgbd" (eval.rgbd_observer: images through nerp_jax.perception, with `noise`)."""
+    "rgbd" (eval.loop.rgbd_observer: images through nerp_jax.perception, with `noise`)."""
     if kind == "rgbd":
-        from eval.rgbd_observer import RGBDObserver
+        from eval.loop.rgbd_observer import RGBDObserver
 
         return RGBDObserver(scenes, seed, ids, config, max_objects, noise)
     return Observer(scenes, seed, ids, config, max_objects)

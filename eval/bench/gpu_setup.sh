@@ -3,7 +3,7 @@
 # the wheels of mujoco, mujoco-mjx, jraph, trimesh and tyro (and what they need that the
 # machine lacks) in .whl/ (docs/benchmarks.md, "The whole card on one GPU", says which):
 #
-#   . eval/gpu_setup.sh && python -m eval.bench_all --out results/card
+#   . eval/bench/gpu_setup.sh && python -m eval.bench_all --out results/card
 #
 # It installs the wheels into a directory of their own (NERP_SITE, default /tmp/site)
 # without touching the machine's packages, puts that directory and the repository first

@@ -1,6 +1,6 @@
 """The model-based expert against the n' + MFVS lower bound, per problem set.
 
-    python -m eval.bench_expert [--sets paper:5 paper:8 small:3 dense:8 crowd:12]
+    python -m eval.bench.bench_expert [--sets paper:5 paper:8 small:3 dense:8 crowd:12]
         [--problems 20] [--seeds 0] [--verifier footprint|c|mjx] [--experts lookahead greedy]
         [--out F]
 
@@ -186,8 +186,8 @@ def run(args: ExpertBench) -> list[dict]:
 
 
 def main(argv=None) -> list[dict]:
-    """Command line entry point (`python -m eval.bench_expert --help`)."""
-    return run(cli.parse(ExpertBench, argv, prog="python -m eval.bench_expert"))
+    """Command line entry point (`python -m eval.bench.bench_expert --help`)."""
+    return run(cli.parse(ExpertBench, argv, prog="python -m eval.bench.bench_expert"))
 
 
 if __name__ == "__main__":

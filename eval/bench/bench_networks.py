@@ -1,7 +1,7 @@
 """Forward time and FLOPs of NeRP's networks on whatever device jax has.
 
-    python -m eval.bench_networks            # full run
-    python -m eval.bench_networks --quick    # CPU: fewer repetitions
+    python -m eval.bench.bench_networks            # full run
+    python -m eval.bench.bench_networks --quick    # CPU: fewer repetitions
 
 Rows: alignment, f_Theta (encode), h_Phi (select), pi_Omega (B proposals, dropout on),
 r_Psi (B goal scores), the whole core, and u_xi on 1, 1k and 10k pairs of 256-point
@@ -167,8 +167,8 @@ def run(args: NetworksBench) -> None:
 
 
 def main(argv=None) -> None:
-    """Command line entry point (`python -m eval.bench_networks --help`)."""
-    run(cli.parse(NetworksBench, argv, prog="python -m eval.bench_networks"))
+    """Command line entry point (`python -m eval.bench.bench_networks --help`)."""
+    run(cli.parse(NetworksBench, argv, prog="python -m eval.bench.bench_networks"))
 
 
 if __name__ == "__main__":

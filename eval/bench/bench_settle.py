@@ -1,6 +1,6 @@
 """Settle throughput: placements verified per second, MJX beside C MuJoCo in one run.
 
-    python -m eval.bench_settle [--objects 8] [--batches 1 64 1024] [--steps 200]
+    python -m eval.bench.bench_settle [--objects 8] [--batches 1 64 1024] [--steps 200]
         [--physics mjx c] [--threads 16] [--max-geom-pairs 8] [--merge-mesh-pairs]
         [--cache-dir DIR --second-process]
 
@@ -116,7 +116,7 @@ def _second_process(args: SettleBench) -> float:
              str(args.timestep), "--cache-dir", args.cache_dir]
     flags += ["--fast-compile"] if args.fast_compile else []
     flags += ["--merge-mesh-pairs"] if args.merge_mesh_pairs else []
-    out = subprocess.run([sys.executable, "-m", "eval.bench_settle", *flags],
+    out = subprocess.run([sys.executable, "-m", "eval.bench.bench_settle", *flags],
                          capture_output=True, text=True, check=True).stdout
     line = [ln for ln in out.splitlines() if ln.split()[:1] == ["mjx"]][-1]
     return float(line.split()[2])  # its "first s" column
@@ -159,8 +159,8 @@ def run(args: SettleBench) -> list[dict]:
 
 
 def main(argv=None) -> None:
-    """Command line entry point (`python -m eval.bench_settle --help`)."""
-    run(cli.parse(SettleBench, argv, prog="python -m eval.bench_settle"))
+    """Command line entry point (`python -m eval.bench.bench_settle --help`)."""
+    run(cli.parse(SettleBench, argv, prog="python -m eval.bench.bench_settle"))
 
 
 if __name__ == "__main__":

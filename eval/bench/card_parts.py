@@ -1,11 +1,12 @@
 """The parts of `eval.bench_all`'s card, each run in a process of its own.
 
-`eval.bench_all` starts `python -m eval.card_parts --part NAME ...` for every part; the
+`eval.bench_all` starts `python -m eval.bench.card_parts --part NAME ...` for every part; the
 process imports what its part needs, runs it and writes the part's table after every row
 (`Emitter`, atomically), then once more with status "ok", or "failed" and the exception.
 Each part function takes the sized CardConfig, the `PartJob` and the emitter, and
-measures with the benchmarks' own library functions (eval.bench_plan,
-eval.bench_first_call, eval.bench_settle, train.data.generate_demos, eval.evaluate).
+measures with the benchmarks' own library functions (eval.bench.bench_plan,
+eval.bench.bench_first_call, eval.bench.bench_settle, train.data.generate_demos,
+eval.loop.evaluate).
 """
 
 from __future__ import annotations
@@ -20,10 +21,10 @@ import time
 import traceback
 
 from envs import cli
-from eval.bench_all import PARTS, CardConfig, config_from_json
-from eval.card_files import status_table, write_json
-from eval.pytest_counts import COLLECTED, parse_pytest
-from eval.watched_process import run_echoed
+from eval.bench.bench_all import PARTS, CardConfig, config_from_json
+from eval.bench.card_files import status_table, write_json
+from eval.bench.pytest_counts import COLLECTED, parse_pytest
+from eval.bench.watched_process import run_echoed
 
 MJX_ON_CPU = "not run: MJX mesh programs compile for minutes on a CPU"
 
@@ -32,8 +33,8 @@ MJX_ON_CPU = "not run: MJX mesh programs compile for minutes on a CPU"
 class PartJob:
     """One part of eval.bench_all's card (eval.bench_all starts this process)."""
 
-    part: str  # which part (eval.bench_all.PARTS)
-    config: str  # the sized eval.bench_all.CardConfig, as JSON
+    part: str  # which part (eval.bench.bench_all.PARTS)
+    config: str  # the sized eval.bench.bench_all.CardConfig, as JSON
     out: str  # the part's results file
     meta: str = "{}"  # JSON object of fields every write carries (date, device, command, size)
     accelerator: bool = False  # JAX sees a GPU or TPU (probed once by eval.bench_all)
@@ -88,7 +89,7 @@ def plan_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
         os.environ["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{float(fraction) / 2:.3f}"
     import jax
 
-    from eval import bench_first_call, bench_plan
+    from eval.bench import bench_first_call, bench_plan
     from nerp_jax.models import ModelConfig, init_params
     from nerp_jax.config import PlanConfig
 
@@ -162,7 +163,7 @@ def settle_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
 
     from envs.world.problems import generate_problem
     from envs.world.scene import build_scene
-    from eval import bench_settle
+    from eval.bench import bench_settle
 
     threads = os.cpu_count() or 1
     scenes = [build_scene(generate_problem(k, config.settle_objects)) for k in range(2)]
@@ -261,12 +262,12 @@ def closed_loop_part(config: CardConfig, job: PartJob, emit: Emitter) -> None:
     """NeRP in the closed loop per executor: wall seconds per episode of one evaluation
     (its compiles included)."""
     from envs.physics.backend import resolve_physics
-    from eval.loop_config import ClosedLoopConfig
-    from eval.evaluate import EvalConfig, evaluate
+    from eval.loop.loop_config import ClosedLoopConfig
+    from eval.loop.evaluate import EvalConfig, evaluate
 
     n, count = config.loop_objects, config.loop_problems
     rows, records = [], []
-    notes = (f"eval.evaluate: NeRP ({config.plan_preset} preset, shipped model), {n} objects, "
+    notes = (f"eval.loop.evaluate: NeRP ({config.plan_preset} preset, shipped model), {n} objects, "
              f"{count} unseen problems of seed 0 in lockstep, --physics {config.loop_physics}; "
              "wall s: the whole evaluation, compiles included")
     for executor in config.loop_executors:
@@ -365,7 +366,7 @@ def run_job(job: PartJob) -> int:
 
 def main(argv=None) -> int:
     """Command line of one part's process (eval.bench_all starts it)."""
-    return run_job(cli.parse(PartJob, argv, prog="python -m eval.card_parts"))
+    return run_job(cli.parse(PartJob, argv, prog="python -m eval.bench.card_parts"))
 
 
 if __name__ == "__main__":

@@ -1,13 +1,13 @@
 """What a newcomer waits for: the first `nerp_jax.plan` call of a fresh process.
 
-    python -m eval.bench_first_call                 # cpu preset, 8 objects
-    python -m eval.bench_first_call --preset gpu --objects 5 8
+    python -m eval.bench.bench_first_call                 # cpu preset, 8 objects
+    python -m eval.bench.bench_first_call --preset gpu --objects 5 8
 
 Each row starts two fresh Python processes that share one new, empty persistent
 compilation cache directory: the first compiles (cold), the second loads the compiled
 planner from the cache (warm). Each process loads the shipped model and times its first
 `plan` call (tracing, compiling or loading, and the plan itself) and a second call (the
-plan alone). Scenes are `eval.bench_plan.synthetic_scene`.
+plan alone). Scenes are `eval.bench.bench_plan.synthetic_scene`.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import json, sys, time
 start = time.perf_counter()
 import jax
 import nerp_jax
-from eval.bench_plan import synthetic_scene
+from eval.bench.bench_plan import synthetic_scene
 from nerp_jax.checkpoint import load_model
 params, model = load_model()
 config = getattr(nerp_jax.PlanConfig, sys.argv[1])(model=model)
@@ -82,8 +82,8 @@ def run(args: FirstCallBench) -> list[dict]:
 
 
 def main(argv=None) -> list[dict]:
-    """Command line entry point (`python -m eval.bench_first_call --help`)."""
-    return run(cli.parse(FirstCallBench, argv, prog="python -m eval.bench_first_call"))
+    """Command line entry point (`python -m eval.bench.bench_first_call --help`)."""
+    return run(cli.parse(FirstCallBench, argv, prog="python -m eval.bench.bench_first_call"))
 
 
 if __name__ == "__main__":

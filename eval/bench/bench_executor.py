@@ -1,6 +1,6 @@
 """Panda executor accuracy and cost on the expert's moves of unseen test problems.
 
-    python -m eval.bench_executor [--problems 100] [--objects 5] [--physics auto|c|mjx]
+    python -m eval.bench.bench_executor [--problems 100] [--objects 5] [--physics auto|c|mjx]
 
 For each test-split problem of evaluation seed `--seed` (envs.world.suites.make_problems),
 the model-based expert solves it with the teleport-and-settle protocol; every one of its
@@ -147,12 +147,12 @@ def run_bench(bench: ExecutorBench) -> dict:
 
 
 def parse_args(argv=None) -> ExecutorBench:
-    """The ExecutorBench of a `python -m eval.bench_executor` command line."""
-    return cli.parse(ExecutorBench, argv, prog="python -m eval.bench_executor")
+    """The ExecutorBench of a `python -m eval.bench.bench_executor` command line."""
+    return cli.parse(ExecutorBench, argv, prog="python -m eval.bench.bench_executor")
 
 
 def main(argv=None) -> dict:
-    """Command line entry point (`python -m eval.bench_executor --help`)."""
+    """Command line entry point (`python -m eval.bench.bench_executor --help`)."""
     return run_bench(parse_args(argv))
 
 

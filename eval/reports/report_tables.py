@@ -2,7 +2,7 @@
 
 `EvalTable` shows closed-loop results (a row per results file and setting), `CopyTable` a
 results file of kind "table" as it is, `CollisionTable` u_xi metrics of an
-eval.bench_collision file, `CardTable` and `CardSummary` the parts of `eval.bench_all`'s card.
+eval.bench.bench_collision file, `CardTable` and `CardSummary` the parts of `eval.bench_all`'s card.
 Every table ends with a line naming each results file it read, with its date and device.
 """
 
@@ -12,8 +12,8 @@ import dataclasses
 import math
 from typing import Mapping, Sequence
 
-from eval.metrics import FAILURE_CAUSES
-from eval.results_files import RESULTS_DIR, SUCCESS_KEYS, ReportError, ResultFile, is_number
+from eval.loop.metrics import FAILURE_CAUSES
+from eval.reports.results_files import RESULTS_DIR, SUCCESS_KEYS, ReportError, ResultFile, is_number
 
 
 def _trim(value: float, digits: int) -> str:
@@ -60,12 +60,12 @@ def format_rejections(rejections: Mapping[str, int] | None) -> str:
 
 
 def format_moves(moves: Mapping | None) -> str:
-    """Executed moves by class (`eval.moves`) as "20 / 3 / 1 / 9 / 0 / 0 of 33"
+    """Executed moves by class (`eval.loop.moves`) as "20 / 3 / 1 / 9 / 0 / 0 of 33"
     (goal / near goal / onto a pending goal / storage / re-move / nothing moved; "-"
     when not recorded)."""
     if not moves:
         return "-"
-    from eval.moves import MOVE_CLASSES
+    from eval.loop.moves import MOVE_CLASSES
 
     return " / ".join(str(moves.get(c, 0)) for c in MOVE_CLASSES) + f" of {moves['moves']}"
 
@@ -227,7 +227,7 @@ class CopyTable:
 
 @dataclasses.dataclass(frozen=True)
 class CollisionTable:
-    """u_xi metrics per (dataset, preset) from an eval.bench_collision results file."""
+    """u_xi metrics per (dataset, preset) from an eval.bench.bench_collision results file."""
 
     file: str  # results file name without .json
     labels: tuple[tuple[str, str], ...]  # (dataset path as recorded, label shown), in order

@@ -1,4 +1,4 @@
-"""The records of finished episodes: an eval.metrics.Episode per problem."""
+"""The records of finished episodes: an eval.loop.metrics.Episode per problem."""
 
 from __future__ import annotations
 
@@ -8,15 +8,15 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from envs.expert import plan_length
-from eval import episode
-from eval.episode import EpisodeBatch
-from eval.metrics import Episode, displacement_stats
+from eval.loop import episode
+from eval.loop.episode import EpisodeBatch
+from eval.loop.metrics import Episode, displacement_stats
 
 
 class Run(NamedTuple):
     """What the episodes of one run share."""
 
-    planner: str  # the planner's name (eval.planners.PLANNERS)
+    planner: str  # the planner's name (eval.loop.planners.PLANNERS)
     seed: int  # the evaluation seed
     tolerance: float  # m, success: every object this close to a target of its group
 

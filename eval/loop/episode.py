@@ -3,7 +3,7 @@
 A pytree (`jax.tree_util.register_dataclass`) of numpy arrays, one row per problem, with
 objects padded to N (rows past `num_objects[m]` are zero), and one immutable `Trace` per
 problem. Every function here returns a new batch and leaves its argument unchanged;
-`eval.step` moves a batch by one plan call.
+`eval.loop.step` moves a batch by one plan call.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import NamedTuple, Sequence
 import jax
 import numpy as np
 
-from eval.metrics import FAILURE_CAUSES, displacement_stats
+from eval.loop.metrics import FAILURE_CAUSES, displacement_stats
 
 NO_FAILURE = -1  # `failure` of an episode not (yet) failed
 
@@ -42,7 +42,7 @@ class EpisodeBatch:
     steps: np.ndarray  # int[M] executed steps
     plan_calls: np.ndarray  # int[M] plan calls made
     plan_time: np.ndarray  # f64[M] seconds of planning (each call's share)
-    failure: np.ndarray  # int[M] index into eval.metrics.FAILURE_CAUSES (NO_FAILURE: none)
+    failure: np.ndarray  # int[M] index into eval.loop.metrics.FAILURE_CAUSES (NO_FAILURE: none)
     active: np.ndarray  # bool[M] still planning
     avoid: np.ndarray  # bool[M,N] objects the next plan must not choose
     traces: tuple  # M Traces

@@ -1,11 +1,11 @@
 """Benchmark of `nerp_jax.plan`: compile time and latency per object count, beside the
-Python-loop reference (`eval.reference_plan`) in the same run, plus decision agreement of
+Python-loop reference (`eval.bench.reference_plan`) in the same run, plus decision agreement of
 the fidelity-trading options (sphere culling, bfloat16 u_xi) against dense float32.
 
-    python -m eval.bench_plan            # PlanConfig.gpu() (10 rollouts x 64, trimmed u_xi)
-    python -m eval.bench_plan --preset dense   # the same with dense float32 u_xi
-    python -m eval.bench_plan --quick    # CPU-sized PlanConfig.cpu(), fewer repeats
-    python -m eval.bench_plan --quick --options --objects 5 8   # latency of each plan option
+    python -m eval.bench.bench_plan            # PlanConfig.gpu() (10 rollouts x 64, trimmed u_xi)
+    python -m eval.bench.bench_plan --preset dense   # the same with dense float32 u_xi
+    python -m eval.bench.bench_plan --quick    # CPU-sized PlanConfig.cpu(), fewer repeats
+    python -m eval.bench.bench_plan --quick --options --objects 5 8   # latency of each plan option
 
 Scenes are synthetic (box-like clouds of P points on a grid, goals a cyclic shift of the
 starts so every goal is blocked); params are untrained, which does not change the cost.
@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs import cli
-from eval.reference_plan import reference_plan
+from eval.bench.reference_plan import reference_plan
 from nerp_jax import planner
 from nerp_jax.models import ModelConfig, init_params
 from nerp_jax.horizon import horizon_steps
@@ -128,7 +128,7 @@ class PlanBench:
     objects: tuple[int, ...] = (3, 5, 8, 12)  # object counts, one row each
     points: int = 256  # points per object P
     repeats: int | None = None  # timed plan calls per row (None: 3 with quick, else 10)
-    reference: bool = True  # also time the Python-loop reference (eval.reference_plan)
+    reference: bool = True  # also time the Python-loop reference (eval.bench.reference_plan)
     agreement_trials: int | None = None  # keys per agreement row (None: 2 with quick, else 10)
     batch: int = 8  # problems per batched-planning row, at the largest object count (0: none)
     storage_samples: int | None = None  # PlanConfig.storage.samples (None: the default, B // 4; 0: paper)
@@ -221,8 +221,8 @@ def run(args: PlanBench) -> None:
 
 
 def main(argv=None):
-    """Command line entry point (`python -m eval.bench_plan --help`)."""
-    run(cli.parse(PlanBench, argv, prog="python -m eval.bench_plan"))
+    """Command line entry point (`python -m eval.bench.bench_plan --help`)."""
+    run(cli.parse(PlanBench, argv, prog="python -m eval.bench.bench_plan"))
 
 
 if __name__ == "__main__":

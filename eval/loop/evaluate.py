@@ -25,10 +25,10 @@ from nerp_jax.compile_cache import enable_compilation_cache
 from envs.world.families import SPLITS
 from envs.world.problems import Problem
 from envs.world import suites
-from eval import closed_loop, metrics, planners, records
-from eval.records import load_traces  # noqa: F401  (eval.evaluate.load_traces, as before)
-from eval.episode import Trace
-from eval.loop_config import ClosedLoopConfig
+from eval.loop import closed_loop, metrics, planners, records
+from eval.loop.records import load_traces  # noqa: F401  (eval.loop.evaluate.load_traces, as before)
+from eval.loop.episode import Trace
+from eval.loop.loop_config import ClosedLoopConfig
 from nerp_jax.horizon import horizon_steps
 from nerp_jax.config import PRESETS, PlanConfig, Rules
 
@@ -46,7 +46,7 @@ class EvalConfig:
 
     object_counts: Annotated[tuple[int, ...], cli.flag("--objects")] = (8,)  # objects per problem (in the suite's range; paper: 2..12); several = Table II sweep
     suite: str = "paper"  # problem suite (envs.world.suites.SUITES: paper, small, dense, crowd, lookalike)
-    planners: cli.Names = ("nerp", "expert", "heuristic", "random")  # who is evaluated (eval.planners.PLANNERS)
+    planners: cli.Names = ("nerp", "expert", "heuristic", "random")  # who is evaluated (eval.loop.planners.PLANNERS)
     problems: int = 500  # problems per seed and setting (paper: 500)
     seeds: tuple[int, ...] = (0, 1, 2)  # evaluation seeds; each fixes its problem set
     first_problem: int = 0  # run problems first_problem.. of each seed's set (their episodes equal those of one whole run)
@@ -134,7 +134,7 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
 
     Args:
       problem_list: the problems (any object counts; observations pad to the largest).
-      planner: a name of `eval.planners.PLANNERS` ("nerp", its ablations, "expert",
+      planner: a name of `eval.loop.planners.PLANNERS` ("nerp", its ablations, "expert",
         "heuristic", "random").
       config: the evaluation settings; its problem set fields (object_counts, seeds, ...)
         are not used, but `config.suite`'s edge margin shapes the planners' workspace
@@ -155,8 +155,8 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
         here; `evaluate` resolves it once for all its calls).
 
     Returns:
-      (episodes, traces), one of each per problem, in order: eval.metrics.Episode
-      (success, steps, errors in m, failure cause) and eval.episode.Trace.
+      (episodes, traces), one of each per problem, in order: eval.loop.metrics.Episode
+      (success, steps, errors in m, failure cause) and eval.loop.episode.Trace.
     """
     if not problem_list:
         return [], []
@@ -197,7 +197,7 @@ def trace_record(episode: metrics.Episode, trace: Trace, problem: Problem) -> di
     """One line of traces.jsonl: the episode's key, the object moved at each executed
     step, one event per plan call, the true positions (m, rounded to 0.1 mm) at the
     start and after each executed step, and the problem's goals and look-alike groups
-    (what `eval.moves` classifies the moves against)."""
+    (what `eval.loop.moves` classifies the moves against)."""
     return {"planner": episode.planner, "seed": episode.seed,
             "problem_id": episode.problem_id, "num_objects": episode.num_objects,
             "split": episode.split, "moved": [int(m) for m in trace.moved],
@@ -296,7 +296,7 @@ def evaluate(config: EvalConfig) -> dict:
                                       "devices": sorted({e.device for e in eps} - {""})}
     # devices: where the episodes were planned (shards may have run elsewhere);
     # summary_device: where this summary was written.
-    from eval import moves  # here, so that `python -m eval.moves` finds it unimported
+    from eval.loop import moves  # here, so that `python -m eval.loop.moves` finds it unimported
 
     wanted = lambda key: key[2] in config.seeds and first_problem <= key[3] < end  # noqa: E731
     classes = moves.classify_dir(out, select=wanted)

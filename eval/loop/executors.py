@@ -24,9 +24,9 @@ import numpy as np
 
 from envs.physics import settle
 from envs.robot import executor as panda_executor
-from eval import episode
-from eval.episode import EpisodeBatch
-from eval.loop_config import ClosedLoopConfig
+from eval.loop import episode
+from eval.loop.episode import EpisodeBatch
+from eval.loop.loop_config import ClosedLoopConfig
 
 
 class Action(NamedTuple):

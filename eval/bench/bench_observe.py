@@ -1,8 +1,8 @@
 """Time of one overhead-camera observation in C MuJoCo (`envs.world.camera.observe_c`), casting
 only the pixels near objects (the default) against casting every pixel's ray.
 
-    python -m eval.bench_observe                 # 128x96 and 256x192, 5 and 8 objects
-    python -m eval.bench_observe --scenes 10     # quicker
+    python -m eval.bench.bench_observe                 # 128x96 and 256x192, 5 and 8 objects
+    python -m eval.bench.bench_observe --scenes 10     # quicker
 
 Each row observes the start arrangement of `--scenes` unseen problems in turn (as the
 closed loop does, one scene after another), after one untimed pass; the time is the mean
@@ -63,8 +63,8 @@ def run(a: ObserveBench) -> list[dict]:
 
 
 def main(argv=None) -> list[dict]:
-    """Command line entry point (`python -m eval.bench_observe --help`)."""
-    return run(cli.parse(ObserveBench, argv, prog="python -m eval.bench_observe"))
+    """Command line entry point (`python -m eval.bench.bench_observe --help`)."""
+    return run(cli.parse(ObserveBench, argv, prog="python -m eval.bench.bench_observe"))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Where each executed move went: goal, near its own goal, onto a pending goal, storage,
 re-move, nothing moved.
 
-    python -m eval.moves RESULTS_DIR [RESULTS_DIR ...]
+    python -m eval.loop.moves RESULTS_DIR [RESULTS_DIR ...]
 
 reads `traces.jsonl` of each `eval.rollout` results directory, classifies every executed
 move against its problem's goals, prints one table per directory (moves per class, per
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eval.records import load_traces
+from eval.loop.records import load_traces
 
 MOVE_CLASSES = ("goal", "near_goal", "pending_goal", "storage", "re_move", "nothing_moved")
 WASTED = ("near_goal", "pending_goal")  # the classes that spend the budget for nothing
@@ -171,7 +171,7 @@ def format_moves(result: dict, title: str = "Moves by class") -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m eval.moves", description=__doc__.split(
+    parser = argparse.ArgumentParser(prog="python -m eval.loop.moves", description=__doc__.split(
         "\n\n")[0])
     parser.add_argument("results_dirs", nargs="+", metavar="RESULTS_DIR",
                         help="eval.rollout output directories (each with traces.jsonl)")
@@ -180,7 +180,7 @@ def main(argv=None) -> int:
         try:
             result = classify_dir(d)
         except (FileNotFoundError, ValueError, KeyError) as err:
-            print(f"eval.moves: {err}", file=sys.stderr)
+            print(f"eval.loop.moves: {err}", file=sys.stderr)
             return 2
         (Path(d) / "moves.json").write_text(json.dumps(result, indent=2) + "\n")
         print(format_moves(result, f"Moves by class: {d}"))

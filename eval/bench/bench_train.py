@@ -1,7 +1,7 @@
 """Core training speed: the padded segment-max path beside object-count buckets.
 
-    python -m eval.bench_train --data DIR       # a demonstration dataset (e.g. --mix suites)
-    python -m eval.bench_train --data DIR --out docs/results/bench_train.json
+    python -m eval.bench.bench_train --data DIR       # a demonstration dataset (e.g. --mix suites)
+    python -m eval.bench.bench_train --data DIR --out docs/results/bench_train.json
 
 Two code paths of `train.loop`, in one process:
   * "padded": every sample padded to the data's N slots, f_Theta's maxes as
@@ -169,14 +169,15 @@ def _rows(raw: dict) -> list[list[str]]:
 
 def main(argv: Sequence[str] | None = None) -> dict:
     """Command line: prints every row as it is measured, then the table; --out writes it."""
-    args = cli.parse(TrainBench, argv, prog="python -m eval.bench_train")
+    args = cli.parse(TrainBench, argv, prog="python -m eval.bench.bench_train")
     if args.data and not Path(args.data).is_dir():
-        cli.fail("python -m eval.bench_train", f"--data: {args.data!r} is not a folder")
+        cli.fail("python -m eval.bench.bench_train", f"--data: {args.data!r} is not a folder")
     table = run(args)
     for row in [table["columns"]] + table["rows"]:
         print(" | ".join(row))
     if args.out:
-        command = "python -m eval.bench_train " + " ".join(sys.argv[1:] if argv is None else argv)
+        command = ("python -m eval.bench.bench_train "
+                   + " ".join(sys.argv[1:] if argv is None else argv))
         device = (f"{os.cpu_count()}-core CPU" if jax.default_backend() == "cpu"
                   else jax.devices()[0].device_kind)
         table = {"measured_on": time.strftime("%Y-%m-%d"),

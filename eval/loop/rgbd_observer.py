@@ -26,7 +26,7 @@ import jax
 import numpy as np
 
 from envs.world import camera, rgbd
-from eval.episode import EpisodeBatch, row_positions
+from eval.loop.episode import EpisodeBatch, row_positions
 from nerp_jax.perception import (PerceptionConfig, ReconcileConfig, fuse_frames, noise_level,
                                  perceive, reconcile)
 from nerp_jax.perception.noise import corrupt
@@ -167,7 +167,7 @@ class RGBDObserver:
         return current, goal, owners
 
     def views(self, batch: EpisodeBatch, rows, targets):
-        """(rows planned, their current Observations, the call's eval.observations.Targets,
+        """(rows planned, their current Observations, the call's eval.loop.observations.Targets,
         rows lost: no frame showed an object)."""
         kept, current, lost = [], [], []
         observations = list(targets.observations)

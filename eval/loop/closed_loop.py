@@ -1,7 +1,7 @@
 """Closed-loop evaluation of rearrangement planners on unseen test problems.
 
 The loop is the paper's simulation protocol: observe both scenes with the overhead camera
-(segmented partial clouds) -> align -> plan -> execute the placement (eval.executors:
+(segmented partial clouds) -> align -> plan -> execute the placement (eval.loop.executors:
 teleport the chosen object and settle the physics, or let the simulated Panda do it) ->
 observe again and replan, until every object is at its target or the planning budget is
 spent.
@@ -20,11 +20,11 @@ failures per episode. A plan call that finds no collision-free candidate costs o
 of budget. With the Panda, an object whose execution moved nothing is avoided by the next
 plan calls until an action changes the scene (`avoid_failed_objects`). The expert always
 teleports (it is the ground truth the executor is measured against, see
-eval.bench_executor).
+eval.bench.bench_executor).
 
-Problems are batched: the episodes run in lockstep as one eval.episode.EpisodeBatch, and
+Problems are batched: the episodes run in lockstep as one eval.loop.episode.EpisodeBatch, and
 every plan call plans up to `plan_batch` live problems at once (`jax.vmap` of the jitted
-planner), padded only to the next power of two (eval.observations); eval.step.step moves
+planner), padded only to the next power of two (eval.loop.observations); eval.loop.step.step moves
 the batch by one call. Each problem draws its own planner keys and depth noise, and each
 candidate settles alone, so its episode is the same whatever the batch. `physics`
 (`--physics auto|mjx|c`) is resolved once by the caller and picks the backend of the
@@ -41,12 +41,12 @@ import numpy as np
 
 from envs.expert import solver as expert
 from envs.world import problems, scene as scene_lib
-from eval import episode, executors, records
-from eval.loop_config import ClosedLoopConfig
-from eval.metrics import Episode
-from eval.observations import Targets, make_observer
-from eval.progress import Progress
-from eval.step import BatchPlanner, plan, step
+from eval.loop import episode, executors, records
+from eval.loop.loop_config import ClosedLoopConfig
+from eval.loop.metrics import Episode
+from eval.loop.observations import Targets, make_observer
+from eval.loop.progress import Progress
+from eval.loop.step import BatchPlanner, plan, step
 from nerp_jax.horizon import horizon_steps, steps_per_object
 
 
@@ -128,7 +128,7 @@ def run_learned(plan_fn: BatchPlanner, problem_list: Sequence[problems.Problem],
     bar = Progress(progress, batch)
     while batch.active.any():
         rows = list(np.flatnonzero(batch.active)[: config.plan_batch])
-        # Episodes whose objects cannot all be seen (eval.observations) end here.
+        # Episodes whose objects cannot all be seen (eval.loop.observations) end here.
         rows, current, call_targets, lost = observer.views(batch, rows, targets)
         batch = episode.lose(batch, lost)
         if rows:

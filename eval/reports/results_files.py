@@ -1,10 +1,10 @@
 """The results files of docs/results/: reading and validating them.
 
 A results file is one JSON object of one of three kinds:
-  eval            what `eval.evaluate` writes as summary.json: {"summary": {"planner/N":
+  eval            what `eval.loop.evaluate` writes as summary.json: {"summary": {"planner/N":
                   metrics.summarize output}, ...}; a run's summary.json can be copied in as
                   it is (the date and command are then "not recorded" until added);
-  bench_collision {"results": [...]}, the records `eval.bench_collision --out` writes;
+  bench_collision {"results": [...]}, the records `eval.bench.bench_collision --out` writes;
   table           {"columns": [...], "rows": [[...], ...]}: a benchmark table as printed;
                   the card files of `eval.bench_all` (card*.json) are tables that also
                   carry `status` ("ok", "failed", "timed out", "skipped") and `error`.
@@ -22,7 +22,7 @@ import re
 from pathlib import Path
 from typing import Mapping
 
-from eval.metrics import FAILURE_CAUSES, SUCCESS_TOLERANCES_M
+from eval.loop.metrics import FAILURE_CAUSES, SUCCESS_TOLERANCES_M
 
 RESULTS_DIR = Path("docs") / "results"  # results files, relative to the repository root
 # Success-rate metrics of an eval summary, one per tolerance ([mean, std] in %).
@@ -104,11 +104,11 @@ def _check_table(path: Path, data: dict) -> None:
 
 
 def _check_collision(path: Path, records) -> None:
-    """Raises ReportError unless `records` are eval.bench_collision --out records."""
+    """Raises ReportError unless `records` are eval.bench.bench_collision --out records."""
     needed = ("dataset", "preset", "pairs", "collision_accuracy", "collision_precision",
               "collision_recall")
     if not isinstance(records, list) or not records:
-        _fail(path, '"results" must be a non-empty list of eval.bench_collision records')
+        _fail(path, '"results" must be a non-empty list of eval.bench.bench_collision records')
     for i, r in enumerate(records):
         missing = [k for k in needed if not isinstance(r, dict) or k not in r]
         if missing:

@@ -1,4 +1,4 @@
-"""`ClosedLoopConfig`: the settings of the closed-loop protocol (eval.closed_loop).
+"""`ClosedLoopConfig`: the settings of the closed-loop protocol (eval.loop.closed_loop).
 
 Its `physics` ("auto", "mjx" or "c") is the loop's one physics setting: the entry point
 resolves it once (`resolved_physics`, envs.physics.backend) and passes the backend down to
@@ -19,7 +19,7 @@ from envs.physics.backend import check_physics, resolve_physics
 from envs.physics.settle import SettleConfig
 from envs.robot.executor import ExecutorConfig
 from envs.world import camera
-from eval.cli import Resolution
+from eval.loop.cli import Resolution
 from nerp_jax.horizon import check_horizon_mode
 from nerp_jax.perception.noise import noise_level
 

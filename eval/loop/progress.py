@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from eval.episode import EpisodeBatch
+from eval.loop.episode import EpisodeBatch
 
 
 def counted(batch: EpisodeBatch) -> np.ndarray:

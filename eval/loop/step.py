@@ -14,10 +14,10 @@ from typing import Callable, NamedTuple, Sequence
 import jax
 import numpy as np
 
-from eval import episode
-from eval.episode import EpisodeBatch
-from eval.executors import Executor, action
-from eval.observations import Targets, plan_inputs
+from eval.loop import episode
+from eval.loop.episode import EpisodeBatch
+from eval.loop.executors import Executor, action
+from eval.loop.observations import Targets, plan_inputs
 
 # A batched planner: (current Observation [M,...], target Observation [M,...], keys [M],
 # horizons int[M], avoid bool[M,N], workspace f32[M,4] or None) -> PlanResult with a
