@@ -1,5 +1,6 @@
 """The package layers: dependencies point down (eval -> train -> envs -> nerp_jax), the
-floors inside envs point down too (robot -> expert -> physics -> world -> sim), and no
+floors inside envs point down too (robot -> expert -> physics -> world -> sim), the rooms
+of eval keep to themselves (the loop imports neither the bench nor the reports), and no
 module imports itself through others (no import circles), lazy imports included."""
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ ALLOWED = {"nerp_jax": {"nerp_jax"}, "envs": {"envs", "nerp_jax"},
 # the floors inside envs, lowest first: each imports only itself and those before it
 ENVS_FLOORS = ("sim", "world", "physics", "expert", "robot")
 ENVS_UTILITIES = ("envs.cli",)  # modules of envs that import no envs floor; anyone may import them
+# the rooms of eval and which rooms each may import: the bench and the reports use the loop
+EVAL_ROOMS = {"loop": {"loop"}, "bench": {"bench", "loop"}, "reports": {"reports", "loop"}}
 
 
 def module_name(path: Path) -> str:
@@ -88,6 +91,20 @@ def test_envs_utilities_import_no_floor():
     assert not wrong, wrong
 
 
+def eval_room(module: str) -> str | None:
+    """The eval room of `module` (None: not a module of an eval room)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and parts[0] == "eval" and parts[1] in EVAL_ROOMS else None
+
+
+def test_eval_rooms_keep_to_themselves():
+    assert {p.name for p in (ROOT / "eval").iterdir() if p.is_dir() and (p / "__init__.py").exists()
+            } == set(EVAL_ROOMS), "a subpackage of eval not in EVAL_ROOMS"
+    wrong = [f"{a} imports {b}" for a, deps in graph().items() if eval_room(a) for b in deps
+             if b.split(".")[0] == "eval" and eval_room(b) not in EVAL_ROOMS[eval_room(a)]]
+    assert not wrong, wrong
+
+
 def test_no_import_circles():
     g = graph()
     state, cycles = {}, []
@@ -114,3 +131,4 @@ def test_graph_sees_imports():
     assert "envs.physics.world" in g["envs.physics.settle"]
     assert "envs.sim.runner" in g["envs.physics.world"]
     assert "envs.sim.mjx_import" in g["envs.world.camera"]
+    assert "eval.loop.metrics" in g["eval.reports.results_files"]
