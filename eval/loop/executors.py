@@ -1,7 +1,7 @@
 """The closed loop's executors: what becomes of a planned action, behind one protocol.
 
-An `Executor` turns problem m's planned action into a request (`request`) and runs the
-requests of one plan call together (`execute`), returning the new EpisodeBatch:
+An `Executor` runs the planned actions of one plan call together (`execute`), returning
+the new EpisodeBatch:
 
 - `Teleport` (the paper's protocol): the chosen object is translated by the planned delta
   on the table top and the physics settles the scene (envs.physics.settle); a rejected
@@ -9,7 +9,7 @@ requests of one plan call together (`execute`), returning the new EpisodeBatch:
   (`placement_fallbacks`). The candidates of one call are verified together
   (`verify_teleports`), each settling alone, so the verdicts do not depend on the batch.
 - `Panda`: the simulated Panda executes the action (envs.robot.executor.execute_many: one
-  MJX rollout for all requests on that backend), trying the delta first, then the
+  MJX rollout for all actions on that backend), trying the delta first, then the
   placement points, grasping from the clouds of the observation the plan was made from.
 
 This is the closed loop's one door to envs.physics.settle and envs.robot.
@@ -66,12 +66,9 @@ def action(problem: int, result, slot: int, observation) -> Action:
 class Executor(Protocol):
     """Runs the planned actions of one plan call."""
 
-    def request(self, action: Action) -> object:
-        """What `execute` runs for `action`."""
-
-    def execute(self, batch: EpisodeBatch, requests: Sequence, plan_rows: int
+    def execute(self, batch: EpisodeBatch, actions: Sequence[Action], plan_rows: int
                 ) -> EpisodeBatch:
-        """`batch` after running `requests` (one per problem) of a plan call of
+        """`batch` after running `actions` (one per problem) of a plan call of
         `plan_rows` padded rows."""
 
 
@@ -101,7 +98,8 @@ class Teleport:
         self.fallbacks = config.placement_fallbacks  # placement points tried after a rejected delta
         self.together = backend == "mjx" if together is None else together  # one settle call for every candidate
 
-    def request(self, action: Action) -> TeleportRequest:
+    def candidates(self, action: Action) -> TeleportRequest:
+        """The teleports to try for `action`: its delta, then its placement fallbacks."""
         deltas = [action.delta[None]]
         if self.fallbacks:
             fallback = action.points[action.mask][1:] - action.centroid  # in cost order
@@ -109,7 +107,8 @@ class Teleport:
             deltas.append(fallback[: self.fallbacks])
         return TeleportRequest(action.problem, action.obj, np.concatenate(deltas))
 
-    def execute(self, batch, requests, plan_rows=1):
+    def execute(self, batch, actions, plan_rows=1):
+        requests = [self.candidates(a) for a in actions]
         for r, out in zip(requests, verify_teleports(requests, self.scenes, batch,
                                                      self.settle_config, self.together)):
             batch = apply_teleport(batch, r, out)
@@ -187,20 +186,17 @@ class Panda:
         self.config = config.panda_config(backend)  # the executor, on the resolved backend
         self.avoid_failed = config.avoid_failed_objects  # avoid an object whose execution moved nothing
 
-    def request(self, action: Action) -> Action:
-        return action
-
-    def execute(self, batch, requests, plan_rows=1):
+    def execute(self, batch, actions, plan_rows=1):
         # the plan call's rollout shape (MJX compiles once per shape: few, as for the planner)
         config = dataclasses.replace(self.config, min_rows=max(self.config.min_rows, plan_rows))
         outs = panda_executor.execute_many(
-            [self.scenes[r.problem] for r in requests],
-            [episode.row_positions(batch, r.problem) for r in requests],
-            [r.obj for r in requests], [r.points for r in requests],
-            [r.mask for r in requests], [r.cost for r in requests], config,
-            references=[r.centroid for r in requests], clouds=[r.clouds for r in requests],
-            cloud_masks=[r.cloud_mask for r in requests])
-        for r, out in zip(requests, outs):
+            [self.scenes[r.problem] for r in actions],
+            [episode.row_positions(batch, r.problem) for r in actions],
+            [r.obj for r in actions], [r.points for r in actions],
+            [r.mask for r in actions], [r.cost for r in actions], config,
+            references=[r.centroid for r in actions], clouds=[r.clouds for r in actions],
+            cloud_masks=[r.cloud_mask for r in actions])
+        for r, out in zip(actions, outs):
             batch, moved = apply_execution(batch, r, out, self.scenes[r.problem].problem)
             if moved:
                 batch = episode.set_row(batch, r.problem, avoid=False)

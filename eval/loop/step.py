@@ -50,22 +50,22 @@ def plan(plan_fn: BatchPlanner, batch: EpisodeBatch, rows: Sequence[int], curren
 
 def step(batch: EpisodeBatch, planned: Planned, executor: Executor) -> EpisodeBatch:
     """The batch after executing the actions of `planned` with `executor`."""
-    requests = []
+    actions = []
     for slot, m in enumerate(planned.rows):
         batch = episode.add_row(batch, m, plan_calls=1, plan_time=planned.seconds)
-        batch, request = _request(batch, planned, slot, executor)
-        if request is not None:
-            requests.append(request)
-    if requests:
-        batch = executor.execute(batch, requests, planned.padded)
+        batch, planned_action = _action(batch, planned, slot)
+        if planned_action is not None:
+            actions.append(planned_action)
+    if actions:
+        batch = executor.execute(batch, actions, planned.padded)
     for slot, m in enumerate(planned.rows):
         batch = _check(batch, planned.result, slot, m)
     return batch
 
 
-def _request(batch: EpisodeBatch, planned: Planned, slot: int, executor: Executor):
-    """(batch, request) for plan row `slot`: the request is None when the planner stopped
-    or found no candidate (counted here)."""
+def _action(batch: EpisodeBatch, planned: Planned, slot: int):
+    """(batch, action) for plan row `slot`: the action is None when the planner stopped,
+    found no candidate or chose a segment of no object (counted here)."""
     m, result = planned.rows[slot], planned.result
     if result.done[slot]:
         # Its observation put every object within goal_tolerance; if the truth is not within
@@ -85,7 +85,7 @@ def _request(batch: EpisodeBatch, planned: Planned, slot: int, executor: Executo
         planned_action = planned_action._replace(obj=obj)
     if not 0 <= obj < n:
         raise RuntimeError(f"planner returned object {obj} for a {n}-object problem")
-    return batch, executor.request(planned_action)
+    return batch, planned_action
 
 
 def _check(batch: EpisodeBatch, result, slot: int, m: int) -> EpisodeBatch:

@@ -205,7 +205,7 @@ def _batch(problem_list, budget=4):
 
 def _run_call(executor, batch, rows, results, observations):
     """`batch` after one plan call of problems `rows` (their one-row results), through
-    `step` (the executor runs the requests together)."""
+    `step` (the executor runs the actions together)."""
     from types import SimpleNamespace
 
     from eval.loop.step import Planned, step
@@ -324,7 +324,7 @@ def test_teleports_verified_together_equal_problem_by_problem():
         alone = _run_call(teleport, alone, [i], [results[i]], [observations[i]])
     for together in (True, False):
         teleport = executors.Teleport(scenes, config, "c", together)
-        requests = [teleport.request(executors.action(i, results[i], 0, observations[i]))
+        requests = [teleport.candidates(executors.action(i, results[i], 0, observations[i]))
                     for i in range(3)]
         assert [len(r.deltas) for r in requests] == [3, 3, 3]
         batch = _run_call(teleport, _batch(problem_list), range(3), results, observations)
