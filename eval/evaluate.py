@@ -58,6 +58,7 @@ class EvalConfig:
     pair_budget: int | None = None  # override the preset's u_xi pairs per rollout step
     lookalike_tolerance: float | None = None  # matching: objects this alike are interchangeable (None: 0.1 on the lookalike suite, else 0)
     retry_pair_factor: Annotated[int, cli.flag("--retry-pairs")] = 8  # a plan with no collision-free first move is redone with this many times the pair budget (0: off)
+    retry_rollout_factor: Annotated[int, cli.flag("--retry-rollouts")] = 4  # a plan with no collision-free first move is redone with this many times the rollouts too, every step selecting among all objects (0: off)
     goal_tolerance: float = Rules.goal_tolerance  # m, observed-centroid distance at which planners stop moving an object
     goal_snap_radius: Annotated[float, cli.flag("--goal-snap")] = Rules.goal_snap_radius  # m, NeRP placements this close to the target snap onto it (0: paper)
     out_dir: Annotated[str | None, cli.flag("--out")] = None  # where episodes, summary, tables and strips go (None: results/eval, with _panda for the Panda executor and _train for the train split)
@@ -85,6 +86,7 @@ class EvalConfig:
         if self.split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
         planners.check_retry_pair_factor(self.retry_pair_factor)
+        planners.check_retry_pair_factor(self.retry_rollout_factor, "retry_rollout_factor")
         if self.plan not in PRESETS:
             raise ValueError(f"--plan must be one of {', '.join(PRESETS)}, got {self.plan!r}")
 
@@ -170,7 +172,7 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
     max_objects = max(p.num_objects for p in problem_list)
     fn = planners.make_batch_planner(planner, params,
                                      plan_config(config, model_config, max_objects),
-                                     config.retry_pair_factor)
+                                     config.retry_pair_factor, config.retry_rollout_factor)
     return closed_loop.run_learned(
         fn, problem_list, config.loop, key=jax.random.key(seed) if key is None else key,
         max_objects=max_objects, edge_margin=suites.get_suite(config.suite).config.edge_margin,

@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 from types import MappingProxyType
 
-import jax
 import numpy as np
 
 from nerp_jax.baselines import BaselineConfig, plan_baseline_batch
@@ -77,20 +76,37 @@ def planner_config(name: str, base: PlanConfig) -> PlanConfig:
     return base.with_settings(dict(PLANNERS[name].overrides))
 
 
-def check_retry_pair_factor(factor) -> None:
-    """Raises ValueError unless `factor` (the pair-budget retry multiple) is an integer >= 0."""
+def check_retry_pair_factor(factor, name: str = "retry_pair_factor") -> None:
+    """Raises ValueError unless `factor` (a retry's widening multiple) is an integer >= 0."""
     if int(factor) != factor or factor < 0:
-        raise ValueError(f"retry_pair_factor must be an integer >= 0, got {factor!r}")
+        raise ValueError(f"{name} must be an integer >= 0, got {factor!r}")
 
 
-def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: int = 0):
+def wider_search(base: PlanConfig, pair_factor: int, rollout_factor: int) -> PlanConfig | None:
+    """The search a stuck plan call retries with, or None when it would be `base` again:
+    `pair_factor` times the u_xi pair budget (with a budget), `rollout_factor` times the
+    rollouts, and every imagined step selecting among all objects the rules allow
+    (`rules.hand_select_share` 0), so more objects are tried; factors 0 or 1 leave a size."""
+    settings = {}
+    if pair_factor > 1 and base.collision.pair_budget is not None:
+        settings["collision.pair_budget"] = base.collision.pair_budget * int(pair_factor)
+    if rollout_factor > 1:
+        settings["sizes.n_rollouts"] = base.sizes.n_rollouts * int(rollout_factor)
+        settings["rules.hand_select_share"] = 0.0
+    return base.with_settings(settings) if settings else None
+
+
+def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: int = 0,
+                       retry_rollout_factor: int = 0):
     """Returns the batched planner function of `name` (a NeRP variant or a baseline).
 
-    retry_pair_factor: with a pair budget, rows whose plan found no collision-free first
-    move are planned again with the same keys and `retry_pair_factor` times the budget
-    (see `with_pair_retry`); 0 or 1: no retry.
+    Rows whose plan found no collision-free first move are planned again with the same
+    keys and a wider search (`wider_search`: `retry_pair_factor` times the pair budget,
+    `retry_rollout_factor` times the rollouts; see `with_pair_retry`); factors 0 or 1
+    widen nothing, and with neither there is no retry.
     """
     check_retry_pair_factor(retry_pair_factor)
+    check_retry_pair_factor(retry_rollout_factor, "retry_rollout_factor")
 
     def build(search: PlanConfig):
         kind = PLANNERS[name].kind if name in PLANNERS else None
@@ -105,22 +121,36 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
         raise ValueError(f"unknown planner {name!r}")
 
     fn = build(base)
-    if retry_pair_factor <= 1 or base.collision.pair_budget is None:
-        return fn
-    wider = base.with_settings(
-        {"collision.pair_budget": base.collision.pair_budget * int(retry_pair_factor)})
-    return with_pair_retry(fn, build(wider))
+    wider = wider_search(base, retry_pair_factor, retry_rollout_factor)
+    return fn if wider is None else with_pair_retry(fn, build(wider))
+
+
+# what a row of a PlanResult field is padded with where the wider search's rollouts
+# (and so its placements) outnumber the first plan's: no placement, infinite cost
+PAD_VALUES = {"cost_map": np.inf, "rollout_errors": np.inf}
+
+
+def _take_rows(stuck: np.ndarray, first, wider, pad) -> np.ndarray:
+    """`wider`'s rows where `stuck` (bool[M]), else `first`'s, trailing axes padded with
+    `pad` to the larger of the two."""
+    first, wider = np.asarray(first), np.asarray(wider)
+    shape = np.maximum(first.shape, wider.shape)
+    first, wider = (np.pad(x, [(0, s - n) for n, s in zip(x.shape, shape)], constant_values=pad)
+                    if x.shape != tuple(shape) else x for x in (first, wider))
+    return np.where(stuck.reshape(stuck.shape + (1,) * (first.ndim - 1)), wider, first)
 
 
 def with_pair_retry(fn, wider_fn):
     """`fn` whose rows that found no collision-free first move take `wider_fn`'s result.
 
     Both are batched planners (current, target, keys, horizons, avoid, workspace) ->
-    PlanResult. Under a
-    pair budget, near pairs beyond it count as colliding; where every object's goal is
-    taken, the top-ranked candidates (goal moves) spend the budget and the storage moves
-    go unchecked. `wider_fn` (a larger budget) runs only on calls with such a row, on the
-    same inputs and keys; the other rows keep `fn`'s result, so they do not change.
+    PlanResult. Under a pair budget, near pairs beyond it count as colliding; where every
+    object's goal is taken, the top-ranked candidates (goal moves) spend the budget and the
+    storage moves go unchecked; with few rollouts, few objects are tried. `wider_fn` (a
+    larger budget, more rollouts: `wider_search`) runs only on calls with such a row, on
+    the same inputs and keys; the other rows keep `fn`'s result, so they do not change
+    (their per-rollout and placement axes padded, see `PAD_VALUES`, where the wider
+    search has more rollouts).
     """
     def retry(current, target, keys, horizons, avoid=None, workspace=None):
         result = fn(current, target, keys, horizons, avoid, workspace)
@@ -128,7 +158,9 @@ def with_pair_retry(fn, wider_fn):
         if not stuck.any():
             return result
         again = wider_fn(current, target, keys, horizons, avoid, workspace)
-        return jax.tree.map(lambda a, b: np.where(
-            stuck.reshape(stuck.shape + (1,) * (np.ndim(a) - 1)), b, a), result, again)
+        return result.replace(**{
+            f.name: _take_rows(stuck, getattr(result, f.name), getattr(again, f.name),
+                               PAD_VALUES.get(f.name, 0))
+            for f in dataclasses.fields(result)})
 
     return retry

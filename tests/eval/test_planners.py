@@ -1,4 +1,4 @@
-"""Batched planner functions: the retry of stuck rows with a wider u_xi pair budget."""
+"""Batched planner functions: the retry of stuck rows with a wider search (u_xi pair budget, rollouts)."""
 
 import numpy as np
 import pytest
@@ -8,9 +8,10 @@ from nerp_jax.config import PlanConfig
 from nerp_jax.types import PlanResult
 
 
-def _result(batch: int, stuck, fill: float) -> PlanResult:
-    """A PlanResult of `batch` rows, every number `fill`, no_free_candidate `stuck`."""
-    k, n, r = 4, 3, 2
+def _result(batch: int, stuck, fill: float, r: int = 2) -> PlanResult:
+    """A PlanResult of `batch` rows and `r` rollouts (2r placements), every number `fill`,
+    no_free_candidate `stuck`."""
+    k, n = 2 * r, 3
     return PlanResult(
         object=np.full((batch,), int(fill), np.int32), delta=np.full((batch, 3), fill),
         placement_points=np.full((batch, k, 3), fill), placement_mask=np.ones((batch, k), bool),
@@ -42,6 +43,34 @@ def test_only_stuck_rows_take_the_wider_plan():
     assert calls == ["keys"] and np.all(out.delta == 1.0)
 
 
+def test_a_wider_search_with_more_rollouts_pads_the_rows_it_leaves():
+    fn = planners.with_pair_retry(lambda c, *_: _result(2, c, 1.0),
+                                  lambda c, *_: _result(2, [False, False], 2.0, r=8))
+    out = fn([False, True], None, "keys", None)
+    assert out.rollout_errors.shape == (2, 8) and out.placement_points.shape == (2, 16, 3)
+    np.testing.assert_array_equal(out.rollout_errors[1], 2.0)  # the retried row: all its own
+    np.testing.assert_array_equal(out.rollout_errors[0], [1.0, 1.0] + [np.inf] * 6)
+    np.testing.assert_array_equal(out.cost_map[0], [1.0] * 4 + [np.inf] * 12)
+    np.testing.assert_array_equal(out.placement_mask[0], [True] * 4 + [False] * 12)
+    np.testing.assert_array_equal(out.placement_points[0, 4:], 0.0)
+    np.testing.assert_array_equal(out.delta[:, 0], [1.0, 2.0])
+
+
+def test_wider_search_settings():
+    base = PlanConfig.cpu()
+    wider = planners.wider_search(base, 8, 4)
+    assert wider.collision.pair_budget == 8 * base.collision.pair_budget
+    assert wider.sizes.n_rollouts == 4 * base.sizes.n_rollouts
+    assert wider.rules.hand_select_share == 0.0
+    pairs_only = planners.wider_search(base, 8, 0)
+    assert pairs_only.sizes.n_rollouts == base.sizes.n_rollouts
+    assert pairs_only.rules.hand_select_share == base.rules.hand_select_share
+    assert planners.wider_search(base, 1, 1) is None
+    assert planners.wider_search(PlanConfig.cpu(pair_budget=None), 8, 0) is None
+    with pytest.raises(ValueError, match="retry_rollout_factor must be an integer >= 0"):
+        planners.make_batch_planner("nerp", None, base, 8, retry_rollout_factor=-2)
+
+
 def test_retry_factor_is_checked_and_needs_a_pair_budget():
     base = PlanConfig.cpu()
     with pytest.raises(ValueError, match="retry_pair_factor"):
@@ -53,6 +82,7 @@ def test_retry_factor_is_checked_and_needs_a_pair_budget():
     assert plain.__name__ != "retry" and retried.__name__ == "retry"
     dense = PlanConfig.cpu(pair_budget=None)  # every pair is checked already
     assert planners.make_batch_planner("nerp", None, dense, 8).__name__ != "retry"
+    assert planners.make_batch_planner("nerp", None, dense, 8, 4).__name__ == "retry"
 
 
 def test_the_paper_planner_is_plan_config_paper():
