@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 from types import MappingProxyType
 
+import jax
 import numpy as np
 
 from nerp_jax.baselines import BaselineConfig, plan_baseline_batch
@@ -130,14 +131,21 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
 PAD_VALUES = {"cost_map": np.inf, "rollout_errors": np.inf}
 
 
-def _take_rows(stuck: np.ndarray, first, wider, pad) -> np.ndarray:
-    """`wider`'s rows where `stuck` (bool[M]), else `first`'s, trailing axes padded with
-    `pad` to the larger of the two."""
-    first, wider = np.asarray(first), np.asarray(wider)
-    shape = np.maximum(first.shape, wider.shape)
-    first, wider = (np.pad(x, [(0, s - n) for n, s in zip(x.shape, shape)], constant_values=pad)
-                    if x.shape != tuple(shape) else x for x in (first, wider))
-    return np.where(stuck.reshape(stuck.shape + (1,) * (first.ndim - 1)), wider, first)
+def _one_row(tree, m: int):
+    """Row m of every array of `tree` (None stays None), as a batch of one."""
+    return None if tree is None else jax.tree.map(lambda x: x[m:m + 1], tree)
+
+
+def _put_rows(first, rows, index: np.ndarray, pad) -> np.ndarray:
+    """`first` (an array of M rows) with rows `index` replaced by `rows` (arrays of one row
+    each), trailing axes padded with `pad` to the largest of them."""
+    parts = [np.asarray(first)] + [np.asarray(r) for r in rows]
+    shape = np.max([p.shape[1:] for p in parts], axis=0).astype(int) if parts[0].ndim > 1 else ()
+    parts = [np.pad(p, [(0, 0)] + [(0, s - n) for n, s in zip(p.shape[1:], shape)],
+                    constant_values=pad) for p in parts]
+    out = parts[0].copy()
+    out[index] = np.concatenate(parts[1:])
+    return out
 
 
 def with_pair_retry(fn, wider_fn):
@@ -147,20 +155,22 @@ def with_pair_retry(fn, wider_fn):
     PlanResult. Under a pair budget, near pairs beyond it count as colliding; where every
     object's goal is taken, the top-ranked candidates (goal moves) spend the budget and the
     storage moves go unchecked; with few rollouts, few objects are tried. `wider_fn` (a
-    larger budget, more rollouts: `wider_search`) runs only on calls with such a row, on
-    the same inputs and keys; the other rows keep `fn`'s result, so they do not change
-    (their per-rollout and placement axes padded, see `PAD_VALUES`, where the wider
-    search has more rollouts).
+    larger budget, more rollouts: `wider_search`) plans each such row again, alone (a
+    batch of one: the wider search's memory is that of one problem), on its own inputs
+    and key; the other rows keep `fn`'s result, so they do not change (their per-rollout
+    and placement axes padded, see `PAD_VALUES`, where the wider search has more rollouts).
     """
     def retry(current, target, keys, horizons, avoid=None, workspace=None):
         result = fn(current, target, keys, horizons, avoid, workspace)
-        stuck = np.asarray(result.no_free_candidate)
-        if not stuck.any():
+        stuck = np.flatnonzero(np.asarray(result.no_free_candidate))
+        if not stuck.size:
             return result
-        again = wider_fn(current, target, keys, horizons, avoid, workspace)
+        again = [wider_fn(*(_one_row(x, int(m)) for x in
+                            (current, target, keys, horizons, avoid, workspace)))
+                 for m in stuck]
         return result.replace(**{
-            f.name: _take_rows(stuck, getattr(result, f.name), getattr(again, f.name),
-                               PAD_VALUES.get(f.name, 0))
+            f.name: _put_rows(getattr(result, f.name), [getattr(r, f.name) for r in again],
+                              stuck, PAD_VALUES.get(f.name, 0))
             for f in dataclasses.fields(result)})
 
     return retry

@@ -1,5 +1,6 @@
 """Batched planner functions: the retry of stuck rows with a wider search (u_xi pair budget, rollouts)."""
 
+import jax
 import numpy as np
 import pytest
 
@@ -21,32 +22,34 @@ def _result(batch: int, stuck, fill: float, r: int = 2) -> PlanResult:
         rollout_errors=np.full((batch, r), fill), outside_workspace=np.zeros((batch,), bool))
 
 
-def test_only_stuck_rows_take_the_wider_plan():
+def test_only_stuck_rows_take_the_wider_plan_each_alone():
     calls = []
 
     def narrow(current, target, keys, horizons, avoid, workspace):
-        return _result(3, current, 1.0)
+        return _result(len(current), current, 1.0)
 
     def wider(current, target, keys, horizons, avoid, workspace):
-        calls.append(keys)
-        return _result(3, [False, False, False], 2.0)
+        calls.append((keys.tolist(), horizons.tolist(), avoid, workspace.tolist()))
+        return _result(1, [False], 2.0 + keys[0])
 
     fn = planners.with_pair_retry(narrow, wider)
-    out = fn([True, False, True], None, "keys", None)
-    assert calls == ["keys"]  # the same inputs and keys
-    np.testing.assert_array_equal(out.delta[:, 0], [2.0, 1.0, 2.0])
-    np.testing.assert_array_equal(out.placement_points[:, 0, 0], [2.0, 1.0, 2.0])
-    np.testing.assert_array_equal(out.object, [2, 1, 2])
+    stuck, keys = np.array([True, False, True]), np.array([10, 11, 12])
+    out = fn(stuck, None, keys, np.array([5, 6, 7]), None, np.arange(3)[:, None] * [1.0, 2.0])
+    # each stuck row alone, with its own key, horizon and workspace
+    assert calls == [([10], [5], None, [[0.0, 0.0]]), ([12], [7], None, [[2.0, 4.0]])]
+    np.testing.assert_array_equal(out.delta[:, 0], [12.0, 1.0, 14.0])
+    np.testing.assert_array_equal(out.placement_points[:, 0, 0], [12.0, 1.0, 14.0])
+    np.testing.assert_array_equal(out.object, [12, 1, 14])
     np.testing.assert_array_equal(out.no_free_candidate, [False, False, False])
     # a call where no row is stuck never runs the wider planner
-    out = fn([False, False, False], None, "other", None)
-    assert calls == ["keys"] and np.all(out.delta == 1.0)
+    out = fn(np.zeros(3, bool), None, keys, None)
+    assert len(calls) == 2 and np.all(out.delta == 1.0)
 
 
 def test_a_wider_search_with_more_rollouts_pads_the_rows_it_leaves():
     fn = planners.with_pair_retry(lambda c, *_: _result(2, c, 1.0),
-                                  lambda c, *_: _result(2, [False, False], 2.0, r=8))
-    out = fn([False, True], None, "keys", None)
+                                  lambda c, *_: _result(1, [False], 2.0, r=8))
+    out = fn(np.array([False, True]), None, np.arange(2), None)
     assert out.rollout_errors.shape == (2, 8) and out.placement_points.shape == (2, 16, 3)
     np.testing.assert_array_equal(out.rollout_errors[1], 2.0)  # the retried row: all its own
     np.testing.assert_array_equal(out.rollout_errors[0], [1.0, 1.0] + [np.inf] * 6)
@@ -93,3 +96,22 @@ def test_the_paper_planner_is_plan_config_paper():
     assert PlanConfig.dense() == PlanConfig()
     assert PlanConfig.paper() != PlanConfig()
     assert set(PRESETS) == {"cpu", "gpu", "dense", "paper"}
+
+
+def test_the_retry_runs_the_real_planner_on_stuck_rows_alone():
+    """u_xi that always says "collides" (every pair checked): every row is stuck, the wider search (4 times the rollouts) replans each alone, and
+    the merged result has the wider search's rollout axis."""
+    from tests.nerp_jax.test_planner import BASE, make_scene, tiny_params, with_collision_bias
+    from nerp_jax.types import Observation
+
+    params = with_collision_bias(tiny_params(), 100.0)
+    fn = planners.make_batch_planner("nerp", params, BASE, retry_pair_factor=8,
+                                     retry_rollout_factor=4)
+    scenes = [make_scene(seed) for seed in (0, 1)]
+    current, target = (jax.tree.map(lambda *x: np.stack(x), *[s[i] for s in scenes])
+                       for i in (0, 1))
+    assert isinstance(current, Observation)
+    out = fn(current, target, jax.random.split(jax.random.key(0), 2), np.array([8, 8]))
+    assert np.asarray(out.no_free_candidate).tolist() == [True, True]
+    assert out.rollout_errors.shape == (2, 4 * BASE.sizes.n_rollouts)
+    assert np.isinf(out.rollout_errors).all()
