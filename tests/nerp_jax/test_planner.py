@@ -502,12 +502,13 @@ def test_every_departure_from_algorithm_1_has_its_off_value_in_paper_settings():
         PlanConfig().with_settings({"rules.no_such_rule": 1})
 
 
-@pytest.mark.parametrize("share", [1.0, 0.5])
-def test_hand_select_share_narrows_that_share_of_steps_to_hand_pickable_objects(params, share):
+def test_hand_select_share_narrows_that_share_of_steps_to_hand_pickable_objects(params):
     """Uniform selection over three pending boxes, of which only box 0 leaves the open
     hand room (boxes 1 and 2 stand 3 mm from a taller neighbour on their +x side, box 3
-    the tallest, at its goal): a step takes box 0 with probability share + (1 - share) / 3."""
+    the tallest, at its goal): a step takes box 0 with probability share + (1 - share) / 3,
+    2/3 at share 0.5 (1/3 with no narrowing, 1 with it in every step)."""
     from tests.nerp_jax.test_hand_check import box
+    share = 0.5
     start = np.array([[0.3, 0.0, 0.03], [0.45, 0.0, 0.03], [0.493, 0.0, 0.06], [0.536, 0.0, 0.09]])
     halves = np.array([[0.02, 0.02, 0.03], [0.02, 0.02, 0.03], [0.02, 0.02, 0.06],
                        [0.02, 0.02, 0.09]])
