@@ -113,6 +113,14 @@ def _while_any(narrow: jax.Array, wide: jax.Array, is_goal: jax.Array) -> jax.Ar
     return jnp.where((narrow & ~is_goal).any(), narrow, wide)
 
 
+def _hand_narrowed(pickable: jax.Array, frames: GraspFrames, clear: jax.Array,
+                   narrow: jax.Array | bool = True) -> jax.Array:
+    """bool[N]: of `pickable`, the objects the open hand can reach (`hand_pickable`) where
+    `narrow` holds and any of them can, else `pickable` unchanged."""
+    reachable = pickable & hand_pickable(frames, clear)
+    return jnp.where(reachable.any() & narrow, reachable, pickable)
+
+
 def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Array) -> Picked:
     """Stage 1: encode the aligned scene graph (f_Theta) and sample the object from h_Phi's
     scores (uniform without it) among the pickable objects: with `rules.goal_first` the
@@ -126,9 +134,7 @@ def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Arr
         frames = grasp_frames(config.hand, state.points)
         clear = pick_clear(config.hand, frames, state.points, problem.mask)
     if strict:  # only objects the open fingers can reach, while any can
-        reachable = problem.pickable & hand_pickable(frames, clear)
-        problem = problem.replace(
-            pickable=jnp.where(reachable.any(), reachable, problem.pickable))
+        problem = problem.replace(pickable=_hand_narrowed(problem.pickable, frames, clear))
     graph = scene_graph_from_nodes(
         jnp.concatenate([state.centroids, problem.target_centroids], axis=-1), problem.mask)
     z = core.apply(params["core"], graph, method=NeRPCore.encode).nodes["embedding"]
@@ -144,10 +150,8 @@ def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Arr
     if config.rules.hand_check and not strict:  # of those, the ones the hand can reach, while
         # any can, in a share of the imagined steps (the others keep every object, so some
         # rollouts still find the moves u_xi allows where the hand's objects have none)
-        reachable = pickable & hand_pickable(frames, clear)
-        narrow = reachable.any() & jax.random.bernoulli(
-            jax.random.fold_in(key, 1), config.rules.hand_select_share)
-        pickable = jnp.where(narrow, reachable, pickable)
+        pickable = _hand_narrowed(pickable, frames, clear, jax.random.bernoulli(
+            jax.random.fold_in(key, 1), config.rules.hand_select_share))
     obj = jax.random.categorical(key, jnp.where(pickable, weights, -jnp.inf))
     return Picked(problem, z, obj, frames, clear)
 
