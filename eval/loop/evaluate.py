@@ -132,7 +132,8 @@ def run_closed_loop(problem_list: Sequence[Problem], planner: str = "nerp",
     """Runs `planner` in the closed loop on problems you made (e.g. with
     `envs.world.problems.generate_problem(seed, n, shapes=[envs.world.mesh_shapes.load_mesh_shape(path),
     ...])`), with the settings `python -m eval.rollout` runs with (`config`: its plan
-    preset and overrides, goal tolerance and snap radius, pair retry, `config.loop`).
+    preset and overrides, goal tolerance and snap radius, the wider retry of a stuck plan
+    call, `config.loop`).
 
     Args:
       problem_list: the problems (any object counts; observations pad to the largest).

@@ -103,7 +103,7 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
 
     Rows whose plan found no collision-free first move are planned again with the same
     keys and a wider search (`wider_search`: `retry_pair_factor` times the pair budget,
-    `retry_rollout_factor` times the rollouts; see `with_pair_retry`); factors 0 or 1
+    `retry_rollout_factor` times the rollouts; see `with_retry`); factors 0 or 1
     widen nothing, and with neither there is no retry.
     """
     check_retry_pair_factor(retry_pair_factor)
@@ -123,7 +123,7 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
 
     fn = build(base)
     wider = wider_search(base, retry_pair_factor, retry_rollout_factor)
-    return fn if wider is None else with_pair_retry(fn, build(wider))
+    return fn if wider is None else with_retry(fn, build(wider))
 
 
 # what a row of a PlanResult field is padded with where the wider search's rollouts
@@ -148,7 +148,7 @@ def _put_rows(first, rows, index: np.ndarray, pad) -> np.ndarray:
     return out
 
 
-def with_pair_retry(fn, wider_fn):
+def with_retry(fn, wider_fn):
     """`fn` whose rows that found no collision-free first move take `wider_fn`'s result.
 
     Both are batched planners (current, target, keys, horizons, avoid, workspace) ->

@@ -32,7 +32,7 @@ def test_only_stuck_rows_take_the_wider_plan_each_alone():
         calls.append((keys.tolist(), horizons.tolist(), avoid, workspace.tolist()))
         return _result(1, [False], 2.0 + keys[0])
 
-    fn = planners.with_pair_retry(narrow, wider)
+    fn = planners.with_retry(narrow, wider)
     stuck, keys = np.array([True, False, True]), np.array([10, 11, 12])
     out = fn(stuck, None, keys, np.array([5, 6, 7]), None, np.arange(3)[:, None] * [1.0, 2.0])
     # each stuck row alone, with its own key, horizon and workspace
@@ -47,7 +47,7 @@ def test_only_stuck_rows_take_the_wider_plan_each_alone():
 
 
 def test_a_wider_search_with_more_rollouts_pads_the_rows_it_leaves():
-    fn = planners.with_pair_retry(lambda c, *_: _result(2, c, 1.0),
+    fn = planners.with_retry(lambda c, *_: _result(2, c, 1.0),
                                   lambda c, *_: _result(1, [False], 2.0, r=8))
     out = fn(np.array([False, True]), None, np.arange(2), None)
     assert out.rollout_errors.shape == (2, 8) and out.placement_points.shape == (2, 16, 3)
