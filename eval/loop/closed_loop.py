@@ -24,8 +24,8 @@ eval.bench.bench_executor).
 
 Problems are batched: the episodes run in lockstep as one eval.loop.episode.EpisodeBatch, and
 every plan call plans up to `plan_batch` live problems at once (`jax.vmap` of the jitted
-planner), padded only to the next power of two (eval.loop.observations); eval.loop.step.step moves
-the batch by one call. Each problem draws its own planner keys and depth noise, and each
+planner), padded only to the next power of two (eval.loop.step.plan_inputs); eval.loop.step.step
+moves the batch by one call. Each problem draws its own planner keys and depth noise, and each
 candidate settles alone, so its episode is the same whatever the batch. `physics`
 (`--physics auto|mjx|c`) is resolved once by the caller and picks the backend of the
 settles and of the Panda.
@@ -44,9 +44,9 @@ from envs.world import problems, scene as scene_lib
 from eval.loop import episode, executors, records
 from eval.loop.loop_config import ClosedLoopConfig
 from eval.loop.metrics import Episode
-from eval.loop.observations import Targets, make_observer
+from eval.loop.observations import make_observer
 from eval.loop.progress import Progress
-from eval.loop.step import BatchPlanner, plan, step
+from eval.loop.step import BatchPlanner, Targets, plan, step
 from nerp_jax.horizon import horizon_steps, steps_per_object
 
 

@@ -167,7 +167,7 @@ class RGBDObserver:
         return current, goal, owners
 
     def views(self, batch: EpisodeBatch, rows, targets):
-        """(rows planned, their current Observations, the call's eval.loop.observations.Targets,
+        """(rows planned, their current Observations, the call's eval.loop.step.Targets,
         rows lost: no frame showed an object)."""
         kept, current, lost = [], [], []
         observations = list(targets.observations)

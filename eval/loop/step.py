@@ -1,5 +1,9 @@
 """One plan call of the closed loop: `plan` the live problems, then `step` the batch.
 
+`plan` assembles the call's inputs (`plan_inputs`: the live problems' observations,
+targets, keys, budgets and avoided objects, padded to `plan_rows`, the next power of two,
+by repeating the last live problem) and calls the batched planner once.
+
 `step(batch, planned, executor)` is pure: problem m's planned action (a stop, no
 candidate, or a request its executor runs with the others of the call), then the ends of
 the episodes (solved, budget spent, too many failed executions, the planner done) and the
@@ -17,12 +21,57 @@ import numpy as np
 from eval.loop import episode
 from eval.loop.episode import EpisodeBatch
 from eval.loop.executors import Executor, action
-from eval.loop.observations import Targets, plan_inputs
 
 # A batched planner: (current Observation [M,...], target Observation [M,...], keys [M],
 # horizons int[M], avoid bool[M,N], workspace f32[M,4] or None) -> PlanResult with a
 # leading axis M.
 BatchPlanner = Callable
+
+
+def plan_rows(live: int, plan_batch: int) -> int:
+    """Rows of a plan call with `live` problems to plan: the next power of two, at most
+    `plan_batch` (live <= plan_batch)."""
+    return min(plan_batch, 1 << max(live - 1, 0).bit_length())
+
+
+class Targets(NamedTuple):
+    """What every plan call of M problems shares: their targets, keys and tables."""
+
+    observations: list  # M target Observations
+    keys: list  # M planner keys: problem m's t-th call uses fold_in(keys[m], t)
+    workspaces: np.ndarray | None  # f32[M,4] usable tables (None: the clouds' extent)
+
+
+class PlanInputs(NamedTuple):
+    """One plan call's batched planner arguments, `rows` long (padded)."""
+
+    current: object  # Observation [rows, ...]
+    target: object  # Observation [rows, ...]
+    keys: jax.Array  # [rows] planner keys
+    horizons: np.ndarray  # int32[rows] budgets left
+    avoid: np.ndarray  # bool[rows, N]
+    workspace: np.ndarray | None  # f32[rows, 4] tables, or None
+
+
+def plan_inputs(batch: EpisodeBatch, rows: Sequence[int], current: list, targets: Targets,
+                plan_batch: int, owners: list | None = None) -> PlanInputs:
+    """The inputs of planning problems `rows` (their `current` Observations), padded;
+    `owners` (int[N] true object of each slot per row; None: slot k is object k) maps
+    the batch's avoided objects onto the slots."""
+    size = plan_rows(len(rows), plan_batch)
+    avoid = batch.avoid[list(rows)]
+    if owners is not None:
+        avoid = np.stack([np.where(o >= 0, a[np.maximum(o, 0)], False)
+                          for a, o in zip(avoid, owners)])
+    avoid = np.concatenate([avoid, np.repeat(avoid[-1:], size - len(rows), axis=0)])
+    padded = list(rows) + [rows[-1]] * (size - len(rows))
+    stack = lambda observations: jax.tree.map(lambda *xs: np.stack(xs), *observations)  # noqa: E731
+    keys = jax.numpy.stack([jax.random.fold_in(targets.keys[m], batch.plan_calls[m])
+                            for m in padded])
+    return PlanInputs(stack(current + [current[-1]] * (size - len(rows))),
+                      stack([targets.observations[m] for m in padded]), keys,
+                      np.array([batch.budget[m] for m in padded], np.int32), avoid,
+                      None if targets.workspaces is None else targets.workspaces[padded])
 
 
 class Planned(NamedTuple):

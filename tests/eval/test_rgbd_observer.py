@@ -6,7 +6,8 @@ import pytest
 from envs.world import camera, problems, scene as scene_lib
 from eval.loop import episode
 from eval.loop.loop_config import ClosedLoopConfig
-from eval.loop.observations import Observer, Targets, make_observer
+from eval.loop.observations import Observer, make_observer
+from eval.loop.step import Targets
 
 
 @pytest.fixture(scope="module")

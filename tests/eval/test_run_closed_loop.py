@@ -11,7 +11,7 @@ from envs.world.mesh_shapes import load_mesh_shape
 from envs.world.problems import generate_problem
 from eval import EvalConfig, run_closed_loop
 from eval.loop.loop_config import ClosedLoopConfig
-from eval.loop.observations import plan_rows
+from eval.loop.step import plan_rows
 from nerp_jax import checkpoint
 from tests.train import synthetic
 
