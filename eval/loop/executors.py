@@ -39,28 +39,25 @@ class Action(NamedTuple):
     mask: np.ndarray  # bool[1+K] valid placements
     cost: np.ndarray  # f64[1+K] cost of each placement, lowest tried first
     centroid: np.ndarray  # f64[3] the object's observed centroid (reference of the points)
-    clouds: np.ndarray | None = None  # f32[N,P,3] the observation's clouds (the Panda grasps from them)
-    cloud_mask: np.ndarray | None = None  # bool[N] their valid slots
+    clouds: np.ndarray  # f32[N,P,3] the observation's clouds (the Panda grasps from them)
+    cloud_mask: np.ndarray  # bool[N] their valid slots
 
 
 def action(problem: int, result, slot: int, observation) -> Action:
-    """The Action of plan row `slot` of `result` (a PlanResult of numpy arrays) for problem
-    `problem`, whose current Observation `observation` it was planned from: the first
-    placement is the observed centroid moved by the delta (cost -1, tried first); the
-    observation's clouds go with it."""
+    """The Action of plan row `slot` of `result` (a nerp_jax.types.PlanResult of numpy
+    arrays) for problem `problem`, whose current nerp_jax.types.Observation `observation`
+    it was planned from: the first placement is the observed centroid moved by the delta
+    (cost -1, tried first); the observation's clouds go with it."""
     obj = int(result.object[slot])
-    centroids = observation.centroids  # a method or a property, as nerp_jax.types has it
-    centroid = np.asarray(centroids() if callable(centroids) else centroids, np.float64)[obj]
+    centroid = np.asarray(observation.centroids(), np.float64)[obj]
     delta = np.asarray(result.delta[slot], np.float64)
     points = np.concatenate([(centroid + delta)[None],
                              np.asarray(result.placement_points[slot], np.float64)])
     mask = np.concatenate([[True], np.asarray(result.placement_mask[slot], bool)])
     cost = np.concatenate([[-1.0], np.asarray(result.cost_map[slot], np.float64)])
     points[~mask] = 0.0
-    clouds = getattr(observation, "points", None)  # None: an observation of centroids only
     return Action(problem, obj, delta, points, mask, cost, centroid,
-                  None if clouds is None else np.asarray(clouds),
-                  None if clouds is None else np.asarray(observation.mask, bool))
+                  np.asarray(observation.points), np.asarray(observation.mask, bool))
 
 
 class Executor(Protocol):

@@ -123,16 +123,28 @@ def test_chunked_run_resumes_where_it_stopped(tmp_path):
     assert timeless(resumed) == timeless(full)
 
 
-def _fake_plan(obj, delta, points, mask, cost):
-    """A one-row PlanResult stand-in with the fields the executors read."""
-    from types import SimpleNamespace
+def _plan(obj, delta, points, mask, cost):
+    """A one-row PlanResult that moves object `obj` by `delta`, with the placement
+    `points`, their `mask` and `cost`."""
+    from nerp_jax.types import PlanResult
 
-    return SimpleNamespace(
-        object=np.array([obj]), delta=np.asarray(delta, np.float32)[None],
+    return PlanResult(
+        object=np.array([obj], np.int32), delta=np.asarray(delta, np.float32)[None],
         placement_points=np.asarray(points, np.float32)[None],
         placement_mask=np.asarray(mask, bool)[None], cost_map=np.asarray(cost, np.float32)[None],
-        done=np.array([False]), no_free_candidate=np.array([False]),
-        target_order=np.arange(2, dtype=np.int32)[None])
+        predicted_error=np.zeros(1, np.float32), no_free_candidate=np.array([False]),
+        done=np.array([False]), target_order=np.arange(2, dtype=np.int32)[None],
+        rollout_errors=np.zeros((1, 1), np.float32), outside_workspace=np.array([False]))
+
+
+def _observe(scene, positions):
+    """The overhead camera's Observation of `scene`'s objects at `positions`, and its
+    f64[N,3] object centroids."""
+    from envs.world import camera
+
+    observation = camera.observe_c(scene, positions, np.random.default_rng(0),
+                                   camera.CameraConfig(), len(positions))
+    return observation, np.asarray(observation.centroids(), np.float64)
 
 
 def _plan_results(objects, n, done=False, k=4):
@@ -206,12 +218,9 @@ def _batch(problem_list, budget=4):
 def _run_call(executor, batch, rows, results, observations):
     """`batch` after one plan call of problems `rows` (their one-row results), through
     `step` (the executor runs the actions together)."""
-    from types import SimpleNamespace
-
     from eval.loop.step import Planned, step
 
-    merged = SimpleNamespace(**{k: np.concatenate([vars(r)[k] for r in results])
-                                for k in vars(results[0])})
+    merged = jax.tree.map(lambda *rows: np.concatenate(rows), *results)
     return step(batch, Planned(list(rows), merged, list(observations), 0.0, len(rows)),
                 executor)
 
@@ -223,8 +232,6 @@ def _state(batch, m=0):
 
 
 def test_panda_executor_moves_or_keeps_the_budget():
-    from types import SimpleNamespace
-
     from envs.world.problems import generate_problem
     from envs.world.scene import build_scene
 
@@ -235,12 +242,11 @@ def test_panda_executor_moves_or_keeps_the_budget():
     lo = problem.table_center - problem.table_half_extents
     hi = problem.table_center + problem.table_half_extents
     free = np.array([hi[0] - 0.08, lo[1] + 0.1, problem.table_height])
-    centroid = problem.start_pos[0] + [0.0, 0.0, 0.02]  # observed centroid of object 0
-    observation = SimpleNamespace(centroids=np.stack([centroid, problem.start_pos[1]]))
+    observation, _ = _observe(scene, problem.start_pos)
 
     def run(delta):
         start = _batch([problem])
-        result = _fake_plan(0, delta, np.zeros((4, 3)), np.zeros(4, bool), np.full(4, np.inf))
+        result = _plan(0, delta, np.zeros((4, 3)), np.zeros(4, bool), np.full(4, np.inf))
         after = _run_call(panda, start, [0], [result], [observation])
         assert start.traces[0].events == () and int(start.budget[0]) == 4  # step is pure
         return _state(after)
@@ -257,8 +263,6 @@ def test_panda_executor_moves_or_keeps_the_budget():
 
 
 def test_teleport_falls_back_to_the_placement_points():
-    from types import SimpleNamespace
-
     from envs.world.problems import generate_problem
     from envs.world.scene import build_scene
 
@@ -267,12 +271,12 @@ def test_teleport_falls_back_to_the_placement_points():
     hi = problem.table_center + problem.table_half_extents
     lo = problem.table_center - problem.table_half_extents
     free = np.array([hi[0] - 0.08, lo[1] + 0.1, problem.table_height])
-    centroid = problem.start_pos[0] + [0.0, 0.0, 0.02]  # observed centroid of object 0
-    observation = SimpleNamespace(centroids=np.stack([centroid, problem.start_pos[1]]))
+    observation, centroids = _observe(scene, problem.start_pos)
+    centroid = centroids[0]  # observed centroid of object 0
     onto_other = problem.start_pos[1] - problem.start_pos[0]  # inside object 1: rejected
     points = np.stack([centroid + onto_other, centroid + (free - problem.start_pos[0]),
                        np.zeros(3), np.zeros(3)])
-    result = _fake_plan(0, onto_other, points, [True, True, False, False], [0.0, 0.1, 9, 9])
+    result = _plan(0, onto_other, points, [True, True, False, False], [0.0, 0.1, 9, 9])
 
     def run(fallbacks):
         teleport = executors.make(ClosedLoopConfig(placement_fallbacks=fallbacks), [scene], "c")
@@ -294,8 +298,6 @@ def test_teleports_verified_together_equal_problem_by_problem():
     """One plan call's teleports of three problems (a free spot, a rejected delta with a
     free fallback, a rejected delta whose fallbacks fail too), verified in one batched
     call and in two (C), give each problem the state and events of its own call."""
-    from types import SimpleNamespace
-
     from envs.world.problems import generate_problem
     from envs.world.scene import build_scene
 
@@ -309,13 +311,13 @@ def test_teleports_verified_together_equal_problem_by_problem():
         free = np.array([hi[0] - 0.08, lo[1] + 0.1, problem.table_height]) - problem.start_pos[0]
         onto_other = problem.start_pos[1] - problem.start_pos[0]
         off_table = np.array([0.0, 2.0, 0.0])
-        centroid = problem.start_pos[0] + [0.0, 0.0, 0.02]
-        observations.append(SimpleNamespace(centroids=np.stack([centroid,
-                                                                problem.start_pos[1]])))
+        observation, centroids = _observe(scenes[i], problem.start_pos)
+        centroid = centroids[0]
+        observations.append(observation)
         delta, second = [(free, off_table), (onto_other, free), (onto_other, off_table)][i]
         points = np.stack([centroid + onto_other + [0.0, 0.01, 0.0], centroid + second,
                            np.zeros(3), np.zeros(3)])
-        results.append(_fake_plan(0, delta, points, [True, True, False, False],
+        results.append(_plan(0, delta, points, [True, True, False, False],
                                   [0.0, 0.1, 9, 9]))
 
     alone = _batch(problem_list)
