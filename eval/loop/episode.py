@@ -2,7 +2,9 @@
 
 A pytree (`jax.tree_util.register_dataclass`) of numpy arrays, one row per problem, with
 objects padded to N (rows past `num_objects[m]` are zero), and one immutable `Trace` per
-problem. Every function here returns a new batch and leaves its argument unchanged;
+problem. Every update takes the rows it changes at once (`rows`: problem indices, each at
+most once; a value is either one for all of them or one per row), copies each array it
+changes once, and returns a new batch, leaving its argument unchanged;
 `eval.loop.step` moves a batch by one plan call.
 """
 
@@ -59,16 +61,11 @@ def init(problem_list: Sequence, budgets: Sequence[int], max_failed: Sequence[in
     """The batch at the start of the problems' episodes (`budgets`: each one's horizon,
     `max_failed`: its tolerated failed executions), objects padded to `max_objects`."""
     m = len(problem_list)
-    positions = np.zeros((m, max_objects, 3))
-    goal = np.zeros((m, max_objects, 3))
-    groups = np.zeros((m, max_objects), np.int64)
-    for k, p in enumerate(problem_list):
-        positions[k, : p.num_objects] = np.asarray(p.start_pos, np.float64)
-        goal[k, : p.num_objects] = np.asarray(p.goal_pos, np.float64)
-        groups[k, : p.num_objects] = p.groups
+    positions = _padded([p.start_pos for p in problem_list], max_objects)
     count = lambda dtype=np.int64: np.zeros(m, dtype)  # noqa: E731
     return EpisodeBatch(
-        positions=positions, goal=goal, groups=groups,
+        positions=positions, goal=_padded([p.goal_pos for p in problem_list], max_objects),
+        groups=_padded([p.groups for p in problem_list], max_objects, np.int64),
         num_objects=np.array([p.num_objects for p in problem_list], np.int64),
         budget=np.array(budgets, np.int64), allotted=np.array(budgets, np.int64),
         failed=count(), max_failed=np.array(max_failed, np.int64), steps=count(),
@@ -77,6 +74,15 @@ def init(problem_list: Sequence, budgets: Sequence[int], max_failed: Sequence[in
         traces=tuple(Trace((positions[k, : p.num_objects].copy(),), (), ())
                      for k, p in enumerate(problem_list)),
         tolerance=np.float64(tolerance))
+
+
+def _padded(rows: Sequence, size: int, dtype=np.float64) -> np.ndarray:
+    """[k, size, ...] the arrays `rows` ([n, ...] each, n <= size), zero-padded."""
+    first = np.asarray(rows[0]) if len(rows) else np.zeros((0, 3))
+    out = np.zeros((len(rows), size) + first.shape[1:], dtype)
+    for k, row in enumerate(rows):
+        out[k, : len(row)] = row
+    return out
 
 
 def row_positions(batch: EpisodeBatch, m: int) -> np.ndarray:
@@ -94,10 +100,12 @@ def row_groups(batch: EpisodeBatch, m: int) -> np.ndarray:
     return batch.groups[m, : batch.num_objects[m]]
 
 
-def solved(batch: EpisodeBatch, m: int) -> bool:
-    """Whether every object of problem m is within the tolerance of a target of its group."""
-    return displacement_stats(row_positions(batch, m), row_goal(batch, m),
-                              row_groups(batch, m))[0] <= batch.tolerance
+def solved(batch: EpisodeBatch, rows) -> np.ndarray:
+    """bool[k] whether every object of each problem of `rows` is within the tolerance of
+    a target of its group."""
+    return np.array([displacement_stats(row_positions(batch, m), row_goal(batch, m),
+                                        row_groups(batch, m))[0] <= batch.tolerance
+                     for m in _rows(rows)], bool)
 
 
 def failure_name(batch: EpisodeBatch, m: int) -> str | None:
@@ -106,72 +114,87 @@ def failure_name(batch: EpisodeBatch, m: int) -> str | None:
     return None if code == NO_FAILURE else FAILURE_CAUSES[code]
 
 
-def set_row(batch: EpisodeBatch, m: int, **values) -> EpisodeBatch:
-    """`batch` with row m of the named arrays set (positions: f[n,3], its first n rows;
-    failure: a FAILURE_CAUSES name)."""
+def _rows(rows) -> np.ndarray:
+    """int[k] the problem rows of `rows` (a sequence or an array of them)."""
+    return np.asarray(rows, np.int64).reshape(-1)
+
+
+def _each(value, k: int) -> list:
+    """`value` once per row of k: a sequence of k stays as it is; one string, number or
+    None is repeated."""
+    return [value] * k if value is None or np.ndim(value) == 0 else list(value)
+
+
+def set_rows(batch: EpisodeBatch, rows, **values) -> EpisodeBatch:
+    """`batch` with rows `rows` of the named arrays set, each to one value for all rows
+    or one per row (positions: one f[n,3] per row, its first n rows; failure: a
+    FAILURE_CAUSES name)."""
+    rows = _rows(rows)
     changed = {}
     for name, value in values.items():
         array = getattr(batch, name).copy()
         if name == "failure":
             value = FAILURE_CAUSES.index(value)
-        value = np.asarray(value)
-        if value.ndim and value.shape != array[m].shape:
-            array[m, : len(value)] = value
-        else:
-            array[m] = value
+        elif name == "positions":
+            value = _padded(value, array.shape[1])
+        array[rows] = value
         changed[name] = array
     return dataclasses.replace(batch, **changed)
 
 
-def add_row(batch: EpisodeBatch, m: int, **amounts) -> EpisodeBatch:
-    """`batch` with `amounts` added to row m of the named counters."""
-    return set_row(batch, m, **{name: getattr(batch, name)[m] + v for name, v in amounts.items()})
+def add_rows(batch: EpisodeBatch, rows, **amounts) -> EpisodeBatch:
+    """`batch` with `amounts` (one for all rows or one per row) added to rows `rows` of
+    the named counters."""
+    rows = _rows(rows)
+    return set_rows(batch, rows, **{name: getattr(batch, name)[rows] + np.asarray(v)
+                                    for name, v in amounts.items()})
 
 
-def log(batch: EpisodeBatch, m: int, event: str | None = None, moved: int | None = None
-        ) -> EpisodeBatch:
-    """`batch` with problem m's trace extended: an event, and, with `moved`, the object it
-    moved and the positions after the move."""
-    trace = batch.traces[m]
-    if moved is not None:
-        trace = trace._replace(positions=trace.positions + (row_positions(batch, m),),
-                               moved=trace.moved + (int(moved),))
-    if event is not None:
-        trace = trace._replace(events=trace.events + (event,))
-    return dataclasses.replace(batch, traces=batch.traces[:m] + (trace,) + batch.traces[m + 1:])
+def log(batch: EpisodeBatch, rows, events=None, moved=None) -> EpisodeBatch:
+    """`batch` with the traces of problems `rows` extended: an event each (None: none),
+    and, with `moved` (None, or an object or None per row), the object it moved and the
+    positions after the move."""
+    rows = _rows(rows)
+    traces = list(batch.traces)
+    for m, event, obj in zip(rows, _each(events, len(rows)), _each(moved, len(rows))):
+        trace = traces[m]
+        if obj is not None:
+            trace = trace._replace(positions=trace.positions + (row_positions(batch, m),),
+                                   moved=trace.moved + (int(obj),))
+        if event is not None:
+            trace = trace._replace(events=trace.events + (event,))
+        traces[m] = trace
+    return dataclasses.replace(batch, traces=tuple(traces))
 
 
-def end(batch: EpisodeBatch, m: int, failure: str | None = None) -> EpisodeBatch:
-    """`batch` with problem m's episode over (and, if given, its failure cause set)."""
-    batch = set_row(batch, m, active=False)
-    return batch if failure is None else set_row(batch, m, failure=failure)
+def end(batch: EpisodeBatch, rows, failure: str | None = None) -> EpisodeBatch:
+    """`batch` with the episodes of problems `rows` over (and, if given, their failure
+    cause set)."""
+    batch = set_rows(batch, rows, active=False)
+    return batch if failure is None else set_rows(batch, rows, failure=failure)
 
 
 def end_solved(batch: EpisodeBatch) -> EpisodeBatch:
     """`batch` with the episodes that are already solved over."""
-    for m in range(len(batch.active)):
-        if batch.active[m] and solved(batch, m):
-            batch = end(batch, m)
-    return batch
+    live = np.flatnonzero(batch.active)
+    return end(batch, live[solved(batch, live)])
 
 
 def lose(batch: EpisodeBatch, rows) -> EpisodeBatch:
     """`batch` with the episodes of `rows` over: an object left the camera's view."""
-    for m in rows:
-        batch = log(end(batch, m, "object_lost"), m, "object_lost")
-    return batch
+    return log(end(batch, rows, "object_lost"), rows, "object_lost")
 
 
-def executed(batch: EpisodeBatch, m: int, positions: np.ndarray, obj: int) -> EpisodeBatch:
-    """Problem m after a successful step that moved `obj`, leaving f[n,3] `positions`:
-    one step of budget spent."""
-    batch = set_row(batch, m, positions=positions)
-    return log(add_row(batch, m, budget=-1, steps=1), m, "moved", moved=obj)
+def executed(batch: EpisodeBatch, rows, positions: Sequence, objs) -> EpisodeBatch:
+    """Problems `rows` after a successful step each, that moved objs[k] and left f[n,3]
+    positions[k]: one step of budget spent."""
+    batch = add_rows(set_rows(batch, rows, positions=positions), rows, budget=-1, steps=1)
+    return log(batch, rows, "moved", moved=objs)
 
 
-def rejected(batch: EpisodeBatch, m: int, event: str, moved: int | None = None
-             ) -> EpisodeBatch:
-    """Problem m after a failed execution (`event`): the budget kept, one failure more;
-    with `moved`, the failure left that object elsewhere (traced like a move)."""
-    batch = set_row(add_row(batch, m, failed=1), m, failure="physics_invalid_placement")
-    return log(batch, m, event, moved=moved)
+def rejected(batch: EpisodeBatch, rows, events, moved=None) -> EpisodeBatch:
+    """Problems `rows` after a failed execution each (`events`: one for all or one per
+    row): the budget kept, one failure more; with `moved` (an object or None per row),
+    the failure left that object elsewhere (traced like a move)."""
+    batch = set_rows(add_rows(batch, rows, failed=1), rows, failure="physics_invalid_placement")
+    return log(batch, rows, events, moved=moved)

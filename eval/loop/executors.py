@@ -1,7 +1,7 @@
 """The closed loop's executors: what becomes of a planned action, behind one protocol.
 
-An `Executor` runs the planned actions of one plan call together (`execute`), returning
-the new EpisodeBatch:
+An `Executor` runs the planned actions of one plan call together (`execute`) and records
+their outcomes for all the call's problems at once, returning the new EpisodeBatch:
 
 - `Teleport` (the paper's protocol): the chosen object is translated by the planned delta
   on the table top and the physics settles the scene (envs.physics.settle); a rejected
@@ -106,10 +106,8 @@ class Teleport:
 
     def execute(self, batch, actions, plan_rows=1):
         requests = [self.candidates(a) for a in actions]
-        for r, out in zip(requests, verify_teleports(requests, self.scenes, batch,
-                                                     self.settle_config, self.together)):
-            batch = apply_teleport(batch, r, out)
-        return batch
+        return apply_teleports(batch, requests, verify_teleports(
+            requests, self.scenes, batch, self.settle_config, self.together))
 
 
 def verify_teleports(requests: Sequence[TeleportRequest], scenes: Sequence,
@@ -160,19 +158,29 @@ def _joined(first, rest, more: int) -> Verified:
     return Verified(valid, reasons, settled)
 
 
-def apply_teleport(batch: EpisodeBatch, request: TeleportRequest, out: Verified
-                   ) -> EpisodeBatch:
-    """The batch after a verified teleport: the delta if valid, else the first valid
-    fallback (one rejection event for the delta when there are fallbacks), else a failed
-    execution."""
-    m = request.problem
-    k = 0 if out.valid[0] else None
-    if k is None and len(out.valid) > 1:
-        batch = episode.log(batch, m, f"rejected:{out.reasons[0]}")  # one failure per call
-        k = int(np.argmax(out.valid[1:])) + 1 if out.valid[1:].any() else None
-    if k is not None:
-        return episode.executed(batch, m, np.asarray(out.positions[k], np.float64), request.obj)
-    return episode.rejected(batch, m, f"rejected:{out.reasons[1 if len(out.valid) > 1 else 0]}")
+def apply_teleports(batch: EpisodeBatch, requests: Sequence[TeleportRequest],
+                    outs: Sequence[Verified]) -> EpisodeBatch:
+    """The batch after verified teleports: each request's delta if valid, else its first
+    valid fallback (one rejection event for the delta when there are fallbacks), else a
+    failed execution."""
+    problems = np.array([r.problem for r in requests], np.int64)
+    retried = np.array([not o.valid[0] and len(o.valid) > 1 for o in outs], bool)
+    # the first valid candidate: the delta, else a fallback in cost order (-1: none)
+    kept = np.array([int(np.argmax(o.valid)) if o.valid.any() else -1 for o in outs], np.int64)
+    ok = kept >= 0
+    batch = episode.log(batch, problems[retried],  # one failure per call
+                        [f"rejected:{o.reasons[0]}" for o in _pick(outs, retried)])
+    batch = episode.executed(batch, problems[ok],
+                             [o.positions[k] for o, k in zip(_pick(outs, ok), kept[ok])],
+                             [r.obj for r in _pick(requests, ok)])
+    return episode.rejected(batch, problems[~ok],
+                            [f"rejected:{o.reasons[min(len(o.valid), 2) - 1]}"
+                             for o in _pick(outs, ~ok)])
+
+
+def _pick(items: Sequence, keep: np.ndarray) -> list:
+    """The items whose entry of bool `keep` is set."""
+    return [item for item, k in zip(items, keep) if k]
 
 
 class Panda:
@@ -193,35 +201,47 @@ class Panda:
             [r.mask for r in actions], [r.cost for r in actions], config,
             references=[r.centroid for r in actions], clouds=[r.clouds for r in actions],
             cloud_masks=[r.cloud_mask for r in actions])
-        for r, out in zip(actions, outs):
-            batch, moved = apply_execution(batch, r, out, self.scenes[r.problem].problem)
-            if moved:
-                batch = episode.set_row(batch, r.problem, avoid=False)
-            elif self.avoid_failed:
-                avoid = batch.avoid[r.problem].copy()
-                avoid[r.obj] = True
-                batch = episode.set_row(batch, r.problem, avoid=avoid)
+        batch, moved = apply_executions(batch, actions, outs,
+                                        [self.scenes[r.problem].problem for r in actions])
+        problems = np.array([r.problem for r in actions], np.int64)
+        batch = episode.set_rows(batch, problems[moved], avoid=False)
+        if self.avoid_failed:  # avoid the object whose execution moved nothing
+            avoid = batch.avoid[problems[~moved]]
+            avoid[np.arange(len(avoid)),
+                  np.array([r.obj for r in _pick(actions, ~moved)], np.int64)] = True
+            batch = episode.set_rows(batch, problems[~moved], avoid=avoid)
         return batch
 
 
-def apply_execution(batch: EpisodeBatch, request: Action, out, problem
-                    ) -> tuple[EpisodeBatch, bool]:
-    """The batch after the Panda's execution `out` of `request` in `problem`, and whether
-    it moved anything (a success, or a failure that left an object elsewhere)."""
-    # The loop's state is positions with the problem's yaws (objects upright, as the
-    # teleport protocol keeps them): objects left on the table top (e.g. a dropped one,
-    # maybe tipped) stand upright on it at the xy where they ended.
-    m = request.problem
-    final = np.array(out.positions, np.float64)
+def apply_executions(batch: EpisodeBatch, actions: Sequence[Action], outs, problems
+                     ) -> tuple[EpisodeBatch, np.ndarray]:
+    """The batch after the Panda's executions `outs` of `actions` in `problems`, and
+    bool[k] whether each moved anything (a success, or a failure that left an object
+    elsewhere)."""
+    finals = [_upright(out.positions, problem) for out, problem in zip(outs, problems)]
+    rows = np.array([a.problem for a in actions], np.int64)
+    changed = np.array([not np.array_equal(f, episode.row_positions(batch, m))
+                        for f, m in zip(finals, rows)], bool)
+    ok = np.array([bool(out.ok) for out in outs], bool)
+    batch = episode.executed(batch, rows[ok], _pick(finals, ok),
+                             [a.obj for a in _pick(actions, ok)])
+    batch = episode.set_rows(batch, rows[~ok], positions=_pick(finals, ~ok))
+    batch = episode.rejected(
+        batch, rows[~ok], [f"failed:{o.reason_name}" for o in _pick(outs, ~ok)],
+        moved=[a.obj if c else None for a, c in zip(_pick(actions, ~ok), changed[~ok])])
+    return batch, ok | changed
+
+
+def _upright(positions, problem) -> np.ndarray:
+    """f64[n,3] the positions an execution left, as the loop keeps them: with the
+    problem's yaws (objects upright, as the teleport protocol keeps them), so objects
+    left on the table top (e.g. a dropped one, maybe tipped) stand upright on it at the
+    xy where they ended."""
+    final = np.array(positions, np.float64)
     on_table = np.all(np.abs(final[:, :2] - problem.table_center) <= problem.table_half_extents,
                       axis=1) & (final[:, 2] > problem.table_height - 0.05)
     final[on_table, 2] = problem.table_height
-    changed = not np.array_equal(final, episode.row_positions(batch, m))
-    if out.ok:
-        return episode.executed(batch, m, final, request.obj), True
-    batch = episode.set_row(batch, m, positions=final)
-    return episode.rejected(batch, m, f"failed:{out.reason_name}",
-                            moved=request.obj if changed else None), changed
+    return final
 
 
 def make(config: ClosedLoopConfig, scenes: Sequence, backend: str) -> Executor:

@@ -4,10 +4,11 @@
 targets, keys, budgets and avoided objects, padded to `plan_rows`, the next power of two,
 by repeating the last live problem) and calls the batched planner once.
 
-`step(batch, planned, executor)` is pure: problem m's planned action (a stop, no
-candidate, or a request its executor runs with the others of the call), then the ends of
+`step(batch, planned, executor)` is pure: the planned actions of the call (a stop, no
+candidate, or an action its executor runs with the others of the call), then the ends of
 the episodes (solved, budget spent, too many failed executions, the planner done) and the
-matching check (look-alikes may take each other's targets; any other mix-up fails).
+matching check (look-alikes may take each other's targets; any other mix-up fails), each
+for all the call's problems at once.
 """
 
 from __future__ import annotations
@@ -99,51 +100,55 @@ def plan(plan_fn: BatchPlanner, batch: EpisodeBatch, rows: Sequence[int], curren
 
 def step(batch: EpisodeBatch, planned: Planned, executor: Executor) -> EpisodeBatch:
     """The batch after executing the actions of `planned` with `executor`."""
-    actions = []
-    for slot, m in enumerate(planned.rows):
-        batch = episode.add_row(batch, m, plan_calls=1, plan_time=planned.seconds)
-        batch, planned_action = _action(batch, planned, slot)
-        if planned_action is not None:
-            actions.append(planned_action)
+    rows, result = np.asarray(planned.rows, np.int64), planned.result
+    done = np.asarray(result.done[: len(rows)], bool)
+    stuck = np.asarray(result.no_free_candidate[: len(rows)], bool) & ~done
+    batch = episode.add_rows(batch, rows, plan_calls=1, plan_time=planned.seconds)
+    # Its observation put every object within goal_tolerance; if the truth is not within
+    # the success tolerance, this stop is what the episode failed on.
+    batch = episode.set_rows(batch, rows[done], failure="stopped_off_target")
+    batch = episode.log(batch, rows[done], "planner_done")
+    batch = episode.set_rows(episode.add_rows(batch, rows[stuck], budget=-1), rows[stuck],
+                             failure="no_collision_free_placement")
+    batch = episode.log(batch, rows[stuck], "no_candidate")
+    actions = [_action(batch, planned, slot) for slot in np.flatnonzero(~done & ~stuck)]
+    batch = episode.rejected(batch, [a.problem for a in actions if a.obj < 0],
+                             "rejected:segment_of_no_object")
+    actions = [a for a in actions if a.obj >= 0]
     if actions:
         batch = executor.execute(batch, actions, planned.padded)
-    for slot, m in enumerate(planned.rows):
-        batch = _check(batch, planned.result, slot, m)
-    return batch
+    return _check(batch, result, rows)
 
 
 def _action(batch: EpisodeBatch, planned: Planned, slot: int):
-    """(batch, action) for plan row `slot`: the action is None when the planner stopped,
-    found no candidate or chose a segment of no object (counted here)."""
+    """The Action of plan row `slot`; its object is -1 where the planner chose a segment
+    of no object (the RGB-D path)."""
     m, result = planned.rows[slot], planned.result
-    if result.done[slot]:
-        # Its observation put every object within goal_tolerance; if the truth is not within
-        # the success tolerance, this stop is what the episode failed on.
-        batch = episode.set_row(batch, m, failure="stopped_off_target")
-        return episode.log(batch, m, "planner_done"), None
-    if result.no_free_candidate[slot]:
-        batch = episode.set_row(episode.add_row(batch, m, budget=-1), m,
-                                failure="no_collision_free_placement")
-        return episode.log(batch, m, "no_candidate"), None
     obj, n = int(result.object[slot]), int(batch.num_objects[m])
     planned_action = action(m, result, slot, planned.observations[slot])
     if planned.owners is not None:  # a segment of the RGB-D path: move the object it covers
         obj = int(planned.owners[slot][obj])
         if obj < 0:
-            return episode.rejected(batch, m, "rejected:segment_of_no_object"), None
+            return planned_action._replace(obj=-1)
         planned_action = planned_action._replace(obj=obj)
     if not 0 <= obj < n:
         raise RuntimeError(f"planner returned object {obj} for a {n}-object problem")
-    return batch, planned_action
+    return planned_action
 
 
-def _check(batch: EpisodeBatch, result, slot: int, m: int) -> EpisodeBatch:
-    """Ends problem m's episode if it is over; flags a wrong matching of its objects."""
-    if (episode.solved(batch, m) or batch.budget[m] <= 0
-            or batch.failed[m] > batch.max_failed[m] or result.done[slot]):
-        batch = episode.end(batch, m)
-    groups = episode.row_groups(batch, m)  # look-alikes may take each other's targets
-    order = np.asarray(result.target_order[slot][: len(groups)])
-    if np.any(order >= len(groups)) or not np.array_equal(groups[order], groups):
-        batch = episode.set_row(batch, m, failure="wrong_object_matching")
-    return batch
+def _check(batch: EpisodeBatch, result, rows: np.ndarray) -> EpisodeBatch:
+    """Ends the episodes of `rows` (plan rows 0, 1, ...) that are over; flags a wrong
+    matching of their objects."""
+    over = (episode.solved(batch, rows) | (batch.budget[rows] <= 0)
+            | (batch.failed[rows] > batch.max_failed[rows])
+            | np.asarray(result.done[: len(rows)], bool))
+    batch = episode.end(batch, rows[over])
+    wrong = [not _matched(episode.row_groups(batch, m), result.target_order[slot])
+             for slot, m in enumerate(rows)]
+    return episode.set_rows(batch, rows[np.array(wrong, bool)], failure="wrong_object_matching")
+
+
+def _matched(groups: np.ndarray, target_order) -> bool:
+    """Whether a plan's target order gives each object a target of its look-alike group."""
+    order = np.asarray(target_order[: len(groups)])
+    return not np.any(order >= len(groups)) and np.array_equal(groups[order], groups)

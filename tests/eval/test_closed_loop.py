@@ -350,10 +350,19 @@ def test_episode_batch_is_a_pytree_of_rows():
     doubled = jax.tree.map(lambda x: x, batch)
     assert type(doubled) is episode.EpisodeBatch
     assert len(jax.tree.leaves(batch.budget)) == 1
-    moved = episode.executed(batch, 1, problem_list[1].goal_pos, 2)
-    assert episode.solved(moved, 1) and not episode.solved(batch, 1)
+    moved = episode.executed(batch, [1], [problem_list[1].goal_pos], [2])
+    np.testing.assert_array_equal(episode.solved(moved, [0, 1]), [False, True])
+    assert not episode.solved(batch, [1])[0]
     assert (int(moved.budget[1]), int(batch.budget[1])) == (3, 4)
     assert moved.traces[1].moved == (2,) and batch.traces[1].moved == ()
+    # one update of several rows: one value for all, or one per row
+    failed = episode.rejected(moved, [0, 1], ["failed:a", "failed:b"], moved=[None, 0])
+    assert [t.events for t in failed.traces] == [("failed:a",), ("moved", "failed:b")]
+    assert failed.traces[0].moved == () and failed.traces[1].moved == (2, 0)
+    assert failed.failed.tolist() == [1, 1] and moved.failed.tolist() == [0, 0]
+    assert [episode.failure_name(failed, m) for m in (0, 1)] == ["physics_invalid_placement"] * 2
+    ended = episode.end(failed, [1])
+    assert ended.active.tolist() == [True, False] and failed.active.all()
 
 
 @pytest.mark.timeout(600)
