@@ -32,6 +32,7 @@ naming its path.
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import gc
 import hashlib
@@ -39,9 +40,11 @@ import json
 import os
 import shutil
 import sys
+import time
 import uuid
+import weakref
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import jax
 import orbax.checkpoint as ocp
@@ -52,6 +55,7 @@ MODEL_CONFIG_FILE = "model_config.json"
 EXPORT_FILE = "export.json"  # how an exported model's arrays are stored
 STORAGE_DTYPES = ("float32", "bfloat16")
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "default_model"
+ABANDONED_READS_TIMEOUT_S = 5.0  # the longest a failed restore waits for the reads it abandoned
 
 
 def is_model_dir(path) -> bool:
@@ -157,20 +161,48 @@ def unreadable_error(where: Path, err: Exception) -> ValueError:
 
 
 def _is_abandoned_read(unraisable) -> bool:
-    """Whether an unraisable-exception report is an orbax array read that a failed
-    restore left unfinished: when collected, its coroutine gets GeneratorExit, which
-    orbax's `except BaseException` turns into "Encountered error while reading array
-    index" (nothing is lost: the restore has already failed)."""
+    """Whether an unraisable-exception report is of an orbax array read that a failed
+    restore abandoned: when TensorStore ends its I/O, it cannot wake the read on
+    orbax's closed event loop ("Event loop is closed"); when the read is collected, its
+    coroutine gets GeneratorExit, which orbax's `except BaseException` turns into
+    "Encountered error while reading array index" (nothing is lost: the restore has
+    already failed)."""
     exc = unraisable.exc_value
+    if isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed":
+        return True
     return (isinstance(exc, Exception) and isinstance(exc.__cause__, GeneratorExit)
             and "while reading array index" in str(exc))
 
 
+def _pending_tasks(err: BaseException) -> list[weakref.ref]:
+    """The asyncio tasks still pending on the event loops that the frames of `err` (a
+    failed orbax restore) ran: orbax runs the array reads of a restore as tasks of a
+    loop of its own and closes it when the first read fails, leaving the others."""
+    loops, tb = {}, err.__traceback__.tb_next  # past the frame that caught it, still running
+    while tb is not None:
+        for value in tb.tb_frame.f_locals.values():
+            if isinstance(value, asyncio.AbstractEventLoop):
+                loops[id(value)] = value
+        tb = tb.tb_next
+    return [weakref.ref(task) for loop in loops.values() for task in asyncio.all_tasks(loop)]
+
+
+def _collect(tasks: Sequence[weakref.ref], timeout: float = ABANDONED_READS_TIMEOUT_S
+             ) -> None:
+    """Collects the garbage until `tasks` are gone: TensorStore holds an abandoned read
+    until its I/O ends (at most `timeout` s waited)."""
+    deadline = time.monotonic() + timeout
+    gc.collect()
+    while any(t() is not None for t in tasks) and time.monotonic() < deadline:
+        time.sleep(0.005)
+        gc.collect()
+
+
 def restore_or_raise(restore, where: Path):
     """`restore()` (an orbax restore), or the ValueError of `unreadable_error` naming
-    `where` if it raises. The reads of other arrays that a failed restore abandons are
-    collected here, and their "Exception ignored" reports dropped (every other report
-    still reaches `sys.unraisablehook`)."""
+    `where` if it raises. The reads of other arrays that a failed restore abandons end
+    and are collected here (`_collect`), and their "Exception ignored" reports dropped
+    (every other report still reaches `sys.unraisablehook`)."""
     previous = sys.unraisablehook
 
     def hook(unraisable):
@@ -183,7 +215,8 @@ def restore_or_raise(restore, where: Path):
             return restore()
         except Exception as err:  # orbax/tensorstore raise many kinds
             error = unreadable_error(where, err)  # not chained: err holds the reads
-        gc.collect()
+            abandoned = _pending_tasks(err)
+        _collect(abandoned)
     finally:
         sys.unraisablehook = previous
     raise error

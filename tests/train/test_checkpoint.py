@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import gc
 import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import jax
@@ -91,6 +93,23 @@ def test_truncated_checkpoint_is_a_clear_error(tmp_path):
     ckpt.save(2, _state(2.0))
     with pytest.raises(ValueError, match="cannot restore checkpoint"):
         ckpt.restore(wrong_shape)
+
+
+def test_failed_restore_leaves_no_read_to_report_later(tmp_path, monkeypatch):
+    """A restore that fails (arrays of other shapes) closes the reads it abandoned: none
+    is reported ("Exception ignored ... while reading array index") when the garbage
+    collector runs later, in other code."""
+    ckpt = train_checkpoint.TrainCheckpointer(tmp_path, CONFIG)
+    ckpt.save(1, _state(1.0))
+    wrong_shape = _state(1.0)
+    wrong_shape["params"]["dense"]["kernel"] = jnp.zeros((3, 5))
+    with pytest.raises(ValueError, match="cannot restore checkpoint"):
+        ckpt.restore(wrong_shape)
+    reports = []
+    monkeypatch.setattr(sys, "unraisablehook", reports.append)
+    time.sleep(0.2)  # TensorStore lets go of the reads once their I/O is over
+    gc.collect()
+    assert not reports, [str(r.exc_value)[:200] for r in reports]
 
 
 KILLED_SAVE = textwrap.dedent("""
