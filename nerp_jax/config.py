@@ -93,6 +93,7 @@ class Rules:
     stay_in_workspace: bool = True  # drop moves that take the cloud out of the workspace (off: False)
     goal_first: bool = True  # select among objects whose goal is free while any is, and take a free exact goal move (off: False)
     goal_keepout: float = 0.02  # m; a move other than the exact goal move may not land this close to the object's target (off: 0.0)
+    error_cap: float = 0.02  # m; each object adds at most this to an imagined scene's error, so a move near but not onto its goal gains nothing (off: 0.0, the plain sum)
     blocked_goal_cost: float = 0.02  # m added to an imagined scene's score per pending goal another cloud covers (off: 0.0)
     storage_off_goals: bool = True  # grid storage spots on a pending goal are taken only when no other candidate parks (off: False, before the packed-table fix)
 
@@ -100,7 +101,7 @@ class Rules:
         _check_bools(self, "PlanConfig.rules")
         _check_nonnegative(self, "PlanConfig.rules", (
             "goal_tolerance", "placement_radius", "lookalike_tolerance", "goal_snap_radius",
-            "step_cost", "min_move", "goal_keepout", "blocked_goal_cost"))
+            "step_cost", "min_move", "goal_keepout", "error_cap", "blocked_goal_cost"))
         if not 0.0 <= self.hand_select_share <= 1.0:
             raise ValueError(f"PlanConfig.rules.hand_select_share must lie in [0, 1], "
                              f"got {self.hand_select_share}")
@@ -193,17 +194,18 @@ _CHANGED_FLAT = {
 
 # Algorithm 1 as published, against today's defaults: every departure whose default is
 # on, at its off value (pi_Omega's proposals only, u_xi's object-only check, no goal snap,
-# step cost, least move, workspace bound, goal-first selection, goal keep-out, blocked-goal
-# cost or storage rule).
+# step cost, least move, workspace bound, goal-first selection, goal keep-out, error cap,
+# blocked-goal cost or storage rule).
 PAPER_SETTINGS = {"storage.samples": 0, "rules.hand_check": False,
                   "rules.goal_snap_radius": 0.0, "rules.step_cost": 0.0,
                   "rules.min_move": 0.0, "rules.goal_first": False,
                   "rules.stay_in_workspace": False, "rules.goal_keepout": 0.0,
-                  "rules.blocked_goal_cost": 0.0, "rules.storage_off_goals": False}
-# The planner before the packed-table rules (goal keep-out, storage off pending goals,
-# blocked-goal cost): the settings of eval's `nerp_no_packing` row.
-NO_PACKED_TABLE_RULES = {"rules.goal_keepout": 0.0, "rules.blocked_goal_cost": 0.0,
-                         "rules.storage_off_goals": False}
+                  "rules.error_cap": 0.0, "rules.blocked_goal_cost": 0.0,
+                  "rules.storage_off_goals": False}
+# The planner before the packed-table rules (goal keep-out, error cap, storage off pending
+# goals, blocked-goal cost): the settings of eval's `nerp_no_packing` row.
+NO_PACKED_TABLE_RULES = {"rules.goal_keepout": 0.0, "rules.error_cap": 0.0,
+                         "rules.blocked_goal_cost": 0.0, "rules.storage_off_goals": False}
 
 
 def setting_path(name: str) -> tuple[str, str, object]:

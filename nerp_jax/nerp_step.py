@@ -215,7 +215,11 @@ def check(config, params, picked: Picked, state: SceneState, cands: Candidates) 
     on_table = True
     if config.rules.stay_in_workspace:
         on_table = moves_inside(problem.workspace, state.points[obj], deltas)
-    allowed = (long_enough & on_table) | is_goal  # the goal move: any, anywhere
+    near_goal = False  # to the goal exactly, or not near it at all (`rules.goal_keepout`)
+    if config.rules.goal_keepout > 0.0:
+        near_goal = (jnp.linalg.norm(deltas[:, :2] - goal_move[:2], axis=-1)
+                     <= config.rules.goal_keepout)
+    allowed = (long_enough & on_table & ~near_goal) | is_goal  # the goal move: any, anywhere
     if not config.rules.hand_fallback:  # only moves the open hand fits
         allowed = fits & allowed
     preferred = jnp.ones_like(allowed)
@@ -226,9 +230,6 @@ def check(config, params, picked: Picked, state: SceneState, cands: Candidates) 
             allowed = _while_any(allowed & parks, allowed, is_goal)
         else:
             preferred = preferred & parks
-    if config.rules.goal_keepout > 0.0:  # to the goal exactly, or not near it at all
-        preferred = preferred & (jnp.linalg.norm(deltas[:, :2] - goal_move[:2], axis=-1)
-                                 > config.rules.goal_keepout)
     # u_xi's pairs go to the goal move first, then to the moves the open hand fits
     priority = cands.value - jnp.where(fits, 0.0, HAND_PRIORITY)
     free = allowed & ~collides_with_others(

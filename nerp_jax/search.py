@@ -129,6 +129,16 @@ def scene_error(state: SceneState, problem: PlanProblem) -> jax.Array:
     return goal_distances(state, problem).sum()
 
 
+def rollout_error(config, state: SceneState, problem: PlanProblem) -> jax.Array:
+    """f32[] the error a rollout is scored by (m): `scene_error` with each object's
+    distance capped at `rules.error_cap` (0: uncapped, Algorithm 1), so an object counts
+    the same wherever it stands away from its goal and only a move onto the goal gains."""
+    dist = goal_distances(state, problem)
+    if config.rules.error_cap > 0.0:
+        dist = jnp.minimum(dist, config.rules.error_cap)
+    return dist.sum()
+
+
 def away_from_goal(state: SceneState, problem: PlanProblem, tolerance: float) -> jax.Array:
     """bool[N] valid objects farther than `tolerance` (m) from their targets."""
     return problem.mask & (goal_distances(state, problem) > tolerance)
@@ -221,7 +231,7 @@ def _imagine(step_fn: StepFn, config, problems: PlanProblem, states0: SceneState
         chosen = snap(problems, states, outs.object, chosen[..., 0, :], outs.goal_free)
         chosen = jnp.where(moves[..., None], chosen, 0.0)
         new = jax.vmap(jax.vmap(SceneState.move))(states, outs.object, chosen)
-        errors = per_rollout(scene_error)(new, problems)
+        errors = per_rollout(functools.partial(rollout_error, config))(new, problems)
         penalties = (jnp.zeros_like(errors) if penalty_fn is None
                      else per_rollout(penalty_fn)(new, problems))
         return new, (outs, errors, penalties, active)
@@ -247,7 +257,7 @@ def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepO
     first_best = jnp.argmin(costed, axis=-1)
     best = jnp.argmin(jnp.where(score == score.min(), first_best, steps + 1))
 
-    error0 = scene_error(state0, problem)
+    error0 = rollout_error(config, state0, problem)
     done = ~away_from_goal(state0, problem, tol).any()
     no_free = ~first_free.any() & ~done
     obj = first.object[best]
