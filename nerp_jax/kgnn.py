@@ -11,8 +11,17 @@ The local neighbourhood of a k-set is every valid k-set that shares k-1 members 
 
 (`neighbour_max`); an empty neighbourhood contributes 0. Aggregation
 "segment" computes every max as a `jraph.GraphNetwork` with `jraph.segment_max` over the
-level's edges (`nerp_jax.graph.max_message_passing`); "faces" (the default, several
-times faster) computes the same values through the (k-1)-faces the neighbours share.
+level's edges (`nerp_jax.graph.max_message_passing`), one scene at a time; "faces" (the
+default, several times faster) computes the same values through the (k-1)-faces the
+neighbours share (`face_max`), on a batch of scenes at once.
+
+The "faces" encoder keeps every level k-set-major, f[M, B, D] (B scenes), so each static
+gather moves whole rows of B*D floats, and it applies the first layer of the pair and
+triple levels in parts: their input [max, mean, geometry] times a kernel is
+max W_max + mean W_mean + geometry W_geometry, and the mean of the members' (or
+sub-pairs') embeddings times W_mean is the mean of the members' h W_mean, computed once
+per member instead of once per k-set (the max part stays: a max does not commute with a
+linear map). Same parameters, same values up to float rounding.
 """
 
 from __future__ import annotations
@@ -56,10 +65,7 @@ def neighbour_max(level: jraph.GraphsTuple, values: jnp.ndarray, num_nodes: int,
 
     Equal to `max_message_passing(level, values)` (aggregation "segment", which runs it):
     0 where a k-set has no valid neighbour or is itself invalid. "faces" never forms the
-    E edge messages: per face (see `level_faces`) it keeps the largest and second largest value of the
-    valid k-sets holding it, and each k-set reads, per face, the largest of the others
-    (the second where its own value is the largest). At N = 12 that is 660 rows per
-    triple level instead of 5940, and no scatter in the forward or backward pass.
+    E edge messages (`face_max`).
 
     Args:
       level: one level of a SceneGraph of N = num_nodes slots (nodes["mask"] bool[M];
@@ -75,16 +81,54 @@ def neighbour_max(level: jraph.GraphsTuple, values: jnp.ndarray, num_nodes: int,
     if aggregation != "faces":
         raise ValueError(f"aggregation must be one of {AGGREGATIONS}, got {aggregation!r}")
     members = level.nodes.get("members")
-    holding, faces = level_faces(num_nodes, 1 if members is None else members.shape[-1])
-    masked = mask_messages(values, level.nodes["mask"])
-    grouped = masked[holding]  # [F, c, D]
+    return face_max(values, level.nodes["mask"], num_nodes,
+                    1 if members is None else members.shape[-1])
+
+
+def _valid(valid: jnp.ndarray, values: jnp.ndarray) -> jnp.ndarray:
+    """valid bool[M, ...] broadcast against values f[M, ..., D]."""
+    return valid.reshape(valid.shape + (1,) * (values.ndim - valid.ndim))
+
+
+def face_max(values: jnp.ndarray, valid: jnp.ndarray, num_nodes: int,
+             arity: int) -> jnp.ndarray:
+    """Neighbourhood max on the k-set level (k = arity) of N = num_nodes slots, by faces.
+
+    Per face (see `level_faces`) it keeps the largest and second largest value of the
+    valid k-sets holding it, and each k-set reads, per face, the largest of the others
+    (the second where its own value is the largest). At N = 12 that is 660 rows per
+    triple level instead of the 5940 edge messages, and no scatter in the forward pass.
+
+    Args:
+      values: f[M, ..., D], the level's k-sets first (any axes between, e.g. scenes).
+      valid: bool[M, ...], values' shape without D.
+
+    Returns:
+      f[M, ..., D]: the max over each valid k-set's valid neighbours; 0 where there is
+      none and on invalid k-sets.
+    """
+    holding, faces = level_faces(num_nodes, arity)
+    keep = _valid(valid, values)
+    masked = jnp.where(keep, values, jnp.array(-jnp.inf, values.dtype))
+    grouped = masked[holding]  # [F, c, ..., D]
     first = jnp.max(grouped, axis=1, initial=-jnp.inf)
     is_first = grouped == first[:, None]
     rest = jnp.max(jnp.where(is_first, -jnp.inf, grouped), axis=1, initial=-jnp.inf)
     second = jnp.where(is_first.sum(axis=1) > 1, first, rest)
-    others = jnp.where(masked[:, None] >= first[faces], second[faces], first[faces])
+    first, second = first[faces], second[faces]  # [M, k, ..., D]
+    others = jnp.where(masked[:, None] >= first, second, first)
     pooled = jnp.max(others, axis=1, initial=-jnp.inf)
-    return empty_max_to_zero(jnp.where(level.nodes["mask"][:, None], pooled, -jnp.inf))
+    return empty_max_to_zero(jnp.where(keep, pooled, -jnp.inf))
+
+
+def slot_max(values: jnp.ndarray, valid: jnp.ndarray, num_nodes: int,
+             arity: int) -> jnp.ndarray:
+    """f[N, ..., D]: per slot, the max of values f[M, ..., D] over the valid k-sets
+    (valid bool[M, ...], k = arity in 2, 3) holding it; 0 where there is none."""
+    index = kset_index(num_nodes)
+    holding = index.pairs_of_slot if arity == 2 else index.triples_of_slot
+    masked = jnp.where(_valid(valid, values), values, jnp.array(-jnp.inf, values.dtype))
+    return empty_max_to_zero(jnp.max(masked[holding], axis=1, initial=-jnp.inf))
 
 
 def member_max(level: jraph.GraphsTuple, values: jnp.ndarray, num_nodes: int,
@@ -103,10 +147,7 @@ def member_max(level: jraph.GraphsTuple, values: jnp.ndarray, num_nodes: int,
                                   valid[set_of_edge], num_nodes)
     if aggregation != "faces":
         raise ValueError(f"aggregation must be one of {AGGREGATIONS}, got {aggregation!r}")
-    index = kset_index(num_nodes)
-    holding = index.pairs_of_slot if members.shape[-1] == 2 else index.triples_of_slot
-    masked = mask_messages(values, valid)
-    return empty_max_to_zero(jnp.max(masked[holding], axis=1, initial=-jnp.inf))
+    return slot_max(values, valid, num_nodes, members.shape[-1])
 
 
 class KSetLayer(nn.Module):
@@ -125,6 +166,45 @@ class KSetLayer(nn.Module):
         return jnp.where(level.nodes["mask"][:, None], nn.relu(own + pooled), 0.0)
 
 
+class _Linear(nn.Module):
+    """The parameters of an `nn.Dense` (same names, shapes and initialisers), unapplied."""
+
+    features: int  # output width
+    use_bias: bool = True
+
+    @nn.compact
+    def __call__(self, in_features: int) -> tuple[jnp.ndarray, jnp.ndarray | None]:
+        """-> (kernel f32[in_features, features], bias f32[features] or None)."""
+        kernel = self.param("kernel", nn.initializers.lecun_normal(),
+                            (in_features, self.features), jnp.float32)
+        bias = (self.param("bias", nn.initializers.zeros_init(), (self.features,),
+                           jnp.float32) if self.use_bias else None)
+        return kernel, bias
+
+
+class KSetWeights(nn.Module):
+    """The parameters of a `KSetLayer` ("self": kernel and bias, "neighbour": kernel)."""
+
+    features: int  # output width
+
+    @nn.compact
+    def __call__(self, in_features: int) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+        """-> (W1 f32[in_features, features], b f32[features], W2 f32[in_features, features])."""
+        w_self, bias = _Linear(self.features, name="self")(in_features)
+        w_neighbour, _ = _Linear(self.features, use_bias=False, name="neighbour")(in_features)
+        return w_self, bias, w_neighbour
+
+
+def _kset_layer(own: jnp.ndarray, message: jnp.ndarray, valid: jnp.ndarray,
+                num_slots: int, arity: int) -> jnp.ndarray:
+    """relu(own + face max of message), zero on invalid k-sets.
+
+    own, message f32[M, B, F] (own with its bias), valid bool[M, B] -> f32[M, B, F].
+    """
+    pooled = face_max(message, valid, num_slots, arity)
+    return jnp.where(valid[..., None], nn.relu(own + pooled), 0.0)
+
+
 class KGNNEncoder(nn.Module):
     """f_Theta: per-object embeddings z from the aligned scene graph.
 
@@ -139,6 +219,11 @@ class KGNNEncoder(nn.Module):
     so each z_i sees the pair and triple embeddings it takes part in; max keeps it
     permutation equivariant, and an empty set of pairs/triples contributes 0. z of a
     padding slot is 0 and padding never reaches a valid output.
+
+    Both aggregations have the same parameters and give the same values (to float
+    rounding). "faces" also takes a batch of scenes (every SceneGraph array with a
+    leading axis B, e.g. `jax.vmap(scene_graph_from_nodes)`), which is much faster than
+    a jax.vmap over one-scene calls; "segment" takes one scene.
     """
 
     hidden: int  # width of every level's embeddings and of z
@@ -147,10 +232,75 @@ class KGNNEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, graph: SceneGraph) -> jnp.ndarray:
-        """graph: SceneGraph of N slots -> z f32[N, hidden]."""
+        """graph: SceneGraph of N slots -> z f32[N, hidden] (f32[B, N, hidden] for a batch)."""
         if self.aggregation not in AGGREGATIONS:
             raise ValueError(f"aggregation must be one of {AGGREGATIONS}, "
                              f"got {self.aggregation!r}")
+        if self.aggregation == "segment":
+            if graph.objects.nodes["mask"].ndim != 1:
+                raise ValueError("aggregation 'segment' encodes one scene; jax.vmap it over "
+                                 "a batch")
+            return self._segment(graph)
+        return self._faces(graph)
+
+    def _faces(self, graph: SceneGraph) -> jnp.ndarray:
+        """The "faces" encoder, k-set-major: every level's arrays are [M, B, ...]."""
+        mask = graph.objects.nodes["mask"]
+        batched = mask.ndim == 2
+
+        def major(x):  # [B, M, ...] (or [M, ...] for one scene) -> [M, B, ...]
+            return jnp.swapaxes(x, 0, 1) if batched else x[:, None]
+
+        n = graph.num_slots
+        index = kset_index(n)
+        valid1, valid2, valid3 = (major(level.nodes["mask"])
+                                  for level in (graph.objects, graph.pairs, graph.triples))
+        h = jnp.where(valid1[..., None], major(graph.objects.nodes["features"]), 0.0)
+
+        def layer(name, x, valid, arity):  # one KSetLayer on x f32[M, B, D]
+            w_self, bias, w_neighbour = KSetWeights(self.hidden, name=name)(x.shape[-1])
+            return _kset_layer(x @ w_self + bias, x @ w_neighbour, valid, n, arity)
+
+        def first_layer(name, below, members, geometry, valid, arity):
+            """Layer 0 of the pair (arity 2) or triple (arity 3) level, in parts.
+
+            below f32[Mb, B, D]: the level below's embeddings; members int[M, arity]:
+            the rows of `below` each k-set pools ([max, mean] of them); geometry
+            f32[M, B, g]. The pre-activations are max(below[members]) W_max + the mean
+            of (below W_mean)[members] + geometry W_geometry, for W = W1 and W2.
+            """
+            d = below.shape[-1]
+            w_self, bias, w_neighbour = KSetWeights(self.hidden, name=name)(
+                2 * d + geometry.shape[-1])
+            pooled = below[members].max(axis=1)  # [M, B, D]
+
+            def part(w):
+                mean = (below @ w[d:2 * d])[members].sum(axis=1) / members.shape[1]
+                return pooled @ w[:d] + mean + geometry @ w[2 * d:]
+
+            return _kset_layer(part(w_self) + bias, part(w_neighbour), valid, n, arity)
+
+        def run_level(name, h, valid, arity, start=0):
+            for i in range(start, self.layers_per_level):
+                h = layer(f"{name}_{i}", h, valid, arity)
+            return h
+
+        h1 = run_level("node", h, valid1, 1)
+        h2 = run_level("pair", first_layer("pair_0", h1, index.pairs,
+                                           major(graph.pairs.nodes["geometry"]), valid2, 2),
+                       valid2, 2, start=1)
+        h3 = run_level("triple", first_layer("triple_0", h2, index.triple_subpairs,
+                                             major(graph.triples.nodes["geometry"]),
+                                             valid3, 3),
+                       valid3, 3, start=1)
+        readout = jnp.concatenate(
+            [h1, slot_max(h2, valid2, n, 2), slot_max(h3, valid3, n, 3)], axis=-1)
+        z = nn.relu(nn.Dense(self.hidden, name="readout")(readout))
+        z = jnp.where(valid1[..., None], z, 0.0)  # [N, B, hidden]
+        return jnp.swapaxes(z, 0, 1) if batched else z[:, 0]
+
+    def _segment(self, graph: SceneGraph) -> jnp.ndarray:
+        """The "segment" encoder on one scene (the reference the "faces" one equals)."""
         objects, pairs, triples = graph.objects, graph.pairs, graph.triples
         n = graph.num_slots
 

@@ -122,7 +122,9 @@ class NeRPCore(nn.Module):
 
         Returns graph.objects with nodes {"features", "mask", "embedding": z f32[N,hidden]}.
         Padding slots give z = 0 and never change valid slots' z. Equivariant under any
-        reordering of the slots.
+        reordering of the slots. With aggregation "faces" the graph may also be a batch
+        of B scenes (every array with a leading axis B, as `jax.vmap(scene_graph_from_nodes)`
+        builds it): z is then f32[B,N,hidden], faster than a jax.vmap over scenes.
         """
         if not isinstance(graph, SceneGraph):
             raise ValueError(f"graph must be a SceneGraph, got {type(graph).__name__}")

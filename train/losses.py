@@ -71,8 +71,12 @@ def core_terms(model, params, batch: Mapping[str, jnp.ndarray], key: jax.Array,
     num_slots = mask.shape[-1]
     dropout_key, perturb_key = jax.random.split(key)
 
-    z = jax.vmap(lambda n, m: model.apply(params, scene_graph_from_nodes(n, m),
-                                          method="encode").nodes["embedding"])(nodes, mask)
+    if getattr(model, "aggregation", "faces") == "faces":  # f_Theta on the whole batch
+        z = model.apply(params, jax.vmap(scene_graph_from_nodes)(nodes, mask),
+                        method="encode").nodes["embedding"]
+    else:  # one scene at a time
+        z = jax.vmap(lambda n, m: model.apply(params, scene_graph_from_nodes(n, m),
+                                              method="encode").nodes["embedding"])(nodes, mask)
     maskf = mask.astype(jnp.float32)
     select_logits = model.apply(params, z, method="select_logits")  # [B,N]
     is_moved = jax.nn.one_hot(selected, num_slots)

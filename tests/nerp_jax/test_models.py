@@ -147,7 +147,8 @@ def test_encoder_matches_numpy_reference(core, mask):
 
 @pytest.mark.parametrize("n", [3, 7])
 def test_face_and_segment_encoders_agree(all_params, n):
-    """The fast encoder equals the segment_max one on random padded scenes (values and grads)."""
+    """The fast encoder equals the segment_max one on random padded scenes (values and
+    grads), one scene or a batch of them."""
     rng = np.random.default_rng(n)
     nodes, mask = random_nodes(n, n), jnp.asarray(rng.uniform(size=n) < 0.7)
 
@@ -161,7 +162,17 @@ def test_face_and_segment_encoders_agree(all_params, n):
                                rtol=1e-6, atol=1e-6)
     grads = [jax.grad(lambda p: jnp.sum(jnp.tanh(encode(a, p))))(params)
              for a in ("faces", "segment")]
-    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5), *grads)
+    # The two sum in different orders, and tanh of z ~ 1e3 amplifies rounding: compare on
+    # each leaf's scale (in float64 they agree to 1e-12).
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(
+        a, b, rtol=1e-4, atol=1e-3 * float(np.abs(b).max()) + 1e-6), *grads)
+    batch = jax.vmap(scene_graph_from_nodes)(jnp.stack([nodes, nodes[::-1]]),
+                                             jnp.stack([mask, mask[::-1]]))
+    batched = NeRPCore(SMALL).apply(params, batch, method="encode").nodes["embedding"]
+    np.testing.assert_allclose(batched[0], encode("segment", params), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(batched[1], encode("segment", params)[::-1], rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="aggregation 'segment' encodes one scene"):
+        NeRPCore(SMALL, aggregation="segment").apply(params, batch, method="encode")
     with pytest.raises(ValueError, match="aggregation"):
         encode("scatter", params)
 
