@@ -7,12 +7,15 @@ Two code paths of `train.loop`, in one process:
   * "padded": every sample padded to the data's N slots, f_Theta's maxes as
     `jraph.segment_max` (aggregation "segment"), the fixed-shape jitted chunk;
   * "buckets": object-count buckets (`train.buckets`), f_Theta's face maxes
-    (aggregation "faces"), one jitted step per bucket shape.
+    (aggregation "faces": the whole batch encoded at once, k-set-major, with the pair
+    and triple levels' first layer in parts, see `nerp_jax.kgnn`), one jitted step per
+    bucket shape.
 Rows: one optimiser step (value_and_grad of `train.losses.core_loss` and the update) at
 each slot count, all slots valid; then one epoch over the first `max_samples` samples of
 `--data`, after a warm-up that compiles every shape, with its samples per second (the
 padded path drops the last partial batch, as it does when training). Times are medians
-of `reps` calls, in seconds of wall time.
+of `reps` (`epoch_reps`) calls, in seconds of wall time; the two paths take turns call
+by call, so that the load of a shared machine falls on both alike.
 """
 
 from __future__ import annotations
@@ -46,7 +49,8 @@ class TrainBench:
     slots: cli.Ints = (3, 5, 8, 10, 12)  # slot counts of the step rows
     hidden: int = 512  # ModelConfig.hidden (the shipped model's)
     batch_size: int = 64  # samples per step
-    reps: int = 3  # timed calls per step row
+    reps: int = 3  # timed calls per step row and path (the paths take turns)
+    epoch_reps: int = 2  # timed epochs per path (after one untimed, the paths take turns)
     out: str = ""  # write the results table (JSON, eval.report's "table" kind) here
 
 
@@ -72,27 +76,19 @@ def full_batch(slots: int, batch_size: int, seed: int = 0) -> dict[str, np.ndarr
             "goal_reached": rng.uniform(size=batch_size) < 0.5}
 
 
-def step_seconds(task: loop.Task, params, slots: int, batch_size: int, reps: int,
-                 mesh) -> tuple[float, float]:
-    """(first call s, median s of `reps` further calls) of one optimiser step at `slots`."""
+def step_call(task: loop.Task, params, slots: int, batch_size: int, mesh):
+    """() -> None: one optimiser step at `slots` (all valid), blocked until done."""
     step = loop.make_bucket_step_fn(task, OptimConfig(), 0, mesh)
     part = sharding.put_replicated(full_batch(slots, batch_size), mesh)
     state = _state(params, OptimConfig(), mesh)
     index, weight = np.arange(batch_size, dtype=np.int32), np.ones(batch_size, np.float32)
-    began = time.perf_counter()
-    jax.block_until_ready(step(state, part, index, weight))
-    first = time.perf_counter() - began
-    times = []
-    for _ in range(reps):
-        began = time.perf_counter()
-        jax.block_until_ready(step(state, part, index, weight))
-        times.append(time.perf_counter() - began)
-    return first, statistics.median(times)
+    return lambda: jax.block_until_ready(step(state, part, index, weight))
 
 
-def epoch_seconds(task: loop.Task, params, data: dict, model: ModelConfig, batch_size: int,
-                  mesh) -> tuple[float, float, int, int]:
-    """(warm-up s, epoch s, steps, samples trained) of one epoch of `task` on `data`."""
+def epoch_call(task: loop.Task, params, data: dict, model: ModelConfig, batch_size: int,
+               mesh):
+    """(warm-up, epoch, steps, samples): warm-up() compiles every shape of `task` on
+    `data`; epoch() runs one epoch, blocked until done; the epoch's steps and samples."""
     config = TrainLoopConfig(batch_size=batch_size)
     if task.buckets is None:
         steps, run = loop.fixed_runner(task, OptimConfig(), config, 0, mesh, data)
@@ -104,13 +100,29 @@ def epoch_seconds(task: loop.Task, params, data: dict, model: ModelConfig, batch
         part = buckets.epoch_schedule(0, 1, 0, split.sizes, batch_size)[0]
         warm_steps = [(int(np.flatnonzero(part == p)[0]), 1) for p in range(len(split.sizes))]
     state = _state(params, OptimConfig(), mesh)
-    began = time.perf_counter()
-    for start, count in warm_steps:  # compiles every shape
-        jax.block_until_ready(run(state, 0, start, count))
-    warm = time.perf_counter() - began
-    began = time.perf_counter()
-    jax.block_until_ready(run(state, 1, 0, steps))
-    return warm, time.perf_counter() - began, steps, samples
+
+    def warm_up():
+        for start, count in warm_steps:
+            jax.block_until_ready(run(state, 0, start, count))
+
+    return warm_up, lambda: jax.block_until_ready(run(state, 1, 0, steps)), steps, samples
+
+
+def interleaved(calls: dict, reps: int) -> tuple[dict, dict]:
+    """Times {name: () -> None}: a first (compiling) call of each, then `reps` rounds
+    that call each once in turn, so that a change of the machine's load falls on every
+    path alike. Returns ({name: first call s}, {name: median s of the rounds})."""
+    first, times = {}, {name: [] for name in calls}
+    for name, call in calls.items():
+        began = time.perf_counter()
+        call()
+        first[name] = time.perf_counter() - began
+    for _ in range(reps):
+        for name, call in calls.items():
+            began = time.perf_counter()
+            call()
+            times[name].append(time.perf_counter() - began)
+    return first, {name: statistics.median(t) for name, t in times.items()}
 
 
 def load_subset(path: str, max_samples: int) -> dict[str, np.ndarray]:
@@ -131,22 +143,28 @@ def run(args: TrainBench) -> dict:
     params = init_params(jax.random.key(0), model)["core"]
     raw = {"steps": {}, "epoch": {}}
     for slots in args.slots:
+        calls = {path: step_call(_task(model, path), params, slots, args.batch_size, mesh)
+                 for path in PATHS}
+        first, median = interleaved(calls, args.reps)
         for path in PATHS:
-            first, median = step_seconds(_task(model, path), params, slots, args.batch_size,
-                                         args.reps, mesh)
-            raw["steps"].setdefault(str(slots), {})[path] = {"first_s": first, "step_s": median}
-            print(f"step N={slots} {path}: first {first:.2f} s, step {median:.3f} s",
-                  flush=True)
+            raw["steps"].setdefault(str(slots), {})[path] = {"first_s": first[path],
+                                                             "step_s": median[path]}
+            print(f"step N={slots} {path}: first {first[path]:.2f} s, "
+                  f"step {median[path]:.3f} s", flush=True)
     if subset is not None:
         counts = buckets.split_buckets(subset, buckets.DEFAULT_BUCKETS, max_objects).counts()
         raw["epoch_buckets"] = counts
-        for path in PATHS:
-            warm, seconds, steps, samples = epoch_seconds(_task(model, path), params, subset,
-                                                          model, args.batch_size, mesh)
-            raw["epoch"][path] = {"warmup_s": warm, "epoch_s": seconds, "steps": steps,
-                                  "samples": samples, "samples_per_s": samples / seconds}
-            print(f"epoch {path}: {seconds:.1f} s, {steps} steps, {samples / seconds:.1f} "
-                  f"samples/s (warm-up {warm:.1f} s)", flush=True)
+        epochs = {path: epoch_call(_task(model, path), params, subset, model,
+                                   args.batch_size, mesh) for path in PATHS}
+        _, warm = interleaved({path: e[0] for path, e in epochs.items()}, 0)
+        _, seconds = interleaved({path: e[1] for path, e in epochs.items()}, args.epoch_reps)
+        for path, (_, _, steps, samples) in epochs.items():
+            raw["epoch"][path] = {"warmup_s": warm[path], "epoch_s": seconds[path],
+                                  "steps": steps, "samples": samples,
+                                  "samples_per_s": samples / seconds[path]}
+            print(f"epoch {path}: {seconds[path]:.1f} s, {steps} steps, "
+                  f"{samples / seconds[path]:.1f} samples/s (warm-up {warm[path]:.1f} s)",
+                  flush=True)
     return {"columns": ["row", "padded, segment max", "buckets, face max", "speedup"],
             "rows": _rows(raw), "raw": raw}
 

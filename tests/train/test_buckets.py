@@ -108,11 +108,14 @@ def test_bucketed_loss_equals_the_loss_padded_to_12_slots():
     params = jax.tree.map(lambda x: x + 0.03, model.init(jax.random.key(0), graph))
     config = LossConfig()
     loss = jax.jit(lambda b, k: losses.core_loss(model, params, b, k, config)[1])
+    # the reference: the code before buckets (12 slots, one scene at a time, segment max)
+    padded_loss = jax.jit(lambda b, k: losses.core_loss(
+        NeRPCore(SMALL, aggregation="segment"), params, b, k, config)[1])
     data = scattered_demos(2, 24, 12, [2, 3, 4, 5, 7, 8])
     key = jax.random.key(5)
     for slots, part, source in zip(*dataclasses.astuple(buckets.split_buckets(data, (5, 8), 12))):
         padded = {k: v[source] for k, v in data.items()}
-        expected, got = loss(padded, key), loss(part, key)
+        expected, got = padded_loss(padded, key), loss(part, key)
         assert part["nodes"].shape[1] == slots < 12
         for name in expected:
             np.testing.assert_allclose(got[name], expected[name], rtol=2e-5, err_msg=name)
