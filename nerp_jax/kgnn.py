@@ -31,8 +31,8 @@ import jax.numpy as jnp
 import jraph
 import numpy as np
 
-from nerp_jax.graph import (SceneGraph, empty_max_to_zero, kset_index, mask_messages,
-                            masked_segment_max, max_message_passing)
+from nerp_jax.graph import (SceneGraph, empty_max_to_zero, kset_index, masked_segment_max,
+                            max_message_passing)
 
 AGGREGATIONS = ("faces", "segment")  # ways `neighbour_max` and `member_max` compute a max
 
@@ -267,12 +267,18 @@ class KGNNEncoder(nn.Module):
             below f32[Mb, B, D]: the level below's embeddings; members int[M, arity]:
             the rows of `below` each k-set pools ([max, mean] of them); geometry
             f32[M, B, g]. The pre-activations are max(below[members]) W_max + the mean
-            of (below W_mean)[members] + geometry W_geometry, for W = W1 and W2.
+            of (below W_mean)[members] + geometry W_geometry, for W = W1 and W2, when
+            the level has more k-sets than the level below has rows (else, at a few
+            slots, the concatenated input times W: fewer, larger ops).
             """
             d = below.shape[-1]
             w_self, bias, w_neighbour = KSetWeights(self.hidden, name=name)(
                 2 * d + geometry.shape[-1])
-            pooled = below[members].max(axis=1)  # [M, B, D]
+            gathered = below[members]  # [M, arity, B, D]
+            pooled = gathered.max(axis=1)
+            if members.shape[0] <= below.shape[0]:  # few k-sets (small N): one matmul each
+                x = jnp.concatenate([pooled, gathered.mean(axis=1), geometry], axis=-1)
+                return _kset_layer(x @ w_self + bias, x @ w_neighbour, valid, n, arity)
 
             def part(w):
                 mean = (below @ w[d:2 * d])[members].sum(axis=1) / members.shape[1]

@@ -111,7 +111,8 @@ def epoch_call(task: loop.Task, params, data: dict, model: ModelConfig, batch_si
 def interleaved(calls: dict, reps: int) -> tuple[dict, dict]:
     """Times {name: () -> None}: a first (compiling) call of each, then `reps` rounds
     that call each once in turn, so that a change of the machine's load falls on every
-    path alike. Returns ({name: first call s}, {name: median s of the rounds})."""
+    path alike. Returns ({name: first call s}, {name: median s of the rounds}, nan
+    without rounds)."""
     first, times = {}, {name: [] for name in calls}
     for name, call in calls.items():
         began = time.perf_counter()
@@ -122,7 +123,8 @@ def interleaved(calls: dict, reps: int) -> tuple[dict, dict]:
             began = time.perf_counter()
             call()
             times[name].append(time.perf_counter() - began)
-    return first, {name: statistics.median(t) for name, t in times.items()}
+    return first, {name: statistics.median(t) if t else float("nan")
+                   for name, t in times.items()}
 
 
 def load_subset(path: str, max_samples: int) -> dict[str, np.ndarray]:
