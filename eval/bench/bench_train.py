@@ -158,7 +158,7 @@ def run(args: TrainBench) -> dict:
         raw["epoch_buckets"] = counts
         epochs = {path: epoch_call(_task(model, path), params, subset, model,
                                    args.batch_size, mesh) for path in PATHS}
-        _, warm = interleaved({path: e[0] for path, e in epochs.items()}, 0)
+        warm, _ = interleaved({path: e[0] for path, e in epochs.items()}, 0)
         _, seconds = interleaved({path: e[1] for path, e in epochs.items()}, args.epoch_reps)
         for path, (_, _, steps, samples) in epochs.items():
             raw["epoch"][path] = {"warmup_s": warm[path], "epoch_s": seconds[path],
