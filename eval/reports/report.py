@@ -154,6 +154,8 @@ BLOCKS = {  # marker name -> the table generated between its markers
                   "suite_dense8_nerp_shipped_cpu8", "nerp/8"),
               Row("dense 8: NeRP, suites fine-tune on the CPU (CPU), today's planner",
                   "suite_dense8_nerp_suites_ft_cpu", "nerp/8"),
+              Row("dense 8: classical random, same u_xi and checks (CPU)",
+                  "suite_dense8_random_cpu8", "random/8"),
               Row("paper 5: NeRP w/o the packed-table rules, shipped model (CPU)",
                   "suite_paper5_nerp_no_packing_shipped_cpu", "nerp_no_packing/5")),
         columns=("problems", "success", "success_10mm", "optimal", "failures", "wasted",
