@@ -215,7 +215,7 @@ def check(config, params, picked: Picked, state: SceneState, cands: Candidates) 
     on_table = True
     if config.rules.stay_in_workspace:
         on_table = moves_inside(problem.workspace, state.points[obj], deltas)
-    near_goal = False  # to the goal exactly, or not near it at all (`rules.goal_keepout`)
+    near_goal = jnp.zeros(deltas.shape[0], bool)  # to the goal exactly or not near it
     if config.rules.goal_keepout > 0.0:
         near_goal = (jnp.linalg.norm(deltas[:, :2] - goal_move[:2], axis=-1)
                      <= config.rules.goal_keepout)

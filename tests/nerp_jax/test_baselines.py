@@ -46,7 +46,10 @@ def test_heuristic_goes_to_a_free_goal(params):
         assert np.asarray(result.placement_mask).sum() == 1
         gaps = np.linalg.norm(_centroids(target) - _centroids(current), axis=-1)[:3]
         gaps[obj] = abs(want[2])
-        np.testing.assert_allclose(float(result.predicted_error), gaps.sum(), rtol=1e-4)
+        # the rollouts' error: each object's distance capped at rules.error_cap
+        cap = CONFIG.search.rules.error_cap
+        capped = np.minimum(gaps, cap) if cap else gaps
+        np.testing.assert_allclose(float(result.predicted_error), capped.sum(), rtol=1e-4)
 
 
 def test_heuristic_reports_no_free_candidate(params):

@@ -48,8 +48,9 @@ def test_goal_keepout_refuses_moves_near_but_not_onto_the_goal(keepout):
     cands = nerp_step.score(config, params, picked, cands, jax.random.key(1))
     cands = nerp_step.check(config, params, picked, state, cands)
     want = [keepout == 0.0, True, True]
-    assert np.asarray(cands.allowed, bool).tolist() == want
-    assert np.asarray(cands.free, bool).tolist() == want
+    assert cands.allowed.dtype == cands.free.dtype == jnp.bool_
+    assert np.asarray(cands.allowed).tolist() == want
+    assert np.asarray(cands.free).tolist() == want
 
 
 def test_error_cap_is_checked_and_off_in_the_paper_planner():

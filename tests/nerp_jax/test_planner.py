@@ -29,7 +29,8 @@ BASE = PlanConfig(model=TINY, n_rollouts=R, num_candidates=B, max_objects=6,
 # the ablation switches, the goal snap) on tiny random nets; the packed-table rules
 # (goal_first, min_move, stay_in_workspace, step_cost) are tested beside the storage.
 PAPER_RULES = dataclasses.replace(BASE, goal_first=False, min_move=0.0,
-                                  stay_in_workspace=False, step_cost=0.0)
+                                  stay_in_workspace=False, step_cost=0.0).with_settings(
+                                      {"rules.error_cap": 0.0})
 COLORS = np.array([[0.9, 0.1, 0.1], [0.1, 0.9, 0.1], [0.1, 0.1, 0.9], [0.5, 0.5, 0.5]])
 
 
