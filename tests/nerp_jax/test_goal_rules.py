@@ -17,25 +17,24 @@ def _state_and_problem(config):
     return problem, state
 
 
-@pytest.mark.parametrize("cap", [0.0, 0.02, 0.5])
-def test_rollout_error_caps_each_object_against_numpy(cap):
-    config = BASE.with_settings({"rules.error_cap": cap})
-    problem, state = _state_and_problem(config)
+def test_rollout_error_caps_each_object_against_numpy():
+    problem, state = _state_and_problem(BASE)
     dist = np.linalg.norm(np.asarray(state.centroids) - np.asarray(problem.target_centroids),
                           axis=-1) * np.asarray(problem.mask)
-    want = np.minimum(dist, cap).sum() if cap > 0 else dist.sum()
-    got = float(jax.jit(lambda s, p: search.rollout_error(config, s, p))(state, problem))
-    np.testing.assert_allclose(got, want, rtol=1e-6)
-    if cap == 0.0:  # off: Algorithm 1's plain sum
-        np.testing.assert_allclose(got, float(search.scene_error(state, problem)), rtol=1e-6)
+    for cap in (0.0, 0.02, 0.5):
+        config = BASE.with_settings({"rules.error_cap": cap})
+        want = np.minimum(dist, cap).sum() if cap > 0 else dist.sum()
+        got = float(search.rollout_error(config, state, problem))
+        np.testing.assert_allclose(got, want, rtol=1e-6)
+    # off: Algorithm 1's plain sum
+    np.testing.assert_allclose(float(search.scene_error(state, problem)), dist.sum(), rtol=1e-6)
 
 
-@pytest.mark.parametrize("keepout", [0.0, 0.02])
-def test_goal_keepout_refuses_moves_near_but_not_onto_the_goal(keepout):
+def test_goal_keepout_refuses_moves_near_but_not_onto_the_goal():
     """Candidates 1 cm and 5 cm beside the exact goal move, u_xi never colliding: with the
     keep-out only the one 1 cm off is refused (there is no fallback onto it), the goal move
     itself always passes; without it all three pass."""
-    config = BASE.with_settings({"rules.goal_keepout": keepout, "rules.hand_check": False})
+    config = BASE.with_settings({"rules.hand_check": False})
     params = with_collision_bias(tiny_params(), -100.0)
     problem, state = _state_and_problem(config)
     picked = nerp_step.select(config, params, problem, state, jax.random.key(0))
@@ -46,11 +45,13 @@ def test_goal_keepout_refuses_moves_near_but_not_onto_the_goal(keepout):
     cands = nerp_step.Candidates(deltas=deltas, cleared=jnp.zeros(3, bool),
                                  on_goal=jnp.zeros(3, bool))
     cands = nerp_step.score(config, params, picked, cands, jax.random.key(1))
-    cands = nerp_step.check(config, params, picked, state, cands)
-    want = [keepout == 0.0, True, True]
-    assert cands.allowed.dtype == cands.free.dtype == jnp.bool_
-    assert np.asarray(cands.allowed).tolist() == want
-    assert np.asarray(cands.free).tolist() == want
+    for keepout in (0.0, 0.02):
+        rules = config.with_settings({"rules.goal_keepout": keepout})
+        checked = nerp_step.check(rules, params, picked, state, cands)
+        want = [keepout == 0.0, True, True]
+        assert checked.allowed.dtype == checked.free.dtype == jnp.bool_
+        assert np.asarray(checked.allowed).tolist() == want
+        assert np.asarray(checked.free).tolist() == want
 
 
 def test_error_cap_is_checked_and_off_in_the_paper_planner():
