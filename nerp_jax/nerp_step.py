@@ -36,14 +36,14 @@ the goal snap (`search`) takes it only where it is free.
 Packed tables spend the step budget on two kinds of wasted move, which three rules stop
 (each at its off value in `PAPER_SETTINGS`):
 - `rules.goal_keepout`: a candidate other than the exact goal move may not land within
-  this distance of the object's target while another free candidate does not, so an object
+  this distance of the object's target (a requirement, with no fallback), so an object
   goes to its goal exactly when the goal is free and not near it while it is not
   (pi_Omega's near-goal proposal, which r_Psi values, would land it 5 mm-2 cm off and
   need another move);
 - the storage grid's spots, like pi_Omega's proposals, park off the pending goals while
   any free candidate does (`rules.storage_off_goals`), and the grid ranks spots off
-  the pending goals first. Both rules choose among the candidates u_xi and the hand check
-  left free, so they never leave a step without a move that the checks allow;
+  the pending goals first. This rule chooses among the candidates u_xi and the hand check
+  left free, so it never leaves a step without a move that the checks allow;
 - `rules.blocked_goal_cost`: every imagined scene's score adds this much (m) per pending
   goal another object's cloud covers (`blocked_goals_penalty`), so rollouts that park a blocker
   on a goal still to be filled lose to those that do not.
@@ -200,8 +200,9 @@ def score(config, params, picked: Picked, cands: Candidates, key: jax.Array) -> 
 
 def check(config, params, picked: Picked, state: SceneState, cands: Candidates) -> Candidates:
     """Stage 4: the verdicts. `allowed`: the move is at least `rules.min_move` long and
-    keeps the cloud in the workspace and within reach (the goal move: always);
-    `preferred`: the packed-table rules (parking off pending goals, `rules.goal_keepout`);
+    keeps the cloud in the workspace and within reach, and does not land within
+    `rules.goal_keepout` of the goal (the goal move: always);
+    `preferred`: parking off the pending goals;
     `free`: allowed and clear of the other clouds by u_xi, of those the ones the open hand
     fits at pick and placement while any is, and of those the preferred while any such
     proposal is."""
