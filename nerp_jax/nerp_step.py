@@ -25,7 +25,9 @@ candidates first.
 
 With `rules.goal_first` (not the paper), the step places an object whenever it can: it
 selects (by h_Phi) among the pending objects whose goal the clouds leave free
-(`storage.free_goals`) while there are any (else among the pending ones), and takes the
+(`storage.free_goals`) while there are any (else, with `rules.park_blockers`, among the
+pending ones that stand on another's pending goal, `storage.goal_blockers`, while any
+does; else among the pending ones), and takes the
 exact goal move whenever it passes u_xi and the hand check; a move that does not land
 within the snap radius of the goal must park the object off the pending goals' clouds
 (`storage.storage_deltas`' grid), while any candidate does. h_Phi's choice matters where
@@ -33,7 +35,7 @@ no goal is free (which blocker to park), r_Psi's where the goal move is not free
 move to the object's target goes through the same checks (`StepOutcome.goal_free`), so
 the goal snap (`search`) takes it only where it is free.
 
-Packed tables spend the step budget on two kinds of wasted move, which three rules stop
+Packed tables spend the step budget on three kinds of wasted move, which four rules stop
 (each at its off value in `PAPER_SETTINGS`):
 - `rules.goal_keepout`: a candidate other than the exact goal move may not land within
   this distance of the object's target (a requirement, with no fallback), so an object
@@ -44,6 +46,9 @@ Packed tables spend the step budget on two kinds of wasted move, which three rul
   any free candidate does (`rules.storage_off_goals`), and the grid ranks spots off
   the pending goals first. This rule chooses among the candidates u_xi and the hand check
   left free, so it never leaves a step without a move that the checks allow;
+- `rules.park_blockers`: where no pending goal is free, the step selects among the pending
+  objects that stand on another's pending goal (`storage.goal_blockers`), while any does:
+  parking an object that blocks nothing frees no goal and costs it a second move;
 - `rules.blocked_goal_cost`: every imagined scene's score adds this much (m) per pending
   goal another object's cloud covers (`blocked_goals_penalty`), so rollouts that park a blocker
   on a goal still to be filled lose to those that do not.
@@ -67,7 +72,7 @@ from nerp_jax.models import NeRPCore
 from nerp_jax.search import (PlanProblem, SceneState, StepOutcome, away_from_goal, goal_delta,
                              prepare, rollout_search_batch, snap_to_goal,
                              uniform_object_logits)
-from nerp_jax.storage import free_goals, storage_deltas
+from nerp_jax.storage import free_goals, goal_blockers, storage_deltas
 from nerp_jax.types import Observation, PlanResult
 from nerp_jax.workspace import moves_inside
 
@@ -124,7 +129,8 @@ def _hand_narrowed(pickable: jax.Array, frames: GraspFrames, clear: jax.Array,
 def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Array) -> Picked:
     """Stage 1: encode the aligned scene graph (f_Theta) and sample the object from h_Phi's
     scores (uniform without it) among the pickable objects: with `rules.goal_first` the
-    pending ones whose goal is free (else the pending ones), and of those, with the hand
+    pending ones whose goal is free (else, with `rules.park_blockers`, the pending ones
+    standing on another's pending goal, else the pending ones), and of those, with the hand
     check, the ones the open hand can take (while any can; with its fallback, in a share
     `rules.hand_select_share` of the steps)."""
     core = NeRPCore(config.model)
@@ -146,6 +152,9 @@ def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Arr
     if config.rules.goal_first:  # pending objects whose goal is free, else pending ones
         pending = pickable & away_from_goal(state, problem, config.rules.goal_tolerance)
         ready = pending & free_goals(config, problem, state)
+        if config.rules.park_blockers:  # no goal free: park an object that frees one
+            parkable = goal_blockers(config, problem, state, pending)
+            pending = jnp.where(parkable.any(), parkable, pending)
         pickable = jnp.where(ready.any(), ready, jnp.where(pending.any(), pending, pickable))
     if config.rules.hand_check and not strict:  # of those, the ones the hand can reach, while
         # any can, in a share of the imagined steps (the others keep every object, so some

@@ -44,27 +44,35 @@ def occupancy(xy: jax.Array, valid: jax.Array, lo: jax.Array, cell: jax.Array,
     return jnp.zeros((size, size), bool).at[idx[:, 0], idx[:, 1]].max(valid)
 
 
+def goal_cover(config, problem: PlanProblem, state: SceneState) -> jax.Array:
+    """bool[N,N]: cover[i, j] where valid object i's current cloud holds a point in a cell
+    (of the workspace's `storage.grid` grid) that object j's target cloud falls in, i != j:
+    i stands on j's goal, by the clouds' geometry."""
+    size = config.storage.grid
+    lo, hi = ws.bounds(problem.workspace)
+    cell = (hi - lo) / size
+    num_slots = state.points.shape[0]
+    grids = jax.vmap(occupancy, in_axes=(0, 0, None, None, None))
+    valid = jnp.broadcast_to(problem.mask[:, None], state.points.shape[:2])
+    current = grids(state.points[..., :2], valid, lo, cell, size).reshape(num_slots, -1)
+    target = grids(problem.target_points[..., :2], jnp.ones_like(valid), lo, cell,
+                   size).reshape(num_slots, -1)
+    shared = jnp.einsum("ic,jc->ij", current.astype(jnp.float32), target.astype(jnp.float32))
+    return (shared > 0) & ~jnp.eye(num_slots, dtype=bool)
+
+
 def free_goals(config, problem: PlanProblem, state: SceneState) -> jax.Array:
     """bool[N]: valid objects whose target cloud falls in no cell (of the workspace's
     `storage.grid` grid) holding a point of another object's current cloud: their goal
     is free by the clouds' geometry (u_xi and the hand check still judge the move)."""
-    size = config.storage.grid
-    lo, hi = ws.bounds(problem.workspace)
-    cell = (hi - lo) / size
-    num_slots, num_points = state.points.shape[:2]
-    cells = lambda xy: jnp.clip(jnp.floor((xy - lo) / cell).astype(jnp.int32), 0,  # noqa: E731
-                                size - 1)
-    idx = cells(state.points[..., :2].reshape(-1, 2))
-    slot = jnp.repeat(jnp.arange(num_slots), num_points)
-    valid = jnp.repeat(problem.mask, num_points)
-    counts = jnp.zeros((num_slots, size, size), jnp.int32).at[
-        slot, idx[:, 0], idx[:, 1]].add(valid.astype(jnp.int32))  # [N,G,G] points per cell
-    occupied = (counts > 0).astype(jnp.int32)
-    any_other = occupied.sum(0)[None] - occupied  # [N,G,G] other objects in each cell
-    tgt = cells(problem.target_points[..., :2])  # [N,P,2]
-    hit = jnp.take_along_axis(any_other.reshape(num_slots, -1),
-                              tgt[..., 0] * size + tgt[..., 1], axis=1) > 0  # [N,P]
-    return problem.mask & ~hit.any(-1)
+    return problem.mask & ~goal_cover(config, problem, state).any(0)
+
+
+def goal_blockers(config, problem: PlanProblem, state: SceneState,
+                  pending: jax.Array) -> jax.Array:
+    """bool[N]: the pending objects (bool[N]) whose current cloud stands on another
+    pending object's goal (`goal_cover`): the objects a park can free a goal by."""
+    return pending & (goal_cover(config, problem, state) & pending[None, :]).any(1)
 
 
 def distance_field(occupied: jax.Array, cell: jax.Array) -> jax.Array:

@@ -1,13 +1,16 @@
 """The rules that send an object to its goal exactly or away from it: the hard goal
-keep-out of a step's candidates and the capped rollout error."""
+keep-out of a step's candidates, the capped rollout error, and parking only objects that
+stand on a pending goal."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nerp_jax import nerp_step, search
+from nerp_jax import nerp_step, search, storage
 from nerp_jax.config import PlanConfig
+from nerp_jax.types import make_observation
+from tests.nerp_jax.test_storage import TABLE, box_cloud
 from tests.nerp_jax.test_planner import BASE, make_scene, tiny_params, with_collision_bias
 
 
@@ -59,3 +62,53 @@ def test_error_cap_is_checked_and_off_in_the_paper_planner():
         PlanConfig().with_settings({"rules.error_cap": -0.01})
     assert PlanConfig.paper().rules.error_cap == 0.0
     assert PlanConfig().rules.error_cap == 0.02
+
+
+def _covering_scene():
+    """(problem, state) of three boxes with no pending goal free: box 0 stands across the
+    goals of boxes 1 and 2, box 1 on box 0's goal, box 2 far from every goal."""
+    rng = np.random.default_rng(3)
+    goals = np.array([[0.50, 0.10, 0.425], [0.30, 0.0, 0.425], [0.36, 0.0, 0.425]])
+    places = np.array([[0.33, 0.0, 0.425], [0.50, 0.10, 0.425], [0.62, -0.15, 0.425]])
+    shape = np.stack([box_cloud(rng, np.zeros(3)) for _ in goals])
+    colors = np.broadcast_to(np.eye(3)[:, None] * 0.8 + 0.1, shape.shape)
+    config = BASE.with_settings({"rules.hand_check": False})
+    problem, state, _ = search.prepare(make_observation(places[:, None] + shape, colors),
+                                       make_observation(goals[:, None] + shape, colors),
+                                       config, workspace=np.array(TABLE, np.float32))
+    return config, problem, state
+
+
+def test_goal_cover_matches_brute_force_cells():
+    """cover[i, j] against sets of grid cells in numpy; free goals and blockers from it."""
+    config, problem, state = _covering_scene()
+    size = config.storage.grid
+    lo = np.array([TABLE[0], TABLE[2]])
+    cell = (np.array([TABLE[1], TABLE[3]]) - lo) / size
+    cells = lambda xy: {tuple(c) for c in np.clip(np.floor((xy - lo) / cell), 0, size - 1)}  # noqa: E731
+    mask = np.asarray(problem.mask)
+    current = [cells(np.asarray(p)[:, :2]) for p in state.points]
+    target = [cells(np.asarray(p)[:, :2]) for p in problem.target_points]
+    n = len(mask)
+    want = np.array([[i != j and mask[i] and bool(current[i] & target[j]) for j in range(n)]
+                     for i in range(n)])
+    np.testing.assert_array_equal(np.asarray(storage.goal_cover(config, problem, state)), want)
+    assert want[0, 1] and want[0, 2] and want[1, 0] and not want[2].any()
+    np.testing.assert_array_equal(np.asarray(storage.free_goals(config, problem, state)),
+                                  mask & ~want.any(0))
+    pending = jnp.asarray(mask)
+    np.testing.assert_array_equal(
+        np.asarray(storage.goal_blockers(config, problem, state, pending)), want.any(1))
+
+
+def test_park_blockers_never_selects_an_object_that_blocks_nothing():
+    """No pending goal is free: with `rules.park_blockers` the step selects box 0 or 1
+    (each stands on a pending goal), never box 2; without it box 2 is selected too."""
+    config, problem, state = _covering_scene()
+    params = tiny_params()
+    keys = jax.random.split(jax.random.key(0), 64)
+    for on in (True, False):
+        rules = config.with_settings({"rules.park_blockers": on})
+        picked = jax.vmap(lambda k: nerp_step.select(rules, params, problem, state, k).obj)(keys)
+        chosen = set(np.asarray(picked).tolist())
+        assert chosen == ({0, 1} if on else {0, 1, 2})
