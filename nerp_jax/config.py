@@ -96,7 +96,7 @@ class Rules:
     error_cap: float = 0.02  # m; each object adds at most this to an imagined scene's error, so a move near but not onto its goal gains nothing (off: 0.0, the plain sum)
     blocked_goal_cost: float = 0.02  # m added to an imagined scene's score per pending goal another cloud covers (off: 0.0)
     storage_off_goals: bool = True  # grid storage spots on a pending goal are taken only when no other candidate parks (off: False, before the packed-table fix)
-    park_blockers: bool = True  # with goal_first, where no goal is free: select among the pending objects that stand on another's pending goal, while any does (off: False, any pending object)
+    park_blockers: bool = True  # with goal_first, where no goal is free: select among the pending objects that stand on another's pending goal, first those alone on one (their park frees it), while any does (off: False, any pending object)
 
     def __post_init__(self):
         _check_bools(self, "PlanConfig.rules")

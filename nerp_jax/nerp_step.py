@@ -47,8 +47,9 @@ Packed tables spend the step budget on three kinds of wasted move, which four ru
   the pending goals first. This rule chooses among the candidates u_xi and the hand check
   left free, so it never leaves a step without a move that the checks allow;
 - `rules.park_blockers`: where no pending goal is free, the step selects among the pending
-  objects that stand on another's pending goal (`storage.goal_blockers`), while any does:
-  parking an object that blocks nothing frees no goal and costs it a second move;
+  objects that stand on another's pending goal (`storage.goal_blockers`), first those
+  alone on one, while any does: parking an object that blocks nothing frees no goal and
+  costs it a second move, and one that shares the goal with another frees it not yet;
 - `rules.blocked_goal_cost`: every imagined scene's score adds this much (m) per pending
   goal another object's cloud covers (`blocked_goals_penalty`), so rollouts that park a blocker
   on a goal still to be filled lose to those that do not.

@@ -71,8 +71,13 @@ def free_goals(config, problem: PlanProblem, state: SceneState) -> jax.Array:
 def goal_blockers(config, problem: PlanProblem, state: SceneState,
                   pending: jax.Array) -> jax.Array:
     """bool[N]: the pending objects (bool[N]) whose current cloud stands on another
-    pending object's goal (`goal_cover`): the objects a park can free a goal by."""
-    return pending & (goal_cover(config, problem, state) & pending[None, :]).any(1)
+    pending object's goal (`goal_cover`), the objects a park can free a goal by; of
+    those, the ones that alone stand on some pending goal (their park frees it, so a goal
+    move can follow), while any does."""
+    cover = goal_cover(config, problem, state) & pending[None, :]
+    blockers = pending & cover.any(1)
+    sole = pending & (cover & (cover.sum(0) == 1)[None, :]).any(1)
+    return jnp.where(sole.any(), sole, blockers)
 
 
 def distance_field(occupied: jax.Array, cell: jax.Array) -> jax.Array:

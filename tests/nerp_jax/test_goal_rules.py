@@ -65,17 +65,19 @@ def test_error_cap_is_checked_and_off_in_the_paper_planner():
 
 
 def _covering_scene():
-    """(problem, state) of three boxes with no pending goal free: box 0 stands across the
-    goals of boxes 1 and 2, box 1 on box 0's goal, box 2 far from every goal."""
+    """(config, problem, state) of four boxes with no pending goal free: box 0 stands on
+    the goals of boxes 1 and 2, box 1 on those of boxes 0 and 3, box 3 on box 1's goal
+    beside box 0, box 2 on no goal. Boxes 0 and 1 each alone cover a goal, box 3 does not."""
     rng = np.random.default_rng(3)
-    goals = np.array([[0.50, 0.10, 0.425], [0.30, 0.0, 0.425], [0.36, 0.0, 0.425]])
-    places = np.array([[0.33, 0.0, 0.425], [0.50, 0.10, 0.425], [0.62, -0.15, 0.425]])
+    goals = np.array([[0.60, 0.10], [0.40, 0.0], [0.46, 0.0], [0.60, 0.17]])
+    places = np.array([[0.43, 0.0], [0.60, 0.135], [0.65, -0.15], [0.38, -0.05]])
+    height = np.full((4, 1), 0.425)
     shape = np.stack([box_cloud(rng, np.zeros(3)) for _ in goals])
-    colors = np.broadcast_to(np.eye(3)[:, None] * 0.8 + 0.1, shape.shape)
+    colors = np.broadcast_to(rng.uniform(0.1, 0.9, (4, 1, 3)), shape.shape)
     config = BASE.with_settings({"rules.hand_check": False})
-    problem, state, _ = search.prepare(make_observation(places[:, None] + shape, colors),
-                                       make_observation(goals[:, None] + shape, colors),
-                                       config, workspace=np.array(TABLE, np.float32))
+    observe = lambda xy: make_observation(np.hstack([xy, height])[:, None] + shape, colors)  # noqa: E731
+    problem, state, _ = search.prepare(observe(places), observe(goals), config,
+                                       workspace=np.array(TABLE, np.float32))
     return config, problem, state
 
 
@@ -93,17 +95,23 @@ def test_goal_cover_matches_brute_force_cells():
     want = np.array([[i != j and mask[i] and bool(current[i] & target[j]) for j in range(n)]
                      for i in range(n)])
     np.testing.assert_array_equal(np.asarray(storage.goal_cover(config, problem, state)), want)
-    assert want[0, 1] and want[0, 2] and want[1, 0] and not want[2].any()
+    assert want[:4, :4].tolist() == [[False, True, True, False], [True, False, False, True],
+                                     [False] * 4, [False, True, False, False]]
     np.testing.assert_array_equal(np.asarray(storage.free_goals(config, problem, state)),
                                   mask & ~want.any(0))
-    pending = jnp.asarray(mask)
-    np.testing.assert_array_equal(
-        np.asarray(storage.goal_blockers(config, problem, state, pending)), want.any(1))
+    blockers = lambda pending: np.asarray(storage.goal_blockers(  # noqa: E731
+        config, problem, state, jnp.asarray(pending)))
+    sole = (want & (want.sum(0) == 1)[None]).any(1)  # alone on some goal: boxes 0 and 1
+    np.testing.assert_array_equal(blockers(mask), sole)
+    # box 2's goal no longer pending: box 0 only shares box 1's goal with box 3
+    only = mask & (np.arange(len(mask)) != 2)
+    assert blockers(only)[:4].tolist() == [False, True, False, False]
 
 
 def test_park_blockers_never_selects_an_object_that_blocks_nothing():
     """No pending goal is free: with `rules.park_blockers` the step selects box 0 or 1
-    (each stands on a pending goal), never box 2; without it box 2 is selected too."""
+    (each alone on a pending goal, so its park frees one), never box 2 (on no goal) or
+    box 3 (beside box 0 on box 1's goal); without the rule every box."""
     config, problem, state = _covering_scene()
     params = tiny_params()
     keys = jax.random.split(jax.random.key(0), 64)
@@ -111,4 +119,4 @@ def test_park_blockers_never_selects_an_object_that_blocks_nothing():
         rules = config.with_settings({"rules.park_blockers": on})
         picked = jax.vmap(lambda k: nerp_step.select(rules, params, problem, state, k).obj)(keys)
         chosen = set(np.asarray(picked).tolist())
-        assert chosen == ({0, 1} if on else {0, 1, 2})
+        assert chosen == ({0, 1} if on else {0, 1, 2, 3})
