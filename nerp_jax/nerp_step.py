@@ -35,7 +35,7 @@ no goal is free (which blocker to park), r_Psi's where the goal move is not free
 move to the object's target goes through the same checks (`StepOutcome.goal_free`), so
 the goal snap (`search`) takes it only where it is free.
 
-Packed tables spend the step budget on three kinds of wasted move, which four rules stop
+Packed tables spend the step budget on three kinds of wasted move, which five rules stop
 (each at its off value in `PAPER_SETTINGS`):
 - `rules.goal_keepout`: a candidate other than the exact goal move may not land within
   this distance of the object's target (a requirement, with no fallback), so an object
@@ -50,6 +50,9 @@ Packed tables spend the step budget on three kinds of wasted move, which four ru
   objects that stand on another's pending goal (`storage.goal_blockers`), first those
   alone on one, while any does: parking an object that blocks nothing frees no goal and
   costs it a second move, and one that shares the goal with another frees it not yet;
+- `rules.goal_over_hand`: with the hand check's fallback, a u_xi-free exact goal move
+  stays free where the open hand does not fit it; the hand's preference would trade it
+  for a park it fits, and the object, back later, meets the same neighbours at its goal;
 - `rules.blocked_goal_cost`: every imagined scene's score adds this much (m) per pending
   goal another object's cloud covers (`blocked_goals_penalty`), so rollouts that park a blocker
   on a goal still to be filled lose to those that do not.
@@ -214,8 +217,8 @@ def check(config, params, picked: Picked, state: SceneState, cands: Candidates) 
     `rules.goal_keepout` of the goal (the goal move: always);
     `preferred`: parking off the pending goals;
     `free`: allowed and clear of the other clouds by u_xi, of those the ones the open hand
-    fits at pick and placement while any is, and of those the preferred while any such
-    proposal is."""
+    fits at pick and placement while any is (and, with `rules.goal_over_hand`, the exact
+    goal move), and of those the preferred while any such proposal is."""
     problem, obj, deltas, is_goal = picked.problem, picked.obj, cands.deltas, cands.is_goal
     goal_move = deltas[-1]
     fits = jnp.ones(deltas.shape[0], bool)
@@ -250,7 +253,10 @@ def check(config, params, picked: Picked, state: SceneState, cands: Candidates) 
     # free move: a packed table may leave the hand room nowhere, and the step still moves);
     # the rules choose among those while any passes them, else any of them
     if config.rules.hand_fallback:
-        free = jnp.where((free & fits).any(), free & fits, free)
+        fit_free = free & fits
+        if config.rules.goal_over_hand:  # a park frees nothing for the hand at the goal
+            fit_free = fit_free | (free & is_goal)
+        free = jnp.where(fit_free.any(), fit_free, free)
     free = _while_any(free & (preferred | is_goal), free, is_goal)
     return cands.replace(allowed=allowed, preferred=preferred, free=free)
 

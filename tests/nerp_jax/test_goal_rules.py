@@ -1,6 +1,6 @@
 """The rules that send an object to its goal exactly or away from it: the hard goal
-keep-out of a step's candidates, the capped rollout error, and parking only objects that
-stand on a pending goal."""
+keep-out of a step's candidates, the capped rollout error, parking only objects that
+stand on a pending goal, and the free goal move kept where the hand does not fit."""
 
 import jax
 import jax.numpy as jnp
@@ -9,6 +9,7 @@ import pytest
 
 from nerp_jax import nerp_step, search, storage
 from nerp_jax.config import PlanConfig
+from nerp_jax.hand_check import hand_fits
 from nerp_jax.types import make_observation
 from tests.nerp_jax.test_storage import TABLE, box_cloud
 from tests.nerp_jax.test_planner import BASE, make_scene, tiny_params, with_collision_bias
@@ -120,3 +121,37 @@ def test_park_blockers_never_selects_an_object_that_blocks_nothing():
         picked = jax.vmap(lambda k: nerp_step.select(rules, params, problem, state, k).obj)(keys)
         chosen = set(np.asarray(picked).tolist())
         assert chosen == ({0, 1} if on else {0, 1, 2, 3})
+
+
+def test_goal_over_hand_keeps_the_free_goal_move_the_hand_does_not_fit():
+    """Box 0's goal is walled in by four boxes 5 mm away, so the open fingers fit there by
+    no axis, while a move to the open table fits them; u_xi never collides. With
+    `rules.goal_over_hand` the exact goal move stays free beside the park; without it the
+    hand's preference keeps the park alone."""
+    rng = np.random.default_rng(5)
+    goal = np.array([0.45, 0.0])
+    walls = goal + np.array([[0.045, 0.0], [-0.045, 0.0], [0.0, 0.065], [0.0, -0.065]])
+    places = np.vstack([[[0.62, -0.15]], walls])
+    goals = np.vstack([goal[None], walls])
+    shape = np.stack([box_cloud(rng, np.zeros(3)) for _ in places])
+    colors = np.broadcast_to(rng.uniform(0.1, 0.9, (5, 1, 3)), shape.shape)
+    height = np.full((5, 1), 0.425)
+    observe = lambda xy: make_observation(np.hstack([xy, height])[:, None] + shape, colors)  # noqa: E731
+    config = BASE.with_settings({"rules.hand_check": True, "rules.hand_fallback": True})
+    params = with_collision_bias(tiny_params(), -100.0)
+    problem, state, _ = search.prepare(observe(places), observe(goals), config,
+                                       workspace=np.array(TABLE, np.float32))
+    picked = nerp_step.select(config, params, problem, state, jax.random.key(0))
+    picked = picked._replace(obj=jnp.int32(0))
+    to_goal = search.goal_delta(config, problem, state, jnp.int32(0))
+    deltas = jnp.stack([jnp.array([0.0, 0.25, 0.0]), to_goal])
+    fits = hand_fits(config.hand, picked.frames, picked.clear, picked.obj, deltas,
+                     state.points, problem.mask)
+    assert np.asarray(fits).tolist() == [True, False]
+    cands = nerp_step.Candidates(deltas=deltas, cleared=jnp.zeros(2, bool),
+                                 on_goal=jnp.zeros(2, bool))
+    cands = nerp_step.score(config, params, picked, cands, jax.random.key(1))
+    for on in (True, False):
+        rules = config.with_settings({"rules.goal_over_hand": on})
+        checked = nerp_step.check(rules, params, picked, state, cands)
+        assert np.asarray(checked.free).tolist() == [True, on]
