@@ -65,9 +65,11 @@ def test_wider_search_settings():
     assert wider.collision.pair_budget == 8 * base.collision.pair_budget
     assert wider.sizes.n_rollouts == 4 * base.sizes.n_rollouts
     assert wider.rules.hand_select_share == 0.0
+    assert base.rules.park_blockers and not wider.rules.park_blockers
     pairs_only = planners.wider_search(base, 8, 0)
     assert pairs_only.sizes.n_rollouts == base.sizes.n_rollouts
     assert pairs_only.rules.hand_select_share == base.rules.hand_select_share
+    assert pairs_only.rules.park_blockers
     assert planners.wider_search(base, 1, 1) is None
     assert planners.wider_search(PlanConfig.cpu(pair_budget=None), 8, 0) is None
     with pytest.raises(ValueError, match="retry_rollout_factor must be an integer >= 0"):
