@@ -177,7 +177,6 @@ BLOCKS = {  # marker name -> the table generated between its markers
                        ("none", "RGB-D, `none`", ("nerp", "heuristic")),
                        ("mild", "RGB-D, `mild`", ("nerp",)),
                        ("realistic", "RGB-D, `realistic`", ("nerp", "heuristic")),
-                       ("realistic_fused", "RGB-D, `realistic`, frames fused", ("nerp",)),
                        ("harsh", "RGB-D, `harsh`", ("nerp",)))
                    for p, label in (("nerp", "NeRP"), ("heuristic", "classical heuristic"),
                                     ("expert", "model-based expert"))
