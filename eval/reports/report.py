@@ -175,7 +175,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
                    for level, observer, planners in (
                        ("direct", "direct clouds", ("nerp", "heuristic", "expert")),
                        ("none", "RGB-D, `none`", ("nerp", "heuristic")),
-                       ("mild", "RGB-D, `mild`", ("nerp",)),
+                       ("mild", "RGB-D, `mild`", ("nerp", "heuristic")),
                        ("realistic", "RGB-D, `realistic`", ("nerp", "heuristic")),
                        ("harsh", "RGB-D, `harsh`", ("nerp",)))
                    for p, label in (("nerp", "NeRP"), ("heuristic", "classical heuristic"),
