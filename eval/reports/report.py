@@ -181,9 +181,8 @@ BLOCKS = {  # marker name -> the table generated between its markers
                    for level, observer, planners in (
                        ("direct", "direct clouds", ("nerp", "heuristic", "expert")),
                        ("none", "RGB-D, `none`", ("nerp", "heuristic")),
-                       ("mild", "RGB-D, `mild`", ("nerp",)),
+                       ("mild", "RGB-D, `mild`", ("nerp", "heuristic")),
                        ("realistic", "RGB-D, `realistic`", ("nerp", "heuristic")),
-                       ("realistic_fused", "RGB-D, `realistic`, frames fused", ("nerp",)),
                        ("harsh", "RGB-D, `harsh`", ("nerp",)))
                    for p, label in (("nerp", "NeRP"), ("heuristic", "classical heuristic"),
                                     ("expert", "model-based expert"))
