@@ -160,6 +160,8 @@ BLOCKS = {  # marker name -> the table generated between its markers
                   "suite_dense8_nerp_sole_cpu8", "nerp/8"),
               Row("dense 8: NeRP, shipped model (CPU), + the goal move over the hand: "
                   "today's planner", "suite_dense8_nerp_cpu8", "nerp/8"),
+              Row("dense 8: NeRP, shipped model (CPU), today's planner, problems 8-19",
+                  "suite_dense8_nerp_cpu_p8_19", "nerp/8"),
               Row("dense 8: classical random, same u_xi and checks (CPU)",
                   "suite_dense8_random_cpu8", "random/8"),
               Row("paper 5: NeRP w/o the packed-table rules, shipped model (CPU)",
