@@ -153,7 +153,9 @@ def test_plan_keeps_the_fingers_off_a_neighbour_at_the_goal():
     """Shipped model: box 0 (graspable across x only: 9 cm along y) has its goal 1 cm from
     the side of box 1, which stands at its own goal. The object-only check (the paper)
     puts box 0 exactly at its goal, where the open fingers would hit box 1 (brute force);
-    with the finger check no first move puts the fingers on box 1."""
+    with the finger check preferred over the free goal move (`rules.goal_over_hand` off;
+    with it on, the default, teleport takes the goal move) no first move puts the fingers
+    on box 1."""
     from nerp_jax.checkpoint import load_model
     from nerp_jax.planner import plan
     from nerp_jax.types import make_observation
@@ -172,7 +174,8 @@ def test_plan_keeps_the_fingers_off_a_neighbour_at_the_goal():
     middle0 = 0.5 * (clouds[0, :, :2].min(0) + clouds[0, :, :2].max(0))
 
     def first_places(hand_check):
-        config = PlanConfig.cpu(model=model).with_settings({"rules.hand_check": hand_check})
+        config = PlanConfig.cpu(model=model).with_settings({"rules.hand_check": hand_check,
+                                                            "rules.goal_over_hand": False})
         places = []
         for seed in range(4):
             result = plan(params, current, target, jax.random.key(seed), config)
