@@ -76,7 +76,7 @@ from nerp_jax.models import NeRPCore
 from nerp_jax.search import (PlanProblem, SceneState, StepOutcome, away_from_goal, goal_delta,
                              prepare, rollout_search_batch, snap_to_goal,
                              uniform_object_logits)
-from nerp_jax.storage import free_goals, goal_blockers, storage_deltas
+from nerp_jax.storage import free_goals, goal_blockers, goal_cover, storage_deltas
 from nerp_jax.types import Observation, PlanResult
 from nerp_jax.workspace import moves_inside
 
@@ -155,9 +155,10 @@ def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Arr
     pickable = problem.pickable
     if config.rules.goal_first:  # pending objects whose goal is free, else pending ones
         pending = pickable & away_from_goal(state, problem, config.rules.goal_tolerance)
-        ready = pending & free_goals(config, problem, state)
+        cover = goal_cover(config, problem, state)
+        ready = pending & free_goals(config, problem, state, cover)
         if config.rules.park_blockers:  # no goal free: park an object that frees one
-            parkable = goal_blockers(config, problem, state, pending)
+            parkable = goal_blockers(config, problem, state, pending, cover)
             pending = jnp.where(parkable.any(), parkable, pending)
         pickable = jnp.where(ready.any(), ready, jnp.where(pending.any(), pending, pickable))
     if config.rules.hand_check and not strict:  # of those, the ones the hand can reach, while

@@ -61,20 +61,24 @@ def goal_cover(config, problem: PlanProblem, state: SceneState) -> jax.Array:
     return (shared > 0) & ~jnp.eye(num_slots, dtype=bool)
 
 
-def free_goals(config, problem: PlanProblem, state: SceneState) -> jax.Array:
+def free_goals(config, problem: PlanProblem, state: SceneState,
+               cover: jax.Array | None = None) -> jax.Array:
     """bool[N]: valid objects whose target cloud falls in no cell (of the workspace's
     `storage.grid` grid) holding a point of another object's current cloud: their goal
-    is free by the clouds' geometry (u_xi and the hand check still judge the move)."""
-    return problem.mask & ~goal_cover(config, problem, state).any(0)
+    is free by the clouds' geometry (u_xi and the hand check still judge the move).
+    `cover`: `goal_cover` of the same scene where the caller has it."""
+    cover = goal_cover(config, problem, state) if cover is None else cover
+    return problem.mask & ~cover.any(0)
 
 
 def goal_blockers(config, problem: PlanProblem, state: SceneState,
-                  pending: jax.Array) -> jax.Array:
+                  pending: jax.Array, cover: jax.Array | None = None) -> jax.Array:
     """bool[N]: the pending objects (bool[N]) whose current cloud stands on another
     pending object's goal (`goal_cover`), the objects a park can free a goal by; of
     those, the ones that alone stand on some pending goal (their park frees it, so a goal
-    move can follow), while any does."""
-    cover = goal_cover(config, problem, state) & pending[None, :]
+    move can follow), while any does. `cover`: as in `free_goals`."""
+    cover = goal_cover(config, problem, state) if cover is None else cover
+    cover = cover & pending[None, :]
     blockers = pending & cover.any(1)
     sole = pending & (cover & (cover.sum(0) == 1)[None, :]).any(1)
     return jnp.where(sole.any(), sole, blockers)
