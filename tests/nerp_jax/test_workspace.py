@@ -45,6 +45,7 @@ def test_bad_workspace_is_a_value_error_naming_it(workspace, message):
                       BaselineConfig(search=BASE), workspace=workspace)
 
 
+@pytest.mark.slow  # compiles plan twice more; test_plan_jit checks the messages under jit
 def test_bad_workspace_under_a_user_jit_carries_the_message():
     current, target, _ = make_scene(0)
     params = tiny_params()

@@ -28,6 +28,7 @@ def test_config_takes_a_suite_and_checks_it(capsys):
     assert exit_.value.code == 2 and "unknown suite" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a Panda episode; test_closed_loop runs the Panda executor by default
 def test_episode_runs_the_expert_moves_with_the_panda():
     problem = suites.make_problems("small", 0, 1, num_objects=2)[0]
     calls = []
