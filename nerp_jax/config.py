@@ -309,6 +309,26 @@ class PlanConfig:
         or flat names to values (e.g. `PAPER_SETTINGS`)."""
         return dataclasses.replace(self, **dict(settings))
 
+    def wider(self, pair_factor: int = 8, rollout_factor: int = 4) -> "PlanConfig":
+        """The search to retry a stuck call (`PlanResult.no_free_candidate`) with:
+        `pair_factor` times the u_xi pair budget (where there is one), `rollout_factor`
+        times the rollouts, and every imagined step selecting among all the objects the
+        rules allow (`rules.hand_select_share` 0 and, where no goal is free, every pending
+        object rather than the blockers: `rules.park_blockers` off). A factor of 0 or 1
+        leaves its size, and the rules then stay; a factor that is not an integer >= 0 is
+        a ValueError."""
+        for name, factor in (("pair_factor", pair_factor), ("rollout_factor", rollout_factor)):
+            if isinstance(factor, bool) or int(factor) != factor or factor < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {factor!r}")
+        settings = {}
+        if pair_factor > 1 and self.collision.pair_budget is not None:
+            settings["collision.pair_budget"] = self.collision.pair_budget * int(pair_factor)
+        if rollout_factor > 1:
+            settings["sizes.n_rollouts"] = self.sizes.n_rollouts * int(rollout_factor)
+            settings["rules.hand_select_share"] = 0.0
+            settings["rules.park_blockers"] = False
+        return self.with_settings(settings)
+
     @classmethod
     def paper(cls, **overrides) -> "PlanConfig":
         """The paper's planner: 10 rollouts x 64 candidates, dense float32 u_xi, and

@@ -84,20 +84,10 @@ def check_retry_pair_factor(factor, name: str = "retry_pair_factor") -> None:
 
 
 def wider_search(base: PlanConfig, pair_factor: int, rollout_factor: int) -> PlanConfig | None:
-    """The search a stuck plan call retries with, or None when it would be `base` again:
-    `pair_factor` times the u_xi pair budget (with a budget), `rollout_factor` times the
-    rollouts, and every imagined step selecting among all objects the rules allow
-    (`rules.hand_select_share` 0, and where no goal is free every pending object, not only
-    the blockers: `rules.park_blockers` off), so more objects are tried; factors 0 or 1
-    leave a size."""
-    settings = {}
-    if pair_factor > 1 and base.collision.pair_budget is not None:
-        settings["collision.pair_budget"] = base.collision.pair_budget * int(pair_factor)
-    if rollout_factor > 1:
-        settings["sizes.n_rollouts"] = base.sizes.n_rollouts * int(rollout_factor)
-        settings["rules.hand_select_share"] = 0.0
-        settings["rules.park_blockers"] = False
-    return base.with_settings(settings) if settings else None
+    """The search a stuck plan call retries with (`PlanConfig.wider`), or None when it
+    would be `base` again (factors 0 or 1, or a pair factor alone without a budget)."""
+    wider = base.wider(pair_factor, rollout_factor)
+    return None if wider == base else wider
 
 
 def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: int = 0,

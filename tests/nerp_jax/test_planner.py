@@ -507,6 +507,21 @@ def test_every_departure_from_algorithm_1_has_its_off_value_in_paper_settings():
         PlanConfig().with_settings({"rules.no_such_rule": 1})
 
 
+def test_wider_widens_the_sizes_and_frees_the_selection():
+    base = PlanConfig.cpu()
+    wider = base.wider()
+    assert wider.collision.pair_budget == 8 * base.collision.pair_budget
+    assert wider.sizes.n_rollouts == 4 * base.sizes.n_rollouts
+    assert (wider.rules.hand_select_share, wider.rules.park_blockers) == (0.0, False)
+    assert wider.replace(collision=base.collision, sizes=base.sizes,
+                         rules=base.rules) == base  # nothing else changes
+    assert base.wider(1, 0) == base and base.wider(0, 1) == base
+    assert PlanConfig.cpu(pair_budget=None).wider(8, 0) == PlanConfig.cpu(pair_budget=None)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="pair_factor must be an integer >= 0"):
+            base.wider(bad, 4)
+
+
 def test_hand_select_share_narrows_that_share_of_steps_to_hand_pickable_objects(params):
     """Uniform selection over three pending boxes, of which only box 0 leaves the open
     hand room (boxes 1 and 2 stand 3 mm from a taller neighbour on their +x side, box 3
