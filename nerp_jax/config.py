@@ -98,6 +98,7 @@ class Rules:
     storage_off_goals: bool = True  # grid storage spots on a pending goal are taken only when no other candidate parks (off: False, before the packed-table fix)
     goal_over_hand: bool = True  # with the hand check's fallback: a u_xi-free exact goal move stays free where the open hand does not fit it, rather than lose to a park the hand fits (off: False)
     park_blockers: bool = True  # with goal_first, where no goal is free: select among the pending objects that stand on another's pending goal, first those alone on one (their park frees it), while any does (off: False, any pending object)
+    park_cycles: bool = False  # with park_blockers: of those, the ones on a cycle of "stands on the goal of" among the pending objects (a blocker off every cycle can go to its own goal once the cycles are broken), then those on the most cycles of 2-3 objects, while any is (off: False)
 
     def __post_init__(self):
         _check_bools(self, "PlanConfig.rules")

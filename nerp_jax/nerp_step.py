@@ -50,6 +50,10 @@ Packed tables spend the step budget on three kinds of wasted move, which five ru
   objects that stand on another's pending goal (`storage.goal_blockers`), first those
   alone on one, while any does: parking an object that blocks nothing frees no goal and
   costs it a second move, and one that shares the goal with another frees it not yet;
+  with `rules.park_cycles`, only those on a cycle of "stands on the goal of" (a table with
+  no free goal has one; a blocker off every cycle reaches its own goal once the cycles are
+  broken, and parking it first costs it a second move), and of those the ones on the most
+  cycles of 2-3 objects, so that few parks break every cycle, while any is;
 - `rules.goal_over_hand`: with the hand check's fallback, a u_xi-free exact goal move
   stays free where the open hand does not fit it; the hand's preference would trade it
   for a park it fits, and the object, back later, meets the same neighbours at its goal;

@@ -71,17 +71,47 @@ def free_goals(config, problem: PlanProblem, state: SceneState,
     return problem.mask & ~cover.any(0)
 
 
+def on_cycle(edges: jax.Array) -> jax.Array:
+    """bool[N]: the nodes on a directed cycle of `edges` (bool[N,N], edges[i, j]: i -> j),
+    by the transitive closure (ceil(log2 N) boolean squarings)."""
+    num = edges.shape[0]
+    reach = edges
+    for _ in range(max(1, (num - 1).bit_length())):  # paths of up to 2, 4, ... >= N edges
+        paths = reach.astype(jnp.float32) @ reach.astype(jnp.float32)
+        reach = reach | (paths > 0)
+    return jnp.diagonal(reach)
+
+
+def short_cycles(edges: jax.Array) -> jax.Array:
+    """f32[N]: the directed cycles of 2 or 3 nodes through each node of `edges` (bool[N,N]
+    with no self-loops), the closed walks of those lengths."""
+    a = edges.astype(jnp.float32)
+    a2 = a @ a
+    return jnp.diagonal(a2) + jnp.diagonal(a2 @ a)
+
+
 def goal_blockers(config, problem: PlanProblem, state: SceneState,
                   pending: jax.Array, cover: jax.Array | None = None) -> jax.Array:
     """bool[N]: the pending objects (bool[N]) whose current cloud stands on another
     pending object's goal (`goal_cover`), the objects a park can free a goal by; of
     those, the ones that alone stand on some pending goal (their park frees it, so a goal
-    move can follow), while any does. `cover`: as in `free_goals`."""
+    move can follow), while any does. With `rules.park_cycles` the cover among the pending
+    objects narrows them first to those on a cycle (breaking a cycle takes a park; a
+    blocker off every cycle reaches its goal once the cycles before it are broken), and
+    last to those on the most cycles of 2 or 3 objects (one park breaks them all), while
+    any is. `cover`: `goal_cover` of the same scene where the caller has it."""
     cover = goal_cover(config, problem, state) if cover is None else cover
     cover = cover & pending[None, :]
     blockers = pending & cover.any(1)
-    sole = pending & (cover & (cover.sum(0) == 1)[None, :]).any(1)
-    return jnp.where(sole.any(), sole, blockers)
+    if config.rules.park_cycles:
+        cyclic = blockers & on_cycle(cover & pending[:, None])
+        blockers = jnp.where(cyclic.any(), cyclic, blockers)
+    sole = blockers & (cover & (cover.sum(0) == 1)[None, :]).any(1)
+    chosen = jnp.where(sole.any(), sole, blockers)
+    if config.rules.park_cycles:
+        count = jnp.where(chosen, short_cycles(cover & pending[:, None]), -1.0)
+        chosen = chosen & (count == count.max())
+    return chosen
 
 
 def distance_field(occupied: jax.Array, cell: jax.Array) -> jax.Array:

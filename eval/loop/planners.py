@@ -55,6 +55,8 @@ PLANNERS = MappingProxyType({
     "nerp_paper": _nerp("NeRP, the paper's configuration", ablation=False, **PAPER_SETTINGS),
     "nerp_no_packing": _nerp("NeRP w/o the packed-table rules", ablation=False,
                              **NO_PACKED_TABLE_RULES),
+    "nerp_park_cycles": _nerp("NeRP, parking blockers on cycles", ablation=False,
+                              **{"rules.park_cycles": True}),
     "expert": Planner("Model-based expert", "expert"),
     "heuristic": Planner("Classical (heuristic, parallelized)", "baseline"),
     "random": Planner("Classical (random, parallelized)", "baseline"),

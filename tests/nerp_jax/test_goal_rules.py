@@ -100,10 +100,13 @@ def test_goal_cover_matches_brute_force_cells():
                                      [False] * 4, [False, True, False, False]]
     np.testing.assert_array_equal(np.asarray(storage.free_goals(config, problem, state)),
                                   mask & ~want.any(0))
-    blockers = lambda pending: np.asarray(storage.goal_blockers(  # noqa: E731
+    blockers = lambda pending, config=config: np.asarray(storage.goal_blockers(  # noqa: E731
         config, problem, state, jnp.asarray(pending)))
     sole = (want & (want.sum(0) == 1)[None]).any(1)  # alone on some goal: boxes 0 and 1
     np.testing.assert_array_equal(blockers(mask), sole)
+    # box 1 is on two swaps (with 0 and with 3), box 0 on one
+    cycles = config.with_settings({"rules.park_cycles": True})
+    assert blockers(mask, cycles)[:4].tolist() == [False, True, False, False]
     # box 2's goal no longer pending: box 0 only shares box 1's goal with box 3
     only = mask & (np.arange(len(mask)) != 2)
     assert blockers(only)[:4].tolist() == [False, True, False, False]
@@ -112,15 +115,17 @@ def test_goal_cover_matches_brute_force_cells():
 def test_park_blockers_never_selects_an_object_that_blocks_nothing():
     """No pending goal is free: with `rules.park_blockers` the step selects box 0 or 1
     (each alone on a pending goal, so its park frees one), never box 2 (on no goal) or
-    box 3 (beside box 0 on box 1's goal); without the rule every box."""
+    box 3 (beside box 0 on box 1's goal); with `rules.park_cycles` too, box 1 (on the
+    swaps with 0 and with 3); without either every box."""
     config, problem, state = _covering_scene()
     params = tiny_params()
     keys = jax.random.split(jax.random.key(0), 64)
-    for on in (True, False):
-        rules = config.with_settings({"rules.park_blockers": on})
+    for blockers, cycles, want in ((True, False, {0, 1}), (True, True, {1}),
+                                   (False, False, {0, 1, 2, 3})):
+        rules = config.with_settings({"rules.park_blockers": blockers,
+                                      "rules.park_cycles": cycles})
         picked = jax.vmap(lambda k: nerp_step.select(rules, params, problem, state, k).obj)(keys)
-        chosen = set(np.asarray(picked).tolist())
-        assert chosen == ({0, 1} if on else {0, 1, 2, 3})
+        assert set(np.asarray(picked).tolist()) == want
 
 
 def test_goal_over_hand_keeps_the_free_goal_move_the_hand_does_not_fit():
@@ -155,3 +160,62 @@ def test_goal_over_hand_keeps_the_free_goal_move_the_hand_does_not_fit():
         rules = config.with_settings({"rules.goal_over_hand": on})
         checked = nerp_step.check(rules, params, picked, state, cands)
         assert np.asarray(checked.free).tolist() == [True, on]
+
+
+def test_on_cycle_matches_depth_first_search():
+    """Nodes on a directed cycle, against a numpy search from each node, on random graphs
+    of 1-12 nodes (and the padded slots of a 12-slot graph, which have no edges)."""
+    rng = np.random.default_rng(0)
+    cycle = jax.jit(storage.on_cycle)
+    for trial in range(40):
+        n = int(rng.integers(1, 13))
+        edges = np.zeros((12, 12), bool)
+        edges[:n, :n] = rng.random((n, n)) < rng.uniform(0.05, 0.3)
+        want = []
+        for start in range(12):
+            seen, todo = set(), list(np.flatnonzero(edges[start]))
+            while todo:
+                node = int(todo.pop())
+                if node not in seen:
+                    seen.add(node)
+                    todo.extend(np.flatnonzero(edges[node]))
+            want.append(start in seen)
+        np.testing.assert_array_equal(np.asarray(cycle(jnp.asarray(edges))), want)
+
+
+def test_park_cycles_keeps_the_blockers_a_cycle_needs_parked():
+    """cover[i, j]: i stands on j's goal. Boxes 0 and 1 stand on each other's goals (a
+    cycle), box 0 also on box 2's, box 2 on box 3's, box 3 on none; box 4, at its goal,
+    on box 1's beside box 0. Boxes 0, 1 and 2 are each alone on some goal, but only a
+    park of 0 or 1 breaks the cycle: box 2 reaches its goal once box 0 has moved."""
+    cover = np.zeros((5, 5), bool)
+    for i, j in ((0, 1), (1, 0), (0, 2), (2, 3), (4, 1)):
+        cover[i, j] = True
+    pending = jnp.asarray([True, True, True, True, False])
+    blockers = lambda config, cover: np.asarray(storage.goal_blockers(  # noqa: E731
+        config, None, None, pending, jnp.asarray(cover))).tolist()
+    on = BASE.with_settings({"rules.park_cycles": True})
+    assert not (BASE.rules.park_cycles or PlanConfig.paper().rules.park_cycles)
+    assert blockers(on, cover) == [True, True, False, False, False]
+    assert blockers(BASE, cover) == [True, True, True, False, False]
+    chain = cover.copy()
+    chain[1, 0] = False  # no cycle left among the pending boxes: the sole blockers again
+    assert blockers(on, chain) == blockers(BASE, chain) == [True, False, True, False, False]
+
+
+def test_park_cycles_prefers_the_blocker_on_the_most_short_cycles():
+    """Boxes 0-3: 0 <-> 1 and 1 <-> 2 are swaps and 2 -> 3 -> 0 -> 1 -> 2 a long cycle;
+    box 1 is on both swaps (its park breaks them at once), every box alone on a goal.
+    short_cycles against a count of the 2- and 3-cycles by brute force."""
+    import itertools
+    cover = np.zeros((4, 4), bool)
+    for i, j in ((0, 1), (1, 0), (1, 2), (2, 1), (2, 3), (3, 0)):
+        cover[i, j] = True
+    want = [sum(1 for k in (2, 3) for c in itertools.permutations(range(4), k)
+                if c[0] == i and all(cover[c[m], c[(m + 1) % k]] for m in range(k)))
+            for i in range(4)]
+    np.testing.assert_array_equal(np.asarray(storage.short_cycles(jnp.asarray(cover))), want)
+    pending = jnp.ones(4, bool)
+    got = storage.goal_blockers(BASE.with_settings({"rules.park_cycles": True}), None, None,
+                                pending, jnp.asarray(cover))
+    assert np.asarray(got).tolist() == [False, True, False, False]
