@@ -21,16 +21,21 @@ triple levels in parts: their input [max, mean, geometry] times a kernel is
 max W_max + mean W_mean + geometry W_geometry, and the mean of the members' (or
 sub-pairs') embeddings times W_mean is the mean of the members' h W_mean, computed once
 per member instead of once per k-set (the max part stays: a max does not commute with a
-linear map). Same parameters, same values up to float rounding.
+linear map). Same parameters, same values up to float rounding. Its gathers and maxes
+over the static k-set tables go through `nerp_jax.static_rows`, whose gradients are
+gathers too (no scatter-add): the same values, a cheaper backward pass.
 """
 
 from __future__ import annotations
+
+import functools
 
 import flax.linen as nn
 import jax.numpy as jnp
 import jraph
 import numpy as np
 
+from nerp_jax import static_rows
 from nerp_jax.graph import (SceneGraph, empty_max_to_zero, kset_index, masked_segment_max,
                             max_message_passing)
 
@@ -57,6 +62,34 @@ def level_faces(num_nodes: int, arity: int) -> tuple[np.ndarray, np.ndarray]:
     if arity == 3:
         return index.triples_of_pair, index.triple_subpairs
     raise ValueError(f"arity must be 1, 2 or 3, got {arity!r}")
+
+
+def _table(num_nodes: int, name: str, arity: int) -> tuple:
+    """The `nerp_jax.static_rows` key of a static table of the k-set level (k = arity):
+    "holding" and "faces" (`level_faces`), "slots" (the k-sets holding each slot, k = 2,
+    3) and "members" (the rows of the level below each k-set pools, k = 2, 3)."""
+    key = (num_nodes, name, arity)
+    _register(key)
+    return key
+
+
+@functools.lru_cache(maxsize=None)
+def _register(key: tuple) -> None:
+    num_nodes, name, arity = key
+    index = kset_index(num_nodes)
+    sizes = (num_nodes, len(index.pairs), len(index.triples))  # k-sets per level
+    below = (1,) + sizes
+    if name == "holding":
+        table, rows = level_faces(num_nodes, arity)[0], sizes[arity - 1]
+    elif name == "faces":
+        table, rows = level_faces(num_nodes, arity)[1], below[arity - 1]
+    elif name == "slots":
+        table = index.pairs_of_slot if arity == 2 else index.triples_of_slot
+        rows = sizes[arity - 1]
+    else:  # "members"
+        table = index.pairs if arity == 2 else index.triple_subpairs
+        rows = sizes[arity - 2]
+    static_rows.register_table(key, table, rows)
 
 
 def neighbour_max(level: jraph.GraphsTuple, values: jnp.ndarray, num_nodes: int,
@@ -107,17 +140,12 @@ def face_max(values: jnp.ndarray, valid: jnp.ndarray, num_nodes: int,
       f[M, ..., D]: the max over each valid k-set's valid neighbours; 0 where there is
       none and on invalid k-sets.
     """
-    holding, faces = level_faces(num_nodes, arity)
     keep = _valid(valid, values)
+    if values.shape[0] == 0:
+        return values
     masked = jnp.where(keep, values, jnp.array(-jnp.inf, values.dtype))
-    grouped = masked[holding]  # [F, c, ..., D]
-    first = jnp.max(grouped, axis=1, initial=-jnp.inf)
-    is_first = grouped == first[:, None]
-    rest = jnp.max(jnp.where(is_first, -jnp.inf, grouped), axis=1, initial=-jnp.inf)
-    second = jnp.where(is_first.sum(axis=1) > 1, first, rest)
-    first, second = first[faces], second[faces]  # [M, k, ..., D]
-    others = jnp.where(masked[:, None] >= first, second, first)
-    pooled = jnp.max(others, axis=1, initial=-jnp.inf)
+    pooled = static_rows.exclusive_max(_table(num_nodes, "holding", arity),
+                                       _table(num_nodes, "faces", arity), masked)
     return empty_max_to_zero(jnp.where(keep, pooled, -jnp.inf))
 
 
@@ -125,10 +153,8 @@ def slot_max(values: jnp.ndarray, valid: jnp.ndarray, num_nodes: int,
              arity: int) -> jnp.ndarray:
     """f[N, ..., D]: per slot, the max of values f[M, ..., D] over the valid k-sets
     (valid bool[M, ...], k = arity in 2, 3) holding it; 0 where there is none."""
-    index = kset_index(num_nodes)
-    holding = index.pairs_of_slot if arity == 2 else index.triples_of_slot
     masked = jnp.where(_valid(valid, values), values, jnp.array(-jnp.inf, values.dtype))
-    return empty_max_to_zero(jnp.max(masked[holding], axis=1, initial=-jnp.inf))
+    return empty_max_to_zero(static_rows.group_max(_table(num_nodes, "slots", arity), masked))
 
 
 def member_max(level: jraph.GraphsTuple, values: jnp.ndarray, num_nodes: int,
@@ -274,14 +300,15 @@ class KGNNEncoder(nn.Module):
             d = below.shape[-1]
             w_self, bias, w_neighbour = KSetWeights(self.hidden, name=name)(
                 2 * d + geometry.shape[-1])
-            gathered = below[members]  # [M, arity, B, D]
-            pooled = gathered.max(axis=1)
+            key = _table(n, "members", arity)
+            pooled = static_rows.group_max(key, below)
             if members.shape[0] <= below.shape[0]:  # few k-sets (small N): one matmul each
-                x = jnp.concatenate([pooled, gathered.mean(axis=1), geometry], axis=-1)
+                mean = static_rows.take_sum(key, below) / members.shape[1]
+                x = jnp.concatenate([pooled, mean, geometry], axis=-1)
                 return _kset_layer(x @ w_self + bias, x @ w_neighbour, valid, n, arity)
 
             def part(w):
-                mean = (below @ w[d:2 * d])[members].sum(axis=1) / members.shape[1]
+                mean = static_rows.take_sum(key, below @ w[d:2 * d]) / members.shape[1]
                 return pooled @ w[:d] + mean + geometry @ w[2 * d:]
 
             return _kset_layer(part(w_self) + bias, part(w_neighbour), valid, n, arity)
