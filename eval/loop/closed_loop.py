@@ -18,7 +18,9 @@ where it was (or, with the Panda, where the failed execution left it) and, as th
 does for failed executions, h is not decremented, up to `max_failed_executions` such
 failures per episode. A plan call that finds no collision-free candidate costs one step
 of budget. With the Panda, an object whose execution moved nothing is avoided by the next
-plan calls until an action changes the scene (`avoid_failed_objects`). The expert always
+plan calls until an action changes the scene (`avoid_failed_objects`). On noisy RGB-D
+frames a plan that only nudges an object on its goal is planned again without it
+(eval.loop.nudges). The expert always
 teleports (it is the ground truth the executor is measured against, see
 eval.bench.bench_executor).
 
@@ -41,7 +43,7 @@ import numpy as np
 
 from envs.expert import solver as expert
 from envs.world import problems, scene as scene_lib
-from eval.loop import episode, executors, records
+from eval.loop import episode, executors, nudges, records
 from eval.loop.loop_config import ClosedLoopConfig
 from eval.loop.metrics import Episode
 from eval.loop.observations import make_observer
@@ -132,8 +134,12 @@ def run_learned(plan_fn: BatchPlanner, problem_list: Sequence[problems.Problem],
         rows, current, call_targets, lost = observer.views(batch, rows, targets)
         batch = episode.lose(batch, lost)
         if rows:
-            batch = step(batch, plan(plan_fn, batch, rows, current, call_targets,
-                                     config.plan_batch, observer.owners(rows)), executor)
+            planned = plan(plan_fn, batch, rows, current, call_targets, config.plan_batch,
+                           observer.owners(rows))
+            if getattr(observer, "second_opinion", False):  # noisy frames: nudges reconsidered
+                planned = nudges.second_opinion(plan_fn, batch, planned, call_targets,
+                                                config.plan_batch)
+            batch = step(batch, planned, executor)
         bar.update(batch)
     run = records.Run(planner, seed, config.success_tolerance)
     return records.records(run, ids, problem_list, batch), list(batch.traces)

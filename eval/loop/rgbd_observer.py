@@ -95,6 +95,7 @@ class RGBDObserver:
         self.max_objects = max_objects  # the objects' slots; spare slots come on top
         self.slots = max_objects + (0 if noise == "none" else SPARE_SLOTS)  # N of every Observation
         self.clean = noise == "none"  # no segmentation errors: the direct path's clouds
+        self.second_opinion = not self.clean  # nudges reconsidered (eval.loop.nudges)
         self.perception = PerceptionConfig(
             max_objects=self.slots, num_points=config.num_points) if self.clean else \
             PerceptionConfig(max_objects=self.slots, num_points=config.num_points,
