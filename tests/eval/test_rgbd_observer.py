@@ -22,6 +22,7 @@ def test_without_noise_slot_k_is_object_k_as_on_the_direct_path(problem_and_scen
     rgbd = make_observer("rgbd", [scene], 0, [0], config, 5)
     direct = make_observer("direct", [scene], 0, [0], config, 5)
     assert isinstance(direct, Observer) and direct.owners([0]) is None
+    assert not rgbd.second_opinion and not getattr(direct, "second_opinion", False)  # as before
     targets = Targets([rgbd.observe(0, problem.goal_pos)], [None], None)
     batch = episode.init([problem], [10], [5], 0.005, 5)
     rows, current, call_targets, lost = rgbd.views(batch, [0], targets)
@@ -40,6 +41,7 @@ def test_noisy_slots_name_the_objects_they_cover(problem_and_scene):
     problem, scene = problem_and_scene
     rgbd = make_observer("rgbd", [scene], 1, [0], camera.CameraConfig(), 5, "harsh")
     assert rgbd.slots == 8  # spare slots for extra segments
+    assert rgbd.second_opinion  # nudges reconsidered (eval.loop.nudges)
     targets = Targets([rgbd.observe(0, problem.goal_pos)], [None], None)
     batch = episode.init([problem], [10], [5], 0.005, 5)
     for _ in range(3):
