@@ -36,8 +36,13 @@ def goal_gaps(current, target, target_order) -> np.ndarray:
     """f[N] observed xy distance (m) of each current slot's reference point to its aligned
     target's (`target.permute(target_order)`); inf on padding. current, target:
     Observations [N, P, 3]; target_order: int[N] (PlanResult.target_order)."""
+    order = np.asarray(target_order)
+    if order.shape != (current.num_slots,) or target.num_slots != current.num_slots:
+        raise ValueError(f"goal_gaps needs current and target of N slots and target_order "
+                         f"int[N]; got N = {current.num_slots}, {target.num_slots} and "
+                         f"target_order of shape {order.shape}")
     cur = np.asarray(current.centroids())[:, :2]
-    tgt = np.asarray(target.centroids())[np.asarray(target_order)][:, :2]
+    tgt = np.asarray(target.centroids())[order][:, :2]
     gaps = np.linalg.norm(cur - tgt, axis=-1)
     return np.where(np.asarray(current.mask), gaps, np.inf)
 

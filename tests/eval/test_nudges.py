@@ -51,6 +51,8 @@ def test_goal_gaps_against_a_reference_with_padding():
     assert gaps[3] == np.inf
     swapped = goal_gaps(_obs(CURRENT, MASK), _obs(GOALS, MASK), np.array([1, 0, 2, 3]))
     np.testing.assert_allclose(swapped[0], np.linalg.norm(CURRENT[0, :2] - GOALS[1, :2]), atol=1e-6)
+    with pytest.raises(ValueError, match="target_order"):
+        goal_gaps(_obs(CURRENT, MASK), _obs(GOALS, MASK), np.arange(N - 1))
 
 
 def test_nudges_are_short_moves_of_objects_on_their_goals(setting):
