@@ -185,7 +185,7 @@ BLOCKS = {  # marker name -> the table generated between its markers
                        ("none", "RGB-D, `none`", ("nerp", "heuristic")),
                        ("mild", "RGB-D, `mild`", ("nerp", "heuristic")),
                        ("realistic", "RGB-D, `realistic`", ("nerp", "heuristic")),
-                       ("harsh", "RGB-D, `harsh`", ("nerp",)))
+                       ("harsh", "RGB-D, `harsh`", ("nerp", "heuristic")))
                    for p, label in (("nerp", "NeRP"), ("heuristic", "classical heuristic"),
                                     ("expert", "model-based expert"))
                    if p in planners),
