@@ -145,7 +145,7 @@ def test_encoder_matches_numpy_reference(core, mask):
                                rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("n", [3, 7])
+@pytest.mark.parametrize("n", [3, pytest.param(7, marks=pytest.mark.slow)])  # 7: the slow tier
 def test_face_and_segment_encoders_agree(all_params, n):
     """The fast encoder equals the segment_max one on random padded scenes (values and
     grads), one scene or a batch of them."""

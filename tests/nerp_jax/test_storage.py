@@ -87,6 +87,7 @@ def test_storage_spots_lie_in_the_workspace_clear_of_the_clouds():
     assert gap.min() >= config.storage.gap
 
 
+@pytest.mark.slow  # compiles plan and both baselines with a reach workspace
 def test_storage_spots_and_baseline_spots_stay_within_reach():
     """A workspace whose reach ring leaves out the table's near half: every storage spot of
     NeRP's grid, and every free storage spot of the classical baselines, has its centre

@@ -54,6 +54,7 @@ def test_carried_parts_collide_with_the_other_objects_parts(scene):
     assert not check._any_collides(object_qpos(scene, start)[None], np.array([True]))
 
 
+@pytest.mark.slow  # two Panda executions of a real object
 def test_placement_inside_a_real_object_is_blocked_and_a_free_one_holds(scene, free_spot):
     start = scene.problem.start_pos
     inside = start[1:2].copy()

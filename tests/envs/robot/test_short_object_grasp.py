@@ -59,6 +59,7 @@ def test_the_executors_tips_on_a_short_object():
     assert float(tall) == pytest.approx(TABLE + 0.1 - g.highest_tip_below_top)
 
 
+@pytest.mark.slow  # plans and executes on the Panda
 def test_the_planner_accepts_the_short_grasp_the_executor_takes(short_scene):
     positions = np.asarray(short_scene.problem.start_pos, np.float64)
     config = executor.ExecutorConfig(backend="c")
