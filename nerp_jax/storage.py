@@ -103,13 +103,14 @@ def goal_blockers(config, problem: PlanProblem, state: SceneState,
     cover = goal_cover(config, problem, state) if cover is None else cover
     cover = cover & pending[None, :]
     blockers = pending & cover.any(1)
+    among_pending = cover & pending[:, None]  # the graph of the cycles
     if config.rules.park_cycles:
-        cyclic = blockers & on_cycle(cover & pending[:, None])
+        cyclic = blockers & on_cycle(among_pending)
         blockers = jnp.where(cyclic.any(), cyclic, blockers)
     sole = blockers & (cover & (cover.sum(0) == 1)[None, :]).any(1)
     chosen = jnp.where(sole.any(), sole, blockers)
     if config.rules.park_cycles:
-        count = jnp.where(chosen, short_cycles(cover & pending[:, None]), -1.0)
+        count = jnp.where(chosen, short_cycles(among_pending), -1.0)
         chosen = chosen & (count == count.max())
     return chosen
 
