@@ -214,6 +214,13 @@ NO_PACKED_TABLE_RULES = {"rules.goal_keepout": 0.0, "rules.error_cap": 0.0,
                          "rules.park_blockers": False, "rules.goal_over_hand": False}
 
 
+def check_widening_factor(factor, name: str) -> None:
+    """Raises ValueError naming `name` unless `factor` (a multiple a search is widened by,
+    `PlanConfig.wider`) is an integer >= 0 (a bool is not)."""
+    if isinstance(factor, bool) or int(factor) != factor or factor < 0:
+        raise ValueError(f"{name} must be an integer >= 0, got {factor!r}")
+
+
 def setting_path(name: str) -> tuple[str, str, object]:
     """(section, field, value converter) of a dotted setting name ("rules.step_cost") or
     a flat name of `FLAT_NAMES`; raises ValueError for an unknown name."""
@@ -318,9 +325,8 @@ class PlanConfig:
         object rather than the blockers: `rules.park_blockers` off). A factor of 0 or 1
         leaves its size, and the rules then stay; a factor that is not an integer >= 0 is
         a ValueError."""
-        for name, factor in (("pair_factor", pair_factor), ("rollout_factor", rollout_factor)):
-            if isinstance(factor, bool) or int(factor) != factor or factor < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {factor!r}")
+        check_widening_factor(pair_factor, "pair_factor")
+        check_widening_factor(rollout_factor, "rollout_factor")
         settings = {}
         if pair_factor > 1 and self.collision.pair_budget is not None:
             settings["collision.pair_budget"] = self.collision.pair_budget * int(pair_factor)

@@ -20,7 +20,8 @@ import jax
 import numpy as np
 
 from nerp_jax.baselines import BaselineConfig, plan_baseline_batch
-from nerp_jax.config import NO_PACKED_TABLE_RULES, PAPER_SETTINGS, PlanConfig
+from nerp_jax.config import (NO_PACKED_TABLE_RULES, PAPER_SETTINGS, PlanConfig,
+                             check_widening_factor)
 from nerp_jax.planner import plan_batch
 
 KINDS = ("nerp", "baseline", "expert")
@@ -80,9 +81,9 @@ def planner_config(name: str, base: PlanConfig) -> PlanConfig:
 
 
 def check_retry_pair_factor(factor, name: str = "retry_pair_factor") -> None:
-    """Raises ValueError unless `factor` (a retry's widening multiple) is an integer >= 0."""
-    if int(factor) != factor or factor < 0:
-        raise ValueError(f"{name} must be an integer >= 0, got {factor!r}")
+    """Raises ValueError unless `factor` (a retry's widening multiple) is an integer >= 0
+    (`nerp_jax.config.check_widening_factor`)."""
+    check_widening_factor(factor, name)
 
 
 def wider_search(base: PlanConfig, pair_factor: int, rollout_factor: int) -> PlanConfig | None:
