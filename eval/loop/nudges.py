@@ -20,13 +20,12 @@ as before.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import jax
 import numpy as np
 
-from eval.loop.planners import PAD_VALUES, _put_rows
+from eval.loop.planners import one_row, put_result_rows
 from eval.loop.step import Planned, plan_inputs
 
 NEAR_M = 0.006  # m: a move of an object seen this close to its goal, by less than this, is a nudge
@@ -50,17 +49,23 @@ def goal_gaps(current, target, target_order) -> np.ndarray:
 def nudges(planned: Planned, targets, near: float = NEAR_M) -> np.ndarray:
     """bool[len(planned.rows)] rows whose planned move is a nudge (module docstring);
     `targets` gives each problem's target Observation (eval.loop.step.Targets)."""
-    result, out = planned.result, []
+    return _nudges_and_gaps(planned, targets, near)[0]
+
+
+def _nudges_and_gaps(planned: Planned, targets, near: float) -> tuple[np.ndarray, list]:
+    """`nudges`, and each row's `goal_gaps`."""
+    result, out, all_gaps = planned.result, [], []
     for slot, m in enumerate(planned.rows):
+        gaps = goal_gaps(planned.observations[slot], targets.observations[m],
+                         result.target_order[slot])
+        all_gaps.append(gaps)
         if bool(result.done[slot]) or bool(result.no_free_candidate[slot]):
             out.append(False)
             continue
         k = int(result.object[slot])
-        gaps = goal_gaps(planned.observations[slot], targets.observations[m],
-                         result.target_order[slot])
         move = float(np.linalg.norm(np.asarray(result.delta[slot])[:2]))
         out.append(bool(0 <= k < len(gaps) and gaps[k] < near and move < near))
-    return np.asarray(out, bool)
+    return np.asarray(out, bool), all_gaps
 
 
 def second_opinion(plan_fn, batch, planned: Planned, targets, plan_batch: int,
@@ -70,7 +75,8 @@ def second_opinion(plan_fn, batch, planned: Planned, targets, plan_batch: int,
     smaller error (module docstring)."""
     if near <= 0:
         raise ValueError(f"near must be > 0 m, got {near!r}")
-    which = np.flatnonzero(nudges(planned, targets, near))
+    is_nudge, gaps = _nudges_and_gaps(planned, targets, near)
+    which = np.flatnonzero(is_nudge)
     if not len(which):
         return planned
     rows = [planned.rows[i] for i in which]
@@ -79,9 +85,7 @@ def second_opinion(plan_fn, batch, planned: Planned, targets, plan_batch: int,
     inputs = plan_inputs(batch, rows, current, targets, plan_batch, owners)
     avoid = inputs.avoid.copy()
     for j, i in enumerate(which):
-        gaps = goal_gaps(current[j], targets.observations[rows[j]],
-                         planned.result.target_order[i])
-        avoid[j] |= gaps < near
+        avoid[j] |= gaps[i] < near
     avoid[len(rows):] = avoid[len(rows) - 1]
     start = time.perf_counter()
     second = jax.tree.map(np.asarray, jax.block_until_ready(
@@ -93,9 +97,5 @@ def second_opinion(plan_fn, batch, planned: Planned, targets, plan_batch: int,
     planned = planned._replace(seconds=planned.seconds + seconds)
     if not take:
         return planned
-    first, index = planned.result, which[take]
-    result = first.replace(**{
-        f.name: _put_rows(getattr(first, f.name), [getattr(second, f.name)[j:j + 1] for j in take],
-                          index, PAD_VALUES.get(f.name, 0))
-        for f in dataclasses.fields(first)})
+    result = put_result_rows(planned.result, which[take], [one_row(second, j) for j in take])
     return planned._replace(result=result)

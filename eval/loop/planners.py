@@ -127,7 +127,7 @@ def make_batch_planner(name: str, params, base: PlanConfig, retry_pair_factor: i
 PAD_VALUES = {"cost_map": np.inf, "rollout_errors": np.inf}
 
 
-def _one_row(tree, m: int):
+def one_row(tree, m: int):
     """Row m of every array of `tree` (None stays None), as a batch of one."""
     return None if tree is None else jax.tree.map(lambda x: x[m:m + 1], tree)
 
@@ -142,6 +142,16 @@ def _put_rows(first, rows, index: np.ndarray, pad) -> np.ndarray:
     out = parts[0].copy()
     out[index] = np.concatenate(parts[1:])
     return out
+
+
+def put_result_rows(result, index: np.ndarray, parts):
+    """`result` (a PlanResult of M rows) with rows `index` taken from `parts` (PlanResults
+    of one row each, in `index` order), every field's trailing axes padded to the largest
+    (`PAD_VALUES`)."""
+    return result.replace(**{
+        f.name: _put_rows(getattr(result, f.name), [getattr(p, f.name) for p in parts],
+                          index, PAD_VALUES.get(f.name, 0))
+        for f in dataclasses.fields(result)})
 
 
 def with_retry(fn, wider_fn):
@@ -161,12 +171,9 @@ def with_retry(fn, wider_fn):
         stuck = np.flatnonzero(np.asarray(result.no_free_candidate))
         if not stuck.size:
             return result
-        again = [wider_fn(*(_one_row(x, int(m)) for x in
+        again = [wider_fn(*(one_row(x, int(m)) for x in
                             (current, target, keys, horizons, avoid, workspace)))
                  for m in stuck]
-        return result.replace(**{
-            f.name: _put_rows(getattr(result, f.name), [getattr(r, f.name) for r in again],
-                              stuck, PAD_VALUES.get(f.name, 0))
-            for f in dataclasses.fields(result)})
+        return put_result_rows(result, stuck, again)
 
     return retry
