@@ -43,6 +43,34 @@ def maybe_initialize_distributed(environ: dict | None = None) -> bool:
     return True
 
 
+def set_host_device_count(count: int) -> None:
+    """Makes jax's CPU backend expose `count` host devices (XLA's forced host platform
+    device count); a computation sharded over them runs each device's part on its own
+    thread. Call it before jax's first computation: the backends start then, and
+    afterwards jax raises a RuntimeError. Raises ValueError for count < 1."""
+    if count < 1:
+        raise ValueError(f"host device count {count} must be at least 1")
+    jax.config.update("jax_num_cpu_devices", count)
+
+
+def first_devices(count: int, batch_size: int) -> list[jax.Device]:
+    """The first `count` devices of the default backend, for a batch of `batch_size`.
+
+    Raises ValueError when count < 1, when the backend has fewer devices, or when
+    `batch_size` does not split evenly over them.
+    """
+    devices = jax.devices()
+    if count < 1:
+        raise ValueError(f"device count {count} must be at least 1")
+    if count > len(devices):
+        raise ValueError(f"device count {count} exceeds the {len(devices)} "
+                         f"{jax.default_backend()} devices available")
+    if batch_size % count:
+        raise ValueError(f"batch size {batch_size} does not split evenly over "
+                         f"{count} devices")
+    return devices[:count]
+
+
 def data_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
     """A 1-D mesh with axis "data" over `devices` (default: all devices of all hosts)."""
     devices = jax.devices() if devices is None else list(devices)

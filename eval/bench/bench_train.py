@@ -2,6 +2,7 @@
 
     python -m eval.bench.bench_train --data DIR       # a demonstration dataset (e.g. --mix suites)
     python -m eval.bench.bench_train --data DIR --out docs/results/bench_train.json
+    python -m eval.bench.bench_train --data DIR --devices 2  # buckets on 1 and on 2 devices
 
 Two code paths of `train.loop`, in one process:
   * "padded": every sample padded to the data's N slots, f_Theta's maxes as
@@ -10,6 +11,9 @@ Two code paths of `train.loop`, in one process:
     (aggregation "faces": the whole batch encoded at once, k-set-major, with the pair
     and triple levels' first layer in parts, see `nerp_jax.kgnn`), one jitted step per
     bucket shape.
+With `--devices N` (N > 1) the buckets path runs a second time, its batches split over
+N devices (`train.sharding`'s data parallelism); on the CPU those are N host devices,
+which `main` sets up before jax starts (`train.sharding.set_host_device_count`).
 Rows: one optimiser step (value_and_grad of `train.losses.core_loss` and the update) at
 each slot count, all slots valid; then one epoch over the first `max_samples` samples of
 `--data`, after a warm-up that compiles every shape, with its samples per second (the
@@ -37,7 +41,9 @@ from nerp_jax.models import ModelConfig, init_params
 from train import buckets, loop, losses, sharding
 from train.config import LossConfig, OptimConfig, TrainLoopConfig
 
+PROG = "python -m eval.bench.bench_train"
 PATHS = {"padded": ("segment", None), "buckets": ("faces", buckets.DEFAULT_BUCKETS)}
+COLUMNS = {"padded": "padded, segment max", "buckets": "buckets, face max"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +58,36 @@ class TrainBench:
     reps: int = 3  # timed calls per step row and path (the paths take turns)
     epoch_reps: int = 2  # timed epochs per path (after one untimed, the paths take turns)
     out: str = ""  # write the results table (JSON, eval.report's "table" kind) here
+    devices: int = 1  # also run the buckets path split over this many devices (on the CPU: host devices, set before jax starts)
+
+    def __post_init__(self):
+        if self.devices < 1:
+            raise ValueError(f"--devices {self.devices} must be at least 1")
+        if self.batch_size % self.devices:
+            raise ValueError(f"--batch-size {self.batch_size} does not split evenly over "
+                             f"--devices {self.devices}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Column:
+    """One timed column: a code path of PATHS on the first `devices` devices."""
+
+    name: str  # key of the raw numbers ("padded", "buckets", "buckets_2dev")
+    code: str  # key of PATHS
+    devices: int  # devices of its data mesh
+
+    @property
+    def column(self) -> str:
+        """The table's column title."""
+        return COLUMNS[self.code] + (f", {self.devices} devices" if self.devices > 1 else "")
+
+
+def timed_paths(devices: int) -> list[Column]:
+    """The padded and buckets paths on one device, and buckets on `devices` if > 1."""
+    paths = [Column("padded", "padded", 1), Column("buckets", "buckets", 1)]
+    if devices > 1:
+        paths.append(Column(f"buckets_{devices}dev", "buckets", devices))
+    return paths
 
 
 def _state(params, optim: OptimConfig, mesh) -> loop.TrainState:
@@ -138,60 +174,80 @@ def load_subset(path: str, max_samples: int) -> dict[str, np.ndarray]:
 
 def run(args: TrainBench) -> dict:
     """Measures every row; returns the results table (columns, rows and the raw numbers)."""
-    mesh = sharding.data_mesh(jax.devices()[:1])
+    paths = timed_paths(args.devices)
+    meshes = {path.name: sharding.data_mesh(sharding.first_devices(path.devices,
+                                                                    args.batch_size))
+              for path in paths}
     subset = load_subset(args.data, args.max_samples) if args.data else None
     max_objects = max(max(args.slots), subset["mask"].shape[1] if subset else 0)
     model = ModelConfig(hidden=args.hidden, max_objects=max_objects)
     params = init_params(jax.random.key(0), model)["core"]
-    raw = {"steps": {}, "epoch": {}}
+    tasks = {path.name: _task(model, path.code) for path in paths}
+    raw = {"steps": {}, "epoch": {}, "devices": {path.name: path.devices for path in paths}}
     for slots in args.slots:
-        calls = {path: step_call(_task(model, path), params, slots, args.batch_size, mesh)
-                 for path in PATHS}
+        calls = {name: step_call(task, params, slots, args.batch_size, meshes[name])
+                 for name, task in tasks.items()}
         first, median = interleaved(calls, args.reps)
-        for path in PATHS:
-            raw["steps"].setdefault(str(slots), {})[path] = {"first_s": first[path],
-                                                             "step_s": median[path]}
-            print(f"step N={slots} {path}: first {first[path]:.2f} s, "
-                  f"step {median[path]:.3f} s", flush=True)
+        for name in tasks:
+            raw["steps"].setdefault(str(slots), {})[name] = {"first_s": first[name],
+                                                             "step_s": median[name]}
+            print(f"step N={slots} {name}: first {first[name]:.2f} s, "
+                  f"step {median[name]:.3f} s", flush=True)
     if subset is not None:
         counts = buckets.split_buckets(subset, buckets.DEFAULT_BUCKETS, max_objects).counts()
         raw["epoch_buckets"] = counts
-        epochs = {path: epoch_call(_task(model, path), params, subset, model,
-                                   args.batch_size, mesh) for path in PATHS}
-        warm, _ = interleaved({path: e[0] for path, e in epochs.items()}, 0)
-        _, seconds = interleaved({path: e[1] for path, e in epochs.items()}, args.epoch_reps)
-        for path, (_, _, steps, samples) in epochs.items():
-            raw["epoch"][path] = {"warmup_s": warm[path], "epoch_s": seconds[path],
+        epochs = {name: epoch_call(task, params, subset, model, args.batch_size,
+                                   meshes[name]) for name, task in tasks.items()}
+        warm, _ = interleaved({name: e[0] for name, e in epochs.items()}, 0)
+        _, seconds = interleaved({name: e[1] for name, e in epochs.items()}, args.epoch_reps)
+        for name, (_, _, steps, samples) in epochs.items():
+            raw["epoch"][name] = {"warmup_s": warm[name], "epoch_s": seconds[name],
                                   "steps": steps, "samples": samples,
-                                  "samples_per_s": samples / seconds[path]}
-            print(f"epoch {path}: {seconds[path]:.1f} s, {steps} steps, "
-                  f"{samples / seconds[path]:.1f} samples/s (warm-up {warm[path]:.1f} s)",
+                                  "samples_per_s": samples / seconds[name]}
+            print(f"epoch {name}: {seconds[name]:.1f} s, {steps} steps, "
+                  f"{samples / seconds[name]:.1f} samples/s (warm-up {warm[name]:.1f} s)",
                   flush=True)
-    return {"columns": ["row", "padded, segment max", "buckets, face max", "speedup"],
-            "rows": _rows(raw), "raw": raw}
+    return {"columns": _columns(paths), "rows": _rows(raw, paths), "raw": raw}
 
 
-def _rows(raw: dict) -> list[list[str]]:
+def _columns(paths: list[Column]) -> list[str]:
+    """The table's titles: the row, each path, then the speedup of each new path over
+    the first (padded) one."""
+    new = paths[1:]
+    speedups = (["speedup"] if len(new) == 1 else
+                [f"speedup, {p.devices} device{'s' * (p.devices > 1)}" for p in new])
+    return ["row"] + [p.column for p in paths] + speedups
+
+
+def _rows(raw: dict, paths: list[Column]) -> list[list[str]]:
+    """One row per slot count, then the epoch and its samples per second; the speedups
+    are old / new time (new / old rate) against the first path."""
+    base, new = paths[0].name, [p.name for p in paths[1:]]
     rows = []
     for slots, times in raw["steps"].items():
-        old, new = times["padded"]["step_s"], times["buckets"]["step_s"]
-        rows.append([f"step, N = {slots} (s)", f"{old:.3f}", f"{new:.3f}", f"{old / new:.1f}x"])
+        step = {name: times[name]["step_s"] for name in times}
+        rows.append([f"step, N = {slots} (s)"] + [f"{step[p.name]:.3f}" for p in paths]
+                    + [f"{step[base] / step[n]:.1f}x" for n in new])
     if raw["epoch"]:
-        old, new = raw["epoch"]["padded"], raw["epoch"]["buckets"]
-        rows.append([f"epoch of {new['samples']} mixture samples (s)",
-                     f"{old['epoch_s']:.1f} ({old['steps']} steps)",
-                     f"{new['epoch_s']:.1f} ({new['steps']} steps)",
-                     f"{old['epoch_s'] / new['epoch_s']:.1f}x"])
-        rows.append(["samples/s", f"{old['samples_per_s']:.1f}", f"{new['samples_per_s']:.1f}",
-                     f"{new['samples_per_s'] / old['samples_per_s']:.1f}x"])
+        epoch = raw["epoch"]
+        rows.append([f"epoch of {epoch[new[0]]['samples']} mixture samples (s)"]
+                    + [f"{epoch[p.name]['epoch_s']:.1f} ({epoch[p.name]['steps']} steps)"
+                       for p in paths]
+                    + [f"{epoch[base]['epoch_s'] / epoch[n]['epoch_s']:.1f}x" for n in new])
+        rows.append(["samples/s"] + [f"{epoch[p.name]['samples_per_s']:.1f}" for p in paths]
+                    + [f"{epoch[n]['samples_per_s'] / epoch[base]['samples_per_s']:.1f}x"
+                       for n in new])
     return rows
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
     """Command line: prints every row as it is measured, then the table; --out writes it."""
-    args = cli.parse(TrainBench, argv, prog="python -m eval.bench.bench_train")
+    args = cli.parse(TrainBench, argv, prog=PROG)
+    if args.devices > 1:  # before jax's first computation starts the backends
+        sharding.set_host_device_count(args.devices)
+    cli.checked(PROG, lambda a: sharding.first_devices(a.devices, a.batch_size), args)
     if args.data and not Path(args.data).is_dir():
-        cli.fail("python -m eval.bench.bench_train", f"--data: {args.data!r} is not a folder")
+        cli.fail(PROG, f"--data: {args.data!r} is not a folder")
     table = run(args)
     for row in [table["columns"]] + table["rows"]:
         print(" | ".join(row))
