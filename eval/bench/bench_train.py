@@ -58,7 +58,7 @@ class TrainBench:
     reps: int = 3  # timed calls per step row and path (the paths take turns)
     epoch_reps: int = 2  # timed epochs per path (after one untimed, the paths take turns)
     out: str = ""  # write the results table (JSON, eval.report's "table" kind) here
-    devices: int = 1  # also run the buckets path split over this many devices (on the CPU: host devices, set before jax starts)
+    devices: int = 1  # N: also time buckets split over N devices (CPU: N host devices, set before jax starts)
 
     def __post_init__(self):
         if self.devices < 1:
