@@ -35,7 +35,7 @@ no goal is free (which blocker to park), r_Psi's where the goal move is not free
 move to the object's target goes through the same checks (`StepOutcome.goal_free`), so
 the goal snap (`search`) takes it only where it is free.
 
-Packed tables spend the step budget on three kinds of wasted move, which five rules stop
+Packed tables spend the step budget on three kinds of wasted move, which six rules stop
 (each at its off value in `PAPER_SETTINGS`):
 - `rules.goal_keepout`: a candidate other than the exact goal move may not land within
   this distance of the object's target (a requirement, with no fallback), so an object
@@ -54,6 +54,11 @@ Packed tables spend the step budget on three kinds of wasted move, which five ru
   no free goal has one; a blocker off every cycle reaches its own goal once the cycles are
   broken, and parking it first costs it a second move), and of those the ones on the most
   cycles of 2-3 objects, so that few parks break every cycle, while any is;
+- `rules.park_frees`: where no free candidate parks off the pending goals, the free ones
+  that take the object off at least one pending goal it stands on (`storage.leaves_a_goal`),
+  while any does: a park that frees none of them leaves the table as it was, and the same
+  blocker is selected at the next step (on a packed table, 1-4 cm shuffles of one object
+  spent whole budgets);
 - `rules.goal_over_hand`: with the hand check's fallback, a u_xi-free exact goal move
   stays free where the open hand does not fit it; the hand's preference would trade it
   for a park it fits, and the object, back later, meets the same neighbours at its goal;
@@ -80,7 +85,8 @@ from nerp_jax.models import NeRPCore
 from nerp_jax.search import (PlanProblem, SceneState, StepOutcome, away_from_goal, goal_delta,
                              prepare, rollout_search_batch, snap_to_goal,
                              uniform_object_logits)
-from nerp_jax.storage import free_goals, goal_blockers, goal_cover, storage_deltas
+from nerp_jax.storage import (free_goals, goal_blockers, goal_cover, leaves_a_goal,
+                              storage_deltas)
 from nerp_jax.types import Observation, PlanResult
 from nerp_jax.workspace import moves_inside
 
@@ -118,6 +124,7 @@ class Picked(NamedTuple):
     obj: jax.Array  # int32[] the selected object
     frames: GraspFrames | None  # every object's grasp axes (None: no hand check)
     clear: jax.Array | None  # bool[N,A] grasp axes clear at the pick (None: no hand check)
+    covered: jax.Array | None  # bool[N] pending goals the object stands on (None: no goal_first)
 
 
 def _while_any(narrow: jax.Array, wide: jax.Array, is_goal: jax.Array) -> jax.Array:
@@ -156,22 +163,26 @@ def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Arr
         weights = jax.nn.log_sigmoid(core.apply(params["core"], z, method=NeRPCore.select_logits))
     else:
         weights = uniform_object_logits(state, problem, config.rules.goal_tolerance)
-    pickable = problem.pickable
+    pickable, covered = problem.pickable, None
     if config.rules.goal_first:  # pending objects whose goal is free, else pending ones
-        pending = pickable & away_from_goal(state, problem, config.rules.goal_tolerance)
+        unfilled = problem.mask & away_from_goal(state, problem, config.rules.goal_tolerance)
+        pending = pickable & unfilled
         cover = goal_cover(config, problem, state)
         ready = pending & free_goals(config, problem, state, cover)
+        parkable = pending
         if config.rules.park_blockers:  # no goal free: park an object that frees one
             parkable = goal_blockers(config, problem, state, pending, cover)
-            pending = jnp.where(parkable.any(), parkable, pending)
-        pickable = jnp.where(ready.any(), ready, jnp.where(pending.any(), pending, pickable))
+            parkable = jnp.where(parkable.any(), parkable, pending)
+        pickable = jnp.where(ready.any(), ready, jnp.where(parkable.any(), parkable, pickable))
     if config.rules.hand_check and not strict:  # of those, the ones the hand can reach, while
         # any can, in a share of the imagined steps (the others keep every object, so some
         # rollouts still find the moves u_xi allows where the hand's objects have none)
         pickable = _hand_narrowed(pickable, frames, clear, jax.random.bernoulli(
             jax.random.fold_in(key, 1), config.rules.hand_select_share))
     obj = jax.random.categorical(key, jnp.where(pickable, weights, -jnp.inf))
-    return Picked(problem, z, obj, frames, clear)
+    if config.rules.goal_first:
+        covered = cover[obj] & unfilled
+    return Picked(problem, z, obj, frames, clear, covered)
 
 
 def propose(config, params, picked: Picked, state: SceneState, key_dropout: jax.Array,
@@ -262,7 +273,12 @@ def check(config, params, picked: Picked, state: SceneState, cands: Candidates) 
         if config.rules.goal_over_hand:  # a park frees nothing for the hand at the goal
             fit_free = fit_free | (free & is_goal)
         free = jnp.where(fit_free.any(), fit_free, free)
-    free = _while_any(free & (preferred | is_goal), free, is_goal)
+    fallback = free
+    if config.rules.goal_first and config.rules.park_frees:  # a park that frees no goal
+        # it stands on is a step spent for nothing: the object is selected again next step
+        frees = leaves_a_goal(config, problem, state, obj, deltas, picked.covered)
+        fallback = _while_any(free & (frees | is_goal), free, is_goal)
+    free = _while_any(free & (preferred | is_goal), fallback, is_goal)
     return cands.replace(allowed=allowed, preferred=preferred, free=free)
 
 

@@ -48,9 +48,7 @@ def goal_cover(config, problem: PlanProblem, state: SceneState) -> jax.Array:
     """bool[N,N]: cover[i, j] where valid object i's current cloud holds a point in a cell
     (of the workspace's `storage.grid` grid) that object j's target cloud falls in, i != j:
     i stands on j's goal, by the clouds' geometry."""
-    size = config.storage.grid
-    lo, hi = ws.bounds(problem.workspace)
-    cell = (hi - lo) / size
+    lo, cell, size = _grid(config, problem)
     num_slots = state.points.shape[0]
     grids = jax.vmap(occupancy, in_axes=(0, 0, None, None, None))
     valid = jnp.broadcast_to(problem.mask[:, None], state.points.shape[:2])
@@ -59,6 +57,29 @@ def goal_cover(config, problem: PlanProblem, state: SceneState) -> jax.Array:
                    size).reshape(num_slots, -1)
     shared = jnp.einsum("ic,jc->ij", current.astype(jnp.float32), target.astype(jnp.float32))
     return (shared > 0) & ~jnp.eye(num_slots, dtype=bool)
+
+
+def _grid(config, problem: PlanProblem):
+    """(lo f32[2], cell f32[2], size): the workspace's `storage.grid` grid."""
+    size = config.storage.grid
+    lo, hi = ws.bounds(problem.workspace)
+    return lo, (hi - lo) / size, size
+
+
+def leaves_a_goal(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
+                  deltas: jax.Array, covered: jax.Array) -> jax.Array:
+    """bool[C]: the planar moves (deltas f32[C,3], m) of object `obj` after which its cloud
+    holds a point in no cell of at least one goal of `covered` (bool[N], e.g. the pending
+    goals it stands on now, a row of `goal_cover`): the moves that free one of those
+    goals, by the grid of `goal_cover`. Every move where `covered` holds none."""
+    lo, cell, size = _grid(config, problem)
+    grids = jax.vmap(occupancy, in_axes=(0, None, None, None, None))
+    num_points = state.points.shape[1]
+    targets = grids(problem.target_points[..., :2], jnp.ones(num_points, bool), lo, cell, size)
+    xy = state.points[obj, None, :, :2] + deltas[:, None, :2]  # [C,P,2]
+    idx = jnp.clip(jnp.floor((xy - lo) / cell).astype(jnp.int32), 0, size - 1)
+    still = targets[:, idx[..., 0], idx[..., 1]].any(-1)  # [N,C]: covers goal j after move c
+    return (covered[:, None] & ~still).any(0) | ~covered.any()
 
 
 def free_goals(config, problem: PlanProblem, state: SceneState,
@@ -145,9 +166,7 @@ def clearances(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
     """f32[2,C]: footprint clearance (m) of object `obj` with its centroid at each xy spot
     f32[C,2]: [0] from the other objects' current clouds, [1] from the target clouds of
     the other objects not yet at their goals (`footprint_clearance` on the grid)."""
-    size = config.storage.grid
-    lo, hi = ws.bounds(problem.workspace)
-    cell = (hi - lo) / size
+    lo, cell, size = _grid(config, problem)
     num_slots, num_points = state.points.shape[:2]
     others = problem.mask & (jnp.arange(num_slots) != obj)
     pending = others & away_from_goal(state, problem, config.rules.goal_tolerance)

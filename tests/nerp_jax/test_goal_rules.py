@@ -219,3 +219,61 @@ def test_park_cycles_prefers_the_blocker_on_the_most_short_cycles():
     got = storage.goal_blockers(BASE.with_settings({"rules.park_cycles": True}), None, None,
                                 pending, jnp.asarray(cover))
     assert np.asarray(got).tolist() == [False, True, False, False]
+
+
+def _grid_cells(xy):
+    """The cells (of `_covering_scene`'s grid) holding points xy f[Q,2], as a set."""
+    size = BASE.storage.grid
+    lo = np.array([TABLE[0], TABLE[2]])
+    cell = (np.array([TABLE[1], TABLE[3]]) - lo) / size
+    return {tuple(c) for c in np.clip(np.floor((xy - lo) / cell), 0, size - 1).astype(int)}
+
+
+def test_leaves_a_goal_matches_brute_force_cells():
+    """Box 0 stands on the goals of boxes 1 and 2: a 1.2 cm shuffle keeps it on both, a
+    move onto box 3's goal leaves both, a move by 3 cm along x leaves one. Against sets
+    of grid cells in numpy; every move passes where the object covers no goal; jit and
+    vmap over objects agree."""
+    config, problem, state = _covering_scene()
+    deltas = jnp.array([[0.0, 0.012, 0.0], [0.17, 0.17, 0.0], [0.03, 0.0, 0.0]])
+    covered = storage.goal_cover(config, problem, state)[0]
+    assert np.asarray(covered)[:4].tolist() == [False, True, True, False]
+    points = np.asarray(state.points[0])[:, :2]
+    goals = [_grid_cells(np.asarray(p)[:, :2]) for p in problem.target_points]
+    want = [any(np.asarray(covered)[j] and not (_grid_cells(points + np.asarray(d)[:2])
+                                                & goals[j]) for j in range(len(goals)))
+            for d in deltas]
+    assert want == [False, True, True]
+    got = jax.jit(storage.leaves_a_goal, static_argnums=0)(config, problem, state,
+                                                          jnp.int32(0), deltas, covered)
+    assert got.dtype == jnp.bool_ and np.asarray(got).tolist() == want
+    none = storage.leaves_a_goal(config, problem, state, jnp.int32(0), deltas,
+                                 jnp.zeros_like(covered))
+    assert np.asarray(none).all()
+    per_object = jax.vmap(lambda i: storage.leaves_a_goal(
+        config, problem, state, i, deltas, storage.goal_cover(config, problem, state)[i]))(
+        jnp.arange(2))
+    np.testing.assert_array_equal(np.asarray(per_object[0]), want)
+
+
+def test_park_frees_keeps_the_free_moves_that_leave_a_goal():
+    """No candidate of box 0 parks off the pending goals (each lands on one), u_xi never
+    collides: with `rules.park_frees` only the move onto box 3's goal, which frees the
+    goals of boxes 1 and 2, stays free, not the 1.2 cm shuffle that stays on both; without
+    it, and in the paper's planner, both."""
+    config, problem, state = _covering_scene()
+    params = with_collision_bias(tiny_params(), -100.0)
+    picked = nerp_step.select(config, params, problem, state, jax.random.key(0))
+    cover = storage.goal_cover(config, problem, state)
+    picked = picked._replace(obj=jnp.int32(0), covered=cover[0] & problem.mask)
+    deltas = jnp.stack([jnp.array([0.0, 0.012, 0.0]), jnp.array([0.17, 0.17, 0.0]),
+                        search.goal_delta(config, problem, state, jnp.int32(0))])
+    cands = nerp_step.Candidates(deltas=deltas, cleared=jnp.zeros(3, bool),
+                                 on_goal=jnp.array([True, True, False]))
+    cands = nerp_step.score(config, params, picked, cands, jax.random.key(1))
+    assert config.rules.park_frees and not PlanConfig.paper().rules.park_frees
+    for on, want in ((True, [False, True]), (False, [True, True])):
+        rules = config.with_settings({"rules.park_frees": on})
+        checked = nerp_step.check(rules, params, picked, state, cands)
+        assert np.asarray(checked.free)[:2].tolist() == want
+        assert not np.asarray(checked.preferred)[:2].any()
