@@ -98,7 +98,7 @@ class Rules:
     storage_off_goals: bool = True  # grid storage spots on a pending goal are taken only when no other candidate parks (off: False, before the packed-table fix)
     goal_over_hand: bool = True  # with the hand check's fallback: a u_xi-free exact goal move stays free where the open hand does not fit it, rather than lose to a park the hand fits (off: False)
     park_blockers: bool = True  # with goal_first, where no goal is free: select among the pending objects that stand on another's pending goal, first those alone on one (their park frees it), while any does (off: False, any pending object)
-    park_frees: bool = True  # with goal_first: where no free move parks off the pending goals, the free moves that take the object off a pending goal it stands on, while any does (off: False, any free move)
+    park_frees: bool = False  # with goal_first: storage spots off the pending goals the object stands on rank next after those off every pending goal, a spot on a pending goal is no park off them, and where no free move parks off the pending goals, the free moves that take the object off one it stands on are kept, while any is (off: False)
     park_cycles: bool = False  # with park_blockers: of those, the ones on a cycle of "stands on the goal of" among the pending objects (a blocker off every cycle can go to its own goal once the cycles are broken), then those on the most cycles of 2-3 objects, while any is (off: False)
 
     def __post_init__(self):
@@ -199,22 +199,20 @@ _CHANGED_FLAT = {
 # Algorithm 1 as published, against today's defaults: every departure whose default is
 # on, at its off value (pi_Omega's proposals only, u_xi's object-only check, no goal snap,
 # step cost, least move, workspace bound, goal-first selection, goal keep-out, error cap,
-# blocked-goal cost, storage rule, blocker parking, parks that free a goal or the goal
-# move over the hand).
+# blocked-goal cost, storage rule, blocker parking or the goal move over the hand).
 PAPER_SETTINGS = {"storage.samples": 0, "rules.hand_check": False,
                   "rules.goal_snap_radius": 0.0, "rules.step_cost": 0.0,
                   "rules.min_move": 0.0, "rules.goal_first": False,
                   "rules.stay_in_workspace": False, "rules.goal_keepout": 0.0,
                   "rules.error_cap": 0.0, "rules.blocked_goal_cost": 0.0,
                   "rules.storage_off_goals": False, "rules.park_blockers": False,
-                  "rules.park_frees": False, "rules.goal_over_hand": False}
+                  "rules.goal_over_hand": False}
 # The planner before the packed-table rules (goal keep-out, error cap, storage off pending
-# goals, blocked-goal cost, blocker parking, parks that free a goal, goal move over the
-# hand): the settings of eval's `nerp_no_packing` row.
+# goals, blocked-goal cost, blocker parking, goal move over the hand): the settings of
+# eval's `nerp_no_packing` row.
 NO_PACKED_TABLE_RULES = {"rules.goal_keepout": 0.0, "rules.error_cap": 0.0,
                          "rules.blocked_goal_cost": 0.0, "rules.storage_off_goals": False,
-                         "rules.park_blockers": False, "rules.park_frees": False,
-                         "rules.goal_over_hand": False}
+                         "rules.park_blockers": False, "rules.goal_over_hand": False}
 
 
 def check_widening_factor(factor, name: str) -> None:

@@ -202,9 +202,11 @@ def propose(config, params, picked: Picked, state: SceneState, key_dropout: jax.
     cleared = jnp.zeros(num_proposed, bool)
     on_goal = jnp.zeros(num_proposed, bool)
     if config.num_storage:  # its own stream: with S = 0 the paper's draws are unchanged
+        covered = picked.covered if config.rules.park_frees else None
         store, store_clear, on_goal = storage_deltas(config, problem, state, obj, key_storage,
-                                                     deltas)
-        if config.rules.storage_off_goals:  # grid spots too must park off pending goals
+                                                     deltas, covered)
+        if config.rules.storage_off_goals and covered is None:  # grid spots park (they
+            # rank those off the pending goals first)
             on_goal = on_goal.at[num_proposed:].set(False)
         deltas = jnp.concatenate([deltas, store], axis=0)
         cleared = jnp.concatenate([cleared, store_clear])

@@ -197,8 +197,19 @@ def lattice_spots(config, problem: PlanProblem, state: SceneState, obj: jax.Arra
     return jnp.stack([gx.ravel(), gy.ravel()], -1)
 
 
+def footprint_on(grid: jax.Array, lo: jax.Array, cell: jax.Array, spots: jax.Array,
+                 offsets: jax.Array) -> jax.Array:
+    """bool[C]: a cloud of offsets f32[Q,2] placed at each spot f32[C,2] holds a point in
+    an occupied cell of `grid` (bool[G,G], corner `lo`, cell sizes `cell`, m)."""
+    size = grid.shape[0]
+    idx = jnp.clip(jnp.floor((spots[:, None, :] + offsets[None] - lo) / cell).astype(jnp.int32),
+                   0, size - 1)
+    return grid[idx[..., 0], idx[..., 1]].any(-1)
+
+
 def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
-                   key: jax.Array, proposed: jax.Array | None = None):
+                   key: jax.Array, proposed: jax.Array | None = None,
+                   covered: jax.Array | None = None):
     """(moves f32[S,3], clear bool[S], on_goal bool[B'+S]): planar moves of object `obj` to
     the S best spots of the workspace (S = `config.num_storage`), which of them clear
     every other cloud by `storage.gap`, and which of the `proposed` moves f32[B',3] (e.g.
@@ -206,10 +217,12 @@ def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Arr
     goal's cloud (another object's target cloud while that object is not at its goal).
 
     Spots within the workspace's reach come first, then those blocking no pending goal
-    (`rules.storage_off_goals` False: spots clear of the obstacles first), then those clear
-    of the obstacles, then larger clearances (capped
-    at CLEARANCE_CAP), with Gumbel noise of scale
-    `config.storage.temperature` (m) for variety across rollouts.
+    (`rules.storage_off_goals` False: spots clear of the obstacles first), then (where
+    `covered`, bool[N], names the pending goals the object stands on) those off all of
+    them, then those clear of the obstacles, then larger clearances (capped at
+    CLEARANCE_CAP), with Gumbel noise of scale `config.storage.temperature` (m) for
+    variety across rollouts. On a packed table no spot may block no pending goal, and the
+    best clearance is then where the object stands: without `covered`, its own spot.
     """
     num, gap, cap = config.num_storage, config.storage.gap, CLEARANCE_CAP
     spots = lattice_spots(config, problem, state, obj)
@@ -222,6 +235,17 @@ def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Arr
     reach = ws.within_reach(problem.workspace, spots)  # the hand reaches the spot
     score = (8.0 * cap * reach + 4.0 * cap * first + 2.0 * cap * second
              + jnp.minimum(lattice, cap).sum(0))
+    if covered is not None:  # off the goals it stands on, between the two tiers
+        lo, cell, size = _grid(config, problem)
+        grids = jax.vmap(occupancy, in_axes=(0, None, None, None, None))
+        num_points = state.points.shape[1]
+        goals = grids(problem.target_points[..., :2], jnp.ones(num_points, bool), lo, cell,
+                      size)
+        stride = max(1, num_points // FOOTPRINT_POINTS)
+        offsets = (state.points[obj, :, :2] - centre)[::stride]
+        leaves = ~footprint_on((goals & covered[:, None, None]).any(0), lo, cell, spots,
+                               offsets)
+        score = score + 8.0 * cap * reach + 4.0 * cap * (first + leaves)
     noisy = score + config.storage.temperature * jax.random.gumbel(key, score.shape)
     _, best = jax.lax.top_k(noisy, num)
     moves = spots[best] - centre

@@ -58,6 +58,8 @@ PLANNERS = MappingProxyType({
                              **NO_PACKED_TABLE_RULES),
     "nerp_park_cycles": _nerp("NeRP, parking blockers on cycles", ablation=False,
                               **{"rules.park_cycles": True}),
+    "nerp_park_frees": _nerp("NeRP, parks that free a goal it stands on", ablation=False,
+                             **{"rules.park_frees": True}),
     "expert": Planner("Model-based expert", "expert"),
     "heuristic": Planner("Classical (heuristic, parallelized)", "baseline"),
     "random": Planner("Classical (random, parallelized)", "baseline"),

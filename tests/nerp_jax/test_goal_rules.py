@@ -271,9 +271,33 @@ def test_park_frees_keeps_the_free_moves_that_leave_a_goal():
     cands = nerp_step.Candidates(deltas=deltas, cleared=jnp.zeros(3, bool),
                                  on_goal=jnp.array([True, True, False]))
     cands = nerp_step.score(config, params, picked, cands, jax.random.key(1))
-    assert config.rules.park_frees and not PlanConfig.paper().rules.park_frees
+    assert not (PlanConfig().rules.park_frees or PlanConfig.paper().rules.park_frees)
     for on, want in ((True, [False, True]), (False, [True, True])):
         rules = config.with_settings({"rules.park_frees": on})
         checked = nerp_step.check(rules, params, picked, state, cands)
         assert np.asarray(checked.free)[:2].tolist() == want
         assert not np.asarray(checked.preferred)[:2].any()
+
+
+def test_park_frees_ranks_storage_spots_off_the_goals_the_object_stands_on():
+    """On `_covering_scene`, with the goals box 0 stands on (boxes 1 and 2's) given, every
+    storage spot returned lies off both (by grid cells in numpy); with none given the
+    spots are those of the ranking without the rule."""
+    config, problem, state = _covering_scene()
+    config = config.with_settings({"sizes.num_candidates": 8, "storage.samples": 4,
+                                   "storage.temperature": 0.0})
+    covered = storage.goal_cover(config, problem, state)[0] & problem.mask
+    key = jax.random.key(2)
+    moves, _, on_goal = storage.storage_deltas(config, problem, state, jnp.int32(0), key,
+                                               None, covered)
+    points = np.asarray(state.points[0])[:, :2]
+    goals = set().union(*[_grid_cells(np.asarray(problem.target_points[j])[:, :2])
+                          for j in np.flatnonzero(np.asarray(covered))])
+    assert all(not (_grid_cells(points + np.asarray(m)[:2]) & goals) for m in moves)
+    assert on_goal.shape == (4,) and on_goal.dtype == jnp.bool_
+    # with every spot scored off those goals alike, the ranking is the one without them
+    nowhere = jnp.zeros_like(covered)
+    np.testing.assert_array_equal(
+        np.asarray(storage.storage_deltas(config, problem, state, jnp.int32(0), key)[0]),
+        np.asarray(storage.storage_deltas(config, problem, state, jnp.int32(0), key, None,
+                                          nowhere)[0]))
