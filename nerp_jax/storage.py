@@ -48,9 +48,7 @@ def goal_cover(config, problem: PlanProblem, state: SceneState) -> jax.Array:
     """bool[N,N]: cover[i, j] where valid object i's current cloud holds a point in a cell
     (of the workspace's `storage.grid` grid) that object j's target cloud falls in, i != j:
     i stands on j's goal, by the clouds' geometry."""
-    size = config.storage.grid
-    lo, hi = ws.bounds(problem.workspace)
-    cell = (hi - lo) / size
+    lo, cell, size = _grid(config, problem)
     num_slots = state.points.shape[0]
     grids = jax.vmap(occupancy, in_axes=(0, 0, None, None, None))
     valid = jnp.broadcast_to(problem.mask[:, None], state.points.shape[:2])
@@ -59,6 +57,29 @@ def goal_cover(config, problem: PlanProblem, state: SceneState) -> jax.Array:
                    size).reshape(num_slots, -1)
     shared = jnp.einsum("ic,jc->ij", current.astype(jnp.float32), target.astype(jnp.float32))
     return (shared > 0) & ~jnp.eye(num_slots, dtype=bool)
+
+
+def _grid(config, problem: PlanProblem):
+    """(lo f32[2], cell f32[2], size): the workspace's `storage.grid` grid."""
+    size = config.storage.grid
+    lo, hi = ws.bounds(problem.workspace)
+    return lo, (hi - lo) / size, size
+
+
+def leaves_a_goal(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
+                  deltas: jax.Array, covered: jax.Array) -> jax.Array:
+    """bool[C]: the planar moves (deltas f32[C,3], m) of object `obj` after which its cloud
+    holds a point in no cell of at least one goal of `covered` (bool[N], e.g. the pending
+    goals it stands on now, a row of `goal_cover`): the moves that free one of those
+    goals, by the grid of `goal_cover`. Every move where `covered` holds none."""
+    lo, cell, size = _grid(config, problem)
+    grids = jax.vmap(occupancy, in_axes=(0, None, None, None, None))
+    num_points = state.points.shape[1]
+    targets = grids(problem.target_points[..., :2], jnp.ones(num_points, bool), lo, cell, size)
+    xy = state.points[obj, None, :, :2] + deltas[:, None, :2]  # [C,P,2]
+    idx = jnp.clip(jnp.floor((xy - lo) / cell).astype(jnp.int32), 0, size - 1)
+    still = targets[:, idx[..., 0], idx[..., 1]].any(-1)  # [N,C]: covers goal j after move c
+    return (covered[:, None] & ~still).any(0) | ~covered.any()
 
 
 def free_goals(config, problem: PlanProblem, state: SceneState,
@@ -145,9 +166,7 @@ def clearances(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
     """f32[2,C]: footprint clearance (m) of object `obj` with its centroid at each xy spot
     f32[C,2]: [0] from the other objects' current clouds, [1] from the target clouds of
     the other objects not yet at their goals (`footprint_clearance` on the grid)."""
-    size = config.storage.grid
-    lo, hi = ws.bounds(problem.workspace)
-    cell = (hi - lo) / size
+    lo, cell, size = _grid(config, problem)
     num_slots, num_points = state.points.shape[:2]
     others = problem.mask & (jnp.arange(num_slots) != obj)
     pending = others & away_from_goal(state, problem, config.rules.goal_tolerance)
@@ -178,8 +197,19 @@ def lattice_spots(config, problem: PlanProblem, state: SceneState, obj: jax.Arra
     return jnp.stack([gx.ravel(), gy.ravel()], -1)
 
 
+def footprint_on(grid: jax.Array, lo: jax.Array, cell: jax.Array, spots: jax.Array,
+                 offsets: jax.Array) -> jax.Array:
+    """bool[C]: a cloud of offsets f32[Q,2] placed at each spot f32[C,2] holds a point in
+    an occupied cell of `grid` (bool[G,G], corner `lo`, cell sizes `cell`, m)."""
+    size = grid.shape[0]
+    idx = jnp.clip(jnp.floor((spots[:, None, :] + offsets[None] - lo) / cell).astype(jnp.int32),
+                   0, size - 1)
+    return grid[idx[..., 0], idx[..., 1]].any(-1)
+
+
 def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
-                   key: jax.Array, proposed: jax.Array | None = None):
+                   key: jax.Array, proposed: jax.Array | None = None,
+                   covered: jax.Array | None = None):
     """(moves f32[S,3], clear bool[S], on_goal bool[B'+S]): planar moves of object `obj` to
     the S best spots of the workspace (S = `config.num_storage`), which of them clear
     every other cloud by `storage.gap`, and which of the `proposed` moves f32[B',3] (e.g.
@@ -187,10 +217,12 @@ def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Arr
     goal's cloud (another object's target cloud while that object is not at its goal).
 
     Spots within the workspace's reach come first, then those blocking no pending goal
-    (`rules.storage_off_goals` False: spots clear of the obstacles first), then those clear
-    of the obstacles, then larger clearances (capped
-    at CLEARANCE_CAP), with Gumbel noise of scale
-    `config.storage.temperature` (m) for variety across rollouts.
+    (`rules.storage_off_goals` False: spots clear of the obstacles first), then (where
+    `covered`, bool[N], names the pending goals the object stands on) those off all of
+    them, then those clear of the obstacles, then larger clearances (capped at
+    CLEARANCE_CAP), with Gumbel noise of scale `config.storage.temperature` (m) for
+    variety across rollouts. On a packed table no spot may block no pending goal, and the
+    best clearance is then where the object stands: without `covered`, its own spot.
     """
     num, gap, cap = config.num_storage, config.storage.gap, CLEARANCE_CAP
     spots = lattice_spots(config, problem, state, obj)
@@ -203,6 +235,17 @@ def storage_deltas(config, problem: PlanProblem, state: SceneState, obj: jax.Arr
     reach = ws.within_reach(problem.workspace, spots)  # the hand reaches the spot
     score = (8.0 * cap * reach + 4.0 * cap * first + 2.0 * cap * second
              + jnp.minimum(lattice, cap).sum(0))
+    if covered is not None:  # off the goals it stands on, between the two tiers
+        lo, cell, size = _grid(config, problem)
+        grids = jax.vmap(occupancy, in_axes=(0, None, None, None, None))
+        num_points = state.points.shape[1]
+        goals = grids(problem.target_points[..., :2], jnp.ones(num_points, bool), lo, cell,
+                      size)
+        stride = max(1, num_points // FOOTPRINT_POINTS)
+        offsets = (state.points[obj, :, :2] - centre)[::stride]
+        leaves = ~footprint_on((goals & covered[:, None, None]).any(0), lo, cell, spots,
+                               offsets)
+        score = score + 8.0 * cap * reach + 4.0 * cap * (first + leaves)
     noisy = score + config.storage.temperature * jax.random.gumbel(key, score.shape)
     _, best = jax.lax.top_k(noisy, num)
     moves = spots[best] - centre
