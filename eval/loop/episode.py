@@ -192,9 +192,16 @@ def executed(batch: EpisodeBatch, rows, positions: Sequence, objs) -> EpisodeBat
     return log(batch, rows, "moved", moved=objs)
 
 
-def rejected(batch: EpisodeBatch, rows, events, moved=None) -> EpisodeBatch:
+def rejected(batch: EpisodeBatch, rows, events, moved=None, named: bool = True
+             ) -> EpisodeBatch:
     """Problems `rows` after a failed execution each (`events`: one for all or one per
     row): the budget kept, one failure more; with `moved` (an object or None per row),
-    the failure left that object elsewhere (traced like a move)."""
-    batch = set_rows(add_rows(batch, rows, failed=1), rows, failure="physics_invalid_placement")
+    the failure left that object elsewhere (traced like a move). named: the failure is
+    the episode's cause so far ("physics_invalid_placement": a placement the physics
+    rejected, as teleport's); False: only counted, the cause named if the failed
+    executions run out (`eval.loop.step`; the Panda's refused grasps and paths, whose
+    episode may go on to spend its budget)."""
+    batch = add_rows(batch, rows, failed=1)
+    if named:
+        batch = set_rows(batch, rows, failure="physics_invalid_placement")
     return log(batch, rows, events, moved=moved)

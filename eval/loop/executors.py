@@ -226,9 +226,13 @@ def apply_executions(batch: EpisodeBatch, actions: Sequence[Action], outs, probl
     batch = episode.executed(batch, rows[ok], _pick(finals, ok),
                              [a.obj for a in _pick(actions, ok)])
     batch = episode.set_rows(batch, rows[~ok], positions=_pick(finals, ~ok))
+    # A failed execution (a refused grasp or path, an object dropped) costs one of the
+    # tolerated failures; it names the episode's cause only if they run out: an episode
+    # that goes on and spends its budget failed on that (eval.loop.step).
     batch = episode.rejected(
         batch, rows[~ok], [f"failed:{o.reason_name}" for o in _pick(outs, ~ok)],
-        moved=[a.obj if c else None for a, c in zip(_pick(actions, ~ok), changed[~ok])])
+        moved=[a.obj if c else None for a, c in zip(_pick(actions, ~ok), changed[~ok])],
+        named=False)
     return batch, ok | changed
 
 

@@ -139,10 +139,13 @@ def _action(batch: EpisodeBatch, planned: Planned, slot: int):
 def _check(batch: EpisodeBatch, result, rows: np.ndarray) -> EpisodeBatch:
     """Ends the episodes of `rows` (plan rows 0, 1, ...) that are over; flags a wrong
     matching of their objects."""
-    over = (episode.solved(batch, rows) | (batch.budget[rows] <= 0)
-            | (batch.failed[rows] > batch.max_failed[rows])
+    out_of_failures = batch.failed[rows] > batch.max_failed[rows]
+    over = (episode.solved(batch, rows) | (batch.budget[rows] <= 0) | out_of_failures
             | np.asarray(result.done[: len(rows)], bool))
     batch = episode.end(batch, rows[over])
+    # the failed executions ran out: the cause, whatever an earlier call named (the
+    # Panda's failures name none while they are tolerated, eval.loop.episode.rejected)
+    batch = episode.set_rows(batch, rows[out_of_failures], failure="physics_invalid_placement")
     wrong = [not _matched(episode.row_groups(batch, m), result.target_order[slot])
              for slot, m in enumerate(rows)]
     return episode.set_rows(batch, rows[np.array(wrong, bool)], failure="wrong_object_matching")

@@ -208,6 +208,44 @@ def test_object_whose_execution_moved_nothing_is_avoided_until_the_scene_changes
     assert episodes[0].failure is None and episodes[0].steps == 2
 
 
+@pytest.mark.parametrize("refusals", [1, 3])
+def test_panda_failure_names_the_cause_only_when_the_failures_run_out(monkeypatch, refusals):
+    """A dense-8 Panda episode refused a grasp once, then spent its 2K budget on moves
+    landing off target: it failed on the budget, not on a physics-invalid placement (what
+    every such episode was labelled). Refusals beyond the K tolerated end the episode as
+    too many failed executions."""
+    from envs.robot import executor as panda_executor
+    from envs.world.problems import generate_problem
+
+    problem = generate_problem(3, 2, "test")
+    refused = [refusals]
+
+    def plan_object_0(current, target, keys, horizons, avoid, workspace):
+        return _plan_results([0], 2)
+
+    def fake_execute_many(scenes, positions, objs, *args, **kwargs):
+        pos = np.array(positions[0], np.float64)
+        if refused[0]:
+            refused[0] -= 1
+            reason = panda_executor.HAND_BLOCKED
+        else:  # placed 1 cm off its goal: never solved
+            pos[objs[0]] = problem.goal_pos[objs[0]] + np.array([0.01, 0.0, 0.0])
+            reason = panda_executor.OK
+        return [panda_executor.ExecResult(pos, reason, 0, pos[objs[0]], 0.0, 0, 0.0)]
+
+    monkeypatch.setattr(executors.panda_executor, "execute_many", fake_execute_many)
+    config = ClosedLoopConfig(plan_batch=1, executor="panda", avoid_failed_objects=False)
+    episodes, traces = closed_loop.run_learned(plan_object_0, [problem], config,
+                                               key=jax.random.key(0), max_objects=2)
+    if refusals == 1:  # K = 2 failures tolerated: the 2K = 4 steps are spent
+        assert traces[0].events == ("failed:hand_blocked",) + ("moved",) * 4
+        assert (episodes[0].steps, episodes[0].failure) == (4, "budget_spent")
+    else:  # the third failure is one too many
+        assert traces[0].events == ("failed:hand_blocked",) * 3
+        assert (episodes[0].steps, episodes[0].failure) == (0, "physics_invalid_placement")
+    assert episodes[0].rejections == {"hand_blocked": refusals if refusals == 1 else 3}
+
+
 def _batch(problem_list, budget=4):
     """The EpisodeBatch at the start of `problem_list`'s episodes."""
     n = max(p.num_objects for p in problem_list)
@@ -258,7 +296,7 @@ def test_panda_executor_moves_or_keeps_the_budget():
     near_base = np.array([lo[0] + 0.04, problem.table_center[1], problem.table_height])
     pos, budget, failed, steps, failure, events = run(near_base - problem.start_pos[0])
     assert events == ("failed:unreachable",) and (budget, failed, steps) == (4, 1, 0)
-    assert failure == "physics_invalid_placement"
+    assert failure is None  # one tolerated failure names no cause (the episode goes on)
     np.testing.assert_array_equal(pos, problem.start_pos)
 
 
