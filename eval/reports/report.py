@@ -90,6 +90,8 @@ BLOCKS = {  # marker name -> the table generated between its markers
               Row("dense 8: NeRP, teleport", "dense8_teleport_c_4", "nerp/8"),
               Row("dense 8: NeRP, Panda, hull grasps, before", "dense8_panda_c_4", "nerp/8"),
               Row("dense 8: NeRP, Panda, cloud grasps", "dense8_panda_cloud_c_2", "nerp/8"),
+              Row("dense 8: NeRP, Panda, cloud grasps, failures named by what ended them",
+                  "dense8_panda_cloud_c_3", "nerp/8"),
               Row("dense 8: NeRP, Panda, hull grasps (oracle)", "dense8_panda_hull_c_1",
                   "nerp/8"),
               Row("dense 8: random, teleport", "dense8_random_teleport_c_1", "random/8"),
