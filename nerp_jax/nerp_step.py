@@ -162,10 +162,12 @@ def select(config, params, problem: PlanProblem, state: SceneState, key: jax.Arr
     if config.ablations.use_selector:
         weights = jax.nn.log_sigmoid(core.apply(params["core"], z, method=NeRPCore.select_logits))
     else:
-        weights = uniform_object_logits(state, problem, config.rules.goal_tolerance)
+        weights = uniform_object_logits(state, problem, config.rules.goal_tolerance,
+                                        config.rules.planar_goal)
     pickable, covered = problem.pickable, None
     if config.rules.goal_first:  # pending objects whose goal is free, else pending ones
-        unfilled = problem.mask & away_from_goal(state, problem, config.rules.goal_tolerance)
+        unfilled = problem.mask & away_from_goal(state, problem, config.rules.goal_tolerance,
+                                                 config.rules.planar_goal)
         pending = pickable & unfilled
         cover = goal_cover(config, problem, state)
         ready = pending & free_goals(config, problem, state, cover)
@@ -311,7 +313,8 @@ def nerp_step(config, params, problem: PlanProblem, state: SceneState,
 def blocked_goals_penalty(config, state: SceneState, problem: PlanProblem) -> jax.Array:
     """f32[] `rules.blocked_goal_cost` (m) per pending object whose goal another object's cloud
     covers (`storage.free_goals`): the rollout score's price of a parked blocker."""
-    pending = away_from_goal(state, problem, config.rules.goal_tolerance)
+    pending = away_from_goal(state, problem, config.rules.goal_tolerance,
+                             config.rules.planar_goal)
     blocked = pending & ~free_goals(config, problem, state)
     return config.rules.blocked_goal_cost * blocked.sum().astype(jnp.float32)
 

@@ -118,9 +118,11 @@ def prepare(current: Observation, target: Observation, config, avoid=None,
     return problem, SceneState(points=current.points, centroids=centroids), perm
 
 
-def goal_distances(state: SceneState, problem: PlanProblem) -> jax.Array:
-    """f32[N] ||V_now_k - V_target_k|| (m); 0 for padding."""
-    dist = jnp.linalg.norm(state.centroids - problem.target_centroids, axis=-1)
+def goal_distances(state: SceneState, problem: PlanProblem, planar: bool = False) -> jax.Array:
+    """f32[N] ||V_now_k - V_target_k|| (m), over x and y alone where `planar`; 0 for
+    padding."""
+    offset = state.centroids - problem.target_centroids
+    dist = jnp.linalg.norm(offset[..., :2] if planar else offset, axis=-1)
     return jnp.where(problem.mask, dist, 0.0)
 
 
@@ -139,15 +141,18 @@ def rollout_error(config, state: SceneState, problem: PlanProblem) -> jax.Array:
     return dist.sum()
 
 
-def away_from_goal(state: SceneState, problem: PlanProblem, tolerance: float) -> jax.Array:
-    """bool[N] valid objects farther than `tolerance` (m) from their targets."""
-    return problem.mask & (goal_distances(state, problem) > tolerance)
+def away_from_goal(state: SceneState, problem: PlanProblem, tolerance: float,
+                   planar: bool = False) -> jax.Array:
+    """bool[N] valid objects farther than `tolerance` (m) from their targets (in the plane
+    where `planar`: `rules.planar_goal`)."""
+    return problem.mask & (goal_distances(state, problem, planar) > tolerance)
 
 
-def uniform_object_logits(state: SceneState, problem: PlanProblem, tolerance: float):
+def uniform_object_logits(state: SceneState, problem: PlanProblem, tolerance: float,
+                          planar: bool = False):
     """f32[N] log-weights uniform over the pickable objects away from goal (all pickable
     ones if none is)."""
-    away = away_from_goal(state, problem, tolerance) & problem.pickable
+    away = away_from_goal(state, problem, tolerance, planar) & problem.pickable
     pick = jnp.where(away.any(), away, problem.pickable)
     return jnp.where(pick, 0.0, -jnp.inf)
 
@@ -202,7 +207,7 @@ def _imagine(step_fn: StepFn, config, problems: PlanProblem, states0: SceneState
     steps = horizon_steps(config.sizes.horizon_mode, num_slots)
     counts = problems.mask.sum(-1).astype(jnp.int32)
     horizons = jnp.where(horizons > 0, horizons, horizon_steps(config.sizes.horizon_mode, counts))
-    tol = config.rules.goal_tolerance
+    tol, planar = config.rules.goal_tolerance, config.rules.planar_goal
     keys = jax.vmap(lambda k: jax.random.split(k, num_rollouts))(keys)  # [M, R]
     states = jax.tree_util.tree_map(
         lambda x: jnp.broadcast_to(x[:, None], (num_problems, num_rollouts) + x.shape[1:]),
@@ -210,7 +215,8 @@ def _imagine(step_fn: StepFn, config, problems: PlanProblem, states0: SceneState
     per_rollout = lambda fn: jax.vmap(jax.vmap(fn, in_axes=(0, None)))  # noqa: E731
 
     def body(states, t):
-        finished = per_rollout(lambda s, p: ~away_from_goal(s, p, tol).any())(states, problems)
+        finished = per_rollout(lambda s, p: ~away_from_goal(s, p, tol, planar).any())(
+            states, problems)
         active = (t < horizons[:, None]) & ~finished  # [M, R]
         # `pickable` restricts the first step only; later steps may pick any object.
         step_problems = problems.replace(
@@ -258,7 +264,7 @@ def _first_action(config, problem: PlanProblem, state0: SceneState, first: StepO
     best = jnp.argmin(jnp.where(score == score.min(), first_best, steps + 1))
 
     error0 = rollout_error(config, state0, problem)
-    done = ~away_from_goal(state0, problem, tol).any()
+    done = ~away_from_goal(state0, problem, tol, config.rules.planar_goal).any()
     no_free = ~first_free.any() & ~done
     obj = first.object[best]
     deltas = first.deltas[best]

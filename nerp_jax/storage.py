@@ -169,7 +169,8 @@ def clearances(config, problem: PlanProblem, state: SceneState, obj: jax.Array,
     lo, cell, size = _grid(config, problem)
     num_slots, num_points = state.points.shape[:2]
     others = problem.mask & (jnp.arange(num_slots) != obj)
-    pending = others & away_from_goal(state, problem, config.rules.goal_tolerance)
+    pending = others & away_from_goal(state, problem, config.rules.goal_tolerance,
+                                      config.rules.planar_goal)
     per_point = lambda flags: jnp.repeat(flags, num_points)  # noqa: E731
     grids = jnp.stack([
         occupancy(state.points[..., :2].reshape(-1, 2), per_point(others), lo, cell, size),

@@ -301,3 +301,27 @@ def test_park_frees_ranks_storage_spots_off_the_goals_the_object_stands_on():
         np.asarray(storage.storage_deltas(config, problem, state, jnp.int32(0), key)[0]),
         np.asarray(storage.storage_deltas(config, problem, state, jnp.int32(0), key, None,
                                           nowhere)[0]))
+
+
+def test_planar_goal_judges_the_goal_in_the_plane():
+    """Object 0 of a scene seen 6 mm higher than at its target and 1 mm beside it in the
+    plane: pending by the 3D distance, at its goal with `rules.planar_goal`; numpy's norms
+    as the reference, and the plan of a table whose objects only differ so is done."""
+    current, target, _ = make_scene(0)
+    lifted = target.replace(points=target.points.at[0, :, 2].add(0.006)
+                            .at[0, :, 0].add(0.001))
+    problem, state, _ = search.prepare(lifted, target, BASE)
+    offset = np.asarray(state.centroids - problem.target_centroids)[0]
+    assert np.linalg.norm(offset) > BASE.rules.goal_tolerance > np.linalg.norm(offset[:2])
+    tol = BASE.rules.goal_tolerance
+    assert bool(search.away_from_goal(state, problem, tol)[0])
+    assert not bool(search.away_from_goal(state, problem, tol, planar=True)[0])
+    np.testing.assert_allclose(np.asarray(search.goal_distances(state, problem, True))[0],
+                               np.linalg.norm(offset[:2]), rtol=1e-5)
+    assert not (PlanConfig().rules.planar_goal or PlanConfig.paper().rules.planar_goal)
+    from nerp_jax.planner import plan
+    params = tiny_params()
+    for planar in (False, True):
+        config = BASE.with_settings({"rules.planar_goal": planar})
+        result = plan(params, lifted, target, jax.random.key(0), config)
+        assert bool(result.done) == planar
