@@ -205,6 +205,14 @@ BLOCKS = {  # marker name -> the table generated between its markers
         columns=("problems", "success", "success_10mm", "optimal", "failures", "wasted",
                  "moves"),
         label="suite: planner, model, seeds"),
+    "stuck-dense8": EvalTable(  # the dense-8 problems the shipped model lost on the GPU
+        rows=(Row("NeRP, today's planner: 8 problems", "stuck_dense8_nerp_cpu", "nerp/8"),
+              Row("NeRP + rules.park_frees: 6 of them", "stuck_dense8_nerp_park_frees_cpu",
+                  "nerp_park_frees/8"),
+              Row("NeRP + rules.planar_goal: seed 1, problem 30",
+                  "stuck_dense8_nerp_planar_goal_cpu", "nerp_planar_goal/8")),
+        columns=("problems", "success", "steps", "optimal", "failures", "wasted", "moves"),
+        label="planner (CPU, cpu preset)"),
     "suites-planners": EvalTable(
         rows=tuple(Row(f"{suite} {n}: {label}", f"suites_planner_{suite}{n}_cpu", f"{p}/{n}")
                    for suite, n, planners in (("dense", 8, ("nerp",)),
