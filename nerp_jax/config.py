@@ -81,7 +81,7 @@ class Rules:
     "(off: VALUE)" depart from Algorithm 1, which VALUE restores (see `PAPER_SETTINGS`)."""
 
     goal_tolerance: float = 0.004  # m, observed-centroid distance at which an object is at its goal
-    planar_goal: bool = False  # an object is at its goal by the xy distance of its reference points, which planar moves change, not the 3D one (False: 3D; a z offset between the views, e.g. an object seen a few mm higher among other neighbours, then keeps it pending however it is placed)
+    planar_goal: bool = True  # an object is at its goal by the xy distance of its reference points, which planar moves change, not the 3D one (off: False; a z offset between the views, e.g. an object seen a few mm higher among other neighbours, then keeps it pending however it is placed)
     placement_radius: float = 0.05  # m, ball around p_best holding the returned placements
     align_objects: bool = True  # match target objects to current ones inside plan
     lookalike_tolerance: float = 0.0  # descriptor distance below which objects are interchangeable in the matching (off: 0.0, strict identities)
@@ -200,14 +200,15 @@ _CHANGED_FLAT = {
 # Algorithm 1 as published, against today's defaults: every departure whose default is
 # on, at its off value (pi_Omega's proposals only, u_xi's object-only check, no goal snap,
 # step cost, least move, workspace bound, goal-first selection, goal keep-out, error cap,
-# blocked-goal cost, storage rule, blocker parking or the goal move over the hand).
+# blocked-goal cost, storage rule, blocker parking, the goal move over the hand or the
+# goal judged in the plane).
 PAPER_SETTINGS = {"storage.samples": 0, "rules.hand_check": False,
                   "rules.goal_snap_radius": 0.0, "rules.step_cost": 0.0,
                   "rules.min_move": 0.0, "rules.goal_first": False,
                   "rules.stay_in_workspace": False, "rules.goal_keepout": 0.0,
                   "rules.error_cap": 0.0, "rules.blocked_goal_cost": 0.0,
                   "rules.storage_off_goals": False, "rules.park_blockers": False,
-                  "rules.goal_over_hand": False}
+                  "rules.goal_over_hand": False, "rules.planar_goal": False}
 # The planner before the packed-table rules (goal keep-out, error cap, storage off pending
 # goals, blocked-goal cost, blocker parking, goal move over the hand): the settings of
 # eval's `nerp_no_packing` row.

@@ -318,7 +318,7 @@ def test_planar_goal_judges_the_goal_in_the_plane():
     assert not bool(search.away_from_goal(state, problem, tol, planar=True)[0])
     np.testing.assert_allclose(np.asarray(search.goal_distances(state, problem, True))[0],
                                np.linalg.norm(offset[:2]), rtol=1e-5)
-    assert not (PlanConfig().rules.planar_goal or PlanConfig.paper().rules.planar_goal)
+    assert PlanConfig().rules.planar_goal and not PlanConfig.paper().rules.planar_goal
     from nerp_jax.planner import plan
     params = tiny_params()
     for planar in (False, True):
