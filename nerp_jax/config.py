@@ -81,7 +81,7 @@ class Rules:
     "(off: VALUE)" depart from Algorithm 1, which VALUE restores (see `PAPER_SETTINGS`)."""
 
     goal_tolerance: float = 0.004  # m, observed-centroid distance at which an object is at its goal
-    planar_goal: bool = True  # an object is at its goal by the xy distance of its reference points, which planar moves change, not the 3D one (off: False; a z offset between the views, e.g. an object seen a few mm higher among other neighbours, then keeps it pending however it is placed)
+    planar_goal: bool = True  # an object is at its goal by the xy distance of its reference points, which planar moves change: an object seen a few mm higher among other neighbours stays pending by the 3D one however it is placed (off: False, the 3D distance)
     placement_radius: float = 0.05  # m, ball around p_best holding the returned placements
     align_objects: bool = True  # match target objects to current ones inside plan
     lookalike_tolerance: float = 0.0  # descriptor distance below which objects are interchangeable in the matching (off: 0.0, strict identities)

@@ -464,7 +464,7 @@ def test_presets_are_the_documented_settings():
         rules=Rules(hand_check=False, goal_snap_radius=0.0, step_cost=0.0, min_move=0.0,
                     goal_first=False, stay_in_workspace=False, goal_keepout=0.0,
                     error_cap=0.0, blocked_goal_cost=0.0, storage_off_goals=False,
-                    park_blockers=False, goal_over_hand=False))
+                    park_blockers=False, goal_over_hand=False, planar_goal=False))
     # the flat names of earlier versions still set the same settings
     assert paper == dataclasses.replace(
         PlanConfig(), storage_samples=0, hand_check="objects", goal_snap_radius=0.0,
@@ -472,7 +472,8 @@ def test_presets_are_the_documented_settings():
         goal_keepout=0.0, blocked_goal_cost=0.0,
         storage_blocks_goals=True).with_settings({"rules.error_cap": 0.0,
                                                   "rules.park_blockers": False,
-                                                  "rules.goal_over_hand": False})
+                                                  "rules.goal_over_hand": False,
+                                                  "rules.planar_goal": False})
     assert paper != PlanConfig()
     assert PlanConfig.dense() == PlanConfig()
     assert PlanConfig.dense(n_rollouts=2).sizes.n_rollouts == 2
