@@ -60,8 +60,6 @@ PLANNERS = MappingProxyType({
                               **{"rules.park_cycles": True}),
     "nerp_park_frees": _nerp("NeRP, parks that free a goal it stands on", ablation=False,
                              **{"rules.park_frees": True}),
-    "nerp_planar_goal": _nerp("NeRP, at its goal in the plane", ablation=False,
-                              **{"rules.planar_goal": True}),
     "expert": Planner("Model-based expert", "expert"),
     "heuristic": Planner("Classical (heuristic, parallelized)", "baseline"),
     "random": Planner("Classical (random, parallelized)", "baseline"),
