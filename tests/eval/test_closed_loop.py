@@ -403,6 +403,7 @@ def test_episode_batch_is_a_pytree_of_rows():
     assert ended.active.tolist() == [True, False] and failed.active.all()
 
 
+@pytest.mark.slow  # a Panda episode; the executor's own tests stay in the default tier
 @pytest.mark.timeout(600)
 def test_closed_loop_with_the_panda_executor(tiny_model, tmp_path):
     config = EvalConfig(object_counts=(3,), planners=("nerp", "expert"), problems=2,

@@ -100,6 +100,7 @@ def test_the_paper_planner_is_plan_config_paper():
     assert set(PRESETS) == {"cpu", "gpu", "dense", "paper"}
 
 
+@pytest.mark.slow  # compiles the wider search; the retry's splicing is tested without it
 def test_the_retry_runs_the_real_planner_on_stuck_rows_alone():
     """u_xi that always says "collides" (every pair checked): every row is stuck, the wider search (4 times the rollouts) replans each alone, and
     the merged result has the wider search's rollout axis."""

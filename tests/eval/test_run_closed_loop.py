@@ -61,6 +61,7 @@ def test_plan_rows_are_the_next_power_of_two_up_to_the_batch():
     assert plan_rows(11, 12) == 12 and plan_rows(1, 1) == 1
 
 
+@pytest.mark.slow  # three plan batches compiled
 @pytest.mark.timeout(600)
 def test_episodes_do_not_depend_on_the_plan_batch(tiny_model, own_problems):
     """The same problems with plan batch 1 (one problem per call) and 4 (all three in one

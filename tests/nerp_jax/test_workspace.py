@@ -59,6 +59,7 @@ def test_bad_workspace_under_a_user_jit_carries_the_message():
         step(jnp.zeros(3))
 
 
+@pytest.mark.slow  # compiles plan once more for a warning
 def test_workspace_not_holding_the_objects_is_a_warning():
     current, target, _ = make_scene(1)
     params, key = tiny_params(), jax.random.key(1)
@@ -70,6 +71,7 @@ def test_workspace_not_holding_the_objects_is_a_warning():
     assert bool(outside.outside_workspace) and int(outside.object) >= 0
 
 
+@pytest.mark.slow  # compiles plan_batch and a vmap of plan; test_planner checks the batch
 def test_workspace_batches_per_problem_under_vmap_and_plan_batch():
     scenes = [make_scene(s) for s in (1, 2)]
     current, target = _stacked(*(s[0] for s in scenes)), _stacked(*(s[1] for s in scenes))
